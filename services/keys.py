@@ -1,0 +1,121 @@
+"""Every Zenoh key expression the system uses, in one place.
+
+All keys live under ``ilosa/<robot>/``, so several robots can share one mesh.
+The README's contract section lists the same table; keep both in step.
+
+=================================  ===================  =====================================
+key                                from -> to           payload (``services.schemas`` kind)
+=================================  ===================  =====================================
+``ilosa/<r>/state``                plant -> all         ``state``
+``ilosa/<r>/cmd/impedance``        policy -> plant      ``impedance``
+``ilosa/<r>/teleop/feedback``      teleop -> policy     ``feedback``
+``ilosa/<r>/teleop/buttons``       teleop -> policy     ``buttons``
+``ilosa/<r>/teleop/status``        teleop -> all        ``teleop_status``
+``ilosa/<r>/sim/hand``             teacher -> plant     ``hand`` (simulation only)
+``ilosa/<r>/policy/status``        policy -> all        ``policy_status``
+``ilosa/<r>/plant/status``         plant -> all         ``plant_status``
+``ilosa/<r>/events/<source>``      any -> logger        ``event``
+``ilosa/<r>/metrics``              logger -> all        ``metrics``
+``ilosa/<r>/policy/ctl/<verb>``    queryable            request/reply maps (``ctl``)
+``ilosa/<r>/sim/ctl/<verb>``       queryable            request/reply maps (``ctl``)
+``ilosa/<r>/alive/<service>``      liveliness token     (none)
+``ilosa/<r>/lockstep/<role>``      liveliness token     (none): a lockstep participant
+=================================  ===================  =====================================
+"""
+
+from __future__ import annotations
+
+import re
+
+from ilosa.errors import ConfigError
+
+ROOT = "ilosa"
+DEFAULT_ROBOT = "panda"
+
+#: verbs the policy server answers on ``policy/ctl/<verb>``
+POLICY_VERBS = ("record", "train", "execute", "stop", "save", "load", "status", "reset")
+#: verbs the plant answers on ``sim/ctl/<verb>``
+SIM_VERBS = ("reset", "remove_box", "disturbance", "info", "render")
+#: roles that take part in the lockstep clock
+LOCKSTEP_ROLES = ("policy", "teacher")
+
+_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def check_name(name: str, what: str = "robot id") -> str:
+    """Return ``name`` if it is a single safe key chunk, else raise ConfigError."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ConfigError(f"{what} {name!r} must be letters, digits, '_' or '-' (one key chunk)")
+    return name
+
+
+class Keys:
+    """Key expressions for one robot id.
+
+    >>> Keys("panda").state
+    'ilosa/panda/state'
+    """
+
+    def __init__(self, robot: str = DEFAULT_ROBOT) -> None:
+        self.robot = check_name(robot)
+        base = f"{ROOT}/{self.robot}"
+        self.base = base
+        self.all = f"{base}/**"
+        self.state = f"{base}/state"
+        self.cmd_impedance = f"{base}/cmd/impedance"
+        self.teleop_feedback = f"{base}/teleop/feedback"
+        self.teleop_buttons = f"{base}/teleop/buttons"
+        self.teleop_status = f"{base}/teleop/status"
+        self.sim_hand = f"{base}/sim/hand"
+        self.policy_status = f"{base}/policy/status"
+        self.plant_status = f"{base}/plant/status"
+        self.events_all = f"{base}/events/*"
+        self.metrics = f"{base}/metrics"
+        self.alive_all = f"{base}/alive/*"
+        self.lockstep_all = f"{base}/lockstep/*"
+
+    def events(self, source: str) -> str:
+        return f"{self.base}/events/{check_name(source, 'event source')}"
+
+    def policy_ctl(self, verb: str) -> str:
+        if verb not in POLICY_VERBS:
+            raise ConfigError(f"policy control verb {verb!r} unknown; valid: {', '.join(POLICY_VERBS)}")
+        return f"{self.base}/policy/ctl/{verb}"
+
+    def sim_ctl(self, verb: str) -> str:
+        if verb not in SIM_VERBS:
+            raise ConfigError(f"sim control verb {verb!r} unknown; valid: {', '.join(SIM_VERBS)}")
+        return f"{self.base}/sim/ctl/{verb}"
+
+    def alive(self, service: str) -> str:
+        return f"{self.base}/alive/{check_name(service, 'service name')}"
+
+    def lockstep(self, role: str) -> str:
+        if role not in LOCKSTEP_ROLES:
+            raise ConfigError(f"lockstep role {role!r} unknown; valid: {', '.join(LOCKSTEP_ROLES)}")
+        return f"{self.base}/lockstep/{role}"
+
+    @staticmethod
+    def last_chunk(key: str) -> str:
+        """The final chunk of a key, e.g. the service name of an ``alive/<service>`` token."""
+        return str(key).rsplit("/", 1)[-1]
+
+    def kind_of(self, key: str) -> str | None:
+        """The schema kind carried on a concrete key, or None for keys without a schema."""
+        key = str(key)
+        table = {
+            self.state: "state",
+            self.cmd_impedance: "impedance",
+            self.teleop_feedback: "feedback",
+            self.teleop_buttons: "buttons",
+            self.teleop_status: "teleop_status",
+            self.sim_hand: "hand",
+            self.policy_status: "policy_status",
+            self.plant_status: "plant_status",
+            self.metrics: "metrics",
+        }
+        if key in table:
+            return table[key]
+        if key.startswith(f"{self.base}/events/"):
+            return "event"
+        return None

@@ -1,0 +1,321 @@
+"""Versioned message schemas: msgpack maps, validated on both ends.
+
+Every message is a msgpack map with three common fields besides its own:
+
+- ``v``: the schema version of its kind (an int; a receiver refuses any other),
+- ``seq``: the sender's own message counter (int >= 0),
+- ``t``: the sender's clock in seconds (simulated time under the lockstep clock,
+  monotonic wall time under the realtime clock).
+
+:func:`encode` validates a dict and packs it; :func:`decode` unpacks and
+validates. Both raise :class:`ilosa.errors.SchemaError` naming the bad field.
+Vectors travel as lists of floats and come back as ``float64`` numpy arrays;
+every float must be finite unless the field says otherwise. Payloads larger
+than :data:`MAX_PAYLOAD` bytes are refused before they are unpacked.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import msgpack
+import numpy as np
+
+from ilosa.errors import SchemaError
+
+#: largest payload any subscriber accepts [bytes]
+MAX_PAYLOAD = 64 * 1024
+#: longest string or map a message may hold
+MAX_STR = 256
+MAX_MAP = 64
+
+MODES_PLANT = ("impedance", "kinesthetic", "hold")
+MODES_POLICY = ("idle", "recording", "trained", "executing")
+BUTTON_EVENTS = ("none", "goal", "toggle", "record", "train", "execute", "stop")
+HAND_ACTIONS = ("none", "reset", "remove_box")
+FEEDBACK_SOURCES = ("device", "scripted")
+CLOCKS = ("realtime", "lockstep")
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of a message.
+
+    kind: ``float``, ``int``, ``bool``, ``str``, ``vec`` (``length`` floats),
+    ``enum`` (one of ``choices``), ``map`` (a small str-keyed map of JSON-like
+    values) or ``fvec`` (a float list of any length up to ``length``).
+    """
+
+    name: str
+    kind: str
+    length: int = 0
+    optional: bool = False
+    choices: tuple[str, ...] = ()
+    lo: float = -math.inf
+    hi: float = math.inf
+
+
+@dataclass(frozen=True)
+class Schema:
+    kind: str
+    version: int
+    fields: tuple[Field, ...]
+
+
+def _f(name, kind, **kw):
+    return Field(name, kind, **kw)
+
+
+_COMMON = (_f("seq", "int", lo=0), _f("t", "float"))
+
+SCHEMAS: dict[str, Schema] = {}
+
+
+def _schema(kind: str, version: int, *fields: Field) -> None:
+    SCHEMAS[kind] = Schema(kind, version, _COMMON + tuple(fields))
+
+
+_schema(
+    "state", 1,
+    _f("tcp_pos", "vec", length=3),
+    _f("tcp_quat", "vec", length=4),
+    _f("twist", "vec", length=6),
+    _f("q", "vec", length=7),
+    _f("dq", "vec", length=7),
+    _f("f_ext", "vec", length=3),
+    _f("mode", "enum", choices=MODES_PLANT),
+    _f("safe_hold", "bool"),
+    _f("hold_reason", "str"),
+    _f("scene", "str"),
+    _f("clock", "enum", choices=CLOCKS),
+    _f("task", "map"),
+)
+_schema(
+    "impedance", 1,
+    _f("state_seq", "int", lo=-1),
+    _f("mode", "enum", choices=MODES_PLANT),
+    _f("attractor", "vec", length=3),
+    _f("attractor_quat", "vec", length=4, optional=True),
+    _f("stiffness", "vec", length=3, lo=0.0),
+    _f("nullspace_q", "vec", length=7, optional=True),
+    _f("nullspace_stiffness", "float", lo=0.0),
+)
+_schema(
+    "feedback", 1,
+    _f("state_seq", "int", lo=-1),
+    _f("translation", "vec", length=3, lo=-1.0, hi=1.0),
+    _f("rotation", "vec", length=3, lo=-math.pi, hi=math.pi),
+    _f("source", "enum", choices=FEEDBACK_SOURCES),
+    _f("buttons_seq", "int", lo=-1),
+)
+_schema(
+    "buttons", 1,
+    _f("state_seq", "int", lo=-1),
+    _f("buttons", "int", lo=0, hi=2**32 - 1),
+    _f("event", "enum", choices=BUTTON_EVENTS),
+    _f("source", "enum", choices=FEEDBACK_SOURCES),
+)
+_schema(
+    "teleop_status", 1,
+    _f("device", "str"),
+    _f("connected", "bool"),
+    _f("detail", "str"),
+    _f("counters", "map"),
+)
+_schema(
+    "hand", 1,
+    _f("state_seq", "int", lo=-1),
+    _f("active", "bool"),
+    _f("target", "vec", length=3),
+    _f("stiffness", "float", lo=0.0, hi=10000.0),
+    _f("damping", "float", lo=0.0, hi=1000.0),
+    _f("action", "enum", choices=HAND_ACTIONS),
+)
+_schema(
+    "policy_status", 1,
+    _f("mode", "enum", choices=MODES_POLICY),
+    _f("n_points", "int", lo=0),
+    _f("n_corrections", "int", lo=0),
+    _f("n_appended", "int", lo=0),
+    _f("rate_hz", "float", lo=0.0),
+    _f("overruns", "int", lo=0),
+    _f("variance", "float", lo=0.0, hi=1.0),
+    _f("hyperparameters", "map"),
+    _f("counters", "map"),
+)
+_schema(
+    "plant_status", 1,
+    _f("safe_hold", "bool"),
+    _f("hold_reason", "str"),
+    _f("scene", "str"),
+    _f("clock", "enum", choices=CLOCKS),
+    _f("rtf", "float", lo=0.0),
+    _f("counters", "map"),
+)
+_schema(
+    "event", 1,
+    _f("source", "str"),
+    _f("name", "str"),
+    _f("detail", "map"),
+)
+_schema(
+    "metrics", 1,
+    _f("values", "map"),
+)
+
+
+def _check_float(name: str, value: Any, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SchemaError(f"field {name!r} must be a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise SchemaError(f"field {name!r} must be finite, got {value}")
+    if not lo <= value <= hi:
+        raise SchemaError(f"field {name!r}={value} outside [{lo}, {hi}]")
+    return value
+
+
+def _check_plain(name: str, value: Any, depth: int = 0) -> Any:
+    """A JSON-like value inside a ``map`` field: finite numbers, bools, short strings, small lists and maps."""
+    if depth > 3:
+        raise SchemaError(f"field {name!r} is nested too deeply")
+    if value is None or isinstance(value, bool):
+        return value
+    if isinstance(value, (int, float)):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise SchemaError(f"field {name!r} holds a non-finite number")
+        return value
+    if isinstance(value, str):
+        if len(value) > MAX_STR:
+            raise SchemaError(f"field {name!r} holds a string longer than {MAX_STR}")
+        return value
+    if isinstance(value, (list, tuple)):
+        if len(value) > 1024:
+            raise SchemaError(f"field {name!r} holds a list longer than 1024")
+        return [_check_plain(name, v, depth + 1) for v in value]
+    if isinstance(value, Mapping):
+        if len(value) > MAX_MAP:
+            raise SchemaError(f"field {name!r} holds a map larger than {MAX_MAP}")
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str) or len(k) > MAX_STR:
+                raise SchemaError(f"field {name!r} has a key that is not a short string")
+            out[k] = _check_plain(f"{name}.{k}", v, depth + 1)
+        return out
+    if isinstance(value, np.ndarray) and value.size <= 1024:
+        return _check_plain(name, value.tolist(), depth)
+    if isinstance(value, np.generic):
+        return _check_plain(name, value.item(), depth)
+    raise SchemaError(f"field {name!r} holds a {type(value).__name__}, not a plain value")
+
+
+def _check_field(field: Field, value: Any, to_wire: bool) -> Any:
+    name, kind = field.name, field.kind
+    if value is None:
+        if field.optional:
+            return None
+        raise SchemaError(f"field {name!r} is missing")
+    if kind == "float":
+        return _check_float(name, value, field.lo, field.hi)
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise SchemaError(f"field {name!r} must be an int, got {type(value).__name__}")
+        value = int(value)
+        if not field.lo <= value <= field.hi:
+            raise SchemaError(f"field {name!r}={value} outside [{field.lo}, {field.hi}]")
+        return value
+    if kind == "bool":
+        if not isinstance(value, (bool, np.bool_)):
+            raise SchemaError(f"field {name!r} must be a bool, got {type(value).__name__}")
+        return bool(value)
+    if kind == "str":
+        if not isinstance(value, str) or len(value) > MAX_STR:
+            raise SchemaError(f"field {name!r} must be a string of at most {MAX_STR} characters")
+        return value
+    if kind == "enum":
+        if value not in field.choices:
+            raise SchemaError(f"field {name!r}={value!r} is not one of {', '.join(field.choices)}")
+        return value
+    if kind == "vec":
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        if not isinstance(value, (list, tuple)) or len(value) != field.length:
+            got = len(value) if isinstance(value, (list, tuple)) else type(value).__name__
+            raise SchemaError(f"field {name!r} must be {field.length} numbers, got {got}")
+        vals = [_check_float(f"{name}[{i}]", v, field.lo, field.hi) for i, v in enumerate(value)]
+        return vals if to_wire else np.asarray(vals, dtype=np.float64)
+    if kind == "map":
+        if not isinstance(value, Mapping):
+            raise SchemaError(f"field {name!r} must be a map, got {type(value).__name__}")
+        return _check_plain(name, value)
+    raise SchemaError(f"schema error: unknown field kind {kind!r}")  # pragma: no cover
+
+
+def validate(kind: str, message: Mapping[str, Any], to_wire: bool = False) -> dict[str, Any]:
+    """Check ``message`` against the schema of ``kind`` and return a clean copy.
+
+    With ``to_wire`` vectors stay lists (for packing); otherwise they become arrays.
+    Unknown fields are refused so that typos surface at the sender.
+    """
+    schema = SCHEMAS.get(kind)
+    if schema is None:
+        raise SchemaError(f"unknown message kind {kind!r}; known: {', '.join(sorted(SCHEMAS))}")
+    if not isinstance(message, Mapping):
+        raise SchemaError(f"{kind} message must be a map, got {type(message).__name__}")
+    version = message.get("v", schema.version if to_wire else None)
+    if isinstance(version, bool) or version != schema.version:
+        raise SchemaError(f"{kind} message has schema version {version!r}; this build speaks v{schema.version}")
+    names = {f.name for f in schema.fields}
+    extra = set(message) - names - {"v"}
+    if extra:
+        raise SchemaError(f"{kind} message has unknown fields: {', '.join(sorted(map(str, extra)))}")
+    out: dict[str, Any] = {"v": schema.version}
+    for field in schema.fields:
+        out[field.name] = _check_field(field, message.get(field.name), to_wire)
+    return out
+
+
+def encode(kind: str, message: Mapping[str, Any]) -> bytes:
+    """Validate and pack a message of ``kind``; ``v`` is filled in when absent."""
+    packed = msgpack.packb(validate(kind, message, to_wire=True), use_bin_type=True)
+    if len(packed) > MAX_PAYLOAD:
+        raise SchemaError(f"{kind} message of {len(packed)} bytes exceeds {MAX_PAYLOAD}")
+    return packed
+
+
+def decode(kind: str, payload: bytes) -> dict[str, Any]:
+    """Unpack and validate a payload of ``kind``; raise SchemaError on anything wrong."""
+    if not isinstance(payload, (bytes, bytearray)):
+        raise SchemaError(f"{kind} payload must be bytes, got {type(payload).__name__}")
+    if len(payload) > MAX_PAYLOAD:
+        raise SchemaError(f"{kind} payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
+    try:
+        message = msgpack.unpackb(
+            bytes(payload), raw=False, strict_map_key=True,
+            max_str_len=MAX_PAYLOAD, max_bin_len=MAX_PAYLOAD, max_array_len=4096, max_map_len=256,
+        )
+    except Exception as exc:  # msgpack raises many types (ExtraData, ValueError, UnpackValueError, ...)
+        raise SchemaError(f"{kind} payload is not valid msgpack: {exc}") from None
+    return validate(kind, message)
+
+
+def pack_plain(obj: Mapping[str, Any]) -> bytes:
+    """Pack a control request or reply (a small plain map, validated like a ``map`` field)."""
+    return msgpack.packb(_check_plain("ctl", dict(obj)), use_bin_type=True)
+
+
+def unpack_plain(payload: bytes | None) -> dict[str, Any]:
+    """Unpack a control request or reply; an empty payload is an empty map."""
+    if not payload:
+        return {}
+    if len(payload) > MAX_PAYLOAD:
+        raise SchemaError(f"control payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
+    try:
+        obj = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, max_array_len=4096, max_map_len=256)
+    except Exception as exc:
+        raise SchemaError(f"control payload is not valid msgpack: {exc}") from None
+    if not isinstance(obj, Mapping):
+        raise SchemaError("control payload must be a map")
+    return _check_plain("ctl", obj)

@@ -1,0 +1,299 @@
+"""Zenoh sessions and the small runtime every service shares.
+
+:class:`SessionOptions` is read once from the command line
+(:func:`add_session_arguments`, :func:`session_options_from_args`) and turned
+into a ``zenoh.Config`` by :func:`make_config`. Listening endpoints are always
+explicit and multicast scouting is off unless asked for, so a test or a demo
+never leaks beyond the addresses it names.
+
+:class:`Node` owns one session, a liveliness token ``ilosa/<robot>/alive/<name>``,
+its publishers, subscribers and queryables. Subscribers validate every payload
+against its schema; a bad one is counted per kind, logged once per kind and
+dropped (the callback is never called with it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import logging
+import signal
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import zenoh
+
+from ilosa.errors import ConfigError, IlosaError, SchemaError
+
+from . import schemas
+from .keys import DEFAULT_ROBOT, Keys
+
+log = logging.getLogger(__name__)
+
+MODES = ("peer", "client", "router")
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    """How a service joins the Zenoh mesh.
+
+    robot: robot id, the second chunk of every key.
+    mode: ``peer`` (default), ``client`` (through a router) or ``router``.
+    listen / connect: endpoints such as ``tcp/127.0.0.1:7447``.
+    multicast: multicast scouting; off by default.
+    config_file: a Zenoh JSON5 config file read first; the options above override it.
+    lease_ms: transport lease; a hung peer is noticed after about this long.
+    """
+
+    robot: str = DEFAULT_ROBOT
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast: bool = False
+    config_file: str | None = None
+    lease_ms: int = 1000
+
+    def __post_init__(self) -> None:
+        Keys(self.robot)  # validates the id
+        if self.mode not in MODES:
+            raise ConfigError(f"session mode {self.mode!r} unknown; valid: {', '.join(MODES)}")
+        for ep in self.listen + self.connect:
+            if not isinstance(ep, str) or "/" not in ep:
+                raise ConfigError(f"endpoint {ep!r} must look like tcp/127.0.0.1:7447")
+        if not 100 <= self.lease_ms <= 60_000:
+            raise ConfigError(f"lease_ms={self.lease_ms} outside [100, 60000]")
+
+
+def add_session_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the session options shared by every service's command line."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id in every key (default: %(default)s)")
+    g.add_argument("--mode", default="peer", choices=MODES, help="zenoh session mode (default: %(default)s)")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to (repeatable)")
+    g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE", help="zenoh JSON5 config file read first")
+
+
+def session_options_from_args(args: argparse.Namespace) -> SessionOptions:
+    return SessionOptions(
+        robot=args.robot, mode=args.mode, listen=tuple(args.listen), connect=tuple(args.connect),
+        multicast=args.multicast, config_file=args.zenoh_config,
+    )
+
+
+def session_argv(opts: SessionOptions) -> list[str]:
+    """The command-line words that reproduce ``opts`` (used by the launcher)."""
+    argv = ["--robot", opts.robot, "--mode", opts.mode]
+    for ep in opts.listen:
+        argv += ["--listen", ep]
+    for ep in opts.connect:
+        argv += ["--connect", ep]
+    if opts.multicast:
+        argv.append("--multicast")
+    if opts.config_file:
+        argv += ["--zenoh-config", opts.config_file]
+    return argv
+
+
+def make_config(opts: SessionOptions) -> zenoh.Config:
+    """Build the zenoh configuration (values are JSON5 text)."""
+    conf = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(opts.mode))
+    if opts.listen or not opts.config_file:
+        conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
+    if opts.connect or not opts.config_file:
+        conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(opts.multicast)))
+    conf.insert_json5("scouting/delay", "0")
+    conf.insert_json5("transport/link/tx/lease", str(int(opts.lease_ms)))
+    return conf
+
+
+def open_session(opts: SessionOptions) -> zenoh.Session:
+    try:
+        return zenoh.open(make_config(opts))
+    except zenoh.ZError as exc:
+        raise ConfigError(f"cannot open a zenoh session with {opts}: {exc}") from None
+
+
+class SendPort:
+    """A publisher of one message kind that fills in ``seq`` and validates on send."""
+
+    def __init__(self, publisher: zenoh.Publisher, kind: str) -> None:
+        self._pub = publisher
+        self.kind = kind
+        self.seq = 0
+        self._lock = threading.Lock()
+
+    def send(self, message: Mapping[str, Any]) -> int:
+        """Validate, pack and publish; returns the ``seq`` used. Raises SchemaError on a bad message."""
+        with self._lock:
+            seq = self.seq
+            payload = schemas.encode(self.kind, {**message, "seq": seq})
+            self._pub.put(payload)
+            self.seq += 1
+            return seq
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+@dataclass
+class DropCounter:
+    """Malformed messages, counted per kind; each kind is logged the first time only."""
+
+    counts: collections.Counter = field(default_factory=collections.Counter)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def drop(self, kind: str, reason: str, logger: logging.Logger) -> None:
+        with self.lock:
+            first = self.counts[kind] == 0
+            self.counts[kind] += 1
+        if first:
+            logger.warning("dropped a malformed %s message (logged once per kind): %s", kind, reason)
+
+    def snapshot(self) -> dict[str, int]:
+        with self.lock:
+            return {f"malformed_{k}": int(v) for k, v in self.counts.items()}
+
+
+class Node:
+    """One service's presence on the mesh: session, liveliness token and declared entities.
+
+    Use as a context manager; :meth:`close` undeclares everything.
+    """
+
+    def __init__(self, name: str, opts: SessionOptions, logger: logging.Logger | None = None) -> None:
+        self.name = name
+        self.opts = opts
+        self.keys = Keys(opts.robot)
+        self.log = logger or logging.getLogger(f"ilosa.{name}")
+        self.session = open_session(opts)
+        self.dropped = DropCounter()
+        self._entities: list[Any] = []
+        self._token = self.session.liveliness().declare_token(self.keys.alive(name))
+        self._entities.append(self._token)
+
+    # -- declaring ---------------------------------------------------------------------------
+    def sender(self, key: str, kind: str, block: bool = False) -> SendPort:
+        """A publisher for ``kind`` on ``key``; ``block`` for messages that must arrive."""
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(key, congestion_control=cc)
+        port = SendPort(pub, kind)
+        self._entities.append(pub)
+        return port
+
+    def subscribe(self, key: str, kind: str | None, handler: Callable[[str, Any], None]) -> None:
+        """Call ``handler(key, message)`` for every valid message on ``key``.
+
+        With ``kind`` None the kind is looked up from the concrete key (for wildcards);
+        keys without a schema are passed raw bytes. The handler runs on a zenoh thread.
+        """
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            concrete = str(sample.key_expr)
+            k = kind or self.keys.kind_of(concrete)
+            payload = sample.payload.to_bytes()
+            if k is None:
+                msg: Any = payload
+            else:
+                try:
+                    msg = schemas.decode(k, payload)
+                except SchemaError as exc:
+                    self.dropped.drop(k, str(exc), self.log)
+                    return
+            try:
+                handler(concrete, msg)
+            except IlosaError as exc:
+                self.dropped.drop(k or "raw", f"refused by handler: {exc}", self.log)
+            except Exception:  # a bug in a handler must not kill the zenoh thread silently
+                self.log.exception("handler for %s failed", concrete)
+
+        self._entities.append(self.session.declare_subscriber(key, on_sample))
+
+    def watch_liveliness(self, key: str, handler: Callable[[str, bool], None]) -> None:
+        """Call ``handler(key, alive)`` for tokens matching ``key``, including existing ones."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            handler(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._entities.append(self.session.liveliness().declare_subscriber(key, on_sample, history=True))
+
+    def declare_token(self, key: str) -> Any:
+        token = self.session.liveliness().declare_token(key)
+        self._entities.append(token)
+        return token
+
+    def serve(self, key: str, handler: Callable[[dict[str, Any]], Mapping[str, Any]]) -> None:
+        """A queryable: ``handler(request) -> reply`` maps; errors become ``{ok: False, error}``."""
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                request = schemas.unpack_plain(query.payload.to_bytes() if query.payload else b"")
+                reply = {"ok": True, **handler(request)}
+            except IlosaError as exc:
+                reply = {"ok": False, "error": str(exc)}
+            except Exception as exc:  # reported to the caller, logged here
+                self.log.exception("control %s failed", key)
+                reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+            try:
+                query.reply(query.key_expr, schemas.pack_plain(reply))
+            except SchemaError as exc:
+                query.reply(query.key_expr, schemas.pack_plain({"ok": False, "error": str(exc)}))
+
+        self._entities.append(self.session.declare_queryable(key, on_query))
+
+    def request(self, key: str, payload: Mapping[str, Any] | None = None, timeout: float = 5.0) -> dict[str, Any]:
+        """Send a control request and return the first reply (ConnectionError when none arrives)."""
+        return request(self.session, key, payload, timeout)
+
+    # -- closing -----------------------------------------------------------------------------
+    def close(self) -> None:
+        for ent in reversed(self._entities):
+            try:
+                ent.undeclare()
+            except Exception:  # already gone with a closed session
+                pass
+        self._entities.clear()
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+    def __enter__(self) -> "Node":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def request(session: zenoh.Session, key: str, payload: Mapping[str, Any] | None = None,
+            timeout: float = 5.0) -> dict[str, Any]:
+    """Send a control request on ``key`` and return the first reply as a map."""
+    body = schemas.pack_plain(payload or {})
+    for reply in session.get(key, payload=body, timeout=timeout):
+        if reply.ok is not None:
+            return schemas.unpack_plain(reply.ok.payload.to_bytes())
+        raise ConnectionError(f"control {key} answered with an error: {reply.err.payload.to_bytes()!r}")
+    raise ConnectionError(f"no service answered control {key} within {timeout} s")
+
+
+def stop_on_signals(stop: threading.Event) -> None:
+    """Set ``stop`` on SIGINT or SIGTERM so that a service shuts down cleanly."""
+
+    def handler(signum: int, _frame: object) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def setup_logging(level: str = "INFO") -> None:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
