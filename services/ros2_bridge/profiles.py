@@ -1,0 +1,229 @@
+"""Controller profiles: which ROS 2 topics and message types carry the robot state and the commands.
+
+A profile is a JSON file (see ``profiles/*.json`` and the README for the
+format), loaded once into a frozen :class:`Profile` and validated on load:
+every error names the bad field and what would be valid. ``--profile NAME``
+picks a shipped profile; ``--profile path/to/file.json`` a user's own.
+
+Roles and the message types each accepts:
+
+=============================  ==========================================  =========
+role                           types                                       required
+=============================  ==========================================  =========
+``state.joint_states``         sensor_msgs/msg/JointState                  yes
+``state.pose``                 geometry_msgs/msg/PoseStamped (TCP, base)   yes
+``state.wrench``               geometry_msgs/msg/WrenchStamped             no
+``command.equilibrium_pose``   geometry_msgs/msg/PoseStamped               yes
+``command.stiffness``          std_msgs/msg/Float{32,64}MultiArray         no
+``command.nullspace``          std_msgs/msg/Float{32,64}MultiArray         no
+=============================  ==========================================  =========
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+from ilosa.errors import ConfigError
+
+from . import cdr, rosnames
+
+PROFILE_DIR = "profiles"
+
+ROLE_TYPES: dict[str, tuple[str, ...]] = {
+    "state.joint_states": cdr.JOINT_TYPES,
+    "state.pose": cdr.POSE_TYPES,
+    "state.wrench": cdr.WRENCH_TYPES,
+    "command.equilibrium_pose": cdr.POSE_TYPES,
+    "command.stiffness": cdr.ARRAY_TYPES,
+    "command.nullspace": cdr.ARRAY_TYPES,
+}
+REQUIRED_ROLES = ("state.joint_states", "state.pose", "command.equilibrium_pose")
+#: slots a stiffness array may hold: translational [N/m], rotational [N m/rad], null-space [N m/rad]
+STIFFNESS_SLOTS = ("kx", "ky", "kz", "krx", "kry", "krz", "k_nullspace")
+
+_TOP_FIELDS = {"name", "description", "key_format", "key_prefix", "domain_id", "frame_id", "joint_names",
+               "state", "command", "rotational_stiffness", "f_ext_sign", "safety"}
+_TOPIC_FIELDS = {"topic", "type", "type_hash", "layout"}
+
+
+class ProfileError(ConfigError):
+    """A profile file is missing, unreadable or has a bad field."""
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One ROS topic: name, message type, the rmw_zenoh type hash, and for stiffness arrays the slot layout."""
+
+    role: str
+    topic: str
+    type: str
+    type_hash: str = ""
+    layout: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A validated controller profile.
+
+    rotational_stiffness: sent in the ``krx/kry/krz`` slots [N m/rad] (our command has none).
+    f_ext_sign: multiplies the wrench topic's force to give our ``f_ext`` [N].
+    safety: overrides for :class:`services.ros2_bridge.safety.SafetyLimits` fields.
+    """
+
+    name: str
+    description: str
+    key_format: str
+    key_prefix: str
+    domain_id: int
+    frame_id: str
+    joint_names: tuple[str, ...]
+    topics: Mapping[str, TopicSpec]
+    rotational_stiffness: float = 30.0
+    f_ext_sign: float = 1.0
+    safety: Mapping[str, float] = field(default_factory=dict)
+
+    def spec(self, role: str) -> TopicSpec | None:
+        return self.topics.get(role)
+
+    def key(self, role: str) -> str | None:
+        """The Zenoh key of a role's topic under this profile's key format, or None if the role is unused."""
+        spec = self.topics.get(role)
+        if spec is None:
+            return None
+        if self.key_format == "ros2dds":
+            return rosnames.ros2dds_key(spec.topic, self.key_prefix)
+        return rosnames.rmw_zenoh_key(self.domain_id, spec.topic, spec.type, spec.type_hash)
+
+
+def shipped_profiles() -> list[str]:
+    """Names of the profiles shipped with the package."""
+    folder = resources.files(__package__).joinpath(PROFILE_DIR)
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
+
+
+def load_profile(name_or_path: str) -> Profile:
+    """Load a shipped profile by name, or a user's profile from a ``.json`` path."""
+    if name_or_path.endswith(".json") or "/" in name_or_path:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise ProfileError(f"profile file {str(path)!r} not found")
+        text, origin = path.read_text(encoding="utf-8"), str(path)
+    else:
+        res = resources.files(__package__).joinpath(PROFILE_DIR, f"{name_or_path}.json")
+        if not res.is_file():
+            raise ProfileError(f"profile {name_or_path!r} unknown; shipped: {', '.join(shipped_profiles())} "
+                               "(or give a path to your own .json)")
+        text, origin = res.read_text(encoding="utf-8"), name_or_path
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ProfileError(f"profile {origin}: not valid JSON: {exc}") from None
+    return parse_profile(raw, origin)
+
+
+def _need(raw: Mapping[str, Any], name: str, kind: type, origin: str) -> Any:
+    if name not in raw:
+        raise ProfileError(f"profile {origin}: field {name!r} is missing")
+    value = raw[name]
+    if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+        raise ProfileError(f"profile {origin}: field {name!r} must be a {kind.__name__}, got {value!r}")
+    return value
+
+
+def _number(raw: Mapping[str, Any], name: str, default: float, origin: str) -> float:
+    value = raw.get(name, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ProfileError(f"profile {origin}: field {name!r} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _topic(role: str, raw: Any, key_format: str, origin: str) -> TopicSpec:
+    where = f"profile {origin}: {role}"
+    if not isinstance(raw, Mapping):
+        raise ProfileError(f"{where} must be a map with 'topic' and 'type', got {raw!r}")
+    extra = set(raw) - _TOPIC_FIELDS
+    if extra:
+        raise ProfileError(f"{where} has unknown fields {sorted(extra)}; valid: {sorted(_TOPIC_FIELDS)}")
+    typename = raw.get("type")
+    valid = ROLE_TYPES[role]
+    if typename not in valid:
+        raise ProfileError(f"{where}.type {typename!r} is not valid here; valid: {', '.join(valid)}")
+    try:
+        topic = rosnames.check_topic(raw.get("topic"))
+        type_hash = raw.get("type_hash", "")
+        if key_format == "rmw_zenoh":
+            rosnames.check_type_hash(type_hash)
+    except ConfigError as exc:
+        raise ProfileError(f"{where}: {exc}") from None
+    layout: tuple[str, ...] = ()
+    if role == "command.stiffness":
+        layout = tuple(raw.get("layout", ()))
+        bad = [s for s in layout if s not in STIFFNESS_SLOTS]
+        if not layout or bad:
+            raise ProfileError(f"{where}.layout {list(layout)!r} must list slots from {', '.join(STIFFNESS_SLOTS)}")
+    elif "layout" in raw:
+        raise ProfileError(f"{where}: 'layout' only applies to command.stiffness")
+    return TopicSpec(role, topic, typename, type_hash, layout)
+
+
+def parse_profile(raw: Any, origin: str = "<dict>") -> Profile:
+    """Validate a profile's JSON value and return the frozen :class:`Profile`."""
+    if not isinstance(raw, Mapping):
+        raise ProfileError(f"profile {origin}: must be a JSON object")
+    extra = set(raw) - _TOP_FIELDS
+    if extra:
+        raise ProfileError(f"profile {origin}: unknown fields {sorted(extra)}; valid: {sorted(_TOP_FIELDS)}")
+    name = _need(raw, "name", str, origin)
+    key_format = raw.get("key_format", "ros2dds")
+    if key_format not in rosnames.KEY_FORMATS:
+        raise ProfileError(f"profile {origin}: key_format {key_format!r} unknown; "
+                           f"valid: {', '.join(rosnames.KEY_FORMATS)}")
+    try:
+        key_prefix = rosnames.check_prefix(raw.get("key_prefix", ""))
+    except ConfigError as exc:
+        raise ProfileError(f"profile {origin}: {exc}") from None
+    if key_prefix and key_format == "rmw_zenoh":
+        raise ProfileError(f"profile {origin}: key_prefix applies to ros2dds only; rmw_zenoh keys start "
+                           "with the domain id")
+    domain_id = raw.get("domain_id", 0)
+    if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not 0 <= domain_id <= 232:
+        raise ProfileError(f"profile {origin}: domain_id {domain_id!r} must be an int in [0, 232]")
+    joint_names = _need(raw, "joint_names", list, origin)
+    if len(joint_names) != 7 or not all(isinstance(j, str) and j for j in joint_names):
+        raise ProfileError(f"profile {origin}: joint_names must be 7 names in joint order, got {joint_names!r}")
+    topics: dict[str, TopicSpec] = {}
+    for group in ("state", "command"):
+        section = _need(raw, group, dict, origin)
+        roles = {r.split(".", 1)[1] for r in ROLE_TYPES if r.startswith(group + ".")}
+        unknown = set(section) - roles
+        if unknown:
+            raise ProfileError(f"profile {origin}: {group} has unknown roles {sorted(unknown)}; "
+                               f"valid: {sorted(roles)}")
+        for sub, spec in section.items():
+            if spec is not None:
+                role = f"{group}.{sub}"
+                topics[role] = _topic(role, spec, key_format, origin)
+    for role in REQUIRED_ROLES:
+        if role not in topics:
+            raise ProfileError(f"profile {origin}: {role} is required")
+    rot = _number(raw, "rotational_stiffness", 30.0, origin)
+    sign = _number(raw, "f_ext_sign", 1.0, origin)
+    if rot < 0 or sign not in (1.0, -1.0):
+        raise ProfileError(f"profile {origin}: rotational_stiffness must be >= 0 and f_ext_sign +1 or -1")
+    safety = raw.get("safety", {})
+    if not isinstance(safety, Mapping):
+        raise ProfileError(f"profile {origin}: safety must be a map of limit overrides")
+    profile = Profile(
+        name=name, description=str(raw.get("description", "")), key_format=key_format, key_prefix=key_prefix,
+        domain_id=domain_id, frame_id=str(raw.get("frame_id", "base")), joint_names=tuple(joint_names),
+        topics=topics, rotational_stiffness=rot, f_ext_sign=sign, safety=dict(safety),
+    )
+    keys = [profile.key(r) for r in topics]
+    if len(set(keys)) != len(keys):
+        raise ProfileError(f"profile {origin}: two roles share one key: {keys}")
+    return profile
