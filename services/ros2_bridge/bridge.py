@@ -1,0 +1,260 @@
+"""The ROS 2 plant backend: a real robot behind the same keys as the simulator.
+
+Each tick (``--rate`` Hz, default 100) the bridge
+
+1. takes the latest robot state from the ROS side (:class:`.ros_io.RosSide`),
+2. asks :func:`.safety.decide` what may reach the controller, given the latest
+   ``impedance`` command (zero-order hold) and the limits,
+3. sends that to the controller's topics (or prints it with ``--dry-run``),
+4. publishes our ``state`` when a new, fresh robot sample arrived, and
+   ``plant_status`` at ``--status-rate`` and whenever the hold reason changes.
+
+It runs as the Node ``plant``, so a policy sees a plant. Commands are decoded
+here rather than by ``Node.subscribe`` so that a malformed one (for example a
+non-finite value) forces a hold instead of silently leaving the previous
+command in force. When the policy's liveliness token goes away, its last
+command is dropped and the bridge holds.
+
+Entry point: ``main(argv)`` (``python -m services.ros2_bridge``, or
+``ilosa plant --backend ros2``); ``add_arguments`` adds the bridge's own
+options to a parser that already has the session options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, TextIO
+
+import numpy as np
+import zenoh
+
+from ilosa.errors import ConfigError, SchemaError
+
+from .. import schemas
+from ..session import Node, SessionOptions, add_session_arguments, session_options_from_args, setup_logging, \
+    stop_on_signals
+from .profiles import Profile, load_profile, shipped_profiles
+from .ros_io import RosSide
+from .safety import Command, Measured, Output, SafetyLimits, decide
+
+log = logging.getLogger("ilosa.ros2_bridge")
+SCENE = "real"
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """How the bridge runs. rate_hz: control ticks [Hz]; status_hz: plant_status rate [Hz]."""
+
+    profile: Profile
+    limits: SafetyLimits = SafetyLimits()
+    rate_hz: float = 100.0
+    status_hz: float = 10.0
+    dry_run: bool = False
+    hold_only: bool = False
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.rate_hz <= 1000.0:
+            raise ConfigError(f"rate_hz={self.rate_hz} outside [1, 1000]")
+        if not 0.1 <= self.status_hz <= self.rate_hz:
+            raise ConfigError(f"status_hz={self.status_hz} outside [0.1, rate_hz]")
+
+
+class Bridge:
+    """The plant service for a real robot: owns its Node, the ROS side and the latest command."""
+
+    def __init__(self, opts: SessionOptions, config: BridgeConfig, out: TextIO | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self.clock = clock
+        self.node = Node("plant", opts, log)
+        keys = self.node.keys
+        self.ros = RosSide(self.node.session, config.profile, dry_run=config.dry_run, out=out, clock=clock)
+        self.state_port = self.node.sender(keys.state, "state")
+        self.status_port = self.node.sender(keys.plant_status, "plant_status", block=True)
+        self.event_port = self.node.sender(keys.events("plant"), "event", block=True)
+        self._lock = threading.Lock()
+        self._command: Command | None = None
+        self._t_command = 0.0
+        self.counts = {"commands": 0, "commands_invalid": 0, "ticks": 0, "overruns": 0, "states": 0, "holds": 0}
+        self._cmd_sub = self.node.session.declare_subscriber(keys.cmd_impedance, self._on_command)
+        self.node.watch_liveliness(keys.alive("policy"), self._on_policy_alive)
+        self._last_stiffness = np.zeros(3)
+        self._last_count = -1
+        self._last_reason: str | None = None
+        self._t_status = -np.inf
+
+    # -- inputs ------------------------------------------------------------------------------
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        now = self.clock()
+        try:
+            msg = schemas.decode("impedance", sample.payload.to_bytes())
+            cmd = Command(msg["mode"], msg["attractor"], msg["attractor_quat"], msg["stiffness"],
+                          msg["nullspace_q"], msg["nullspace_stiffness"], 0.0)
+        except SchemaError as exc:
+            self.node.dropped.drop("impedance", str(exc), log)
+            cmd = Command("hold", np.zeros(3), None, np.zeros(3), None, 0.0, 0.0, valid=False,
+                          detail=str(exc)[:160])
+        with self._lock:
+            self._command, self._t_command = cmd, now
+            self.counts["commands" if cmd.valid else "commands_invalid"] += 1
+
+    def _on_policy_alive(self, key: str, alive: bool) -> None:
+        if not alive:
+            with self._lock:
+                self._command = None
+            log.warning("policy liveliness token gone: holding until commands arrive again")
+
+    def _command_now(self, now: float) -> Command | None:
+        with self._lock:
+            cmd = self._command
+            return None if cmd is None else dataclasses.replace(cmd, age=now - self._t_command)
+
+    # -- one tick ----------------------------------------------------------------------------
+    def tick(self) -> Output:
+        """Run one control tick (see the module docstring) and return what was sent."""
+        now = self.clock()
+        dt = 1.0 / self.config.rate_hz
+        sample = self.ros.snapshot()
+        measured = None
+        if sample is not None:
+            measured = Measured(sample.pos, sample.quat, sample.q, now - min(sample.t_pose, sample.t_joint))
+        command = None if self.config.hold_only else self._command_now(now)
+        out = decide(measured, command, self.config.limits, self._last_stiffness, dt)
+        if self.config.hold_only and out.hold_reason.startswith("no_command"):
+            out = dataclasses.replace(out, hold_reason="hold_only: started with --hold-only")
+        self.ros.send(out)
+        self._last_stiffness = out.stiffness
+        self.counts["ticks"] += 1
+        self.counts["holds"] += int(out.safe_hold)
+        fresh = measured is not None and measured.age <= self.config.limits.max_state_age
+        if fresh and sample.count != self._last_count:
+            self._last_count = sample.count
+            self._publish_state(sample, out, now)
+        self._report(out, now)
+        return out
+
+    def _publish_state(self, sample: Any, out: Output, now: float) -> None:
+        self.state_port.send({
+            "t": now, "tcp_pos": sample.pos, "tcp_quat": sample.quat, "twist": sample.twist, "q": sample.q,
+            "dq": sample.dq, "f_ext": sample.force, "mode": out.mode, "safe_hold": out.safe_hold,
+            "hold_reason": out.hold_reason[:schemas.MAX_STR], "scene": SCENE, "clock": "realtime", "task": {},
+        })
+        self.counts["states"] += 1
+
+    def counters(self) -> dict[str, int]:
+        with self._lock:
+            counts = dict(self.counts)
+        return {**counts, **self.ros.counters(), **self.node.dropped.snapshot()}
+
+    def _report(self, out: Output, now: float) -> None:
+        code = out.hold_reason.split(":", 1)[0]
+        changed = code != self._last_reason
+        if changed or now - self._t_status >= 1.0 / self.config.status_hz:
+            self._t_status = now
+            self.status_port.send({"t": now, "safe_hold": out.safe_hold, "hold_reason": out.hold_reason[:256],
+                                   "scene": SCENE, "clock": "realtime", "rtf": 1.0, "counters": self.counters()})
+        if changed:
+            name = "safe_hold_entered" if out.safe_hold else "safe_hold_left"
+            self.event_port.send({"t": now, "source": "plant", "name": name,
+                                  "detail": {"reason": out.hold_reason[:256]}})
+            (log.warning if out.safe_hold else log.info)("%s: %s", name, out.hold_reason or "forwarding commands")
+            self._last_reason = code
+
+    # -- running -----------------------------------------------------------------------------
+    def run(self, stop: threading.Event, max_ticks: int | None = None) -> None:
+        """Tick at ``rate_hz`` until ``stop`` is set (or ``max_ticks`` ticks); overruns are counted."""
+        period = 1.0 / self.config.rate_hz
+        deadline = time.monotonic()
+        ticks = 0
+        while not stop.is_set() and (max_ticks is None or ticks < max_ticks):
+            self.tick()
+            ticks += 1
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay < 0:
+                self.counts["overruns"] += 1
+                deadline = time.monotonic()
+            else:
+                stop.wait(delay)
+
+    def close(self) -> None:
+        try:
+            self._cmd_sub.undeclare()
+        except Exception:  # already gone with a closed session
+            pass
+        self.ros.close()
+        self.node.close()
+
+
+# -- command line -------------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The bridge's own options (the session options come from ``services.session``)."""
+    g = parser.add_argument_group("ros2 bridge")
+    g.add_argument("--backend", choices=["ros2"], default="ros2", help=argparse.SUPPRESS)
+    g.add_argument("--profile", default="human_friendly",
+                   help=f"shipped profile name ({', '.join(shipped_profiles())}) or a .json path "
+                        "(default: %(default)s)")
+    g.add_argument("--list-profiles", action="store_true", help="print the shipped profiles and exit")
+    g.add_argument("--print-keys", action="store_true", help="print the Zenoh key of every profile topic and exit")
+    g.add_argument("--dry-run", action="store_true",
+                   help="print the ROS messages that would be sent (JSON lines) instead of publishing them")
+    g.add_argument("--hold-only", action="store_true",
+                   help="never forward policy commands; only send the compliant hold at the measured pose")
+    g.add_argument("--rate", type=float, default=100.0, help="control ticks per second [Hz] (default: %(default)s)")
+    g.add_argument("--status-rate", type=float, default=10.0, help="plant_status rate [Hz] (default: %(default)s)")
+    g.add_argument("--max-state-age", type=float, default=None, help="stale robot state beyond this [s]")
+    g.add_argument("--command-timeout", type=float, default=None, help="hold when no command for this long [s]")
+    g.add_argument("--max-attractor-offset", type=float, default=None,
+                   help="hold when the attractor is farther than this from the measured pose [m]")
+    g.add_argument("--max-stiffness", type=float, default=None, help="translational stiffness ceiling [N/m]")
+    g.add_argument("--max-stiffness-rate", type=float, default=None, help="stiffness increase limit [N/m/s]")
+    g.add_argument("--hold-stiffness", type=float, default=None, help="stiffness of a compliant hold [N/m]")
+
+
+def config_from_args(args: argparse.Namespace) -> BridgeConfig:
+    """Profile, then the profile's safety overrides, then the command line's, into one frozen config."""
+    profile = load_profile(args.profile)
+    limits = SafetyLimits.from_mapping(profile.safety).replace(
+        max_state_age=args.max_state_age, command_timeout=args.command_timeout,
+        max_attractor_offset=args.max_attractor_offset, max_stiffness=args.max_stiffness,
+        max_stiffness_rate=args.max_stiffness_rate, hold_stiffness=args.hold_stiffness,
+    )
+    return BridgeConfig(profile, limits, args.rate, args.status_rate, args.dry_run, args.hold_only)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ilosa plant --backend ros2", description=__doc__.split("\n")[0])
+    add_session_arguments(parser)
+    add_arguments(parser)
+    parser.add_argument("--log-level", default="INFO")
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level)
+    if args.list_profiles:
+        for name in shipped_profiles():
+            print(name)  # the command's product
+        return 0
+    try:
+        config = config_from_args(args)
+        if args.print_keys:
+            for role, spec in config.profile.topics.items():
+                print(f"{role:28s} {spec.topic:55s} {config.profile.key(role)}")  # the command's product
+            return 0
+        opts = session_options_from_args(args)
+        bridge = Bridge(opts, config)
+    except ConfigError as exc:
+        log.error("%s", exc)
+        return 2
+    stop = threading.Event()
+    stop_on_signals(stop)
+    log.info("ros2 bridge up: profile %s (%s keys)%s%s", config.profile.name, config.profile.key_format,
+             ", DRY RUN" if config.dry_run else "", ", HOLD ONLY" if config.hold_only else "")
+    try:
+        bridge.run(stop)
+    finally:
+        bridge.close()
+    return 0

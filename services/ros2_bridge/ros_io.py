@@ -1,0 +1,220 @@
+"""The ROS side of the bridge: CDR samples in on a profile's state keys, controller messages out.
+
+:class:`RosSide` owns the Zenoh subscribers and publishers on the ROS keys. It
+keeps the latest decoded sample of each state topic with its receipt time on
+the monotonic clock (under a lock: callbacks run on Zenoh threads). A payload
+that does not decode is counted per role and dropped, never raised.
+
+:meth:`RosSide.send` turns a :class:`~.safety.Output` into the profile's
+messages and publishes them, or, in dry-run mode, writes them as JSON lines
+(topic, type, key and the message as a readable dict) instead.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, TextIO
+
+import numpy as np
+import zenoh
+
+from . import cdr
+from .profiles import STIFFNESS_SLOTS, Profile
+from .rosnames import rmw_attachment
+from .safety import Output
+
+log = logging.getLogger("ilosa.ros2_bridge")
+
+STATE_ROLES = ("state.joint_states", "state.pose", "state.wrench")
+COMMAND_ROLES = ("command.equilibrium_pose", "command.stiffness", "command.nullspace")
+
+
+@dataclass(frozen=True)
+class RobotSample:
+    """The latest robot state assembled from the state topics.
+
+    pos (3,) [m], quat (4,) (w, x, y, z), twist (6,) [m/s, rad/s] (finite difference of successive poses,
+    base frame), q, dq (7,) [rad, rad/s], force (3,) [N] (zeros without a wrench topic),
+    t_pose, t_joint: receipt times on the monotonic clock [s]; count: pose samples received so far.
+    """
+
+    pos: np.ndarray
+    quat: np.ndarray
+    twist: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    force: np.ndarray
+    t_pose: float
+    t_joint: float
+    count: int
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def pose_twist(p0: np.ndarray, q0: np.ndarray, p1: np.ndarray, q1: np.ndarray, dt: float) -> np.ndarray:
+    """Twist (6,) taking pose 0 to pose 1 in ``dt`` [s]: linear [m/s], then angular [rad/s] in the base frame.
+
+    Angular: ω = 2·log(q1 ⊗ q0⁻¹)/dt, with the shorter of the two quaternion signs.
+    """
+    if dt <= 0:
+        return np.zeros(6)
+    dq = _quat_mul(q1, np.array([q0[0], -q0[1], -q0[2], -q0[3]]))
+    if dq[0] < 0:
+        dq = -dq
+    s = float(np.linalg.norm(dq[1:]))
+    angle = 2.0 * np.arctan2(s, dq[0])
+    axis = dq[1:] / s if s > 1e-12 else np.zeros(3)
+    return np.concatenate([(p1 - p0) / dt, axis * angle / dt])
+
+
+def _stamp_s(message: Any) -> float:
+    st = message.header.stamp
+    return st.sec + 1e-9 * st.nanosec
+
+
+class RosSide:
+    """Subscribers on the profile's state keys and publishers on its command keys (none in dry-run)."""
+
+    def __init__(self, session: zenoh.Session, profile: Profile, dry_run: bool = False,
+                 out: TextIO | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+        self.profile = profile
+        self.dry_run = dry_run
+        self.out = out or sys.stdout
+        self.clock = clock
+        self.errors: collections.Counter = collections.Counter()
+        self.sent: collections.Counter = collections.Counter()
+        self._lock = threading.Lock()
+        self._pose: tuple[np.ndarray, np.ndarray, float, float] | None = None  # pos, quat, t_rx, t_stamp
+        self._twist = np.zeros(6)
+        self._joint: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._force = np.zeros(3)
+        self._count = 0
+        self._seq = 0
+        self._gid = os.urandom(16)
+        self._entities: list[Any] = []
+        handlers = {"state.joint_states": self._on_joint, "state.pose": self._on_pose,
+                    "state.wrench": self._on_wrench}
+        for role in STATE_ROLES:
+            key = profile.key(role)
+            if key is not None:
+                self._entities.append(session.declare_subscriber(key, self._guard(role, handlers[role])))
+        self._pubs: dict[str, Any] = {}
+        if not dry_run:
+            for role in COMMAND_ROLES:
+                key = profile.key(role)
+                if key is not None:
+                    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
+                    self._pubs[role] = pub
+                    self._entities.append(pub)
+
+    # -- receiving ---------------------------------------------------------------------------
+    def _guard(self, role: str, handler: Callable[[Any, float], None]) -> Callable[[zenoh.Sample], None]:
+        typename = self.profile.topics[role].type
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            t_rx = self.clock()
+            try:
+                handler(cdr.decode(sample.payload.to_bytes(), typename), t_rx)
+            except cdr.CdrError as exc:
+                with self._lock:
+                    self.errors[role] += 1
+                    first = self.errors[role] == 1
+                if first:
+                    log.warning("dropped a bad %s sample (logged once per topic): %s", role, exc)
+
+        return on_sample
+
+    def _on_pose(self, message: Any, t_rx: float) -> None:
+        pos, quat = cdr.parse_pose(message)
+        t_stamp = _stamp_s(message)
+        with self._lock:
+            if self._pose is not None:
+                p0, q0, rx0, st0 = self._pose
+                dt = t_stamp - st0 if t_stamp > st0 else t_rx - rx0
+                self._twist = pose_twist(p0, q0, pos, quat, dt)
+            self._pose = (pos, quat, t_rx, t_stamp)
+            self._count += 1
+
+    def _on_joint(self, message: Any, t_rx: float) -> None:
+        q, dq = cdr.parse_joint_state(message, self.profile.joint_names)
+        with self._lock:
+            self._joint = (q, dq, t_rx)
+
+    def _on_wrench(self, message: Any, t_rx: float) -> None:
+        force = self.profile.f_ext_sign * cdr.parse_wrench(message)
+        with self._lock:
+            self._force = force
+
+    def snapshot(self) -> RobotSample | None:
+        """The latest robot state, or None until both a pose and a joint state have arrived."""
+        with self._lock:
+            if self._pose is None or self._joint is None:
+                return None
+            pos, quat, t_pose, _ = self._pose
+            q, dq, t_joint = self._joint
+            return RobotSample(pos.copy(), quat.copy(), self._twist.copy(), q.copy(), dq.copy(),
+                               self._force.copy(), t_pose, t_joint, self._count)
+
+    # -- sending -----------------------------------------------------------------------------
+    def messages(self, output: Output, t_wall: float) -> list[tuple[str, Any]]:
+        """The (role, message) pairs that carry ``output`` under this profile."""
+        prof = self.profile
+        out: list[tuple[str, Any]] = []
+        if output.pose is not None:
+            pos, quat = output.pose
+            out.append(("command.equilibrium_pose", cdr.pose_stamped(pos, quat, prof.frame_id, t_wall)))
+        spec = prof.spec("command.stiffness")
+        if spec is not None:
+            rot = prof.rotational_stiffness if output.rotational else 0.0
+            slot = dict(zip(STIFFNESS_SLOTS, [*output.stiffness, rot, rot, rot, output.nullspace_stiffness]))
+            out.append(("command.stiffness", cdr.multi_array([slot[s] for s in spec.layout], spec.type)))
+        spec = prof.spec("command.nullspace")
+        if spec is not None and output.nullspace_q is not None:
+            out.append(("command.nullspace", cdr.multi_array(output.nullspace_q, spec.type)))
+        return out
+
+    def send(self, output: Output, t_wall: float | None = None) -> int:
+        """Publish (or in dry-run print) the controller messages for ``output``; returns how many."""
+        t_wall = time.time() if t_wall is None else t_wall
+        pairs = self.messages(output, t_wall)
+        for role, message in pairs:
+            spec = self.profile.topics[role]
+            if self.dry_run:
+                line = {"topic": spec.topic, "type": spec.type, "key": self.profile.key(role),
+                        "message": cdr.to_plain(message)}
+                print(json.dumps(line), file=self.out, flush=True)  # the dry run's product
+            else:
+                payload = cdr.encode(message, spec.type)
+                if self.profile.key_format == "rmw_zenoh":
+                    attachment = rmw_attachment(self._seq, int(t_wall * 1e9), self._gid)
+                    self._pubs[role].put(payload, attachment=attachment)
+                else:
+                    self._pubs[role].put(payload)
+            self._seq += 1
+            self.sent[role] += 1
+        return len(pairs)
+
+    def counters(self) -> dict[str, int]:
+        with self._lock:
+            bad = {f"bad_{r.split('.', 1)[1]}": int(n) for r, n in self.errors.items()}
+        return {**bad, **{f"sent_{r.split('.', 1)[1]}": int(n) for r, n in self.sent.items()}}
+
+    def close(self) -> None:
+        for ent in reversed(self._entities):
+            try:
+                ent.undeclare()
+            except Exception:  # already gone with a closed session
+                pass
+        self._entities.clear()
