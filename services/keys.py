@@ -18,6 +18,7 @@ key                                from -> to           payload (``services.sche
 ``ilosa/<r>/metrics``              logger -> all        ``metrics``
 ``ilosa/<r>/policy/ctl/<verb>``    queryable            request/reply maps (``ctl``)
 ``ilosa/<r>/sim/ctl/<verb>``       queryable            request/reply maps (``ctl``)
+``ilosa/<r>/logger/ctl/<verb>``    queryable            request/reply maps (``ctl``)
 ``ilosa/<r>/alive/<service>``      liveliness token     (none)
 ``ilosa/<r>/lockstep/<role>``      liveliness token     (none): a lockstep participant
 =================================  ===================  =====================================
@@ -36,6 +37,8 @@ DEFAULT_ROBOT = "panda"
 POLICY_VERBS = ("record", "train", "execute", "stop", "save", "load", "status", "reset")
 #: verbs the plant answers on ``sim/ctl/<verb>``
 SIM_VERBS = ("reset", "remove_box", "disturbance", "info", "render")
+#: verbs the logger answers on ``logger/ctl/<verb>``
+LOGGER_VERBS = ("metrics", "flush")
 #: roles that take part in the lockstep clock
 LOCKSTEP_ROLES = ("policy", "teacher")
 
@@ -86,6 +89,11 @@ class Keys:
         if verb not in SIM_VERBS:
             raise ConfigError(f"sim control verb {verb!r} unknown; valid: {', '.join(SIM_VERBS)}")
         return f"{self.base}/sim/ctl/{verb}"
+
+    def logger_ctl(self, verb: str) -> str:
+        if verb not in LOGGER_VERBS:
+            raise ConfigError(f"logger control verb {verb!r} unknown; valid: {', '.join(LOGGER_VERBS)}")
+        return f"{self.base}/logger/ctl/{verb}"
 
     def alive(self, service: str) -> str:
         return f"{self.base}/alive/{check_name(service, 'service name')}"

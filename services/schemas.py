@@ -4,8 +4,8 @@ Every message is a msgpack map with three common fields besides its own:
 
 - ``v``: the schema version of its kind (an int; a receiver refuses any other),
 - ``seq``: the sender's own message counter (int >= 0),
-- ``t``: the sender's clock in seconds (simulated time under the lockstep clock,
-  monotonic wall time under the realtime clock).
+- ``t``: the robot's clock in seconds: the plant stamps its state with the
+  robot's (simulated) time, and every answer to a state carries that state's ``t``.
 
 :func:`encode` validates a dict and packs it; :func:`decode` unpacks and
 validates. Both raise :class:`ilosa.errors.SchemaError` naming the bad field.
@@ -32,9 +32,9 @@ MAX_STR = 256
 MAX_MAP = 64
 
 MODES_PLANT = ("impedance", "kinesthetic", "hold")
-MODES_POLICY = ("idle", "recording", "trained", "executing")
+MODES_POLICY = ("idle", "recording", "training", "trained", "executing")
 BUTTON_EVENTS = ("none", "goal", "toggle", "record", "train", "execute", "stop")
-HAND_ACTIONS = ("none", "reset", "remove_box")
+HAND_ACTIONS = ("none", "reset", "remove_box", "disturbance_on", "disturbance_off")
 FEEDBACK_SOURCES = ("device", "scripted")
 CLOCKS = ("realtime", "lockstep")
 

@@ -1,0 +1,141 @@
+"""``ilosa demo``: the whole teaching session, headless, as separate processes on loopback.
+
+1. starts the logger, then the plant (unplug scene), the policy server and the scripted teacher,
+   each its own process and Zenoh peer with explicit endpoints, multicast off;
+2. waits for every liveliness token;
+3. the teacher demonstrates kinesthetically, the policy trains, the teacher corrects rounds of
+   execution and marks the goal, until a round succeeds without feedback (the clean execution);
+4. writes ``report.md``, ``metrics.json``, ``session.mcap``, ``model.npz``, ``attractor_field.png``
+   and one log per process to the output folder, and stops every process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .launcher import Launcher, ServiceSpec
+from .session import setup_logging, stop_on_signals
+
+log = logging.getLogger("ilosa.demo")
+
+
+def demo_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unplug",
+               task: str = "unplug", max_rounds: int = 6) -> list[ServiceSpec]:
+    r = str(rate)
+    return [
+        ServiceSpec("logger", "services.logger", ["--out", str(out / "session.mcap")]),
+        ServiceSpec("plant", "services.plant_service",
+                    ["--scene", scene, "--clock", clock, "--rate", r, "--participants", "policy,teacher",
+                     "--seed", str(seed)]),
+        ServiceSpec("policy", "services.policy_server",
+                    ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed)]),
+        ServiceSpec("teacher", "services.teacher_service",
+                    ["--task", task, "--clock", clock, "--max-rounds", str(max_rounds)], oneshot=True),
+    ]
+
+
+class Progress:
+    """Logs the session's events as they happen (the demo's progress display)."""
+
+    SHOWN = {"recording_started", "recording_stopped", "trained", "executing_started", "goal_marked",
+             "round_started", "round_finished", "session_finished", "safe_hold_entered", "plug_released"}
+
+    def __init__(self) -> None:
+        self.finished = threading.Event()
+
+    def __call__(self, key: str, msg: Any) -> None:
+        if not isinstance(msg, dict) or msg.get("name") not in self.SHOWN:
+            return
+        detail = {k: v for k, v in msg["detail"].items() if k != "hyperparameters"}
+        log.info("[t=%6.2f s] %-18s %s", msg["t"], msg["name"], json.dumps(detail, default=float))
+        if msg["name"] == "session_finished":
+            self.finished.set()
+
+
+def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 100.0,
+             timeout: float = 900.0) -> dict[str, Any]:
+    """Run the session and write its files; returns the metrics."""
+    out.mkdir(parents=True, exist_ok=True)
+    specs = demo_specs(out, seed, clock, rate)
+    stop = threading.Event()
+    started = time.monotonic()
+    launcher = Launcher(specs, log_dir=out / "logs")
+    progress = Progress()
+    try:
+        launcher.start()
+        launcher.node.subscribe(launcher.node.keys.events_all, "event", progress)
+        launcher.wait_alive([s.name for s in specs], timeout=60.0)
+        log.info("all services up: %s", ", ".join(f"{p['name']}={p['pid']}" for p in launcher.pids()))
+        code = launcher.wait_exit("teacher", timeout, stop)
+        if code is None:
+            raise RuntimeError("the session did not finish: " + launcher.tail("teacher"))
+        node = launcher.node
+        metrics = node.request(node.keys.logger_ctl("metrics"), timeout=10.0)
+        status = node.request(node.keys.policy_ctl("status"), timeout=10.0)
+        node.request(node.keys.policy_ctl("save"), {"path": str(out / "model.npz")}, timeout=10.0)
+        info = node.request(node.keys.sim_ctl("info"), timeout=10.0)["info"]
+    finally:
+        codes = launcher.stop()
+    n_in, n_app = status["n_corrections"], status["n_appended"]
+    metrics.update(n_points=status["n_points"], feedback_inputs=n_in, appended=n_app,
+                   data_efficiency=(n_in - n_app) / n_in if n_in else math.nan)
+    metrics["services"] = launcher.pids() + [{"name": "demo", "pid": os.getpid()}]
+    metrics["exit_codes"] = codes
+    metrics["teacher_exit_code"] = code
+    metrics["wall_time_s"] = round(time.monotonic() - started, 2)
+    metrics["seed"], metrics["clock"] = seed, clock
+    figure = None
+    try:
+        from ilosa import Policy
+
+        from .report import demos_from_mcap, plot_attractor_field
+        demos = demos_from_mcap(out / "session.mcap")
+        figure = Path(plot_attractor_field(Policy.load(out / "model.npz"), demos, out / "attractor_field.png",
+                                           goal=np.asarray(info.get("goal")) if "goal" in info else None)).name
+    except Exception as exc:  # a missing figure must not lose the metrics
+        log.warning("attractor field figure not written: %s", exc)
+    from .report import demo_report
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    (out / "report.md").write_text(demo_report(metrics, figure, seed, clock))
+    return metrics
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"))
+    parser.add_argument("--rate", type=float, default=100.0, help="policy rate in Hz (default %(default)s)")
+    parser.add_argument("--timeout", type=float, default=900.0, help="wall-time limit of the session [s]")
+    parser.add_argument("--log-level", default="INFO")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ilosa demo", description=__doc__.split("\n\n")[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    out = Path(args.out)
+    try:
+        m = run_demo(out, args.seed, args.clock, args.rate, args.timeout)
+    except (RuntimeError, ConnectionError) as exc:
+        log.error("demo failed: %s", exc)
+        return 1
+    log.info("%s: goal error %.4f m, data efficiency %.1f %%, feedback %.2f s, %d points; report in %s",
+             "SUCCESS" if m["success"] else "FAILURE", m["goal_error_m"], 100 * m["data_efficiency"],
+             m["feedback_time_s"], m["n_points"], out / "report.md")
+    return 0 if m["success"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

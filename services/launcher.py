@@ -1,0 +1,172 @@
+"""Start a set of services as separate processes on loopback peers, supervise them, stop them cleanly.
+
+Every process is a Zenoh peer that listens on its own ``tcp/127.0.0.1:<port>``
+and connects to every other one, with multicast scouting off, so nothing leaves
+the machine. :class:`Launcher` waits for each service's liveliness token before
+it reports the system up. On Ctrl-C, or when a process that should keep running
+dies, it sends SIGINT to all, waits, and kills what is left.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .session import Node, SessionOptions, session_argv
+
+log = logging.getLogger("ilosa.launcher")
+
+
+def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
+    """``n`` distinct TCP ports that were free a moment ago on ``host``."""
+    socks, ports = [], []
+    try:
+        for _ in range(n):
+            s = socket.socket()
+            s.bind((host, 0))
+            socks.append(s)
+            ports.append(s.getsockname()[1])
+    finally:
+        for s in socks:
+            s.close()
+    return ports
+
+
+@dataclass
+class ServiceSpec:
+    """One process: its liveliness name, the Python module it runs, its own arguments.
+
+    oneshot: the process is expected to exit by itself (a teacher); its exit does not stop the others.
+    """
+
+    name: str
+    module: str
+    args: list[str] = field(default_factory=list)
+    oneshot: bool = False
+
+
+@dataclass
+class Running:
+    spec: ServiceSpec
+    proc: subprocess.Popen
+    log_path: Path | None
+
+
+class Launcher:
+    def __init__(self, specs: list[ServiceSpec], robot: str = "panda", log_dir: Path | None = None,
+                 host: str = "127.0.0.1") -> None:
+        self.specs, self.robot, self.log_dir, self.host = specs, robot, log_dir, host
+        ports = free_ports(len(specs) + 1, host)
+        self.endpoints = [f"tcp/{host}:{p}" for p in ports]
+        self.running: dict[str, Running] = {}
+        self.node: Node | None = None
+        self._alive: set[str] = set()
+        self._lock = threading.Lock()
+
+    def options_for(self, index: int) -> SessionOptions:
+        me = self.endpoints[index]
+        return SessionOptions(robot=self.robot, listen=(me,), connect=tuple(e for e in self.endpoints if e != me))
+
+    def start(self) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        for i, spec in enumerate(self.specs):
+            argv = [sys.executable, "-m", spec.module, *spec.args, *session_argv(self.options_for(i))]
+            out = None
+            if self.log_dir:
+                self.log_dir.mkdir(parents=True, exist_ok=True)
+                out = self.log_dir / f"{spec.name}.log"
+            stream = open(out, "w") if out else subprocess.DEVNULL
+            proc = subprocess.Popen(argv, stdout=stream, stderr=subprocess.STDOUT, env=env,
+                                    start_new_session=True)
+            if out:
+                stream.close()
+            self.running[spec.name] = Running(spec, proc, out)
+            log.info("started %s (pid %d)", spec.name, proc.pid)
+        self.node = Node("launcher", self.options_for(len(self.specs)), log)
+        self.node.watch_liveliness(self.node.keys.alive_all, self._on_alive)
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        name = key.rsplit("/", 1)[-1]
+        with self._lock:
+            (self._alive.add if alive else self._alive.discard)(name)
+
+    def alive(self) -> set[str]:
+        with self._lock:
+            return set(self._alive)
+
+    def wait_alive(self, names: list[str], timeout: float = 60.0) -> None:
+        """Block until every named service holds its token; RuntimeError naming the missing ones."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            missing = set(names) - self.alive()
+            if not missing:
+                return
+            dead = [n for n, r in self.running.items() if r.proc.poll() is not None]
+            if dead:
+                raise RuntimeError(f"service(s) exited during start-up: {', '.join(dead)}; {self.tail(dead[0])}")
+            time.sleep(0.05)
+        raise RuntimeError(f"service(s) not up within {timeout:.0f} s: {', '.join(sorted(missing))}")
+
+    def tail(self, name: str, lines: int = 15) -> str:
+        r = self.running.get(name)
+        if r is None or r.log_path is None or not r.log_path.exists():
+            return ""
+        return "last lines of its log:\n" + "\n".join(r.log_path.read_text().splitlines()[-lines:])
+
+    def pids(self) -> list[dict]:
+        return [{"name": n, "pid": r.proc.pid} for n, r in self.running.items()]
+
+    def poll_failures(self) -> list[str]:
+        """Names of long-running services that have exited."""
+        return [n for n, r in self.running.items() if not r.spec.oneshot and r.proc.poll() is not None]
+
+    def wait_exit(self, name: str, timeout: float, stop: threading.Event | None = None) -> int | None:
+        """Wait for ``name`` to exit; None on timeout, on ``stop``, or when another service died."""
+        deadline = time.monotonic() + timeout
+        proc = self.running[name].proc
+        while time.monotonic() < deadline and not (stop and stop.is_set()):
+            code = proc.poll()
+            if code is not None:
+                return code
+            failed = self.poll_failures()
+            if failed:
+                log.error("service %s died; stopping", failed[0])
+                return None
+            time.sleep(0.05)
+        return None
+
+    def stop(self, grace_s: float = 10.0) -> dict[str, int | None]:
+        """SIGINT every process, wait up to ``grace_s``, then SIGKILL; returns the exit codes."""
+        for r in self.running.values():
+            if r.proc.poll() is None:
+                try:
+                    r.proc.send_signal(signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace_s
+        codes: dict[str, int | None] = {}
+        for name, r in self.running.items():
+            try:
+                codes[name] = r.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop in time: killing it", name)
+                r.proc.kill()
+                codes[name] = r.proc.wait(timeout=5.0)
+        if self.node:
+            self.node.close()
+            self.node = None
+        return codes
+
+    def __enter__(self) -> "Launcher":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,126 @@
+"""The paper's metrics, computed from the messages of a teaching session (no Zenoh here).
+
+Fed every decoded message in arrival order by the logger (:meth:`SessionMetrics.feed`):
+
+- demonstration time: robot time from ``recording_started`` to ``recording_stopped`` (policy events),
+  summed over demonstrations [s];
+- feedback time: robot time explicitly spent giving corrective input. Non-zero ``feedback`` messages
+  closer than ``gap_s`` belong to one continuous push; a push lasts from its first message to its
+  last plus one device period (the median gap inside pushes, or ``1/20 s``) [s];
+- data efficiency: share of feedback inputs (corrections and goal marks) that modified existing data
+  instead of appending a point, from the policy's counters (paper §IV);
+- goal error: distance from the TCP to the scene's goal when the teacher ends the clean round [m];
+- rounds of correction: rounds the teacher needed, the clean one excluded.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from typing import Any
+
+import numpy as np
+
+GOAL_TOLERANCE_M = 0.03
+
+
+class SessionMetrics:
+    def __init__(self, gap_s: float = 0.2, goal_tolerance: float = GOAL_TOLERANCE_M) -> None:
+        self.gap_s, self.goal_tolerance = gap_s, goal_tolerance
+        self._states: collections.OrderedDict[float, dict] = collections.OrderedDict()
+        self._demo_start: float | None = None
+        self.demo_times: list[float] = []
+        self._push_times: list[float] = []
+        self.feedback_messages = 0
+        self.policy_status: dict | None = None
+        self.rounds: list[dict] = []
+        self._pending_rounds: list[dict] = []
+        self.session: dict | None = None
+        self.safe_holds = 0
+        self.first_t: float | None = None
+        self.last_t = 0.0
+
+    def feed(self, kind: str, msg: dict) -> None:
+        if kind == "state":
+            t = float(msg["t"])
+            self.first_t = t if self.first_t is None else self.first_t
+            self.last_t = max(self.last_t, t)
+            self._states[t] = {"tcp_pos": np.asarray(msg["tcp_pos"]), "task": msg["task"]}
+            while len(self._states) > 4000:
+                self._states.popitem(last=False)
+            self._resolve()
+        elif kind == "feedback":
+            if any(v != 0.0 for v in msg["translation"]):
+                self.feedback_messages += 1
+                self._push_times.append(float(msg["t"]))
+        elif kind == "policy_status":
+            self.policy_status = msg
+        elif kind == "event":
+            self._event(msg)
+
+    def _event(self, msg: dict) -> None:
+        name, t, detail = msg["name"], float(msg["t"]), msg["detail"]
+        if name == "recording_started":
+            self._demo_start = t
+        elif name == "recording_stopped" and self._demo_start is not None:
+            self.demo_times.append(t - self._demo_start)
+            self._demo_start = None
+        elif name == "round_finished":
+            self._pending_rounds.append({"t": t, **detail})
+            self._resolve()
+        elif name == "session_finished":
+            self.session = dict(detail)
+        elif name == "safe_hold_entered":
+            self.safe_holds += 1
+
+    def _resolve(self) -> None:
+        still = []
+        for r in self._pending_rounds:
+            st = self._states.get(r["t"])
+            if st is None:
+                still.append(r)
+                continue
+            goal = st["task"].get("goal")
+            err = float(np.linalg.norm(st["tcp_pos"] - np.asarray(goal))) if goal is not None else math.nan
+            plug_out = not bool(st["task"].get("plug_seated", False))
+            self.rounds.append({**r, "goal_error_m": err, "plug_out": plug_out,
+                                "success": plug_out and err <= self.goal_tolerance})
+        self._pending_rounds = still
+
+    def feedback_time(self) -> float:
+        ts = self._push_times
+        if not ts:
+            return 0.0
+        gaps = np.diff(ts)
+        inner = gaps[gaps <= self.gap_s]
+        period = float(np.median(inner)) if inner.size else 1.0 / 20.0
+        total, start = 0.0, ts[0]
+        for prev, cur in zip(ts[:-1], ts[1:]):
+            if cur - prev > self.gap_s:
+                total += prev - start + period
+                start = cur
+        return total + ts[-1] - start + period
+
+    def result(self) -> dict[str, Any]:
+        ps = self.policy_status or {}
+        n_inputs = int(ps.get("n_corrections", 0))
+        n_app = int(ps.get("n_appended", 0))
+        final = self.rounds[-1] if self.rounds else None
+        return {
+            "demo_time_s": float(sum(self.demo_times)),
+            "demo_times_s": [float(d) for d in self.demo_times],
+            "feedback_time_s": float(self.feedback_time()),
+            "feedback_messages": self.feedback_messages,
+            "feedback_inputs": n_inputs,
+            "appended": n_app,
+            "data_efficiency": (n_inputs - n_app) / n_inputs if n_inputs else math.nan,
+            "n_points": int(ps.get("n_points", 0)),
+            "rounds": len(self.rounds),
+            "rounds_of_correction": sum(1 for r in self.rounds if r.get("feedback")),
+            "round_details": [{k: v for k, v in r.items()} for r in self.rounds],
+            "goal_error_m": float(final["goal_error_m"]) if final else math.nan,
+            "plug_out": bool(final["plug_out"]) if final else False,
+            "success": bool(final and final["success"] and not final.get("feedback", True)),
+            "safe_holds": self.safe_holds,
+            "session_time_s": float(self.last_t - (self.first_t or 0.0)),
+        }

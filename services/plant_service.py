@@ -1,0 +1,421 @@
+"""The plant service: the simulated Panda behind the same keys a real arm bridge speaks.
+
+It publishes the robot ``state`` and applies the newest valid ``impedance``
+command (zero-order hold between commands), the teacher's virtual ``hand`` in
+simulation, and the ``sim/ctl/*`` controls (reset, remove_box, disturbance,
+info, render).
+
+Safety: every command is clamped and checked by :class:`sim_bridge.PandaSim`
+(non-finite values refused). If no valid command arrives within
+``--cmd-timeout`` (wall clock) or the policy's liveliness token disappears, the
+plant holds compliantly at its current pose, says so in its state and status,
+and resumes when commands return.
+
+Clocks: ``realtime`` paces 1 kHz physics to the wall clock. ``lockstep`` makes
+the plant the clock: it publishes state ``k``, waits for the command (policy)
+and hand (teacher) answering ``k`` from every participant holding a
+``lockstep/<role>`` token, then steps one policy period. Before all the
+expected participants have joined, simulated time does not move.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ilosa.errors import ConfigError, IlosaError
+
+from .config_files import load_json_config
+from .session import (Node, add_session_arguments, session_options_from_args, setup_logging,
+                      stop_on_signals)
+
+log = logging.getLogger("ilosa.plant")
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Settings of the plant process.
+
+    rate_hz: state messages per second; under lockstep also the policy period
+      (physics substeps per tick = 1000 / rate_hz).
+    cmd_timeout_s: safe hold after this long without a valid command [s].
+    participants: lockstep roles that must join before simulated time starts.
+    disturbance_*: the N(mean, std) N per-axis force re-drawn every period [s].
+    max_time_s: stop after this much robot time (0 = run until stopped).
+    """
+
+    scene: str = "unplug"
+    clock: str = "realtime"
+    rate_hz: float = 100.0
+    cmd_timeout_s: float = 0.05
+    participants: tuple[str, ...] = ("policy",)
+    seed: int = 0
+    disturbance_mean: float = 10.0
+    disturbance_std: float = 5.0
+    disturbance_period_s: float = 0.2
+    max_time_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.clock not in ("realtime", "lockstep"):
+            raise ConfigError(f"clock {self.clock!r} unknown; valid: realtime, lockstep")
+        if not 1.0 <= self.rate_hz <= 1000.0 or abs(1000.0 / self.rate_hz - round(1000.0 / self.rate_hz)) > 1e-9:
+            raise ConfigError(f"rate_hz={self.rate_hz} must divide 1000 Hz physics (e.g. 10, 100, 500, 1000)")
+        if not 0.001 <= self.cmd_timeout_s <= 10.0:
+            raise ConfigError(f"cmd_timeout_s={self.cmd_timeout_s} outside [0.001, 10] s")
+        for role in self.participants:
+            if role not in ("policy", "teacher"):
+                raise ConfigError(f"participant {role!r} unknown; valid: policy, teacher")
+        if self.disturbance_std < 0 or self.disturbance_period_s <= 0:
+            raise ConfigError("disturbance_std must be >= 0 and disturbance_period_s > 0")
+        if self.max_time_s < 0:
+            raise ConfigError(f"max_time_s={self.max_time_s} must be >= 0")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(1000.0 / self.rate_hz))
+
+
+class PlantService:
+    """Wraps one :class:`sim_bridge.PandaSim`; all sim calls happen on the thread running :meth:`run`."""
+
+    def __init__(self, node: Node, sim: Any, cfg: PlantConfig) -> None:
+        self.node, self.sim, self.cfg = node, sim, cfg
+        self.keys = node.keys
+        self._lock = threading.Lock()
+        self._cmds: dict[int, dict] = {}
+        self._latest_cmd: dict | None = None
+        self._latest_cmd_at = -math.inf
+        self._hands: dict[int, dict] = {}
+        self._ctl: queue.Queue = queue.Queue()
+        self._participants: set[str] = set()
+        self._joined = threading.Event()
+        self._wake = threading.Condition(self._lock)
+        self.policy_alive = False
+        self.safe_hold = True
+        self.hold_reason = "no command yet"
+        self.counters = {"commands": 0, "commands_refused": 0, "safe_holds": 0, "ticks": 0}
+        self._rng = np.random.default_rng(cfg.seed)
+        self._disturb = False
+        self._disturb_next = 0.0
+        self._rtf = 0.0
+        self.info = sim.scene_info()
+        lockstep = cfg.clock == "lockstep"
+        self.state_port = node.sender(self.keys.state, "state", block=lockstep)
+        self.status_port = node.sender(self.keys.plant_status, "plant_status")
+        self.events = node.sender(self.keys.events("plant"), "event", block=True)
+        node.subscribe(self.keys.cmd_impedance, "impedance", self._on_cmd)
+        node.subscribe(self.keys.sim_hand, "hand", self._on_hand)
+        node.watch_liveliness(self.keys.alive("policy"), self._on_policy_alive)
+        node.watch_liveliness(self.keys.lockstep_all, self._on_participant)
+        for verb in ("reset", "remove_box", "disturbance", "info", "render"):
+            node.serve(self.keys.sim_ctl(verb), self._ctl_handler(verb))
+        self.sim.command(self.sim.state().tcp_pos, np.zeros(3), mode="hold")
+
+    # -- zenoh threads --------------------------------------------------------------------------
+    def _on_cmd(self, _key: str, msg: dict) -> None:
+        with self._wake:
+            self._latest_cmd, self._latest_cmd_at = msg, time.monotonic()
+            if self.cfg.clock == "lockstep":
+                self._cmds[msg["state_seq"]] = msg
+            self._wake.notify_all()
+
+    def _on_hand(self, _key: str, msg: dict) -> None:
+        with self._wake:
+            self._hands[msg["state_seq"]] = msg
+            self._wake.notify_all()
+
+    def _on_policy_alive(self, _key: str, alive: bool) -> None:
+        with self._wake:
+            self.policy_alive = alive
+            self._wake.notify_all()
+
+    def _on_participant(self, key: str, alive: bool) -> None:
+        role = self.keys.last_chunk(key)
+        with self._wake:
+            (self._participants.add if alive else self._participants.discard)(role)
+            self._wake.notify_all()
+
+    def _ctl_handler(self, verb: str):
+        def handle(request: dict[str, Any]) -> dict[str, Any]:
+            slot: queue.Queue = queue.Queue(maxsize=1)
+            self._ctl.put((verb, request, slot))
+            with self._wake:
+                self._wake.notify_all()
+            try:
+                ok, value = slot.get(timeout=30.0)
+            except queue.Empty:
+                raise IlosaError(f"plant did not handle {verb!r} within 30 s") from None
+            if not ok:
+                raise value
+            return value
+        return handle
+
+    # -- plant thread -----------------------------------------------------------------------------
+    def _run_ctl(self) -> None:
+        while True:
+            try:
+                verb, request, slot = self._ctl.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                slot.put((True, self._do_ctl(verb, request)))
+            except IlosaError as exc:
+                slot.put((False, exc))
+            except Exception as exc:
+                log.exception("control %s failed", verb)
+                slot.put((False, IlosaError(f"{type(exc).__name__}: {exc}")))
+
+    def _do_ctl(self, verb: str, request: dict[str, Any]) -> dict[str, Any]:
+        if verb == "info":
+            return {"scene": self.cfg.scene, "info": self.info}
+        if verb == "reset":
+            self._reset()
+        elif verb == "remove_box":
+            self.sim.remove_box()
+            self._event("box_removed")
+        elif verb == "disturbance":
+            self._set_disturbance(bool(request.get("on", True)))
+        elif verb == "render":
+            path = request.get("path")
+            if not isinstance(path, str):
+                raise ConfigError("render needs a 'path' string")
+            self.sim.render(path, int(request.get("width", 640)), int(request.get("height", 480)))
+            return {"path": path}
+        return {}
+
+    def _reset(self) -> None:
+        self.sim.reset()
+        self.sim.set_hand(None)
+        self.sim.apply_force(np.zeros(3))
+        self._disturb = False
+        self.sim.command(self.sim.state().tcp_pos, np.zeros(3), mode="hold")
+        self._event("scene_reset")
+
+    def _set_disturbance(self, on: bool) -> None:
+        self._disturb = on
+        self._disturb_next = self.sim.state().t
+        if not on:
+            self.sim.apply_force(np.zeros(3))
+        self._event("disturbance_on" if on else "disturbance_off")
+
+    def _disturbance_step(self, t: float) -> None:
+        if self._disturb and t >= self._disturb_next - 1e-9:
+            mag = self._rng.normal(self.cfg.disturbance_mean, self.cfg.disturbance_std, size=3)
+            sign = self._rng.choice([-1.0, 1.0], size=3)
+            self.sim.apply_force(mag * sign)
+            self._disturb_next += self.cfg.disturbance_period_s
+
+    def _event(self, name: str, **detail: Any) -> None:
+        self.events.send({"t": float(self.sim.state().t), "source": "plant", "name": name, "detail": detail})
+
+    def _enter_hold(self, reason: str) -> None:
+        if not self.safe_hold:
+            log.warning("safe hold: %s", reason)
+            self.counters["safe_holds"] += 1
+            self.sim.command(self.sim.state().tcp_pos, np.zeros(3), mode="hold")
+            self._event("safe_hold_entered", reason=reason)
+        self.safe_hold, self.hold_reason = True, reason
+
+    def _apply_cmd(self, msg: dict) -> None:
+        ok = self.sim.command(msg["attractor"], msg["stiffness"], attractor_quat=msg["attractor_quat"],
+                              nullspace_q=msg["nullspace_q"], nullspace_stiffness=msg["nullspace_stiffness"],
+                              mode=msg["mode"])
+        self.counters["commands"] += 1
+        if not ok:
+            self.counters["commands_refused"] += 1
+            return
+        if self.safe_hold:
+            if self.hold_reason != "no command yet":
+                log.info("commands are back: leaving safe hold")
+            self._event("safe_hold_left")
+        self.safe_hold, self.hold_reason = False, ""
+
+    def _apply_hand(self, msg: dict) -> None:
+        action = msg["action"]
+        if action == "reset":
+            self._reset()
+        elif action == "remove_box":
+            self.sim.remove_box()
+            self._event("box_removed")
+        elif action in ("disturbance_on", "disturbance_off"):
+            self._set_disturbance(action == "disturbance_on")
+        if msg["active"]:
+            self.sim.set_hand(msg["target"], stiffness=msg["stiffness"], damping=msg["damping"])
+        else:
+            self.sim.set_hand(None)
+
+    def publish_state(self) -> int:
+        st = self.sim.state()
+        task = dict(st.task)
+        if "goal" in self.info:
+            task["goal"] = [float(v) for v in self.info["goal"]]
+        return self.state_port.send({
+            "t": float(st.t), "tcp_pos": st.tcp_pos, "tcp_quat": st.tcp_quat, "twist": st.twist, "q": st.q,
+            "dq": st.dq, "f_ext": st.f_ext, "mode": "hold" if self.safe_hold else st.mode,
+            "safe_hold": self.safe_hold, "hold_reason": self.hold_reason, "scene": self.cfg.scene,
+            "clock": self.cfg.clock, "task": task,
+        })
+
+    def _status(self) -> None:
+        self.status_port.send({
+            "t": float(self.sim.state().t), "safe_hold": self.safe_hold, "hold_reason": self.hold_reason,
+            "scene": self.cfg.scene, "clock": self.cfg.clock, "rtf": float(self._rtf),
+            "counters": {**self.counters, "sim_refused": int(getattr(self.sim, "refused_commands", 0)),
+                         **self.node.dropped.snapshot()},
+        })
+
+    def _step(self) -> None:
+        t0 = time.perf_counter()
+        for _ in range(self.cfg.substeps):
+            self._disturbance_step(self.sim.state().t)
+            self.sim.step(1)
+        took = time.perf_counter() - t0
+        if took > 0:
+            self._rtf = 0.9 * self._rtf + 0.1 * (self.cfg.substeps * 0.001 / took)
+        self.counters["ticks"] += 1
+
+    def _done(self) -> bool:
+        return self.cfg.max_time_s > 0 and self.sim.state().t >= self.cfg.max_time_s
+
+    def run(self, stop: threading.Event) -> None:
+        (self._run_lockstep if self.cfg.clock == "lockstep" else self._run_realtime)(stop)
+
+    def _run_realtime(self, stop: threading.Event) -> None:
+        period = self.cfg.substeps * 0.001
+        deadline = time.monotonic()
+        seen_cmd = None
+        status_every = max(1, int(self.cfg.rate_hz / 10))
+        while not stop.is_set() and not self._done():
+            self._run_ctl()
+            with self._lock:
+                cmd, at, alive = self._latest_cmd, self._latest_cmd_at, self.policy_alive
+                hands, self._hands = self._hands, {}
+            for seq in sorted(hands):
+                self._apply_hand(hands[seq])
+            if not alive and cmd is not None:
+                self._enter_hold("policy liveliness token lost")
+            elif cmd is not None and time.monotonic() - at > self.cfg.cmd_timeout_s:
+                self._enter_hold(f"no command for more than {self.cfg.cmd_timeout_s * 1000:.0f} ms")
+            elif cmd is not None and cmd is not seen_cmd:
+                self._apply_cmd(cmd)
+            seen_cmd = cmd
+            self._step()
+            self.publish_state()
+            if self.counters["ticks"] % status_every == 0:
+                self._status()
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                stop.wait(delay)
+            elif delay < -0.5:
+                deadline = time.monotonic()
+
+    def _run_lockstep(self, stop: threading.Event) -> None:
+        expected = set(self.cfg.participants)
+        started = False
+        status_every = max(1, int(self.cfg.rate_hz / 10))
+        while not stop.is_set() and not self._done():
+            self._run_ctl()
+            with self._lock:
+                present = set(self._participants)
+            if not started:
+                if not expected <= present:
+                    with self._wake:
+                        self._wake.wait(0.05)
+                    continue
+                started = True
+                log.info("lockstep participants joined: %s", ", ".join(sorted(present)))
+            k = self.publish_state()
+            if self.counters["ticks"] % status_every == 0:
+                self._status()
+            waited_from = time.monotonic()
+            while not stop.is_set():
+                self._run_ctl()
+                with self._wake:
+                    now_present = set(self._participants)
+                    need_cmd = "policy" in now_present and k not in self._cmds
+                    need_hand = "teacher" in now_present and k not in self._hands
+                    if not (need_cmd or need_hand):
+                        cmd, hand = self._cmds.pop(k, None), self._hands.pop(k, None)
+                        self._cmds = {s: c for s, c in self._cmds.items() if s > k}
+                        self._hands = {s: h for s, h in self._hands.items() if s > k}
+                        break
+                    if now_present - present:  # somebody (re)joined: give them a state to answer
+                        present = now_present
+                        k = self.publish_state()
+                        continue
+                    present = now_present
+                    self._wake.wait(0.01)
+                if time.monotonic() - waited_from > self.cfg.cmd_timeout_s and need_cmd:
+                    self._enter_hold(f"no command for state {k} within {self.cfg.cmd_timeout_s * 1000:.0f} ms")
+            else:
+                break
+            if "policy" not in present:
+                self._enter_hold("policy liveliness token lost")
+            if hand is not None:
+                self._apply_hand(hand)
+            if cmd is not None:
+                self._apply_cmd(cmd)
+            self._step()
+            if not present:  # nobody to lock to: hold in real time like a real arm
+                stop.wait(self.cfg.substeps * 0.001)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_session_arguments(parser)
+    g = parser.add_argument_group("plant")
+    g.add_argument("--backend", default="sim", choices=("sim", "ros2"),
+                   help="sim: the MuJoCo Panda; ros2: a real arm through ROS 2 (see README)")
+    g.add_argument("--scene", default="unplug", help="scene of the simulated plant (default %(default)s)")
+    g.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
+    g.add_argument("--rate", type=float, default=100.0, help="state / policy rate in Hz (default %(default)s)")
+    g.add_argument("--cmd-timeout", type=float, default=0.05, help="safe hold after this many s without commands")
+    g.add_argument("--participants", default="policy",
+                   help="comma-separated lockstep roles to wait for before time starts (default %(default)s)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--sim-config", default=None, metavar="FILE", help="JSON file of SimConfig fields")
+    g.add_argument("--max-time", type=float, default=0.0, help="stop after this much robot time [s] (0: never)")
+    g.add_argument("--log-level", default="INFO")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ilosa plant", description=__doc__.split("\n\n")[0])
+    add_arguments(parser)
+    args, rest = parser.parse_known_args(argv)
+    if args.backend == "ros2":
+        from .ros2_bridge.bridge import main as ros2_main
+        return ros2_main([a for a in (argv or []) if a not in ("--backend", "ros2")])
+    if rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+    setup_logging(args.log_level)
+    from sim_bridge import PandaSim, SimConfig  # imported here so that --help stays fast
+
+    try:
+        opts = session_options_from_args(args)
+        cfg = PlantConfig(scene=args.scene, clock=args.clock, rate_hz=args.rate, cmd_timeout_s=args.cmd_timeout,
+                          participants=tuple(p for p in args.participants.split(",") if p), seed=args.seed,
+                          max_time_s=args.max_time)
+        scfg = SimConfig.from_dict(load_json_config(args.sim_config)) if args.sim_config else SimConfig()
+        sim = PandaSim(scene=args.scene, config=scfg, seed=args.seed)
+    except IlosaError as exc:
+        log.error("%s", exc)
+        return 2
+    stop = threading.Event()
+    stop_on_signals(stop)
+    with Node("plant", opts, log) as node:
+        service = PlantService(node, sim, cfg)
+        log.info("plant up: scene %s, %s clock, %.0f Hz", cfg.scene, cfg.clock, cfg.rate_hz)
+        service.run(stop)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

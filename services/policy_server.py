@@ -1,0 +1,425 @@
+"""The policy server: records demonstrations, trains the ILoSA policy, executes it with corrections.
+
+Modes: ``idle -> recording -> training -> trained <-> executing``. It subscribes
+the robot ``state``, teleop ``feedback`` and ``buttons``, and answers every tick
+with an ``impedance`` command:
+
+==========  =========================================================================
+mode        command sent to the plant
+==========  =========================================================================
+idle        ``hold`` (the plant keeps its pose, compliant)
+recording   ``kinesthetic`` (zero Cartesian stiffness, gravity compensation)
+training    ``hold``
+trained     ``hold``
+executing   ``impedance`` from :meth:`ilosa.Policy.query` at the measured TCP position
+==========  =========================================================================
+
+Clocks (``--clock``): under ``realtime`` a wall-clock timer ticks at ``--rate``
+with the newest state; under ``lockstep`` every state ``k`` is answered by
+exactly one command with ``state_seq = k``, after the teacher's feedback for
+``k`` (when a teacher takes part) has been applied, so that a seed fixes every
+number. All learning happens in :class:`ilosa.Policy`; this module only decodes,
+calls it, encodes and publishes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ilosa import Policy, PolicyConfig
+from ilosa.errors import ConfigError, IlosaError
+
+from .config_files import load_json_config
+from .session import (Node, SessionOptions, add_session_arguments, session_options_from_args, setup_logging,
+                      stop_on_signals)
+
+log = logging.getLogger("ilosa.policy")
+
+CLOCKS = ("realtime", "lockstep")
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """Settings of the policy server process.
+
+    rate_hz: control rate, commands per second (paper: 100 Hz; up to 1 kHz).
+    record_hz: demonstration recording rate (authors: 10 Hz).
+    clock: ``realtime`` or ``lockstep``.
+    model_path: where the model is saved on request without a path and at shutdown.
+    status_hz: status messages per second (by the state clock).
+    state_timeout_s: realtime only; no command is sent from a state older than this.
+    seed: seed of the training restarts.
+    """
+
+    rate_hz: float = 100.0
+    record_hz: float = 10.0
+    clock: str = "realtime"
+    model_path: str | None = None
+    status_hz: float = 10.0
+    state_timeout_s: float = 0.1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.rate_hz <= 1000.0:
+            raise ConfigError(f"rate_hz={self.rate_hz} outside [1, 1000] Hz")
+        if not 0.5 <= self.record_hz <= self.rate_hz:
+            raise ConfigError(f"record_hz={self.record_hz} must be in [0.5, rate_hz={self.rate_hz}]")
+        if self.clock not in CLOCKS:
+            raise ConfigError(f"clock {self.clock!r} unknown; valid: {', '.join(CLOCKS)}")
+        if not 0.1 <= self.status_hz <= 100.0:
+            raise ConfigError(f"status_hz={self.status_hz} outside [0.1, 100]")
+        if not self.state_timeout_s > 0:
+            raise ConfigError(f"state_timeout_s={self.state_timeout_s} must be > 0")
+
+
+class PolicyServer:
+    """Owns the learning state; all of it is touched only from the thread running :meth:`run`."""
+
+    def __init__(self, node: Node, cfg: ServerConfig, policy_config: PolicyConfig,
+                 policy: Policy | None = None) -> None:
+        self.node, self.cfg, self.policy_config = node, cfg, policy_config
+        self.keys = node.keys
+        self.policy = policy
+        self.mode = "trained" if policy is not None else "idle"
+        self.demos: list[list[np.ndarray]] = []
+        self.demo_joints: list[list[np.ndarray]] = []
+        self._last_record_t = -math.inf
+        self._orientation: np.ndarray | None = None
+        self._inbox: queue.Queue = queue.Queue()
+        self._feedback: dict[int, dict] = {}
+        self._buttons: list[dict] = []
+        self._last_buttons_seq: dict[str, int] = {}
+        self._participants: set[str] = set()
+        self._plock = threading.Lock()
+        self._last_status_t = -math.inf
+        self._tick_times: list[float] = []
+        self.overruns = 0
+        self.counters = {"ticks": 0, "feedback_applied": 0, "goal_marks": 0, "states_stale": 0,
+                         "commands_refused": 0}
+        self.last_variance = 1.0
+        self.cmd = node.sender(self.keys.cmd_impedance, "impedance", block=cfg.clock == "lockstep")
+        self.status = node.sender(self.keys.policy_status, "policy_status")
+        self.events = node.sender(self.keys.events("policy"), "event", block=True)
+        node.subscribe(self.keys.state, "state", lambda _k, m: self._inbox.put(("state", m)))
+        node.subscribe(self.keys.teleop_feedback, "feedback", lambda _k, m: self._inbox.put(("feedback", m)))
+        node.subscribe(self.keys.teleop_buttons, "buttons", lambda _k, m: self._inbox.put(("buttons", m)))
+        node.watch_liveliness(self.keys.lockstep_all, self._on_participant)
+        for verb in ("record", "train", "execute", "stop", "save", "load", "status", "reset"):
+            node.serve(self.keys.policy_ctl(verb), self._ctl_handler(verb))
+        if cfg.clock == "lockstep":
+            node.declare_token(self.keys.lockstep("policy"))
+
+    # -- zenoh-thread entry points (they only enqueue) ------------------------------------------
+    def _on_participant(self, key: str, alive: bool) -> None:
+        role = self.keys.last_chunk(key)
+        with self._plock:
+            (self._participants.add if alive else self._participants.discard)(role)
+        self._inbox.put(("wake", None))
+
+    def _ctl_handler(self, verb: str):
+        def handle(request: dict[str, Any]) -> dict[str, Any]:
+            slot: queue.Queue = queue.Queue(maxsize=1)
+            self._inbox.put(("ctl", (verb, request, slot)))
+            try:
+                ok, value = slot.get(timeout=30.0)
+            except queue.Empty:
+                raise IlosaError(f"policy server did not handle {verb!r} within 30 s") from None
+            if not ok:
+                raise value
+            return value
+        return handle
+
+    # -- control verbs (run on the server thread) ------------------------------------------------
+    def _do_ctl(self, verb: str, request: dict[str, Any], state: dict | None) -> dict[str, Any]:
+        if verb == "save":
+            return {"path": self.save(request.get("path"))}
+        if verb == "load":
+            path = request.get("path") or self.cfg.model_path
+            if not path:
+                raise ConfigError("load needs a 'path' (no --model given)")
+            self.policy = Policy.load(path)
+            self._set_mode("trained", model=str(path))
+            self._event("model_loaded", path=str(path), n_points=self.policy.size)
+            return {"n_points": self.policy.size}
+        if verb == "status":
+            return self._status_fields()
+        if verb == "reset":
+            self.policy, self.demos, self.demo_joints = None, [], []
+            self._set_mode("idle")
+            return {}
+        self._handle_event(verb, state)
+        return {"mode": self.mode}
+
+    def save(self, path: str | None = None) -> str:
+        path = path or self.cfg.model_path
+        if not path:
+            raise ConfigError("save needs a 'path' (no --model given)")
+        if self.policy is None:
+            raise IlosaError("nothing to save: no trained policy yet")
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self.policy.save(path)
+        self._event("model_saved", path=str(path), n_points=self.policy.size)
+        return str(path)
+
+    # -- the teaching state machine ----------------------------------------------------------------
+    def _handle_event(self, name: str, state: dict | None) -> None:
+        """Apply a button event or control verb: toggle, record, train, execute, stop, goal."""
+        if name == "none":
+            return
+        if name == "toggle":
+            name = {"idle": "record", "recording": "train", "trained": "execute",
+                    "executing": "stop"}.get(self.mode, "none")
+            if name == "none":
+                return
+        if name == "record":
+            if self.mode in ("idle", "trained"):
+                self.demos.append([])
+                self.demo_joints.append([])
+                self._last_record_t = -math.inf
+                self._set_mode("recording", demo=len(self.demos))
+                self._event("recording_started", demo=len(self.demos))
+        elif name == "train":
+            if self.mode == "recording":
+                self._event("recording_stopped", demo=len(self.demos), samples=len(self.demos[-1]))
+            if self.mode in ("recording", "trained", "idle") and any(len(d) > 2 for d in self.demos):
+                self._train()
+        elif name == "execute":
+            if self.mode == "trained" and self.policy is not None:
+                self._orientation = None if state is None else np.asarray(state["tcp_quat"])
+                self._set_mode("executing")
+                self._event("executing_started", n_points=self.policy.size)
+        elif name == "stop":
+            if self.mode == "recording":
+                self._event("recording_stopped", demo=len(self.demos), samples=len(self.demos[-1]))
+            if self.mode in ("recording", "executing"):
+                if self.mode == "executing":
+                    self._event("executing_stopped", n_points=self.policy.size)
+                self._set_mode("trained" if self.policy is not None else "idle")
+        elif name == "goal":
+            if self.mode in ("executing", "trained") and self.policy is not None and state is not None:
+                self.policy.mark_goal(np.asarray(state["tcp_pos"]))
+                self.counters["goal_marks"] += 1
+                self._event("goal_marked", position=[float(v) for v in state["tcp_pos"]],
+                            n_points=self.policy.size)
+
+    def _train(self) -> None:
+        demos = [np.asarray(d) for d in self.demos if len(d) > 2]
+        joints = [np.asarray(j) for d, j in zip(self.demos, self.demo_joints) if len(d) > 2]
+        self._set_mode("training")
+        t0 = time.perf_counter()
+        self.policy = Policy.from_demonstrations(demos, joints=joints, config=self.policy_config,
+                                                 seed=self.cfg.seed)
+        took = time.perf_counter() - t0
+        log.info("trained on %d demonstration(s): %d points in %.2f s", len(demos), self.policy.size, took)
+        self._set_mode("trained")
+        self._event("trained", n_points=self.policy.size, demos=len(demos), training_s=round(took, 3),
+                    hyperparameters={k: float(v) for k, v in self.policy.hyperparameters.items()})
+
+    def _set_mode(self, mode: str, **detail: Any) -> None:
+        if mode != self.mode:
+            log.info("mode %s -> %s", self.mode, mode)
+        self.mode = mode
+
+    def _event(self, name: str, **detail: Any) -> None:
+        self.events.send({"t": self._now, "source": "policy", "name": name, "detail": detail})
+
+    # -- one control tick ----------------------------------------------------------------------------
+    def tick(self, state: dict, feedback: list[dict], buttons: list[dict]) -> None:
+        """Apply buttons and feedback received for ``state``, record, then answer with one command."""
+        self._now = float(state["t"])
+        x = np.asarray(state["tcp_pos"], dtype=float)
+        for b in buttons:
+            self._handle_event(b["event"], state)
+        for f in feedback:
+            inc = np.asarray(f["translation"], dtype=float)
+            if self.mode == "executing" and np.any(inc != 0.0):
+                self.policy.correct(x, inc)
+                self.counters["feedback_applied"] += 1
+        if self.mode == "recording" and state["t"] - self._last_record_t >= 1.0 / self.cfg.record_hz - 1e-9:
+            self.demos[-1].append(x.copy())
+            self.demo_joints[-1].append(np.asarray(state["q"], dtype=float))
+            self._last_record_t = state["t"]
+        self._send_command(state, x)
+        self.counters["ticks"] += 1
+        if state["t"] - self._last_status_t >= 1.0 / self.cfg.status_hz - 1e-9:
+            self._last_status_t = state["t"]
+            self.status.send(self._status_fields())
+
+    def _send_command(self, state: dict, x: np.ndarray) -> None:
+        msg = {"t": self._now, "state_seq": int(state["seq"]), "mode": "hold", "attractor": x,
+               "attractor_quat": None, "stiffness": np.zeros(3), "nullspace_q": None,
+               "nullspace_stiffness": 0.0}
+        if self.mode == "recording":
+            msg["mode"] = "kinesthetic"
+        elif self.mode == "executing":
+            c = self.policy.query(x)
+            self.last_variance = float(c.variance)
+            finite = all(np.all(np.isfinite(a)) for a in (c.attractor, c.stiffness))
+            if finite:
+                msg.update(mode="impedance", attractor=c.attractor, stiffness=c.stiffness,
+                           attractor_quat=self._orientation, nullspace_stiffness=float(c.nullspace_stiffness),
+                           nullspace_q=c.nullspace_q)
+            else:  # never reached with a sound policy; a hold is sent instead of a bad number
+                self.counters["commands_refused"] += 1
+        self.cmd.send(msg)
+
+    def _status_fields(self) -> dict[str, Any]:
+        p = self.policy
+        rate = 0.0
+        if len(self._tick_times) >= 2:
+            span = self._tick_times[-1] - self._tick_times[0]
+            rate = (len(self._tick_times) - 1) / span if span > 0 else 0.0
+        return {
+            "t": self._now, "mode": self.mode, "n_points": p.size if p else 0,
+            "n_corrections": p.n_corrections if p else 0, "n_appended": p.n_appended if p else 0,
+            "rate_hz": float(rate), "overruns": self.overruns,
+            "variance": float(min(max(self.last_variance, 0.0), 1.0)),
+            "hyperparameters": {k: float(v) for k, v in p.hyperparameters.items()} if p else {},
+            "counters": {**self.counters, **self.node.dropped.snapshot()},
+        }
+
+    # -- loops -----------------------------------------------------------------------------------------
+    _now = 0.0
+
+    def _dispatch(self, kind: str, value: Any, state: dict | None) -> dict | None:
+        """Handle one inbox item; returns a new state if the item was one."""
+        if kind == "state":
+            return value
+        if kind == "feedback":
+            if self.cfg.clock == "lockstep" and value["state_seq"] >= 0:
+                self._feedback[value["state_seq"]] = value
+            else:
+                self._feedback.setdefault(-1, []).append(value)
+        elif kind == "buttons":
+            self._buttons.append(value)
+            self._last_buttons_seq[value["source"]] = value["seq"]
+        elif kind == "ctl":
+            verb, request, slot = value
+            try:
+                slot.put((True, self._do_ctl(verb, request, state)))
+            except IlosaError as exc:
+                slot.put((False, exc))
+            except Exception as exc:  # reported to the caller
+                log.exception("control %s failed", verb)
+                slot.put((False, IlosaError(f"{type(exc).__name__}: {exc}")))
+        return None
+
+    def run(self, stop: threading.Event) -> None:
+        (self._run_lockstep if self.cfg.clock == "lockstep" else self._run_realtime)(stop)
+
+    def _run_lockstep(self, stop: threading.Event) -> None:
+        pending: dict | None = None
+        latest: dict | None = None
+        while not stop.is_set():
+            try:
+                kind, value = self._inbox.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            new = self._dispatch(kind, value, latest)
+            if new is not None:
+                pending = latest = new
+            if pending is None:
+                continue
+            k = pending["seq"]
+            with self._plock:
+                teacher = "teacher" in self._participants
+            fb = self._feedback.get(k)
+            if teacher:
+                if fb is None or self._last_buttons_seq.get(fb["source"], -1) < fb["buttons_seq"]:
+                    continue  # wait for the teacher's answer to state k and its button presses
+            self._feedback = {s: f for s, f in self._feedback.items() if isinstance(s, int) and s > k}
+            buttons, self._buttons = self._buttons, []
+            self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
+            self.tick(pending, [fb] if fb else [], buttons)
+            pending = None
+
+    def _run_realtime(self, stop: threading.Event) -> None:
+        period = 1.0 / self.cfg.rate_hz
+        deadline = time.monotonic()
+        latest: dict | None = None
+        latest_at = -math.inf
+        while not stop.is_set():
+            while True:
+                try:
+                    kind, value = self._inbox.get_nowait()
+                except queue.Empty:
+                    break
+                new = self._dispatch(kind, value, latest)
+                if new is not None:
+                    latest, latest_at = new, time.monotonic()
+            feedback = self._feedback.pop(-1, [])
+            buttons, self._buttons = self._buttons, []
+            if latest is not None and time.monotonic() - latest_at <= self.cfg.state_timeout_s:
+                self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
+                self.tick(latest, feedback, buttons)
+            elif latest is not None:
+                self.counters["states_stale"] += 1
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                stop.wait(delay)
+            else:
+                self.overruns += 1
+                if delay < -10 * period:  # far behind (e.g. after training): resynchronise
+                    deadline = time.monotonic()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_session_arguments(parser)
+    g = parser.add_argument_group("policy server")
+    g.add_argument("--rate", type=float, default=100.0, help="control rate in Hz (default %(default)s, max 1000)")
+    g.add_argument("--record-rate", type=float, default=10.0, help="recording rate in Hz (default %(default)s)")
+    g.add_argument("--clock", choices=CLOCKS, default="realtime", help="clock (default %(default)s)")
+    g.add_argument("--model", default=None, help="model file: saved on request and at shutdown")
+    g.add_argument("--load", default=None, metavar="FILE", help="load a saved model at start")
+    g.add_argument("--execute", action="store_true", help="start executing right away (with --load)")
+    g.add_argument("--policy-config", default=None, metavar="FILE", help="JSON file of PolicyConfig fields")
+    g.add_argument("--seed", type=int, default=0, help="seed of the training restarts")
+    g.add_argument("--log-level", default="INFO")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ilosa policy", description=__doc__.split("\n\n")[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level)
+    try:
+        opts = session_options_from_args(args)
+        cfg = ServerConfig(rate_hz=args.rate, record_hz=args.record_rate, clock=args.clock,
+                           model_path=args.model, seed=args.seed)
+        pcfg = PolicyConfig.from_dict(load_json_config(args.policy_config)) if args.policy_config else PolicyConfig()
+        policy = Policy.load(args.load) if args.load else None
+    except IlosaError as exc:
+        log.error("%s", exc)
+        return 2
+    stop = threading.Event()
+    stop_on_signals(stop)
+    with Node("policy", opts, log) as node:
+        server = PolicyServer(node, cfg, pcfg, policy)
+        if policy is not None and args.execute:
+            server._handle_event("execute", None)
+        log.info("policy server up (%s clock, %.0f Hz, mode %s)", cfg.clock, cfg.rate_hz, server.mode)
+        try:
+            server.run(stop)
+        finally:
+            if cfg.model_path and server.policy is not None:
+                try:
+                    server.save()
+                    log.info("model saved to %s", cfg.model_path)
+                except IlosaError as exc:
+                    log.error("could not save the model at shutdown: %s", exc)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,253 @@
+"""A scripted stand-in for the person who teaches ILoSA.
+
+The teacher sees only what a person could see: the robot's motion (TCP position
+and velocity), the scene's visible task state (is the plug out, where is the
+goal marker) and the time. It never reads the policy. It acts only as a person
+would: it presses buttons (record, train, execute, stop, goal), pushes the
+SpaceNavigator cap (an attractor increment in metres, at the device's rate), and
+in simulation guides the arm by hand during the kinesthetic demonstration and
+puts the scene back between rounds.
+
+:class:`UnplugTeacher` runs the paper's unplugging session: one demonstration
+(pull the plug out along the socket axis, carry it to the goal), then rounds of
+execution with corrections until a round succeeds without any, which is the
+clean execution the metrics are taken from. Every step is a pure function of
+the observations and the teacher's own settings, so a lockstep run with a seed
+is repeatable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ilosa.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class HandCommand:
+    """The virtual hand in simulation: a spring-damper pulling the TCP toward ``target``.
+
+    stiffness in N/m, damping in N·s/m; ``action`` is a scene action ("none", "reset", ...).
+    """
+
+    active: bool = False
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    stiffness: float = 0.0
+    damping: float = 0.0
+    action: str = "none"
+
+
+@dataclass(frozen=True)
+class TeacherAction:
+    """What the teacher does in one tick: a button event, a feedback increment [m] (3,), the hand."""
+
+    event: str = "none"
+    feedback: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    hand: HandCommand = field(default_factory=HandCommand)
+    note: str = ""
+    note_detail: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TeacherConfig:
+    """How the scripted person behaves (SI units).
+
+    feedback_hz: rate of the SpaceNavigator's messages; between them the teacher sends zero.
+    device_scale: metres of attractor increment at full deflection (authors: 0.04 m).
+    pull_deflection / push_deflection: how far the person pushes the cap (0..1).
+    stuck_speed: below this TCP speed [m/s] the person thinks the robot is stuck.
+    patience_s: how long the person waits before helping.
+    goal_tolerance: the task's tolerance (paper: 3 cm); mark_radius: where the person marks the goal.
+    """
+
+    feedback_hz: float = 20.0
+    device_scale: float = 0.04
+    pull_deflection: float = 0.5
+    push_deflection: float = 0.3
+    stuck_speed: float = 0.01
+    patience_s: float = 0.6
+    goal_tolerance: float = 0.03
+    mark_radius: float = 0.008
+    settle_s: float = 0.5
+    round_timeout_s: float = 15.0
+    max_rounds: int = 6
+    hand_stiffness: float = 1000.0
+    hand_damping: float = 60.0
+    pull_speed: float = 0.06
+    carry_speed: float = 0.15
+    pull_distance: float = 0.08
+    via_height: float = 0.06
+    dwell_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("feedback_hz", "device_scale", "stuck_speed", "patience_s", "goal_tolerance", "mark_radius",
+                     "settle_s", "round_timeout_s", "hand_stiffness", "pull_speed", "carry_speed",
+                     "pull_distance", "dwell_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"TeacherConfig.{name}={getattr(self, name)} must be > 0")
+        for name in ("pull_deflection", "push_deflection"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ConfigError(f"TeacherConfig.{name}={getattr(self, name)} must be in (0, 1]")
+        if self.max_rounds < 1:
+            raise ConfigError(f"TeacherConfig.max_rounds={self.max_rounds} must be >= 1")
+
+
+def polyline_point(points: np.ndarray, s: float) -> tuple[np.ndarray, bool]:
+    """The point at arc length ``s`` [m] along ``points`` (k, 3); also whether the end was reached."""
+    seg = np.diff(points, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    for p0, d, ln in zip(points[:-1], seg, lengths):
+        if s <= ln:
+            return p0 + d * (s / ln if ln > 0 else 0.0), False
+        s -= ln
+    return points[-1].copy(), True
+
+
+class UnplugTeacher:
+    """A person teaching the unplug task: demonstrate once, correct, mark the goal, repeat until clean.
+
+    scene: what the person sees of the scene: ``goal`` (3,), ``socket_axis`` (3,) (the pulling direction).
+    Call :meth:`step` with each observation (a dict with ``t``, ``tcp_pos``, ``twist``, ``task``).
+    """
+
+    def __init__(self, scene: dict, config: TeacherConfig = TeacherConfig()) -> None:
+        try:
+            self.goal = np.asarray(scene["goal"], dtype=float).reshape(3)
+            self.axis = np.asarray(scene.get("socket_axis", (0.0, 0.0, 1.0)), dtype=float).reshape(3)
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(f"the unplug teacher needs the scene's goal and socket_axis: {exc}") from None
+        self.axis = self.axis / np.linalg.norm(self.axis)
+        self.cfg = config
+        self.phase = "start"
+        self.phase_t = 0.0
+        self.round = 0
+        self.round_feedback = False
+        self.goal_marked = False
+        self.slow_since: float | None = None
+        self.last_feedback_t = -np.inf
+        self.path: np.ndarray | None = None
+        self.path_s = 0.0
+        self.last_t: float | None = None
+        self.rounds: list[dict] = []
+        self.finished = False
+        self.success = False
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def _goto(self, phase: str, t: float) -> None:
+        self.phase, self.phase_t = phase, t
+
+    def _device(self, direction: np.ndarray, deflection: float) -> tuple[float, float, float]:
+        """A cap push: a unit direction scaled like the device (deflection × device_scale per message)."""
+        n = np.linalg.norm(direction)
+        if n == 0:
+            return (0.0, 0.0, 0.0)
+        v = direction / n * deflection * self.cfg.device_scale
+        return tuple(float(a) for a in v)
+
+    def _hand(self, target: np.ndarray, action: str = "none") -> HandCommand:
+        return HandCommand(True, tuple(float(a) for a in target), self.cfg.hand_stiffness, self.cfg.hand_damping,
+                           action)
+
+    # -- one observation -----------------------------------------------------------------------------
+    def step(self, obs: dict) -> TeacherAction:
+        t = float(obs["t"])
+        x = np.asarray(obs["tcp_pos"], dtype=float)
+        speed = float(np.linalg.norm(np.asarray(obs["twist"], dtype=float)[:3]))
+        seated = bool(obs.get("task", {}).get("plug_seated", False))
+        dt = 0.0 if self.last_t is None else max(t - self.last_t, 0.0)
+        self.last_t = t
+        c = self.cfg
+        if self.phase == "start":
+            self._goto("demo_wait", t)
+            return TeacherAction(event="record", note="demonstration_started")
+        if self.phase == "demo_wait":
+            if t - self.phase_t >= 0.1:
+                pull_end = x + self.axis * c.pull_distance
+                via = self.goal + self.axis * c.via_height
+                self.path = np.array([x, pull_end, via, self.goal])
+                self.path_s = 0.0
+                self._goto("demo", t)
+            return TeacherAction(hand=self._hand(x))
+        if self.phase == "demo":
+            pulled = np.dot(self.path[1] - self.path[0], self.path[1] - self.path[0]) ** 0.5
+            speed_now = c.pull_speed if self.path_s < pulled else c.carry_speed
+            self.path_s += speed_now * dt
+            target, end = polyline_point(self.path, self.path_s)
+            if end:
+                self._goto("demo_dwell", t)
+            return TeacherAction(hand=self._hand(target))
+        if self.phase == "demo_dwell":
+            if t - self.phase_t >= c.dwell_s:
+                self._goto("demo_done", t)
+                return TeacherAction(event="train", note="demonstration_finished")
+            return TeacherAction(hand=self._hand(self.goal))
+        if self.phase == "demo_done":
+            if t - self.phase_t >= 0.1:
+                return self._start_round(t)
+            return TeacherAction()
+        if self.phase == "round_reset":
+            if t - self.phase_t >= 0.3:
+                self._goto("executing", t)
+                self.slow_since = None
+                return TeacherAction(event="execute")
+            return TeacherAction()
+        if self.phase == "executing":
+            return self._watch(t, x, speed, seated)
+        if self.phase == "round_end":
+            if t - self.phase_t >= 0.1:
+                return self._start_round(t)
+            return TeacherAction()
+        return TeacherAction()
+
+    def _start_round(self, t: float) -> TeacherAction:
+        if self.rounds and (self.rounds[-1]["success"] and not self.rounds[-1]["feedback"]):
+            self.finished, self.success = True, True
+        elif self.round >= self.cfg.max_rounds:
+            self.finished, self.success = True, False
+        if self.finished:
+            self._goto("done", t)
+            return TeacherAction(note="session_finished", note_detail={"rounds": self.round,
+                                                                       "success": self.success})
+        self.round += 1
+        self.round_feedback = False
+        self._goto("round_reset", t)
+        return TeacherAction(hand=HandCommand(action="reset"), note="round_started",
+                             note_detail={"round": self.round})
+
+    def _watch(self, t: float, x: np.ndarray, speed: float, seated: bool) -> TeacherAction:
+        c = self.cfg
+        elapsed = t - self.phase_t
+        slow = speed < c.stuck_speed
+        self.slow_since = (self.slow_since if self.slow_since is not None else t) if slow else None
+        slow_for = 0.0 if self.slow_since is None else t - self.slow_since
+        to_goal = self.goal - x
+        dist = float(np.linalg.norm(to_goal))
+        device_tick = t - self.last_feedback_t >= 1.0 / c.feedback_hz - 1e-9
+        if elapsed > c.round_timeout_s:
+            return self._end_round(t, x, seated, dist, "timeout")
+        if not seated and dist < c.mark_radius and slow_for >= c.settle_s * 0.5:
+            if not self.goal_marked:
+                self.goal_marked = True
+                return TeacherAction(event="goal", note="goal_marked")
+            if slow_for >= c.settle_s:
+                return self._end_round(t, x, seated, dist, "settled")
+            return TeacherAction()
+        if not seated and dist < c.goal_tolerance and self.goal_marked and slow_for >= c.settle_s * 2:
+            return self._end_round(t, x, seated, dist, "settled")
+        if slow_for >= c.patience_s and device_tick:
+            self.last_feedback_t = t
+            self.round_feedback = True
+            if seated:  # the plug does not come out: pull harder along the socket axis
+                return TeacherAction(feedback=self._device(self.axis, c.pull_deflection))
+            return TeacherAction(feedback=self._device(to_goal, c.push_deflection))
+        return TeacherAction()
+
+    def _end_round(self, t: float, x: np.ndarray, seated: bool, dist: float, why: str) -> TeacherAction:
+        success = (not seated) and dist <= self.cfg.goal_tolerance
+        record = {"round": self.round, "feedback": self.round_feedback, "success": success,
+                  "plug_out": not seated, "goal_error_seen": dist, "ended": why}
+        self.rounds.append(record)
+        self._goto("round_end", t)
+        return TeacherAction(event="stop", note="round_finished", note_detail=record)
