@@ -7,7 +7,8 @@ renders a message as a readable dict (the dry-run output).
 
 Conventions: positions in metres, quaternions in our order (w, x, y, z) on the
 Python side and ROS order (x, y, z, w) inside ``geometry_msgs/msg/Quaternion``,
-stamps as ``builtin_interfaces/msg/Time`` (sec, nanosec) of the wall clock.
+stamps as ``builtin_interfaces/msg/Time`` (sec, nanosec) of the wall clock, given
+as integer nanoseconds since the epoch (``time.time_ns()``).
 """
 
 from __future__ import annotations
@@ -78,18 +79,18 @@ def to_plain(message: Any) -> Any:
 
 
 # -- builders -----------------------------------------------------------------------------------
-def stamp(t_wall: float) -> Any:
-    """``builtin_interfaces/msg/Time`` of a wall-clock time ``t_wall`` [s since the epoch]."""
-    sec = math.floor(t_wall)
-    nanosec = min(int(round((t_wall - sec) * 1e9)), 999_999_999)
-    return _T["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=nanosec)
+def stamp(t_ns: int) -> Any:
+    """``builtin_interfaces/msg/Time`` of a wall-clock time ``t_ns`` [ns since the epoch] (an int: a float
+    in seconds cannot hold nanoseconds at today's epoch)."""
+    sec, nanosec = divmod(int(t_ns), 1_000_000_000)
+    return _T["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=int(nanosec))
 
 
-def header(t_wall: float, frame_id: str) -> Any:
-    return _T["std_msgs/msg/Header"](stamp=stamp(t_wall), frame_id=frame_id)
+def header(t_ns: int, frame_id: str) -> Any:
+    return _T["std_msgs/msg/Header"](stamp=stamp(t_ns), frame_id=frame_id)
 
 
-def pose_stamped(position: Sequence[float], quat_wxyz: Sequence[float], frame_id: str, t_wall: float) -> Any:
+def pose_stamped(position: Sequence[float], quat_wxyz: Sequence[float], frame_id: str, t_ns: int) -> Any:
     """``geometry_msgs/msg/PoseStamped``: position [m] and orientation (w, x, y, z) in ``frame_id``."""
     p = [float(v) for v in position]
     w, x, y, z = (float(v) for v in quat_wxyz)
@@ -97,7 +98,7 @@ def pose_stamped(position: Sequence[float], quat_wxyz: Sequence[float], frame_id
         position=_T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
         orientation=_T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
     )
-    return _T["geometry_msgs/msg/PoseStamped"](header=header(t_wall, frame_id), pose=pose)
+    return _T["geometry_msgs/msg/PoseStamped"](header=header(t_ns, frame_id), pose=pose)
 
 
 def multi_array(values: Sequence[float], typename: str) -> Any:
@@ -110,22 +111,22 @@ def multi_array(values: Sequence[float], typename: str) -> Any:
 
 
 def joint_state(names: Sequence[str], position: Sequence[float], velocity: Sequence[float],
-                effort: Sequence[float], t_wall: float, frame_id: str = "") -> Any:
+                effort: Sequence[float], t_ns: int, frame_id: str = "") -> Any:
     """``sensor_msgs/msg/JointState`` (used by tests and fake robots)."""
     return _T["sensor_msgs/msg/JointState"](
-        header=header(t_wall, frame_id), name=list(names),
+        header=header(t_ns, frame_id), name=list(names),
         position=np.asarray(position, dtype=np.float64), velocity=np.asarray(velocity, dtype=np.float64),
         effort=np.asarray(effort, dtype=np.float64),
     )
 
 
-def wrench_stamped(force: Sequence[float], torque: Sequence[float], frame_id: str, t_wall: float) -> Any:
+def wrench_stamped(force: Sequence[float], torque: Sequence[float], frame_id: str, t_ns: int) -> Any:
     """``geometry_msgs/msg/WrenchStamped``: force [N] and torque [N m]."""
     v3 = _T["geometry_msgs/msg/Vector3"]
     f = [float(v) for v in force]
     tq = [float(v) for v in torque]
     wrench = _T["geometry_msgs/msg/Wrench"](force=v3(x=f[0], y=f[1], z=f[2]), torque=v3(x=tq[0], y=tq[1], z=tq[2]))
-    return _T["geometry_msgs/msg/WrenchStamped"](header=header(t_wall, frame_id), wrench=wrench)
+    return _T["geometry_msgs/msg/WrenchStamped"](header=header(t_ns, frame_id), wrench=wrench)
 
 
 # -- parsers ------------------------------------------------------------------------------------

@@ -168,13 +168,13 @@ class RosSide:
                                self._force.copy(), t_pose, t_joint, self._count)
 
     # -- sending -----------------------------------------------------------------------------
-    def messages(self, output: Output, t_wall: float) -> list[tuple[str, Any]]:
+    def messages(self, output: Output, t_ns: int) -> list[tuple[str, Any]]:
         """The (role, message) pairs that carry ``output`` under this profile."""
         prof = self.profile
         out: list[tuple[str, Any]] = []
         if output.pose is not None:
             pos, quat = output.pose
-            out.append(("command.equilibrium_pose", cdr.pose_stamped(pos, quat, prof.frame_id, t_wall)))
+            out.append(("command.equilibrium_pose", cdr.pose_stamped(pos, quat, prof.frame_id, t_ns)))
         spec = prof.spec("command.stiffness")
         if spec is not None:
             rot = prof.rotational_stiffness if output.rotational else 0.0
@@ -185,10 +185,11 @@ class RosSide:
             out.append(("command.nullspace", cdr.multi_array(output.nullspace_q, spec.type)))
         return out
 
-    def send(self, output: Output, t_wall: float | None = None) -> int:
-        """Publish (or in dry-run print) the controller messages for ``output``; returns how many."""
-        t_wall = time.time() if t_wall is None else t_wall
-        pairs = self.messages(output, t_wall)
+    def send(self, output: Output, t_ns: int | None = None) -> int:
+        """Publish (or in dry-run print) the controller messages for ``output``, stamped ``t_ns`` [ns since
+        the epoch, default now]; returns how many."""
+        t_ns = time.time_ns() if t_ns is None else int(t_ns)
+        pairs = self.messages(output, t_ns)
         for role, message in pairs:
             spec = self.profile.topics[role]
             if self.dry_run:
@@ -198,7 +199,7 @@ class RosSide:
             else:
                 payload = cdr.encode(message, spec.type)
                 if self.profile.key_format == "rmw_zenoh":
-                    attachment = rmw_attachment(self._seq, int(t_wall * 1e9), self._gid)
+                    attachment = rmw_attachment(self._seq, t_ns, self._gid)
                     self._pubs[role].put(payload, attachment=attachment)
                 else:
                     self._pubs[role].put(payload)

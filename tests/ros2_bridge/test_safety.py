@@ -1,0 +1,136 @@
+"""The safety rules: every doubtful case gives a hold with a reason, never the policy's command."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.ros2_bridge.safety import Command, Measured, SafetyLimits, decide, rate_limit
+
+LIM = SafetyLimits(max_state_age=0.05, command_timeout=0.25, max_attractor_offset=0.08, max_stiffness=2000.0,
+                   max_stiffness_rate=4000.0, hold_stiffness=50.0)
+DT = 0.01
+POS = np.array([0.4, 0.0, 0.5])
+QUAT = np.array([0.0, 1.0, 0.0, 0.0])
+Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+
+def measured(age: float = 0.005) -> Measured:
+    return Measured(POS.copy(), QUAT.copy(), Q.copy(), age)
+
+
+def command(**kw) -> Command:
+    base = dict(mode="impedance", attractor=POS + [0.02, 0.0, 0.0], attractor_quat=None,
+                stiffness=np.array([600.0, 600.0, 600.0]), nullspace_q=None, nullspace_stiffness=0.0, age=0.01)
+    base.update(kw)
+    return Command(**base)
+
+
+def assert_hold(out, reason: str, with_pose: bool = True):
+    assert out.mode == "hold" and out.safe_hold and out.hold_reason.startswith(reason), out.hold_reason
+    if with_pose:
+        np.testing.assert_array_equal(out.pose[0], POS)   # at the measured pose, not the commanded one
+        np.testing.assert_array_equal(out.pose[1], QUAT)
+    else:
+        assert out.pose is None                             # no pose at all: only the stiffness drops
+    assert np.all(out.stiffness <= LIM.hold_stiffness)
+
+
+def test_a_sound_command_is_forwarded():
+    out = decide(measured(), command(), LIM, np.full(3, 600.0), DT)
+    assert out.mode == "impedance" and not out.safe_hold
+    np.testing.assert_array_equal(out.pose[0], POS + [0.02, 0.0, 0.0])
+    np.testing.assert_array_equal(out.pose[1], QUAT)        # attractor_quat None keeps the measured orientation
+    np.testing.assert_array_equal(out.stiffness, [600.0, 600.0, 600.0])
+
+
+def test_missing_state_holds_without_a_pose():
+    assert_hold(decide(None, command(), LIM, np.full(3, 600.0), DT), "no_state", with_pose=False)
+
+
+@pytest.mark.parametrize("age", [0.051, 1.0, float("inf"), float("nan")])
+def test_stale_state_holds_without_a_pose(age):
+    assert_hold(decide(measured(age), command(), LIM, np.full(3, 600.0), DT), "state_stale", with_pose=False)
+
+
+def test_no_command_and_old_command_hold_at_the_measured_pose():
+    assert_hold(decide(measured(), None, LIM, np.zeros(3), DT), "no_command")
+    assert_hold(decide(measured(), command(age=0.3), LIM, np.full(3, 600.0), DT), "command_timeout")
+
+
+@pytest.mark.parametrize("field, value", [
+    ("attractor", np.array([np.nan, 0.0, 0.5])), ("attractor", np.array([np.inf, 0.0, 0.5])),
+    ("stiffness", np.array([600.0, np.nan, 600.0])), ("attractor_quat", np.array([np.nan, 0, 0, 1.0])),
+    ("nullspace_q", np.full(7, np.inf)), ("nullspace_stiffness", float("nan")),
+])
+def test_non_finite_command_holds(field, value):
+    assert_hold(decide(measured(), command(**{field: value}), LIM, np.full(3, 600.0), DT), "command_invalid")
+
+
+def test_invalid_command_marker_holds():
+    cmd = command(valid=False, detail="field 'attractor[0]' must be finite")
+    out = decide(measured(), cmd, LIM, np.full(3, 600.0), DT)
+    assert_hold(out, "command_invalid")
+    assert "attractor[0]" in out.hold_reason
+
+
+@pytest.mark.parametrize("jump", [0.081, 0.5, 10.0])
+def test_attractor_jump_beyond_the_limit_holds(jump):
+    direction = np.array([1.0, 2.0, -2.0]) / 3.0
+    out = decide(measured(), command(attractor=POS + jump * direction), LIM, np.full(3, 600.0), DT)
+    assert_hold(out, "attractor_jump")
+
+
+def test_attractor_just_inside_the_limit_is_forwarded():
+    out = decide(measured(), command(attractor=POS + [0.0, 0.0, -0.079]), LIM, np.full(3, 600.0), DT)
+    assert not out.safe_hold
+
+
+def test_stiffness_rises_at_most_at_the_rate_limit_and_falls_at_once():
+    last = np.array([100.0, 1000.0, 600.0])
+    out = decide(measured(), command(stiffness=np.array([3000.0, 100.0, 640.0])), LIM, last, DT)
+    # x: rise limited to 100 + 4000*0.01 = 140; y: fall at once to 100; z: rise of 40 allowed
+    np.testing.assert_allclose(out.stiffness, [140.0, 100.0, 640.0])
+    # repeated ticks converge to the ceiling, never above it
+    k = np.zeros(3)
+    for _ in range(100):
+        k = decide(measured(), command(stiffness=np.full(3, 1e6)), LIM, k, DT).stiffness
+    np.testing.assert_allclose(k, LIM.max_stiffness)
+
+
+def test_leaving_a_hold_ramps_stiffness_up():
+    hold = decide(measured(), None, LIM, np.full(3, 800.0), DT)
+    assert np.all(hold.stiffness == LIM.hold_stiffness)
+    out = decide(measured(), command(stiffness=np.full(3, 800.0)), LIM, hold.stiffness, DT)
+    np.testing.assert_allclose(out.stiffness, LIM.hold_stiffness + LIM.max_stiffness_rate * DT)
+
+
+def test_kinesthetic_is_zero_stiffness_at_the_measured_pose():
+    out = decide(measured(), command(mode="kinesthetic", attractor=POS + 5.0), LIM, np.full(3, 600.0), DT)
+    assert out.mode == "kinesthetic" and not out.safe_hold and not out.rotational
+    np.testing.assert_array_equal(out.stiffness, 0.0)
+    np.testing.assert_array_equal(out.pose[0], POS)
+
+
+def test_commanded_hold_is_reported():
+    assert_hold(decide(measured(), command(mode="hold"), LIM, np.full(3, 600.0), DT), "commanded_hold")
+
+
+def test_nullspace_target_is_clamped_near_the_measured_joints():
+    target = Q + np.array([2.0, -2.0, 0.1, 0, 0, 0, 0])
+    out = decide(measured(), command(nullspace_q=target, nullspace_stiffness=100.0), LIM, np.full(3, 600.0), DT)
+    np.testing.assert_allclose(out.nullspace_q - Q, [0.5, -0.5, 0.1, 0, 0, 0, 0], atol=1e-12)
+    assert out.nullspace_stiffness == LIM.max_nullspace_stiffness
+
+
+def test_rate_limit_is_per_axis():
+    np.testing.assert_allclose(rate_limit([10.0, 0.0], [0.0, 5.0], 100.0, 0.05), [5.0, 0.0])
+
+
+def test_limits_validate():
+    with pytest.raises(ValueError):
+        SafetyLimits(max_state_age=0.0)
+    with pytest.raises(ValueError):
+        SafetyLimits(hold_stiffness=5000.0)
+    with pytest.raises(ValueError):
+        SafetyLimits(max_attractor_offset=float("nan"))
