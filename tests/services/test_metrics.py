@@ -1,0 +1,76 @@
+"""Session metrics from a synthetic message stream, against numbers worked out by hand."""
+
+import math
+
+import numpy as np
+import pytest
+
+from services.metrics import SessionMetrics
+
+
+def state(t, pos, seated=False, goal=(0.5, 0.0, 0.3)):
+    return {"t": t, "tcp_pos": np.asarray(pos), "task": {"plug_seated": seated, "goal": list(goal)}}
+
+
+def fb(t, v=(0.0, 0.0, 0.02)):
+    return {"t": t, "translation": list(v)}
+
+
+def ev(t, name, **detail):
+    return {"t": t, "name": name, "detail": detail}
+
+
+def test_demo_time_is_summed_over_demonstrations():
+    m = SessionMetrics()
+    m.feed("event", ev(1.0, "recording_started"))
+    m.feed("event", ev(7.5, "recording_stopped"))
+    m.feed("event", ev(10.0, "recording_started"))
+    m.feed("event", ev(12.0, "recording_stopped"))
+    assert m.result()["demo_time_s"] == pytest.approx(8.5)
+
+
+def test_feedback_time_counts_continuous_pushes_plus_one_device_period():
+    m = SessionMetrics(gap_s=0.2)
+    for t in np.arange(0.0, 1.0, 0.05):  # one push of 20 messages at 20 Hz: 0.95 + 0.05 = 1.0 s
+        m.feed("feedback", fb(float(t)))
+    m.feed("feedback", fb(1.01, (0.0, 0.0, 0.0)))  # zero feedback is no input
+    for t in (5.0, 5.05, 5.1):  # a second push: 0.1 + 0.05
+        m.feed("feedback", fb(t))
+    r = m.result()
+    assert r["feedback_time_s"] == pytest.approx(1.15, abs=1e-9)
+    assert r["feedback_messages"] == 23
+
+
+def test_data_efficiency_from_policy_counters():
+    m = SessionMetrics()
+    assert math.isnan(m.result()["data_efficiency"])
+    m.feed("policy_status", {"n_corrections": 40, "n_appended": 2, "n_points": 90})
+    r = m.result()
+    assert r["data_efficiency"] == pytest.approx(38 / 40)
+    assert r["n_points"] == 90
+
+
+def test_goal_error_is_taken_at_the_state_of_the_round_end():
+    m = SessionMetrics()
+    m.feed("state", state(1.0, (0.0, 0.0, 0.0), seated=True))
+    m.feed("event", ev(2.0, "round_finished", round=1, feedback=True))  # arrives before its state
+    m.feed("state", state(2.0, (0.5, 0.0, 0.32)))
+    m.feed("state", state(3.0, (0.9, 0.9, 0.9)))
+    m.feed("event", ev(3.0, "round_finished", round=2, feedback=False))
+    r = m.result()
+    assert [d["round"] for d in r["round_details"]] == [1, 2]
+    assert r["round_details"][0]["goal_error_m"] == pytest.approx(0.02)
+    assert r["round_details"][0]["success"] is True
+    assert r["rounds_of_correction"] == 1
+    assert r["goal_error_m"] == pytest.approx(np.linalg.norm([0.4, 0.9, 0.6]))
+    assert r["success"] is False  # the last round missed the goal
+
+
+def test_success_needs_the_plug_out_and_a_round_without_feedback():
+    m = SessionMetrics()
+    m.feed("state", state(1.0, (0.5, 0.0, 0.3), seated=True))
+    m.feed("event", ev(1.0, "round_finished", round=1, feedback=False))
+    assert m.result()["success"] is False
+    m.feed("state", state(2.0, (0.5, 0.0, 0.3), seated=False))
+    m.feed("event", ev(2.0, "round_finished", round=2, feedback=False))
+    assert m.result()["success"] is True

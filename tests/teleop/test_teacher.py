@@ -1,0 +1,112 @@
+"""The scripted teacher acts like a person, from what a person can see only."""
+
+import numpy as np
+import pytest
+
+from ilosa.errors import ConfigError
+from teleop.teacher import TeacherConfig, UnplugTeacher, polyline_point
+
+SCENE = {"goal": [0.5, 0.2, 0.3], "socket_axis": [0.0, 0.0, 1.0]}
+START = np.array([0.5, -0.1, 0.1])
+
+
+def obs(t, pos, vel=(0, 0, 0), seated=True):
+    return {"t": t, "tcp_pos": np.asarray(pos, float), "twist": np.r_[vel, 0, 0, 0], "task": {"plug_seated": seated}}
+
+
+def test_polyline_point_walks_the_arc_length():
+    pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0.0]])
+    np.testing.assert_allclose(polyline_point(pts, 0.5)[0], [0.5, 0, 0])
+    np.testing.assert_allclose(polyline_point(pts, 1.5)[0], [1, 0.5, 0])
+    p, end = polyline_point(pts, 5.0)
+    assert end and np.allclose(p, [1, 1, 0])
+
+
+def run_demo(teacher, dt=0.01):
+    """Step the teacher through its demonstration with the TCP following the hand exactly."""
+    t, x, events, targets = 0.0, START.copy(), [], []
+    for _ in range(3000):
+        a = teacher.step(obs(t, x))
+        events.append(a.event)
+        if a.hand.active:
+            targets.append(np.asarray(a.hand.target))
+            x = np.asarray(a.hand.target)
+        if a.event == "train":
+            return events, np.asarray(targets), t
+        t += dt
+    raise AssertionError("the demonstration never ended")
+
+
+def test_demonstration_pulls_along_the_socket_axis_then_reaches_the_goal():
+    teacher = UnplugTeacher(SCENE)
+    events, targets, t_end = run_demo(teacher)
+    assert events[0] == "record"
+    cfg = TeacherConfig()
+    first_moves = targets[1:20] - START
+    assert np.allclose(first_moves[:, :2], 0.0) and np.all(first_moves[:, 2] >= 0)  # straight up the axis
+    np.testing.assert_allclose(targets[-1], SCENE["goal"])
+    assert t_end > cfg.dwell_s
+
+
+def test_pushes_along_the_axis_when_the_plug_stays_in_and_toward_the_goal_when_stuck_short():
+    teacher = UnplugTeacher(SCENE)
+    _, _, t = run_demo(teacher)
+    acts = []
+    for _ in range(200):
+        t += 0.01
+        acts.append(teacher.step(obs(t, START, seated=True)))
+    assert "execute" in [a.event for a in acts]
+    pulls = [np.asarray(a.feedback) for a in acts if np.any(a.feedback)]
+    assert pulls, "a stuck plug must draw a correction"
+    cfg = TeacherConfig()
+    for p in pulls:
+        np.testing.assert_allclose(p, [0, 0, cfg.pull_deflection * cfg.device_scale])
+    times = [a for a in acts if np.any(a.feedback)]
+    assert len(times) <= 200 * 0.01 * cfg.feedback_hz + 1  # no faster than the device rate
+    short = np.array([0.5, 0.1, 0.3])  # plug out, stopped 10 cm short of the goal
+    pushes = []
+    for _ in range(200):
+        t += 0.01
+        a = teacher.step(obs(t, short, seated=False))
+        if np.any(a.feedback):
+            pushes.append(np.asarray(a.feedback))
+    assert pushes
+    d = np.asarray(SCENE["goal"]) - short
+    for p in pushes:
+        np.testing.assert_allclose(p / np.linalg.norm(p), d / np.linalg.norm(d), atol=1e-12)
+
+
+def test_marks_the_goal_once_and_finishes_after_a_clean_round():
+    teacher = UnplugTeacher(SCENE)
+    _, _, t = run_demo(teacher)
+    goal = np.asarray(SCENE["goal"])
+    events, notes = [], []
+    for _ in range(5000):
+        t += 0.01
+        a = teacher.step(obs(t, goal, seated=False))
+        events.append(a.event)
+        notes.append(a.note)
+        if teacher.finished:
+            break
+    assert teacher.finished and teacher.success
+    assert events.count("goal") == 1
+    assert teacher.rounds[-1]["success"] and not teacher.rounds[-1]["feedback"]
+    assert "session_finished" in notes
+
+
+def test_gives_up_after_the_round_limit():
+    teacher = UnplugTeacher(SCENE, TeacherConfig(max_rounds=2, round_timeout_s=1.0))
+    _, _, t = run_demo(teacher)
+    for _ in range(2000):
+        t += 0.01
+        teacher.step(obs(t, START, seated=True))
+        if teacher.finished:
+            break
+    assert teacher.finished and not teacher.success and len(teacher.rounds) == 2
+
+
+def test_config_is_validated():
+    with pytest.raises(ConfigError, match="pull_deflection"):
+        TeacherConfig(pull_deflection=1.5)
+    with pytest.raises(ConfigError, match="goal"):
+        UnplugTeacher({"socket_axis": [0, 0, 1]})
