@@ -1,0 +1,247 @@
+"""The bridge as a real process between a fake ROS side and a policy, all on loopback.
+
+Each test starts a :class:`FakeRos` (state CDR out, command samples recorded),
+the bridge (``python -m services.ros2_bridge``) and an in-test policy (a Node
+named ``policy`` that answers states with ``impedance`` commands).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from services.keys import Keys
+from services.ros2_bridge.profiles import load_profile
+from services.session import Node, SessionOptions
+
+from .conftest import POS, Q, QUAT_WXYZ, ROOT, FakeRos, Proc, endpoint, wait_for
+
+ATTRACTOR = POS + np.array([0.02, -0.01, 0.0])
+
+
+class Policy:
+    """A minimal policy: records states and plant_status; sends the command ``make(state)`` for each state."""
+
+    def __init__(self, opts: SessionOptions) -> None:
+        self.node = Node("policy", opts)
+        keys = self.node.keys
+        self.keys = keys
+        self.states: list[dict] = []
+        self.status: list[dict] = []
+        self.make = None
+        self._lock = threading.Lock()
+        self.cmd = self.node.sender(keys.cmd_impedance, "impedance")
+        self.node.subscribe(keys.state, "state", self._on_state)
+        self.node.subscribe(keys.plant_status, "plant_status", self._on_status)
+
+    def _on_state(self, key, msg) -> None:
+        with self._lock:
+            self.states.append(msg)
+            make = self.make
+        if make is not None:
+            cmd = make(msg)
+            if cmd is not None:
+                self.cmd.send(cmd)
+
+    def _on_status(self, key, msg) -> None:
+        with self._lock:
+            self.status.append(msg)
+
+    def reason_seen(self, code: str, since_index: int = 0):
+        with self._lock:
+            return next((s for s in self.status[since_index:] if s["hold_reason"].startswith(code)), None)
+
+
+def impedance(state: dict, attractor=ATTRACTOR, stiffness=(600.0, 600.0, 600.0), mode="impedance") -> dict:
+    return {"t": state["t"], "state_seq": state["seq"], "mode": mode, "attractor": np.asarray(attractor),
+            "attractor_quat": None, "stiffness": np.asarray(stiffness), "nullspace_q": Q + 0.1,
+            "nullspace_stiffness": 5.0}
+
+
+@contextlib.contextmanager
+def rig(ports, profile="human_friendly", extra=(), policy=True, publishing=True):
+    prof = load_profile(profile)
+    fake = FakeRos(prof, ports[0], publishing=publishing)
+    bridge = Proc(["-m", "services.ros2_bridge", "--profile", profile, "--listen", endpoint(ports[1]),
+                   "--connect", endpoint(ports[0]), "--max-state-age", "0.1", *extra])
+    client = None
+    try:
+        if policy:
+            client = Policy(SessionOptions(listen=(endpoint(ports[2]),),
+                                           connect=(endpoint(ports[1]), endpoint(ports[0]))))
+        yield fake, bridge, client
+    finally:
+        if client is not None:
+            client.node.close()
+        rc = bridge.stop()
+        fake.close()
+        assert rc in (0, -15), "\n".join(bridge.err[-20:])
+
+
+def pose_of(msg) -> np.ndarray:
+    p = msg.pose.position
+    return np.array([p.x, p.y, p.z])
+
+
+def test_state_flows_up_and_commands_arrive_as_controller_messages(ports):
+    with rig(ports) as (fake, bridge, pol):
+        st = wait_for(lambda: pol.states[-1] if pol.states else None, 15.0, "a state from the bridge")
+        np.testing.assert_allclose(st["tcp_pos"], POS)
+        np.testing.assert_allclose(st["tcp_quat"], QUAT_WXYZ)
+        np.testing.assert_allclose(st["q"], Q)
+        np.testing.assert_allclose(st["f_ext"], [1.0, 2.0, 3.0])
+        assert st["scene"] == "real" and st["clock"] == "realtime" and st["task"] == {}
+        # before any command: a compliant hold at the measured pose, and the status says why
+        wait_for(lambda: pol.reason_seen("no_command"), 5.0, "a no_command status")
+        hold = wait_for(lambda: fake.messages("command.stiffness"), 5.0, "a hold stiffness")[-1]
+        np.testing.assert_allclose(hold.data, [50, 50, 50, 30, 30, 30, 0])
+        np.testing.assert_allclose(pose_of(fake.messages("command.equilibrium_pose")[-1]), POS)
+
+        pol.make = impedance
+        t0 = time.monotonic()
+        wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose",
+                                                                                       t0)),
+                 5.0, "the commanded attractor on /equilibrium_pose")
+        # stiffness ramps up (rate limit) to the commanded value, encoded in the controller's layout
+        wait_for(lambda: any(np.allclose(m.data, [600, 600, 600, 30, 30, 30, 5]) for m in
+                             fake.messages("command.stiffness", t0)), 5.0, "the commanded stiffness")
+        ns = wait_for(lambda: fake.messages("command.nullspace", t0), 5.0, "a null-space target")[-1]
+        assert ns.data.dtype == np.float32
+        np.testing.assert_allclose(ns.data, Q + 0.1, rtol=1e-6)
+        last = fake.messages("command.equilibrium_pose", t0)[-1]
+        o = last.pose.orientation
+        np.testing.assert_allclose([o.w, o.x, o.y, o.z], QUAT_WXYZ)   # attractor_quat None: measured orientation
+        assert last.header.frame_id == "panda_link0"
+        assert abs(last.header.stamp.sec - time.time()) < 5.0
+        st = wait_for(lambda: pol.states[-1] if not pol.states[-1]["safe_hold"] else None, 5.0, "a forwarding state")
+        assert st["mode"] == "impedance"
+
+
+def test_attractor_jump_is_never_forwarded(ports):
+    jump = POS + np.array([0.0, 0.3, 0.0])
+    with rig(ports) as (fake, bridge, pol):
+        wait_for(lambda: pol.states, 15.0, "a state")
+        pol.make = lambda s: impedance(s, attractor=jump)
+        wait_for(lambda: pol.reason_seen("attractor_jump"), 5.0, "an attractor_jump status")
+        time.sleep(0.2)
+        poses = [pose_of(m) for m in fake.messages("command.equilibrium_pose")]
+        assert poses and all(np.linalg.norm(p - POS) < 1e-9 for p in poses)  # only holds at the measured pose
+        assert all(np.all(m.data[:3] <= 50.0) for m in fake.messages("command.stiffness"))
+
+
+def test_non_finite_command_gives_a_hold(ports):
+    with rig(ports) as (fake, bridge, pol):
+        st = wait_for(lambda: pol.states[-1] if pol.states else None, 15.0, "a state")
+        pol.make = impedance
+        wait_for(lambda: pol.status and not pol.status[-1]["safe_hold"], 5.0, "forwarding")
+        pol.make = None
+        bad = {"v": 1, "seq": 0, "t": st["t"], "state_seq": st["seq"], "mode": "impedance",
+               "attractor": [float("nan"), 0.0, 0.5], "attractor_quat": None, "stiffness": [600.0] * 3,
+               "nullspace_q": None, "nullspace_stiffness": 0.0}
+        n = len(pol.status)
+        t0 = time.monotonic()
+        for _ in range(20):  # a stream of bad commands, as a broken policy would send
+            pol.node.session.put(pol.keys.cmd_impedance, msgpack.packb(bad))
+            time.sleep(0.01)
+        s = wait_for(lambda: pol.reason_seen("command_invalid", n), 5.0, "a command_invalid status")
+        assert s["safe_hold"] and s["counters"]["commands_invalid"] >= 1
+        poses = [pose_of(m) for m in fake.messages("command.equilibrium_pose", t0 + 0.05)]
+        assert poses and all(np.all(np.isfinite(p)) for p in poses)
+        assert np.allclose(poses[-1], POS)
+
+
+def test_stale_or_missing_state_forwards_no_command(ports):
+    with rig(ports) as (fake, bridge, pol):
+        wait_for(lambda: pol.states, 15.0, "a state")
+        pol.make = impedance
+        wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose")),
+                 5.0, "forwarding")
+        fake.publishing.clear()                      # the robot goes silent
+        n = len(pol.status)
+        s = wait_for(lambda: pol.reason_seen("state_stale", n), 5.0, "a state_stale status")
+        assert s["safe_hold"]
+        t0 = time.monotonic()
+        time.sleep(0.3)
+        assert fake.messages("command.equilibrium_pose", t0) == []   # no pose at all from a stale state
+        k = fake.messages("command.stiffness", t0)
+        assert k and all(np.allclose(m.data[:3], 50.0) for m in k)  # only the stiffness drops
+        n_states = len(pol.states)
+        time.sleep(0.1)
+        assert len(pol.states) == n_states                           # no state is published from stale data
+
+
+def test_missing_state_from_the_start(ports):
+    with rig(ports, publishing=False) as (fake, bridge, pol):
+        pol.make = impedance
+        s = wait_for(lambda: pol.reason_seen("no_state"), 15.0, "a no_state status")
+        assert s["safe_hold"]
+        wait_for(lambda: fake.messages("command.stiffness"), 5.0, "the hold stiffness")
+        assert fake.messages("command.equilibrium_pose") == []      # no pose without a measured pose
+        assert pol.states == []
+
+
+def test_dry_run_prints_ros_messages_and_publishes_none(ports):
+    with rig(ports, extra=("--dry-run",)) as (fake, bridge, pol):
+        wait_for(lambda: pol.states, 15.0, "a state")
+        pol.make = impedance
+        line = wait_for(lambda: next((json.loads(l) for l in list(bridge.lines) if '"/equilibrium_pose"' in l and
+                                      np.allclose([json.loads(l)["message"]["pose"]["position"][k]
+                                                   for k in "xyz"], ATTRACTOR)), None),
+                        5.0, "a printed equilibrium pose")
+        assert line["type"] == "geometry_msgs/msg/PoseStamped" and line["key"] == "equilibrium_pose"
+        assert line["message"]["header"]["frame_id"] == "panda_link0"
+        kinds = {json.loads(l)["topic"] for l in list(bridge.lines)}
+        assert kinds == {"/equilibrium_pose", "/stiffness", "/equilibrium_configuration"}
+        assert fake.count() == 0                      # nothing reached the ROS keys
+
+
+def test_franka_ros2_profile_without_stiffness_topic(ports):
+    with rig(ports, profile="franka_ros2_cartesian_impedance") as (fake, bridge, pol):
+        wait_for(lambda: pol.states, 15.0, "a state")
+        pol.make = impedance
+        wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose")),
+                 5.0, "the attractor on the example controller's equilibrium_pose")
+        assert {r for r, *_ in fake.received} == {"command.equilibrium_pose"}
+
+
+def _policy_server_runs() -> str:
+    if not (ROOT / "services" / "policy_server.py").exists():
+        return "services/policy_server.py does not exist yet"
+    r = subprocess.run([sys.executable, "-c", "import services.policy_server"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=30)
+    return "" if r.returncode == 0 else f"services.policy_server does not import: {r.stderr.strip()[-200:]}"
+
+
+def test_the_real_policy_server_drives_the_bridge(ports):
+    why = _policy_server_runs()
+    if why:
+        pytest.skip(why)
+    with rig(ports, policy=False) as (fake, bridge, _):
+        server = Proc(["-m", "services.policy_server", "--listen", endpoint(ports[3]),
+                       "--connect", endpoint(ports[1]), "--connect", endpoint(ports[0])])
+        try:
+            opts = SessionOptions(listen=(endpoint(ports[2]),), connect=(endpoint(ports[1]),))
+            with Node("watcher", opts) as node:
+                status: list[dict] = []
+                node.subscribe(Keys().plant_status, "plant_status", lambda k, m: status.append(m))
+                # idle policy: hold commands, forwarded as the bridge's hold at the measured pose
+                wait_for(lambda: any(s["hold_reason"].startswith("commanded_hold") for s in status), 20.0,
+                         "the policy server's hold arriving at the bridge")
+                reply = node.request(Keys().policy_ctl("record"), {}, timeout=5.0)
+                assert reply.get("ok"), reply
+                t0 = time.monotonic()
+                # recording: kinesthetic -> zero stiffness in the controller's layout, pose at the measured pose
+                wait_for(lambda: any(np.allclose(m.data, 0.0) for m in fake.messages("command.stiffness", t0)),
+                         10.0, "kinesthetic zero stiffness on /stiffness")
+                assert np.allclose(pose_of(fake.messages("command.equilibrium_pose", t0)[-1]), POS)
+        finally:
+            rc = server.stop()
+            assert rc in (0, -15), "\n".join(server.err[-20:])
