@@ -101,8 +101,8 @@ class RosSide:
         self._joint: tuple[np.ndarray, np.ndarray, float] | None = None
         self._force = np.zeros(3)
         self._count = 0
-        self._seq = 0
-        self._gid = os.urandom(16)
+        self._seq: collections.Counter = collections.Counter()   # per publisher, as in rmw_zenoh
+        self._gid = {role: os.urandom(16) for role in COMMAND_ROLES}  # one GID per publisher
         self._entities: list[Any] = []
         handlers = {"state.joint_states": self._on_joint, "state.pose": self._on_pose,
                     "state.wrench": self._on_wrench}
@@ -199,11 +199,11 @@ class RosSide:
             else:
                 payload = cdr.encode(message, spec.type)
                 if self.profile.key_format == "rmw_zenoh":
-                    attachment = rmw_attachment(self._seq, t_ns, self._gid)
+                    attachment = rmw_attachment(self._seq[role], t_ns, self._gid[role])
                     self._pubs[role].put(payload, attachment=attachment)
                 else:
                     self._pubs[role].put(payload)
-            self._seq += 1
+            self._seq[role] += 1
             self.sent[role] += 1
         return len(pairs)
 

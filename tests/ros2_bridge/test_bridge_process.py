@@ -245,3 +245,52 @@ def test_the_real_policy_server_drives_the_bridge(ports):
         finally:
             rc = server.stop()
             assert rc in (0, -15), "\n".join(server.err[-20:])
+
+
+def test_rmw_zenoh_keys_and_attachment(ports, tmp_path):
+    raw = json.loads((ROOT / "services/ros2_bridge/profiles/human_friendly.json").read_text())
+    raw.update(name="rmw_test", key_format="rmw_zenoh", domain_id=7)
+    for group in ("state", "command"):
+        for spec in raw[group].values():
+            spec["type_hash"] = "RIHS01_" + "0123456789abcdef" * 4
+    path = tmp_path / "rmw_test.json"
+    path.write_text(json.dumps(raw))
+    prof = load_profile(str(path))
+    assert prof.key("command.stiffness") == \
+        "7/stiffness/std_msgs::msg::dds_::Float32MultiArray_/RIHS01_" + "0123456789abcdef" * 4
+    with rig(ports, profile=str(path)) as (fake, bridge, pol):
+        wait_for(lambda: pol.states, 15.0, "a state over rmw_zenoh keys")
+        wait_for(lambda: len(fake.received) >= 6, 5.0, "command samples")
+        with fake._lock:
+            samples = list(fake.received)
+        seqs: dict[str, list[int]] = {}
+        gids: dict[str, set[bytes]] = {}
+        for role, _, payload, att in samples:
+            assert att is not None and len(att) == 33 and att[16] == 16
+            seqs.setdefault(role, []).append(int.from_bytes(att[:8], "little", signed=True))
+            gids.setdefault(role, set()).add(att[17:])
+            ts = int.from_bytes(att[8:16], "little", signed=True)
+            assert abs(ts / 1e9 - time.time()) < 5.0
+        assert set(seqs) == {"command.equilibrium_pose", "command.stiffness", "command.nullspace"}
+        for role, s in seqs.items():                                  # per publisher: increasing by one
+            assert all(b > a for a, b in zip(s, s[1:])) and s[-1] - s[0] < 2 * len(s), (role, s)
+        assert all(len(g) == 1 for g in gids.values())                # one GID per publisher ...
+        assert len(set.union(*gids.values())) == 3                    # ... and a different one for each
+
+
+def test_policy_leaving_gives_a_hold(ports):
+    with rig(ports) as (fake, bridge, pol):
+        wait_for(lambda: pol.states, 15.0, "a state")
+        pol.make = impedance
+        wait_for(lambda: pol.status and not pol.status[-1]["safe_hold"], 5.0, "forwarding")
+        watcher = Node("watcher", SessionOptions(listen=(endpoint(ports[3]),), connect=(endpoint(ports[1]),)))
+        try:
+            seen: list[dict] = []
+            watcher.subscribe(Keys().plant_status, "plant_status", lambda k, m: seen.append(m))
+            time.sleep(0.3)
+            pol.node.close()                          # the policy's liveliness token goes away
+            s = wait_for(lambda: next((m for m in seen if m["hold_reason"].startswith("no_command")), None),
+                         5.0, "a hold after the policy left")
+            assert s["safe_hold"]
+        finally:
+            watcher.close()
