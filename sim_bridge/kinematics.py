@@ -1,0 +1,123 @@
+"""Franka Panda kinematics from the published modified-DH table, in plain numpy.
+
+Each joint contributes ``T_i = RotX(alpha_i) @ TransX(a_i) @ RotZ(q_i) @ TransZ(d_i)``
+(Craig's modified convention); the flange sits ``FLANGE_D`` further along the last
+joint axis. This module is the oracle the MuJoCo model is checked against and the
+source the MJCF generator reads; it imports nothing but numpy.
+
+Quaternions are ``(w, x, y, z)`` throughout, unit norm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# (a [m], d [m], alpha [rad]) per joint, Franka Panda, modified DH.
+DH_TABLE: tuple[tuple[float, float, float], ...] = (
+    (0.0, 0.333, 0.0),
+    (0.0, 0.0, -np.pi / 2),
+    (0.0, 0.316, np.pi / 2),
+    (0.0825, 0.0, np.pi / 2),
+    (-0.0825, 0.384, -np.pi / 2),
+    (0.0, 0.0, np.pi / 2),
+    (0.088, 0.0, np.pi / 2),
+)
+FLANGE_D = 0.107  # flange offset along joint-7 axis [m]
+
+JOINT_LOWER = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+JOINT_UPPER = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # [N m]
+LINK_MASSES = (4.97, 0.65, 3.23, 3.59, 1.23, 1.67, 0.74)  # links 1..7 [kg], Gaz et al. 2019
+HAND_MASS = 0.73  # [kg]
+READY_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+
+
+def rot_x(angle: float) -> np.ndarray:
+    """Homogeneous rotation about x by ``angle`` [rad]; (4, 4)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+
+def rot_z(angle: float) -> np.ndarray:
+    """Homogeneous rotation about z by ``angle`` [rad]; (4, 4)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def trans(x: float, y: float, z: float) -> np.ndarray:
+    """Homogeneous translation [m]; (4, 4)."""
+    t = np.eye(4)
+    t[:3, 3] = (x, y, z)
+    return t
+
+
+def joint_transform(a: float, d: float, alpha: float, q: float) -> np.ndarray:
+    """Modified-DH link transform ``RotX(alpha) TransX(a) RotZ(q) TransZ(d)``; (4, 4)."""
+    return rot_x(alpha) @ trans(a, 0.0, 0.0) @ rot_z(q) @ trans(0.0, 0.0, d)
+
+
+def flange_pose(q: np.ndarray) -> np.ndarray:
+    """Flange pose in the base frame for joint angles ``q`` (7,) [rad]; (4, 4)."""
+    q = np.asarray(q, dtype=float).reshape(7)
+    t = np.eye(4)
+    for (a, d, alpha), qi in zip(DH_TABLE, q):
+        t = t @ joint_transform(a, d, alpha, qi)
+    return t @ trans(0.0, 0.0, FLANGE_D)
+
+
+def mat_to_quat(r: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) to unit quaternion (4,) wxyz with w >= 0 (Shepperd's method)."""
+    r = np.asarray(r, dtype=float)
+    tr = np.trace(r)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s])
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
+        q = np.empty(4)
+        q[0] = (r[k, j] - r[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (r[j, i] + r[i, j]) / s
+        q[1 + k] = (r[k, i] + r[i, k]) / s
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion (4,) wxyz to rotation matrix (3, 3)."""
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product ``p * q`` of quaternions (4,) wxyz."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return np.array([
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    ])
+
+
+def quat_error(q_desired: np.ndarray, q_current: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) [rad] in the base frame that turns ``q_current`` into ``q_desired``.
+
+    ``log(q_d * conj(q))``, taking the short way round (|angle| <= pi).
+    """
+    qc = np.array([q_current[0], -q_current[1], -q_current[2], -q_current[3]])
+    e = quat_mul(q_desired, qc)
+    if e[0] < 0:
+        e = -e
+    v = e[1:]
+    s = np.linalg.norm(v)
+    if s < 1e-12:
+        return 2.0 * v
+    return (2.0 * np.arctan2(s, e[0]) / s) * v

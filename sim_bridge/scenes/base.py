@@ -1,0 +1,99 @@
+"""What every task scene provides to the plant.
+
+A scene adds world objects and a tool (geoms held at the TCP) to the model spec,
+says where the TCP starts, puts its objects back at reset, updates its task
+state after every physics step (after ``mj_step2``, when constraint and contact
+forces are current) and reports what a person can see (``info``) and what a
+judge needs (``task``). Geometry is fixed at build time; only per-reset offsets
+(``SimConfig.scene_jitter``) move objects, through mocap bodies or free joints.
+
+Collision bits: static world geoms ``contype 1 / conaffinity 3``, movable objects
+the same, fixtures that only the tool touches ``0 / 2``, tool geoms ``2 / 1``;
+the arm and hand are visual only.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from ..config import SimConfig
+
+# TCP orientation with the tool pointing down, hand x along base x (the "ready" orientation).
+DOWN_QUAT = np.array([0.0, 1.0, 0.0, 0.0])
+
+WORLD = {"contype": 1, "conaffinity": 3}
+FIXTURE = {"contype": 0, "conaffinity": 2}
+TOOL = {"contype": 2, "conaffinity": 1}
+
+
+def add_geom(body: mujoco.MjsBody, name: str, gtype: str, size, pos=(0, 0, 0), quat=(1, 0, 0, 0),
+             rgba=(0.7, 0.7, 0.7, 1), bits: dict | None = None, **extra) -> mujoco.MjsGeom:
+    """Add a geom to ``body`` (size in MuJoCo's convention: half sizes for boxes) [m]."""
+    types = {"box": mujoco.mjtGeom.mjGEOM_BOX, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+             "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE}
+    size3 = list(size) + [0.0] * (3 - len(size))
+    g = body.add_geom(name=name, type=types[gtype], size=size3, pos=list(pos), quat=list(quat), rgba=list(rgba))
+    bits = FIXTURE if bits is None else bits
+    g.contype = bits["contype"]
+    g.conaffinity = bits["conaffinity"]
+    for key, value in extra.items():
+        setattr(g, key, value)
+    return g
+
+
+class Scene:
+    """Base class: the empty table. Subclasses override what they need."""
+
+    name = "free"
+    #: start TCP position [m] (before jitter) and orientation wxyz
+    start_pos = np.array([0.45, 0.0, 0.30])
+    start_quat = DOWN_QUAT
+
+    def __init__(self, config: SimConfig) -> None:
+        self.config = config
+        self.offset = np.zeros(3)
+
+    # --- build time -----------------------------------------------------------------
+    def build(self, spec: mujoco.MjSpec, tool: mujoco.MjsBody) -> None:
+        """Add world objects to ``spec`` and tool geoms to ``tool`` (a body at the TCP frame)."""
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        """Look up ids once after compilation."""
+
+    # --- reset ----------------------------------------------------------------------
+    def draw_offset(self, rng: np.random.Generator) -> None:
+        """Draw this reset's xy offset of the scene's object from ``rng``."""
+        j = self.config.scene_jitter
+        self.offset = np.zeros(3)
+        if j > 0:
+            self.offset[:2] = rng.uniform(-j, j, size=2)
+
+    def start_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Start TCP position (3,) [m] and orientation (4,) wxyz for this reset."""
+        return self.start_pos.copy(), self.start_quat.copy()
+
+    def reset(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Put the scene's objects at their start state (the arm is already placed)."""
+
+    # --- every step -----------------------------------------------------------------
+    def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Update task state; called right after ``mj_step2``."""
+
+    # --- readouts ---------------------------------------------------------------------
+    def task(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, Any]:
+        """JSON-able task state."""
+        return {}
+
+    def info(self) -> dict[str, Any]:
+        """JSON-able description of what a person can see of the scene."""
+        pos, quat = self.start_pose()
+        return {"scene": self.name, "start_tcp_pos": pos.tolist(), "start_tcp_quat": quat.tolist(),
+                "goal": None, "table_height": 0.0}
+
+
+def tolist(v) -> list[float]:
+    """A JSON-able list of floats from an array-like."""
+    return [float(x) for x in np.asarray(v).ravel()]

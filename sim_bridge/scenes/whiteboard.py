@@ -1,0 +1,130 @@
+"""``whiteboard``: a vertical board facing the robot and a wiping tip at the TCP.
+
+The board surface is the plane x = ``board_center[0]`` (normal -x, towards the
+robot), ``board_size`` wide (y) and high (z), divided into square cells of
+``board_cell``. The hand points down, as in the other scenes, and holds an eraser
+whose wiping face looks forward: a sphere of radius 15 mm whose front point is
+``TIP_OFFSET`` = 55 mm ahead of the TCP along the hand's x axis (base +x at the
+start orientation). The Panda's wrist cannot point the hand itself at a board this
+close (joint 6 runs into its limit), and a forward-looking eraser also leaves the
+contact force in line with the TCP, so it adds no torque about it. The TCP starts
+with the eraser 3 cm in front of the board. After every
+step the normal force between tip and board is summed over their contacts
+(``mj_contactForce`` after ``mj_step2``) and averaged over ``force_window``,
+because sliding contact force flickers from step to step; the cell under the
+contact is marked wiped while that average is at least ``wipe_force``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from .base import DOWN_QUAT, FIXTURE, TOOL, Scene, add_geom, tolist
+
+TIP_RADIUS = 0.015  # [m]
+BOARD_THICKNESS = 0.02  # [m]
+BOARD_FRICTION = 0.2
+TIP_OFFSET = 0.055  # eraser front point ahead of the TCP along the hand x axis [m]
+NORMAL = np.array([-1.0, 0.0, 0.0])
+
+
+class WhiteboardScene(Scene):
+    """Wiping; task state reports the averaged normal force and the wiped cells."""
+
+    name = "whiteboard"
+
+    def __init__(self, config) -> None:
+        super().__init__(config)
+        w, h = config.board_size
+        self.shape = (max(1, int(round(w / config.board_cell))), max(1, int(round(h / config.board_cell))))
+        self.wiped = np.zeros(self.shape, dtype=bool)
+        self.window = max(1, int(round(config.force_window / config.timestep)))
+        self.forces = np.zeros(self.window)
+        self.k = 0
+        self.contact_point: np.ndarray | None = None
+        self._buf = np.zeros(6)
+
+    start_quat = DOWN_QUAT
+
+    def start_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        c = np.asarray(self.config.board_center)
+        w, h = self.config.board_size
+        return c + np.array([-TIP_OFFSET - 0.03, -0.3 * w, 0.3 * h]), self.start_quat.copy()
+
+    def build(self, spec: mujoco.MjSpec, tool: mujoco.MjsBody) -> None:
+        c = np.asarray(self.config.board_center)
+        w, h = self.config.board_size
+        board = spec.worldbody.add_body(name="board", pos=(c + [BOARD_THICKNESS / 2, 0, 0]).tolist())
+        add_geom(board, "board_surface", "box", [BOARD_THICKNESS / 2, w / 2, h / 2], rgba=(0.97, 0.97, 0.97, 1),
+                 bits=FIXTURE, priority=1, friction=[BOARD_FRICTION, 0.005, 0.0001])
+        for side in (-1, 1):
+            add_geom(board, f"board_leg{side:+d}", "box", [0.01, 0.01, (c[2] - h / 2) / 2],
+                     pos=[0.01, side * (w / 2 - 0.01), -h / 2 - (c[2] - h / 2) / 2], rgba=(0.4, 0.4, 0.4, 1),
+                     bits={"contype": 0, "conaffinity": 0})
+        add_geom(tool, "eraser_arm", "box", [(TIP_OFFSET - TIP_RADIUS) / 2, 0.006, 0.006],
+                 pos=[(TIP_OFFSET - TIP_RADIUS) / 2, 0, 0], rgba=(0.3, 0.3, 0.3, 1),
+                 bits={"contype": 0, "conaffinity": 0}, mass=0.01)
+        add_geom(tool, "wiper", "sphere", [TIP_RADIUS], pos=[TIP_OFFSET - TIP_RADIUS, 0, 0], rgba=(0.2, 0.3, 0.9, 1),
+                 bits=TOOL, mass=0.03)
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        self.tip_geom = model.geom("wiper").id
+        self.board_geom = model.geom("board_surface").id
+
+    def reset(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.wiped[:] = False
+        self.forces[:] = 0
+        self.k = 0
+        self.contact_point = None
+
+    def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        total = 0.0
+        point = None
+        if data.ncon:
+            g = data.contact.geom
+            hits = np.flatnonzero(((g[:, 0] == self.tip_geom) & (g[:, 1] == self.board_geom))
+                                  | ((g[:, 1] == self.tip_geom) & (g[:, 0] == self.board_geom)))
+            for i in hits:
+                mujoco.mj_contactForce(model, data, int(i), self._buf)
+                total += self._buf[0]
+                point = data.contact.pos[i].copy()
+        self.forces[self.k % self.window] = total
+        self.k += 1
+        self.contact_point = point
+        if point is not None and self.normal_force() >= self.config.wipe_force:
+            cell = self._cell(point)
+            if cell is not None:
+                self.wiped[cell] = True
+
+    def normal_force(self) -> float:
+        """Normal force tip-board averaged over the last ``force_window`` [N]."""
+        n = min(self.k, self.window)
+        return float(self.forces.sum() / n) if n else 0.0
+
+    def _cell(self, point: np.ndarray) -> tuple[int, int] | None:
+        c = np.asarray(self.config.board_center)
+        w, h = self.config.board_size
+        i = int(np.floor((point[1] - (c[1] - w / 2)) / w * self.shape[0]))
+        j = int(np.floor((point[2] - (c[2] - h / 2)) / h * self.shape[1]))
+        if 0 <= i < self.shape[0] and 0 <= j < self.shape[1]:
+            return i, j
+        return None
+
+    def task(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, Any]:
+        cells = np.argwhere(self.wiped)
+        return {"normal_force": self.normal_force(), "in_contact": self.contact_point is not None,
+                "contact_point": None if self.contact_point is None else tolist(self.contact_point),
+                "wiped_fraction": float(self.wiped.mean()), "wiped_cells": cells.tolist()}
+
+    def info(self) -> dict[str, Any]:
+        out = super().info()
+        out.update({"board_point": tolist(self.config.board_center), "board_normal": tolist(NORMAL),
+                    "board_size": list(self.config.board_size), "cell_size": self.config.board_cell,
+                    "cells_shape": list(self.shape), "wipe_force": self.config.wipe_force,
+                    "cell_axes": ["y", "z"], "tip_radius": TIP_RADIUS,
+                    "tip_offset": [TIP_OFFSET, 0.0, 0.0],
+                    "tcp_x_at_contact": float(self.config.board_center[0] - TIP_OFFSET)})
+        return out

@@ -1,0 +1,317 @@
+"""The simulated plant: a MuJoCo Panda under Cartesian impedance control, in a task scene.
+
+Each physics step (``SimConfig.timestep``, 1 ms) runs the controller on the
+state after ``mj_step1`` (kinematics, mass-matrix factor and bias forces are
+current), writes the motor torques and the external wrench, runs ``mj_step2``,
+lets the scene read constraint and contact forces (current only now), snapshots
+the constraint forces for the external-force estimate, and runs the next
+``mj_step1`` so that positions read between steps are consistent with ``qpos``.
+The last command is held between policy updates (zero-order hold).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from ilosa.errors import ConfigError
+
+from .command import MODES, Command, sanitize
+from .config import SimConfig
+from .controller import CartesianImpedance
+from .errors import SceneError, SimulationError
+from .ik import solve_ik
+from .kinematics import READY_Q
+from .model import build_model
+from .scenes import SCENES, make_scene
+from .state import PlantState
+
+log = logging.getLogger(__name__)
+
+
+class PandaSim:
+    """A Panda in scene ``scene`` (one of :data:`SCENES`), reset to its start.
+
+    Parameters
+    ----------
+    scene: scene name.
+    config: plant configuration.
+    seed: seed of the reset randomisation (only ``SimConfig.scene_jitter`` uses it).
+    """
+
+    def __init__(self, scene: str = "unplug", config: SimConfig | None = None, seed: int = 0) -> None:
+        config = SimConfig() if config is None else config
+        if not isinstance(config, SimConfig):
+            raise ConfigError(f"config must be a SimConfig, got {type(config).__name__}")
+        self.config = config
+        self.scene_name = scene
+        self._scene = make_scene(scene, config)
+        self.model, self._h = build_model(self._scene, config)
+        self.data = mujoco.MjData(self.model)
+        self._ctrl = CartesianImpedance(np.asarray(config.torque_limits), config.damping_ratio)
+        nv = self.model.nv
+        h = self._h
+        contiguous = np.array_equal(h.dof_adr, np.arange(h.dof_adr[0], h.dof_adr[0] + 7))
+        self._dofs = slice(int(h.dof_adr[0]), int(h.dof_adr[0]) + 7) if contiguous else h.dof_adr
+        qcontig = np.array_equal(h.qpos_adr, np.arange(h.qpos_adr[0], h.qpos_adr[0] + 7))
+        self._qs = slice(int(h.qpos_adr[0]), int(h.qpos_adr[0]) + 7) if qcontig else h.qpos_adr
+        acontig = np.array_equal(h.actuators, np.arange(h.actuators[0], h.actuators[0] + 7))
+        self._acts = slice(int(h.actuators[0]), int(h.actuators[0]) + 7) if acontig else h.actuators
+        self._jac = np.zeros((6, nv))
+        self._x = np.zeros((6, nv))
+        self._tau0 = np.zeros(nv)
+        self._err = np.zeros(6)
+        self._k6 = np.zeros(6)
+        self._d_extra = np.zeros(6)
+        self._quat = np.zeros(4)
+        self._dquat = np.zeros(3)
+        self._qfrc_c = np.zeros(nv)
+        self._jac_last = np.zeros((6, nv))
+        self._f_applied_last = np.zeros(3)
+        self._tau = np.zeros(7)
+        self._xfrc_on = False
+        self._force = np.zeros(3)
+        self._hand: tuple[np.ndarray, float, float] | None = None
+        self._ik_cache: dict[tuple, np.ndarray] = {}
+        self._seed = seed
+        self.refused_commands = 0
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | None = None) -> PlantState:
+        """Put arm and scene at the scene's start; ``seed=None`` reuses the last seed. Returns the state."""
+        if seed is not None:
+            self._seed = seed
+        rng = np.random.default_rng(self._seed)
+        self._scene.draw_offset(rng)
+        pos, quat = self._scene.start_pose()
+        key = tuple(np.round(self._scene.offset, 12))
+        if key not in self._ik_cache:
+            h = self._h
+            self._ik_cache[key] = solve_ik(self.model, h.site, h.qpos_adr, h.dof_adr, pos, quat, READY_Q,
+                                           h.q_lower, h.q_upper, qpos0=self.model.qpos0)
+        q0 = self._ik_cache[key]
+        self.start_q = q0.copy()
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self._qs] = q0
+        self._scene.reset(m, d)
+        self._force[:] = 0
+        self._hand = None
+        self._xfrc_on = False
+        self._qfrc_c[:] = 0
+        self._f_applied_last[:] = 0
+        self._tau[:] = 0
+        mujoco.mj_step1(m, d)
+        tcp, tq = self._tcp_pose()
+        self._cmd = Command(tcp, np.full(3, self.config.hold_stiffness), tq, q0.copy(),
+                            self.config.nullspace_stiffness, "hold")
+        return self.state()
+
+    # --------------------------------------------------------------- commands
+    def command(
+        self,
+        attractor: Any,
+        stiffness: Any,
+        attractor_quat: Any = None,
+        nullspace_q: Any = None,
+        nullspace_stiffness: float = 0.0,
+        mode: str = "impedance",
+    ) -> bool:
+        """Set the held command; returns False (and counts it) if refused.
+
+        attractor: (3,) [m]; stiffness: (3,) [N/m], clamped to [0, max_stiffness];
+        attractor_quat: (4,) wxyz or None to keep the current orientation target;
+        nullspace_q: (7,) [rad] or None for the start configuration at the configured
+        null-space stiffness; nullspace_stiffness [N m/rad] for a given ``nullspace_q``;
+        mode: "impedance" | "kinesthetic" (zero translational stiffness, the hand moves
+        the arm; attractor and stiffness are ignored) | "hold" (attractor at the TCP
+        pose when hold was entered, ``hold_stiffness``; attractor and stiffness ignored).
+        """
+        tcp, tq = self._tcp_pose()
+        prev = self._cmd
+        if mode in ("hold", "kinesthetic"):
+            # the safe modes never depend on the attractor or stiffness sent with them
+            attractor, stiffness = tcp, np.zeros(3)
+            if mode == "hold" and prev.mode == "hold":
+                attractor, attractor_quat = prev.attractor, prev.attractor_quat
+            elif mode == "hold":
+                attractor_quat = tq
+        cmd = sanitize(
+            attractor, stiffness, attractor_quat, nullspace_q, nullspace_stiffness, mode,
+            tcp_pos=tcp, previous=prev, default_nullspace_q=self.start_q,
+            default_nullspace_stiffness=self.config.nullspace_stiffness,
+            max_stiffness=self.config.max_stiffness, max_distance=self.config.max_attractor_distance,
+            max_nullspace_stiffness=self.config.max_nullspace_stiffness,
+            q_lower=self._h.q_lower, q_upper=self._h.q_upper,
+        )
+        if cmd is None:
+            self.refused_commands += 1
+            log.warning("refused command %d (mode %r): malformed or non-finite", self.refused_commands, mode)
+            return False
+        if mode == "hold":
+            cmd = Command(cmd.attractor, np.full(3, self.config.hold_stiffness), cmd.attractor_quat,
+                          cmd.nullspace_q, cmd.nullspace_stiffness, "hold")
+        self._cmd = cmd
+        return True
+
+    def hold(self) -> None:
+        """Enter the safe hold (compliant, at the TCP pose of now); never refused."""
+        self.command(None, None, mode="hold")
+
+    @property
+    def current_command(self) -> Command:
+        """The command in force (after clamping)."""
+        return self._cmd
+
+    def set_hand(self, target: Any, stiffness: float | None = None, damping: float | None = None) -> bool:
+        """A virtual hand: spring [N/m] and damper [N s/m] pulling the TCP toward ``target`` (3,) [m].
+
+        ``target=None`` lets go. Defaults from ``SimConfig.hand_stiffness`` / ``hand_damping``.
+        Returns False if the values are malformed (the hand is then unchanged).
+        """
+        if target is None:
+            self._hand = None
+            return True
+        k = self.config.hand_stiffness if stiffness is None else stiffness
+        c = self.config.hand_damping if damping is None else damping
+        try:
+            t = np.asarray(target, dtype=float)
+            k, c = float(k), float(c)
+        except (TypeError, ValueError):
+            return False
+        if t.shape != (3,) or not np.all(np.isfinite(t)) or not (np.isfinite(k) and np.isfinite(c)) \
+                or k < 0 or c < 0:
+            return False
+        self._hand = (t.copy(), k, c)
+        return True
+
+    def apply_force(self, force: Any) -> bool:
+        """A persistent external force (3,) [N] at the TCP, base frame, until changed. False if malformed."""
+        try:
+            f = np.asarray(force, dtype=float)
+        except (TypeError, ValueError):
+            return False
+        if f.shape != (3,) or not np.all(np.isfinite(f)):
+            return False
+        self._force[:] = f
+        return True
+
+    def remove_box(self) -> None:
+        """Take the box away (box scene only): the contact-loss experiment."""
+        if self.scene_name != "box":
+            raise SceneError(f"remove_box needs the 'box' scene, this is {self.scene_name!r}")
+        self._scene.remove(self.model, self.data)
+        mujoco.mj_step1(self.model, self.data)
+
+    # -------------------------------------------------------------- stepping
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps, the controller running every step."""
+        m, d, scene = self.model, self.data, self._scene
+        for _ in range(int(n)):
+            self._control()
+            mujoco.mj_step2(m, d)
+            scene.after_step(m, d)
+            np.copyto(self._qfrc_c, d.qfrc_constraint)
+            mujoco.mj_step1(m, d)
+        if not np.isfinite(d.qpos).all() or not np.isfinite(d.qvel).all():
+            raise SimulationError(f"physics diverged at t = {d.time:.3f} s; reset the plant")
+
+    def _control(self) -> None:
+        m, d, h, cfg = self.model, self.data, self._h, self.config
+        cmd = self._cmd
+        jac, x, err, k6 = self._jac, self._x, self._err, self._k6
+        mujoco.mj_jacSite(m, d, jac[:3], jac[3:], h.site)
+        mujoco.mj_solveM(m, d, x, jac)
+        twist = jac @ d.qvel
+        pos = d.site_xpos[h.site]
+        quat = self._quat
+        mujoco.mju_mat2Quat(quat, d.site_xmat[h.site])
+        np.subtract(cmd.attractor, pos, out=err[:3])
+        dist = np.sqrt(err[0] * err[0] + err[1] * err[1] + err[2] * err[2])
+        if dist > cfg.max_attractor_distance:
+            err[:3] *= cfg.max_attractor_distance / dist
+        mujoco.mju_subQuat(self._dquat, cmd.attractor_quat, quat)
+        mujoco.mju_rotVecQuat(err[3:], self._dquat, quat)
+        kr = cfg.rotational_stiffness
+        if cmd.mode == "kinesthetic":
+            k6[:3] = 0.0
+            self._d_extra[:3] = cfg.kinesthetic_damping
+        else:
+            k6[:3] = cmd.stiffness
+            self._d_extra[:3] = 0.0
+        k6[3:] = kr
+        q = d.qpos[self._qs]
+        dq = d.qvel[self._dofs]
+        kn = cmd.nullspace_stiffness
+        dn = max(2.0 * np.sqrt(kn), cfg.nullspace_damping_min)
+        self._tau0[self._dofs] = kn * (cmd.nullspace_q - q) - dn * dq
+        tau_full = self._ctrl.torque(jac, x, d.qfrc_bias, err, twist, k6, self._d_extra, self._tau0)
+        tau = self._ctrl.clip(tau_full[self._dofs])
+        d.ctrl[self._acts] = tau
+        self._tau = tau
+        # external wrench at the TCP: disturbance plus the virtual hand
+        f = self._force
+        if self._hand is not None:
+            target, kh, ch = self._hand
+            f = f + kh * (target - pos) - ch * twist[:3]
+        np.copyto(self._jac_last, jac)
+        self._f_applied_last = f
+        if f.any():
+            body = h.body
+            d.xfrc_applied[body, :3] = f
+            d.xfrc_applied[body, 3:] = np.cross(pos - d.xipos[body], f)
+            self._xfrc_on = True
+        elif self._xfrc_on:
+            d.xfrc_applied[h.body] = 0.0
+            self._xfrc_on = False
+
+    # ------------------------------------------------------------- readouts
+    def _tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        d = self.data
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, d.site_xmat[self._h.site])
+        if quat[0] < 0:
+            quat = -quat
+        return d.site_xpos[self._h.site].copy(), quat
+
+    def state(self) -> PlantState:
+        """The plant's readout now (see :class:`PlantState`)."""
+        m, d = self.model, self.data
+        pos, quat = self._tcp_pose()
+        jac = np.zeros((6, m.nv))
+        mujoco.mj_jacSite(m, d, jac[:3], jac[3:], self._h.site)
+        jl = self._jac_last
+        f_c = np.zeros(3)
+        if self._qfrc_c.any():
+            f_c = np.linalg.solve(jl @ jl.T, jl @ self._qfrc_c)[:3]
+        return PlantState(
+            t=float(d.time), tcp_pos=pos, tcp_quat=quat, twist=jac @ d.qvel,
+            q=d.qpos[self._qs].copy(), dq=d.qvel[self._dofs].copy(),
+            f_ext=np.asarray(self._f_applied_last, dtype=float) + f_c, tau=np.array(self._tau),
+            mode=self._cmd.mode, task=self._scene.task(m, d),
+        )
+
+    def scene_info(self) -> dict[str, Any]:
+        """JSON-able description of the scene as a person sees it (goal, start pose, axes, ...)."""
+        info = self._scene.info()
+        info.update({"timestep": self.config.timestep, "max_stiffness": self.config.max_stiffness,
+                     "rotational_stiffness": self.config.rotational_stiffness,
+                     "max_attractor_distance": self.config.max_attractor_distance,
+                     "start_q": self.start_q.tolist(), "modes": list(MODES), "scenes": list(SCENES)})
+        return info
+
+    def render(self, path: str, width: int = 640, height: int = 480, camera: str | int = -1) -> str:
+        """Write an offscreen PNG of the current state to ``path``; returns the path."""
+        from .render import render_png
+
+        return render_png(self.model, self.data, path, width, height, camera)
+
+    def view(self) -> None:
+        """Open MuJoCo's passive viewer (needs a display); blocks until it is closed, stepping in real time."""
+        from .render import open_viewer
+
+        open_viewer(self)
