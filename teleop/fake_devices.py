@@ -23,7 +23,7 @@ from pathlib import Path
 
 from .backend import DeviceError
 from .hidraw import REPORT_BUTTONS, REPORT_ROTATION, REPORT_TRANSLATION
-from .spacenavd import EVENT, UEV_MOTION, UEV_PRESS, UEV_RELEASE, hid_to_spnav
+from .spacenavd import EVENT, UEV_MOTION, UEV_PRESS, UEV_RELEASE
 
 
 def translation_report(x: int, y: int, z: int) -> bytes:
@@ -138,9 +138,9 @@ class FakeSpacenavd:
             for conn in self._clients:
                 conn.sendall(data)
 
-    def motion(self, hid_axes: tuple[int, ...], period_ms: int = 8) -> None:
-        """A motion event for a deflection given in the HID frame (converted to spacenavd's)."""
-        self.send_raw(EVENT.pack(UEV_MOTION, *hid_to_spnav(tuple(hid_axes)), period_ms))
+    def motion(self, axes: tuple[int, ...], period_ms: int = 8) -> None:
+        """A motion event; ``axes`` in spacenavd's own frame (x right, y up, z away from the user)."""
+        self.send_raw(EVENT.pack(UEV_MOTION, *axes, period_ms))
 
     def button(self, bnum: int, press: bool) -> None:
         self.send_raw(EVENT.pack(UEV_PRESS if press else UEV_RELEASE, bnum, 0, 0, 0, 0, 0, 0))

@@ -39,10 +39,6 @@ def spnav_to_hid(values: tuple[int, ...]) -> tuple[int, ...]:
     return (x, -z, -y, rx, -rz, -ry)
 
 
-#: the inverse of :func:`spnav_to_hid` is itself (swap and negate twice is the identity)
-hid_to_spnav = spnav_to_hid
-
-
 class EventDecoder:
     """Frames the byte stream into events and keeps the button mask from press/release."""
 

@@ -76,10 +76,10 @@ def mesh():
         yield Recorder(node), ["--listen", f"tcp/127.0.0.1:{service_port}", "--connect", f"tcp/127.0.0.1:{probe_port}"]
 
 
-def start_service(device: str, endpoints: list[str]) -> subprocess.Popen:
+def start_service(device: str, endpoints: list[str], *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "services.device_teleop", "--device", device, *endpoints, "--retry", "0.02",
-         "--status-period", "0.5", "--log-level", "WARNING"],
+         "--status-period", "0.5", "--log-level", "WARNING", *extra],
         cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -131,7 +131,9 @@ class SpnavDevice:
         self.daemon.wait_for_client()
 
     def motion(self, axes) -> None:
-        self.daemon.motion(axes)
+        # HID frame (x right, y toward the user, z down) -> spacenavd's (x right, y up, z away)
+        right, toward, down, r_right, r_toward, r_down = axes
+        self.daemon.motion((right, -down, -toward, r_right, -r_down, -r_toward))
 
     def buttons(self, mask: int) -> None:
         for i in range(8):  # press/release events for the bits that changed
@@ -156,7 +158,8 @@ def feedback_equal(rec: Recorder, t0: float, translation):
 def test_device_on_the_wire_unplug_and_reconnect(kind, tmp_path, mesh):
     rec, endpoints = mesh
     dev = FifoDevice(tmp_path) if kind == "hidraw" else SpnavDevice(tmp_path)
-    proc = start_service(dev.spec, endpoints)
+    # at 4 Hz the periodic feedback alone would not meet the 100 ms bound after a loss
+    proc = start_service(dev.spec, endpoints, "--rate", "4")
     try:
         # absent at start: zero feedback at the rate, a status saying it is not connected
         wait_for(lambda: connected_status(rec, 0, False), timeout=15)
@@ -177,12 +180,6 @@ def test_device_on_the_wire_unplug_and_reconnect(kind, tmp_path, mesh):
         wait_for(lambda: feedback_equal(rec, t0, EXPECTED[0]))
         for _, m in rec.since("feedback", t0):
             assert m["source"] == "device" and m["state_seq"] == -1 and m["v"] == 1
-
-        # feedback at the fixed rate (20 Hz): count over a 1 s window
-        t0 = time.monotonic()
-        time.sleep(1.0)
-        n = len([t for t, _ in rec.since("feedback", t0) if t < t0 + 1.0])
-        assert 15 <= n <= 25, n
 
         # buttons: goal on button 0, toggle on button 1, none on release (one button at a time:
         # spacenavd reports a simultaneous release of two buttons as two events, hidraw as one)
@@ -222,7 +219,7 @@ def test_device_on_the_wire_unplug_and_reconnect(kind, tmp_path, mesh):
     assert last["detail"] == "stopped" and last["connected"] is False
 
 
-def test_hidraw_counters_reach_the_status(tmp_path, mesh):
+def test_default_rate_and_counters_in_the_status(tmp_path, mesh):
     rec, endpoints = mesh
     dev = FifoDevice(tmp_path)
     dev.create()
@@ -233,6 +230,12 @@ def test_hidraw_counters_reach_the_status(tmp_path, mesh):
         wait_for(lambda: feedback_equal(rec, 0, EXPECTED[0]), timeout=15)
         wait_for(lambda: any(m["counters"].get("unknown_report_ids") == 1 and m["counters"].get("short_reads") == 1
                              for _, m in rec.since("teleop_status")), timeout=2)
+        # feedback at the default fixed rate (20 Hz), holding the deflection: count over a 1 s window
+        t0 = time.monotonic()
+        time.sleep(1.0)
+        window = [m for t, m in rec.since("feedback", t0) if t < t0 + 1.0]
+        assert 15 <= len(window) <= 25, len(window)
+        assert all(m["translation"].tolist() == EXPECTED[0] for m in window)
     finally:
         assert stop_service(proc) == 0
         dev.unplug()

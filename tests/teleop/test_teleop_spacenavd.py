@@ -8,7 +8,14 @@ from teleop.backend import Buttons, DeviceError, DeviceLost, Motion
 from teleop.fake_devices import FakeSpacenavd, buttons_report, split_reports
 from teleop.hidraw import ReportParser
 from teleop.mapping import MappingConfig, map_axes
-from teleop.spacenavd import EVENT, EventDecoder, SpacenavdBackend, hid_to_spnav, spnav_to_hid
+from teleop.spacenavd import EVENT, EventDecoder, SpacenavdBackend, spnav_to_hid
+
+
+def spacenavd_frame(hid: tuple[int, ...]) -> tuple[int, ...]:
+    """A HID-frame deflection as spacenavd reports it, written from the two frames' definitions
+    (HID: x right, y toward the user, z down; spacenavd: x right, y up, z away from the user)."""
+    right, toward, down, r_right, r_toward, r_down = hid
+    return (right, -down, -toward, r_right, -r_down, -r_toward)
 
 
 def read_events(backend, n: int, timeout: float = 2.0) -> list:
@@ -31,7 +38,7 @@ def test_motion_and_buttons_arrive_in_the_hid_frame(daemon):
     backend = SpacenavdBackend(daemon.path)
     assert "connected" in backend.open()
     daemon.wait_for_client()
-    daemon.motion((350, -175, 42, -1, 0, -350), period_ms=16)
+    daemon.motion((350, -42, 175, -1, 350, 0), period_ms=16)  # right, down a little, away; twists
     daemon.button(0, True)
     daemon.button(1, True)
     daemon.button(0, False)
@@ -44,7 +51,7 @@ def test_the_wire_frame_is_spacenavd_s_own():
     # spacenavd: x right, y up, z away from the user; HID: x right, y toward the user, z down
     lift_and_push_away = (0, 100, 200, 0, 0, 0)  # spacenavd frame
     assert spnav_to_hid(lift_and_push_away) == (0, -200, -100, 0, 0, 0)
-    assert hid_to_spnav(spnav_to_hid((1, 2, 3, 4, 5, 6))) == (1, 2, 3, 4, 5, 6)
+    assert spnav_to_hid(spnav_to_hid((1, 2, 3, 4, 5, 6))) == (1, 2, 3, 4, 5, 6)  # its own inverse
 
 
 def test_events_split_across_reads_and_unknown_types():
@@ -91,7 +98,7 @@ def test_equivalent_input_maps_the_same_as_hidraw(daemon):
     backend.open()
     daemon.wait_for_client()
     for axes in readings:
-        daemon.motion(axes)
+        daemon.motion(spacenavd_frame(axes))
     daemon.button(0, True)
     daemon.button(0, False)
     spnav_events = read_events(backend, 5)
