@@ -122,7 +122,10 @@ class FakeSpacenavd:
             except OSError:
                 return
             with self._lock:
-                self._clients.append(conn)
+                if self._listener is listener:
+                    self._clients.append(conn)
+                else:  # stopped while accepting
+                    conn.close()
 
     def wait_for_client(self, timeout: float = 5.0) -> None:
         deadline = time.monotonic() + timeout
@@ -150,12 +153,13 @@ class FakeSpacenavd:
         listener, self._listener = self._listener, None
         if listener is not None:
             listener.close()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-        with self._lock:
+        with self._lock:  # clients first: they see the loss at once, not after the accept thread ends
             for conn in self._clients:
                 conn.close()
             self._clients.clear()
         Path(self.path).unlink(missing_ok=True)
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
 
     close = stop
