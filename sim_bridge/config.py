@@ -80,11 +80,11 @@ class SimConfig:
     max_nullspace_stiffness: float = 50.0
     nullspace_damping_min: float = 0.5
     hold_stiffness: float = 200.0
-    kinesthetic_damping: float = 10.0
+    kinesthetic_damping: float = 20.0
     joint_armature: float = 0.1
     torque_limits: tuple[float, ...] = tuple(float(x) for x in TORQUE_LIMITS)
-    hand_stiffness: float = 500.0
-    hand_damping: float = 60.0
+    hand_stiffness: float = 1000.0
+    hand_damping: float = 100.0
 
     scene_jitter: float = 0.0
     unplug_socket: Vec3 = (0.45, -0.15, 0.08)

@@ -19,7 +19,8 @@ diagonalisation" of Albu-Schaeffer et al., ICRA 2003): with the Cholesky factor
 which decouples ``Lambda a + D v + K e = 0`` into critically damped modes
 (zeta = 1). One 6x6 Cholesky, one triangular inverse and one 6x6 symmetric
 eigendecomposition per step, called straight through LAPACK, with no explicit
-inverse of ``Lambda^-1`` or of ``M``. The caller supplies ``X = J M^-1`` (6, n)
+inverse of ``Lambda^-1`` or of ``M``. Torque limits are enforced by the motors'
+control range (MuJoCo clamps ``ctrl``); :func:`clip_torque` reports the same clip. The caller supplies ``X = J M^-1`` (6, n)
 (from ``mj_solveM``), so ``J M^-1 tau_0 = X tau_0`` needs no second solve.
 """
 
@@ -32,20 +33,17 @@ from ilosa.errors import NumericalError
 
 
 class CartesianImpedance:
-    """Impedance law with preallocated buffers for ``n`` joints (call :meth:`torque` every step).
+    """Impedance law with preallocated buffers (call :meth:`torque` every step).
 
     Parameters
     ----------
-    torque_limits: (n_arm,) symmetric limits [N m] applied to the arm torques.
     damping_ratio: modal damping ratio (1 = critical).
     """
 
-    def __init__(self, torque_limits: np.ndarray, damping_ratio: float = 1.0) -> None:
-        self.limits = np.asarray(torque_limits, dtype=float).copy()
-        self.neg_limits = -self.limits
+    def __init__(self, damping_ratio: float = 1.0) -> None:
         self.zeta2 = 2.0 * float(damping_ratio)
-        self.lam_inv = np.empty((6, 6))
-        self.saturated = False
+        self._lam_inv = np.empty((6, 6))
+        self._rhs = np.empty((2, 6))
 
     def torque(
         self,
@@ -55,10 +53,10 @@ class CartesianImpedance:
         err: np.ndarray,
         twist: np.ndarray,
         k6: np.ndarray,
-        d_extra: np.ndarray,
+        d_extra: np.ndarray | None,
         tau0: np.ndarray,
     ) -> np.ndarray:
-        """Joint torques (n,) [N m] for one control step.
+        """Joint torques (n,) [N m] for one control step, before torque limits.
 
         Parameters
         ----------
@@ -68,39 +66,46 @@ class CartesianImpedance:
         err: (6,) attractor minus TCP pose: position [m] then rotation vector [rad].
         twist: (6,) TCP velocity [m/s, rad/s].
         k6: (6,) diagonal stiffness [N/m x3, N m/rad x3].
-        d_extra: (6,) extra diagonal damping [N s/m x3, N m s/rad x3] added to the critical one.
+        d_extra: (6,) extra diagonal damping [N s/m x3, N m s/rad x3] added to the
+            modal one, or None.
         tau0: (n,) posture torque to project into the null space [N m].
 
-        Returns the torques before the per-joint limits are applied; use :meth:`clip`.
+        With ``P = C^-T V`` (so ``Lambda = P P^T`` and ``D = 2 zeta P W^1/2 P^T``) the
+        damping and the null-space terms share one product with ``P^T``:
+        ``F = K e - P (2 zeta W^1/2 P^T v + P^T J M^-1 tau0) - D_extra v``.
         """
-        lam_inv = np.dot(x, jac.T, out=self.lam_inv)
+        lam_inv = np.dot(x, jac.T, out=self._lam_inv)
         c, info = lapack.dpotrf(lam_inv, lower=1, clean=1)
         if info != 0:
             raise NumericalError(
                 f"J M^-1 J^T is not positive definite (dpotrf info {info}): the arm is at a singularity")
-        cinv, info = lapack.dtrtri(c, lower=1)
-        if info != 0:
-            raise NumericalError(f"triangular inverse failed (dtrtri info {info})")
-        s = (c.T * k6) @ c
-        w2, vecs, info = lapack.dsyev(s)
+        cinv, _ = lapack.dtrtri(c, lower=1)
+        w2, vecs, info = lapack.dsyev((c.T * k6) @ c)
         if info != 0:
             raise NumericalError(f"eigendecomposition of C^T K C failed (dsyev info {info})")
-        np.maximum(w2, 0.0, out=w2)
-        # D v = 2 zeta C^-T V sqrt(w2) V^T C^-1 v
-        u = vecs.T @ (cinv @ twist)
-        u *= np.sqrt(w2)
-        damp = self.zeta2 * (cinv.T @ (vecs @ u))
-        wrench = k6 * err - damp - d_extra * twist
-        # null space: tau0 - J^T Lambda J M^-1 tau0, Lambda = C^-T C^-1
-        ln = cinv.T @ (cinv @ (x @ tau0))
-        return jac.T @ (wrench - ln) + tau0 + bias
-
-    def clip(self, tau: np.ndarray) -> np.ndarray:
-        """Apply the torque limits in place; sets :attr:`saturated`; returns ``tau``."""
-        np.minimum(tau, self.limits, out=tau)
-        np.maximum(tau, self.neg_limits, out=tau)
-        self.saturated = bool(np.any(np.abs(tau) >= self.limits))
+        p = cinv.T @ vecs
+        rhs = self._rhs
+        rhs[0] = twist
+        np.dot(x, tau0, out=rhs[1])
+        a = rhs @ p  # rows: P^T v, P^T J M^-1 tau0
+        np.abs(w2, out=w2)  # eigenvalues of a PSD matrix; clears -0 and round-off
+        np.sqrt(w2, out=w2)
+        w2 *= self.zeta2
+        w2 *= a[0]
+        w2 += a[1]
+        wrench = k6 * err
+        wrench -= p @ w2
+        if d_extra is not None:
+            wrench -= d_extra * twist
+        tau = jac.T @ wrench
+        tau += tau0
+        tau += bias
         return tau
+
+
+def clip_torque(tau: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """Copy of ``tau`` (n,) clipped to the symmetric ``limits`` (n,) [N m]."""
+    return np.clip(tau, -limits, limits)
 
 
 def critical_damping(lam: np.ndarray, k6: np.ndarray, zeta: float = 1.0) -> np.ndarray:

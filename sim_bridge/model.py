@@ -47,7 +47,7 @@ class RobotHandles:
 
 def _load_spec(config: SimConfig) -> mujoco.MjSpec:
     if config.model_path is None:
-        return mujoco.MjSpec.from_string(panda_mjcf(config.joint_armature, config.timestep))
+        return mujoco.MjSpec.from_string(panda_mjcf(config.joint_armature, config.timestep, config.torque_limits))
     if not os.path.isfile(config.model_path):
         raise ModelError(f"SimConfig.model_path {config.model_path!r} is not a file")
     try:

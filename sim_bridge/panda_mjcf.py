@@ -95,14 +95,16 @@ def _hand_xml() -> str:
 </body>"""
 
 
-def panda_mjcf(armature: float = 0.1, timestep: float = 0.001) -> str:
+def panda_mjcf(armature: float = 0.1, timestep: float = 0.001, torque_limits=TORQUE_LIMITS) -> str:
     """MJCF text of the Panda on a table (the floor plane at z = 0).
 
     Parameters
     ----------
     armature: reflected rotor inertia added to every arm joint [kg m^2].
     timestep: physics step [s].
+    torque_limits: (7,) motor limits [N m] (the motors' control range).
     """
+    limits = np.asarray(torque_limits, dtype=float)
     body = _hand_xml()
     for i in reversed(range(7)):
         pos, quat = _body_placement(i)
@@ -115,7 +117,7 @@ def panda_mjcf(armature: float = 0.1, timestep: float = 0.001) -> str:
 </body>"""
     motors = "\n".join(
         f'<motor name="motor{i + 1}" joint="{ARM_JOINTS[i]}" ctrllimited="true" '
-        f'ctrlrange="{-TORQUE_LIMITS[i]:.6g} {TORQUE_LIMITS[i]:.6g}"/>'
+        f'ctrlrange="{-limits[i]:.12g} {limits[i]:.12g}"/>'
         for i in range(7)
     )
     return f"""<mujoco model="panda_dh">

@@ -12,6 +12,7 @@ The last command is held between policy updates (zero-order hold).
 from __future__ import annotations
 
 import logging
+import math
 from typing import Any
 
 import mujoco
@@ -21,7 +22,7 @@ from ilosa.errors import ConfigError
 
 from .command import MODES, Command, sanitize
 from .config import SimConfig
-from .controller import CartesianImpedance
+from .controller import CartesianImpedance, clip_torque
 from .errors import SceneError, SimulationError
 from .ik import solve_ik
 from .kinematics import READY_Q
@@ -51,7 +52,8 @@ class PandaSim:
         self._scene = make_scene(scene, config)
         self.model, self._h = build_model(self._scene, config)
         self.data = mujoco.MjData(self.model)
-        self._ctrl = CartesianImpedance(np.asarray(config.torque_limits), config.damping_ratio)
+        self._ctrl = CartesianImpedance(config.damping_ratio)
+        self._limits = np.asarray(config.torque_limits, dtype=float)
         nv = self.model.nv
         h = self._h
         contiguous = np.array_equal(h.dof_adr, np.arange(h.dof_adr[0], h.dof_adr[0] + 7))
@@ -68,11 +70,10 @@ class PandaSim:
         self._d_extra = np.zeros(6)
         self._quat = np.zeros(4)
         self._dquat = np.zeros(3)
-        self._qfrc_c = np.zeros(nv)
-        self._jac_last = np.zeros((6, nv))
-        self._f_applied_last = np.zeros(3)
+        self._f_applied = np.zeros(3)
         self._tau = np.zeros(7)
         self._xfrc_on = False
+        self._has_force = False
         self._force = np.zeros(3)
         self._hand: tuple[np.ndarray, float, float] | None = None
         self._ik_cache: dict[tuple, np.ndarray] = {}
@@ -101,15 +102,31 @@ class PandaSim:
         self._scene.reset(m, d)
         self._force[:] = 0
         self._hand = None
+        self._has_force = False
         self._xfrc_on = False
-        self._qfrc_c[:] = 0
-        self._f_applied_last[:] = 0
-        self._tau[:] = 0
+        self._f_applied = np.zeros(3)
+        self._tau = np.zeros(7)
+        self._jac[:] = 0
         mujoco.mj_step1(m, d)
         tcp, tq = self._tcp_pose()
-        self._cmd = Command(tcp, np.full(3, self.config.hold_stiffness), tq, q0.copy(),
-                            self.config.nullspace_stiffness, "hold")
+        self._set_command(Command(tcp, np.full(3, self.config.hold_stiffness), tq, q0.copy(),
+                                  self.config.nullspace_stiffness, "hold"))
         return self.state()
+
+    def _set_command(self, cmd: Command) -> None:
+        """Install ``cmd`` and precompute the per-command gains the 1 kHz loop uses."""
+        self._cmd = cmd
+        k6 = np.empty(6)
+        k6[3:] = self.config.rotational_stiffness
+        if cmd.mode == "kinesthetic":
+            k6[:3] = 0.0
+            self._d_extra = np.array([self.config.kinesthetic_damping] * 3 + [0.0] * 3)
+        else:
+            k6[:3] = cmd.stiffness
+            self._d_extra = None
+        self._k6 = k6
+        self._kn = cmd.nullspace_stiffness
+        self._dn = max(2.0 * math.sqrt(cmd.nullspace_stiffness), self.config.nullspace_damping_min)
 
     # --------------------------------------------------------------- commands
     def command(
@@ -128,7 +145,8 @@ class PandaSim:
         nullspace_q: (7,) [rad] or None for the start configuration at the configured
         null-space stiffness; nullspace_stiffness [N m/rad] for a given ``nullspace_q``;
         mode: "impedance" | "kinesthetic" (zero translational stiffness, the hand moves
-        the arm; attractor and stiffness are ignored) | "hold" (attractor at the TCP
+        the arm; attractor and stiffness are ignored; without ``nullspace_q`` the posture
+        is only damped, not pulled) | "hold" (attractor at the TCP
         pose when hold was entered, ``hold_stiffness``; attractor and stiffness ignored).
         """
         tcp, tq = self._tcp_pose()
@@ -155,7 +173,11 @@ class PandaSim:
         if mode == "hold":
             cmd = Command(cmd.attractor, np.full(3, self.config.hold_stiffness), cmd.attractor_quat,
                           cmd.nullspace_q, cmd.nullspace_stiffness, "hold")
-        self._cmd = cmd
+        elif mode == "kinesthetic" and nullspace_q is None:
+            # guided by hand: no posture pull toward the start (it would fight the person and,
+            # through the J' q' coupling of null-space motion, make the released arm drift)
+            cmd = Command(cmd.attractor, cmd.stiffness, cmd.attractor_quat, cmd.nullspace_q, 0.0, mode)
+        self._set_command(cmd)
         return True
 
     def hold(self) -> None:
@@ -175,6 +197,7 @@ class PandaSim:
         """
         if target is None:
             self._hand = None
+            self._has_force = bool(self._force.any())
             return True
         k = self.config.hand_stiffness if stiffness is None else stiffness
         c = self.config.hand_damping if damping is None else damping
@@ -187,6 +210,7 @@ class PandaSim:
                 or k < 0 or c < 0:
             return False
         self._hand = (t.copy(), k, c)
+        self._has_force = True
         return True
 
     def apply_force(self, force: Any) -> bool:
@@ -198,6 +222,7 @@ class PandaSim:
         if f.shape != (3,) or not np.all(np.isfinite(f)):
             return False
         self._force[:] = f
+        self._has_force = self._hand is not None or bool(f.any())
         return True
 
     def remove_box(self) -> None:
@@ -215,58 +240,46 @@ class PandaSim:
             self._control()
             mujoco.mj_step2(m, d)
             scene.after_step(m, d)
-            np.copyto(self._qfrc_c, d.qfrc_constraint)
-            mujoco.mj_step1(m, d)
+            mujoco.mj_step1(m, d)  # leaves qfrc_constraint of this step in place
         if not np.isfinite(d.qpos).all() or not np.isfinite(d.qvel).all():
             raise SimulationError(f"physics diverged at t = {d.time:.3f} s; reset the plant")
 
     def _control(self) -> None:
-        m, d, h, cfg = self.model, self.data, self._h, self.config
+        m, d = self.model, self.data
+        site = self._h.site
         cmd = self._cmd
-        jac, x, err, k6 = self._jac, self._x, self._err, self._k6
-        mujoco.mj_jacSite(m, d, jac[:3], jac[3:], h.site)
-        mujoco.mj_solveM(m, d, x, jac)
+        jac, err = self._jac, self._err
+        mujoco.mj_jacSite(m, d, jac[:3], jac[3:], site)
+        mujoco.mj_solveM(m, d, self._x, jac)
         twist = jac @ d.qvel
-        pos = d.site_xpos[h.site]
+        pos = d.site_xpos[site]
         quat = self._quat
-        mujoco.mju_mat2Quat(quat, d.site_xmat[h.site])
+        mujoco.mju_mat2Quat(quat, d.site_xmat[site])
         np.subtract(cmd.attractor, pos, out=err[:3])
-        dist = np.sqrt(err[0] * err[0] + err[1] * err[1] + err[2] * err[2])
-        if dist > cfg.max_attractor_distance:
-            err[:3] *= cfg.max_attractor_distance / dist
+        dist = mujoco.mju_norm3(err[:3])
+        if dist > self.config.max_attractor_distance:
+            err[:3] *= self.config.max_attractor_distance / dist
         mujoco.mju_subQuat(self._dquat, cmd.attractor_quat, quat)
         mujoco.mju_rotVecQuat(err[3:], self._dquat, quat)
-        kr = cfg.rotational_stiffness
-        if cmd.mode == "kinesthetic":
-            k6[:3] = 0.0
-            self._d_extra[:3] = cfg.kinesthetic_damping
-        else:
-            k6[:3] = cmd.stiffness
-            self._d_extra[:3] = 0.0
-        k6[3:] = kr
-        q = d.qpos[self._qs]
-        dq = d.qvel[self._dofs]
-        kn = cmd.nullspace_stiffness
-        dn = max(2.0 * np.sqrt(kn), cfg.nullspace_damping_min)
-        self._tau0[self._dofs] = kn * (cmd.nullspace_q - q) - dn * dq
-        tau_full = self._ctrl.torque(jac, x, d.qfrc_bias, err, twist, k6, self._d_extra, self._tau0)
-        tau = self._ctrl.clip(tau_full[self._dofs])
-        d.ctrl[self._acts] = tau
-        self._tau = tau
-        # external wrench at the TCP: disturbance plus the virtual hand
-        f = self._force
-        if self._hand is not None:
-            target, kh, ch = self._hand
-            f = f + kh * (target - pos) - ch * twist[:3]
-        np.copyto(self._jac_last, jac)
-        self._f_applied_last = f
-        if f.any():
-            body = h.body
+        tau0 = self._tau0
+        dofs = self._dofs
+        tau0[dofs] = self._kn * (cmd.nullspace_q - d.qpos[self._qs]) - self._dn * d.qvel[dofs]
+        tau = self._ctrl.torque(jac, self._x, d.qfrc_bias, err, twist, self._k6, self._d_extra, tau0)
+        self._tau = tau_arm = tau[dofs]
+        d.ctrl[self._acts] = tau_arm  # the motors' control range enforces the torque limits
+        if self._has_force:  # external wrench at the TCP: disturbance plus the virtual hand
+            f = self._force
+            if self._hand is not None:
+                target, kh, ch = self._hand
+                f = f + kh * (target - pos) - ch * twist[:3]
+            body = self._h.body
             d.xfrc_applied[body, :3] = f
             d.xfrc_applied[body, 3:] = np.cross(pos - d.xipos[body], f)
+            self._f_applied = f
             self._xfrc_on = True
         elif self._xfrc_on:
-            d.xfrc_applied[h.body] = 0.0
+            d.xfrc_applied[self._h.body] = 0.0
+            self._f_applied = np.zeros(3)
             self._xfrc_on = False
 
     # ------------------------------------------------------------- readouts
@@ -284,14 +297,15 @@ class PandaSim:
         pos, quat = self._tcp_pose()
         jac = np.zeros((6, m.nv))
         mujoco.mj_jacSite(m, d, jac[:3], jac[3:], self._h.site)
-        jl = self._jac_last
+        # constraint forces of the last step map to the TCP through that step's Jacobian
+        jl = self._jac
         f_c = np.zeros(3)
-        if self._qfrc_c.any():
-            f_c = np.linalg.solve(jl @ jl.T, jl @ self._qfrc_c)[:3]
+        if d.qfrc_constraint.any() and jl.any():
+            f_c = np.linalg.solve(jl @ jl.T, jl @ d.qfrc_constraint)[:3]
         return PlantState(
             t=float(d.time), tcp_pos=pos, tcp_quat=quat, twist=jac @ d.qvel,
             q=d.qpos[self._qs].copy(), dq=d.qvel[self._dofs].copy(),
-            f_ext=np.asarray(self._f_applied_last, dtype=float) + f_c, tau=np.array(self._tau),
+            f_ext=np.asarray(self._f_applied, dtype=float) + f_c, tau=clip_torque(self._tau, self._limits),
             mode=self._cmd.mode, task=self._scene.task(m, d),
         )
 

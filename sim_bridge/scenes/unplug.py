@@ -84,12 +84,14 @@ class UnplugScene(Scene):
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         if not self.seated:
             return
-        # weld rows come first among the constraints; rows 0..2 are the force on body1
-        # (the socket) in the base frame, so the pull on the plug along the axis is f . axis
-        rows = np.flatnonzero((data.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (data.efc_id == self.eq_id))
-        if rows.size < 3:
+        # equality rows come first among the constraints and this weld is the only equality:
+        # rows 0..2 are its force on body1 (the socket) in the base frame, so the pull on the
+        # plug along the axis is f . axis
+        if data.nefc < 6 or data.efc_type[0] != mujoco.mjtConstraint.mjCNSTR_EQUALITY \
+                or data.efc_id[0] != self.eq_id:
             return
-        self.pull = float(data.efc_force[rows[:3]] @ AXIS)
+        f = data.efc_force
+        self.pull = float(f[0] * AXIS[0] + f[1] * AXIS[1] + f[2] * AXIS[2])
         if self.pull > self.config.unplug_release_force:
             data.eq_active[self.eq_id] = 0
             self.seated = False

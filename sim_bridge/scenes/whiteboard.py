@@ -44,8 +44,11 @@ class WhiteboardScene(Scene):
         self.window = max(1, int(round(config.force_window / config.timestep)))
         self.forces = np.zeros(self.window)
         self.k = 0
+        self._sum = 0.0
         self.contact_point: np.ndarray | None = None
         self._buf = np.zeros(6)
+        c = config.board_center
+        self._origin = (c[1] - w / 2, c[2] - h / 2)  # lower-left corner of the cell grid (y, z) [m]
 
     start_quat = DOWN_QUAT
 
@@ -78,21 +81,25 @@ class WhiteboardScene(Scene):
         self.wiped[:] = False
         self.forces[:] = 0
         self.k = 0
+        self._sum = 0.0
         self.contact_point = None
 
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         total = 0.0
         point = None
         if data.ncon:
-            g = data.contact.geom
-            hits = np.flatnonzero(((g[:, 0] == self.tip_geom) & (g[:, 1] == self.board_geom))
-                                  | ((g[:, 1] == self.tip_geom) & (g[:, 0] == self.board_geom)))
-            for i in hits:
-                mujoco.mj_contactForce(model, data, int(i), self._buf)
-                total += self._buf[0]
-                point = data.contact.pos[i].copy()
-        self.forces[self.k % self.window] = total
+            tip, board = self.tip_geom, self.board_geom
+            for i, (a, b) in enumerate(data.contact.geom.tolist()):
+                if (a == tip and b == board) or (a == board and b == tip):
+                    mujoco.mj_contactForce(model, data, i, self._buf)
+                    total += float(self._buf[0])
+                    point = data.contact.pos[i].copy()
+        slot = self.k % self.window
+        self._sum += total - self.forces[slot]
+        self.forces[slot] = total
         self.k += 1
+        if slot == self.window - 1:  # refresh the running sum once a window against round-off
+            self._sum = float(self.forces.sum())
         self.contact_point = point
         if point is not None and self.normal_force() >= self.config.wipe_force:
             cell = self._cell(point)
@@ -102,13 +109,12 @@ class WhiteboardScene(Scene):
     def normal_force(self) -> float:
         """Normal force tip-board averaged over the last ``force_window`` [N]."""
         n = min(self.k, self.window)
-        return float(self.forces.sum() / n) if n else 0.0
+        return self._sum / n if n else 0.0
 
     def _cell(self, point: np.ndarray) -> tuple[int, int] | None:
-        c = np.asarray(self.config.board_center)
-        w, h = self.config.board_size
-        i = int(np.floor((point[1] - (c[1] - w / 2)) / w * self.shape[0]))
-        j = int(np.floor((point[2] - (c[2] - h / 2)) / h * self.shape[1]))
+        cy, cz = self._origin
+        i = int((float(point[1]) - cy) // self.config.board_cell)
+        j = int((float(point[2]) - cz) // self.config.board_cell)
         if 0 <= i < self.shape[0] and 0 <= j < self.shape[1]:
             return i, j
         return None
