@@ -1,0 +1,152 @@
+"""A low-rank cache that makes the predictive variance and its gradient cost O(r²), not O(n²).
+
+Idea. The SE kernel on demonstration data has a small numerical rank r (the data lie on
+curves a few lengthscales long). A pivoted Cholesky factorisation of the noise-free kernel
+matrix picks pivot inputs Z ⊂ X and features Φ (n, r) with
+
+    K_se(X, X) = Φ Φᵀ + R,   Φ[Z] = L_Z lower triangular,   0 ≤ R_jj ≤ tol·s²  for all j.
+
+Projecting a query's covariance onto the pivots, k(X, x) ≈ Φ L_Z⁻¹ k(Z, x), gives
+
+    ψ(x) = L_Z⁻¹ k(Z, x)                                   (r,)  features of the query
+    q(x) = k*ᵀ (K+σ²I)⁻¹ k*  ≈  ψᵀ M ψ,      M = Φᵀ (K+σ²I)⁻¹ Φ           (r, r)
+    Σ(x) = s² + σn² − q(x),    ∇Σ(x) = 2 Σ_j w_j (x − z_j) / l²,   w = k_Z ∘ (L_Z⁻ᵀ M ψ).
+
+A query costs two triangular solves and one matrix-vector product of size r (no n² term).
+The folded form k_Zᵀ (L_Z⁻ᵀ M L_Z⁻¹) k_Z would be one product cheaper but loses about
+cond(L_Z)² digits to cancellation, so it is not used.
+The *exact* (K+σ²I)⁻¹ of the GP is used in M; only the query covariance is projected. The
+error of the projection is bounded entrywise by |e_j| ≤ √(R(x,x) R_jj) (Cauchy-Schwarz on the
+PSD residual kernel); with the default tol = 1e-9 the normalised variance differs from the
+exact one by about 1e-7 on demonstration data (tested against GaussianProcess.predict).
+Smaller tolerances are not better: K_ZZ then has a condition number near 1/tol and the
+features of newly appended points lose digits (measured: 1e-10 already drifts after 100
+appends, 1e-9 does not). If an append finds |φ_p|² > s² + tol·s² (lost digits), the cache is
+rebuilt from the exact factorisation instead of being updated.
+
+Appending a point keeps everything exact in O(n² + n r + r²): a rank-one update of B from
+the block inverse, plus a new pivot (new column of Φ, new row/column of M) whenever the new
+point's residual exceeds the tolerance. Old points' residuals can only shrink, so the
+pivoted-Cholesky guarantee R_jj ≤ tol·s² holds for the whole database after every append.
+Replacing targets does not change M.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_triangular
+from scipy.linalg.blas import dtrsv
+
+from .gp import GaussianProcess, Schur
+from .kernel import covariance_row
+
+
+class LowRankVariance:
+    """Variance cache for a fitted GaussianProcess: ``LowRankVariance(gp, tolerance=1e-12)``."""
+
+    def __init__(self, gp: GaussianProcess, tolerance: float = 1e-9) -> None:
+        self.tolerance = float(tolerance)
+        self.s2 = gp.signal_variance
+        self.inv_l2 = gp.inv_l2
+        self._tol_abs = self.tolerance * self.s2
+        self._build(gp)
+
+    @classmethod
+    def from_arrays(cls, gp: GaussianProcess, tolerance: float, pivots, phi, M) -> "LowRankVariance":
+        """Restore a cache from saved arrays (used by the model file)."""
+        self = cls.__new__(cls)
+        self.tolerance = float(tolerance)
+        self.s2 = gp.signal_variance
+        self.inv_l2 = gp.inv_l2
+        self._tol_abs = self.tolerance * self.s2
+        self.pivots = np.asarray(pivots, dtype=np.int64)
+        self.phi = np.asarray(phi, dtype=float)
+        self.M = np.asarray(M, dtype=float)
+        self.Z = gp.X[self.pivots]
+        self.LZ = np.asfortranarray(self.phi[self.pivots])
+        return self
+
+    @property
+    def rank(self) -> int:
+        """Number of pivots r."""
+        return self.pivots.shape[0]
+
+    def _build(self, gp: GaussianProcess) -> None:
+        X = gp.X
+        n = X.shape[0]
+        d = np.full(n, self.s2)
+        F = np.zeros((n, min(n, 128)))
+        pivots: list[int] = []
+        for r in range(n):
+            i = int(np.argmax(d))
+            if d[i] <= self._tol_abs:
+                break
+            if r == F.shape[1]:
+                F = np.hstack([F, np.zeros((n, min(n - r, r)))])
+            col = covariance_row(X[i], X, self.inv_l2, self.s2) - F[:, :r] @ F[i, :r]
+            col /= np.sqrt(d[i])
+            F[:, r] = col
+            d -= col * col
+            d[i] = 0.0
+            pivots.append(i)
+        self.pivots = np.asarray(pivots, dtype=np.int64)
+        self.phi = np.ascontiguousarray(F[:, : len(pivots)])
+        self.LZ = np.asfortranarray(self.phi[self.pivots])
+        self.Z = X[self.pivots]
+        M = self.phi.T @ gp.solve(self.phi)
+        self.M = 0.5 * (M + M.T)
+
+    def append(self, gp: GaussianProcess, k_new: np.ndarray, schur: Schur) -> None:
+        """Update after ``schur = gp.append(x, y)``; k_new = k(X_old, x) (n_old,).
+
+        Block inverse: M ← M + u uᵀ / c with u = Φᵀ b − φ_p. A new pivot adds the column
+        φ_new = (k(X, p) − Φ φ_p)/ρ, ρ² = s² − |φ_p|², to Φ and the row/column Φᵀ W φ_new to M.
+        """
+        x_idx = gp.n - 1
+        kz = k_new[self.pivots]
+        phi_p = solve_triangular(self.LZ, kz, lower=True, check_finite=False)
+        phi_p += solve_triangular(self.LZ, kz - self.LZ @ phi_p, lower=True, check_finite=False)
+        u = self.phi.T @ schur.b - phi_p
+        self.M = self.M + np.outer(u, u) / schur.c
+        self.phi = np.vstack([self.phi, phi_p])
+        rho2 = self.s2 - float(phi_p @ phi_p)
+        if rho2 < -self._tol_abs:
+            self._build(gp)
+            return
+        if rho2 <= self._tol_abs:
+            return
+        rho = np.sqrt(rho2)
+        col = (np.append(k_new, self.s2) - self.phi @ phi_p) / rho
+        col[x_idx] = rho
+        w = gp.solve(col)
+        r = self.rank
+        M = np.empty((r + 1, r + 1))
+        M[:r, :r] = self.M
+        M[:r, r] = M[r, :r] = self.phi.T @ w
+        M[r, r] = float(col @ w)
+        LZ = np.zeros((r + 1, r + 1), order="F")
+        LZ[:r, :r] = self.LZ
+        LZ[r, :r] = phi_p
+        LZ[r, r] = rho
+        self.M, self.LZ = M, LZ
+        self.phi = np.hstack([self.phi, col[:, None]])
+        self.pivots = np.append(self.pivots, x_idx)
+        self.Z = gp.X[self.pivots]
+
+    def quadratic(self, kz: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """q(x) = k*ᵀ(K+σ²I)⁻¹k* and ∇Σ(x) (3,) for one query x (3,) given kz = k(Z, x) (r,)."""
+        psi = dtrsv(self.LZ, kz, lower=1)
+        Mpsi = self.M @ psi
+        q = float(psi @ Mpsi)
+        w = kz * dtrsv(self.LZ, Mpsi, lower=1, trans=1)
+        grad = 2.0 * (w.sum() * x - w @ self.Z) * self.inv_l2
+        return q, grad
+
+    def quadratic_batch(self, Kz: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """q (m,) and ∇Σ (m, 3) for queries X (m, 3) given Kz = k(X, Z) (m, r)."""
+        Psi = solve_triangular(self.LZ, Kz.T, lower=True, check_finite=False)  # (r, m)
+        MPsi = self.M @ Psi
+        q = np.einsum("rm,rm->m", Psi, MPsi)
+        W = Kz * solve_triangular(self.LZ, MPsi, lower=True, trans="T", check_finite=False).T
+        grad = 2.0 * (W.sum(1)[:, None] * X - W @ self.Z) * self.inv_l2
+        return q, grad

@@ -1,0 +1,47 @@
+"""Training: maximise the log marginal likelihood over θ = log[s², l1, l2, l3, σn²].
+
+L-BFGS-B with the analytic gradient inside log-space bounds, started once from the
+given θ0 and then from ``n_restarts`` points drawn log-uniformly in the bounds with a
+seeded generator; the best optimum wins (like scikit-learn's ``n_restarts_optimizer``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .errors import ConfigError, NumericalError
+from .gp import GaussianProcess
+
+
+def train(X, Y, theta0, bounds, n_restarts: int = 20, seed: int = 0,
+          jitter: float = 1e-10) -> GaussianProcess:
+    """Return a GP fitted to X (n, 3), Y (n, d) with trained hyperparameters.
+
+    theta0: starting log-hyperparameters (5,); bounds: (5, 2) bounds in *linear*
+    units [[s² lo, hi], [l1 lo, hi] ... [σn² lo, hi]].
+    """
+    b = np.log(np.asarray(bounds, dtype=float))
+    if b.shape != (5, 2) or np.any(b[:, 0] >= b[:, 1]):
+        raise ConfigError(f"bounds must be (5, 2) with lower < upper, got {np.asarray(bounds)!r}")
+    if int(n_restarts) < 0:
+        raise ConfigError(f"n_restarts must be >= 0, got {n_restarts}")
+    theta0 = np.clip(np.asarray(theta0, dtype=float), b[:, 0], b[:, 1])
+    probe = GaussianProcess.from_theta(theta0, jitter).fit(X, Y)
+
+    def objective(theta):
+        lml, grad = probe.log_marginal_likelihood(theta, eval_gradient=True)
+        if not np.isfinite(lml):
+            return np.inf, np.zeros_like(theta)
+        return -lml, -grad
+
+    rng = np.random.default_rng(seed)
+    starts = [theta0] + [rng.uniform(b[:, 0], b[:, 1]) for _ in range(int(n_restarts))]
+    best_theta, best_value = None, np.inf
+    for start in starts:
+        res = minimize(objective, start, jac=True, method="L-BFGS-B", bounds=b)
+        if res.fun < best_value:
+            best_theta, best_value = res.x, float(res.fun)
+    if best_theta is None:
+        raise NumericalError("training failed: the likelihood was not finite from any start")
+    return GaussianProcess.from_theta(best_theta, jitter).fit(probe.X, probe.Y)
