@@ -10,8 +10,9 @@ spread over its capsules by volume and MuJoCo derives the centre of mass and ine
 from them (an approximation of the identified inertias, which are not reproduced).
 
 Arm geometry is visual only (no collisions); tools held by the hand are added by the
-scenes. The hand is mounted at the flange rotated by -pi/4 about z, as on the real
-robot, and the TCP site is 0.1034 m beyond the flange.
+scenes. Site ``flange`` is the DH flange frame (on ``link7``); the hand is mounted
+there rotated by -pi/4 about z, as on the real robot, and the TCP site is
+0.1034 m beyond the flange.
 """
 
 from __future__ import annotations
@@ -91,7 +92,6 @@ def _hand_xml() -> str:
   <geom name="finger_right" type="box" pos="0 -0.025 {(0.06 + tip) / 2:.5g}" size="0.008 0.006 {(tip - 0.06) / 2:.5g}"
         mass="{HAND_MASS * 0.1:.4g}" rgba="{_DARK_RGBA}" contype="0" conaffinity="0" group="1"/>
   <site name="{EE_SITE}" pos="0 0 {TCP_OFFSET}" size="0.005" rgba="1 0.2 0.2 1"/>
-  <site name="flange" pos="0 0 0" size="0.004" rgba="0.2 0.2 1 1"/>
 </body>"""
 
 
@@ -108,8 +108,10 @@ def panda_mjcf(armature: float = 0.1, timestep: float = 0.001, torque_limits=TOR
     body = _hand_xml()
     for i in reversed(range(7)):
         pos, quat = _body_placement(i)
+        flange = f'<site name="flange" pos="0 0 {FLANGE_D}" size="0.004" rgba="0.2 0.2 1 1"/>' if i == 6 else ""
         body = f"""
 <body name="link{i + 1}" pos="{_fmt(pos)}" quat="{_fmt(quat)}">
+  {flange}
   <joint name="{ARM_JOINTS[i]}" type="hinge" axis="0 0 1" range="{JOINT_LOWER[i]:.6g} {JOINT_UPPER[i]:.6g}"
          limited="true" armature="{armature:.6g}"/>
   {_link_geoms(i)}

@@ -1,7 +1,8 @@
 """``box``: a box on the table pushed along +y by a paddle on the hand.
 
 The box (``box_size`` cube, ``box_mass``, Coulomb friction ``box_friction`` with
-the table, taking priority over the table's own coefficient) starts at
+the table, taking priority over the table's own coefficient; the paddle is smooth,
+mu 0.1 against the box) starts at
 ``box_pos`` and should end at ``box_goal``. The paddle is a plate centred at the
 TCP, its faces normal to base y, starting 1 cm behind the box. ``remove_box``
 parks the box far off the table to reproduce the contact-loss experiment.
@@ -19,6 +20,7 @@ from .base import DOWN_QUAT, TOOL, WORLD, Scene, add_geom, tolist
 PADDLE_HALF = (0.06, 0.005, 0.03)  # half sizes along TCP x, y, z [m]
 PARK = np.array([2.0, 2.0])  # where a removed box waits, far from the arm [m]
 GAP = 0.01  # paddle to box at the start [m]
+PADDLE_FRICTION = 0.1  # smooth paddle; its priority makes it the paddle-box coefficient
 PUSH_AXIS = np.array([0.0, 1.0, 0.0])
 
 
@@ -53,7 +55,8 @@ class BoxScene(Scene):
         add_geom(box, "box_geom", "box", [self.half] * 3, rgba=(0.8, 0.55, 0.25, 1), bits=WORLD,
                  mass=self.config.box_mass, priority=1,
                  friction=[self.config.box_friction, 0.005, 0.0001])
-        add_geom(tool, "paddle", "box", list(PADDLE_HALF), rgba=(0.2, 0.4, 0.8, 1), bits=TOOL, mass=0.1)
+        add_geom(tool, "paddle", "box", list(PADDLE_HALF), rgba=(0.2, 0.4, 0.8, 1), bits=TOOL, mass=0.1,
+                 priority=2, friction=[PADDLE_FRICTION, 0.005, 0.0001])
         goal = spec.worldbody.add_site(name="box_goal", pos=[*self.config.box_goal, 0.001],
                                        size=[self.half, self.half, 0.001], rgba=[0.2, 0.8, 0.2, 0.4])
         goal.type = mujoco.mjtGeom.mjGEOM_BOX

@@ -1,0 +1,76 @@
+"""The fast impedance law against explicit textbook formulas."""
+
+import numpy as np
+
+from sim_bridge.controller import CartesianImpedance, critical_damping
+
+
+def random_arm(rng, n=7):
+    a = rng.normal(size=(n, n))
+    m = a @ a.T + n * np.eye(n)  # SPD joint inertia
+    jac = rng.normal(size=(6, n))
+    return m, jac
+
+
+def test_damping_is_critical_with_respect_to_lambda():
+    """D Lambda^-1 D = 4 zeta^2 K holds for the modal critical damping, and matches the explicit formula."""
+    rng = np.random.default_rng(0)
+    ctrl = CartesianImpedance(1.0)
+    for _ in range(10):
+        m, jac = random_arm(rng)
+        x = np.linalg.solve(m, jac.T).T
+        lam = np.linalg.inv(jac @ np.linalg.solve(m, jac.T))
+        k6 = np.r_[rng.uniform(0, 4000, 3), 30, 30, 30]
+        d_ref = critical_damping(lam, k6)
+        np.testing.assert_allclose(d_ref @ np.linalg.solve(lam, d_ref), 4 * np.diag(k6), atol=1e-6 * k6.max())
+        # D from the fast path: torque difference for a unit twist, with zero error and posture torque
+        n = m.shape[0]
+        d_fast = np.zeros((6, 6))
+        pinv_jt = np.linalg.pinv(jac.T)
+        for i in range(6):
+            v = np.eye(6)[i]
+            tau = ctrl.torque(jac, x, np.zeros(n), np.zeros(6), v, k6, None, np.zeros(n))
+            d_fast[:, i] = -pinv_jt @ tau
+        np.testing.assert_allclose(d_fast, d_ref, rtol=1e-8, atol=1e-8)
+
+
+def test_zero_stiffness_direction_gets_zero_damping_and_extra_damping_adds():
+    rng = np.random.default_rng(1)
+    m, jac = random_arm(rng)
+    x = np.linalg.solve(m, jac.T).T
+    ctrl = CartesianImpedance(1.0)
+    k6 = np.zeros(6)
+    n = m.shape[0]
+    v = rng.normal(size=6)
+    tau = ctrl.torque(jac, x, np.zeros(n), np.zeros(6), v, k6, None, np.zeros(n))
+    np.testing.assert_allclose(tau, 0, atol=1e-9)
+    extra = np.array([20.0, 20, 20, 0, 0, 0])
+    tau = ctrl.torque(jac, x, np.zeros(n), np.zeros(6), v, k6, extra, np.zeros(n))
+    np.testing.assert_allclose(tau, jac.T @ (-extra * v), atol=1e-9)
+
+
+def test_stiffness_term_and_bias():
+    rng = np.random.default_rng(2)
+    m, jac = random_arm(rng)
+    x = np.linalg.solve(m, jac.T).T
+    n = m.shape[0]
+    k6 = np.array([600.0, 2000, 4000, 30, 30, 30])
+    e = rng.normal(size=6) * 0.01
+    b = rng.normal(size=n)
+    tau = CartesianImpedance(1.0).torque(jac, x, b, e, np.zeros(6), k6, None, np.zeros(n))
+    np.testing.assert_allclose(tau, jac.T @ (k6 * e) + b, atol=1e-9)
+
+
+def test_nullspace_torque_produces_no_task_acceleration():
+    """J M^-1 N^T tau0 = 0: the posture torque is dynamically consistent."""
+    rng = np.random.default_rng(3)
+    m, jac = random_arm(rng)
+    x = np.linalg.solve(m, jac.T).T
+    n = m.shape[0]
+    tau0 = rng.normal(size=n) * 5
+    tau = CartesianImpedance(1.0).torque(jac, x, np.zeros(n), np.zeros(6), np.zeros(6),
+                                         np.r_[600.0, 600, 600, 30, 30, 30], None, tau0)
+    np.testing.assert_allclose(jac @ np.linalg.solve(m, tau), 0, atol=1e-9)
+    # and it is the textbook projector (I - J^T Lambda J M^-1) tau0
+    lam = np.linalg.inv(jac @ np.linalg.solve(m, jac.T))
+    np.testing.assert_allclose(tau, tau0 - jac.T @ lam @ jac @ np.linalg.solve(m, tau0), atol=1e-9)
