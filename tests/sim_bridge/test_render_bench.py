@@ -1,0 +1,34 @@
+"""Offscreen pictures and the benchmark script run (timings are printed by the script, not asserted)."""
+
+import pytest
+
+from sim_bridge import PandaSim
+from sim_bridge import bench
+from sim_bridge.render import RenderError
+
+
+def test_offscreen_png(tmp_path):
+    sim = PandaSim("whiteboard")
+    try:
+        path = sim.render(str(tmp_path / "board.png"), width=320, height=240)
+    except RenderError as exc:
+        pytest.skip(f"no OpenGL here: {exc}")
+    import matplotlib.image
+
+    img = matplotlib.image.imread(path)
+    assert img.shape[:2] == (240, 320)
+    assert img[..., :3].std() > 0.01  # not a blank frame
+
+
+def test_viewer_refuses_without_display(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(RenderError):
+        PandaSim("free").view()
+
+
+def test_bench_prints_a_table(capsys):
+    rows = bench.main(seconds=0.05, runs=1, scenes=("free", "box"))
+    assert [r["scene"] for r in rows] == ["free", "box"]
+    assert all(r["rtf"] > 0 for r in rows)
+    assert "RTF" in capsys.readouterr().out
