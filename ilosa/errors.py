@@ -27,3 +27,7 @@ class NumericalError(IlosaError, ArithmeticError):
 
 class SchemaError(IlosaError, ValueError):
     """A message on the wire does not match its schema."""
+
+
+class InputError(IlosaError, ValueError):
+    """An argument passed to the library (a position, a feedback vector) has the wrong shape or is not finite."""

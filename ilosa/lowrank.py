@@ -105,7 +105,6 @@ class LowRankVariance:
         x_idx = gp.n - 1
         kz = k_new[self.pivots]
         phi_p = solve_triangular(self.LZ, kz, lower=True, check_finite=False)
-        phi_p += solve_triangular(self.LZ, kz - self.LZ @ phi_p, lower=True, check_finite=False)
         u = self.phi.T @ schur.b - phi_p
         self.M = self.M + np.outer(u, u) / schur.c
         self.phi = np.vstack([self.phi, phi_p])

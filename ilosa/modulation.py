@@ -1,0 +1,47 @@
+"""Stabilising force (paper §III-C) and stiffness/attractor modulation (paper §III-D).
+
+All functions broadcast over leading dimensions: arrays (..., 3) and (...,).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import PolicyConfig
+
+
+def stabilising_force(variance_gradient: np.ndarray, alpha: float, max_force: float) -> np.ndarray:
+    """f_stable = −α ∇Σ (..., 3) [N], scaled down where |f| > max_force so the bound is hard."""
+    f = -alpha * np.asarray(variance_gradient, dtype=float)
+    norm = np.sqrt(np.sum(f * f, axis=-1, keepdims=True))
+    scale = np.where(norm > max_force, max_force / np.where(norm > 0, norm, 1.0), 1.0)
+    return f * scale
+
+
+def modulate(delta_x: np.ndarray, stiffness: np.ndarray, f_stable: np.ndarray,
+             variance_ratio: np.ndarray, config: PolicyConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Return the commanded attractor distance Δx (..., 3) [m] and stiffness K_s (..., 3) [N/m].
+
+    f = K_s Δx + f_stable per axis. Where |f/K_s| ≤ Δ_lim: Δx = f/K_s. Otherwise Δx =
+    sign(f)·Δ_lim and K_s = min(|f|/Δ_lim, K_max), in both directions. Then where
+    r = Σ/Σ_max > θ: K_s ← K_s (1 − r)/(1 − θ), reaching 0 at r = 1.
+    "attractor_only" ablation: K_s = K_mean everywhere and Δx = f/K_mean, unbounded.
+    variance_ratio: Σ/Σ_max (...,), clipped to [0, 1] here.
+    """
+    dx = np.asarray(delta_x, dtype=float)
+    f_stable = np.asarray(f_stable, dtype=float)
+    if config.feedback_mode == "attractor_only":
+        K = np.full_like(dx, config.k_mean)
+        dx = dx + f_stable / config.k_mean if config.k_mean > 0 else dx
+    else:
+        K = np.clip(np.asarray(stiffness, dtype=float), config.k_min, config.k_max)
+        f = K * dx + f_stable
+        lim = config.delta_lim
+        af = np.abs(f)
+        within = (K > 0) & (af <= K * lim)
+        dx = np.where(within, f / np.where(K > 0, K, 1.0), np.sign(f) * lim)
+        K = np.where(within, K, np.minimum(af / lim, config.k_max))
+    r = np.clip(np.asarray(variance_ratio, dtype=float), 0.0, 1.0)
+    theta = config.theta
+    factor = np.where(r > theta, (1.0 - r) / (1.0 - theta), 1.0)
+    return dx, K * np.expand_dims(factor, -1)

@@ -1,0 +1,254 @@
+"""The ILoSA policy: attractor, stiffness and null-space GPs with corrections (paper Alg. 1).
+
+One GaussianProcess holds all outputs, since they share inputs and kernel:
+columns 0:3 attractor distance Δx [m], 3:6 stiffness offsets K − K_mean [N/m] (the
+stiffness GP has prior mean K_mean), 6:13 joint-angle offsets q − q̄ [rad] (null-space GP,
+prior mean q̄ = mean demonstrated joint angles; present only when joints are given).
+
+Cost: ``query`` is O(n) for the means plus O(r²) for the variance and its gradient
+(``LowRankVariance``, r pivots, independent of n once the workspace is covered);
+``correct`` and ``mark_goal`` are O(n²) (triangular solves with the exact factor).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .commands import CorrectionResult, PolicyCommand, PolicyCommandBatch
+from .config import PolicyConfig
+from .demonstrations import attractor_targets, check_demonstrations
+from .errors import InputError
+from .feedback import interpret_feedback
+from .gp import GaussianProcess
+from .kernel import covariance_row, cross_covariance
+from .lowrank import LowRankVariance
+from .modulation import modulate, stabilising_force
+from .training import train as train_gp
+
+_GRAD_OFFSETS = np.array([-2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0])
+
+
+def _point(x, name: str = "x") -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape != (3,) or not np.isfinite(a).all():
+        raise InputError(f"{name} must be a finite (3,) vector [m], got {np.asarray(x).shape} {x!r}")
+    return a
+
+
+class Policy:
+    """ILoSA policy. Build with :meth:`from_demonstrations` or :meth:`load`."""
+
+    def __init__(self, gp: GaussianProcess, config: PolicyConfig, nullspace_mean: np.ndarray | None = None,
+                 *, lowrank: LowRankVariance | None = None, alpha_stable: float | None = None,
+                 n_corrections: int = 0, n_appended: int = 0) -> None:
+        self._gp = gp
+        self._config = config
+        self._q_mean = None if nullspace_mean is None else np.asarray(nullspace_mean, dtype=float)
+        self._lr = lowrank if lowrank is not None else LowRankVariance(gp, config.lowrank_tolerance)
+        self._alpha = self._stabilising_gain() if alpha_stable is None else float(alpha_stable)
+        self._n_corrections = int(n_corrections)
+        self._n_appended = int(n_appended)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_demonstrations(cls, demos, joints=None, config: PolicyConfig = PolicyConfig(),
+                            seed: int = 0, train: bool = True) -> "Policy":
+        """Policy from demonstrations: list of (T_i, 3) positions [m], optional (T_i, 7) joints [rad].
+
+        train=True maximises the likelihood on the attractor data (L-BFGS-B, config.n_restarts
+        seeded restarts from ``seed``); train=False keeps the config's kernel values.
+        """
+        demos, joints = check_demonstrations(demos, joints)
+        X = np.vstack(demos)
+        D = np.vstack([attractor_targets(d, config.lookahead) for d in demos])
+        c = config
+        if train:
+            bounds = [c.signal_variance_bounds] + [c.lengthscale_bounds] * 3 + [c.noise_variance_bounds]
+            theta0 = np.log(np.r_[c.signal_variance, c.lengthscale, c.noise_variance])
+            hyper = train_gp(X, D, theta0, bounds, c.n_restarts, seed, c.jitter)
+            gp = GaussianProcess(hyper.lengthscales, hyper.signal_variance, hyper.noise_variance, c.jitter)
+        else:
+            gp = GaussianProcess(c.lengthscale, c.signal_variance, c.noise_variance, c.jitter)
+        Y = [D, np.zeros_like(D)]
+        q_mean = None
+        if joints is not None:
+            Q = np.vstack(joints)
+            q_mean = Q.mean(0)
+            Y.append(Q - q_mean)
+        gp.fit(X, np.hstack(Y))
+        return cls(gp, config, q_mean)
+
+    def _stabilising_gain(self) -> float:
+        """α = f_max / max|∇Σ| over candidates: up to 64 data points shifted by ±0.5…2 lengthscales per axis."""
+        X = self._gp.X
+        idx = np.unique(np.linspace(0, X.shape[0] - 1, min(64, X.shape[0])).astype(int))
+        shifts = np.zeros((3 * _GRAD_OFFSETS.size, 3))
+        for i in range(3):
+            shifts[i * _GRAD_OFFSETS.size:(i + 1) * _GRAD_OFFSETS.size, i] = _GRAD_OFFSETS * self._gp.lengthscales[i]
+        C = (X[idx, None, :] + shifts[None]).reshape(-1, 3)
+        _, grad = self._lr.quadratic_batch(self._kz_batch(C), C)
+        gmax = float(np.sqrt((grad * grad).sum(1)).max())
+        return self._config.max_stabilising_force / gmax if gmax > 0 else 0.0
+
+    # ---------------------------------------------------------------------- counters
+    @property
+    def config(self) -> PolicyConfig:
+        return self._config
+
+    @property
+    def size(self) -> int:
+        """Number of points in the database."""
+        return self._gp.n
+
+    @property
+    def n_corrections(self) -> int:
+        """Feedback inputs applied (non-zero corrections and goal marks)."""
+        return self._n_corrections
+
+    @property
+    def n_appended(self) -> int:
+        """Feedback inputs that appended a point (goal marks included)."""
+        return self._n_appended
+
+    @property
+    def data_efficiency(self) -> float:
+        """Share of feedback inputs that modified existing data instead of appending; nan before any input."""
+        if self._n_corrections == 0:
+            return float("nan")
+        return (self._n_corrections - self._n_appended) / self._n_corrections
+
+    @property
+    def hyperparameters(self) -> dict[str, float]:
+        """Kernel values: signal_variance, lengthscale_x/y/z [m], noise_variance."""
+        g = self._gp
+        return {"signal_variance": g.signal_variance, "lengthscale_x": float(g.lengthscales[0]),
+                "lengthscale_y": float(g.lengthscales[1]), "lengthscale_z": float(g.lengthscales[2]),
+                "noise_variance": g.noise_variance}
+
+    @property
+    def gp(self) -> GaussianProcess:
+        """The exact GP (read it, do not modify it)."""
+        return self._gp
+
+    @property
+    def stabilising_gain(self) -> float:
+        """α of f_stable = −α∇Σ [N per variance unit per m]."""
+        return self._alpha
+
+    @property
+    def has_nullspace(self) -> bool:
+        return self._q_mean is not None
+
+    # ------------------------------------------------------------------------ query
+    def _kz_batch(self, X: np.ndarray) -> np.ndarray:
+        g = self._gp
+        return cross_covariance(X, self._lr.Z, g.lengthscales, g.signal_variance)
+
+    def query(self, x) -> PolicyCommand:
+        """The command at end-effector position x (3,) [m] (paper Alg. 1, ll. 21-25)."""
+        x = _point(x)
+        g, c = self._gp, self._config
+        k = covariance_row(x, g.X, g.inv_l2, g.signal_variance)
+        mean = k @ g.alpha
+        q, grad = self._lr.quadratic(k[self._lr.pivots], x)
+        s2 = g.signal_variance
+        variance = min(max(1.0 - q / s2, 0.0), 1.0)
+        ratio = (g.max_variance - q) / g.max_variance
+        if c.use_stabilisation:
+            f_stable = stabilising_force(grad, self._alpha, c.max_stabilising_force)
+        else:
+            f_stable = np.zeros(3)
+        dx, K = modulate(mean[:3], c.k_mean + mean[3:6], f_stable, ratio, c)
+        ns_q = None if self._q_mean is None else self._q_mean + mean[6:13]
+        return PolicyCommand(x + dx, dx, K, variance, f_stable, ns_q, c.nullspace_stiffness * (1.0 - variance))
+
+    def query_batch(self, X, chunk: int = 2048) -> PolicyCommandBatch:
+        """Vectorised :meth:`query` for X (m, 3) [m]; fields have a leading dimension m."""
+        X = np.asarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != 3 or not np.isfinite(X).all():
+            raise InputError(f"X must be a finite (m, 3) array [m], got shape {X.shape}")
+        g, c = self._gp, self._config
+        mean = np.empty((X.shape[0], g.alpha.shape[1]))
+        q = np.empty(X.shape[0])
+        grad = np.empty_like(X)
+        for a in range(0, X.shape[0], chunk):
+            Xc = X[a:a + chunk]
+            mean[a:a + chunk] = cross_covariance(Xc, g.X, g.lengthscales, g.signal_variance) @ g.alpha
+            q[a:a + chunk], grad[a:a + chunk] = self._lr.quadratic_batch(self._kz_batch(Xc), Xc)
+        variance = np.clip(1.0 - q / g.signal_variance, 0.0, 1.0)
+        ratio = (g.max_variance - q) / g.max_variance
+        f_stable = (stabilising_force(grad, self._alpha, c.max_stabilising_force)
+                    if c.use_stabilisation else np.zeros_like(X))
+        dx, K = modulate(mean[:, :3], c.k_mean + mean[:, 3:6], f_stable, ratio, c)
+        ns_q = None if self._q_mean is None else self._q_mean + mean[:, 6:13]
+        return PolicyCommandBatch(X + dx, dx, K, variance, f_stable, ns_q, c.nullspace_stiffness * (1.0 - variance))
+
+    # ------------------------------------------------------------------ corrections
+    def correct(self, x, feedback) -> CorrectionResult:
+        """Apply a teleoperated attractor increment feedback (3,) [m] at x (3,) [m] (Alg. 1, ll. 12-20).
+
+        Zero feedback changes nothing and is not counted. Otherwise the feedback is
+        interpreted per axis (ilosa.feedback), then appended as a new point where the exact
+        normalised variance exceeds config.append_threshold, else spread over the targets
+        (paper eq. 3 or the kernel rule); hyperparameters stay fixed.
+        """
+        x = _point(x)
+        eps = _point(feedback, "feedback")
+        zeros = np.zeros(3)
+        if not np.any(eps):
+            return CorrectionResult(False, zeros, zeros.copy())
+        g, c = self._gp, self._config
+        k = covariance_row(x, g.X, g.inv_l2, g.signal_variance)
+        mean = k @ g.alpha
+        w = g.solve(k)  # Aᵀ = (K+σ²I)⁻¹ k*, (n,)
+        variance = min(max(1.0 - float(k @ w) / g.signal_variance, 0.0), 1.0)
+        K_gp = np.clip(c.k_mean + mean[3:6], c.k_min, c.k_max)
+        dx_inc, k_inc = interpret_feedback(eps, mean[:3], K_gp, c)
+        appended = variance > c.append_threshold
+        if appended:
+            y = mean.copy()
+            y[:3] += dx_inc
+            y[3:6] = K_gp + k_inc - c.k_mean
+            self._append(x, y, k)
+        else:
+            e = np.zeros(g.alpha.shape[1])
+            e[:3], e[3:6] = dx_inc, k_inc
+            if c.correction_rule == "pseudoinverse":
+                ww = float(w @ w)
+                g.update_targets(np.outer(w / ww, e), np.outer(g.solve(w) / ww, e))
+            else:
+                g.update_targets(np.outer(k / g.max_variance, e), np.outer(w / g.max_variance, e))
+        self._n_corrections += 1
+        self._n_appended += int(appended)
+        return CorrectionResult(bool(appended), dx_inc, k_inc)
+
+    def mark_goal(self, x) -> CorrectionResult:
+        """Append x (3,) [m] as a goal: Δx = 0 and stiffness config.goal_stiffness on every axis."""
+        x = _point(x)
+        g, c = self._gp, self._config
+        k = covariance_row(x, g.X, g.inv_l2, g.signal_variance)
+        mean = k @ g.alpha
+        y = mean.copy()
+        y[:3] = 0.0
+        y[3:6] = c.goal_stiffness - c.k_mean
+        self._append(x, y, k)
+        self._n_corrections += 1
+        self._n_appended += 1
+        K_gp = np.clip(c.k_mean + mean[3:6], c.k_min, c.k_max)
+        return CorrectionResult(True, -mean[:3], c.goal_stiffness - K_gp)
+
+    def _append(self, x: np.ndarray, y: np.ndarray, k: np.ndarray) -> None:
+        schur = self._gp.append(x, y)
+        self._lr.append(self._gp, k, schur)
+
+    # ------------------------------------------------------------------- model file
+    def save(self, path) -> None:
+        """Write the policy to ``path`` (format in ilosa.model_file)."""
+        from .model_file import save_policy
+        save_policy(self, path)
+
+    @classmethod
+    def load(cls, path) -> "Policy":
+        """Read a policy written by :meth:`save`; raises ModelFileError on a bad file."""
+        from .model_file import load_policy
+        return load_policy(path)
