@@ -118,7 +118,8 @@ class SimConfig:
                 object.__setattr__(self, f.name, rule(f.name, value))
         if self.hold_stiffness > self.max_stiffness:
             raise ConfigError(
-                f"SimConfig.hold_stiffness ({self.hold_stiffness}) must not exceed max_stiffness ({self.max_stiffness})")
+                f"SimConfig.hold_stiffness ({self.hold_stiffness}) must not exceed "
+                f"max_stiffness ({self.max_stiffness})")
         if self.insert_success_depth > self.insert_depth:
             raise ConfigError(
                 f"SimConfig.insert_success_depth ({self.insert_success_depth}) must not exceed "

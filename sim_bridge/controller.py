@@ -20,8 +20,9 @@ which decouples ``Lambda a + D v + K e = 0`` into critically damped modes
 (zeta = 1). One 6x6 Cholesky, one triangular inverse and one 6x6 symmetric
 eigendecomposition per step, called straight through LAPACK, with no explicit
 inverse of ``Lambda^-1`` or of ``M``. Torque limits are enforced by the motors'
-control range (MuJoCo clamps ``ctrl``); :func:`clip_torque` reports the same clip. The caller supplies ``X = J M^-1`` (6, n)
-(from ``mj_solveM``), so ``J M^-1 tau_0 = X tau_0`` needs no second solve.
+control range (MuJoCo clamps ``ctrl``); :func:`clip_torque` reports the same clip.
+The caller supplies ``X = J M^-1`` (6, n) (from ``mj_solveM``), so
+``J M^-1 tau_0 = X tau_0`` needs no second solve.
 """
 
 from __future__ import annotations
@@ -109,7 +110,10 @@ def clip_torque(tau: np.ndarray, limits: np.ndarray) -> np.ndarray:
 
 
 def critical_damping(lam: np.ndarray, k6: np.ndarray, zeta: float = 1.0) -> np.ndarray:
-    """Reference (slow, explicit) critical damping matrix (6, 6): ``2 zeta Lambda^1/2 (Lambda^-1/2 K Lambda^-1/2)^1/2 Lambda^1/2``.
+    """Reference (slow, explicit) critical damping matrix (6, 6).
+
+    ``D = 2 zeta Lambda^1/2 (Lambda^-1/2 K Lambda^-1/2)^1/2 Lambda^1/2``, from ``Lambda`` (6, 6) and
+    the diagonal stiffness ``k6`` (6,).
 
     Used by the tests as an independent check of the fast path.
     """
