@@ -12,7 +12,9 @@ Projecting a query's covariance onto the pivots, k(X, x) ≈ Φ L_Z⁻¹ k(Z, x)
     q(x) = k*ᵀ (K+σ²I)⁻¹ k*  ≈  ψᵀ M ψ,      M = Φᵀ (K+σ²I)⁻¹ Φ           (r, r)
     Σ(x) = s² + σn² − q(x),    ∇Σ(x) = 2 Σ_j w_j (x − z_j) / l²,   w = k_Z ∘ (L_Z⁻ᵀ M ψ).
 
-A query costs two triangular solves and one matrix-vector product of size r (no n² term).
+A query costs three matrix-vector products of size r (no n² term): ψ = T k_Z with the
+explicit inverse T = L_Z⁻¹ (kept up to date, since a triangular solve runs at half the speed
+of a product on this hardware), M ψ, and Tᵀ(M ψ) for the gradient.
 The folded form k_Zᵀ (L_Z⁻ᵀ M L_Z⁻¹) k_Z would be one product cheaper but loses about
 cond(L_Z)² digits to cancellation, so it is not used.
 The *exact* (K+σ²I)⁻¹ of the GP is used in M; only the query covariance is projected. The
@@ -35,7 +37,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import solve_triangular
-from scipy.linalg.blas import dtrsv
 
 from .gp import GaussianProcess, Schur
 from .kernel import covariance_row
@@ -52,7 +53,7 @@ class LowRankVariance:
         self._build(gp)
 
     @classmethod
-    def from_arrays(cls, gp: GaussianProcess, tolerance: float, pivots, phi, M) -> "LowRankVariance":
+    def from_arrays(cls, gp: GaussianProcess, tolerance: float, pivots, phi, M, T) -> "LowRankVariance":
         """Restore a cache from saved arrays (used by the model file)."""
         self = cls.__new__(cls)
         self.tolerance = float(tolerance)
@@ -62,6 +63,7 @@ class LowRankVariance:
         self.pivots = np.asarray(pivots, dtype=np.int64)
         self.phi = np.asarray(phi, dtype=float)
         self.M = np.asarray(M, dtype=float)
+        self.T = np.asarray(T, dtype=float)
         self.Z = gp.X[self.pivots]
         self.LZ = np.asfortranarray(self.phi[self.pivots])
         return self
@@ -95,6 +97,7 @@ class LowRankVariance:
         self.Z = X[self.pivots]
         M = self.phi.T @ gp.solve(self.phi)
         self.M = 0.5 * (M + M.T)
+        self.T = solve_triangular(self.LZ, np.eye(len(pivots)), lower=True, check_finite=False)
 
     def append(self, gp: GaussianProcess, k_new: np.ndarray, schur: Schur) -> None:
         """Update after ``schur = gp.append(x, y)``; k_new = k(X_old, x) (n_old,).
@@ -127,17 +130,21 @@ class LowRankVariance:
         LZ[:r, :r] = self.LZ
         LZ[r, :r] = phi_p
         LZ[r, r] = rho
-        self.M, self.LZ = M, LZ
+        T = np.zeros((r + 1, r + 1))
+        T[:r, :r] = self.T
+        T[r, :r] = -(phi_p @ self.T) / rho
+        T[r, r] = 1.0 / rho
+        self.M, self.LZ, self.T = M, LZ, T
         self.phi = np.hstack([self.phi, col[:, None]])
         self.pivots = np.append(self.pivots, x_idx)
         self.Z = gp.X[self.pivots]
 
     def quadratic(self, kz: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
         """q(x) = k*ᵀ(K+σ²I)⁻¹k* and ∇Σ(x) (3,) for one query x (3,) given kz = k(Z, x) (r,)."""
-        psi = dtrsv(self.LZ, kz, lower=1)
+        psi = self.T @ kz
         Mpsi = self.M @ psi
         q = float(psi @ Mpsi)
-        w = kz * dtrsv(self.LZ, Mpsi, lower=1, trans=1)
+        w = kz * (Mpsi @ self.T)
         grad = 2.0 * (w.sum() * x - w @ self.Z) * self.inv_l2
         return q, grad
 

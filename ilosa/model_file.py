@@ -11,7 +11,7 @@ arrays and one uint8 array ``header``, the UTF-8 JSON text
 Arrays: X (n, 3) inputs [m]; Y (n, d) targets (Δx [m], K − K_mean [N/m], q − q̄ [rad]);
 alpha (n, d) = (K+σ²I)⁻¹Y; L_packed (n(n+1)/2,) lower Cholesky factor, row-major
 ``tril_indices`` order; kernel (5,) = [s², l_x, l_y, l_z, σn²]; pivots (r,), phi (n, r),
-M (r, r) the low-rank variance cache; nullspace_mean (7,) or (0,) without null space.
+M (r, r), T (r, r) the low-rank variance cache; nullspace_mean (7,) or (0,) without null space.
 The SHA-256 runs over, for each array name in sorted order, the name, dtype, shape and
 raw bytes. The factorisation is stored (not recomputed) so a loaded policy predicts
 bit-identically to the saved one; the file is O(n²) in size (about 100 MB at n = 5000).
@@ -55,7 +55,7 @@ def save_policy(policy, path) -> None:
         "X": g.X, "Y": g.Y, "alpha": g.alpha,
         "L_packed": g.L[np.tril_indices(n)],
         "kernel": np.r_[g.signal_variance, g.lengthscales, g.noise_variance],
-        "pivots": lr.pivots.astype(np.int64), "phi": lr.phi, "M": lr.M,
+        "pivots": lr.pivots.astype(np.int64), "phi": lr.phi, "M": lr.M, "T": lr.T,
         "nullspace_mean": np.zeros(0) if policy._q_mean is None else policy._q_mean,
     }
     header = {
@@ -107,7 +107,7 @@ def load_policy(path):
         L = np.zeros((n, n))
         L[np.tril_indices(n)] = data["L_packed"]
         gp.X, gp.Y, gp.alpha, gp.L = X, Y, alpha, L
-        lr = LowRankVariance.from_arrays(gp, config.lowrank_tolerance, data["pivots"], data["phi"], data["M"])
+        lr = LowRankVariance.from_arrays(gp, config.lowrank_tolerance, data["pivots"], data["phi"], data["M"], data["T"])
         q_mean = data["nullspace_mean"] if data["nullspace_mean"].size else None
         c = header["counters"]
         return Policy(gp, config, q_mean, lowrank=lr, alpha_stable=float(header["alpha_stable"]),

@@ -5,6 +5,8 @@ All functions broadcast over leading dimensions: arrays (..., 3) and (...,).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .config import PolicyConfig
@@ -44,4 +46,38 @@ def modulate(delta_x: np.ndarray, stiffness: np.ndarray, f_stable: np.ndarray,
     r = np.clip(np.asarray(variance_ratio, dtype=float), 0.0, 1.0)
     theta = config.theta
     factor = np.where(r > theta, (1.0 - r) / (1.0 - theta), 1.0)
-    return dx, K * np.expand_dims(factor, -1)
+    return dx, K * factor[..., None]
+
+
+def modulate_one(delta_x, stiffness, f_stable, variance_ratio: float,
+                 config: PolicyConfig) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`modulate` for one point, (3,) arrays and a float, in plain floats (the 1 kHz path)."""
+    k_min, k_max, lim = config.k_min, config.k_max, config.delta_lim
+    r = min(max(float(variance_ratio), 0.0), 1.0)
+    factor = (1.0 - r) / (1.0 - config.theta) if r > config.theta else 1.0
+    dx_out, k_out = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+    for i, (d, k, fs) in enumerate(zip(delta_x.tolist(), stiffness.tolist(), f_stable.tolist())):
+        if config.feedback_mode == "attractor_only":
+            k = config.k_mean
+            d = d + fs / k if k > 0 else d
+        else:
+            k = min(max(k, k_min), k_max)
+            f = k * d + fs
+            if k > 0 and abs(f) <= k * lim:
+                d = f / k
+            else:
+                d = math.copysign(lim, f) if f != 0 else 0.0
+                k = min(abs(f) / lim, k_max)
+        dx_out[i], k_out[i] = d, k * factor
+    return np.array(dx_out), np.array(k_out)
+
+
+def stabilising_force_one(variance_gradient: np.ndarray, alpha: float, max_force: float) -> np.ndarray:
+    """:func:`stabilising_force` for one (3,) gradient."""
+    gx, gy, gz = variance_gradient.tolist()
+    fx, fy, fz = -alpha * gx, -alpha * gy, -alpha * gz
+    norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if norm > max_force:
+        s = max_force / norm
+        fx, fy, fz = fx * s, fy * s, fz * s
+    return np.array([fx, fy, fz])

@@ -22,7 +22,7 @@ from .feedback import interpret_feedback
 from .gp import GaussianProcess
 from .kernel import covariance_row, cross_covariance
 from .lowrank import LowRankVariance
-from .modulation import modulate, stabilising_force
+from .modulation import modulate, modulate_one, stabilising_force, stabilising_force_one
 from .training import train as train_gp
 
 _GRAD_OFFSETS = np.array([-2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0])
@@ -48,6 +48,10 @@ class Policy:
         self._alpha = self._stabilising_gain() if alpha_stable is None else float(alpha_stable)
         self._n_corrections = int(n_corrections)
         self._n_appended = int(n_appended)
+        # scaled coordinates about X[0] for the O(n) kernel row of query(): |a−b|² = |a|² + |b|² − 2a·b
+        self._origin = gp.X[0].copy()
+        self._Xs = (gp.X - self._origin) / gp.lengthscales
+        self._Xs_n2 = np.einsum("ij,ij->i", self._Xs, self._Xs)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -144,21 +148,31 @@ class Policy:
         g = self._gp
         return cross_covariance(X, self._lr.Z, g.lengthscales, g.signal_variance)
 
+    def _kernel_row(self, x: np.ndarray) -> np.ndarray:
+        """k(X, x) (n,) from cached scaled coordinates; relative error ~1e-15 against covariance_row."""
+        xs = (x - self._origin) / self._gp.lengthscales
+        sq = self._Xs_n2 + float(xs @ xs) - 2.0 * (self._Xs @ xs)
+        np.maximum(sq, 0.0, out=sq)
+        sq *= -0.5
+        np.exp(sq, out=sq)
+        sq *= self._gp.signal_variance
+        return sq
+
     def query(self, x) -> PolicyCommand:
         """The command at end-effector position x (3,) [m] (paper Alg. 1, ll. 21-25)."""
         x = _point(x)
         g, c = self._gp, self._config
-        k = covariance_row(x, g.X, g.inv_l2, g.signal_variance)
+        k = self._kernel_row(x)
         mean = k @ g.alpha
         q, grad = self._lr.quadratic(k[self._lr.pivots], x)
         s2 = g.signal_variance
         variance = min(max(1.0 - q / s2, 0.0), 1.0)
         ratio = (g.max_variance - q) / g.max_variance
         if c.use_stabilisation:
-            f_stable = stabilising_force(grad, self._alpha, c.max_stabilising_force)
+            f_stable = stabilising_force_one(grad, self._alpha, c.max_stabilising_force)
         else:
             f_stable = np.zeros(3)
-        dx, K = modulate(mean[:3], c.k_mean + mean[3:6], f_stable, ratio, c)
+        dx, K = modulate_one(mean[:3], c.k_mean + mean[3:6], f_stable, ratio, c)
         ns_q = None if self._q_mean is None else self._q_mean + mean[6:13]
         return PolicyCommand(x + dx, dx, K, variance, f_stable, ns_q, c.nullspace_stiffness * (1.0 - variance))
 
@@ -240,6 +254,9 @@ class Policy:
     def _append(self, x: np.ndarray, y: np.ndarray, k: np.ndarray) -> None:
         schur = self._gp.append(x, y)
         self._lr.append(self._gp, k, schur)
+        xs = (x - self._origin) / self._gp.lengthscales
+        self._Xs = np.vstack([self._Xs, xs])
+        self._Xs_n2 = np.append(self._Xs_n2, xs @ xs)
 
     # ------------------------------------------------------------------- model file
     def save(self, path) -> None:
