@@ -168,7 +168,9 @@ class PandaSim:
         )
         if cmd is None:
             self.refused_commands += 1
-            log.warning("refused command %d (mode %r): malformed or non-finite", self.refused_commands, mode)
+            n = self.refused_commands
+            if n == 1 or n % 1000 == 0:  # a client sending garbage at 1 kHz must not flood the log
+                log.warning("refused command #%d (mode %r): malformed or non-finite", n, mode)
             return False
         if mode == "hold":
             cmd = Command(cmd.attractor, np.full(3, self.config.hold_stiffness), cmd.attractor_quat,
