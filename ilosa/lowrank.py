@@ -19,8 +19,11 @@ The folded form k_Zᵀ (L_Z⁻ᵀ M L_Z⁻¹) k_Z would be one product cheaper b
 cond(L_Z)² digits to cancellation, so it is not used.
 The *exact* (K+σ²I)⁻¹ of the GP is used in M; only the query covariance is projected. The
 error of the projection is bounded entrywise by |e_j| ≤ √(R(x,x) R_jj) (Cauchy-Schwarz on the
-PSD residual kernel); with the default tol = 1e-9 the normalised variance differs from the
-exact one by about 1e-7 on demonstration data (tested against GaussianProcess.predict).
+PSD residual kernel). Measured on demonstration-like curves (l = 0.1 m), the normalised
+variance differs from the exact one by at most ~1e-5 and the gradient by ~1e-4·s²/l with the
+default tol = 1e-9 (1e-6 and 2e-6 with tol = 1e-10; tested against GaussianProcess.predict).
+That is far below anything the controller can see; decisions that compare the variance with
+a threshold in ``Policy.correct`` use the exact variance.
 Smaller tolerances are not better: K_ZZ then has a condition number near 1/tol and the
 features of newly appended points lose digits (measured: 1e-10 already drifts after 100
 appends, 1e-9 does not). If an append finds |φ_p|² > s² + tol·s² (lost digits), the cache is
