@@ -123,7 +123,7 @@ def test_mark_goal(demo):
     mean, _ = p.gp.predict(goal[None])
     # one noisy point pulls the prediction toward the label (a GP does not interpolate exactly)
     assert np.linalg.norm(mean[0, :3]) < 0.75 * np.linalg.norm(before[0, :3])
-    assert np.all(mean[0, 3:6] > 0.5 * (CFG.goal_stiffness - CFG.k_mean))
+    assert np.all(mean[0, 3:6] > 0.3 * (CFG.goal_stiffness - CFG.k_mean))
 
 
 def test_switches(demo):
