@@ -50,12 +50,12 @@ def _time(fn, args_list) -> tuple[float, float]:
 
 
 def run(sizes=(250, 1000, 5000), n_query: int = 2000, n_sklearn: int = 200, n_correct: int = 30,
-        seed: int = 0) -> list[dict]:
+        seed: int = 0, config: PolicyConfig = PolicyConfig()) -> list[dict]:
     """Measure and return one row per size (times in µs)."""
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
-    cfg = PolicyConfig()
+    cfg = config
     rows = []
     rng = np.random.default_rng(seed + 1)
     for n in sizes:
@@ -101,8 +101,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[250, 1000, 5000])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--lowrank-tolerance", type=float, default=PolicyConfig().lowrank_tolerance)
     args = parser.parse_args(argv)
-    rows = run(tuple(args.sizes), seed=args.seed)
+    rows = run(tuple(args.sizes), seed=args.seed, config=PolicyConfig(lowrank_tolerance=args.lowrank_tolerance))
     sys.stdout.write(format_table(rows) + "\n")
     return 0
 

@@ -44,7 +44,8 @@ class PolicyConfig:
     Kernel (initial values and training bounds, linear units):
       signal_variance 0.01 in [5e-4, 0.04]; lengthscale 0.1 m per axis in [0.025, 0.2] m;
       noise_variance 2.5e-4 in [1e-4, 5e-4]; n_restarts 20; jitter 1e-10 (added to the diagonal).
-      lowrank_tolerance: relative residual of the low-rank variance cache (1e-9).
+      lowrank_tolerance: relative residual of the low-rank variance cache (1e-8; see ilosa.lowrank
+        for the accuracy/speed trade-off).
     Null space:
       nullspace_stiffness: joint-space stiffness at zero variance (5), scaled by (1 − variance).
     """
@@ -70,7 +71,7 @@ class PolicyConfig:
     noise_variance_bounds: tuple = (1e-4, 5e-4)
     n_restarts: int = 20
     jitter: float = 1e-10
-    lowrank_tolerance: float = 1e-9
+    lowrank_tolerance: float = 1e-8
     nullspace_stiffness: float = 5.0
 
     def __post_init__(self) -> None:

@@ -13,20 +13,25 @@ Projecting a query's covariance onto the pivots, k(X, x) ≈ Φ L_Z⁻¹ k(Z, x)
     Σ(x) = s² + σn² − q(x),    ∇Σ(x) = 2 Σ_j w_j (x − z_j) / l²,   w = k_Z ∘ (L_Z⁻ᵀ M ψ).
 
 A query costs three matrix-vector products of size r (no n² term): ψ = T k_Z with the
-explicit inverse T = L_Z⁻¹ (kept up to date, since a triangular solve runs at half the speed
-of a product on this hardware), M ψ, and Tᵀ(M ψ) for the gradient.
+explicit lower-triangular inverse T = L_Z⁻¹ (kept up to date, since a triangular solve runs
+at half the speed of a product on this hardware), M ψ, and Tᵀ(M ψ) for the gradient. Plain
+matrix products (gemv) are used on purpose: OpenBLAS's dtrmv/dtrsv stalled for ~16 ms a
+call on this shared 2-core machine (threading), which a 1 kHz loop cannot afford.
 The folded form k_Zᵀ (L_Z⁻ᵀ M L_Z⁻¹) k_Z would be one product cheaper but loses about
 cond(L_Z)² digits to cancellation, so it is not used.
 The *exact* (K+σ²I)⁻¹ of the GP is used in M; only the query covariance is projected. The
 error of the projection is bounded entrywise by |e_j| ≤ √(R(x,x) R_jj) (Cauchy-Schwarz on the
 PSD residual kernel). Measured on demonstration-like curves (l = 0.1 m), the normalised
-variance differs from the exact one by at most ~1e-5 and the gradient by ~1e-4·s²/l with the
-default tol = 1e-9 (1e-6 and 2e-6 with tol = 1e-10; tested against GaussianProcess.predict).
+variance differs from the exact one by at most ~2e-5 and the gradient by ~6e-5·s²/l with the
+default tol = 1e-8 (6e-6 and 2e-5 with 1e-9; 1e-6 and 2e-6 with 1e-10; tested against
+GaussianProcess.predict). On the benchmark curves at n = 1000 the rank is 311 with 1e-8 and
+368 with 1e-9. The default trades the last
+digits for query speed (cost ∝ r²).
 That is far below anything the controller can see; decisions that compare the variance with
 a threshold in ``Policy.correct`` use the exact variance.
-Smaller tolerances are not better: K_ZZ then has a condition number near 1/tol and the
-features of newly appended points lose digits (measured: 1e-10 already drifts after 100
-appends, 1e-9 does not). If an append finds |φ_p|² > s² + tol·s² (lost digits), the cache is
+Much smaller tolerances are not better: K_ZZ then has a condition number near 1/tol and
+the features of newly appended points lose digits (measured: 1e-10 already drifts after 100
+appends, 1e-9 and 1e-8 do not). If an append finds |φ_p|² > s² + tol·s² (lost digits), the cache is
 rebuilt from the exact factorisation instead of being updated.
 
 Appending a point keeps everything exact in O(n² + n r + r²): a rank-one update of B from
@@ -48,7 +53,7 @@ from .kernel import covariance_row
 class LowRankVariance:
     """Variance cache for a fitted GaussianProcess: ``LowRankVariance(gp, tolerance=1e-12)``."""
 
-    def __init__(self, gp: GaussianProcess, tolerance: float = 1e-9) -> None:
+    def __init__(self, gp: GaussianProcess, tolerance: float = 1e-8) -> None:
         self.tolerance = float(tolerance)
         self.s2 = gp.signal_variance
         self.inv_l2 = gp.inv_l2
@@ -66,7 +71,7 @@ class LowRankVariance:
         self.pivots = np.asarray(pivots, dtype=np.int64)
         self.phi = np.asarray(phi, dtype=float)
         self.M = np.asarray(M, dtype=float)
-        self.T = np.asarray(T, dtype=float)
+        self.T = np.asfortranarray(T, dtype=float)
         self.Z = gp.X[self.pivots]
         self.LZ = np.asfortranarray(self.phi[self.pivots])
         return self
@@ -100,7 +105,7 @@ class LowRankVariance:
         self.Z = X[self.pivots]
         M = self.phi.T @ gp.solve(self.phi)
         self.M = 0.5 * (M + M.T)
-        self.T = solve_triangular(self.LZ, np.eye(len(pivots)), lower=True, check_finite=False)
+        self.T = np.asfortranarray(solve_triangular(self.LZ, np.eye(len(pivots)), lower=True, check_finite=False))
 
     def append(self, gp: GaussianProcess, k_new: np.ndarray, schur: Schur) -> None:
         """Update after ``schur = gp.append(x, y)``; k_new = k(X_old, x) (n_old,).
@@ -133,7 +138,7 @@ class LowRankVariance:
         LZ[:r, :r] = self.LZ
         LZ[r, :r] = phi_p
         LZ[r, r] = rho
-        T = np.zeros((r + 1, r + 1))
+        T = np.zeros((r + 1, r + 1), order="F")
         T[:r, :r] = self.T
         T[r, :r] = -(phi_p @ self.T) / rho
         T[r, r] = 1.0 / rho

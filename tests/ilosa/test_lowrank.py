@@ -28,13 +28,13 @@ def test_cache_matches_exact_variance_through_appends(rng, make_curve):
     Q = np.vstack([X[rng.integers(0, 450, 40)] + rng.normal(scale=0.03, size=(40, 3)),
                    rng.uniform(-0.5, 1.2, size=(20, 3))])
     err_v, err_g = compare(gp, lr, Q)
-    assert err_v < 2e-5 and err_g < 1e-4
+    assert err_v < 5e-5 and err_g < 2e-4
     far = rng.uniform(-1.0, 1.5, size=(15, 3))
     for x in list(X[300:]) + list(far):
         k = covariance_row(x, gp.X, gp.inv_l2, gp.signal_variance)
         lr.append(gp, k, gp.append(x, np.zeros(2)))
     err_v, err_g = compare(gp, lr, np.vstack([Q, far + 0.02]))
-    assert err_v < 2e-5 and err_g < 1e-4
+    assert err_v < 5e-5 and err_g < 2e-4
     # the pivoted-Cholesky guarantee on the diagonal still holds for the whole database
     resid = gp.signal_variance - np.einsum("ij,ij->i", lr.phi, lr.phi)
     assert resid.max() <= lr.tolerance * gp.signal_variance * (1 + 1e-6)

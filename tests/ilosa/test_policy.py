@@ -53,7 +53,7 @@ def test_query_matches_query_batch_and_exact_variance(two_regions, rng):
     batch = p.query_batch(Q)
     _, v = p.gp.predict(Q)
     exact = np.clip((v - p.gp.noise_variance) / p.gp.signal_variance, 0, 1)
-    np.testing.assert_allclose(batch.variance, exact, atol=2e-5)
+    np.testing.assert_allclose(batch.variance, exact, atol=5e-5)
     for i, x in enumerate(Q):
         c = p.query(x)
         for name in ("attractor", "attractor_distance", "stiffness", "f_stable", "nullspace_q"):
