@@ -49,6 +49,9 @@ class PlantConfig:
     cmd_timeout_s: safe hold after this long without a valid command [s].
     participants: lockstep roles that must join before simulated time starts.
     disturbance_*: the N(mean, std) N per-axis force re-drawn every period [s].
+    lockstep_timeout_s: under lockstep, simulated time is frozen while the plant waits, so a late
+      answer harms nothing; the plant enters safe hold after this long without one (a hung
+      policy), or at once when the policy's token disappears.
     max_time_s: stop after this much robot time (0 = run until stopped).
     """
 
@@ -61,6 +64,7 @@ class PlantConfig:
     disturbance_mean: float = 10.0
     disturbance_std: float = 5.0
     disturbance_period_s: float = 0.2
+    lockstep_timeout_s: float = 60.0
     max_time_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -70,6 +74,8 @@ class PlantConfig:
             raise ConfigError(f"rate_hz={self.rate_hz} must divide 1000 Hz physics (e.g. 10, 100, 500, 1000)")
         if not 0.001 <= self.cmd_timeout_s <= 10.0:
             raise ConfigError(f"cmd_timeout_s={self.cmd_timeout_s} outside [0.001, 10] s")
+        if not 0.01 <= self.lockstep_timeout_s <= 600.0:
+            raise ConfigError(f"lockstep_timeout_s={self.lockstep_timeout_s} outside [0.01, 600] s")
         for role in self.participants:
             if role not in ("policy", "teacher"):
                 raise ConfigError(f"participant {role!r} unknown; valid: policy, teacher")
@@ -106,6 +112,7 @@ class PlantService:
         self._disturb = False
         self._disturb_next = 0.0
         self._rtf = 0.0
+        self._t_offset = 0.0  # robot time keeps running across scene resets
         self.info = sim.scene_info()
         lockstep = cfg.clock == "lockstep"
         self.state_port = node.sender(self.keys.state, "state", block=lockstep)
@@ -191,7 +198,13 @@ class PlantService:
             return {"path": path}
         return {}
 
+    @property
+    def robot_time(self) -> float:
+        """Robot time [s]: simulated time plus the time before every scene reset."""
+        return float(self.sim.state().t) + self._t_offset
+
     def _reset(self) -> None:
+        self._t_offset = self.robot_time
         self.sim.reset()
         self.sim.set_hand(None)
         self.sim.apply_force(np.zeros(3))
@@ -214,7 +227,7 @@ class PlantService:
             self._disturb_next += self.cfg.disturbance_period_s
 
     def _event(self, name: str, **detail: Any) -> None:
-        self.events.send({"t": float(self.sim.state().t), "source": "plant", "name": name, "detail": detail})
+        self.events.send({"t": self.robot_time, "source": "plant", "name": name, "detail": detail})
 
     def _enter_hold(self, reason: str) -> None:
         if not self.safe_hold:
@@ -258,7 +271,7 @@ class PlantService:
         if "goal" in self.info:
             task["goal"] = [float(v) for v in self.info["goal"]]
         return self.state_port.send({
-            "t": float(st.t), "tcp_pos": st.tcp_pos, "tcp_quat": st.tcp_quat, "twist": st.twist, "q": st.q,
+            "t": float(st.t) + self._t_offset, "tcp_pos": st.tcp_pos, "tcp_quat": st.tcp_quat, "twist": st.twist, "q": st.q,
             "dq": st.dq, "f_ext": st.f_ext, "mode": "hold" if self.safe_hold else st.mode,
             "safe_hold": self.safe_hold, "hold_reason": self.hold_reason, "scene": self.cfg.scene,
             "clock": self.cfg.clock, "task": task,
@@ -266,7 +279,7 @@ class PlantService:
 
     def _status(self) -> None:
         self.status_port.send({
-            "t": float(self.sim.state().t), "safe_hold": self.safe_hold, "hold_reason": self.hold_reason,
+            "t": self.robot_time, "safe_hold": self.safe_hold, "hold_reason": self.hold_reason,
             "scene": self.cfg.scene, "clock": self.cfg.clock, "rtf": float(self._rtf),
             "counters": {**self.counters, "sim_refused": int(getattr(self.sim, "refused_commands", 0)),
                          **self.node.dropped.snapshot()},
@@ -283,7 +296,7 @@ class PlantService:
         self.counters["ticks"] += 1
 
     def _done(self) -> bool:
-        return self.cfg.max_time_s > 0 and self.sim.state().t >= self.cfg.max_time_s
+        return self.cfg.max_time_s > 0 and self.robot_time >= self.cfg.max_time_s
 
     def run(self, stop: threading.Event) -> None:
         (self._run_lockstep if self.cfg.clock == "lockstep" else self._run_realtime)(stop)
@@ -354,8 +367,8 @@ class PlantService:
                         continue
                     present = now_present
                     self._wake.wait(0.01)
-                if time.monotonic() - waited_from > self.cfg.cmd_timeout_s and need_cmd:
-                    self._enter_hold(f"no command for state {k} within {self.cfg.cmd_timeout_s * 1000:.0f} ms")
+                if time.monotonic() - waited_from > self.cfg.lockstep_timeout_s and need_cmd:
+                    self._enter_hold(f"no command for state {k} within {self.cfg.lockstep_timeout_s:.1f} s")
             else:
                 break
             if "policy" not in present:
@@ -377,7 +390,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--scene", default="unplug", help="scene of the simulated plant (default %(default)s)")
     g.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
     g.add_argument("--rate", type=float, default=100.0, help="state / policy rate in Hz (default %(default)s)")
-    g.add_argument("--cmd-timeout", type=float, default=0.05, help="safe hold after this many s without commands")
+    g.add_argument("--cmd-timeout", type=float, default=0.05,
+                   help="realtime: safe hold after this many s without commands (default %(default)s)")
+    g.add_argument("--lockstep-timeout", type=float, default=60.0,
+                   help="lockstep: safe hold after this many s of wall time without an answer (default %(default)s)")
     g.add_argument("--participants", default="policy",
                    help="comma-separated lockstep roles to wait for before time starts (default %(default)s)")
     g.add_argument("--seed", type=int, default=0)
@@ -401,6 +417,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         opts = session_options_from_args(args)
         cfg = PlantConfig(scene=args.scene, clock=args.clock, rate_hz=args.rate, cmd_timeout_s=args.cmd_timeout,
+                          lockstep_timeout_s=args.lockstep_timeout,
                           participants=tuple(p for p in args.participants.split(",") if p), seed=args.seed,
                           max_time_s=args.max_time)
         scfg = SimConfig.from_dict(load_json_config(args.sim_config)) if args.sim_config else SimConfig()

@@ -78,15 +78,21 @@ def demo_report(metrics: dict[str, Any], figure: str | None, seed: int, clock: s
 
 
 def plot_attractor_field(policy: Any, demos: list[np.ndarray], path: str | Path, goal: np.ndarray | None = None,
-                         plane: str = "xz", n: int = 25) -> str:
-    """Draw K_s·Δx as arrows over a slice of the workspace through the demonstrations; returns ``path``."""
+                         plane: str | None = None, n: int = 25) -> str:
+    """Draw K_s·Δx as arrows over a slice of the workspace through the demonstrations; returns ``path``.
+
+    plane: two of "xyz", e.g. "yz"; by default the two axes along which the demonstrations extend most.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    pts = np.concatenate(demos) if demos else np.zeros((1, 3))
+    if plane is None:
+        a, b = sorted(np.argsort(np.ptp(pts, axis=0))[-2:])
+        plane = "xyz"[a] + "xyz"[b]
     axes = {"x": 0, "y": 1, "z": 2}
     a, b = axes[plane[0]], axes[plane[1]]
-    pts = np.concatenate(demos) if demos else np.zeros((1, 3))
     other = 3 - a - b
     lo, hi = pts.min(axis=0) - 0.08, pts.max(axis=0) + 0.08
     ga, gb = np.meshgrid(np.linspace(lo[a], hi[a], n), np.linspace(lo[b], hi[b], n))

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import collections
+
 import numpy as np
 
 from ilosa.errors import ConfigError
@@ -59,17 +61,26 @@ class TeacherConfig:
     pull_deflection / push_deflection: how far the person pushes the cap (0..1).
     stuck_speed: below this TCP speed [m/s] the person thinks the robot is stuck.
     patience_s: how long the person waits before helping.
-    goal_tolerance: the task's tolerance (paper: 3 cm); mark_radius: where the person marks the goal.
+    goal_tolerance: the task's tolerance (paper: 3 cm); mark_radius: where the person marks the goal,
+      if the arm passes there slower than mark_speed [m/s].
+    reaction_s: the person acts on what they saw this long ago (perception and reaction delay).
+    via_height, bulge: a hand never moves in a straight line: the carry from the pulled-out plug to the
+      goal arcs this far [m] along the socket axis and sideways through its middle.
+    nudge_gain, burst_messages: a robot stopped short of the goal gets a short burst of at most
+      ``burst_messages`` device messages adding up to ``nudge_gain`` times the distance seen; then
+      the person waits ``patience_s`` to see the effect before the next one.
     """
 
     feedback_hz: float = 20.0
     device_scale: float = 0.04
-    pull_deflection: float = 0.5
-    push_deflection: float = 0.3
+    pull_deflection: float = 0.25
+    push_deflection: float = 0.2
+    reaction_s: float = 0.25
     stuck_speed: float = 0.01
     patience_s: float = 0.6
     goal_tolerance: float = 0.03
     mark_radius: float = 0.008
+    mark_speed: float = 0.05
     settle_s: float = 0.5
     round_timeout_s: float = 15.0
     max_rounds: int = 6
@@ -79,6 +90,9 @@ class TeacherConfig:
     carry_speed: float = 0.15
     pull_distance: float = 0.08
     via_height: float = 0.06
+    bulge: float = 0.01
+    nudge_gain: float = 0.8
+    burst_messages: int = 6
     dwell_s: float = 1.0
 
     def __post_init__(self) -> None:
@@ -90,6 +104,8 @@ class TeacherConfig:
         for name in ("pull_deflection", "push_deflection"):
             if not 0 < getattr(self, name) <= 1:
                 raise ConfigError(f"TeacherConfig.{name}={getattr(self, name)} must be in (0, 1]")
+        if not 0 < self.nudge_gain <= 2 or self.burst_messages < 1:
+            raise ConfigError("TeacherConfig.nudge_gain must be in (0, 2] and burst_messages >= 1")
         if self.max_rounds < 1:
             raise ConfigError(f"TeacherConfig.max_rounds={self.max_rounds} must be >= 1")
 
@@ -133,6 +149,11 @@ class UnplugTeacher:
         self.rounds: list[dict] = []
         self.finished = False
         self.success = False
+        self._seen: collections.deque = collections.deque()
+        self._burst_left = 0
+        self._burst_step = np.zeros(3)
+        self._burst_end = -np.inf
+        self._pulling = False
 
     # -- helpers ---------------------------------------------------------------------------------
     def _goto(self, phase: str, t: float) -> None:
@@ -165,7 +186,9 @@ class UnplugTeacher:
         if self.phase == "demo_wait":
             if t - self.phase_t >= 0.1:
                 pull_end = x + self.axis * c.pull_distance
-                via = self.goal + self.axis * c.via_height
+                side = np.cross(self.axis, self.goal - pull_end)
+                side = side / np.linalg.norm(side) if np.linalg.norm(side) > 0 else side
+                via = 0.5 * (pull_end + self.goal) + self.axis * c.via_height + side * c.bulge
                 self.path = np.array([x, pull_end, via, self.goal])
                 self.path_s = 0.0
                 self._goto("demo", t)
@@ -191,10 +214,17 @@ class UnplugTeacher:
             if t - self.phase_t >= 0.3:
                 self._goto("executing", t)
                 self.slow_since = None
+                self._seen.clear()
+                self._burst_left, self._burst_end, self._pulling = 0, -np.inf, False
                 return TeacherAction(event="execute")
             return TeacherAction()
         if self.phase == "executing":
-            return self._watch(t, x, speed, seated)
+            # the person acts on what they saw reaction_s ago
+            self._seen.append((t, x, speed, seated))
+            while len(self._seen) > 1 and self._seen[1][0] <= t - c.reaction_s:
+                self._seen.popleft()
+            _, x_seen, speed_seen, seated_seen = self._seen[0]
+            return self._watch(t, x_seen, speed_seen, seated_seen)
         if self.phase == "round_end":
             if t - self.phase_t >= 0.1:
                 return self._start_round(t)
@@ -227,21 +257,43 @@ class UnplugTeacher:
         device_tick = t - self.last_feedback_t >= 1.0 / c.feedback_hz - 1e-9
         if elapsed > c.round_timeout_s:
             return self._end_round(t, x, seated, dist, "timeout")
+        if not seated and dist < c.mark_radius and not self.goal_marked and speed < c.mark_speed:
+            self.goal_marked = True  # the person presses the goal button as the arm reaches the goal
+            return TeacherAction(event="goal")
         if not seated and dist < c.mark_radius and slow_for >= c.settle_s * 0.5:
-            if not self.goal_marked:
-                self.goal_marked = True
-                return TeacherAction(event="goal", note="goal_marked")
             if slow_for >= c.settle_s:
                 return self._end_round(t, x, seated, dist, "settled")
             return TeacherAction()
         if not seated and dist < c.goal_tolerance and self.goal_marked and slow_for >= c.settle_s * 2:
             return self._end_round(t, x, seated, dist, "settled")
-        if slow_for >= c.patience_s and device_tick:
-            self.last_feedback_t = t
-            self.round_feedback = True
-            if seated:  # the plug does not come out: pull harder along the socket axis
+        if self._burst_left > 0:  # a nudge in progress: one device message per device period
+            if device_tick:
+                self._burst_left -= 1
+                self.last_feedback_t = t
+                self._burst_end = t
+                return TeacherAction(feedback=tuple(float(v) for v in self._burst_step))
+            return TeacherAction()
+        if seated and self._pulling and t - self.phase_t > c.patience_s:
+            if device_tick:  # keep pulling until the plug is seen to come out
+                self.last_feedback_t = t
                 return TeacherAction(feedback=self._device(self.axis, c.pull_deflection))
-            return TeacherAction(feedback=self._device(to_goal, c.push_deflection))
+            return TeacherAction()
+        self._pulling = False
+        waited = t - self._burst_end >= c.patience_s
+        if slow_for >= c.patience_s and waited and device_tick:
+            self.round_feedback = True
+            self.last_feedback_t = t
+            self._burst_end = t
+            if seated:  # the plug does not come out: pull along the socket axis until it does
+                self._pulling = True
+                return TeacherAction(feedback=self._device(self.axis, c.pull_deflection))
+            # stopped short: nudge the attractor toward the goal by about the distance seen, in a short burst
+            total = to_goal * c.nudge_gain
+            n = max(1, int(np.ceil(np.linalg.norm(total) / (c.push_deflection * c.device_scale))))
+            n = min(n, c.burst_messages)
+            self._burst_step = total / n
+            self._burst_left = n - 1
+            return TeacherAction(feedback=tuple(float(v) for v in self._burst_step))
         return TeacherAction()
 
     def _end_round(self, t: float, x: np.ndarray, seated: bool, dist: float, why: str) -> TeacherAction:

@@ -64,16 +64,19 @@ def test_pushes_along_the_axis_when_the_plug_stays_in_and_toward_the_goal_when_s
     times = [a for a in acts if np.any(a.feedback)]
     assert len(times) <= 200 * 0.01 * cfg.feedback_hz + 1  # no faster than the device rate
     short = np.array([0.5, 0.1, 0.3])  # plug out, stopped 10 cm short of the goal
-    pushes = []
+    pushes, t_short = [], t
     for _ in range(200):
         t += 0.01
         a = teacher.step(obs(t, short, seated=False))
-        if np.any(a.feedback):
-            pushes.append(np.asarray(a.feedback))
+        if np.any(a.feedback) and t - t_short > cfg.reaction_s + 1e-9:  # what it saw before that was the old pose
+            pushes.append((t, np.asarray(a.feedback)))
     assert pushes
     d = np.asarray(SCENE["goal"]) - short
-    for p in pushes:
+    for _, p in pushes:
         np.testing.assert_allclose(p / np.linalg.norm(p), d / np.linalg.norm(d), atol=1e-12)
+    first_burst = [p for tp, p in pushes if tp - pushes[0][0] < cfg.patience_s]
+    np.testing.assert_allclose(np.sum(first_burst, axis=0), cfg.nudge_gain * d, rtol=1e-9)
+    assert len(first_burst) <= cfg.burst_messages
 
 
 def test_marks_the_goal_once_and_finishes_after_a_clean_round():
