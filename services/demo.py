@@ -101,7 +101,7 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
         from .report import demos_from_mcap, plot_attractor_field
         demos = demos_from_mcap(out / "session.mcap")
         figure = Path(plot_attractor_field(Policy.load(out / "model.npz"), demos, out / "attractor_field.png",
-                                           goal=np.asarray(info.get("goal")) if "goal" in info else None)).name
+                                           goal=np.asarray(info["goal"]) if info.get("goal") is not None else None)).name
     except Exception as exc:  # a missing figure must not lose the metrics
         log.warning("attractor field figure not written: %s", exc)
     from .report import demo_report

@@ -268,7 +268,7 @@ class PlantService:
     def publish_state(self) -> int:
         st = self.sim.state()
         task = dict(st.task)
-        if "goal" in self.info:
+        if self.info.get("goal") is not None:
             task["goal"] = [float(v) for v in self.info["goal"]]
         return self.state_port.send({
             "t": float(st.t) + self._t_offset, "tcp_pos": st.tcp_pos, "tcp_quat": st.tcp_quat, "twist": st.twist, "q": st.q,

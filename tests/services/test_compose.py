@@ -1,0 +1,70 @@
+"""compose.yaml describes a working deployment: each service's command, run as a local process on loopback
+(the router's host name replaced by 127.0.0.1), starts and talks to the others."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from services.launcher import free_ports
+from services.session import SessionOptions, Node
+
+from .procs import Inbox, wait_alive
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def local_argv(command, port, out):
+    argv = []
+    for word in command:
+        word = word.replace("tcp/router:7447", f"tcp/127.0.0.1:{port}").replace("tcp/0.0.0.0:7447",
+                                                                               f"tcp/127.0.0.1:{port}")
+        word = word.replace("/out/", f"{out}/").replace("/app/", f"{ROOT}/")
+        argv.append(word)
+    assert argv[0] == "ilosa"
+    return [sys.executable, "-m", "services.cli", *argv[1:]]
+
+
+def test_compose_services_start_and_talk(tmp_path):
+    compose = yaml.safe_load((ROOT / "compose.yaml").read_text())
+    services = compose["services"]
+    assert {"router", "plant", "policy", "logger", "teacher"} <= set(services)
+    for name, svc in services.items():
+        assert svc.get("image") or svc.get("build"), name
+    (port,) = free_ports(1)
+    procs = {}
+    try:
+        order = ["router"] + [n for n in services if n != "router"]
+        for name in order:
+            procs[name] = subprocess.Popen(local_argv(services[name]["command"], port, tmp_path),
+                                           stdout=open(tmp_path / f"{name}.log", "w"), stderr=subprocess.STDOUT,
+                                           env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        opts = SessionOptions(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
+        with Node("tester", opts) as node:
+            wait_alive(node, ["plant", "policy", "logger", "teacher"], timeout=60)
+            states, cmds, events = Inbox(), Inbox(), Inbox()
+            node.subscribe(node.keys.state, "state", states)
+            node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
+            node.subscribe(node.keys.events_all, "event", events)
+            states.wait_for(lambda k, m: True, timeout=30)
+            # the teacher's record button reached the policy, which commands kinesthetic mode to the plant
+            events.wait_for(lambda k, m: m["name"] == "recording_started", timeout=60)
+            cmds.wait_for(lambda k, m: m["mode"] == "kinesthetic", timeout=30)
+            _, st = states.wait_for(lambda k, m: m["mode"] == "kinesthetic", timeout=30)
+            assert np.all(np.isfinite(st["tcp_pos"]))
+            metrics = node.request(node.keys.logger_ctl("metrics"), timeout=10)
+            assert metrics["messages"] > 0
+        for name, p in procs.items():
+            assert p.poll() is None, f"{name} exited: {(tmp_path / f'{name}.log').read_text()[-2000:]}"
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(2)
+        for p in procs.values():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
