@@ -14,6 +14,7 @@ from typing import Any
 from .errors import ConfigError
 
 FEEDBACK_MODES = ("ilosa", "attractor_only")
+GOAL_RULES = ("exact", "append")
 CORRECTION_RULES = ("pseudoinverse", "kernel")
 
 
@@ -26,6 +27,10 @@ class PolicyConfig:
       k_max, k_min: saturation of stiffness [N/m] (2000, 0).
       delta_lim: limit of the attractor distance per axis, Δ_lim [m] (0.04).
       goal_stiffness: stiffness given to a marked goal [N/m] (K_max).
+      goal_rule: "exact" (default): the goal is appended and then the residual at the goal is
+        spread with eq. 3, so that the prediction there is exactly Δx = 0 and K = goal_stiffness,
+        as the paper's label intends; "append": the goal point is only appended (the authors'
+        code), which with the default noise pulls the prediction only part of the way.
     Corrections:
       append_threshold: a correction appends a point when the normalised variance
         (Σ − σn²)/(Σ_max − σn²) exceeds this (0.4, the authors' code). The paper's text uses
@@ -58,6 +63,7 @@ class PolicyConfig:
     append_threshold: float = 0.4
     correction_rule: str = "pseudoinverse"
     feedback_mode: str = "ilosa"
+    goal_rule: str = "exact"
     theta: float = 0.99
     max_stabilising_force: float = 10.0
     use_stabilisation: bool = True
@@ -118,6 +124,8 @@ class PolicyConfig:
             raise ConfigError(f"use_stabilisation must be true or false, got {self.use_stabilisation!r}")
         if self.correction_rule not in CORRECTION_RULES:
             raise ConfigError(f"correction_rule must be one of {CORRECTION_RULES}, got {self.correction_rule!r}")
+        if self.goal_rule not in GOAL_RULES:
+            raise ConfigError(f"goal_rule must be one of {GOAL_RULES}, got {self.goal_rule!r}")
         if self.feedback_mode not in FEEDBACK_MODES:
             raise ConfigError(f"feedback_mode must be one of {FEEDBACK_MODES}, got {self.feedback_mode!r}")
         slo, shi = pair("signal_variance_bounds")

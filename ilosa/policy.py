@@ -228,8 +228,7 @@ class Policy:
             e = np.zeros(g.alpha.shape[1])
             e[:3], e[3:6] = dx_inc, k_inc
             if c.correction_rule == "pseudoinverse":
-                ww = float(w @ w)
-                g.update_targets(np.outer(w / ww, e), np.outer(g.solve(w) / ww, e))
+                self._spread(k, e)
             else:
                 g.update_targets(np.outer(k / g.max_variance, e), np.outer(w / g.max_variance, e))
         self._n_corrections += 1
@@ -246,10 +245,22 @@ class Policy:
         y[:3] = 0.0
         y[3:6] = c.goal_stiffness - c.k_mean
         self._append(x, y, k)
+        if c.goal_rule == "exact":  # make the label hold: spread the residual at x with eq. 3
+            k2 = covariance_row(x, g.X, g.inv_l2, g.signal_variance)
+            residual = np.zeros(g.alpha.shape[1])
+            residual[:6] = y[:6] - k2 @ g.alpha[:, :6]
+            self._spread(k2, residual)
         self._n_corrections += 1
         self._n_appended += 1
         K_gp = np.clip(c.k_mean + mean[3:6], c.k_min, c.k_max)
         return CorrectionResult(True, -mean[:3], c.goal_stiffness - K_gp)
+
+    def _spread(self, k: np.ndarray, e: np.ndarray) -> None:
+        """Paper eq. 3: y ← y + A⁺e with A = k*ᵀ(K+σ²I)⁻¹ (1×n), so μ(x) moves by exactly e (d,)."""
+        g = self._gp
+        w = g.solve(k)  # Aᵀ
+        ww = float(w @ w)
+        g.update_targets(np.outer(w / ww, e), np.outer(g.solve(w) / ww, e))
 
     def _append(self, x: np.ndarray, y: np.ndarray, k: np.ndarray) -> None:
         schur = self._gp.append(x, y)

@@ -111,19 +111,34 @@ def test_zero_feedback_is_a_no_op(demo):
     assert not res.appended and p.n_corrections == 0 and np.isnan(p.data_efficiency)
 
 
-def test_mark_goal(demo):
+def test_mark_goal_appends_and_the_label_holds_exactly(demo):
     p = Policy.from_demonstrations([demo], train=False)
     goal = demo[-1] + np.array([0.0, 0.0, 0.01])
     before, _ = p.gp.predict(goal[None])
+    far = demo[0] + np.array([1.5, 0.0, 0.0])
+    far_before, _ = p.gp.predict(far[None])
     res = p.mark_goal(goal)
     assert res.appended and p.size == len(demo) + 1 and p.n_corrections == 1 and p.n_appended == 1
-    np.testing.assert_array_equal(p.gp.Y[-1, :3], 0.0)
-    np.testing.assert_array_equal(p.gp.Y[-1, 3:6], CFG.goal_stiffness - CFG.k_mean)
     np.testing.assert_allclose(res.attractor_increment, -before[0, :3])
+    mean, _ = p.gp.predict(goal[None])  # the exact GP, independent of the query cache
+    np.testing.assert_allclose(mean[0, :3], 0.0, atol=1e-9)
+    np.testing.assert_allclose(mean[0, 3:6], CFG.goal_stiffness - CFG.k_mean, atol=1e-6)
+    np.testing.assert_allclose(p.gp.predict(far[None])[0], far_before, atol=1e-12)
+
+
+def test_mark_goal_append_rule_only_pulls(demo):
+    cfg = PolicyConfig(goal_rule="append")
+    p = Policy.from_demonstrations([demo], config=cfg, train=False)
+    goal = demo[-1] + np.array([0.0, 0.0, 0.01])
+    before, _ = p.gp.predict(goal[None])
+    p.mark_goal(goal)
+    np.testing.assert_array_equal(p.gp.Y[-1, :3], 0.0)
+    np.testing.assert_array_equal(p.gp.Y[-1, 3:6], cfg.goal_stiffness - cfg.k_mean)
     mean, _ = p.gp.predict(goal[None])
     # one noisy point pulls the prediction toward the label (a GP does not interpolate exactly)
     assert np.linalg.norm(mean[0, :3]) < 0.75 * np.linalg.norm(before[0, :3])
-    assert np.all(mean[0, 3:6] > 0.3 * (CFG.goal_stiffness - CFG.k_mean))
+    assert np.linalg.norm(mean[0, :3]) > 1e-6
+    assert np.all(mean[0, 3:6] > 0.3 * (cfg.goal_stiffness - cfg.k_mean))
 
 
 def test_switches(demo):
