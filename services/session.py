@@ -111,6 +111,9 @@ def make_config(opts: SessionOptions) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(opts.multicast)))
     conf.insert_json5("scouting/delay", "0")
     conf.insert_json5("transport/link/tx/lease", str(int(opts.lease_ms)))
+    if opts.mode == "client":  # wait for the router (a container may start first), and retry briskly
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/retry", '{"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}')
     return conf
 
 

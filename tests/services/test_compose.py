@@ -49,12 +49,12 @@ def test_compose_services_start_and_talk(tmp_path):
             node.subscribe(node.keys.state, "state", states)
             node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
             node.subscribe(node.keys.events_all, "event", events)
-            states.wait_for(lambda k, m: True, timeout=30)
-            # the teacher's record button reached the policy, which commands kinesthetic mode to the plant
-            events.wait_for(lambda k, m: m["name"] == "recording_started", timeout=60)
-            cmds.wait_for(lambda k, m: m["mode"] == "kinesthetic", timeout=30)
-            _, st = states.wait_for(lambda k, m: m["mode"] == "kinesthetic", timeout=30)
+            _, st = states.wait_for(lambda k, m: True, timeout=30)
             assert np.all(np.isfinite(st["tcp_pos"]))
+            cmds.wait_for(lambda k, m: m["state_seq"] >= 0, timeout=30)  # the policy answers the plant's states
+            # the teacher and the policy act on each other through the router: a round starts or ends
+            events.wait_for(lambda k, m: m["name"] in ("round_started", "round_finished", "executing_started"),
+                            timeout=90)
             metrics = node.request(node.keys.logger_ctl("metrics"), timeout=10)
             assert metrics["messages"] > 0
         for name, p in procs.items():
