@@ -34,12 +34,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
+from .teaching import TeachingSession, policy_or_error
 from .session import (Node, SessionOptions, add_session_arguments, session_options_from_args, setup_logging,
                       stop_on_signals)
 
@@ -83,18 +82,13 @@ class ServerConfig:
 
 
 class PolicyServer:
-    """Owns the learning state; all of it is touched only from the thread running :meth:`run`."""
+    """Wraps a :class:`services.teaching.TeachingSession`; it is touched only from the thread running :meth:`run`."""
 
     def __init__(self, node: Node, cfg: ServerConfig, policy_config: PolicyConfig,
                  policy: Policy | None = None) -> None:
-        self.node, self.cfg, self.policy_config = node, cfg, policy_config
+        self.node, self.cfg = node, cfg
         self.keys = node.keys
-        self.policy = policy
-        self.mode = "trained" if policy is not None else "idle"
-        self.demos: list[list[np.ndarray]] = []
-        self.demo_joints: list[list[np.ndarray]] = []
-        self._last_record_t = -math.inf
-        self._orientation: np.ndarray | None = None
+        self.session = TeachingSession(policy_config, policy, record_hz=cfg.record_hz, seed=cfg.seed)
         self._inbox: queue.Queue = queue.Queue()
         self._feedback: dict[int, dict] = {}
         self._buttons: list[dict] = []
@@ -104,9 +98,7 @@ class PolicyServer:
         self._last_status_t = -math.inf
         self._tick_times: list[float] = []
         self.overruns = 0
-        self.counters = {"ticks": 0, "feedback_applied": 0, "goal_marks": 0, "states_stale": 0,
-                         "commands_refused": 0}
-        self.last_variance = 1.0
+        self.states_stale = 0
         self.cmd = node.sender(self.keys.cmd_impedance, "impedance", block=cfg.clock == "lockstep")
         self.status = node.sender(self.keys.policy_status, "policy_status")
         self.events = node.sender(self.keys.events("policy"), "event", block=True)
@@ -118,6 +110,14 @@ class PolicyServer:
             node.serve(self.keys.policy_ctl(verb), self._ctl_handler(verb))
         if cfg.clock == "lockstep":
             node.declare_token(self.keys.lockstep("policy"))
+
+    @property
+    def policy(self) -> Policy | None:
+        return self.session.policy
+
+    @property
+    def mode(self) -> str:
+        return self.session.mode
 
     # -- zenoh-thread entry points (they only enqueue) ------------------------------------------
     def _on_participant(self, key: str, alive: bool) -> None:
@@ -147,17 +147,16 @@ class PolicyServer:
             path = request.get("path") or self.cfg.model_path
             if not path:
                 raise ConfigError("load needs a 'path' (no --model given)")
-            self.policy = Policy.load(path)
-            self._set_mode("trained", model=str(path))
-            self._event("model_loaded", path=str(path), n_points=self.policy.size)
+            self.session.load(policy_or_error(path), str(path))
+            self._publish_events()
             return {"n_points": self.policy.size}
         if verb == "status":
             return self._status_fields()
         if verb == "reset":
-            self.policy, self.demos, self.demo_joints = None, [], []
-            self._set_mode("idle")
+            self.session.reset()
             return {}
-        self._handle_event(verb, state)
+        self.session.handle(verb, state)
+        self._publish_events()
         return {"mode": self.mode}
 
     def save(self, path: str | None = None) -> str:
@@ -168,129 +167,35 @@ class PolicyServer:
             raise IlosaError("nothing to save: no trained policy yet")
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         self.policy.save(path)
-        self._event("model_saved", path=str(path), n_points=self.policy.size)
+        self.events.send({"t": self.session.now, "source": "policy", "name": "model_saved",
+                          "detail": {"path": str(path), "n_points": self.policy.size}})
         return str(path)
 
-    # -- the teaching state machine ----------------------------------------------------------------
-    def _handle_event(self, name: str, state: dict | None) -> None:
-        """Apply a button event or control verb: toggle, record, train, execute, stop, goal."""
-        if name == "none":
-            return
-        if name == "toggle":
-            name = {"idle": "record", "recording": "train", "trained": "execute",
-                    "executing": "stop"}.get(self.mode, "none")
-            if name == "none":
-                return
-        if name == "record":
-            if self.mode in ("idle", "trained"):
-                self.demos.append([])
-                self.demo_joints.append([])
-                self._last_record_t = -math.inf
-                self._set_mode("recording", demo=len(self.demos))
-                self._event("recording_started", demo=len(self.demos))
-        elif name == "train":
-            if self.mode == "recording":
-                self._event("recording_stopped", demo=len(self.demos), samples=len(self.demos[-1]))
-            if self.mode in ("recording", "trained", "idle") and any(len(d) > 2 for d in self.demos):
-                self._train()
-        elif name == "execute":
-            if self.mode == "trained" and self.policy is not None:
-                self._orientation = None if state is None else np.asarray(state["tcp_quat"])
-                self._set_mode("executing")
-                self._event("executing_started", n_points=self.policy.size)
-        elif name == "stop":
-            if self.mode == "recording":
-                self._event("recording_stopped", demo=len(self.demos), samples=len(self.demos[-1]))
-            if self.mode in ("recording", "executing"):
-                if self.mode == "executing":
-                    self._event("executing_stopped", n_points=self.policy.size)
-                self._set_mode("trained" if self.policy is not None else "idle")
-        elif name == "goal":
-            if self.mode in ("executing", "trained") and self.policy is not None and state is not None:
-                self.policy.mark_goal(np.asarray(state["tcp_pos"]))
-                self.counters["goal_marks"] += 1
-                self._event("goal_marked", position=[float(v) for v in state["tcp_pos"]],
-                            n_points=self.policy.size)
-
-    def _train(self) -> None:
-        demos = [np.asarray(d) for d in self.demos if len(d) > 2]
-        joints = [np.asarray(j) for d, j in zip(self.demos, self.demo_joints) if len(d) > 2]
-        self._set_mode("training")
-        t0 = time.perf_counter()
-        self.policy = Policy.from_demonstrations(demos, joints=joints, config=self.policy_config,
-                                                 seed=self.cfg.seed)
-        took = time.perf_counter() - t0
-        log.info("trained on %d demonstration(s): %d points in %.2f s", len(demos), self.policy.size, took)
-        self._set_mode("trained")
-        self._event("trained", n_points=self.policy.size, demos=len(demos), training_s=round(took, 3),
-                    hyperparameters={k: float(v) for k, v in self.policy.hyperparameters.items()})
-
-    def _set_mode(self, mode: str, **detail: Any) -> None:
-        if mode != self.mode:
-            log.info("mode %s -> %s", self.mode, mode)
-        self.mode = mode
-
-    def _event(self, name: str, **detail: Any) -> None:
-        self.events.send({"t": self._now, "source": "policy", "name": name, "detail": detail})
+    def _publish_events(self) -> None:
+        for name, detail in self.session.take_events():
+            self.events.send({"t": self.session.now, "source": "policy", "name": name, "detail": detail})
 
     # -- one control tick ----------------------------------------------------------------------------
     def tick(self, state: dict, feedback: list[dict], buttons: list[dict]) -> None:
-        """Apply buttons and feedback received for ``state``, record, then answer with one command."""
-        self._now = float(state["t"])
-        x = np.asarray(state["tcp_pos"], dtype=float)
-        for b in buttons:
-            self._handle_event(b["event"], state)
-        for f in feedback:
-            inc = np.asarray(f["translation"], dtype=float)
-            if self.mode == "executing" and np.any(inc != 0.0):
-                self.policy.correct(x, inc)
-                self.counters["feedback_applied"] += 1
-        if self.mode == "recording" and state["t"] - self._last_record_t >= 1.0 / self.cfg.record_hz - 1e-9:
-            self.demos[-1].append(x.copy())
-            self.demo_joints[-1].append(np.asarray(state["q"], dtype=float))
-            self._last_record_t = state["t"]
-        self._send_command(state, x)
-        self.counters["ticks"] += 1
+        """Apply buttons and feedback received for ``state``, then answer with one command."""
+        cmd = self.session.tick(state, [b["event"] for b in buttons if b["event"] != "none"],
+                                [f["translation"] for f in feedback])
+        self._publish_events()
+        self.cmd.send(cmd)
         if state["t"] - self._last_status_t >= 1.0 / self.cfg.status_hz - 1e-9:
             self._last_status_t = state["t"]
             self.status.send(self._status_fields())
 
-    def _send_command(self, state: dict, x: np.ndarray) -> None:
-        msg = {"t": self._now, "state_seq": int(state["seq"]), "mode": "hold", "attractor": x,
-               "attractor_quat": None, "stiffness": np.zeros(3), "nullspace_q": None,
-               "nullspace_stiffness": 0.0}
-        if self.mode == "recording":
-            msg["mode"] = "kinesthetic"
-        elif self.mode == "executing":
-            c = self.policy.query(x)
-            self.last_variance = float(c.variance)
-            finite = all(np.all(np.isfinite(a)) for a in (c.attractor, c.stiffness))
-            if finite:
-                msg.update(mode="impedance", attractor=c.attractor, stiffness=c.stiffness,
-                           attractor_quat=self._orientation, nullspace_stiffness=float(c.nullspace_stiffness),
-                           nullspace_q=c.nullspace_q)
-            else:  # never reached with a sound policy; a hold is sent instead of a bad number
-                self.counters["commands_refused"] += 1
-        self.cmd.send(msg)
-
     def _status_fields(self) -> dict[str, Any]:
-        p = self.policy
         rate = 0.0
         if len(self._tick_times) >= 2:
             span = self._tick_times[-1] - self._tick_times[0]
             rate = (len(self._tick_times) - 1) / span if span > 0 else 0.0
-        return {
-            "t": self._now, "mode": self.mode, "n_points": p.size if p else 0,
-            "n_corrections": p.n_corrections if p else 0, "n_appended": p.n_appended if p else 0,
-            "rate_hz": float(rate), "overruns": self.overruns,
-            "variance": float(min(max(self.last_variance, 0.0), 1.0)),
-            "hyperparameters": {k: float(v) for k, v in p.hyperparameters.items()} if p else {},
-            "counters": {**self.counters, **self.node.dropped.snapshot()},
-        }
+        return {"t": self.session.now, **self.session.status(), "rate_hz": float(rate), "overruns": self.overruns,
+                "counters": {**self.session.counters, "states_stale": self.states_stale,
+                             **self.node.dropped.snapshot()}}
 
     # -- loops -----------------------------------------------------------------------------------------
-    _now = 0.0
-
     def _dispatch(self, kind: str, value: Any, state: dict | None) -> dict | None:
         """Handle one inbox item; returns a new state if the item was one."""
         if kind == "state":
@@ -363,7 +268,7 @@ class PolicyServer:
                 self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
                 self.tick(latest, feedback, buttons)
             elif latest is not None:
-                self.counters["states_stale"] += 1
+                self.states_stale += 1
             deadline += period
             delay = deadline - time.monotonic()
             if delay > 0:
@@ -398,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = ServerConfig(rate_hz=args.rate, record_hz=args.record_rate, clock=args.clock,
                            model_path=args.model, seed=args.seed)
         pcfg = PolicyConfig.from_dict(load_json_config(args.policy_config)) if args.policy_config else PolicyConfig()
-        policy = Policy.load(args.load) if args.load else None
+        policy = policy_or_error(args.load) if args.load else None
     except IlosaError as exc:
         log.error("%s", exc)
         return 2
@@ -407,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     with Node("policy", opts, log) as node:
         server = PolicyServer(node, cfg, pcfg, policy)
         if policy is not None and args.execute:
-            server._handle_event("execute", None)
+            server.session.handle("execute", None)
         log.info("policy server up (%s clock, %.0f Hz, mode %s)", cfg.clock, cfg.rate_hz, server.mode)
         try:
             server.run(stop)

@@ -9,6 +9,7 @@ import time
 
 import msgpack
 import numpy as np
+import zenoh
 
 from services import schemas
 
@@ -59,7 +60,7 @@ def test_malformed_messages_are_counted_and_dropped(model_file, tmp_path):
             for attr, kind in SUBSCRIBED.items():
                 key = getattr(node.keys, attr)
                 for payload in bad_payloads(kind):
-                    node.session.put(key, payload)
+                    node.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
             time.sleep(1.0)
             n_bad = len(bad_payloads("state"))
             _, after = pstat.wait_for(lambda k, m: m["counters"].get("malformed_buttons", 0) >= n_bad, timeout=10)

@@ -1,0 +1,159 @@
+"""The teaching session's state machine, free of Zenoh: what the policy server does with each state.
+
+:class:`TeachingSession` holds the modes (``idle -> recording -> training -> trained <-> executing``),
+the recorded demonstrations and the :class:`ilosa.Policy`. :meth:`TeachingSession.tick` takes one
+robot state (a dict shaped like the ``state`` message) with the button events and feedback received
+for it, and returns the ``impedance`` command to send (a dict without ``seq``). Events (recording
+started, trained, goal marked, ...) are queued on :attr:`TeachingSession.events` for the caller to
+publish. The policy server wraps this class; tests and the in-process harness use it directly.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from ilosa import Policy, PolicyConfig
+from ilosa.errors import IlosaError
+
+log = logging.getLogger("ilosa.policy")
+
+TOGGLE = {"idle": "record", "recording": "train", "trained": "execute", "executing": "stop"}
+
+
+class TeachingSession:
+    """Modes, demonstrations and policy of one teaching session.
+
+    record_hz: demonstration recording rate [Hz] (authors: 10 Hz), by the robot clock.
+    seed: seed of the training restarts.
+    """
+
+    def __init__(self, policy_config: PolicyConfig = PolicyConfig(), policy: Policy | None = None,
+                 record_hz: float = 10.0, seed: int = 0) -> None:
+        self.policy_config, self.policy, self.record_hz, self.seed = policy_config, policy, record_hz, seed
+        self.mode = "trained" if policy is not None else "idle"
+        self.demos: list[list[np.ndarray]] = []
+        self.demo_joints: list[list[np.ndarray]] = []
+        self.events: list[tuple[str, dict[str, Any]]] = []
+        self.counters = {"ticks": 0, "feedback_applied": 0, "goal_marks": 0, "commands_refused": 0}
+        self.last_variance = 1.0
+        self.now = 0.0
+        self._last_record_t = -math.inf
+        self._orientation: np.ndarray | None = None
+
+    def _event(self, name: str, **detail: Any) -> None:
+        self.events.append((name, detail))
+
+    def take_events(self) -> list[tuple[str, dict[str, Any]]]:
+        out, self.events = self.events, []
+        return out
+
+    # -- buttons and control verbs ---------------------------------------------------------------------
+    def handle(self, name: str, state: dict | None = None) -> None:
+        """Apply a button event or control verb: toggle, record, train, execute, stop, goal."""
+        if name == "toggle":
+            name = TOGGLE.get(self.mode, "none")
+        if name == "record" and self.mode in ("idle", "trained"):
+            self.demos.append([])
+            self.demo_joints.append([])
+            self._last_record_t = -math.inf
+            self.mode = "recording"
+            self._event("recording_started", demo=len(self.demos))
+        elif name == "train":
+            if self.mode == "recording":
+                self._event("recording_stopped", demo=len(self.demos), samples=len(self.demos[-1]))
+            if self.mode in ("recording", "trained", "idle") and any(len(d) > 2 for d in self.demos):
+                self.train()
+        elif name == "execute" and self.mode == "trained" and self.policy is not None:
+            self._orientation = None if state is None else np.asarray(state["tcp_quat"], dtype=float)
+            self.mode = "executing"
+            self._event("executing_started", n_points=self.policy.size)
+        elif name == "stop" and self.mode in ("recording", "executing"):
+            if self.mode == "recording":
+                self._event("recording_stopped", demo=len(self.demos), samples=len(self.demos[-1]))
+            else:
+                self._event("executing_stopped", n_points=self.policy.size)
+            self.mode = "trained" if self.policy is not None else "idle"
+        elif name == "goal" and self.mode in ("executing", "trained") and self.policy is not None \
+                and state is not None:
+            self.policy.mark_goal(np.asarray(state["tcp_pos"], dtype=float))
+            self.counters["goal_marks"] += 1
+            self._event("goal_marked", position=[float(v) for v in state["tcp_pos"]], n_points=self.policy.size)
+
+    def train(self) -> None:
+        keep = [i for i, d in enumerate(self.demos) if len(d) > 2]
+        demos = [np.asarray(self.demos[i]) for i in keep]
+        joints = [np.asarray(self.demo_joints[i]) for i in keep]
+        self.mode = "training"
+        t0 = time.perf_counter()
+        self.policy = Policy.from_demonstrations(demos, joints=joints, config=self.policy_config, seed=self.seed)
+        took = time.perf_counter() - t0
+        log.info("trained on %d demonstration(s): %d points in %.2f s", len(demos), self.policy.size, took)
+        self.mode = "trained"
+        self._event("trained", n_points=self.policy.size, demos=len(demos), training_s=round(took, 3),
+                    hyperparameters={k: float(v) for k, v in self.policy.hyperparameters.items()})
+
+    def load(self, policy: Policy, source: str) -> None:
+        self.policy = policy
+        self.mode = "trained"
+        self._event("model_loaded", path=source, n_points=policy.size)
+
+    def reset(self) -> None:
+        self.policy, self.demos, self.demo_joints, self.mode = None, [], [], "idle"
+
+    # -- one tick --------------------------------------------------------------------------------------
+    def tick(self, state: dict, buttons: list[str], feedback: list[np.ndarray]) -> dict[str, Any]:
+        """Apply the button events and feedback increments [m] received for ``state``; return the command."""
+        self.now = float(state["t"])
+        x = np.asarray(state["tcp_pos"], dtype=float)
+        for name in buttons:
+            self.handle(name, state)
+        for inc in feedback:
+            inc = np.asarray(inc, dtype=float)
+            if self.mode == "executing" and np.any(inc != 0.0):
+                self.policy.correct(x, inc)
+                self.counters["feedback_applied"] += 1
+        if self.mode == "recording" and self.now - self._last_record_t >= 1.0 / self.record_hz - 1e-9:
+            self.demos[-1].append(x.copy())
+            self.demo_joints[-1].append(np.asarray(state["q"], dtype=float))
+            self._last_record_t = self.now
+        self.counters["ticks"] += 1
+        return self.command(state, x)
+
+    def command(self, state: dict, x: np.ndarray) -> dict[str, Any]:
+        """The impedance command for the current mode at position ``x`` (3,) [m]."""
+        msg = {"t": self.now, "state_seq": int(state.get("seq", -1)), "mode": "hold", "attractor": x,
+               "attractor_quat": None, "stiffness": np.zeros(3), "nullspace_q": None, "nullspace_stiffness": 0.0}
+        if self.mode == "recording":
+            msg["mode"] = "kinesthetic"
+        elif self.mode == "executing":
+            c = self.policy.query(x)
+            self.last_variance = float(c.variance)
+            if np.all(np.isfinite(c.attractor)) and np.all(np.isfinite(c.stiffness)):
+                msg.update(mode="impedance", attractor=c.attractor, stiffness=c.stiffness,
+                           attractor_quat=self._orientation, nullspace_stiffness=float(c.nullspace_stiffness),
+                           nullspace_q=c.nullspace_q)
+            else:  # never reached with a sound policy: a hold is sent instead of a bad number
+                self.counters["commands_refused"] += 1
+        return msg
+
+    def status(self) -> dict[str, Any]:
+        p = self.policy
+        return {
+            "mode": self.mode, "n_points": p.size if p else 0,
+            "n_corrections": p.n_corrections if p else 0, "n_appended": p.n_appended if p else 0,
+            "variance": float(min(max(self.last_variance, 0.0), 1.0)),
+            "hyperparameters": {k: float(v) for k, v in p.hyperparameters.items()} if p else {},
+        }
+
+
+def policy_or_error(path: str) -> Policy:
+    """Load a model file, naming the file in the error."""
+    try:
+        return Policy.load(path)
+    except IlosaError as exc:
+        raise IlosaError(f"cannot load model {path}: {exc}") from None
