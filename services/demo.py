@@ -30,7 +30,7 @@ log = logging.getLogger("ilosa.demo")
 
 
 def demo_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unplug",
-               task: str = "unplug", max_rounds: int = 6) -> list[ServiceSpec]:
+               task: str = "unplug", max_rounds: int | None = None) -> list[ServiceSpec]:
     r = str(rate)
     return [
         ServiceSpec("logger", "services.logger", ["--out", str(out / "session.mcap")]),
@@ -40,7 +40,8 @@ def demo_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unpl
         ServiceSpec("policy", "services.policy_server",
                     ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed)]),
         ServiceSpec("teacher", "services.teacher_service",
-                    ["--task", task, "--clock", clock, "--max-rounds", str(max_rounds)], oneshot=True),
+                    ["--task", task, "--clock", clock] + ([] if max_rounds is None else ["--max-rounds", str(max_rounds)]),
+                    oneshot=True),
     ]
 
 

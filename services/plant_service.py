@@ -34,6 +34,7 @@ import numpy as np
 from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
+from .disturbance import RandomForce
 from .session import (Node, add_session_arguments, session_options_from_args, setup_logging,
                       stop_on_signals)
 
@@ -108,9 +109,7 @@ class PlantService:
         self.safe_hold = True
         self.hold_reason = "no command yet"
         self.counters = {"commands": 0, "commands_refused": 0, "safe_holds": 0, "ticks": 0}
-        self._rng = np.random.default_rng(cfg.seed)
-        self._disturb = False
-        self._disturb_next = 0.0
+        self.disturbance = RandomForce(cfg.disturbance_mean, cfg.disturbance_std, cfg.disturbance_period_s, cfg.seed)
         self._rtf = 0.0
         self._t_offset = 0.0  # robot time keeps running across scene resets
         self.info = sim.scene_info()
@@ -208,23 +207,17 @@ class PlantService:
         self.sim.reset()
         self.sim.set_hand(None)
         self.sim.apply_force(np.zeros(3))
-        self._disturb = False
+        self.disturbance.stop()
         self.sim.command(self.sim.state().tcp_pos, np.zeros(3), mode="hold")
         self._event("scene_reset")
 
     def _set_disturbance(self, on: bool) -> None:
-        self._disturb = on
-        self._disturb_next = self.sim.state().t
-        if not on:
+        if on:
+            self.disturbance.start(self.robot_time)
+        else:
+            self.disturbance.stop()
             self.sim.apply_force(np.zeros(3))
         self._event("disturbance_on" if on else "disturbance_off")
-
-    def _disturbance_step(self, t: float) -> None:
-        if self._disturb and t >= self._disturb_next - 1e-9:
-            mag = self._rng.normal(self.cfg.disturbance_mean, self.cfg.disturbance_std, size=3)
-            sign = self._rng.choice([-1.0, 1.0], size=3)
-            self.sim.apply_force(mag * sign)
-            self._disturb_next += self.cfg.disturbance_period_s
 
     def _event(self, name: str, **detail: Any) -> None:
         self.events.send({"t": self.robot_time, "source": "plant", "name": name, "detail": detail})
@@ -288,7 +281,9 @@ class PlantService:
     def _step(self) -> None:
         t0 = time.perf_counter()
         for _ in range(self.cfg.substeps):
-            self._disturbance_step(self.sim.state().t)
+            force = self.disturbance.update(self.robot_time)
+            if force is not None:
+                self.sim.apply_force(force)
             self.sim.step(1)
         took = time.perf_counter() - t0
         if took > 0:

@@ -20,13 +20,15 @@ import time
 import numpy as np
 
 from ilosa.errors import IlosaError
-from teleop.teacher import TeacherConfig, UnplugTeacher
+from teleop.teacher import make_teacher
+
+from .config_files import load_json_config
 
 from .session import Node, add_session_arguments, session_options_from_args, setup_logging, stop_on_signals
 
 log = logging.getLogger("ilosa.teacher")
 
-TEACHERS = {"unplug": UnplugTeacher}
+TASKS = ("unplug", "box", "whiteboard", "insert")
 
 
 class TeacherService:
@@ -80,10 +82,11 @@ class TeacherService:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_session_arguments(parser)
     g = parser.add_argument_group("scripted teacher")
-    g.add_argument("--task", default="unplug", choices=sorted(TEACHERS), help="task to teach (default %(default)s)")
+    g.add_argument("--task", default="unplug", help=f"task to teach: {', '.join(TASKS)} (default %(default)s)")
+    g.add_argument("--teacher-config", default=None, metavar="FILE", help="JSON file of the teacher's config fields")
     g.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
     g.add_argument("--timeout", type=float, default=600.0, help="give up after this much wall time [s]")
-    g.add_argument("--max-rounds", type=int, default=TeacherConfig.max_rounds)
+    g.add_argument("--max-rounds", type=int, default=None, help="override the teacher's round limit")
     g.add_argument("--log-level", default="INFO")
 
 
@@ -96,7 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     stop_on_signals(stop)
     try:
         opts = session_options_from_args(args)
-        cfg = TeacherConfig(max_rounds=args.max_rounds)
+        overrides = load_json_config(args.teacher_config) if args.teacher_config else {}
+        if args.max_rounds is not None:
+            overrides["max_rounds"] = args.max_rounds
     except IlosaError as exc:
         log.error("%s", exc)
         return 2
@@ -112,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             log.error("no plant answered %s: the teacher needs to see the scene", node.keys.sim_ctl("info"))
             return 2
         try:
-            teacher = TEACHERS[args.task](info, cfg)
+            teacher = make_teacher(args.task, info, overrides)
         except IlosaError as exc:
             log.error("%s", exc)
             return 2

@@ -303,3 +303,27 @@ class UnplugTeacher:
         self.rounds.append(record)
         self._goto("round_end", t)
         return TeacherAction(event="stop", note="round_finished", note_detail=record)
+
+
+def make_teacher(task: str, scene: dict, overrides: dict | None = None):
+    """The scripted teacher for ``task`` with its config's fields overridden by ``overrides``.
+
+    ``unplug`` is :class:`UnplugTeacher`; any other task names a module ``teleop.teacher_<task>``
+    exposing ``TEACHER`` (the class, constructed as ``TEACHER(scene, config)``) and ``CONFIG``
+    (its frozen config dataclass).
+    """
+    import importlib
+
+    if task == "unplug":
+        cls, cfg_cls = UnplugTeacher, TeacherConfig
+    else:
+        try:
+            mod = importlib.import_module(f"teleop.teacher_{task}")
+        except ModuleNotFoundError:
+            raise ConfigError(f"no scripted teacher for task {task!r}") from None
+        cls, cfg_cls = mod.TEACHER, mod.CONFIG
+    try:
+        cfg = cfg_cls(**(overrides or {}))
+    except TypeError as exc:
+        raise ConfigError(f"bad teacher config for {task!r}: {exc}") from None
+    return cls(scene, cfg)
