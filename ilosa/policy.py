@@ -17,7 +17,7 @@ import numpy as np
 from .commands import CorrectionResult, PolicyCommand, PolicyCommandBatch
 from .config import PolicyConfig
 from .demonstrations import attractor_targets, check_demonstrations
-from .errors import InputError
+from .errors import ConfigError, InputError
 from .feedback import interpret_feedback
 from .gp import GaussianProcess
 from .kernel import covariance_row, cross_covariance
@@ -93,6 +93,23 @@ class Policy:
         _, grad = self._lr.quadratic_batch(self._kz_batch(C), C)
         gmax = float(np.sqrt((grad * grad).sum(1)).max())
         return self._config.max_stabilising_force / gmax if gmax > 0 else 0.0
+
+    #: config fields that shape only how the learned data is executed, not the data itself
+    EXECUTION_FIELDS = ("use_stabilisation", "max_stabilising_force", "theta", "nullspace_stiffness")
+
+    def configure_execution_inplace(self, **changes) -> None:
+        """Change execution-only settings (:attr:`EXECUTION_FIELDS`) of a learned policy, e.g. for ablations.
+
+        The data and hyperparameters stay; α is recomputed when ``max_stabilising_force`` changes.
+        Any other field is refused with ConfigError, since it would not match the learned data.
+        """
+        bad = sorted(set(changes) - set(self.EXECUTION_FIELDS))
+        if bad:
+            raise ConfigError(f"cannot change {', '.join(bad)} of a learned policy; "
+                              f"changeable: {', '.join(self.EXECUTION_FIELDS)}")
+        self._config = self._config.replace(**changes)
+        if "max_stabilising_force" in changes:
+            self._alpha = self._stabilising_gain()
 
     # ---------------------------------------------------------------------- counters
     @property

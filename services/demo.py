@@ -29,19 +29,22 @@ from .session import setup_logging, stop_on_signals
 log = logging.getLogger("ilosa.demo")
 
 
-def demo_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unplug",
-               task: str = "unplug", max_rounds: int | None = None) -> list[ServiceSpec]:
+def demo_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unplug", task: str = "unplug",
+               max_rounds: int | None = None, plant_args: list[str] | None = None,
+               policy_args: list[str] | None = None, teacher_args: list[str] | None = None) -> list[ServiceSpec]:
+    """The four processes of a teaching session: logger, plant, policy server, scripted teacher."""
     r = str(rate)
     return [
         ServiceSpec("logger", "services.logger", ["--out", str(out / "session.mcap")]),
         ServiceSpec("plant", "services.plant_service",
                     ["--scene", scene, "--clock", clock, "--rate", r, "--participants", "policy,teacher",
-                     "--seed", str(seed)]),
+                     "--seed", str(seed)] + (plant_args or [])),
         ServiceSpec("policy", "services.policy_server",
-                    ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed)]),
+                    ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed)]
+                    + (policy_args or [])),
         ServiceSpec("teacher", "services.teacher_service",
-                    ["--task", task, "--clock", clock] + ([] if max_rounds is None else ["--max-rounds", str(max_rounds)]),
-                    oneshot=True),
+                    ["--task", task, "--clock", clock] + ([] if max_rounds is None else ["--max-rounds", str(max_rounds)])
+                    + (teacher_args or []), oneshot=True),
     ]
 
 

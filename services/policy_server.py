@@ -288,7 +288,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--model", default=None, help="model file: saved on request and at shutdown")
     g.add_argument("--load", default=None, metavar="FILE", help="load a saved model at start")
     g.add_argument("--execute", action="store_true", help="start executing right away (with --load)")
-    g.add_argument("--policy-config", default=None, metavar="FILE", help="JSON file of PolicyConfig fields")
+    g.add_argument("--policy-config", default=None, metavar="FILE",
+                   help="JSON file of PolicyConfig fields; with --load only the execution fields "
+                        "(use_stabilisation, max_stabilising_force, theta, nullspace_stiffness)")
     g.add_argument("--seed", type=int, default=0, help="seed of the training restarts")
     g.add_argument("--log-level", default="INFO")
 
@@ -302,8 +304,13 @@ def main(argv: list[str] | None = None) -> int:
         opts = session_options_from_args(args)
         cfg = ServerConfig(rate_hz=args.rate, record_hz=args.record_rate, clock=args.clock,
                            model_path=args.model, seed=args.seed)
-        pcfg = PolicyConfig.from_dict(load_json_config(args.policy_config)) if args.policy_config else PolicyConfig()
+        overrides = load_json_config(args.policy_config) if args.policy_config else {}
         policy = policy_or_error(args.load) if args.load else None
+        if policy is not None:  # a learned policy keeps its data; only execution settings may change
+            policy.configure_execution_inplace(**overrides)
+            pcfg = policy.config
+        else:
+            pcfg = PolicyConfig.from_dict(overrides)
     except IlosaError as exc:
         log.error("%s", exc)
         return 2

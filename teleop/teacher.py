@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import collections
+import dataclasses
 
 import numpy as np
 
@@ -69,6 +70,10 @@ class TeacherConfig:
     nudge_gain, burst_messages: a robot stopped short of the goal gets a short burst of at most
       ``burst_messages`` device messages adding up to ``nudge_gain`` times the distance seen; then
       the person waits ``patience_s`` to see the effect before the next one.
+    demo_heights: several demonstrations, one per height [m] of the carry's arc (paper: three at
+      different heights); empty for one demonstration at ``via_height``.
+    variation, seed: a person never moves the same way twice: demonstration speeds, arc and dwell
+      vary by up to ±``variation`` (relative), drawn from ``seed``.
     """
 
     feedback_hz: float = 20.0
@@ -93,6 +98,9 @@ class TeacherConfig:
     bulge: float = 0.01
     nudge_gain: float = 0.8
     burst_messages: int = 6
+    demo_heights: tuple[float, ...] = ()
+    variation: float = 0.0
+    seed: int = 0
     dwell_s: float = 1.0
 
     def __post_init__(self) -> None:
@@ -106,6 +114,8 @@ class TeacherConfig:
                 raise ConfigError(f"TeacherConfig.{name}={getattr(self, name)} must be in (0, 1]")
         if not 0 < self.nudge_gain <= 2 or self.burst_messages < 1:
             raise ConfigError("TeacherConfig.nudge_gain must be in (0, 2] and burst_messages >= 1")
+        if not 0 <= self.variation < 1:
+            raise ConfigError(f"TeacherConfig.variation={self.variation} must be in [0, 1)")
         if self.max_rounds < 1:
             raise ConfigError(f"TeacherConfig.max_rounds={self.max_rounds} must be >= 1")
 
@@ -135,7 +145,15 @@ class UnplugTeacher:
         except (KeyError, ValueError) as exc:
             raise ConfigError(f"the unplug teacher needs the scene's goal and socket_axis: {exc}") from None
         self.axis = self.axis / np.linalg.norm(self.axis)
+        if config.variation > 0:
+            rng = np.random.default_rng(config.seed)
+            f = lambda: float(1.0 + config.variation * rng.uniform(-1.0, 1.0))  # noqa: E731
+            config = dataclasses.replace(config, pull_speed=config.pull_speed * f(),
+                                         carry_speed=config.carry_speed * f(), bulge=config.bulge * f(),
+                                         via_height=config.via_height * f(), dwell_s=config.dwell_s * f())
         self.cfg = config
+        self.heights = list(config.demo_heights) or [config.via_height]
+        self.demo_index = 0
         self.phase = "start"
         self.phase_t = 0.0
         self.round = 0
@@ -188,7 +206,7 @@ class UnplugTeacher:
                 pull_end = x + self.axis * c.pull_distance
                 side = np.cross(self.axis, self.goal - pull_end)
                 side = side / np.linalg.norm(side) if np.linalg.norm(side) > 0 else side
-                via = 0.5 * (pull_end + self.goal) + self.axis * c.via_height + side * c.bulge
+                via = 0.5 * (pull_end + self.goal) + self.axis * self.heights[self.demo_index] + side * c.bulge
                 self.path = np.array([x, pull_end, via, self.goal])
                 self.path_s = 0.0
                 self._goto("demo", t)
@@ -203,9 +221,26 @@ class UnplugTeacher:
             return TeacherAction(hand=self._hand(target))
         if self.phase == "demo_dwell":
             if t - self.phase_t >= c.dwell_s:
+                self.demo_index += 1
+                detail = {"demo": self.demo_index}
+                if self.demo_index < len(self.heights):  # end this one, put the plug back, record the next
+                    self._goto("demo_next", t)
+                    return TeacherAction(event="stop", note="demonstration_finished", note_detail=detail)
                 self._goto("demo_done", t)
-                return TeacherAction(event="train", note="demonstration_finished")
+                return TeacherAction(event="train", note="demonstration_finished", note_detail=detail)
             return TeacherAction(hand=self._hand(self.goal))
+        if self.phase == "demo_next":
+            if t - self.phase_t < 0.1:
+                return TeacherAction()
+            if self.phase_t >= 0 and not getattr(self, "_reset_sent", False):
+                self._reset_sent = True
+                return TeacherAction(hand=HandCommand(action="reset"))
+            if t - self.phase_t >= 0.4:
+                self._reset_sent = False
+                self._goto("demo_wait", t)
+                return TeacherAction(event="record", note="demonstration_started",
+                                     note_detail={"demo": self.demo_index + 1})
+            return TeacherAction()
         if self.phase == "demo_done":
             if t - self.phase_t >= 0.1:
                 return self._start_round(t)

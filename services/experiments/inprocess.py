@@ -51,14 +51,17 @@ class SessionResult:
 
 def run_session(scene: str, teacher_factory, policy_config: PolicyConfig = PolicyConfig(), sim_config=None,
                 seed: int = 0, rate_hz: float = 100.0, max_time_s: float = 300.0, record_trace: bool = True,
-                disturbance: tuple[float, float, float] = (10.0, 5.0, 0.2)) -> SessionResult:
-    """Run ``teacher_factory(scene_info)`` teaching in ``scene`` until it finishes or ``max_time_s``."""
+                disturbance: tuple[float, float, float] = (10.0, 5.0, 0.2), policy=None) -> SessionResult:
+    """Run ``teacher_factory(scene_info)`` teaching in ``scene`` until it finishes or ``max_time_s``.
+
+    policy: an already learned :class:`ilosa.Policy` to start from (mode ``trained``), e.g. a loaded model.
+    """
     from sim_bridge import PandaSim, SimConfig
 
     sim = PandaSim(scene=scene, config=sim_config or SimConfig(), seed=seed)
     info = sim.scene_info()
     teacher = teacher_factory(info)
-    session = TeachingSession(policy_config, seed=seed)
+    session = TeachingSession(policy_config, policy=policy, seed=seed)
     metrics = SessionMetrics()
     force = RandomForce(*disturbance, seed=seed)
     trace = Trace()

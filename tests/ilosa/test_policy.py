@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ilosa import InputError, Policy, PolicyConfig
+from ilosa import ConfigError, InputError, Policy, PolicyConfig
 from ilosa.demonstrations import attractor_targets
 
 CFG = PolicyConfig()
@@ -170,3 +170,15 @@ def test_bad_inputs(demo):
         p.query(np.array([0.0, np.nan, 0.0]))
     with pytest.raises(InputError, match="feedback"):
         p.correct(demo[0], np.zeros(2))
+
+
+def test_configure_execution_switches_the_prior_and_refuses_data_fields(demo):
+    p = Policy.from_demonstrations([demo], train=False)
+    x = demo[5] + np.array([0.0, 0.05, 0.0])
+    assert np.linalg.norm(p.query(x).f_stable) > 0
+    p.configure_execution_inplace(use_stabilisation=False)
+    np.testing.assert_array_equal(p.query(x).f_stable, 0.0)
+    p.configure_execution_inplace(use_stabilisation=True, max_stabilising_force=2.0)
+    assert np.linalg.norm(p.query(x).f_stable) <= 2.0 + 1e-9
+    with pytest.raises(ConfigError, match="k_mean"):
+        p.configure_execution_inplace(k_mean=100.0)

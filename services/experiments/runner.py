@@ -1,0 +1,82 @@
+"""Runs an experiment's sessions as real processes in lockstep and collects what its analysis needs.
+
+A *phase* is one session: logger, plant, policy server and scripted teacher as four processes on
+loopback peers (see :func:`services.demo.demo_specs`), until the teacher is done. A run is one or
+more phases (the disturbance experiment teaches first, then executes the saved model with and
+without the prior). Each phase leaves its folder with ``session.mcap``, ``model.npz``, the config
+files it was given and one log per process.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..demo import demo_specs
+from ..launcher import Launcher
+from .recording import Recording, from_mcap
+
+log = logging.getLogger("ilosa.experiment")
+
+#: session metrics (from the logger and the policy's counters) every run reports
+SESSION_KEYS = ("demo_time_s", "feedback_time_s", "data_efficiency", "goal_error_m", "success", "plug_out",
+                "n_points", "feedback_inputs", "appended", "rounds", "rounds_of_correction", "safe_holds")
+
+
+@dataclass
+class PhaseResult:
+    folder: Path
+    session: dict[str, Any]  # the logger's session metrics, with the policy's final counters
+    recording: Recording
+    teacher_exit: int | None
+    wall_s: float
+
+    @property
+    def rounds(self) -> list[dict]:
+        return [e[3] for e in self.recording.events if e[2] == "round_finished"]
+
+
+def _write(path: Path, obj: dict) -> str:
+    path.write_text(json.dumps(obj, indent=1))
+    return str(path)
+
+
+def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: dict | None = None,
+              policy_config: dict | None = None, sim_config: dict | None = None, load: Path | None = None,
+              rate: float = 100.0, timeout: float = 600.0, max_time_s: float = 0.0) -> PhaseResult:
+    """One session as four processes; returns its metrics and recording."""
+    folder.mkdir(parents=True, exist_ok=True)
+    teacher_config = {**(teacher_config or {}), "seed": seed}
+    plant_args = ["--sim-config", _write(folder / "sim.json", sim_config or {})]
+    if max_time_s:
+        plant_args += ["--max-time", str(max_time_s)]  # the horizon: the plant stops, the session ends
+    policy_args = ["--policy-config", _write(folder / "policy.json", policy_config or {})]
+    if load is not None:
+        policy_args += ["--load", str(load)]
+    teacher_args = ["--teacher-config", _write(folder / "teacher.json", teacher_config)]
+    specs = demo_specs(folder, seed, "lockstep", rate, scene=scene, task=task, plant_args=plant_args,
+                       policy_args=policy_args, teacher_args=teacher_args)
+    started = time.monotonic()
+    launcher = Launcher(specs, log_dir=folder / "logs")
+    try:
+        launcher.start()
+        launcher.wait_alive([s.name for s in specs], timeout=60.0)
+        code = launcher.wait_exit("teacher", timeout)
+        plant = launcher.running["plant"].proc
+        if code is None and not (max_time_s and plant.poll() == 0):
+            raise RuntimeError(f"session in {folder} did not finish: {launcher.tail('teacher')}")
+        node = launcher.node
+        session = node.request(node.keys.logger_ctl("metrics"), timeout=10.0)
+        status = node.request(node.keys.policy_ctl("status"), timeout=10.0)
+        if status.get("n_points", 0) > 0:
+            node.request(node.keys.policy_ctl("save"), {"path": str(folder / "model.npz")}, timeout=10.0)
+    finally:
+        launcher.stop()
+    n_in, n_app = status["n_corrections"], status["n_appended"]
+    session.update(n_points=status["n_points"], feedback_inputs=n_in, appended=n_app,
+                   data_efficiency=(n_in - n_app) / n_in if n_in else float("nan"))
+    return PhaseResult(folder, session, from_mcap(folder / "session.mcap"), code, time.monotonic() - started)
