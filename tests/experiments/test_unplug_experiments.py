@@ -1,0 +1,50 @@
+"""Reduced runs of the unplug experiments through the real processes, checked against the physical facts."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from services.experiments.inprocess import run_session
+from teleop.teacher import TeacherConfig, UnplugTeacher
+
+pytestmark = pytest.mark.slow
+
+
+def experiment(name, out, runs=1, seed=0):
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "experiment", name, "--runs", str(runs),
+                           "--seed", str(seed), "--out", str(out)], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads((out / name / "metrics.json").read_text())
+
+
+def test_unplug_comes_out_and_reaches_the_goal_and_repeats(tmp_path):
+    m = experiment("unplug", tmp_path / "a")
+    run = m["runs"][0]
+    assert run["plug_out"] and run["success"] and run["goal_error_m"] <= 0.03
+    assert run["feedback_time_s"] > 0 and 0 < run["data_efficiency"] <= 1
+    assert (tmp_path / "a" / "unplug" / "report.md").read_text().count("paper") >= 1
+    again = experiment("unplug", tmp_path / "b")["runs"][0]
+    for key in ("goal_error_m", "data_efficiency", "feedback_time_s", "demo_time_s", "n_points"):
+        assert again[key] == run[key], key
+
+
+def test_three_demonstrations_at_different_heights(tmp_path):
+    run = experiment("unplug-multi", tmp_path)["runs"][0]
+    assert run["demos"] == 3
+    assert run["plug_out"] and run["goal_error_m"] <= 0.03
+
+
+def test_the_prior_lowers_the_disturbed_goal_error(tmp_path):
+    run = experiment("disturbance", tmp_path)["runs"][0]
+    assert run["teach"]["success"]
+    assert run["with_prior"]["goal_error_m"] < run["without_prior"]["goal_error_m"]
+    assert (tmp_path / "disturbance" / "disturbance.png").stat().st_size > 0
+
+
+def test_in_process_session_matches_itself_for_a_seed():
+    cfg = TeacherConfig(variation=0.2, seed=3)
+    a = run_session("unplug", lambda info: UnplugTeacher(info, cfg), seed=3, record_trace=False).metrics
+    b = run_session("unplug", lambda info: UnplugTeacher(info, cfg), seed=3, record_trace=False).metrics
+    assert a == b or all(a[k] == b[k] for k in a if k != "round_details")
