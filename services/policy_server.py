@@ -99,6 +99,7 @@ class PolicyServer:
         self._tick_times: list[float] = []
         self.overruns = 0
         self.states_stale = 0
+        self.feedback_dropped = 0  # corrections that arrived while the robot state was stale (not applied)
         self.cmd = node.sender(self.keys.cmd_impedance, "impedance", block=cfg.clock == "lockstep")
         self.status = node.sender(self.keys.policy_status, "policy_status")
         self.events = node.sender(self.keys.events("policy"), "event", block=True)
@@ -193,6 +194,7 @@ class PolicyServer:
             rate = (len(self._tick_times) - 1) / span if span > 0 else 0.0
         return {"t": self.session.now, **self.session.status(), "rate_hz": float(rate), "overruns": self.overruns,
                 "counters": {**self.session.counters, "states_stale": self.states_stale,
+                             "feedback_dropped_stale": self.feedback_dropped,
                              **self.node.dropped.snapshot()}}
 
     # -- loops -----------------------------------------------------------------------------------------
@@ -269,6 +271,7 @@ class PolicyServer:
                 self.tick(latest, feedback, buttons)
             elif latest is not None:
                 self.states_stale += 1
+                self.feedback_dropped += sum(1 for f in feedback if any(v != 0.0 for v in f["translation"]))
             deadline += period
             delay = deadline - time.monotonic()
             if delay > 0:
