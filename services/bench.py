@@ -1,0 +1,176 @@
+"""Control-loop benchmark: can the policy server keep the arm's 1 kHz interface?
+
+``python -m services.bench`` prints two tables.
+
+1. One control tick in-process (decode the state message, apply nothing, query the policy, build and
+   encode the command) at database sizes n, for our policy and, in the same run, for the style of the
+   authors' released code (an explicit (K+σ²I)⁻¹ and O(n²) work per tick for the mean, the variance and
+   its gradient), with the ratio.
+2. The real policy-server process at ``--rate`` 1000 Hz against a 1 kHz state stream on loopback: the
+   achieved command rate, the share of overrun ticks, and the state→command latency percentiles.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ilosa import Policy, PolicyConfig
+
+from . import schemas
+from .launcher import free_ports
+from .session import Node, SessionOptions, session_argv
+from .teaching import TeachingSession
+
+
+def make_policy(n: int, seed: int = 0) -> Policy:
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, n)[:, None]
+    demo = np.array([0.45, -0.15, 0.1]) + np.hstack([0.05 * np.sin(6 * t), 0.25 * t, 0.15 * np.sin(3 * t)])
+    demo += 0.002 * rng.standard_normal(demo.shape)
+    return Policy.from_demonstrations([demo], config=PolicyConfig(), train=False)
+
+
+class AuthorsStyle:
+    """Per tick O(n²): explicit inverse, mean, variance and its gradient, as in the released code."""
+
+    def __init__(self, p: Policy) -> None:
+        g = p.gp
+        self.X, self.l2, self.s2 = g.X, g.lengthscales ** 2, g.signal_variance
+        d = (self.X[:, None, :] - self.X[None]) ** 2 / self.l2
+        K = self.s2 * np.exp(-0.5 * d.sum(-1)) + (g.noise_variance + g.jitter) * np.eye(len(self.X))
+        self.Kinv = np.linalg.inv(K)
+        self.alpha = self.Kinv @ g.Y
+
+    def tick(self, x: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        diff = x - self.X
+        k = self.s2 * np.exp(-0.5 * (diff ** 2 / self.l2).sum(1))
+        mean = k @ self.alpha
+        w = self.Kinv @ k
+        var = self.s2 - k @ w
+        grad = 2 * ((w * k)[:, None] * diff / self.l2).sum(0)
+        return mean, var, grad
+
+
+def state_payload(x: np.ndarray, seq: int) -> bytes:
+    return schemas.encode("state", {
+        "seq": seq, "t": seq * 0.001, "tcp_pos": x, "tcp_quat": [0, 1, 0, 0], "twist": [0.0] * 6, "q": [0.0] * 7,
+        "dq": [0.0] * 7, "f_ext": [0.0] * 3, "mode": "impedance", "safe_hold": False, "hold_reason": "",
+        "scene": "bench", "clock": "realtime", "task": {}})
+
+
+def time_ticks(fn, reps: int) -> tuple[float, float]:
+    times = []
+    for i in range(reps):
+        t0 = time.perf_counter()
+        fn(i)
+        times.append(time.perf_counter() - t0)
+    times.sort()
+    return times[len(times) // 2] * 1e6, times[int(0.99 * len(times))] * 1e6
+
+
+def table_inprocess(sizes: list[int], reps: int) -> None:
+    print("\nOne control tick in-process [µs] (decode state, query, encode command)")
+    print(f"{'n':>6} | {'ours p50':>9} {'ours p99':>9} | {'authors-style p50':>17} {'p99':>9} | {'ratio p50':>9}")
+    rng = np.random.default_rng(1)
+    for n in sizes:
+        p = make_policy(n)
+        session = TeachingSession(policy=p)
+        session.handle("execute", {"tcp_quat": [0, 1, 0, 0]})
+        base = AuthorsStyle(p)
+        xs = p.gp.X[rng.integers(0, n, reps)] + 0.01 * rng.standard_normal((reps, 3))
+        payloads = [state_payload(x, i) for i, x in enumerate(xs)]
+
+        def ours(i):
+            st = schemas.decode("state", payloads[i])
+            schemas.encode("impedance", {**session.tick(st, [], []), "seq": i})
+
+        def theirs(i):
+            st = schemas.decode("state", payloads[i])
+            mean, var, grad = base.tick(st["tcp_pos"])
+            schemas.encode("impedance", {"seq": i, "t": st["t"], "state_seq": i, "mode": "impedance",
+                                         "attractor": st["tcp_pos"] + mean[:3], "attractor_quat": None,
+                                         "stiffness": np.clip(600 + mean[3:6], 0, 2000), "nullspace_q": None,
+                                         "nullspace_stiffness": 0.0})
+
+        o50, o99 = time_ticks(ours, reps)
+        b50, b99 = time_ticks(theirs, reps)
+        print(f"{n:>6} | {o50:>9.1f} {o99:>9.1f} | {b50:>17.1f} {b99:>9.1f} | {b50 / o50:>8.1f}×")
+
+
+def table_process(n: int, rate: float, seconds: float) -> None:
+    p = make_policy(n)
+    with tempfile.TemporaryDirectory() as tmp:
+        model = Path(tmp) / "model.npz"
+        p.save(model)
+        ports = free_ports(2)
+        eps = [f"tcp/127.0.0.1:{q}" for q in ports]
+        opts = [SessionOptions(listen=(eps[i],), connect=(eps[1 - i],)) for i in range(2)]
+        proc = subprocess.Popen([sys.executable, "-m", "services.policy_server", "--clock", "realtime", "--rate",
+                                 str(rate), "--load", str(model), "--execute", "--log-level", "WARNING",
+                                 *session_argv(opts[0])])
+        sent: dict[int, float] = {}
+        lat: list[float] = []
+        lock = threading.Lock()
+        statuses: list[dict] = []
+        try:
+            with Node("bench", opts[1]) as node:
+                def on_cmd(_k, m):
+                    now = time.perf_counter()
+                    with lock:
+                        t0 = sent.pop(m["state_seq"], None)
+                        if t0 is not None:
+                            lat.append(now - t0)
+                node.subscribe(node.keys.cmd_impedance, "impedance", on_cmd)
+                node.subscribe(node.keys.policy_status, "policy_status", lambda _k, m: statuses.append(m))
+                time.sleep(3.0)  # the server loads and starts executing
+                x = p.gp.X[len(p.gp.X) // 2]
+                period, seq = 1.0 / rate, 0
+                t_end = time.perf_counter() + seconds
+                nxt = time.perf_counter()
+                while time.perf_counter() < t_end:
+                    with lock:
+                        sent[seq] = time.perf_counter()
+                    node.session.put(node.keys.state, state_payload(x, seq))
+                    seq += 1
+                    nxt += period
+                    time.sleep(max(0.0, nxt - time.perf_counter()))
+                time.sleep(0.3)
+        finally:
+            proc.terminate()
+            proc.wait(timeout=20)
+    last = statuses[-1] if statuses else {}
+    ticks = last.get("counters", {}).get("ticks", 0)
+    print(f"\nPolicy-server process at {rate:.0f} Hz, n = {n}, {seconds:.0f} s of 1 kHz states on loopback")
+    print(f"  states sent {seq}, commands answering them {len(lat)} ({100 * len(lat) / max(seq, 1):.1f} %)")
+    print(f"  achieved tick rate {last.get('rate_hz', 0):.0f} Hz, overruns {last.get('overruns', 0)} of {ticks} ticks")
+    if lat:
+        lat.sort()
+        q = lambda f: lat[min(len(lat) - 1, int(f * len(lat)))] * 1e3  # noqa: E731
+        print(f"  state→command latency p50 {q(0.5):.2f} ms, p90 {q(0.9):.2f} ms, p99 {q(0.99):.2f} ms, "
+              f"median of all {statistics.median(lat) * 1e3:.2f} ms")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m services.bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[250, 1000, 5000])
+    ap.add_argument("--reps", type=int, default=400)
+    ap.add_argument("--rate", type=float, default=1000.0)
+    ap.add_argument("--process-n", type=int, default=1000)
+    ap.add_argument("--seconds", type=float, default=5.0)
+    args = ap.parse_args(argv)
+    table_inprocess(args.sizes, args.reps)
+    table_process(args.process_n, args.rate, args.seconds)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
