@@ -1,0 +1,441 @@
+"""A scripted person teaching ILoSA to wipe a whiteboard (paper §IV, "Cleaning a Whiteboard").
+
+The person demonstrates a closed wiping loop kinesthetically: the hand brings the eraser from
+the start to the board and traces a rounded rectangle in the board plane (y–z) for ``demo_loops`` loops,
+pressing lightly, and presses "train" while still moving. A demonstration cannot show the force
+(the robot has no force sensor, so the attractor that presses must lie *behind* the board), so
+the learned loop slides along the surface without wiping. While the robot runs, the person
+watches the trail the eraser leaves: when a cell of the area they want clean (the cells along
+their loop) is left dirty, they push the SpaceNavigator toward the board (−normal, +x) for a
+short burst, then watch the effect. A round ends after one loop with nothing left dirty; the
+clean round is ``clean_loops`` loops without any input, from a reset.
+
+With ``obstacle`` set, after the clean round an obstacle is placed above part of the loop (a
+height limit ``obstacle_z_max`` for y in ``obstacle_y``; the person sees it, the simulation has
+no geometry for it). In further rounds the person pushes the loop down wherever the eraser comes
+closer than ``obstacle_margin`` to that limit, and keeps pressing where it leaves dirt, until a
+round of ``clean_loops`` loops passes under the obstacle without input.
+
+The person sees the eraser (TCP + tip offset, or the contact point), whether it wipes (the ink
+disappears when the normal force reaches the scene's wipe force: the task's ``normal_force``),
+the wiped cells and the time; never the policy. They act on what they saw ``reaction_s`` ago.
+The persona (demonstration speed, loop size, reaction time, push size) is drawn from ``seed``.
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass
+
+import numpy as np
+
+from ilosa.errors import ConfigError
+from teleop.teacher import HandCommand, TeacherAction, polyline_point
+
+
+@dataclass(frozen=True)
+class WhiteboardTeacherConfig:
+    """How the wiping person behaves (SI units; angles in degrees).
+
+    loop_center: (y, z) of the wiping loop on the board [m]; loop_half: its half-sizes (y, z) [m];
+      loop_corner: radius of its rounded corners [m]. A rounded rectangle, not an ellipse: an ellipse's
+      look-ahead field is nearly linear in position, so the GP learns it with long lengthscales, the
+      look-ahead chords point inward and the executed loop spirals into the centre.
+    loop_direction: +1 or −1, the sense the loop is traversed (angle of (y, z) about the centre).
+    loop_start_deg: where on the loop (angle about the centre) the demonstration joins the loop.
+    demo_loops: loops traced in the demonstration (the last part overlaps the first, so the
+      demonstration's end, where Δx falls to 0, lies where earlier passes already flow on).
+    demo_speed, approach_speed: hand speed along the loop and while bringing the eraser in [m/s].
+    press_depth: how far behind the surface the hand aims while demonstrating [m] (pressing lightly).
+    reaction_s: perception and reaction delay [s]; patience_s: pause after a burst before the next.
+    press_deflection, press_messages: a push toward the board is ``press_messages`` device messages at
+      this deflection (0..1) of ``device_scale`` each (a gentle push held for a quarter second).
+    clean_loops: loops of a clean round, counted from the first contact (6: the joining loop and the
+      paper's 5 that are compared); confirm_loops: loops with nothing dirty that
+      end a correction round.
+    obstacle: run the adaptation phase; obstacle_y: (y_min, y_max) under the obstacle [m];
+      obstacle_z_max: height limit there [m]; obstacle_margin: the person pushes down once the eraser
+      comes this close to the limit [m], within obstacle_lead [m] of the obstacle's sides; the push points
+      toward a spot obstacle_lead ahead along the eraser's motion and 2 margins below the limit (down and
+      along: a push straight down only turns the loop into a short cut); down_deflection, down_messages,
+      down_patience_s: that burst and the pause after it.
+    jitter: persona spread (relative, uniform ±) of speed, loop size, reaction and push size; 0 = nominal.
+    seed: persona seed (the runner sets it per run).
+    """
+
+    feedback_hz: float = 20.0
+    device_scale: float = 0.04
+    loop_center: tuple[float, float] = (0.0, 0.40)
+    loop_half: tuple[float, float] = (0.12, 0.08)
+    loop_corner: float = 0.03
+    loop_direction: int = 1
+    loop_start_deg: float = 135.0
+    demo_loops: float = 2.25
+    demo_speed: float = 0.10
+    approach_speed: float = 0.08
+    press_depth: float = 0.003
+    hand_stiffness: float = 1000.0
+    hand_damping: float = 60.0
+    reaction_s: float = 0.25
+    patience_s: float = 0.5
+    press_deflection: float = 0.025
+    press_messages: int = 5
+    stuck_speed: float = 0.01
+    stuck_s: float = 1.5
+    nudge_deflection: float = 0.2
+    clean_loops: int = 6
+    confirm_loops: int = 1
+    round_timeout_s: float = 80.0
+    max_rounds: int = 6
+    obstacle: bool = False
+    obstacle_y: tuple[float, float] = (-0.06, 0.06)
+    obstacle_z_max: float = 0.445
+    obstacle_margin: float = 0.01
+    obstacle_lead: float = 0.03
+    down_deflection: float = 0.15
+    down_messages: int = 1
+    down_patience_s: float = 0.2
+    jitter: float = 0.1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("feedback_hz", "device_scale", "demo_loops", "demo_speed", "approach_speed", "hand_stiffness",
+                     "patience_s", "stuck_speed", "stuck_s", "round_timeout_s", "obstacle_margin", "obstacle_lead",
+                     "down_patience_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"WhiteboardTeacherConfig.{name}={getattr(self, name)} must be > 0")
+        for name in ("press_deflection", "down_deflection", "nudge_deflection"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ConfigError(f"WhiteboardTeacherConfig.{name}={getattr(self, name)} must be in (0, 1]")
+        if self.loop_direction not in (1, -1):
+            raise ConfigError(f"WhiteboardTeacherConfig.loop_direction must be +1 or -1, got {self.loop_direction}")
+        if len(self.loop_half) != 2 or not 0 < self.loop_corner < min(self.loop_half):
+            raise ConfigError(f"WhiteboardTeacherConfig.loop_half must be two half-sizes [m] larger than "
+                              f"loop_corner, got {self.loop_half} and {self.loop_corner}")
+        if min(self.press_messages, self.down_messages, self.clean_loops, self.confirm_loops, self.max_rounds) < 1:
+            raise ConfigError("press_messages, down_messages, clean_loops, confirm_loops and max_rounds must be >= 1")
+        if not 0 <= self.jitter < 0.5 or self.reaction_s < 0 or self.press_depth < 0:
+            raise ConfigError("jitter must be in [0, 0.5); reaction_s and press_depth must be >= 0")
+        if not self.obstacle_y[0] < self.obstacle_y[1]:
+            raise ConfigError(f"obstacle_y must be (y_min, y_max) with y_min < y_max, got {self.obstacle_y}")
+
+
+def loop_outline(center, half, corner: float, step: float = 0.001) -> np.ndarray:
+    """(k, 2) closed loop (y, z) [m]: a rectangle of half-sizes ``half`` with rounded corners of radius
+    ``corner``, counter-clockwise in (y, z) from the middle of the +y side, a point every ``step`` of arc."""
+    a, b = half[0] - corner, half[1] - corner
+    pts = []
+    for k, (cy, cz) in enumerate(((a, b), (-a, b), (-a, -b), (a, -b))):
+        phi = np.linspace(k * np.pi / 2, (k + 1) * np.pi / 2, 30)
+        pts.append(np.c_[cy + corner * np.cos(phi), cz + corner * np.sin(phi)])
+    poly = np.vstack([[[a + corner, 0.0]]] + pts + [[[a + corner, 0.0]]])
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    arc = np.r_[0.0, np.cumsum(seg)]
+    u = np.arange(0.0, arc[-1], step)
+    out = np.c_[np.interp(u, arc, poly[:, 0]), np.interp(u, arc, poly[:, 1])]
+    return out + np.asarray(center, dtype=float)
+
+
+def loop_points(center, half, corner: float, start_deg: float, direction: int, loops: float,
+                step: float = 0.001) -> np.ndarray:
+    """(k, 2) points (y, z) [m] along the loop from the point at angle ``start_deg`` about the centre,
+    for ``loops`` turns in ``direction`` (+1: angle increasing)."""
+    ring = loop_outline(center, half, corner, step)
+    if direction < 0:
+        ring = ring[::-1]
+    ang = np.degrees(np.arctan2(ring[:, 1] - center[1], ring[:, 0] - center[0]))
+    i0 = int(np.argmin(np.abs((ang - start_deg + 180.0) % 360.0 - 180.0)))
+    ring = np.roll(ring, -i0, axis=0)
+    n = int(round(len(ring) * loops))
+    return ring[np.arange(n + 1) % len(ring)]
+
+
+def loop_cells(center, half, corner: float, origin, cell: float, shape) -> list[list[int]]:
+    """Cells [i_y, j_z] whose centre lies within half a cell of the loop: the area the person wants clean."""
+    pts = loop_outline(center, half, corner, 0.002)
+    out = []
+    for i in range(shape[0]):
+        for j in range(shape[1]):
+            c = np.array([origin[0] + (i + 0.5) * cell, origin[1] + (j + 0.5) * cell])
+            if np.min(np.linalg.norm(pts - c, axis=1)) <= 0.5 * cell:
+                out.append([i, j])
+    return out
+
+
+class WhiteboardTeacher:
+    """The wiping person: demonstrate a loop, press where it leaves dirt, watch clean loops; adapt to an obstacle."""
+
+    def __init__(self, scene: dict, config: WhiteboardTeacherConfig = WhiteboardTeacherConfig()) -> None:
+        try:
+            board = np.asarray(scene["board_point"], dtype=float).reshape(3)
+            self.normal = np.asarray(scene["board_normal"], dtype=float).reshape(3)
+            w, h = (float(v) for v in scene["board_size"])
+            self.cell = float(scene["cell_size"])
+            self.shape = tuple(int(v) for v in scene["cells_shape"])
+            self.wipe_force = float(scene["wipe_force"])
+            self.tip_offset = np.asarray(scene["tip_offset"], dtype=float).reshape(3)
+            self.contact_x = float(scene["tcp_x_at_contact"])
+        except (KeyError, ValueError, TypeError) as exc:
+            raise ConfigError(f"the whiteboard teacher needs the whiteboard scene's info: {exc}") from None
+        self.cfg = config
+        rng = np.random.default_rng(config.seed)
+        j = config.jitter
+        u = rng.uniform(-j, j, size=5) if j > 0 else np.zeros(5)
+        # the persona: how this person demonstrates and reacts in this trial
+        self.demo_speed = config.demo_speed * (1 + u[0])
+        self.half = (config.loop_half[0] * (1 + 0.5 * u[1]), config.loop_half[1] * (1 + 0.5 * u[1]))
+        self.corner = config.loop_corner
+        self.reaction_s = config.reaction_s * (1 + u[2])
+        self.press_step = config.press_deflection * (1 + u[3]) * config.device_scale
+        self.patience_s = config.patience_s * (1 + u[4])
+        self.center = tuple(float(v) for v in config.loop_center)
+        self.direction = config.loop_direction
+        self.origin = (board[1] - w / 2, board[2] - h / 2)
+        self.desired = {tuple(c) for c in loop_cells(self.center, self.half, self.corner, self.origin, self.cell, self.shape)}
+        self.phase, self.phase_t = "start", 0.0
+        self.stage = "original"  # then "obstacle"
+        self.round, self.stage_rounds = 0, 0
+        self.rounds: list[dict] = []
+        self.finished = self.success = False
+        self.last_t: float | None = None
+        self.last_feedback_t = -np.inf
+        self.path: np.ndarray | None = None
+        self.path_s = 0.0
+        self._reset_round_state()
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def _reset_round_state(self) -> None:
+        self._seen: collections.deque = collections.deque()
+        self._cell: tuple[int, int] | None = None
+        self._cell_wiped = False
+        self._cell_yz = np.zeros(2)
+        self._phi_ref: float | None = None
+        self._phi_prev: float | None = None
+        self._phi_unwrapped = 0.0
+        self._loops_done = 0
+        self._loop_dirty = False
+        self._clean_streak = 0
+        self._burst: list[np.ndarray] = []
+        self._burst_end = -np.inf
+        self._down_end = -np.inf
+        self._slow_since: float | None = None
+        self._round_push_times: list[float] = []
+        self._round_pushes: list[list[float]] = []
+        self._round_misses = 0
+        self._round_violations = 0
+        self._max_z_under = -np.inf
+
+    def _goto(self, phase: str, t: float) -> None:
+        self.phase, self.phase_t = phase, t
+
+    def _hand(self, target) -> HandCommand:
+        return HandCommand(True, tuple(float(a) for a in target), self.cfg.hand_stiffness, self.cfg.hand_damping)
+
+    def _cell_of(self, yz: np.ndarray) -> tuple[int, int] | None:
+        i = int((yz[0] - self.origin[0]) // self.cell)
+        k = int((yz[1] - self.origin[1]) // self.cell)
+        return (i, k) if 0 <= i < self.shape[0] and 0 <= k < self.shape[1] else None
+
+    def _angle(self, yz: np.ndarray) -> float:
+        return float(np.arctan2((yz[1] - self.center[1]) / self.half[1], (yz[0] - self.center[0]) / self.half[0]))
+
+    def _under_obstacle(self, y: float) -> bool:
+        return self.stage == "obstacle" and self.cfg.obstacle_y[0] <= y <= self.cfg.obstacle_y[1]
+
+    def _wanted(self, cell: tuple[int, int] | None, yz: np.ndarray) -> bool:
+        """Does the person want this cell clean? Their loop's cells; under the obstacle, wherever it wipes."""
+        if cell is None:
+            return False
+        if self._under_obstacle(float(yz[0])):
+            return True
+        if self.stage == "obstacle":  # cells above the limit are no longer part of the job
+            y_c = self.origin[0] + (cell[0] + 0.5) * self.cell
+            if self.cfg.obstacle_y[0] <= y_c <= self.cfg.obstacle_y[1]:
+                return False
+        return cell in self.desired
+
+    # -- one observation -----------------------------------------------------------------------------
+    def step(self, obs: dict) -> TeacherAction:
+        t = float(obs["t"])
+        x = np.asarray(obs["tcp_pos"], dtype=float)
+        dt = 0.0 if self.last_t is None else max(t - self.last_t, 0.0)
+        self.last_t = t
+        c = self.cfg
+        if self.phase == "start":
+            self._goto("demo_wait", t)
+            return TeacherAction(event="record", note="demonstration_started")
+        if self.phase == "demo_wait":
+            if t - self.phase_t >= 0.1:
+                self.path = self._demo_path(x)
+                self.path_s = 0.0
+                self._goto("demo", t)
+            return TeacherAction(hand=self._hand(x))
+        if self.phase == "demo":
+            speed = c.approach_speed if self.path_s < self._approach_len else self.demo_speed
+            self.path_s += speed * dt
+            target, end = polyline_point(self.path, self.path_s)
+            if end:  # "train" while the hand still moves along the loop
+                self._goto("demo_done", t)
+                return TeacherAction(event="train", note="demonstration_finished", note_detail=self._plan())
+            return TeacherAction(hand=self._hand(target))
+        if self.phase in ("demo_done", "round_end"):
+            if t - self.phase_t >= 0.1:
+                return self._start_round(t)
+            return TeacherAction()
+        if self.phase == "round_reset":
+            if t - self.phase_t >= 0.3:
+                self._goto("executing", t)
+                self._reset_round_state()
+                return TeacherAction(event="execute")
+            return TeacherAction()
+        if self.phase == "executing":
+            task = obs.get("task", {})
+            cp = task.get("contact_point")
+            tip = np.asarray(cp, dtype=float) if cp is not None else x + self.tip_offset
+            force = float(task.get("normal_force", 0.0))  # averaged; in_contact alone flickers while sliding
+            wiping = force >= self.wipe_force
+            speed = float(np.linalg.norm(np.asarray(obs["twist"], dtype=float)[:3]))
+            contact = bool(task.get("in_contact", False)) or force > 0.1 * self.wipe_force
+            tw = np.asarray(obs["twist"], dtype=float)
+            self._seen.append((t, tip[1:].copy(), wiping, contact, speed, tw[1:3].copy()))
+            while len(self._seen) > 1 and self._seen[1][0] <= t - self.reaction_s:
+                self._seen.popleft()
+            return self._watch(t, *self._seen[0][1:])
+        return TeacherAction()
+
+    def _demo_path(self, x0: np.ndarray) -> np.ndarray:
+        c = self.cfg
+        loop = loop_points(self.center, self.half, self.corner, c.loop_start_deg, self.direction, c.demo_loops)
+        press_x = self.contact_x + c.press_depth
+        first = np.r_[self.contact_x - 0.01, loop[0]]
+        pts = np.vstack([x0, first, np.r_[press_x, loop[0]], np.c_[np.full(len(loop), press_x), loop]])
+        self._approach_len = float(np.sum(np.linalg.norm(np.diff(pts[:3], axis=0), axis=1)))
+        return pts
+
+    def _plan(self) -> dict:
+        """What the person intends, noted for the analysis: the loop and the area to keep clean."""
+        c = self.cfg
+        plan = {"loop_center": list(self.center), "loop_half": [float(r) for r in self.half], "loop_corner": self.corner,
+                "loop_direction": self.direction, "desired_cells": sorted([list(k) for k in self.desired]),
+                "demo_speed": float(self.demo_speed), "reaction_s": float(self.reaction_s),
+                "clean_loops": c.clean_loops, "wipe_force": self.wipe_force, "seed": c.seed,
+                "cell_origin": [float(v) for v in self.origin], "cell_size": self.cell}
+        if c.obstacle:
+            plan.update(obstacle_y=list(c.obstacle_y), obstacle_z_max=c.obstacle_z_max)
+        return plan
+
+    def _start_round(self, t: float) -> TeacherAction:
+        c = self.cfg
+        last = self.rounds[-1] if self.rounds else None
+        stage_clean = last is not None and last["stage"] == self.stage and last["success"] and not last["feedback"]
+        if stage_clean and self.stage == "original" and c.obstacle:
+            self.stage, self.stage_rounds = "obstacle", 0
+            self.round += 1
+            self.stage_rounds += 1
+            self._goto("round_reset", t)
+            return TeacherAction(hand=HandCommand(action="reset"), note="obstacle_placed",
+                                 note_detail={"round": self.round, "obstacle_y": list(c.obstacle_y),
+                                              "obstacle_z_max": c.obstacle_z_max})
+        if stage_clean or self.stage_rounds >= c.max_rounds:
+            self.finished, self.success = True, bool(stage_clean)
+            self._goto("done", t)
+            return TeacherAction(note="session_finished", note_detail={"rounds": self.round, "success": self.success,
+                                                                       "stage": self.stage})
+        self.round += 1
+        self.stage_rounds += 1
+        self._goto("round_reset", t)
+        return TeacherAction(hand=HandCommand(action="reset"), note="round_started",
+                             note_detail={"round": self.round, "stage": self.stage})
+
+    def _watch(self, t: float, yz: np.ndarray, wiping: bool, contact: bool, speed: float,
+               vel: np.ndarray) -> TeacherAction:
+        c = self.cfg
+        # loops: the unwrapped angle of the eraser about the loop centre, counted from the first contact
+        phi = self._angle(yz)
+        if self._phi_prev is not None:
+            self._phi_unwrapped += self.direction * float(np.angle(np.exp(1j * (phi - self._phi_prev))))
+        self._phi_prev = phi
+        if self._phi_ref is None and (contact or t - self.phase_t > 5.0):
+            self._phi_ref = self._phi_unwrapped
+        # the trail: a wanted cell the eraser has left without wiping it is dirt the person sees
+        cell = self._cell_of(yz)
+        if cell != self._cell:
+            if self._phi_ref is not None and self._cell is not None and not self._cell_wiped \
+                    and self._wanted(self._cell, self._cell_yz):
+                self._loop_dirty = True
+                self._round_misses += 1
+                if not self._burst and t - self._burst_end >= self.patience_s:
+                    self._burst = [-self.normal * self.press_step] * c.press_messages
+            self._cell, self._cell_wiped, self._cell_yz = cell, wiping, yz.copy()
+        else:
+            self._cell_wiped = self._cell_wiped or wiping
+        # the obstacle: the eraser coming up to the height limit under it (or about to pass under it): push it
+        # toward where it should go, a little ahead along its motion and below the limit
+        if self._phi_ref is not None and self.stage == "obstacle" \
+                and self.cfg.obstacle_y[0] - c.obstacle_lead <= yz[0] <= self.cfg.obstacle_y[1] + c.obstacle_lead:
+            if self._under_obstacle(float(yz[0])):
+                self._max_z_under = max(self._max_z_under, float(yz[1]))
+                if yz[1] > c.obstacle_z_max:
+                    self._round_violations += 1
+            if yz[1] > c.obstacle_z_max - c.obstacle_margin and t - self._down_end >= c.down_patience_s \
+                    and not self._burst:
+                vn = float(np.linalg.norm(vel))
+                ahead = vel / vn if vn > c.stuck_speed else self._tangent(phi)[1:]
+                target = yz + ahead * c.obstacle_lead
+                target[1] = min(target[1], c.obstacle_z_max - 2 * c.obstacle_margin)
+                d = target - yz
+                self._loop_dirty = True
+                self._burst = [np.r_[0.0, d / np.linalg.norm(d)] * c.down_deflection * c.device_scale] \
+                    * c.down_messages
+                self._down_end = t
+        # stuck (friction or a dead spot of the field): nudge along the loop
+        self._slow_since = (self._slow_since if self._slow_since is not None else t) if speed < c.stuck_speed \
+            else None
+        if self._slow_since is not None and t - self._slow_since >= c.stuck_s and not self._burst \
+                and t - self.phase_t > 3.0:
+            self._burst = [self._tangent(phi) * c.nudge_deflection * c.device_scale]
+            self._slow_since = t
+        # a loop completed
+        if self._phi_ref is not None and self._phi_unwrapped - self._phi_ref >= 2 * np.pi * (self._loops_done + 1):
+            self._loops_done += 1
+            self._clean_streak = 0 if self._loop_dirty else self._clean_streak + 1
+            self._loop_dirty = False
+            fed = bool(self._round_push_times)
+            if not fed and self._loops_done >= c.clean_loops:
+                return self._end_round(t, "loops")
+            if fed and self._clean_streak >= c.confirm_loops:
+                return self._end_round(t, "corrected")
+        if t - self.phase_t > c.round_timeout_s:
+            return self._end_round(t, "timeout")
+        if self._burst and t - self.last_feedback_t >= 1.0 / c.feedback_hz - 1e-9:
+            fb = self._burst.pop(0)
+            self.last_feedback_t = t
+            self._round_push_times.append(t)
+            self._round_pushes.append([round(t, 4)] + [float(v) for v in fb])
+            if not self._burst:
+                self._burst_end = t
+            return TeacherAction(feedback=tuple(float(v) for v in fb))
+        return TeacherAction()
+
+    def _tangent(self, phi: float) -> np.ndarray:
+        """Unit direction (3,) of travel along the loop at angle phi, in the board plane."""
+        v = np.array([0.0, -self.half[0] * np.sin(phi), self.half[1] * np.cos(phi)]) * self.direction
+        return v / np.linalg.norm(v)
+
+    def _end_round(self, t: float, why: str) -> TeacherAction:
+        fed = bool(self._round_push_times)
+        success = self._loops_done >= (1 if fed else self.cfg.clean_loops) and self._round_violations == 0 \
+            and why != "timeout"
+        record = {"round": self.round, "stage": self.stage, "feedback": fed, "success": bool(success),
+                  "loops": self._loops_done, "misses": self._round_misses, "violations": self._round_violations,
+                  "feedback_messages": len(self._round_push_times),
+                  "pushes": self._round_pushes, "ended": why}
+        if self.stage == "obstacle":
+            record["max_z_under_obstacle"] = float(self._max_z_under) if np.isfinite(self._max_z_under) else None
+        self.rounds.append(record)
+        self._goto("round_end", t)
+        return TeacherAction(event="stop", note="round_finished", note_detail=record)
+
+
+TEACHER = WhiteboardTeacher
+CONFIG = WhiteboardTeacherConfig
