@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from .launcher import Launcher, ServiceSpec
-from .session import setup_logging, stop_on_signals
+from .session import setup_logging
 
 log = logging.getLogger("ilosa.demo")
 

@@ -27,7 +27,7 @@ import queue
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -35,7 +35,7 @@ from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
 from .disturbance import RandomForce
-from .session import (Node, add_session_arguments, session_options_from_args, setup_logging,
+from .session import (Node, Reply, add_session_arguments, session_options_from_args, setup_logging,
                       stop_on_signals)
 
 log = logging.getLogger("ilosa.plant")
@@ -150,34 +150,22 @@ class PlantService:
             self._wake.notify_all()
 
     def _ctl_handler(self, verb: str):
-        def handle(request: dict[str, Any]) -> dict[str, Any]:
-            slot: queue.Queue = queue.Queue(maxsize=1)
-            self._ctl.put((verb, request, slot))
+        def handle(request: dict[str, Any]) -> Mapping[str, Any]:
+            reply = Reply()
+            self._ctl.put((verb, request, reply))
             with self._wake:
                 self._wake.notify_all()
-            try:
-                ok, value = slot.get(timeout=30.0)
-            except queue.Empty:
-                raise IlosaError(f"plant did not handle {verb!r} within 30 s") from None
-            if not ok:
-                raise value
-            return value
+            return reply.wait(f"plant control {verb!r}")
         return handle
 
     # -- plant thread -----------------------------------------------------------------------------
     def _run_ctl(self) -> None:
         while True:
             try:
-                verb, request, slot = self._ctl.get_nowait()
+                verb, request, reply = self._ctl.get_nowait()
             except queue.Empty:
                 return
-            try:
-                slot.put((True, self._do_ctl(verb, request)))
-            except IlosaError as exc:
-                slot.put((False, exc))
-            except Exception as exc:
-                log.exception("control %s failed", verb)
-                slot.put((False, IlosaError(f"{type(exc).__name__}: {exc}")))
+            reply.answer(lambda: self._do_ctl(verb, request))
 
     def _do_ctl(self, verb: str, request: dict[str, Any]) -> dict[str, Any]:
         if verb == "info":

@@ -32,14 +32,14 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
 from .teaching import TeachingSession, policy_or_error
-from .session import (Node, SessionOptions, add_session_arguments, session_options_from_args, setup_logging,
+from .session import (Node, Reply, add_session_arguments, session_options_from_args, setup_logging,
                       stop_on_signals)
 
 log = logging.getLogger("ilosa.policy")
@@ -128,16 +128,10 @@ class PolicyServer:
         self._inbox.put(("wake", None))
 
     def _ctl_handler(self, verb: str):
-        def handle(request: dict[str, Any]) -> dict[str, Any]:
-            slot: queue.Queue = queue.Queue(maxsize=1)
-            self._inbox.put(("ctl", (verb, request, slot)))
-            try:
-                ok, value = slot.get(timeout=30.0)
-            except queue.Empty:
-                raise IlosaError(f"policy server did not handle {verb!r} within 30 s") from None
-            if not ok:
-                raise value
-            return value
+        def handle(request: dict[str, Any]) -> Mapping[str, Any]:
+            reply = Reply()
+            self._inbox.put(("ctl", (verb, request, reply)))
+            return reply.wait(f"policy control {verb!r}")
         return handle
 
     # -- control verbs (run on the server thread) ------------------------------------------------
@@ -211,14 +205,8 @@ class PolicyServer:
             self._buttons.append(value)
             self._last_buttons_seq[value["source"]] = value["seq"]
         elif kind == "ctl":
-            verb, request, slot = value
-            try:
-                slot.put((True, self._do_ctl(verb, request, state)))
-            except IlosaError as exc:
-                slot.put((False, exc))
-            except Exception as exc:  # reported to the caller
-                log.exception("control %s failed", verb)
-                slot.put((False, IlosaError(f"{type(exc).__name__}: {exc}")))
+            verb, request, reply = value
+            reply.answer(lambda: self._do_ctl(verb, request, state))
         return None
 
     def run(self, stop: threading.Event) -> None:

@@ -18,6 +18,7 @@ import argparse
 import collections
 import json
 import logging
+import queue
 import signal
 import threading
 from dataclasses import dataclass, field
@@ -273,6 +274,36 @@ class Node:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class Reply:
+    """A one-shot answer to a control request: a Zenoh thread waits, the service's own thread answers.
+
+    Services touch their state from one thread only, so a queryable hands the request over (with a
+    Reply) and :meth:`wait` blocks until the service thread calls :meth:`answer`.
+    """
+
+    def __init__(self) -> None:
+        self._slot: queue.Queue = queue.Queue(maxsize=1)
+
+    def answer(self, fn: Callable[[], Mapping[str, Any]]) -> None:
+        """Run ``fn`` (on the service thread) and pass its result, or its error, to the waiter."""
+        try:
+            self._slot.put((True, fn()))
+        except IlosaError as exc:
+            self._slot.put((False, exc))
+        except Exception as exc:  # reported to the caller and logged here
+            log.exception("control request failed")
+            self._slot.put((False, IlosaError(f"{type(exc).__name__}: {exc}")))
+
+    def wait(self, what: str, timeout: float = 30.0) -> Mapping[str, Any]:
+        try:
+            ok, value = self._slot.get(timeout=timeout)
+        except queue.Empty:
+            raise IlosaError(f"{what} was not handled within {timeout:.0f} s") from None
+        if not ok:
+            raise value
+        return value
 
 
 def request(session: zenoh.Session, key: str, payload: Mapping[str, Any] | None = None,

@@ -17,7 +17,6 @@ import queue
 import threading
 import time
 
-import numpy as np
 
 from ilosa.errors import IlosaError
 from teleop.teacher import make_teacher
