@@ -88,6 +88,9 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
         status = node.request(node.keys.policy_ctl("status"), timeout=10.0)
         node.request(node.keys.policy_ctl("save"), {"path": str(out / "model.npz")}, timeout=10.0)
         info = node.request(node.keys.sim_ctl("info"), timeout=10.0)["info"]
+        snap = node.request(node.keys.sim_ctl("render"), {"path": str(out / "scene.png")}, timeout=60.0)
+        if not snap.get("ok"):
+            log.warning("no scene snapshot: %s", snap.get("error"))
     finally:
         codes = launcher.stop()
     n_in, n_app = status["n_corrections"], status["n_appended"]

@@ -71,7 +71,8 @@ def demo_report(metrics: dict[str, Any], figure: str | None, seed: int, clock: s
         lines += ["## Learned attractor field", "", f"![attractor field]({figure})", "",
                   "Arrows: the commanded force K_s·Δx in the plane of the demonstration; shading: normalised "
                   "variance; line: the demonstration.", ""]
-    lines += ["## Files", "", "- `metrics.json`: the numbers above", "- `session.mcap`: every message "
+    lines += ["## Files", "", "- `metrics.json`: the numbers above", "- `scene.png`: the scene at the end (offscreen)",
+              "- `session.mcap`: every message "
               "(open in Foxglove Studio)", "- `model.npz`: the learned policy (`ilosa.Policy.load`)",
               "- `logs/`: one log per process", ""]
     return "\n".join(lines)
