@@ -294,3 +294,28 @@ def test_policy_leaving_gives_a_hold(ports):
             assert s["safe_hold"]
         finally:
             watcher.close()
+
+
+def test_the_real_policy_server_executing_reaches_the_controller(ports, tmp_path):
+    """An executing policy's attractor and stiffness at the measured pose arrive as the controller's messages."""
+    from ilosa import Policy
+
+    t = np.linspace(0.0, 1.0, 30)[:, None]
+    demo = POS + np.array([0.0, 0.0, 0.06]) * t  # a short lift from the robot's pose
+    model = tmp_path / "lift.npz"
+    Policy.from_demonstrations([np.vstack([demo, np.repeat(demo[-1:], 5, 0)])], train=False).save(model)
+    expected = Policy.load(model).query(POS)
+    with rig(ports, policy=False) as (fake, bridge, _):
+        server = Proc(["-m", "services.policy_server", "--load", str(model), "--execute",
+                       "--listen", endpoint(ports[3]), "--connect", endpoint(ports[1]), "--connect", endpoint(ports[0])])
+        try:
+            def converged():
+                poses = fake.messages("command.equilibrium_pose")
+                stiff = fake.messages("command.stiffness")
+                return (poses and stiff and np.allclose(pose_of(poses[-1]), expected.attractor, atol=1e-6)
+                        and np.allclose(np.asarray(stiff[-1].data[:3]), expected.stiffness, rtol=1e-5))
+            wait_for(converged, 20.0, "the executing policy's attractor and stiffness on the controller topics")
+            assert np.linalg.norm(expected.attractor - POS) > 1e-3  # the policy really moves the attractor
+        finally:
+            rc = server.stop()
+            assert rc in (0, -15), "\n".join(server.err[-20:])
