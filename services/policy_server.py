@@ -232,10 +232,11 @@ class PolicyServer:
             if teacher:
                 if fb is None or self._last_buttons_seq.get(fb["source"], -1) < fb["buttons_seq"]:
                     continue  # wait for the teacher's answer to state k and its button presses
-            self._feedback = {s: f for s, f in self._feedback.items() if isinstance(s, int) and s > k}
+            unmatched = self._feedback.pop(-1, [])  # a device answers no state: applied at this tick
+            self._feedback = {s: f for s, f in self._feedback.items() if s > k}
             buttons, self._buttons = self._buttons, []
             self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
-            self.tick(pending, [fb] if fb else [], buttons)
+            self.tick(pending, ([fb] if fb else []) + unmatched, buttons)
             pending = None
 
     def _run_realtime(self, stop: threading.Event) -> None:
