@@ -1,0 +1,228 @@
+"""Plug insertion by simulated non-expert teachers: personas, the person's behaviour, the analysis, a reduced run."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ilosa import PolicyConfig
+from ilosa.errors import ConfigError
+from services.experiments import insert
+from services.experiments.recording import Recording, from_trace
+from teleop.teacher import make_teacher
+from teleop.teacher_insert import HABITS, InsertTeacher, InsertTeacherConfig, persona, push_time
+
+SCENE = {"goal": [0.50, 0.15, 0.04], "socket_pos": [0.50, 0.15, 0.03], "hole_width": 0.021, "peg_reach": 0.04,
+         "success_depth": 0.025, "hole_depth": 0.03}
+START = np.array([0.45, 0.05, 0.18])
+
+
+# -- personas ---------------------------------------------------------------------------------------
+def test_fifteen_seeds_give_fifteen_distinct_repeatable_personas():
+    people = [persona(InsertTeacherConfig(seed=s)) for s in range(15)]
+    assert len({tuple(sorted(p.to_dict().items())) for p in people}) == 15
+    assert persona(InsertTeacherConfig(seed=7)) == people[7]
+    assert {p.habit for p in people} == set(HABITS)  # every habit is represented among 15
+    cfg = InsertTeacherConfig()
+    for p in people:
+        assert cfg.gain[0] <= p.gain <= cfg.gain[1] and cfg.reaction_s[0] <= p.reaction_s <= cfg.reaction_s[1]
+
+
+def test_a_nominal_person_sits_in_the_middle_of_every_range():
+    cfg = InsertTeacherConfig(seed=3, vary=False)
+    p = persona(cfg)
+    assert p.habit == "mixed"
+    assert p.gain == pytest.approx(sum(cfg.gain) / 2) and p.patience_s == pytest.approx(sum(cfg.patience_s) / 2)
+    assert persona(InsertTeacherConfig(seed=11, vary=False)) == p
+
+
+@pytest.mark.parametrize("bad", [{"gain": (1.0, 0.5)}, {"reaction_s": 0.3}, {"habit": "kick"}, {"max_rounds": 0},
+                                 {"deflection": (0.1, 1.5)}, {"dead_band": 1.0}, {"stuck_speed": 0.0}])
+def test_bad_config_is_refused(bad):
+    with pytest.raises(ConfigError):
+        InsertTeacherConfig(**bad)
+
+
+def test_make_teacher_finds_the_insert_teacher_with_its_seed():
+    t = make_teacher("insert", SCENE, {"seed": 4})
+    assert isinstance(t, InsertTeacher) and t.person == persona(InsertTeacherConfig(seed=4))
+    with pytest.raises(ConfigError):
+        InsertTeacher({"goal": [0, 0, 0]})  # no socket: nothing to aim at
+
+
+def test_push_time_groups_messages_into_pushes():
+    assert push_time([]) == 0.0
+    assert push_time([1.0]) == pytest.approx(0.05)
+    assert push_time([1.0, 1.05, 1.1]) == pytest.approx(0.15)
+    assert push_time([1.0, 1.05, 2.0]) == pytest.approx(0.1 + 0.05)
+
+
+# -- the person, on synthetic observations ------------------------------------------------------------------
+def obs(t, tcp, vel=(0, 0, 0), depth=0.0):
+    tcp = np.asarray(tcp, float)
+    return {"t": t, "tcp_pos": tcp, "twist": np.r_[vel, 0, 0, 0],
+            "task": {"insertion_depth": depth, "inserted": depth >= 0.025, "peg_tip": list(tcp - [0, 0, 0.04])}}
+
+
+def run_demo(teacher, dt=0.01):
+    """The TCP follows the hand exactly; the peg goes in once the hand is over the hole and low enough."""
+    t, x, events, hand = 0.0, START.copy(), [], []
+    for _ in range(5000):
+        depth = max(0.0, 0.03 - (x[2] - 0.04)) if np.max(np.abs(x[:2] - [0.5, 0.15])) < 0.0005 else 0.0
+        a = teacher.step(obs(t, x, depth=depth))
+        events.append(a.event)
+        if a.hand.active:
+            x = np.asarray(a.hand.target)
+            hand.append(x)
+        if a.event == "train":
+            return events, np.asarray(hand), t
+        t += dt
+    raise AssertionError("the demonstration never ended")
+
+
+def test_demonstration_carries_high_lines_up_over_the_hole_and_pushes_straight_down():
+    teacher = InsertTeacher(SCENE, InsertTeacherConfig(seed=2))
+    events, hand, _ = run_demo(teacher)
+    assert events[0] == "record"
+    assert hand[:, 2].min() == pytest.approx(0.04, abs=1e-9)  # down to the fully inserted TCP
+    low = hand[hand[:, 2] < 0.04 + 0.03 + 0.01]  # peg tip within 1 cm of the mouth or below
+    assert np.all(np.abs(low[:, :2] - [0.5, 0.15]) < 0.0015)  # lined up (the person's aim error) before going down
+    assert np.all(hand[:, 2] >= 0.04 - 1e-12)
+
+
+def trained(seed=1, **cfg):
+    teacher = InsertTeacher(SCENE, InsertTeacherConfig(seed=seed, **cfg))
+    _, _, t = run_demo(teacher)
+    return teacher, t
+
+
+def test_a_peg_on_the_rim_is_nudged_toward_the_hole_no_faster_than_the_device():
+    teacher, t = trained(seed=1, habit="align")
+    rim = np.array([0.485, 0.15, 0.07])  # tip on the wall's top, 15 mm short in x
+    acts = []
+    for _ in range(600):
+        t += 0.01
+        acts.append((t, teacher.step(obs(t, rim))))
+    assert "execute" in [a.event for _, a in acts]
+    pushes = [(tt, np.asarray(a.feedback)) for tt, a in acts if np.any(a.feedback)]
+    assert pushes, "a peg stuck on the rim must draw a correction"
+    for _, p in pushes:
+        assert p[0] > 0 and abs(p[2]) < 1e-12  # toward the hole, this person lines up without pressing
+        assert np.all(np.abs(p) <= 0.04 + 1e-12)
+        assert np.all((p == 0) | (np.abs(p) >= 0.05 * 0.04 - 1e-12))  # the device's dead band
+    times = np.array([tt for tt, _ in pushes])
+    assert np.all(np.diff(times) >= 0.05 - 1e-9)
+    assert times[0] - acts[0][0] >= teacher.person.reaction_s + teacher.person.patience_s - 0.02
+
+
+def test_an_inserted_peg_gets_the_goal_label_once_then_ends_the_round():
+    teacher, t = trained(seed=5)
+    inside = np.array([0.5, 0.15, 0.041])
+    events, notes = [], []
+    for _ in range(400):
+        t += 0.01
+        a = teacher.step(obs(t, inside, depth=0.029))
+        events.append(a.event)
+        notes.append(a.note)
+    assert events.count("goal") == 1
+    assert "round_finished" in notes and not any(np.any(a) for a in [])
+    r = teacher.rounds[0]
+    assert r["inserted"] and r["feedback"] and r["goal_marked"]  # the label is input: a round of correction
+
+
+# -- the analysis, on a hand-made recording -----------------------------------------------------------------
+def fake_recording():
+    t = np.arange(0, 30.0, 0.1)
+    tasks = [{"insertion_depth": 0.0, "peg_tip": [0.5, 0.15, 0.05]} for _ in t]
+    for i, ti in enumerate(t):
+        if 4.5 <= ti < 6.0 or 14.0 <= ti < 20.0 or ti >= 25.0:
+            tasks[i] = {"insertion_depth": 0.03, "peg_tip": [0.5, 0.15, 0.0]}
+    ev = [(0.0, "policy", "recording_started", {}), (6.0, "policy", "recording_stopped", {}),
+          (6.0, "policy", "trained", {"n_points": 40}),
+          (6.1, "teacher", "round_started", {"round": 1}),
+          (15.0, "policy", "goal_marked", {"n_points": 41}),
+          (20.0, "teacher", "round_finished", {"round": 1, "feedback": True, "feedback_time_s": 1.5,
+                                               "feedback_messages": 10}),
+          (20.0, "policy", "executing_stopped", {"n_points": 42}),
+          (20.1, "teacher", "round_started", {"round": 2}),
+          (26.0, "teacher", "round_finished", {"round": 2, "feedback": False, "feedback_time_s": 0.0,
+                                               "feedback_messages": 0}),
+          (26.0, "policy", "executing_stopped", {"n_points": 42}),
+          (26.1, "teacher", "session_finished", {"success": True, "persona": {"habit": "align", "gain": 0.7}})]
+    return Recording(t, np.zeros((len(t), 3)), np.zeros((len(t), 6)), np.zeros((len(t), 7)), tasks, ev)
+
+
+def test_analysis_counts_rounds_times_and_efficiency_from_the_recording():
+    m = insert.analyse("insert", fake_recording(), [])
+    assert m["success"] and m["rounds"] == 2 and m["rounds_of_correction"] == 1
+    assert m["demo_time_s"] == pytest.approx(6.0)
+    assert m["total_time_s"] == pytest.approx(6.0 + 13.9 + 5.9)
+    assert m["feedback_time_s"] == pytest.approx(1.5)
+    assert m["goal_marked"] and m["goal_depth_m"] == pytest.approx(0.03)
+    assert m["appended_by_corrections"] == 1 and m["data_efficiency"] == pytest.approx(0.9)
+    assert m["persona"]["habit"] == "align"
+
+
+def test_summary_and_report_put_table_v_beside_ours(tmp_path):
+    rec = fake_recording()
+    m = insert.analyse("insert", rec, [])
+    runs = [dict(m, seed=0), dict(m, seed=1, success=False, rounds_of_correction=3)]
+    s = insert.summarise("insert", runs)
+    assert s["successes"] == 1 and s["runs"] == 2
+    assert s["rounds_of_correction"]["mean"] == pytest.approx(2.0)
+    assert not s["target"]["all_succeed"]
+    text = insert.report("insert", s, runs, tmp_path, [rec, rec])
+    assert "17.49" in text and "193.85" in text and "2.07" in text and "1 of 2" in text
+    assert (tmp_path / "insert_trajectories.png").stat().st_size > 1000
+
+
+def test_specs_use_the_papers_plugging_parameters():
+    spec = insert.SPECS["insert"]
+    assert spec["runs"] == 15 and spec["scene"] == "insert" and spec["task"] == "insert"
+    pc = PolicyConfig(**spec["policy_config"])
+    assert pc.k_max == 4000.0 and pc.delta_lim == 0.02
+
+
+# -- a reduced run in simulation ------------------------------------------------------------------------------
+def reduced_run(seed):
+    from services.experiments.inprocess import run_session
+
+    spec = insert.SPECS["insert"]
+    cfg = {**spec["teacher_config"], "seed": seed, "max_rounds": 2}
+    res = run_session("insert", lambda info: make_teacher("insert", info, cfg),
+                      policy_config=PolicyConfig(**spec["policy_config"]), seed=seed, max_time_s=45.0)
+    rec = from_trace(res.trace)
+    return res, rec, insert.analyse("insert", rec, res.teacher.rounds)
+
+
+@pytest.fixture(scope="module")
+def run0():
+    return reduced_run(0)
+
+
+def test_reduced_run_respects_the_physics_of_the_task(run0):
+    res, rec, m = run0
+    assert m["demo_depth_m"] >= 0.025  # the person's demonstration put the peg in
+    depth = np.array([tk["insertion_depth"] for tk in rec.task])
+    assert depth.max() <= 0.03 + 1e-3  # never deeper than the hole: the floor holds
+    tips = np.array([tk["peg_tip"] for tk in rec.task])
+    assert np.all(tips[:, 2] >= -1e-3)  # nor through the table
+    inside = depth > 0.002
+    assert np.all(np.abs(tips[inside, :2] - [0.5, 0.15]).max(axis=1) <= 0.0005 + 0.001)  # the walls hold it laterally
+    if m["goal_marked"]:
+        assert m["goal_depth_m"] >= 0.025  # the goal is labelled only with the peg in
+    fb = np.array(res.trace.feedback)
+    sent = np.flatnonzero(np.any(fb != 0, axis=1))
+    assert len(sent) == m["correction_messages"] == res.session.counters["feedback_applied"]
+    assert np.all(np.diff(np.asarray(res.trace.t)[sent]) >= 0.05 - 1e-9)  # 20 Hz device
+    assert np.all(np.abs(fb) <= 0.04 + 1e-12)
+    assert 1 <= m["rounds"] <= 2 and m["rounds_of_correction"] <= m["rounds"]
+    assert m["total_time_s"] > m["demo_time_s"] > 0
+    assert m["success"] == (not res.teacher.rounds[-1]["feedback"] and res.teacher.rounds[-1]["inserted"])
+
+
+def test_same_seed_same_metrics(run0):
+    _, _, m0 = run0
+    _, _, m1 = reduced_run(0)
+    assert m1 == m0 or all(
+        (isinstance(v, float) and math.isnan(v) and math.isnan(m1[k])) or m1[k] == v for k, v in m0.items())
