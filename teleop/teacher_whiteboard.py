@@ -50,6 +50,8 @@ class WhiteboardTeacherConfig:
     reaction_s: perception and reaction delay [s]; patience_s: pause after a burst before the next.
     press_deflection, press_messages: a push toward the board is ``press_messages`` device messages at
       this deflection (0..1) of ``device_scale`` each (a gentle push held for a quarter second).
+    dirty_ticks: a cell is seen left dirty only if the eraser spent at least this many observations in it
+      (5 at 100 Hz: about 5 mm of travel); grazing a cell's corner leaves no streak a person would notice.
     clean_loops: loops of a clean round, counted from the first contact (6: the joining loop and the
       paper's 5 that are compared); confirm_loops: loops with nothing dirty that
       end a correction round.
@@ -80,6 +82,7 @@ class WhiteboardTeacherConfig:
     patience_s: float = 0.5
     press_deflection: float = 0.025
     press_messages: int = 5
+    dirty_ticks: int = 5
     stuck_speed: float = 0.01
     stuck_s: float = 1.5
     nudge_deflection: float = 0.2
@@ -89,7 +92,7 @@ class WhiteboardTeacherConfig:
     max_rounds: int = 6
     obstacle: bool = False
     obstacle_y: tuple[float, float] = (-0.06, 0.06)
-    obstacle_z_max: float = 0.445
+    obstacle_z_max: float = 0.455
     obstacle_margin: float = 0.01
     obstacle_lead: float = 0.03
     down_deflection: float = 0.15
@@ -209,6 +212,7 @@ class WhiteboardTeacher:
         self._cell: tuple[int, int] | None = None
         self._cell_wiped = False
         self._cell_yz = np.zeros(2)
+        self._cell_ticks = 0
         self._phi_ref: float | None = None
         self._phi_prev: float | None = None
         self._phi_unwrapped = 0.0
@@ -361,14 +365,15 @@ class WhiteboardTeacher:
         cell = self._cell_of(yz)
         if cell != self._cell:
             if self._phi_ref is not None and self._cell is not None and not self._cell_wiped \
-                    and self._wanted(self._cell, self._cell_yz):
+                    and self._cell_ticks >= c.dirty_ticks and self._wanted(self._cell, self._cell_yz):
                 self._loop_dirty = True
                 self._round_misses += 1
                 if not self._burst and t - self._burst_end >= self.patience_s:
                     self._burst = [-self.normal * self.press_step] * c.press_messages
-            self._cell, self._cell_wiped, self._cell_yz = cell, wiping, yz.copy()
+            self._cell, self._cell_wiped, self._cell_yz, self._cell_ticks = cell, wiping, yz.copy(), 1
         else:
             self._cell_wiped = self._cell_wiped or wiping
+            self._cell_ticks += 1
         # the obstacle: the eraser coming up to the height limit under it (or about to pass under it): push it
         # toward where it should go, a little ahead along its motion and below the limit
         if self._phi_ref is not None and self.stage == "obstacle" \
@@ -387,6 +392,14 @@ class WhiteboardTeacher:
                 self._loop_dirty = True
                 self._burst = [np.r_[0.0, d / np.linalg.norm(d)] * c.down_deflection * c.device_scale] \
                     * c.down_messages
+                self._down_end = t
+            elif self._under_obstacle(float(yz[0])) and yz[1] < c.obstacle_z_max - 3 * c.obstacle_margin \
+                    and vel[1] < -0.5 * float(np.linalg.norm(vel)) and t - self._down_end >= c.down_patience_s \
+                    and not self._burst:
+                # diving under the obstacle into the loop: level it off, along the way it was going
+                along = np.array([0.0, np.sign(vel[0]) if vel[0] != 0 else -self.direction, 0.0])
+                self._loop_dirty = True
+                self._burst = [along * c.down_deflection * c.device_scale] * c.down_messages
                 self._down_end = t
         # stuck (friction or a dead spot of the field): nudge along the loop
         self._slow_since = (self._slow_since if self._slow_since is not None else t) if speed < c.stuck_speed \

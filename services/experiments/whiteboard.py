@@ -345,7 +345,21 @@ def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list
                   f"{_f(summary['adapt_clearance_m']['min'], '{:.4f}')} m, mean "
                   f"{_f(summary['adapt_clearance_m']['mean'], '{:.4f}')} m (the obstacle is a height limit the"
                   f" teacher sees; the simulation has no geometry for it)")
-    md += ["", f"Configuration: teacher {spec['teacher_config'] or 'defaults'}, policy {spec['policy_config']}, "
+    if name == "whiteboard-nullspace-off":
+        on = _sibling_summary(out_dir, "whiteboard")
+        if on is not None:
+            md.append(f"- with the null-space policy (`whiteboard`, beside this folder): joint drift mean of the worst "
+                      f"{_f(on['joint_drift_rad']['mean'], '{:.4f}')} rad, joint RMSE between loops "
+                      f"{_f(on['joint_consistency_rad']['mean'], '{:.4f}')} rad, consistency "
+                      f"{_f(on['consistency_m']['mean'], '{:.5f}')} m")
+    if name == "whiteboard-obstacle":
+        md.append(f"- coverage of the wanted area outside the obstacle's columns in the adapted loops (worst loop): mean "
+                  f"{_f(summary['adapt_coverage_min']['mean'], '{:.2f}')}: where it is low the adapted loop took a "
+                  "short cut back down after the obstacle instead of climbing back to the top edge")
+    md += ["", f"Consistency in simulation is far below the paper's 3 mm: the plant is deterministic (no sensor "
+           "noise, no friction changes, no person touching it), so once the loop has settled it repeats to tens of "
+           "µm; the joining loop (first contact after the approach) is the least consistent one.",
+           "", f"Configuration: teacher {spec['teacher_config'] or 'defaults'}, policy {spec['policy_config']}, "
            f"sim {spec['sim_config'] or 'defaults'}, horizon {spec['max_time_s']} s. The lengthscale bound 0.06 m "
            "(authors' code: 0.2 m) keeps the learned field from blurring opposite sides of the 16 cm loop: with "
            "0.2 m the likelihood picks 0.1–0.18 m and the executed loop shrinks toward its centre.", ""]
@@ -395,6 +409,16 @@ def _board_axes(ax, plan: dict, obstacle: bool) -> None:
     ax.set_ylim(oz - 0.01, oz + 15 * cs + 0.01)
     ax.set_xlabel("y [m]")
     ax.set_ylabel("z [m]")
+
+
+def _sibling_summary(out_dir: Path, other: str) -> dict | None:
+    """The summary of experiment ``other`` if the runner wrote it beside this one."""
+    import json
+
+    try:
+        return json.loads((Path(out_dir).parent / other / "metrics.json").read_text())["summary"]
+    except (OSError, ValueError, KeyError):
+        return None
 
 
 def _figures(name: str, runs: list[dict], out_dir: Path, recs: list[Recording]) -> list[Path]:
