@@ -90,7 +90,7 @@ class InsertTeacherConfig:
     lateral_tolerance: float = 0.0004
     stuck_speed: float = 0.0015
     settle_s: float = 0.5
-    round_timeout_s: float = 15.0
+    round_timeout_s: float = 12.0
     max_rounds: int = 6
     between_rounds_s: float = 0.3
     burst_messages: int = 6

@@ -29,7 +29,7 @@ POLICY = {"k_max": 4000.0, "delta_lim": 0.02}
 
 SPECS: dict[str, dict[str, Any]] = {
     "insert": dict(scene="insert", task="insert", teacher_config={}, policy_config=dict(POLICY), sim_config={},
-                   runs=15, max_time_s=110.0),
+                   runs=15, max_time_s=100.0),
 }
 
 #: Table V (feedback time [s], total time [s], rounds of correction): max, mean, min
