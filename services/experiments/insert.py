@@ -39,6 +39,25 @@ LABELS = {"feedback_time_s": "Feedback time [s]", "total_time_s": "Total time [s
           "rounds_of_correction": "Rounds of correction", "demo_time_s": "Demo time [s]",
           "data_efficiency": "Data efficiency [%]"}
 TARGET_MEAN_ROUNDS = 2.07
+
+#: what was found about why participants miss (printed when not all succeed)
+FINDINGS = (
+    "**Why participants fail here (what we found).** (1) The learnt attractor distance is a velocity field: "
+    "the trained kernel puts at least one lengthscale at its 0.2 m bound and the noise variance at its 1e-4 floor "
+    "(10 mm std), so the field cannot hold millimetre structure. The first execution rounds the corner between "
+    "the carry and the descent and lands the peg 5-20 mm off the hole on the wall's top; the stabilisation prior's "
+    "pull back toward the demonstration is about 0.1 mm of attractor per mm of offset there, far too weak for a "
+    "±0.5 mm window. (2) A correction changes Δx at every point within a lengthscale (eq. 3 spreads it over the "
+    "targets), so a nudge on the rim also bends the descent above it and the next round lands somewhere else; "
+    "a uniform lateral change keeps the peg sliding (it is a velocity), which the person has to counter. (3) The "
+    "goal label (exact rule) spreads Δx = 0 and 2000 N/m over the mouth region: it undoes part of the round's "
+    "lateral corrections and stiffens the axes, where the force-preserving feedback rule turns a 6 mm nudge into "
+    "a 19 mm attractor at 600 N/m and the peg shoots across the hole. (4) What does work is the person's way: "
+    "press lightly and slide the peg slowly (friction-limited, about 5 mm/s) across the mouth until it drops "
+    "(the count of participants who got it in by correcting is above); but the slide catches only if the other "
+    "axis is within ±0.5 mm, and the device's dead band (2 mm per axis and message) leaves that last half "
+    "millimetre to chance. A clean round without input needs the robot itself to land on the near side of the "
+    "hole within that window, which the field above does not give.")
 SUCCESS_DEPTH_M = 0.025
 
 
@@ -128,6 +147,8 @@ def summarise(name: str, runs: list[dict]) -> dict[str, Any]:
     mean_rounds = out["rounds_of_correction"]["mean"]
     out["target"] = {"all_succeed": len(ok) == len(runs),
                      "mean_rounds_at_most_2.07": bool(mean_rounds <= TARGET_MEAN_ROUNDS) if ok else False}
+    helped = [r for r in runs if any(d.get("inserted") and d.get("feedback") for d in r.get("round_details", []))]
+    out["inserted_with_help"] = len(helped)  # participants who got the peg in at least once by correcting
     habits: dict[str, list[dict]] = {}
     for r in runs:
         habits.setdefault(r.get("persona", {}).get("habit", "?"), []).append(r)
@@ -149,10 +170,14 @@ def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list
              f"{'met' if summary['target']['mean_rounds_at_most_2.07'] and ok == n else 'not met'}). "
              f"Data efficiency of the corrections: mean {fmt('data_efficiency', summary['data_efficiency']['mean'])} % "
              f"(paper: 100 %; the goal label, which always appends, is not counted).", "",
+             f"Participants who got the peg in during a round by correcting it: {summary.get('inserted_with_help', 0)} "
+             f"of {n}.", "",
              "A round of correction is a round in which the participant gave any input (SpaceNavigator "
              "pushes or the goal label); the clean round that ends the session is not counted. Total time is "
              "the demonstration plus every round, robot time. Policy: K_max 4000 N/m, Δ_lim 0.02 m (the paper's "
              "plugging parameters), the rest default. Scene: 20 mm peg, 21 mm hole, 30 mm deep, no chamfer.", ""]
+    if ok < n:
+        lines += [FINDINGS, ""]
     by = summary.get("by_habit", {})
     if by:
         lines += ["| habit | participants | succeeded | mean rounds of correction |", "|---|---|---|---|"]
@@ -195,7 +220,10 @@ def plot_insertions(recs: list[Recording], runs: list[dict], path: Path, hole=(0
     for i, rec in enumerate(recs):
         ok = bool(runs[i]["success"]) if i < len(runs) else False
         demos = _spans(rec, "recording_started", "recording_stopped", "policy")
-        rounds = _spans(rec, "round_started", "round_finished", "teacher")
+        # a round as executed: from the policy's execution start (after the scene's reset) to its end
+        execs = _spans(rec, "executing_started", "executing_stopped", "policy")
+        rounds = [next(((x, y) for x, y in execs if a <= x <= b), (a, b))
+                  for a, b in _spans(rec, "round_started", "round_finished", "teacher")]
         for (a, b), style in [(d, dict(color="0.6", lw=0.8)) for d in demos[:1]] + \
                 [(r, dict(color="tab:blue" if ok else "tab:red", lw=1.0)) for r in rounds[-1:]]:
             _, tips, _ = _tip_path(rec, a, b)
