@@ -424,7 +424,7 @@ class WhiteboardTeacher:
             fb = self._burst.pop(0)
             self.last_feedback_t = t
             self._round_push_times.append(t)
-            self._round_pushes.append([round(t, 4)] + [float(v) for v in fb])
+            self._round_pushes.append([t] + [float(v) for v in fb])
             if not self._burst:
                 self._burst_end = t
             return TeacherAction(feedback=tuple(float(v) for v in fb))

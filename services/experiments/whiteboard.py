@@ -371,7 +371,8 @@ def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list
 # -- figures ---------------------------------------------------------------------------------------------
 def replay_policy(name: str, rec: Recording):
     """The run's policy rebuilt from the recording: the demonstration as the policy server sampled it
-    (10 Hz by the robot clock), trained with the run's seed, then every correction the teacher sent,
+    (10 Hz by the robot clock), with the kernel of the session's ``trained`` event (trained again with
+    the run's seed if the event has none), then every correction the teacher sent,
     at the TCP position of the tick it was applied in. Returns (policy, demo positions (T, 3))."""
     from ilosa import Policy, PolicyConfig
 
@@ -385,10 +386,17 @@ def replay_policy(name: str, rec: Recording):
             last = rec.t[i]
     X, Q = rec.tcp_pos[idx], rec.q[idx]
     cfg = PolicyConfig.from_dict(SPECS[name]["policy_config"])
-    policy = Policy.from_demonstrations([X], joints=[Q], config=cfg, seed=int(plan.get("seed") or 0))
+    trained = rec.events_named("trained", "policy")
+    hp = trained[0][3].get("hyperparameters") if trained else None
+    if hp:  # the kernel the session trained, as it announced it: no training again, the same numbers
+        cfg = cfg.replace(signal_variance=hp["signal_variance"], noise_variance=hp["noise_variance"],
+                          lengthscale=(hp["lengthscale_x"], hp["lengthscale_y"], hp["lengthscale_z"]))
+    policy = Policy.from_demonstrations([X], joints=[Q], config=cfg, seed=int(plan.get("seed") or 0),
+                                        train=not hp)
     pushes = sorted(p for e in rec.events_named("round_finished", "teacher") for p in e[3].get("pushes", []))
-    for p in pushes:
-        policy.correct(rec.tcp_pos[rec.at(p[0])], np.asarray(p[1:4]))
+    for p in pushes:  # the state the push was answered to: the tick nearest its time
+        i = int(np.argmin(np.abs(rec.t - p[0])))
+        policy.correct(rec.tcp_pos[i], np.asarray(p[1:4]))
     return policy, X
 
 
