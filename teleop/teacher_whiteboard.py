@@ -12,9 +12,13 @@ clean round is ``clean_loops`` loops without any input, from a reset.
 
 With ``obstacle`` set, after the clean round an obstacle is placed above part of the loop (a
 height limit ``obstacle_z_max`` for y in ``obstacle_y``; the person sees it, the simulation has
-no geometry for it). In further rounds the person pushes the loop down wherever the eraser comes
-closer than ``obstacle_margin`` to that limit, and keeps pressing where it leaves dirt, until a
-round of ``clean_loops`` loops passes under the obstacle without input.
+no geometry for it). In further rounds the person pushes the eraser down and along its way
+wherever it comes closer than ``obstacle_margin`` to that limit (from ``obstacle_lead`` before the
+obstacle), levels it off where it dives into the loop under the obstacle, and keeps pressing where
+it leaves dirt, until a round of ``clean_loops`` loops passes under the obstacle without input.
+Known limitation: after the obstacle the adapted loop may take a short cut down to the bottom edge
+instead of climbing back to the top; this person only corrects dirt the eraser passes over, so
+the cells it no longer reaches stay dirty (the analysis reports that coverage).
 
 The person sees the eraser (TCP + tip offset, or the contact point), whether it wipes (the ink
 disappears when the normal force reaches the scene's wipe force: the task's ``normal_force``),

@@ -45,11 +45,11 @@ _POLICY = {"lengthscale_bounds": [0.025, 0.06], "lengthscale": [0.05, 0.05, 0.05
 
 SPECS = {
     "whiteboard": dict(scene="whiteboard", task="whiteboard", teacher_config={}, policy_config=dict(_POLICY),
-                       sim_config={}, runs=5, max_time_s=400.0),
+                       sim_config={}, runs=3, max_time_s=400.0),
     "whiteboard-obstacle": dict(scene="whiteboard", task="whiteboard", teacher_config={"obstacle": True},
                                 policy_config=dict(_POLICY), sim_config={}, runs=3, max_time_s=700.0),
     "whiteboard-nullspace-off": dict(scene="whiteboard", task="whiteboard", teacher_config={"clean_loops": 10},
-                                     policy_config={**_POLICY, "nullspace_stiffness": 0.0}, sim_config={}, runs=2,
+                                     policy_config={**_POLICY, "nullspace_stiffness": 0.0}, sim_config={}, runs=1,
                                      max_time_s=500.0),
 }
 
@@ -316,19 +316,19 @@ def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list
                                       " pushes the loop under it (\"Adap.\")." if name == "whiteboard-obstacle"
                                       else ""), ""]
     rows = [("Demo [s]", "demo_time_s", "{:.2f}"), ("Fdbk [s]", "feedback_time_s", "{:.2f}"),
-            ("Data eff. [%]", "data_efficiency_pct", "{:.2f}"), ("Consist. [m]", "consistency_m", "{:.4f}")]
+            ("Data eff. [%]", "data_efficiency_pct", "{:.2f}"), ("Consist. [m]", "consistency_m", "{:.5f}")]
     md += ["Orig.:", "", _table(summary, rows), ""]
     if name == "whiteboard-obstacle":
         rows_a = [("Fdbk [s]", "adapt_feedback_time_s", "{:.2f}"),
                   ("Data eff. [%]", "adapt_data_efficiency_pct", "{:.2f}"),
-                  ("Consist. [m]", "adapt_consistency_m", "{:.4f}")]
+                  ("Consist. [m]", "adapt_consistency_m", "{:.5f}")]
         md += ["Adap.:", "", _table(summary, rows_a), ""]
     c = summary["consistency_m"]["mean"]
     md += [f"- runs: {summary['runs']}, seeds {seeds}; clean rounds of ≥ {COMPARED_LOOPS} loops: "
            f"{summary['successes']}/{summary['runs']}"
            + (f"; adapted clean rounds under the obstacle: {summary.get('adapt_successes')}/{summary['runs']}"
               if name == "whiteboard-obstacle" else ""),
-           f"- consistency (worst pairwise RMSE of the {COMPARED_LOOPS} steady loops): mean {_f(c, '{:.4f}')} m, "
+           f"- consistency (worst pairwise RMSE of the {COMPARED_LOOPS} steady loops): mean {_f(c, '{:.5f}')} m, "
            f"target ≤ {CONSISTENCY_TARGET_M} m: {'met' if summary['consistency_target_met'] else 'MISSED'}; "
            f"with the joining loop: mean {_f(summary['consistency_first5_m']['mean'], '{:.4f}')} m",
            f"- coverage of the wanted area per loop (worst loop): mean {_f(summary['coverage_min']['mean'], '{:.2f}')},"
