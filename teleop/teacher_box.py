@@ -1,0 +1,356 @@
+"""A scripted person teaching ILoSA to push a box to a goal (paper §IV "Pushing a Box").
+
+The person sees what anyone standing by the table would: the arm's motion, the box (where it is, how fast
+it slides, whether it is still there), the green goal patch and the time. They never read the policy.
+
+The session:
+
+1. **Demonstration.** After a look at the scene (``look_s``) the person presses record, takes the paddle
+   by hand (the virtual hand) and pushes the box along the push axis from where it stands to the goal in
+   one unhurried minimum-jerk stroke, holds it there ``dwell_s`` and presses train. Kinesthetic pushing
+   is slow, so the attractor distances the policy learns (Δx = x[t+2] − x[t] at 10 Hz) give hardly more
+   force than the friction.
+2. **Rounds of correction.** The scene is reset, the robot executes. When the box has stalled short of
+   the goal for ``patience_s``, the person pushes the SpaceNavigator cap toward the goal and holds it
+   (one device message per period) until they see the box slide at ``go_speed``; what they see is
+   ``reaction_s`` old, so they hold a little longer than needed, as people do. With the attractor capped
+   at Δ_lim, ILoSA reads a push beyond the cap as more stiffness; the ablation only moves the attractor
+   further out. A box running past the goal makes them pull the cap back until it stops. They press the
+   goal button once a session, when they expect the box at the goal (their reaction time ahead). A round
+   ends when the box has been at rest ``settle_s`` no farther than ``accept_radius`` short of the goal
+   (``round_finished`` with what they saw), or after ``round_timeout_s``. Rounds repeat until one needs
+   no input: the clean run (whether it succeeded is judged from the box's position by the analysis).
+3. **Removal.** A last execution: when they expect the box ``removal_fraction`` of the way to the goal
+   the person lifts it away (hand action ``remove_box``, note ``box_removed``), watches the arm until it
+   has been at rest for ``rest_s`` (or ``removal_timeout_s`` passed), stops it (``removal_finished``) and
+   ends the session (``session_finished``).
+
+Every non-zero device message the person sends in a round is listed in that round's record (robot times
+``feedback_t``), so an analysis can measure feedback time from the notes alone. Every step is a pure
+function of the observations and the configuration: a lockstep run with a seed repeats exactly.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from ilosa.errors import ConfigError
+
+from .teacher import HandCommand, TeacherAction
+
+
+@dataclass(frozen=True)
+class BoxTeacherConfig:
+    """How the box-pushing person behaves (SI units).
+
+    feedback_hz, device_scale: SpaceNavigator message rate [Hz] and attractor increment at full
+      deflection [m] (authors: 0.04 m).
+    push_deflection: how far the person pushes the cap (0..1) when correcting.
+    stall_speed: below this box speed [m/s] the person thinks the box is stuck; patience_s: how long it must
+      have been stuck (and how long the person waits after letting go of the cap) before they push.
+    go_speed: the person holds the cap until they see the box slide toward the goal at least this fast
+      [m/s] (or a braking pull until it stops), at most max_hold_s [s].
+    reaction_s: the person acts on what they saw this long ago.
+    look_s: how long the person looks at the scene before pressing record [s].
+    demo_speed: mean hand speed of the demonstration stroke [m/s] (minimum jerk, peak 1.875× mean);
+      dwell_s: the hand holds the box at the goal this long before train.
+    hand_stiffness, hand_damping: the person's grip on the paddle [N/m], [N·s/m].
+    goal_tolerance: distance of the box from the goal that counts as success [m] (the scene's 3 cm);
+      mark_radius: the person presses the goal button when they expect the box within this distance
+      of the goal along the push axis [m]; accept_radius: a box at rest closer than this to the goal
+      along the push axis (or past it) is where the person wants it; farther short, they push [m].
+    settle_s: the box must be at rest this long to end a round; round_timeout_s: a round's limit;
+      max_rounds: rounds of execution before the person gives up.
+    removal_fraction: share of the start-to-goal distance the box has covered when it is taken away;
+      rest_speed, rest_s: the arm counts as at rest below this TCP speed [m/s] for this long [s];
+      removal_timeout_s: the removal run's limit after the removal.
+    variation, seed: a person never does the same twice: the demonstration speed and dwell, how far they
+      push the cap, how quickly they react and how fast they want the box to go vary by up to
+      ±``variation`` (relative), drawn from ``seed`` (the experiment runner sets it per run).
+    """
+
+    feedback_hz: float = 20.0
+    device_scale: float = 0.04
+    push_deflection: float = 0.2
+    patience_s: float = 0.6
+    stall_speed: float = 0.01
+    go_speed: float = 0.03
+    max_hold_s: float = 2.0
+    reaction_s: float = 0.25
+    look_s: float = 0.2
+    demo_speed: float = 0.06
+    dwell_s: float = 0.5
+    hand_stiffness: float = 1000.0
+    hand_damping: float = 60.0
+    goal_tolerance: float = 0.03
+    mark_radius: float = 0.005
+    accept_radius: float = 0.012
+    settle_s: float = 0.5
+    round_timeout_s: float = 20.0
+    max_rounds: int = 8
+    removal_fraction: float = 0.5
+    rest_speed: float = 0.005
+    rest_s: float = 0.5
+    removal_timeout_s: float = 5.0
+    variation: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("feedback_hz", "device_scale", "patience_s", "stall_speed", "go_speed", "max_hold_s",
+                     "demo_speed", "dwell_s", "hand_stiffness", "goal_tolerance", "mark_radius", "accept_radius",
+                     "settle_s", "round_timeout_s", "rest_speed", "rest_s", "removal_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"BoxTeacherConfig.{name}={getattr(self, name)} must be > 0")
+        for name in ("reaction_s", "hand_damping", "look_s"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"BoxTeacherConfig.{name}={getattr(self, name)} must be >= 0")
+        if not 0 <= self.variation < 1:
+            raise ConfigError(f"BoxTeacherConfig.variation={self.variation} must be in [0, 1)")
+        if not 0 < self.push_deflection <= 1:
+            raise ConfigError(f"BoxTeacherConfig.push_deflection={self.push_deflection} must be in (0, 1]")
+        if not 0 < self.removal_fraction < 1:
+            raise ConfigError(f"BoxTeacherConfig.removal_fraction={self.removal_fraction} must be in (0, 1)")
+        if self.max_rounds < 1:
+            raise ConfigError(f"BoxTeacherConfig.max_rounds={self.max_rounds} must be >= 1")
+        if self.accept_radius >= self.goal_tolerance:
+            raise ConfigError(f"BoxTeacherConfig.accept_radius={self.accept_radius} must be below "
+                              f"goal_tolerance={self.goal_tolerance}")
+
+
+def minimum_jerk(s: float) -> float:
+    """Share of the distance covered at time share ``s`` in [0, 1] of a minimum-jerk stroke."""
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+class BoxTeacher:
+    """The person of the box experiment; call :meth:`step` with each observation.
+
+    scene: what the person sees of the scene: ``goal`` (3,) (the box's goal centre), ``box_start`` (3,),
+    ``push_axis`` (3,) and ``tcp_goal`` (3,) (where the paddle is when the box is at the goal).
+    An observation is a dict with ``t`` [s], ``tcp_pos`` (3,), ``twist`` (6,) and ``task`` (``box_pos``,
+    ``box_vel``, ``box_present``).
+    """
+
+    def __init__(self, scene: dict, config: BoxTeacherConfig = BoxTeacherConfig()) -> None:
+        try:
+            self.goal = np.asarray(scene["goal"], dtype=float).reshape(3)
+            self.box_start = np.asarray(scene["box_start"], dtype=float).reshape(3)
+            self.axis = np.asarray(scene["push_axis"], dtype=float).reshape(3)
+            self.tcp_goal = np.asarray(scene["tcp_goal"], dtype=float).reshape(3)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"the box teacher needs the scene's goal, box_start, push_axis and tcp_goal: "
+                              f"{exc}") from None
+        n = float(np.linalg.norm(self.axis))
+        if not n > 0:
+            raise ConfigError(f"push_axis {scene['push_axis']} must be non-zero")
+        self.axis = self.axis / n
+        if config.variation > 0:
+            rng = np.random.default_rng(config.seed)
+            f = lambda: float(1.0 + config.variation * rng.uniform(-1.0, 1.0))  # noqa: E731
+            config = dataclasses.replace(
+                config, demo_speed=config.demo_speed * f(), dwell_s=config.dwell_s * f(),
+                push_deflection=min(config.push_deflection * f(), 1.0), reaction_s=config.reaction_s * f(),
+                go_speed=config.go_speed * f())
+        self.cfg = config
+        self.push_length = float(np.dot(self.goal - self.box_start, self.axis))
+        if not self.push_length > config.mark_radius:
+            raise ConfigError(f"the goal must lie ahead of the box along the push axis, got "
+                              f"{self.push_length:.3f} m")
+        self.phase, self.phase_t = "start", 0.0
+        self.round = 0
+        self.rounds: list[dict] = []
+        self.removal: dict | None = None
+        self.goal_marked = False
+        self.finished = False
+        self.success = False
+        self._demo_from: np.ndarray | None = None
+        self._demo_duration = 0.0
+        self._seen: collections.deque = collections.deque()
+        self._reset_watch()
+
+    # -- helpers ---------------------------------------------------------------------------------------------
+    def _goto(self, phase: str, t: float) -> None:
+        self.phase, self.phase_t = phase, t
+
+    def _reset_watch(self) -> None:
+        self._seen.clear()
+        self._slow_since: float | None = None
+        self._rest_since: float | None = None
+        self._holding, self._hold_start, self._released_t = 0, -np.inf, -np.inf
+        self._last_message_t = -np.inf
+        self._feedback_t: list[float] = []
+        self._marked_this_round = False
+        self._removed_t: float | None = None
+
+    def _hand(self, target: np.ndarray, action: str = "none") -> HandCommand:
+        return HandCommand(True, tuple(float(a) for a in target), self.cfg.hand_stiffness, self.cfg.hand_damping,
+                           action)
+
+    def remaining(self, box_pos: np.ndarray) -> float:
+        """How far the box still is from the goal along the push axis [m] (negative: past it)."""
+        return float(np.dot(self.goal - box_pos, self.axis))
+
+    # -- one observation ---------------------------------------------------------------------------------------
+    def step(self, obs: dict) -> TeacherAction:
+        t = float(obs["t"])
+        x = np.asarray(obs["tcp_pos"], dtype=float)
+        c = self.cfg
+        if self.phase == "start":  # the person looks at the scene first, then presses record
+            self._goto("looking", t)
+            return TeacherAction()
+        if self.phase == "looking":
+            if t - self.phase_t >= c.look_s:
+                self._goto("demo_wait", t)
+                return TeacherAction(event="record", note="demonstration_started")
+            return TeacherAction()
+        if self.phase == "demo_wait":  # grip the paddle, then push
+            if t - self.phase_t >= 0.1:
+                self._demo_from = x.copy()
+                self._demo_duration = float(np.linalg.norm(self.tcp_goal - x)) / c.demo_speed
+                self._goto("demo", t)
+            return TeacherAction(hand=self._hand(x))
+        if self.phase == "demo":
+            s = (t - self.phase_t) / self._demo_duration
+            target = self._demo_from + minimum_jerk(s) * (self.tcp_goal - self._demo_from)
+            if s >= 1.0:
+                self._goto("demo_dwell", t)
+            return TeacherAction(hand=self._hand(target))
+        if self.phase == "demo_dwell":
+            if t - self.phase_t >= c.dwell_s:
+                self._goto("demo_done", t)
+                return TeacherAction(event="train", note="demonstration_finished")
+            return TeacherAction(hand=self._hand(self.tcp_goal))
+        if self.phase in ("demo_done", "round_end"):
+            if t - self.phase_t >= 0.1:
+                return self._next_run(t)
+            return TeacherAction()
+        if self.phase in ("round_reset", "removal_reset"):
+            if t - self.phase_t >= 0.3:
+                self._reset_watch()
+                self._goto("executing" if self.phase == "round_reset" else "removal", t)
+                return TeacherAction(event="execute")
+            return TeacherAction()
+        if self.phase == "removal_end":
+            self.finished, self.success = True, self.removal["ended"] == "at_rest"
+            self._goto("done", t)
+            return TeacherAction(note="session_finished",
+                                 note_detail={"rounds": self.round, "success": self.success})
+        if self.phase in ("executing", "removal"):
+            task = obs.get("task", {})
+            box = np.asarray(task.get("box_pos", self.box_start), dtype=float)
+            box_vel = np.asarray(task.get("box_vel", (0.0, 0.0, 0.0)), dtype=float)
+            tcp_speed = float(np.linalg.norm(np.asarray(obs["twist"], dtype=float)[:3]))
+            self._seen.append((t, box, box_vel, tcp_speed))
+            while len(self._seen) > 1 and self._seen[1][0] <= t - c.reaction_s:
+                self._seen.popleft()
+            _, box_seen, vel_seen, tcp_speed_seen = self._seen[0]
+            if self.phase == "executing":
+                return self._watch(t, box_seen, vel_seen)
+            return self._watch_removal(t, box_seen, vel_seen, tcp_speed_seen)
+        return TeacherAction()
+
+    def _next_run(self, t: float) -> TeacherAction:
+        """After the demonstration or a round: another round, the removal run, or give up."""
+        last = self.rounds[-1] if self.rounds else None
+        if last is not None and not last["feedback"]:  # the clean run: nothing left to teach
+            self._goto("removal_reset", t)
+            return TeacherAction(hand=HandCommand(action="reset"), note="removal_started")
+        if self.round >= self.cfg.max_rounds:
+            self.finished, self.success = True, False
+            self._goto("done", t)
+            return TeacherAction(note="session_finished", note_detail={"rounds": self.round, "success": False})
+        self.round += 1
+        self._goto("round_reset", t)
+        return TeacherAction(hand=HandCommand(action="reset"), note="round_started",
+                             note_detail={"round": self.round})
+
+    # -- a round of execution -------------------------------------------------------------------------------
+    def _watch(self, t: float, box: np.ndarray, box_vel: np.ndarray) -> TeacherAction:
+        c = self.cfg
+        remaining = self.remaining(box)
+        forward = float(np.dot(box_vel, self.axis))
+        slow = float(np.linalg.norm(box_vel)) < c.stall_speed
+        self._slow_since = (self._slow_since if self._slow_since is not None else t) if slow else None
+        slow_for = 0.0 if self._slow_since is None else t - self._slow_since
+        device_tick = t - self._last_message_t >= 1.0 / c.feedback_hz - 1e-9
+        if t - self.phase_t > c.round_timeout_s:
+            return self._end_round(t, box, "timeout")
+        # the person presses the goal button when they expect the box at the goal (their own delay ahead)
+        if not self.goal_marked and remaining - forward * c.reaction_s <= c.mark_radius:
+            self.goal_marked = self._marked_this_round = True
+            return TeacherAction(event="goal")
+        if self._holding:  # the cap is held until the person sees the box do what they want
+            held_for = t - self._hold_start
+            if self._holding > 0:
+                done = forward >= c.go_speed or remaining <= c.accept_radius
+            else:
+                done = forward <= c.stall_speed or remaining >= 0.0
+            if done or held_for >= c.max_hold_s:
+                self._holding, self._released_t = 0, t
+                return TeacherAction()
+            return self._message(t) if device_tick else TeacherAction()
+        rested = t - self._released_t >= c.patience_s
+        if remaining <= c.accept_radius:
+            if slow_for >= c.settle_s:
+                return self._end_round(t, box, "settled")
+            if remaining < 0.0 and forward > c.stall_speed and rested and device_tick:
+                return self._hold(t, -1)  # the box runs past the goal: pull the cap back to brake
+        elif slow_for >= c.patience_s and rested and device_tick:
+            return self._hold(t, +1)  # stalled short of the goal: push the cap toward the goal
+        return TeacherAction()
+
+    def _hold(self, t: float, sign: int) -> TeacherAction:
+        self._holding, self._hold_start = sign, t
+        return self._message(t)
+
+    def _message(self, t: float) -> TeacherAction:
+        self._last_message_t = t
+        self._feedback_t.append(round(t, 4))
+        v = self._holding * self.axis * self.cfg.push_deflection * self.cfg.device_scale
+        return TeacherAction(feedback=tuple(float(a) for a in v))
+
+    def _end_round(self, t: float, box: np.ndarray, why: str) -> TeacherAction:
+        error = float(np.linalg.norm(box - self.goal))
+        record = {"round": self.round, "feedback": bool(self._feedback_t or self._marked_this_round),
+                  "feedback_messages": len(self._feedback_t), "feedback_t": list(self._feedback_t),
+                  "goal_marked": self._marked_this_round, "success": error <= self.cfg.goal_tolerance,
+                  "goal_error_seen": error, "box_pos_seen": [float(v) for v in box], "ended": why}
+        self.rounds.append(record)
+        self._goto("round_end", t)
+        return TeacherAction(event="stop", note="round_finished", note_detail=record)
+
+    # -- the removal run ------------------------------------------------------------------------------------
+    def _watch_removal(self, t: float, box: np.ndarray, box_vel: np.ndarray, tcp_speed: float) -> TeacherAction:
+        c = self.cfg
+        if self._removed_t is None:  # the person reaches for the box where they expect it after their delay
+            ahead = float(np.dot(box_vel, self.axis)) * c.reaction_s
+            progress = (float(np.dot(box - self.box_start, self.axis)) + ahead) / self.push_length
+            if progress >= c.removal_fraction:
+                self._removed_t = t
+                return TeacherAction(hand=HandCommand(action="remove_box"), note="box_removed",
+                                     note_detail={"box_pos_seen": [float(v) for v in box],
+                                                  "progress": progress})
+            if t - self.phase_t > c.round_timeout_s:
+                return self._end_removal(t, "box_never_reached_midway")
+            return TeacherAction()
+        resting = tcp_speed < c.rest_speed and t - self._removed_t > c.reaction_s
+        self._rest_since = (self._rest_since if self._rest_since is not None else t) if resting else None
+        if self._rest_since is not None and t - self._rest_since >= c.rest_s:
+            return self._end_removal(t, "at_rest")
+        if t - self._removed_t > c.removal_timeout_s:
+            return self._end_removal(t, "timeout")
+        return TeacherAction()
+
+    def _end_removal(self, t: float, why: str) -> TeacherAction:
+        self.removal = {"removed_t": self._removed_t, "ended": why}
+        self._goto("removal_end", t)
+        return TeacherAction(event="stop", note="removal_finished", note_detail=dict(self.removal))
+
+
+TEACHER = BoxTeacher
+CONFIG = BoxTeacherConfig
