@@ -41,7 +41,7 @@ def demo_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unpl
                      "--seed", str(seed)] + (plant_args or [])),
         ServiceSpec("policy", "services.policy_server",
                     ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed)]
-                    + (policy_args or [])),
+                    + (["--expect-teacher"] if clock == "lockstep" else []) + (policy_args or [])),
         ServiceSpec("teacher", "services.teacher_service",
                     ["--task", task, "--clock", clock] + ([] if max_rounds is None else ["--max-rounds", str(max_rounds)])
                     + (teacher_args or []), oneshot=True),

@@ -40,6 +40,9 @@ from .session import (Node, Reply, add_session_arguments, session_options_from_a
 
 log = logging.getLogger("ilosa.plant")
 
+#: lockstep: a state still unanswered after this much wall time is published again [s]
+RESEND_S = 5.0
+
 
 @dataclass(frozen=True)
 class PlantConfig:
@@ -332,7 +335,7 @@ class PlantService:
             k = self.publish_state()
             if self.counters["ticks"] % status_every == 0:
                 self._status()
-            waited_from = time.monotonic()
+            waited_from = resent_at = time.monotonic()
             while not stop.is_set():
                 self._run_ctl()
                 with self._wake:
@@ -350,6 +353,10 @@ class PlantService:
                         continue
                     present = now_present
                     self._wake.wait(0.01)
+                if time.monotonic() - resent_at > RESEND_S:  # an answer may have been lost on a dropped link
+                    resent_at = time.monotonic()
+                    self.counters["states_resent"] = self.counters.get("states_resent", 0) + 1
+                    k = self.publish_state()
                 if time.monotonic() - waited_from > self.cfg.lockstep_timeout_s and need_cmd:
                     self._enter_hold(f"no command for state {k} within {self.cfg.lockstep_timeout_s:.1f} s")
             else:

@@ -58,6 +58,9 @@ class ServerConfig:
     status_hz: status messages per second (by the state clock).
     state_timeout_s: realtime only; no command is sent from a state older than this.
     seed: seed of the training restarts.
+    expect_teacher: lockstep only; wait for a teacher's answer to every state from the very first
+      one, before its liveliness token has been seen (the plant starts time only when it has
+      joined), until that token is seen to go.
     """
 
     rate_hz: float = 100.0
@@ -67,6 +70,7 @@ class ServerConfig:
     status_hz: float = 10.0
     state_timeout_s: float = 0.1
     seed: int = 0
+    expect_teacher: bool = False
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 1000.0:
@@ -94,6 +98,7 @@ class PolicyServer:
         self._buttons: list[dict] = []
         self._last_buttons_seq: dict[str, int] = {}
         self._participants: set[str] = set()
+        self._teacher_left = False
         self._plock = threading.Lock()
         self._last_status_t = -math.inf
         self._tick_times: list[float] = []
@@ -125,6 +130,8 @@ class PolicyServer:
         role = self.keys.last_chunk(key)
         with self._plock:
             (self._participants.add if alive else self._participants.discard)(role)
+            if role == "teacher" and not alive:
+                self._teacher_left = True
         self._inbox.put(("wake", None))
 
     def _ctl_handler(self, verb: str):
@@ -227,7 +234,7 @@ class PolicyServer:
                 continue
             k = pending["seq"]
             with self._plock:
-                teacher = "teacher" in self._participants
+                teacher = "teacher" in self._participants or (self.cfg.expect_teacher and not self._teacher_left)
             fb = self._feedback.get(k)
             if teacher:
                 if fb is None or self._last_buttons_seq.get(fb["source"], -1) < fb["buttons_seq"]:
@@ -284,6 +291,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="JSON file of PolicyConfig fields; with --load only the execution fields "
                         "(use_stabilisation, max_stabilising_force, theta, nullspace_stiffness)")
     g.add_argument("--seed", type=int, default=0, help="seed of the training restarts")
+    g.add_argument("--expect-teacher", action="store_true",
+                   help="lockstep: wait for the teacher's answer to every state from the first one")
     g.add_argument("--log-level", default="INFO")
 
 
@@ -295,7 +304,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         opts = session_options_from_args(args)
         cfg = ServerConfig(rate_hz=args.rate, record_hz=args.record_rate, clock=args.clock,
-                           model_path=args.model, seed=args.seed)
+                           model_path=args.model, seed=args.seed,
+                           expect_teacher=args.expect_teacher)
         overrides = load_json_config(args.policy_config) if args.policy_config else {}
         policy = policy_or_error(args.load) if args.load else None
         if policy is not None:  # a learned policy keeps its data; only execution settings may change

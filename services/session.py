@@ -45,7 +45,8 @@ class SessionOptions:
     listen / connect: endpoints such as ``tcp/127.0.0.1:7447``.
     multicast: multicast scouting; off by default.
     config_file: a Zenoh JSON5 config file read first; the options above override it.
-    lease_ms: transport lease; a hung peer is noticed after about this long.
+    lease_ms: transport lease; a hung peer is noticed after about this long (a killed one at once,
+      when its connection closes). 1 s proved too short on a loaded 2-core machine.
     """
 
     robot: str = DEFAULT_ROBOT
@@ -54,7 +55,7 @@ class SessionOptions:
     connect: tuple[str, ...] = ()
     multicast: bool = False
     config_file: str | None = None
-    lease_ms: int = 1000
+    lease_ms: int = 3000
 
     def __post_init__(self) -> None:
         Keys(self.robot)  # validates the id
