@@ -24,6 +24,26 @@ import numpy as np
 GOAL_TOLERANCE_M = 0.03
 
 
+def feedback_time(times: list[float], gap_s: float = 0.2) -> float:
+    """Time spent pushing [s] from the robot times of the non-zero feedback messages (sorted).
+
+    Messages closer than ``gap_s`` form one continuous push, which lasts from its first message to its
+    last plus one device period (the median gap inside pushes, or 1/20 s when there is none).
+    """
+    ts = list(times)
+    if not ts:
+        return 0.0
+    gaps = np.diff(ts)
+    inner = gaps[gaps <= gap_s]
+    period = float(np.median(inner)) if inner.size else 1.0 / 20.0
+    total, start = 0.0, ts[0]
+    for prev, cur in zip(ts[:-1], ts[1:]):
+        if cur - prev > gap_s:
+            total += prev - start + period
+            start = cur
+    return total + ts[-1] - start + period
+
+
 class SessionMetrics:
     def __init__(self, gap_s: float = 0.2, goal_tolerance: float = GOAL_TOLERANCE_M) -> None:
         self.gap_s, self.goal_tolerance = gap_s, goal_tolerance
@@ -88,18 +108,7 @@ class SessionMetrics:
         self._pending_rounds = still
 
     def feedback_time(self) -> float:
-        ts = self._push_times
-        if not ts:
-            return 0.0
-        gaps = np.diff(ts)
-        inner = gaps[gaps <= self.gap_s]
-        period = float(np.median(inner)) if inner.size else 1.0 / 20.0
-        total, start = 0.0, ts[0]
-        for prev, cur in zip(ts[:-1], ts[1:]):
-            if cur - prev > self.gap_s:
-                total += prev - start + period
-                start = cur
-        return total + ts[-1] - start + period
+        return feedback_time(self._push_times, self.gap_s)
 
     def result(self) -> dict[str, Any]:
         ps = self.policy_status or {}

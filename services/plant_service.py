@@ -271,8 +271,9 @@ class PlantService:
 
     def _step(self) -> None:
         t0 = time.perf_counter()
-        for _ in range(self.cfg.substeps):
-            force = self.disturbance.update(self.robot_time)
+        t = self.robot_time
+        for i in range(self.cfg.substeps):
+            force = self.disturbance.update(t + i * 0.001) if self.disturbance.on else None
             if force is not None:
                 self.sim.apply_force(force)
             self.sim.step(1)

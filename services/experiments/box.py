@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from ..metrics import GOAL_TOLERANCE_M, SessionMetrics
+from ..metrics import GOAL_TOLERANCE_M, SessionMetrics, feedback_time
 from .recording import Recording
 from .tables import fmt, paper_table, stats
 
@@ -86,9 +86,7 @@ def _times(rec: Recording, feedback_t: list[float]) -> tuple[float, float]:
     for t, src, name, detail in rec.events:
         if src == "policy" and name in ("recording_started", "recording_stopped"):
             m.feed("event", {"t": t, "name": name, "detail": detail})
-    for t in feedback_t:
-        m.feed("feedback", {"t": t, "translation": (1.0, 0.0, 0.0)})
-    return float(sum(m.demo_times)), float(m.feedback_time())
+    return float(sum(m.demo_times)), feedback_time(sorted(feedback_t))
 
 
 def _teaching(rec: Recording, rounds: list[dict]) -> dict[str, Any]:

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..metrics import SessionMetrics
+from ..metrics import feedback_time
 from .recording import Recording
 
 N_PHASE = 200
@@ -92,10 +92,7 @@ def _rounds(rec: Recording, teacher_rounds: list[dict] | None) -> list[dict]:
 
 
 def _feedback_time(times: list[float]) -> float:
-    m = SessionMetrics()
-    for t in times:
-        m.feed("feedback", {"t": t, "translation": (1.0, 0.0, 0.0)})
-    return float(m.feedback_time())
+    return feedback_time(sorted(times))
 
 
 def _forces(rec: Recording) -> np.ndarray:
