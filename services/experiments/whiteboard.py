@@ -45,9 +45,9 @@ _POLICY = {"lengthscale_bounds": [0.025, 0.06], "lengthscale": [0.05, 0.05, 0.05
 
 SPECS = {
     "whiteboard": dict(scene="whiteboard", task="whiteboard", teacher_config={}, policy_config=dict(_POLICY),
-                       sim_config={}, runs=3, max_time_s=400.0),
+                       sim_config={}, runs=2, max_time_s=400.0),
     "whiteboard-obstacle": dict(scene="whiteboard", task="whiteboard", teacher_config={"obstacle": True},
-                                policy_config=dict(_POLICY), sim_config={}, runs=3, max_time_s=700.0),
+                                policy_config=dict(_POLICY), sim_config={}, runs=2, max_time_s=700.0),
     "whiteboard-nullspace-off": dict(scene="whiteboard", task="whiteboard", teacher_config={"clean_loops": 10},
                                      policy_config={**_POLICY, "nullspace_stiffness": 0.0}, sim_config={}, runs=1,
                                      max_time_s=500.0),
