@@ -28,6 +28,13 @@ import numpy as np
 from ilosa.errors import ConfigError
 
 
+def require_positive(config: object, names: tuple[str, ...]) -> None:
+    """ConfigError naming the first field of ``config`` among ``names`` that is not > 0."""
+    for name in names:
+        if not getattr(config, name) > 0:
+            raise ConfigError(f"{type(config).__name__}.{name}={getattr(config, name)} must be > 0")
+
+
 @dataclass(frozen=True)
 class HandCommand:
     """The virtual hand in simulation: a spring-damper pulling the TCP toward ``target``.
@@ -104,11 +111,9 @@ class TeacherConfig:
     dwell_s: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("feedback_hz", "device_scale", "stuck_speed", "patience_s", "goal_tolerance", "mark_radius",
+        require_positive(self, ("feedback_hz", "device_scale", "stuck_speed", "patience_s", "goal_tolerance", "mark_radius",
                      "settle_s", "round_timeout_s", "hand_stiffness", "pull_speed", "carry_speed",
-                     "pull_distance", "dwell_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"TeacherConfig.{name}={getattr(self, name)} must be > 0")
+                     "pull_distance", "dwell_s"))
         for name in ("pull_deflection", "push_deflection"):
             if not 0 < getattr(self, name) <= 1:
                 raise ConfigError(f"TeacherConfig.{name}={getattr(self, name)} must be in (0, 1]")

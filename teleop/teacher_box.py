@@ -40,7 +40,7 @@ import numpy as np
 
 from ilosa.errors import ConfigError
 
-from .teacher import HandCommand, TeacherAction
+from .teacher import HandCommand, TeacherAction, require_positive
 
 
 @dataclass(frozen=True)
@@ -100,11 +100,9 @@ class BoxTeacherConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("feedback_hz", "device_scale", "patience_s", "stall_speed", "go_speed", "max_hold_s",
+        require_positive(self, ("feedback_hz", "device_scale", "patience_s", "stall_speed", "go_speed", "max_hold_s",
                      "demo_speed", "dwell_s", "hand_stiffness", "goal_tolerance", "mark_radius", "accept_radius",
-                     "settle_s", "round_timeout_s", "rest_speed", "rest_s", "removal_timeout_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"BoxTeacherConfig.{name}={getattr(self, name)} must be > 0")
+                     "settle_s", "round_timeout_s", "rest_speed", "rest_s", "removal_timeout_s"))
         for name in ("reaction_s", "hand_damping", "look_s"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"BoxTeacherConfig.{name}={getattr(self, name)} must be >= 0")

@@ -29,7 +29,7 @@ import numpy as np
 
 from ilosa.errors import ConfigError
 
-from .teacher import HandCommand, TeacherAction, polyline_point
+from .teacher import HandCommand, TeacherAction, polyline_point, require_positive
 
 HABITS = ("down", "align", "mixed")
 #: the persona traits drawn uniformly from the config's (low, high) ranges
@@ -116,10 +116,8 @@ class InsertTeacherConfig:
             object.__setattr__(self, name, (lo, hi))
         if not 0 < self.deflection[1] <= 1:
             raise ConfigError(f"InsertTeacherConfig.deflection={self.deflection} must lie in (0, 1]")
-        for name in ("feedback_hz", "device_scale", "hover", "insert_speed", "lateral_tolerance", "stuck_speed",
-                     "settle_s", "round_timeout_s", "hand_stiffness", "approach"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"InsertTeacherConfig.{name}={getattr(self, name)} must be > 0")
+        require_positive(self, ("feedback_hz", "device_scale", "hover", "insert_speed", "lateral_tolerance", "stuck_speed",
+                     "settle_s", "round_timeout_s", "hand_stiffness", "approach"))
         if self.demo_speed[0] <= 0 or self.patience_s[0] <= 0 or self.gain[0] <= 0:
             raise ConfigError("InsertTeacherConfig: demo_speed, patience_s and gain must be > 0")
         if not 0 <= self.dead_band < 1:

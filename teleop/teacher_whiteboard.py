@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ilosa.errors import ConfigError
-from teleop.teacher import HandCommand, TeacherAction, polyline_point
+from teleop.teacher import HandCommand, TeacherAction, polyline_point, require_positive
 
 
 @dataclass(frozen=True)
@@ -106,11 +106,9 @@ class WhiteboardTeacherConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("feedback_hz", "device_scale", "demo_loops", "demo_speed", "approach_speed", "hand_stiffness",
+        require_positive(self, ("feedback_hz", "device_scale", "demo_loops", "demo_speed", "approach_speed", "hand_stiffness",
                      "patience_s", "stuck_speed", "stuck_s", "round_timeout_s", "obstacle_margin", "obstacle_lead",
-                     "down_patience_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"WhiteboardTeacherConfig.{name}={getattr(self, name)} must be > 0")
+                     "down_patience_s"))
         for name in ("press_deflection", "down_deflection", "nudge_deflection"):
             if not 0 < getattr(self, name) <= 1:
                 raise ConfigError(f"WhiteboardTeacherConfig.{name}={getattr(self, name)} must be in (0, 1]")
