@@ -80,28 +80,26 @@ class Keys:
     def events(self, source: str) -> str:
         return f"{self.base}/events/{check_name(source, 'event source')}"
 
+    def _chosen(self, path: str, value: str, valid: tuple[str, ...], what: str) -> str:
+        """``<base>/<path>/<value>`` when value is one of ``valid``, else ConfigError listing them."""
+        if value not in valid:
+            raise ConfigError(f"{what} {value!r} unknown; valid: {', '.join(valid)}")
+        return f"{self.base}/{path}/{value}"
+
     def policy_ctl(self, verb: str) -> str:
-        if verb not in POLICY_VERBS:
-            raise ConfigError(f"policy control verb {verb!r} unknown; valid: {', '.join(POLICY_VERBS)}")
-        return f"{self.base}/policy/ctl/{verb}"
+        return self._chosen("policy/ctl", verb, POLICY_VERBS, "policy control verb")
 
     def sim_ctl(self, verb: str) -> str:
-        if verb not in SIM_VERBS:
-            raise ConfigError(f"sim control verb {verb!r} unknown; valid: {', '.join(SIM_VERBS)}")
-        return f"{self.base}/sim/ctl/{verb}"
+        return self._chosen("sim/ctl", verb, SIM_VERBS, "sim control verb")
 
     def logger_ctl(self, verb: str) -> str:
-        if verb not in LOGGER_VERBS:
-            raise ConfigError(f"logger control verb {verb!r} unknown; valid: {', '.join(LOGGER_VERBS)}")
-        return f"{self.base}/logger/ctl/{verb}"
+        return self._chosen("logger/ctl", verb, LOGGER_VERBS, "logger control verb")
 
     def alive(self, service: str) -> str:
         return f"{self.base}/alive/{check_name(service, 'service name')}"
 
     def lockstep(self, role: str) -> str:
-        if role not in LOCKSTEP_ROLES:
-            raise ConfigError(f"lockstep role {role!r} unknown; valid: {', '.join(LOCKSTEP_ROLES)}")
-        return f"{self.base}/lockstep/{role}"
+        return self._chosen("lockstep", role, LOCKSTEP_ROLES, "lockstep role")
 
     @staticmethod
     def last_chunk(key: str) -> str:
