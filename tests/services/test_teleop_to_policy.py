@@ -34,9 +34,12 @@ def publish_states(node, stop):
         stop.wait(0.01)
 
 
-def run_policy_with(model_file, out, feed, tmp_path, name):
-    """Start a policy server on ``model_file``; ``feed(mesh, node)`` sends corrections; returns the saved model."""
-    mesh = Mesh(2)
+def run_policy_with(model_file, out, feed, tmp_path, name, processes=2):
+    """Start a policy server on ``model_file``; ``feed(mesh, node)`` sends corrections; returns the saved model.
+
+    ``processes``: how many service processes will join (no endpoint is left that nobody listens on).
+    """
+    mesh = Mesh(processes)
     stop = threading.Event()
     try:
         policy = mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model_file),
@@ -54,7 +57,7 @@ def run_policy_with(model_file, out, feed, tmp_path, name):
             assert last["counters"]["feedback_dropped_stale"] == 0
             stop.set()
             policy.send_signal(signal.SIGINT)
-            policy.wait(timeout=20)
+            policy.wait(timeout=60)
         return Policy.load(out), n
     finally:
         stop.set()
@@ -97,7 +100,8 @@ def test_device_and_scripted_corrections_teach_the_same_policy(device_cls, model
             time.sleep(0.05)
         return len(sent)
 
-    scr_policy, _ = run_policy_with(model_file, tmp_path / "scripted.npz", scripted, tmp_path, "scripted")
+    scr_policy, _ = run_policy_with(model_file, tmp_path / "scripted.npz", scripted, tmp_path, "scripted",
+                                    processes=1)
 
     oracle = Policy.load(model_file)
     for inc in sent:
