@@ -79,6 +79,8 @@ class TeacherConfig:
       the person waits ``patience_s`` to see the effect before the next one.
     demo_heights: several demonstrations, one per height [m] of the carry's arc (paper: three at
       different heights); empty for one demonstration at ``via_height``.
+    leave_distance: a person also steps in when the arm, having come closer, drifts away from the goal
+      again by more than this [m] (it is moving, so waiting for it to stop would let it wander off).
     variation, seed: a person never moves the same way twice: demonstration speeds, arc and dwell
       vary by up to ±``variation`` (relative), drawn from ``seed``.
     """
@@ -109,11 +111,12 @@ class TeacherConfig:
     variation: float = 0.0
     seed: int = 0
     dwell_s: float = 1.0
+    leave_distance: float = 0.03
 
     def __post_init__(self) -> None:
         require_positive(self, ("feedback_hz", "device_scale", "stuck_speed", "patience_s", "goal_tolerance", "mark_radius",
                      "settle_s", "round_timeout_s", "hand_stiffness", "pull_speed", "carry_speed",
-                     "pull_distance", "dwell_s"))
+                     "pull_distance", "dwell_s", "leave_distance"))
         for name in ("pull_deflection", "push_deflection"):
             if not 0 < getattr(self, name) <= 1:
                 raise ConfigError(f"TeacherConfig.{name}={getattr(self, name)} must be in (0, 1]")
@@ -256,6 +259,7 @@ class UnplugTeacher:
                 self.slow_since = None
                 self._seen.clear()
                 self._burst_left, self._burst_end, self._pulling = 0, -np.inf, False
+                self._closest, self._prev_dist = np.inf, np.inf
                 return TeacherAction(event="execute")
             return TeacherAction()
         if self.phase == "executing":
@@ -320,7 +324,11 @@ class UnplugTeacher:
             return TeacherAction()
         self._pulling = False
         waited = t - self._burst_end >= c.patience_s
-        if slow_for >= c.patience_s and waited and device_tick:
+        self._closest = min(self._closest, dist)
+        # it got close and is now drifting off: a person steps in as they would for a stopped arm
+        leaving = not seated and dist > self._closest + c.leave_distance and dist > self._prev_dist
+        self._prev_dist = dist
+        if (slow_for >= c.patience_s or leaving) and waited and device_tick:
             self.round_feedback = True
             self.last_feedback_t = t
             self._burst_end = t
