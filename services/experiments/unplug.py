@@ -40,6 +40,7 @@ PAPER = {
     "disturbance": {"goal_error_without_prior_m": (0.756, 0.337, 0.073),
                     "goal_error_with_prior_m": (0.040, 0.033, 0.019)},
 }
+TARGET_GOAL_ERROR_M, TARGET_EFFICIENCY, TARGET_RATIO = 0.009, 0.95, 10.0
 LABELS = {"demo_time_s": "Demo time [s]", "feedback_time_s": "Feedback time [s]",
           "data_efficiency": "Data efficiency [%]", "goal_error_m": "Goal error [m]",
           "goal_error_without_prior_m": "Goal error without prior [m]",
@@ -87,12 +88,21 @@ def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list
     if name == "disturbance":
         lines += [f"Runs that diverged (mean error > 0.1 m): without prior {summary['diverged_without_prior']} of "
                   f"{len(runs)}, with prior {summary['diverged_with_prior']} of {len(runs)}. Mean error without / "
-                  f"with the prior: {summary['ratio_without_over_with']:.1f}× (paper: about 10×).", ""]
+                  f"with the prior: {summary['ratio_without_over_with']:.1f}× (paper: about 10×; target ≥ "
+                  f"{TARGET_RATIO:.0f}×: {'met' if summary['ratio_without_over_with'] >= TARGET_RATIO else 'MISSED'}).",
+                  ""]
         fig = _plot_disturbed(recs, out_dir / "disturbance.png")
         lines += [f"![disturbed executions]({fig})", ""]
     else:
+        err, eff = summary["goal_error_m"]["mean"], summary["data_efficiency"]["mean"]
         lines += [f"Successful (plug out, goal within 3 cm, clean final round): {summary['successes']} of "
-                  f"{summary['runs']}.", ""]
+                  f"{summary['runs']}.", "",
+                  f"Targets (the paper's means): goal error ≤ {TARGET_GOAL_ERROR_M} m: "
+                  f"{'met' if err <= TARGET_GOAL_ERROR_M else 'MISSED'} ({err:.4f} m); data efficiency ≥ "
+                  f"{TARGET_EFFICIENCY:.0%}: {'met' if eff >= TARGET_EFFICIENCY else 'MISSED'} ({eff:.1%}). "
+                  "Data efficiency counts every SpaceNavigator message (20 Hz) that changed the policy; the goal "
+                  "mark always appends a point (as in the paper), so a session with few inputs scores low: "
+                  "ten messages and one goal give 90 %.", ""]
         model = runs[-1].get("model")
         if model:
             fig = _plot_field(model, recs[-1], out_dir / f"{name}_field.png")
