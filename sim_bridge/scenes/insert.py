@@ -2,15 +2,25 @@
 
 The socket is four walls on the table around a square hole of width
 ``peg width + insert_clearance`` and depth ``insert_depth``, centred at
-``insert_socket`` (the table is the hole's floor). The peg (20 mm square) reaches
-40 mm beyond the TCP along the tool axis. Insertion depth is how far the peg tip
-is below the socket's top while the tip is within the hole's footprint; the task
-counts as done at ``insert_success_depth``. The goal is the TCP position of a
-fully inserted peg.
+``insert_socket`` (the table is the hole's floor). Like a real socket it has a
+lead-in: the top ``CHAMFER`` of each wall is bevelled at 45°, so the mouth is
+``2 * CHAMFER`` wider than the hole and a peg landing within the bevel is guided
+down into the straight part, which keeps the small clearance. Each bevel is a
+thin box tilted by 45° about the wall's long axis. The socket is smooth plastic
+(friction ``SOCKET_FRICTION``, used over the peg's by priority).
+
+The peg (20 mm square) reaches 40 mm beyond the TCP along the tool axis.
+Insertion depth is how far the peg tip is below the socket's top while the tip is
+within the footprint of the opening at its height (the hole below the bevel, the
+widening bevel above it); the task counts as done at ``insert_success_depth``,
+which lies in the straight part: the peg is seated only when it has passed the
+bevel and is held by the walls with the small clearance. The goal is the TCP
+position of a fully inserted peg.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import mujoco
@@ -21,7 +31,10 @@ from .base import DOWN_QUAT, FIXTURE, TOOL, Scene, add_geom, tolist
 PEG_HALF = 0.01  # half width of the square peg [m]
 PEG_REACH = 0.04  # peg tip beyond the TCP along the tool axis [m]
 PEG_BACK = 0.01  # peg extends this far behind the TCP [m]
-WALL = 0.015  # wall thickness [m]
+WALL = 0.02  # wall thickness [m]
+CHAMFER = 0.006  # lead-in bevel at the top of each wall: width = height (45°) [m]
+BEVEL_THICK = 0.004  # thickness of the tilted box that forms a bevel [m]
+SOCKET_FRICTION = 0.3  # plastic socket [-]
 AXIS = np.array([0.0, 0.0, 1.0])
 
 
@@ -53,12 +66,39 @@ class InsertScene(Scene):
         x, y = self.config.insert_socket
         socket = spec.worldbody.add_body(name="socket", pos=[x, y, 0.0], mocap=True)
         hh = self.hole_half
+        c = min(CHAMFER, depth / 2)
         rgba = (0.85, 0.85, 0.8, 1)
-        for s in (-1, 1):
-            add_geom(socket, f"wall_x{s:+d}", "box", [WALL / 2, hh + WALL, depth / 2],
-                     pos=[s * (hh + WALL / 2), 0, depth / 2], rgba=rgba, bits=FIXTURE)
-            add_geom(socket, f"wall_y{s:+d}", "box", [hh, WALL / 2, depth / 2],
-                     pos=[0, s * (hh + WALL / 2), depth / 2], rgba=rgba, bits=FIXTURE)
+        plastic = dict(bits=FIXTURE, priority=1, friction=[SOCKET_FRICTION, 0.005, 0.0001])
+        lo = depth - c  # the straight part of the hole ends (and the bevel begins) at this height
+        tilt = math.sqrt(0.5)  # cos 45° = sin 45°
+        for axis in (0, 1):  # walls normal to x (axis 0) and to y (axis 1)
+            for s in (-1, 1):
+                tag = f"{'xy'[axis]}{s:+d}"
+
+                def at(normal: float, along: float, z: float) -> list[float]:
+                    return [s * normal, along, z] if axis == 0 else [along, s * normal, z]
+
+                def half(normal: float, along: float, z: float) -> list[float]:
+                    return [normal, along, z] if axis == 0 else [along, normal, z]
+
+                # the x walls run the full length; the y walls fit between them
+                span = hh + WALL if axis == 0 else hh
+                # inner straight part, under the bevel
+                add_geom(socket, f"wall_{tag}", "box", half(WALL / 2, span, lo / 2),
+                         pos=at(hh + WALL / 2, 0, lo / 2), rgba=rgba, **plastic)
+                # outer part beside the bevel, up to the socket's top
+                add_geom(socket, f"rim_{tag}", "box", half((WALL - c) / 2, span, c / 2),
+                         pos=at(hh + c + (WALL - c) / 2, 0, lo + c / 2), rgba=rgba, **plastic)
+                # the bevel: its inner face runs from the hole's edge at ``lo`` out to ``hh + c`` at the top
+                mid = np.array([hh + c / 2, lo + c / 2])
+                inward = np.array([tilt, -tilt])  # into the wall's material (away from the opening, down)
+                cx, cz = mid + inward * BEVEL_THICK / 2
+                angle = s * math.pi / 4 if axis == 0 else -s * math.pi / 4
+                q = ([math.cos(angle / 2), 0, math.sin(angle / 2), 0] if axis == 0
+                     else [math.cos(angle / 2), math.sin(angle / 2), 0, 0])
+                add_geom(socket, f"bevel_{tag}", "box",
+                         half(BEVEL_THICK / 2, hh + c, c * math.sqrt(2) / 2), pos=at(cx, 0, cz), quat=q,
+                         rgba=(0.8, 0.8, 0.72, 1), **plastic)
         add_geom(tool, "peg", "box", [PEG_HALF, PEG_HALF, (PEG_REACH + PEG_BACK) / 2],
                  pos=[0, 0, (PEG_REACH - PEG_BACK) / 2], rgba=(0.9, 0.3, 0.1, 1), bits=TOOL, mass=0.05)
 
@@ -80,9 +120,13 @@ class InsertScene(Scene):
         tip = self.tip(data)
         mouth = self.socket_pos
         lateral = tip[:2] - mouth[:2]
-        if np.max(np.abs(lateral)) > self.hole_half:
+        below = float((mouth - tip) @ AXIS)
+        # the opening at the tip's height: the hole, widened by the bevel near the top
+        c = min(CHAMFER, self.config.insert_depth / 2)
+        opening = self.hole_half + max(0.0, c - max(below, 0.0))
+        if np.max(np.abs(lateral)) > opening:
             return 0.0
-        return float(max(0.0, (mouth - tip) @ AXIS))
+        return max(0.0, below)
 
     def task(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, Any]:
         d = self.depth(data)
@@ -95,5 +139,7 @@ class InsertScene(Scene):
                     "socket_axis": tolist(AXIS), "clearance": self.config.insert_clearance,
                     "hole_width": 2 * self.hole_half, "peg_width": 2 * PEG_HALF,
                     "hole_depth": self.config.insert_depth, "success_depth": self.config.insert_success_depth,
-                    "peg_reach": PEG_REACH})
+                    "peg_reach": PEG_REACH,
+                    "chamfer": min(CHAMFER, self.config.insert_depth / 2),
+                    "mouth_width": 2 * (self.hole_half + min(CHAMFER, self.config.insert_depth / 2))})
         return out

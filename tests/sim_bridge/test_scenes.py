@@ -200,11 +200,24 @@ def test_aligned_peg_goes_in_with_1mm_clearance():
     assert task["insertion_depth"] > 0.025
 
 
-def test_misaligned_peg_is_stopped_by_the_socket():
+def test_the_lead_in_guides_a_peg_landing_on_the_bevel_into_the_hole():
     sim = PandaSim("insert")
-    task = insert_peg(sim, lateral=(0.004, 0.0))
+    info = sim.scene_info()
+    assert info["mouth_width"] == pytest.approx(info["hole_width"] + 2 * info["chamfer"])
+    task = insert_peg(sim, lateral=(0.004, -0.003))  # the peg's edges land on two bevels, not in the hole
+    assert task["inserted"] is True
+    tip = np.asarray(task["peg_tip"])
+    # seated: held by the straight walls with the small clearance, not by the bevel
+    assert np.max(np.abs(tip[:2] - np.asarray(info["socket_pos"][:2]))) <= (info["hole_width"] - info["peg_width"]) / 2 + 2e-4
+
+
+@pytest.mark.parametrize("lateral", [(0.008, 0.0), (0.0, -0.009)])
+def test_a_peg_beyond_the_lead_in_is_stopped_by_the_socket(lateral):
+    sim = PandaSim("insert")
+    task = insert_peg(sim, lateral=lateral)
     assert task["inserted"] is False
-    assert task["insertion_depth"] < 0.001  # resting on the wall's top
+    assert task["insertion_depth"] < 0.001  # resting on the wall's top, outside the bevel
+    assert task["peg_tip"][2] >= sim.scene_info()["hole_depth"] - 1e-3
 
 
 def test_scene_jitter_moves_objects_and_start():
