@@ -7,15 +7,18 @@ The session:
 
 1. **Demonstration.** After a look at the scene (``look_s``) the person presses record, takes the paddle
    by hand (the virtual hand) and pushes the box along the push axis from where it stands to the goal in
-   one unhurried minimum-jerk stroke, holds it there ``dwell_s`` and presses train. Kinesthetic pushing
-   is slow, so the attractor distances the policy learns (Δx = x[t+2] − x[t] at 10 Hz) give hardly more
-   force than the friction.
+   one unhurried minimum-jerk stroke; if the box (heavy, or behind a soft grip) has not reached the goal
+   when the stroke ends, they push on slowly (``lean_speed``) until they see it there, then hold the
+   paddle still ``dwell_s`` and press train. The attractor distances the policy learns (Δx = x[t+2] −
+   x[t] at 10 Hz) encode only the motion, not the force the hand needed: a demonstration carries no
+   force, the corrections must teach it.
 2. **Rounds of correction.** The scene is reset, the robot executes. When the box has stalled short of
    the goal for ``patience_s``, the person pushes the SpaceNavigator cap toward the goal and holds it
    (one device message per period) until they see the box slide at ``go_speed``; what they see is
    ``reaction_s`` old, so they hold a little longer than needed, as people do. With the attractor capped
    at Δ_lim, ILoSA reads a push beyond the cap as more stiffness; the ablation only moves the attractor
-   further out. A box running past the goal makes them pull the cap back until it stops. They press the
+   further out. A box running on past the goal (more than ``mark_radius``) makes them pull the cap back
+   until it stops, the harder the farther it ran. They press the
    goal button once a session, when they expect the box at the goal (their reaction time ahead). A round
    ends when the box has been at rest ``settle_s`` no farther than ``accept_radius`` short of the goal
    (``round_finished`` with what they saw), or after ``round_timeout_s``. Rounds repeat until one needs
@@ -49,7 +52,8 @@ class BoxTeacherConfig:
 
     feedback_hz, device_scale: SpaceNavigator message rate [Hz] and attractor increment at full
       deflection [m] (authors: 0.04 m).
-    push_deflection: how far the person pushes the cap (0..1) when correcting.
+    push_deflection: how far the person pushes the cap (0..1) when correcting; a braking pull on a box
+      that ran on past the goal is as much harder as it ran farther than mark_radius (up to full deflection).
     stall_speed: below this box speed [m/s] the person thinks the box is stuck; patience_s: how long it must
       have been stuck (and how long the person waits after letting go of the cap) before they push.
     go_speed: the person holds the cap until they see the box slide toward the goal at least this fast
@@ -59,6 +63,9 @@ class BoxTeacherConfig:
     demo_speed: mean hand speed of the demonstration stroke [m/s] (minimum jerk, peak 1.875× mean);
       dwell_s: the hand holds the box at the goal this long before train.
     hand_stiffness, hand_damping: the person's grip on the paddle [N/m], [N·s/m].
+    lean_speed: after the stroke the person keeps pushing, their hand's target moving on at this speed
+      [m/s], until they see the box at the goal (within mark_radius), then hold the paddle still (a
+      box that lags behind the hand's stroke, heavy or held by a soft grip, still gets to the goal).
     goal_tolerance: distance of the box from the goal that counts as success [m] (the scene's 3 cm);
       mark_radius: the person presses the goal button when they expect the box within this distance
       of the goal along the push axis [m]; accept_radius: a box at rest closer than this to the goal
@@ -86,6 +93,7 @@ class BoxTeacherConfig:
     dwell_s: float = 0.5
     hand_stiffness: float = 1000.0
     hand_damping: float = 60.0
+    lean_speed: float = 0.02
     goal_tolerance: float = 0.03
     mark_radius: float = 0.005
     accept_radius: float = 0.012
@@ -101,8 +109,8 @@ class BoxTeacherConfig:
 
     def __post_init__(self) -> None:
         require_positive(self, ("feedback_hz", "device_scale", "patience_s", "stall_speed", "go_speed", "max_hold_s",
-                     "demo_speed", "dwell_s", "hand_stiffness", "goal_tolerance", "mark_radius", "accept_radius",
-                     "settle_s", "round_timeout_s", "rest_speed", "rest_s", "removal_timeout_s"))
+                     "demo_speed", "dwell_s", "hand_stiffness", "lean_speed", "goal_tolerance", "mark_radius",
+                     "accept_radius", "settle_s", "round_timeout_s", "rest_speed", "rest_s", "removal_timeout_s"))
         for name in ("reaction_s", "hand_damping", "look_s"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"BoxTeacherConfig.{name}={getattr(self, name)} must be >= 0")
@@ -180,6 +188,7 @@ class BoxTeacher:
         self._slow_since: float | None = None
         self._rest_since: float | None = None
         self._holding, self._hold_start, self._released_t = 0, -np.inf, -np.inf
+        self._deflection = self.cfg.push_deflection
         self._last_message_t = -np.inf
         self._feedback_t: list[float] = []
         self._marked_this_round = False
@@ -188,6 +197,21 @@ class BoxTeacher:
     def _hand(self, target: np.ndarray, action: str = "none") -> HandCommand:
         return HandCommand(True, tuple(float(a) for a in target), self.cfg.hand_stiffness, self.cfg.hand_damping,
                            action)
+
+    def _see(self, obs: dict, t: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """The box's position and velocity and the TCP's speed as the person sees them: ``reaction_s`` old."""
+        task = obs.get("task", {})
+        box = np.asarray(task.get("box_pos", self.box_start), dtype=float)
+        box_vel = np.asarray(task.get("box_vel", (0.0, 0.0, 0.0)), dtype=float)
+        tcp_speed = float(np.linalg.norm(np.asarray(obs["twist"], dtype=float)[:3]))
+        self._seen.append((t, box, box_vel, tcp_speed))
+        while len(self._seen) > 1 and self._seen[1][0] <= t - self.cfg.reaction_s:
+            self._seen.popleft()
+        _, box_seen, vel_seen, tcp_speed_seen = self._seen[0]
+        return box_seen, vel_seen, tcp_speed_seen
+
+    def _box_seen(self, obs: dict, t: float) -> np.ndarray:
+        return self._see(obs, t)[0]
 
     def remaining(self, box_pos: np.ndarray) -> float:
         """How far the box still is from the goal along the push axis [m] (negative: past it)."""
@@ -210,19 +234,29 @@ class BoxTeacher:
             if t - self.phase_t >= 0.1:
                 self._demo_from = x.copy()
                 self._demo_duration = float(np.linalg.norm(self.tcp_goal - x)) / c.demo_speed
+                self._lean, self._lean_t = 0.0, t
                 self._goto("demo", t)
             return TeacherAction(hand=self._hand(x))
-        if self.phase == "demo":
-            s = (t - self.phase_t) / self._demo_duration
-            target = self._demo_from + minimum_jerk(s) * (self.tcp_goal - self._demo_from)
-            if s >= 1.0:
+        if self.phase in ("demo", "demo_push"):
+            box = self._box_seen(obs, t)
+            s = (t - self.phase_t) / self._demo_duration if self.phase == "demo" else 1.0
+            if self.phase == "demo_push" and self.remaining(box) > c.mark_radius:
+                self._lean += c.lean_speed * (t - self._lean_t)  # the box is still short: push on
+            self._lean_t = t
+            target = self._demo_from + minimum_jerk(s) * (self.tcp_goal - self._demo_from) + self._lean * self.axis
+            if self.phase == "demo" and s >= 1.0:
+                self._goto("demo_push", t)
+            if self.phase == "demo_push" and (self.remaining(box) <= c.mark_radius
+                                              or t - self.phase_t > c.round_timeout_s):
+                self._demo_hold = x.copy()  # the box is at the goal: stop pushing, hold the paddle there
                 self._goto("demo_dwell", t)
+                return TeacherAction(hand=self._hand(self._demo_hold))
             return TeacherAction(hand=self._hand(target))
         if self.phase == "demo_dwell":
             if t - self.phase_t >= c.dwell_s:
                 self._goto("demo_done", t)
                 return TeacherAction(event="train", note="demonstration_finished")
-            return TeacherAction(hand=self._hand(self.tcp_goal))
+            return TeacherAction(hand=self._hand(self._demo_hold))
         if self.phase in ("demo_done", "round_end"):
             if t - self.phase_t >= 0.1:
                 return self._next_run(t)
@@ -239,14 +273,7 @@ class BoxTeacher:
             return TeacherAction(note="session_finished",
                                  note_detail={"rounds": self.round, "success": self.success})
         if self.phase in ("executing", "removal"):
-            task = obs.get("task", {})
-            box = np.asarray(task.get("box_pos", self.box_start), dtype=float)
-            box_vel = np.asarray(task.get("box_vel", (0.0, 0.0, 0.0)), dtype=float)
-            tcp_speed = float(np.linalg.norm(np.asarray(obs["twist"], dtype=float)[:3]))
-            self._seen.append((t, box, box_vel, tcp_speed))
-            while len(self._seen) > 1 and self._seen[1][0] <= t - c.reaction_s:
-                self._seen.popleft()
-            _, box_seen, vel_seen, tcp_speed_seen = self._seen[0]
+            box_seen, vel_seen, tcp_speed_seen = self._see(obs, t)
             if self.phase == "executing":
                 return self._watch(t, box_seen, vel_seen)
             return self._watch_removal(t, box_seen, vel_seen, tcp_speed_seen)
@@ -296,20 +323,21 @@ class BoxTeacher:
         if remaining <= c.accept_radius:
             if slow_for >= c.settle_s:
                 return self._end_round(t, box, "settled")
-            if remaining < 0.0 and forward > c.stall_speed and rested and device_tick:
-                return self._hold(t, -1)  # the box runs past the goal: pull the cap back to brake
+            if remaining < -c.mark_radius and forward > c.stall_speed and rested and device_tick:
+                # the box runs on past the goal: pull the cap back to brake, the harder the farther it ran
+                return self._hold(t, -1, min(1.0, c.push_deflection * max(1.0, -remaining / c.mark_radius)))
         elif slow_for >= c.patience_s and rested and device_tick:
-            return self._hold(t, +1)  # stalled short of the goal: push the cap toward the goal
+            return self._hold(t, +1, c.push_deflection)  # stalled short of the goal: push the cap toward it
         return TeacherAction()
 
-    def _hold(self, t: float, sign: int) -> TeacherAction:
-        self._holding, self._hold_start = sign, t
+    def _hold(self, t: float, sign: int, deflection: float) -> TeacherAction:
+        self._holding, self._hold_start, self._deflection = sign, t, deflection
         return self._message(t)
 
     def _message(self, t: float) -> TeacherAction:
         self._last_message_t = t
         self._feedback_t.append(round(t, 4))
-        v = self._holding * self.axis * self.cfg.push_deflection * self.cfg.device_scale
+        v = self._holding * self.axis * self._deflection * self.cfg.device_scale
         return TeacherAction(feedback=tuple(float(a) for a in v))
 
     def _end_round(self, t: float, box: np.ndarray, why: str) -> TeacherAction:

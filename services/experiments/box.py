@@ -1,5 +1,10 @@
 """Pushing a box (paper §IV "Pushing a Box", Table III and Fig. 6), and its attractor-only ablation.
 
+The box is heavy (13 kg at μ 0.5: about 64 N of friction), as the paper's "pushing a heavy box": more
+force than K_mean·Δ_lim = 24 N, so ILoSA can only push it by raising the stiffness beyond the attractor
+cap, while the ablation must move the attractor far out. (With the plant's default 1 kg box, 4.9 N,
+both variants push with Δx < Δ_lim at K_mean and differ only by how much the person over-teaches.)
+
 ``box``: ILoSA. One kinesthetic demonstration pushes the box with the paddle from its start to the goal
 along +y; rounds of execution follow in which the person pushes the SpaceNavigator cap toward the goal
 where the box stalls (beyond the attractor cap Δ_lim that raises the stiffness), pulls it back where the
@@ -40,7 +45,11 @@ from .tables import fmt, paper_table, stats
 
 PROFILE_STEP = 2  # keep every 2nd state of the removal run in the metrics (the figure's curve)
 
-_TEACH = dict(scene="box", task="box", teacher_config={"variation": 0.2}, sim_config={}, runs=5, max_time_s=240.0)
+# The person grips the paddle firmly to push a heavy box (a 1000 N/m hand would lag 6 cm behind it); a
+# heavy box that slides fast overshoots the goal, so the person may need more rounds than the default 8.
+_TEACH = dict(scene="box", task="box",
+              teacher_config={"variation": 0.2, "hand_stiffness": 4000.0, "hand_damping": 200.0, "max_rounds": 12},
+              sim_config={"box_mass": 13.0}, runs=5, max_time_s=240.0)
 SPECS: dict[str, dict[str, Any]] = {
     "box": dict(_TEACH, policy_config={}),
     "box-ablation": dict(_TEACH, policy_config={"feedback_mode": "attractor_only"}),
@@ -246,8 +255,7 @@ def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list
     g = summary
     lines += [f"Clean runs with the box within 3 cm of the goal: {g['successes']} of {g['runs']}. Goal error "
               f"split: along the push axis {_f(g['goal_error_along_m']['mean'], 4)} m on average (positive: "
-              f"short of the goal), lateral {_f(g['goal_error_lateral_m']['mean'], 4)} m (the box drifts "
-              f"sideways off the paddle in this scene).", "",
+              f"short of the goal), lateral {_f(g['goal_error_lateral_m']['mean'], 4)} m.", "",
               f"Box removal ({g['removals']} of {g['runs']} runs): the box was lifted "
               f"{_f(g['box_progress_at_removal']['mean'], 2)} of the way to the goal on average; peak velocity "
               f"after removal {_f(g['peak_velocity_mps']['mean'])} m/s (max {_f(g['peak_velocity_mps']['max'])}), "
@@ -283,9 +291,14 @@ def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list
         lines += ["", "Under critically damped impedance (D = 2√(K_sΛ), Λ the arm's inertia along the push) a "
                   "free arm driven by the field runs at about K_s·Δx/D = Δx·√(K_s/Λ)/2. ILoSA's Δx ≤ Δ_lim "
                   "bounds that by Δ_lim·√(K_max/Λ)/2 whatever the person taught; the ablation's grows with "
-                  "the taught Δx. For the same taught force the ratio of the two is √(K_mean/K_s) ≥ "
-                  "√(600/2000) = 0.55, so \"less than half\" needs the ablation to have been taught more force "
-                  "than ILoSA.", ""]
+                  "the taught Δx. For the same force F > K_mean·Δ_lim the ratio of the two speeds is "
+                  "√(K_mean·Δ_lim/F) ≥ √(K_mean/K_max) = 0.55: \"less than half\" needs the ablation's field "
+                  "to carry more force than ILoSA's. The person's pushes at successive stalls overlap in the "
+                  "GP and add up; ILoSA's sum stops at K_max·Δ_lim = 80 N, the ablation's does not.", ""]
+        forces = {n: [f["force_N"] for f in fields[n] if f is not None] for n in fields}
+        if forces["box"] and forces["box-ablation"]:
+            lines += [f"Largest push force ahead of the removal, mean over runs: ILoSA "
+                      f"{np.mean(forces['box']):.0f} N, attractor only {np.mean(forces['box-ablation']):.0f} N.", ""]
     profiles = {n: field_along_path(rs[-1].get("model"), rc[-1])
                 for n, rs, rc in ((name, runs, recs), (other(name), sib_runs, sib_recs)) if rs and rc and rc[-1]}
     profiles = {n: f for n, f in profiles.items() if f is not None}

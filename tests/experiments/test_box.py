@@ -22,6 +22,7 @@ from ilosa.errors import ConfigError
 from services.experiments import box
 from services.experiments.inprocess import run_session
 from services.experiments.recording import from_trace
+from sim_bridge import SimConfig
 from teleop.teacher import make_teacher
 from teleop.teacher_box import BoxTeacher, BoxTeacherConfig, minimum_jerk
 
@@ -36,11 +37,13 @@ def obs(t, tcp, box_pos=SCENE["box_start"], box_vel=(0, 0, 0), tcp_vel=(0, 0, 0)
             "task": {"box_pos": list(box_pos), "box_vel": list(box_vel), "box_present": present}}
 
 
-def demonstrate(teacher, start=(0.5, -0.155, 0.04), dt=0.01):
-    """Step through the demonstration with the TCP on the hand target; returns (targets, train time)."""
+def demonstrate(teacher, start=(0.5, -0.155, 0.04), dt=0.01, lag=0.0):
+    """Step through the demonstration with the TCP on the hand target and the box on the paddle, ``lag``
+    [m] behind the hand (a heavy box); returns (targets, train time)."""
     t, x, targets = 0.0, np.asarray(start, float), []
     for _ in range(5000):
-        a = teacher.step(obs(t, x))
+        box_y = max(SCENE["box_start"][1], x[1] - lag + 0.045)
+        a = teacher.step(obs(t, x, box_pos=(0.5, box_y, 0.04)))
         if a.hand.active:
             x = np.asarray(a.hand.target)
             targets.append(x)
@@ -69,6 +72,18 @@ def test_demonstration_pushes_straight_along_the_axis_to_the_paddle_goal():
     stroke = (SCENE["tcp_goal"][1] + 0.155) / cfg.demo_speed
     assert t_train == pytest.approx(cfg.look_s + 0.1 + stroke + cfg.dwell_s, abs=0.03)
     assert minimum_jerk(0.0) == 0.0 and minimum_jerk(1.0) == 1.0 and minimum_jerk(0.5) == pytest.approx(0.5)
+
+
+def test_a_box_that_lags_behind_the_stroke_is_pushed_on_until_it_is_seen_at_the_goal():
+    cfg = BoxTeacherConfig()
+    lag = 0.02  # the box stays 2 cm behind the hand's target (a heavy box, a soft grip)
+    targets, t_train = demonstrate(BoxTeacher(SCENE, cfg), lag=lag)
+    assert np.all(np.diff(targets[:, 1]) >= -1e-12)
+    # the hand went on past the stroke's end until the box was (as seen) within mark_radius of the goal
+    assert targets[-1][1] > SCENE["tcp_goal"][1] + lag - cfg.mark_radius - 1e-9
+    assert targets[-1][1] < SCENE["tcp_goal"][1] + lag + cfg.lean_speed * cfg.reaction_s + 0.002
+    stroke = (SCENE["tcp_goal"][1] + 0.155) / cfg.demo_speed
+    assert t_train > cfg.look_s + 0.1 + stroke + cfg.dwell_s + (lag - cfg.mark_radius) / cfg.lean_speed - 0.05
 
 
 def test_a_stalled_box_gets_the_cap_pushed_toward_the_goal_until_it_is_seen_sliding():
@@ -114,7 +129,21 @@ def test_a_box_running_past_the_goal_is_braked_and_the_goal_marked_ahead_of_arri
     # pressed when the box seen reaction_s ago, carried on for reaction_s, is within mark_radius
     assert events[0] < SCENE["goal"][1]
     assert events[0] - SCENE["goal"][1] == pytest.approx(-cfg.mark_radius, abs=0.002)
-    assert pulls and all(np.allclose(p, -AXIS * cfg.push_deflection * cfg.device_scale) for p in pulls)
+    assert pulls  # pulled back, the harder the farther past the goal, never beyond full deflection
+    for p in pulls:
+        assert p[1] < 0 and np.allclose(p[[0, 2]], 0)
+        assert cfg.push_deflection * cfg.device_scale - 1e-12 <= -p[1] <= cfg.device_scale + 1e-12
+    far = BoxTeacher(SCENE, cfg)  # a box seen 3 cm past the goal, still sliding: pulled back at full deflection
+    _, t = demonstrate(far)
+    t = to_execution(far, t)
+    y = SCENE["goal"][1] + 0.03
+    hard = []
+    for _ in range(40):
+        t += 0.01
+        a = far.step(obs(t, (0.5, y - 0.045, 0.04), box_pos=(0.5, y, 0.04), box_vel=(0, 0.05, 0)))
+        if np.any(a.feedback):
+            hard.append(np.asarray(a.feedback))
+    assert hard and np.allclose(hard[0], -AXIS * cfg.device_scale)
 
 
 def test_the_box_is_taken_away_about_mid_way_and_the_session_ends_once_the_arm_rests():
@@ -165,7 +194,7 @@ def _session(name: str, seed: int = SEED):
     overrides = {**spec["teacher_config"], "seed": seed}
     cfg = PolicyConfig.from_dict({**spec["policy_config"], "n_restarts": 5})
     res = run_session(spec["scene"], lambda info: make_teacher(spec["task"], info, overrides), policy_config=cfg,
-                      seed=seed, max_time_s=spec["max_time_s"])
+                      sim_config=SimConfig.from_dict(spec["sim_config"]), seed=seed, max_time_s=spec["max_time_s"])
     rec = from_trace(res.trace)
     return res, rec, {**box.analyse(name, rec, res.teacher.rounds), "seed": seed}
 
@@ -191,9 +220,10 @@ def test_the_session_teaches_the_push_and_ends_with_the_removal(which, request):
     res, rec, m = request.getfixturevalue(which)
     assert res.teacher.finished and res.teacher.success
     assert m["clean"] and m["goal_marks"] == 1 and m["feedback_messages"] > 0
-    assert abs(m["goal_error_along_m"]) < 0.02  # the box stops at the goal along the push
-    assert m["goal_error_m"] < 0.05  # ... it may drift sideways off the smooth paddle
-    assert 3.5 < m["demo_time_s"] < 7.5  # a 26 cm stroke at about 6 cm/s and a short dwell
+    assert abs(m["goal_error_along_m"]) < 0.015  # the box stops at the goal along the push
+    assert m["goal_error_lateral_m"] < 0.01  # ... and the flat paddle pushed it straight
+    assert m["success"] and m["goal_error_m"] < 0.02
+    assert 3.5 < m["demo_time_s"] < 8.0  # a 26 cm stroke at about 6 cm/s, pushing on to the goal, a dwell
     assert m["removed"] and m["removal_ended"] == "at_rest"
     assert 0.35 < m["box_progress_at_removal"] < 0.85  # about mid-way
     assert m["peak_velocity_mps"] >= m["velocity_at_removal_mps"] > 0
@@ -224,6 +254,16 @@ def test_ilosa_bounds_the_attractor_distance_and_the_ablation_does_not(ilosa, ab
     dx, k = _executing(ablation[0])
     assert dx[:, 1].max() > cfg.delta_lim  # the force came from a far attractor
     np.testing.assert_allclose(k, cfg.k_mean, atol=1e-6)
+
+
+def test_without_the_box_the_ablation_runs_faster_than_ilosa(ilosa, ablation):
+    """The paper's Fig. 6: the same person taught both; when the box is taken away mid-push the arm driven
+    by an unbounded attractor distance at K_mean runs faster than ILoSA's, whose Δx ≤ Δ_lim."""
+    i, a = ilosa[2], ablation[2]
+    assert a["peak_velocity_mps"] > i["peak_velocity_mps"]
+    assert a["peak_velocity_mps"] > 1.5 * i["velocity_at_removal_mps"]  # ... well above the pushing speed
+    for m in (i, a):  # the speed came from losing the box, not from the push before it
+        assert m["peak_velocity_mps"] > m["peak_velocity_before_removal_mps"]
 
 
 def test_same_seed_same_analysis(ilosa):
