@@ -34,7 +34,7 @@ from .teacher import HandCommand, TeacherAction, polyline_point, require_positiv
 HABITS = ("down", "align", "mixed")
 #: the persona traits drawn uniformly from the config's (low, high) ranges
 TRAITS = ("gain", "direction_noise", "reaction_s", "patience_s", "deflection", "demo_speed", "wobble", "nudge",
-          "align_error")
+          "align_error", "lead_in_trust")
 
 
 @dataclass(frozen=True)
@@ -53,11 +53,19 @@ class InsertTeacherConfig:
       [m]; align_error: std of where the person thinks the hole's centre is when lining up the peg
       [m]; habit: "down" pushes mostly down and only a little sideways, "align" lines up first and
       then pushes down, "mixed" does both in one push once the peg is within ``mixed_within`` [m] of the
-      hole. A "down" person presses a stuck peg ``stubborn`` times in a round before lining it up.
+      hole ("random": the habits in turn by seed, so any three consecutive participants have all three).
+      A "down" person presses a stuck peg ``stubborn`` times in a round before lining it up.
+    seat_margin, presses_home: a careful person labels the goal with the peg pressed home, seen within
+      ``seat_margin`` of the hole's floor [m], and presses a peg that is in but stops short down first
+      (at most ``stubborn`` times); the others press the goal button as soon as the peg is in (past the
+      success depth). ``presses_home`` is the share of careful people among the participants.
     hover: height of the peg tip above the mouth where the demonstrating hand lines it up [m].
     approach: height of the peg tip above the mouth where the carry ends, over the hole [m].
     insert_speed: hand speed pushing the peg down in the demonstration [m/s].
     lateral_tolerance: a peg whose tip is seen within this of the hole's centre counts as lined up [m].
+    lead_in_trust: the socket's mouth is visibly bevelled (``chamfer`` in the scene); a person trusts
+      this share of the bevel (plus half the clearance) to guide a pressed peg in, and presses instead
+      of lining up once the peg is seen that close to the hole's centre (a trait: some are careful).
     stuck_speed: below this TCP speed [m/s] the peg is seen as stuck; settle_s: an inserted peg this
       long still ends the round; round_timeout_s: a round lasting longer fails; max_rounds: the
       person gives up after this many rounds; between_rounds_s: pause between rounds.
@@ -82,7 +90,8 @@ class InsertTeacherConfig:
     demo_speed: tuple = (0.05, 0.12)
     wobble: tuple = (0.0, 0.008)
     nudge: tuple = (0.002, 0.005)
-    align_error: tuple = (0.0001, 0.0004)
+    align_error: tuple = (0.0005, 0.003)
+    lead_in_trust: tuple = (0.2, 0.7)
     habit: str = "random"
     hover: float = 0.01
     approach: float = 0.03
@@ -100,6 +109,8 @@ class InsertTeacherConfig:
     memory_s: float = 0.2
     counter_beyond: float = 0.002
     stubborn: int = 3
+    seat_margin: float = 0.0015
+    presses_home: float = 0.5
     mixed_within: float = 0.004
     hand_stiffness: float = 1000.0
     hand_damping: float = 60.0
@@ -124,6 +135,8 @@ class InsertTeacherConfig:
             raise ConfigError(f"InsertTeacherConfig.dead_band={self.dead_band} must be in [0, 1)")
         if self.habit not in HABITS + ("random",):
             raise ConfigError(f"InsertTeacherConfig.habit={self.habit!r}; valid: {', '.join(HABITS)}, random")
+        if not 0 <= self.presses_home <= 1:
+            raise ConfigError(f"InsertTeacherConfig.presses_home={self.presses_home} must be in [0, 1]")
         if self.max_rounds < 1 or self.burst_messages < 1:
             raise ConfigError("InsertTeacherConfig.max_rounds and burst_messages must be >= 1")
 
@@ -141,10 +154,12 @@ class Persona:
     wobble: float
     nudge: float
     align_error: float
+    lead_in_trust: float
     habit: str
+    presses_home: bool = True
 
     def to_dict(self) -> dict:
-        return {f.name: (getattr(self, f.name) if isinstance(getattr(self, f.name), str)
+        return {f.name: (getattr(self, f.name) if isinstance(getattr(self, f.name), (str, bool))
                          else round(float(getattr(self, f.name)), 6)) for f in fields(self)}
 
 
@@ -157,10 +172,10 @@ def persona(config: InsertTeacherConfig) -> Persona:
         u = float(rng.uniform()) if config.vary else 0.5
         traits[name] = lo + u * (hi - lo)
     habit = config.habit
-    pick = int(rng.integers(len(HABITS)))
-    if habit == "random":
-        habit = HABITS[pick] if config.vary else "mixed"
-    return Persona(habit=habit, **traits)
+    if habit == "random":  # balanced like a study's groups: seeds 0, 3, 6, ... push down first, and so on
+        habit = HABITS[config.seed % len(HABITS)] if config.vary else "mixed"
+    home = bool(rng.uniform() < config.presses_home) if config.vary else True
+    return Persona(habit=habit, presses_home=home, **traits)
 
 
 def push_time(times: list[float], gap_s: float = 0.2, period_s: float = 0.05) -> float:
@@ -189,6 +204,9 @@ class InsertTeacher:
             self.mouth = np.asarray(scene["socket_pos"], dtype=float).reshape(3)
             self.reach = float(scene.get("peg_reach", self.goal[2] - self.mouth[2] + scene.get("hole_depth", 0.03)))
             self.success_depth = float(scene.get("success_depth", 0.025))
+            self.chamfer = float(scene.get("chamfer", 0.0))
+            self.hole_depth = float(scene.get("hole_depth", self.success_depth))
+            self.clearance = float(scene.get("clearance", 0.0))
         except (KeyError, ValueError, TypeError) as exc:
             raise ConfigError(f"the insert teacher needs the scene's goal and socket_pos: {exc}") from None
         self.cfg = config
@@ -208,6 +226,7 @@ class InsertTeacher:
         self.demo_retries = 0
         self.max_depth = 0.0
         self._down_pushes = 0
+        self._home_presses = 0
         self._seen: collections.deque = collections.deque()
         self._slow_since: float | None = None
         self._burst: list[np.ndarray] = []
@@ -358,6 +377,7 @@ class InsertTeacher:
         self.round_kinds = collections.Counter()
         self.max_depth = 0.0
         self._down_pushes = 0
+        self._home_presses = 0
         self._goto("round_reset", t)
         return TeacherAction(hand=HandCommand(action="reset"), note="round_started", note_detail={"round": self.round})
 
@@ -398,6 +418,14 @@ class InsertTeacher:
             return TeacherAction()
         if inserted and slow_for >= c.settle_s:
             if not self.goal_marked:  # the peg is in: label the goal, once in the session
+                home = (not p.presses_home or depth_s >= self.hole_depth - c.seat_margin
+                        or self._home_presses >= c.stubborn)
+                if not home:  # in, but not pressed home yet: press it down first, then label
+                    if slow_for >= c.settle_s + p.patience_s and t - self._burst_end >= p.patience_s and device_tick:
+                        self._home_presses += 1
+                        return self._plan(t, "press", np.array([0.0, 0.0, -(self.hole_depth - depth_s) - c.push_depth]),
+                                          tip_s, depth_s)
+                    return TeacherAction()
                 self.goal_marked = self.round_input = True
                 self._slow_since = t
                 return TeacherAction(event="goal", note="goal_pressed", note_detail={"depth": depth_s})
@@ -423,15 +451,22 @@ class InsertTeacher:
         v = (tip[:2] - old[2][:2]) / (t_s - old[0])
         to_hole = self.mouth[:2] - tip[:2]
         dist = float(np.linalg.norm(to_hole))
-        if dist <= c.counter_beyond or float(np.linalg.norm(v)) < c.drift_speed or v @ to_hole >= 0:
+        # a peg seen over the mouth (hole plus lead-in) is guided in by the bevel: no need to counter
+        beyond = max(c.counter_beyond, self.chamfer + self.clearance / 2)
+        if float(np.max(np.abs(to_hole))) <= beyond or float(np.linalg.norm(v)) < c.drift_speed or v @ to_hole >= 0:
             return None
         return np.r_[-v * c.counter_s + 0.3 * to_hole, 0.0]
+
+    def _window(self) -> float:
+        """Lined up: the peg tip seen within the clearance of the hole's centre, or as far into the visible
+        lead-in as this person trusts the bevel to guide a pressed peg (per axis, the hole is square) [m]."""
+        return max(self.cfg.lateral_tolerance, self.person.lead_in_trust * (self.chamfer + self.clearance / 2))
 
     def _push(self, t: float, x: np.ndarray, tip: np.ndarray, depth: float) -> TeacherAction:
         """Plan a burst from what was seen: line the peg up over the hole and/or push it down."""
         p, c = self.person, self.cfg
         lateral = np.r_[self.mouth[:2] - tip[:2], 0.0]
-        misaligned = float(np.linalg.norm(lateral)) > c.lateral_tolerance  # a peg in the hole is within the clearance
+        misaligned = float(np.max(np.abs(lateral))) > self._window()
         down = np.array([0.0, 0.0, min(0.0, self.goal[2] - x[2]) - c.push_depth])
         if misaligned:
             if p.habit == "align":  # line up first; the robot's own push down holds the peg on the rim

@@ -13,7 +13,8 @@ from teleop.teacher import make_teacher
 from teleop.teacher_insert import HABITS, InsertTeacher, InsertTeacherConfig, persona, push_time
 
 SCENE = {"goal": [0.50, 0.15, 0.04], "socket_pos": [0.50, 0.15, 0.03], "hole_width": 0.021, "peg_reach": 0.04,
-         "success_depth": 0.025, "hole_depth": 0.03}
+         "success_depth": 0.025, "hole_depth": 0.03, "chamfer": 0.006, "clearance": 0.001}
+MOUTH_HALF = 0.0065  # the lead-in catches a peg whose centre is this close to the hole's (per axis)
 START = np.array([0.45, 0.05, 0.18])
 
 
@@ -23,6 +24,8 @@ def test_fifteen_seeds_give_fifteen_distinct_repeatable_personas():
     assert len({tuple(sorted(p.to_dict().items())) for p in people}) == 15
     assert persona(InsertTeacherConfig(seed=7)) == people[7]
     assert {p.habit for p in people} == set(HABITS)  # every habit is represented among 15
+    assert [p.habit for p in people].count("align") == 5  # balanced, five of each
+    assert 0 < sum(p.presses_home for p in people) < 15  # some press the peg home before the goal, some do not
     cfg = InsertTeacherConfig()
     for p in people:
         assert cfg.gain[0] <= p.gain <= cfg.gain[1] and cfg.reaction_s[0] <= p.reaction_s <= cfg.reaction_s[1]
@@ -37,7 +40,8 @@ def test_a_nominal_person_sits_in_the_middle_of_every_range():
 
 
 @pytest.mark.parametrize("bad", [{"gain": (1.0, 0.5)}, {"reaction_s": 0.3}, {"habit": "kick"}, {"max_rounds": 0},
-                                 {"deflection": (0.1, 1.5)}, {"dead_band": 1.0}, {"stuck_speed": 0.0}])
+                                 {"deflection": (0.1, 1.5)}, {"dead_band": 1.0}, {"stuck_speed": 0.0},
+                                 {"presses_home": 1.5}, {"lead_in_trust": (0.5, 0.2)}])
 def test_bad_config_is_refused(bad):
     with pytest.raises(ConfigError):
         InsertTeacherConfig(**bad)
@@ -64,11 +68,11 @@ def obs(t, tcp, vel=(0, 0, 0), depth=0.0):
             "task": {"insertion_depth": depth, "inserted": depth >= 0.025, "peg_tip": list(tcp - [0, 0, 0.04])}}
 
 
-def run_demo(teacher, dt=0.01):
-    """The TCP follows the hand exactly; the peg goes in once the hand is over the hole and low enough."""
+def run_demo(teacher, dt=0.01, catch=MOUTH_HALF):
+    """The TCP follows the hand exactly; the peg goes in once the hand is over the mouth and low enough."""
     t, x, events, hand = 0.0, START.copy(), [], []
     for _ in range(5000):
-        depth = max(0.0, 0.03 - (x[2] - 0.04)) if np.max(np.abs(x[:2] - [0.5, 0.15])) < 0.0005 else 0.0
+        depth = max(0.0, 0.03 - (x[2] - 0.04)) if np.max(np.abs(x[:2] - [0.5, 0.15])) < catch else 0.0
         a = teacher.step(obs(t, x, depth=depth))
         events.append(a.event)
         if a.hand.active:
@@ -86,7 +90,7 @@ def test_demonstration_carries_high_lines_up_over_the_hole_and_pushes_straight_d
     assert events[0] == "record"
     assert hand[:, 2].min() == pytest.approx(0.04, abs=1e-9)  # down to the fully inserted TCP
     low = hand[hand[:, 2] < 0.04 + 0.03 + 0.01]  # peg tip within 1 cm of the mouth or below
-    assert np.all(np.abs(low[:, :2] - [0.5, 0.15]) < 0.0015)  # lined up (the person's aim error) before going down
+    assert np.all(np.abs(low[:, :2] - [0.5, 0.15]) < MOUTH_HALF)  # lined up over the mouth (aim error) going down
     assert np.all(hand[:, 2] >= 0.04 - 1e-12)
 
 
@@ -125,9 +129,44 @@ def test_an_inserted_peg_gets_the_goal_label_once_then_ends_the_round():
         events.append(a.event)
         notes.append(a.note)
     assert events.count("goal") == 1
-    assert "round_finished" in notes and not any(np.any(a) for a in [])
+    assert "round_finished" in notes
     r = teacher.rounds[0]
     assert r["inserted"] and r["feedback"] and r["goal_marked"]  # the label is input: a round of correction
+
+
+def first_round(seed, tcp, depth, steps=400, **cfg):
+    teacher, t = trained(seed=seed, **cfg)
+    acts = []
+    for _ in range(steps):
+        t += 0.01
+        acts.append(teacher.step(obs(t, tcp, depth=depth)))
+    return teacher, acts
+
+
+@pytest.mark.parametrize("careful", [True, False])
+def test_a_careful_person_presses_a_peg_that_stops_short_home_before_labelling_the_goal(careful):
+    seed = next(s for s in range(30) if persona(InsertTeacherConfig(seed=s)).presses_home == careful)
+    short = np.array([0.5, 0.15, 0.044])  # in (26 mm, past the success depth) but 4 mm above the floor
+    teacher, acts = first_round(seed, short, depth=0.026)
+    events = [a.event for a in acts]
+    pushes = [np.asarray(a.feedback) for a in acts if np.any(a.feedback)]
+    if careful:  # pressed down (never sideways), not labelled while short of the floor
+        assert pushes and all(p[2] < 0 and np.allclose(p[:2], 0, atol=0.03 * 0.04) for p in pushes)
+        assert "goal" not in events[:len(events) // 2]
+    else:
+        assert not pushes and events.count("goal") == 1
+
+
+def test_a_peg_seen_over_the_lead_in_is_pressed_not_lined_up_by_a_trusting_person():
+    trusting = next(s for s in range(30) if persona(InsertTeacherConfig(seed=s)).lead_in_trust > 0.6)
+    cautious = next(s for s in range(30) if persona(InsertTeacherConfig(seed=s)).lead_in_trust < 0.3)
+    on_bevel = np.array([0.5035, 0.15, 0.07])  # 3.5 mm off: on the bevel (4.3 mm of lead-in beyond the hole)
+    kinds = {}
+    for seed in (trusting, cautious):
+        teacher, _ = first_round(seed, on_bevel, depth=0.0, steps=300, habit="align")
+        kinds[seed] = teacher.round_kinds
+    assert kinds[trusting]["press"] > 0 and kinds[trusting]["align"] == 0
+    assert kinds[cautious]["align"] > 0
 
 
 # -- the analysis, on a hand-made recording -----------------------------------------------------------------
@@ -181,48 +220,65 @@ def test_specs_use_the_papers_plugging_parameters():
     assert spec["runs"] == 15 and spec["scene"] == "insert" and spec["task"] == "insert"
     pc = PolicyConfig(**spec["policy_config"])
     assert pc.k_max == 4000.0 and pc.delta_lim == 0.02
+    assert pc.lengthscale_bounds == (0.025, 0.1) and pc.goal_rule == "exact"  # a cm-scale field; label as default
 
 
 # -- a reduced run in simulation ------------------------------------------------------------------------------
+#: two participants: a careful one who pushes down first, and a hasty one who needs rounds of correction
+REDUCED_SEEDS = (0, 9)
+
+
 def reduced_run(seed):
     from services.experiments.inprocess import run_session
 
     spec = insert.SPECS["insert"]
-    cfg = {**spec["teacher_config"], "seed": seed, "max_rounds": 2}
+    cfg = {**spec["teacher_config"], "seed": seed, "max_rounds": 4}
     res = run_session("insert", lambda info: make_teacher("insert", info, cfg),
-                      policy_config=PolicyConfig(**spec["policy_config"]), seed=seed, max_time_s=45.0)
+                      policy_config=PolicyConfig(**spec["policy_config"]), seed=seed, max_time_s=50.0)
     rec = from_trace(res.trace)
     return res, rec, insert.analyse("insert", rec, res.teacher.rounds)
 
 
 @pytest.fixture(scope="module")
-def run0():
-    return reduced_run(0)
+def runs():
+    return {s: reduced_run(s) for s in REDUCED_SEEDS}
 
 
-def test_reduced_run_respects_the_physics_of_the_task(run0):
-    res, rec, m = run0
+@pytest.mark.parametrize("seed", REDUCED_SEEDS)
+def test_reduced_run_seats_the_peg_and_respects_the_physics_of_the_task(runs, seed):
+    res, rec, m = runs[seed]
     assert m["demo_depth_m"] >= 0.025  # the person's demonstration put the peg in
+    # the physical fact: the last round, without any input, seated the peg in the straight part of the hole
+    assert m["success"] and m["final_depth_m"] >= 0.025
+    end = rec.at(rec.events_named("round_finished", "teacher")[-1][0])
+    tip = np.asarray(rec.task[end]["peg_tip"])
+    assert np.all(np.abs(tip[:2] - [0.5, 0.15]) <= 0.0005 + 3e-4)  # held by the walls within the clearance
     depth = np.array([tk["insertion_depth"] for tk in rec.task])
     assert depth.max() <= 0.03 + 2e-3  # never deeper than the hole (soft contact): the floor holds
     tips = np.array([tk["peg_tip"] for tk in rec.task])
     assert np.all(tips[:, 2] >= -1e-3)  # nor through the table
-    inside = depth > 0.002
+    inside = depth > 0.006 + 0.002  # below the lead-in bevel: in the straight part
     assert np.all(np.abs(tips[inside, :2] - [0.5, 0.15]).max(axis=1) <= 0.0005 + 0.001)  # the walls hold it laterally
-    if m["goal_marked"]:
-        assert m["goal_depth_m"] >= 0.025  # the goal is labelled only with the peg in
+    assert m["goal_marked"] and m["goal_depth_m"] >= 0.025  # the goal is labelled only with the peg in
     fb = np.array(res.trace.feedback)
     sent = np.flatnonzero(np.any(fb != 0, axis=1))
     assert len(sent) == m["correction_messages"] == res.session.counters["feedback_applied"]
     assert np.all(np.diff(np.asarray(res.trace.t)[sent]) >= 0.05 - 1e-9)  # 20 Hz device
     assert np.all(np.abs(fb) <= 0.04 + 1e-12)
-    assert 1 <= m["rounds"] <= 2 and m["rounds_of_correction"] <= m["rounds"]
+    assert 1 <= m["rounds_of_correction"] < m["rounds"] <= 4
     assert m["total_time_s"] > m["demo_time_s"] > 0
     assert m["success"] == (not res.teacher.rounds[-1]["feedback"] and res.teacher.rounds[-1]["inserted"])
 
 
-def test_same_seed_same_metrics(run0):
-    _, _, m0 = run0
-    _, _, m1 = reduced_run(0)
+def test_the_two_participants_differ(runs):
+    a, b = (runs[s][2] for s in REDUCED_SEEDS)
+    assert a["persona"] != b["persona"]
+    assert (a["rounds_of_correction"], a["feedback_time_s"]) != (b["rounds_of_correction"], b["feedback_time_s"])
+
+
+def test_same_seed_same_metrics(runs):
+    seed = REDUCED_SEEDS[0]
+    _, _, m0 = runs[seed]
+    _, _, m1 = reduced_run(seed)
     assert m1 == m0 or all(
         (isinstance(v, float) and math.isnan(v) and math.isnan(m1[k])) or m1[k] == v for k, v in m0.items())
