@@ -215,9 +215,18 @@ def field_along_path(model: str | Path, rec: Recording, from_m: float = 0.0) -> 
     return {"s": s[keep], "delta_x": dx, "stiffness": k, "force": k * dx}
 
 
+def attractor_clamp() -> float:
+    """The plant's bound on the attractor's distance from the TCP in these experiments [m]
+    (``SimConfig.max_attractor_distance``): a learned Δx beyond it acts as this much."""
+    from sim_bridge import SimConfig
+
+    return SimConfig.from_dict(_TEACH["sim_config"]).max_attractor_distance
+
+
 def field_summary(run: dict, rec: Recording | None) -> dict[str, float] | None:
     """The learned command ahead of where the box was removed: the largest push force K_s·Δx [N], the
-    stiffness there, the largest Δx and K_s, and the free-arm speed index max Δx·√K_s [m·√(N/m)]
+    stiffness there, the largest Δx and K_s, the largest force the plant lets act (Δx clamped to
+    :func:`attractor_clamp`) and the free-arm speed index max Δx·√K_s [m·√(N/m)] with the clamped Δx
     (a free arm under critically damped impedance runs at about Δx·√(K_s/Λ)/2)."""
     if rec is None or not run.get("removed"):
         return None
@@ -225,9 +234,11 @@ def field_summary(run: dict, rec: Recording | None) -> dict[str, float] | None:
     if f is None:
         return None
     i = int(np.argmax(f["force"]))
+    acting = np.clip(f["delta_x"], -attractor_clamp(), attractor_clamp())
+    k = np.maximum(f["stiffness"], 0.0)
     return {"force_N": float(f["force"][i]), "stiffness_at_force": float(f["stiffness"][i]),
             "max_delta_x_m": float(f["delta_x"].max()), "max_stiffness": float(f["stiffness"].max()),
-            "speed_index": float(np.max(f["delta_x"] * np.sqrt(np.maximum(f["stiffness"], 0.0))))}
+            "acting_force_N": float(np.max(k * acting)), "speed_index": float(np.max(acting * np.sqrt(k)))}
 
 
 # -- report --------------------------------------------------------------------------------------------------
@@ -285,9 +296,14 @@ def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list
         lines += ["Learned command ahead of the removal point (largest push force on the demonstrated path, "
                   "from the saved model):", "",
                   "| run | seed | force K_s·Δx [N] | K_s there [N/m] | max Δx [m] | max K_s [N/m] | "
-                  "speed index max Δx·√K_s |", "|---|---|---|---|---|---|---|"]
+                  "acting force [N] | speed index max Δx·√K_s |", "|---|---|---|---|---|---|---|---|"]
         lines += [f"| {i + 1} | {runs[i]['seed']} | {f['force_N']:.1f} | {f['stiffness_at_force']:.0f} | "
-                  f"{f['max_delta_x_m']:.3f} | {f['max_stiffness']:.0f} | {f['speed_index']:.3f} |" for i, f in own]
+                  f"{f['max_delta_x_m']:.3f} | {f['max_stiffness']:.0f} | {f['acting_force_N']:.1f} | "
+                  f"{f['speed_index']:.3f} |" for i, f in own]
+        lines += ["", f"The plant never puts the attractor farther than {attractor_clamp():.2f} m from the TCP "
+                  "(a safety bound of the simulated controller): the acting force and the speed index use "
+                  "Δx clamped to it. A learned Δx beyond it makes the ablation slower than its field alone "
+                  "would, which works against the comparison, not for it."]
         lines += ["", "Under critically damped impedance (D = 2√(K_sΛ), Λ the arm's inertia along the push) a "
                   "free arm driven by the field runs at about K_s·Δx/D = Δx·√(K_s/Λ)/2. ILoSA's Δx ≤ Δ_lim "
                   "bounds that by Δ_lim·√(K_max/Λ)/2 whatever the person taught; the ablation's grows with "
@@ -295,9 +311,9 @@ def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list
                   "√(K_mean·Δ_lim/F) ≥ √(K_mean/K_max) = 0.55: \"less than half\" needs the ablation's field "
                   "to carry more force than ILoSA's. The person's pushes at successive stalls overlap in the "
                   "GP and add up; ILoSA's sum stops at K_max·Δ_lim = 80 N, the ablation's does not.", ""]
-        forces = {n: [f["force_N"] for f in fields[n] if f is not None] for n in fields}
+        forces = {n: [f["acting_force_N"] for f in fields[n] if f is not None] for n in fields}
         if forces["box"] and forces["box-ablation"]:
-            lines += [f"Largest push force ahead of the removal, mean over runs: ILoSA "
+            lines += [f"Largest acting push force ahead of the removal, mean over runs: ILoSA "
                       f"{np.mean(forces['box']):.0f} N, attractor only {np.mean(forces['box-ablation']):.0f} N.", ""]
     profiles = {n: field_along_path(rs[-1].get("model"), rc[-1])
                 for n, rs, rc in ((name, runs, recs), (other(name), sib_runs, sib_recs)) if rs and rc and rc[-1]}
@@ -383,6 +399,7 @@ def _plot_command(profiles: dict[str, dict], path: Path) -> str:
     from ilosa import PolicyConfig
 
     axes[0].axhline(PolicyConfig().delta_lim, color="k", lw=0.8, ls="--")  # Δ_lim
+    axes[0].axhline(attractor_clamp(), color="k", lw=0.8, ls=":")  # the plant's clamp
     axes[0].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("TCP position along the demonstrated push path [m]")
     fig.tight_layout()

@@ -27,6 +27,7 @@ from teleop.teacher import make_teacher
 from teleop.teacher_box import BoxTeacher, BoxTeacherConfig, minimum_jerk
 
 SEED = 1
+OTHER_SEED = 4
 SCENE = {"goal": [0.5, 0.15, 0.04], "box_start": [0.5, -0.10, 0.04], "push_axis": [0.0, 1.0, 0.0],
          "tcp_goal": [0.5, 0.105, 0.04]}
 AXIS = np.array([0.0, 1.0, 0.0])
@@ -256,10 +257,30 @@ def test_ilosa_bounds_the_attractor_distance_and_the_ablation_does_not(ilosa, ab
     np.testing.assert_allclose(k, cfg.k_mean, atol=1e-6)
 
 
-def test_without_the_box_the_ablation_runs_faster_than_ilosa(ilosa, ablation):
+@pytest.fixture(scope="module")
+def other_seed():
+    return _session("box", OTHER_SEED), _session("box-ablation", OTHER_SEED)
+
+
+def _force_at_removal(res):
+    """The commanded push force K_s·Δx [N] along the push axis when the box was taken away."""
+    tr = res.trace
+    t_rm = [e[0] for e in tr.events if e[2] == "box_removed"][-1]
+    k = int(np.searchsorted(tr.t, t_rm))
+    return float(tr.stiffness[k][1] * (tr.attractor[k][1] - tr.tcp_pos[k][1]))
+
+
+@pytest.mark.parametrize("seed", [SEED, OTHER_SEED])
+def test_without_the_box_the_ablation_runs_faster_than_ilosa(seed, request):
     """The paper's Fig. 6: the same person taught both; when the box is taken away mid-push the arm driven
     by an unbounded attractor distance at K_mean runs faster than ILoSA's, whose Δx ≤ Δ_lim."""
-    i, a = ilosa[2], ablation[2]
+    pair = (request.getfixturevalue("ilosa"), request.getfixturevalue("ablation")) if seed == SEED \
+        else request.getfixturevalue("other_seed")
+    (ri, _, i), (ra, _, a) = pair
+    assert i["seed"] == a["seed"] == seed
+    cfg = PolicyConfig()
+    assert _force_at_removal(ri) <= cfg.k_max * cfg.delta_lim + 1e-6  # ILoSA's force is bounded ...
+    assert _force_at_removal(ra) > cfg.k_max * cfg.delta_lim  # ... the ablation's taught force is not
     assert a["peak_velocity_mps"] > i["peak_velocity_mps"]
     assert a["peak_velocity_mps"] > 1.5 * i["velocity_at_removal_mps"]  # ... well above the pushing speed
     for m in (i, a):  # the speed came from losing the box, not from the push before it
