@@ -18,10 +18,10 @@ The session:
    ``reaction_s`` old, so they hold a little longer than needed, as people do. With the attractor capped
    at Δ_lim, ILoSA reads a push beyond the cap as more stiffness; the ablation only moves the attractor
    further out. A box running on past the goal (more than ``mark_radius``) makes them pull the cap back
-   until it stops, the harder the farther it ran. They press the
-   goal button once a session, when they expect the box at the goal (their reaction time ahead). A round
-   ends when the box has been at rest ``settle_s`` no farther than ``accept_radius`` short of the goal
-   (``round_finished`` with what they saw), or after ``round_timeout_s``. Rounds repeat until one needs
+   until it stops, the harder the farther it ran. They press the goal button once a session, when they
+   expect the box at the goal (their reaction time ahead). A round ends when the box has been at rest
+   ``settle_s`` no farther than ``accept_radius`` short of the goal (``round_finished`` with what they
+   saw), or after ``round_timeout_s``. Rounds repeat until one needs
    no input: the clean run (whether it succeeded is judged from the box's position by the analysis).
 3. **Removal.** A last execution: when they expect the box ``removal_fraction`` of the way to the goal
    the person lifts it away (hand action ``remove_box``, note ``box_removed``), watches the arm until it
@@ -53,7 +53,8 @@ class BoxTeacherConfig:
     feedback_hz, device_scale: SpaceNavigator message rate [Hz] and attractor increment at full
       deflection [m] (authors: 0.04 m).
     push_deflection: how far the person pushes the cap (0..1) when correcting; a braking pull on a box
-      that ran on past the goal is as much harder as it ran farther than mark_radius (up to full deflection).
+      that ran on past the goal deflects it push_deflection × (distance past / mark_radius), at least
+      push_deflection and at most fully.
     stall_speed: below this box speed [m/s] the person thinks the box is stuck; patience_s: how long it must
       have been stuck (and how long the person waits after letting go of the cap) before they push.
     go_speed: the person holds the cap until they see the box slide toward the goal at least this fast
@@ -64,8 +65,9 @@ class BoxTeacherConfig:
       dwell_s: the hand holds the box at the goal this long before train.
     hand_stiffness, hand_damping: the person's grip on the paddle [N/m], [N·s/m].
     lean_speed: after the stroke the person keeps pushing, their hand's target moving on at this speed
-      [m/s], until they see the box at the goal (within mark_radius), then hold the paddle still (a
-      box that lags behind the hand's stroke, heavy or held by a soft grip, still gets to the goal).
+      [m/s], until they see the box at the goal (within mark_radius; at most round_timeout_s), then hold
+      the paddle still (a box that lags behind the hand's stroke, heavy or behind a soft grip, still
+      gets to the goal).
     goal_tolerance: distance of the box from the goal that counts as success [m] (the scene's 3 cm);
       mark_radius: the person presses the goal button when they expect the box within this distance
       of the goal along the push axis [m]; accept_radius: a box at rest closer than this to the goal
@@ -176,6 +178,8 @@ class BoxTeacher:
         self.success = False
         self._demo_from: np.ndarray | None = None
         self._demo_duration = 0.0
+        self._demo_hold: np.ndarray | None = None
+        self._lean, self._lean_t = 0.0, 0.0
         self._seen: collections.deque = collections.deque()
         self._reset_watch()
 
@@ -210,9 +214,6 @@ class BoxTeacher:
         _, box_seen, vel_seen, tcp_speed_seen = self._seen[0]
         return box_seen, vel_seen, tcp_speed_seen
 
-    def _box_seen(self, obs: dict, t: float) -> np.ndarray:
-        return self._see(obs, t)[0]
-
     def remaining(self, box_pos: np.ndarray) -> float:
         """How far the box still is from the goal along the push axis [m] (negative: past it)."""
         return float(np.dot(self.goal - box_pos, self.axis))
@@ -238,7 +239,7 @@ class BoxTeacher:
                 self._goto("demo", t)
             return TeacherAction(hand=self._hand(x))
         if self.phase in ("demo", "demo_push"):
-            box = self._box_seen(obs, t)
+            box = self._see(obs, t)[0]
             s = (t - self.phase_t) / self._demo_duration if self.phase == "demo" else 1.0
             if self.phase == "demo_push" and self.remaining(box) > c.mark_radius:
                 self._lean += c.lean_speed * (t - self._lean_t)  # the box is still short: push on

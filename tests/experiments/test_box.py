@@ -330,5 +330,6 @@ def test_both_variants_as_real_processes(tmp_path):
     for r in runs.values():
         assert r["clean"] and r["removed"] and abs(r["goal_error_along_m"]) < 0.02
         assert r["feedback_time_s"] > 0 and 0 < r["data_efficiency"] < 1
+    assert runs["box-ablation"]["peak_velocity_mps"] > runs["box"]["peak_velocity_mps"]
     md = (tmp_path / "box-ablation" / "report.md").read_text()
     assert "ILoSA / attractor only" in md and (tmp_path / "box-ablation" / "box_command.png").exists()
