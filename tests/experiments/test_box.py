@@ -176,7 +176,8 @@ def test_the_box_is_taken_away_about_mid_way_and_the_session_ends_once_the_arm_r
 
 def test_config_is_validated_and_found_by_task_name():
     for bad in ({"push_deflection": 0.0}, {"push_deflection": 1.5}, {"removal_fraction": 1.0},
-                {"accept_radius": 0.05}, {"stall_speed": -1.0}, {"variation": 1.0}, {"max_rounds": 0}):
+                {"accept_radius": 0.05}, {"stall_speed": -1.0}, {"variation": 1.0}, {"max_rounds": 0},
+                {"lean_speed": 0.0}):
         with pytest.raises(ConfigError):
             BoxTeacherConfig(**bad)
     with pytest.raises(ConfigError):
