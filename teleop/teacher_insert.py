@@ -450,7 +450,6 @@ class InsertTeacher:
             return None
         v = (tip[:2] - old[2][:2]) / (t_s - old[0])
         to_hole = self.mouth[:2] - tip[:2]
-        dist = float(np.linalg.norm(to_hole))
         # a peg seen over the mouth (hole plus lead-in) is guided in by the bevel: no need to counter
         beyond = max(c.counter_beyond, self.chamfer + self.clearance / 2)
         if float(np.max(np.abs(to_hole))) <= beyond or float(np.linalg.norm(v)) < c.drift_speed or v @ to_hole >= 0:

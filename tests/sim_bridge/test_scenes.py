@@ -208,7 +208,8 @@ def test_the_lead_in_guides_a_peg_landing_on_the_bevel_into_the_hole():
     assert task["inserted"] is True
     tip = np.asarray(task["peg_tip"])
     # seated: held by the straight walls with the small clearance, not by the bevel
-    assert np.max(np.abs(tip[:2] - np.asarray(info["socket_pos"][:2]))) <= (info["hole_width"] - info["peg_width"]) / 2 + 2e-4
+    play = (info["hole_width"] - info["peg_width"]) / 2
+    assert np.max(np.abs(tip[:2] - np.asarray(info["socket_pos"][:2]))) <= play + 2e-4
 
 
 @pytest.mark.parametrize("lateral", [(0.008, 0.0), (0.0, -0.009)])
