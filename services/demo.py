@@ -33,11 +33,13 @@ def demo_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unpl
                max_rounds: int | None = None, plant_args: list[str] | None = None,
                policy_args: list[str] | None = None, teacher_args: list[str] | None = None) -> list[ServiceSpec]:
     """The four processes of a teaching session: logger, plant, policy server, scripted teacher."""
-    r = str(rate)
+    r, lockstep = str(rate), clock == "lockstep"
     return [
-        ServiceSpec("logger", "services.logger", ["--out", str(out / "session.mcap")]),
+        ServiceSpec("logger", "services.logger",
+                    ["--out", str(out / "session.mcap")] + (["--lockstep"] if lockstep else [])),
         ServiceSpec("plant", "services.plant_service",
-                    ["--scene", scene, "--clock", clock, "--rate", r, "--participants", "policy,teacher",
+                    ["--scene", scene, "--clock", clock, "--rate", r, "--participants",
+                     "policy,teacher,logger" if lockstep else "policy,teacher",
                      "--seed", str(seed)] + (plant_args or [])),
         ServiceSpec("policy", "services.policy_server",
                     ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed)]

@@ -20,7 +20,7 @@ key                                from -> to           payload (``services.sche
 ``ilosa/<r>/sim/ctl/<verb>``       queryable            request/reply maps (``ctl``)
 ``ilosa/<r>/logger/ctl/<verb>``    queryable            request/reply maps (``ctl``)
 ``ilosa/<r>/alive/<service>``      liveliness token     (none)
-``ilosa/<r>/lockstep/<role>``      liveliness token     (none): a lockstep participant
+``ilosa/<r>/lockstep/<role>``      liveliness token     (none): a lockstep participant (policy, teacher, logger)
 =================================  ===================  =====================================
 """
 
@@ -39,8 +39,9 @@ POLICY_VERBS = ("record", "train", "execute", "stop", "save", "load", "status", 
 SIM_VERBS = ("reset", "remove_box", "disturbance", "info", "render")
 #: verbs the logger answers on ``logger/ctl/<verb>``
 LOGGER_VERBS = ("metrics", "flush")
-#: roles that take part in the lockstep clock
-LOCKSTEP_ROLES = ("policy", "teacher")
+#: roles that take part in the lockstep clock; ``logger`` only joins (time starts once it records) and
+#: answers nothing
+LOCKSTEP_ROLES = ("policy", "teacher", "logger")
 
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 

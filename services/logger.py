@@ -156,6 +156,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_session_arguments(parser)
     g = parser.add_argument_group("logger")
     g.add_argument("--out", default=None, help="MCAP file to write (default: none, metrics only)")
+    g.add_argument("--lockstep", action="store_true",
+                   help="join the lockstep clock, so that simulated time starts only once the logger records")
     g.add_argument("--log-level", default="INFO")
 
 
@@ -173,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     with Node("logger", opts, log) as node:
         service = LoggerService(node, Path(args.out) if args.out else None)
+        if args.lockstep:  # subscribed: the plant may start time now and nothing from t = 0 is missed
+            node.declare_token(node.keys.lockstep("logger"))
         log.info("logger up%s", f", recording to {args.out}" if args.out else "")
         service.run(stop)
     return 0

@@ -15,7 +15,8 @@ Clocks: ``realtime`` paces 1 kHz physics to the wall clock. ``lockstep`` makes
 the plant the clock: it publishes state ``k``, waits for the command (policy)
 and hand (teacher) answering ``k`` from every participant holding a
 ``lockstep/<role>`` token, then steps one policy period. Before all the
-expected participants have joined, simulated time does not move.
+expected participants have joined, simulated time does not move (a ``logger``
+participant only joins, so that the recording holds every message from t = 0).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
 from .disturbance import RandomForce
+from .keys import LOCKSTEP_ROLES
 from .session import (Node, Reply, add_session_arguments, session_options_from_args, setup_logging,
                       stop_on_signals)
 
@@ -81,8 +83,8 @@ class PlantConfig:
         if not 0.01 <= self.lockstep_timeout_s <= 600.0:
             raise ConfigError(f"lockstep_timeout_s={self.lockstep_timeout_s} outside [0.01, 600] s")
         for role in self.participants:
-            if role not in ("policy", "teacher"):
-                raise ConfigError(f"participant {role!r} unknown; valid: policy, teacher")
+            if role not in LOCKSTEP_ROLES:
+                raise ConfigError(f"participant {role!r} unknown; valid: {', '.join(LOCKSTEP_ROLES)}")
         if self.disturbance_std < 0 or self.disturbance_period_s <= 0:
             raise ConfigError("disturbance_std must be >= 0 and disturbance_period_s > 0")
         if self.max_time_s < 0:
