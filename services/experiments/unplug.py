@@ -26,7 +26,7 @@ TEACH = dict(scene="unplug", task="unplug", teacher_config={"variation": 0.2}, p
 SPECS: dict[str, dict[str, Any]] = {
     "unplug": dict(TEACH, runs=5),
     "unplug-multi": dict(TEACH, teacher_config={"variation": 0.2, "demo_heights": [0.03, 0.07, 0.11]}, runs=5),
-    "disturbance": dict(TEACH, runs=4, phases=("teach", "with_prior", "without_prior"),
+    "disturbance": dict(TEACH, runs=5, phases=("teach", "with_prior", "without_prior"),
                         # the authors raised the prior's force bound from 10 N to 20 N (REFERENCE §2)
                         disturbed=dict(task="disturbance", teacher_config={"duration_s": 10.0},
                                        policy_config={"max_stabilising_force": 20.0})),
