@@ -41,6 +41,49 @@ def test_the_prior_lowers_the_disturbed_goal_error(tmp_path):
     assert run["teach"]["success"]
     assert run["with_prior"]["goal_error_m"] < run["without_prior"]["goal_error_m"]
     assert (tmp_path / "disturbance" / "disturbance.png").stat().st_size > 0
+    # the processes in lockstep are a function of the seed: one process stepping the same session agrees
+    here = _disturbance_in_process(seed=0)
+    for variant in ("with_prior", "without_prior"):
+        for key in ("goal_error_m", "max_error_m", "final_error_m"):
+            assert here[variant][key] == pytest.approx(run[variant][key], rel=1e-9, abs=1e-12), (variant, key)
+
+
+def _disturbance_in_process(seed: int) -> dict:
+    """The disturbance experiment's run for ``seed`` in one process: teach, then execute the saved model."""
+    from ilosa import PolicyConfig
+    from services.experiments import unplug as exp
+    from services.experiments.recording import from_trace
+    from teleop.teacher import make_teacher
+
+    spec = exp.SPECS["disturbance"]
+    taught = run_session(spec["scene"], lambda info: make_teacher(spec["task"], info,
+                                                                  {**spec["teacher_config"], "seed": seed}),
+                         policy_config=PolicyConfig.from_dict(spec["policy_config"]), seed=seed)
+    assert taught.teacher.success
+    blob = taught.session.policy
+    out = {}
+    for variant in spec["phases"][1:]:
+        d = spec["disturbed"]
+        overrides = {**d["policy_config"], "use_stabilisation": variant == "with_prior"}
+        policy = _copy(blob)
+        policy.configure_execution_inplace(**overrides)  # as the policy server does with --load
+        res = run_session(spec["scene"], lambda info: make_teacher(d["task"], info,
+                                                                   {**d["teacher_config"], "seed": seed}),
+                          policy_config=policy.config, seed=seed, policy=policy)
+        out[variant] = exp.analyse("disturbance", from_trace(res.trace), res.teacher.rounds)
+    return out
+
+
+def _copy(policy):
+    import tempfile
+    from pathlib import Path
+
+    from ilosa import Policy
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "model.npz"
+        policy.save(path)
+        return Policy.load(path)
 
 
 def test_in_process_session_matches_itself_for_a_seed():
