@@ -20,13 +20,24 @@ exactly one command with ``state_seq = k``, after the teacher's feedback for
 ``k`` (when a teacher takes part) has been applied, so that a seed fixes every
 number. All learning happens in :class:`ilosa.Policy`; this module only decodes,
 calls it, encodes and publishes.
+
+Persistence: the model is saved (atomically: written beside, then renamed) on ``save``, after
+training when ``--model`` is given, and at shutdown. Every correction and goal mark is written to an
+append-only journal (``--journal``, default ``<model>.journal``; :mod:`services.journal`) before it
+is applied, against the last saved or loaded model file (its *base*); every save, load or training
+starts the journal afresh against the new base. Started with ``--load M``, the server replays a
+journal whose base is M, so a server killed at any moment comes back with every applied correction.
+A journal for another model, or one not replayed because ``--load`` was not given, is never applied
+and never overwritten: the server warns and writes no journal in that run.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -38,6 +49,7 @@ from ilosa import Policy, PolicyConfig
 from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
+from .journal import Journal, JournalError, file_digest, read_journal, replay
 from .teaching import TeachingSession, policy_or_error
 from .session import (Node, Reply, add_session_arguments, session_options_from_args, setup_logging,
                       stop_on_signals)
@@ -54,7 +66,9 @@ class ServerConfig:
     rate_hz: control rate, commands per second (paper: 100 Hz; up to 1 kHz).
     record_hz: demonstration recording rate (authors: 10 Hz).
     clock: ``realtime`` or ``lockstep``.
-    model_path: where the model is saved on request without a path and at shutdown.
+    model_path: where the model is saved on request without a path, after training and at shutdown.
+    journal_path: the append-only journal of corrections (None: no journal).
+    journal_fsync: force every journal record to the disk (survives a power loss, not only a crash).
     status_hz: status messages per second (by the state clock).
     state_timeout_s: realtime only; no command is sent from a state older than this.
     seed: seed of the training restarts.
@@ -71,6 +85,8 @@ class ServerConfig:
     state_timeout_s: float = 0.1
     seed: int = 0
     expect_teacher: bool = False
+    journal_path: str | None = None
+    journal_fsync: bool = False
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 1000.0:
@@ -89,10 +105,12 @@ class PolicyServer:
     """Wraps a :class:`services.teaching.TeachingSession`; it is touched only from the thread running :meth:`run`."""
 
     def __init__(self, node: Node, cfg: ServerConfig, policy_config: PolicyConfig,
-                 policy: Policy | None = None) -> None:
+                 policy: Policy | None = None, journal: Journal | None = None) -> None:
+        """``journal``: already started against the model ``policy`` was loaded from (see :func:`open_journal`)."""
         self.node, self.cfg = node, cfg
         self.keys = node.keys
-        self.session = TeachingSession(policy_config, policy, record_hz=cfg.record_hz, seed=cfg.seed)
+        self.session = TeachingSession(policy_config, policy, record_hz=cfg.record_hz, seed=cfg.seed,
+                                       journal=journal, on_trained=self._after_training)
         self._inbox: queue.Queue = queue.Queue()
         self._feedback: dict[int, dict] = {}
         self._buttons: list[dict] = []
@@ -150,6 +168,7 @@ class PolicyServer:
             if not path:
                 raise ConfigError("load needs a 'path' (no --model given)")
             self.session.load(policy_or_error(path), str(path))
+            self._start_journal(str(path), self.policy)
             self._publish_events()
             return {"n_points": self.policy.size}
         if verb == "status":
@@ -168,10 +187,39 @@ class PolicyServer:
         if self.policy is None:
             raise IlosaError("nothing to save: no trained policy yet")
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        self.policy.save(path)
-        self.events.send({"t": self.session.now, "source": "policy", "name": "model_saved",
-                          "detail": {"path": str(path), "n_points": self.policy.size}})
+        tmp = f"{path}.tmp"
+        self.policy.save(tmp)
+        os.replace(tmp, path)  # a crash mid-save leaves the previous file (and its journal) whole
+        if self.cfg.journal_path:  # go on from the file's own copy, which a journal replay starts from
+            self._start_journal(str(path), policy_or_error(str(path)))
+        self.session.events.append(("model_saved", {"path": str(path), "n_points": self.policy.size}))
+        self._publish_events()  # after "trained" when training asked for this save
         return str(path)
+
+    def _start_journal(self, base_path: str, policy: Policy) -> None:
+        """Continue with ``policy`` (read from ``base_path``) and a fresh journal against that file."""
+        if not self.cfg.journal_path:
+            return
+        try:
+            journal = Journal.create(self.cfg.journal_path, base_path, fsync=self.cfg.journal_fsync)
+        except JournalError as exc:
+            self.session.rebase(policy, None)
+            log.error("corrections are not journaled from now on: %s", exc)
+            return
+        self.session.rebase(policy, journal)
+        log.info("journal %s started against %s", self.cfg.journal_path, base_path)
+
+    def _after_training(self) -> None:
+        """A new policy has no base file yet: save it (with --model) so the journal has one."""
+        if not self.cfg.journal_path:
+            return
+        if not self.cfg.model_path:
+            log.warning("corrections to the trained policy are not journaled: no --model to save it to")
+            return
+        try:
+            self.save()
+        except (IlosaError, OSError) as exc:
+            log.error("could not save the trained model, corrections are not journaled: %s", exc)
 
     def _publish_events(self) -> None:
         for name, detail in self.session.take_events():
@@ -278,6 +326,37 @@ class PolicyServer:
                     deadline = time.monotonic()
 
 
+def open_journal(path: str | None, load: str | None, policy: Policy | None,
+                 fsync: bool) -> tuple[Journal | None, bool]:
+    """The journal at start-up: replay it onto ``policy`` if its base is the file ``load``.
+
+    Returns (the open journal or None, whether ``path`` may be written in this run). A journal of
+    another base, or found without ``--load``, is left as it is (and not written) if it holds
+    records; an empty one may be replaced. Raises JournalError if the file is corrupt.
+    """
+    if not path:
+        return None, False
+    try:
+        contents = read_journal(path) if Path(path).exists() else None
+    except JournalError as exc:
+        raise JournalError(f"{exc}; move it away, or start with --no-journal or another --journal") from None
+    if contents is not None and load is not None and contents.base_sha256 == file_digest(load):
+        n = replay(policy, contents.records)
+        log.info("journal %s: replayed %d record(s) onto %s (%d points, %d corrections)",
+                 path, n, load, policy.size, policy.n_corrections)
+        return Journal.resume(path, contents, fsync=fsync), True
+    if contents is not None and contents.records:
+        log.warning("journal %s holds %d record(s) for model %s (sha256 %s), not %s: not replayed, left "
+                    "as it is, and no journal is kept in this run (start with --load %s to replay it, "
+                    "or move it away)", path, len(contents.records), contents.base_path or "?",
+                    contents.base_sha256[:12], load or "the model given", contents.base_path or "its model")
+        return None, False
+    if load is None:
+        return None, True
+    log.info("journal %s started against %s", path, load)
+    return Journal.create(path, load, fsync=fsync), True
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_session_arguments(parser)
     g = parser.add_argument_group("policy server")
@@ -286,6 +365,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--clock", choices=CLOCKS, default="realtime", help="clock (default %(default)s)")
     g.add_argument("--model", default=None, help="model file: saved on request and at shutdown")
     g.add_argument("--load", default=None, metavar="FILE", help="load a saved model at start")
+    g.add_argument("--journal", default=None, metavar="FILE",
+                   help="append-only journal of corrections, replayed at start with --load "
+                        "(default: <model>.journal with --model)")
+    g.add_argument("--no-journal", action="store_true", help="keep no journal")
+    g.add_argument("--journal-fsync", action="store_true",
+                   help="force every journal record to the disk (survives a power loss, slower)")
     g.add_argument("--execute", action="store_true", help="start executing right away (with --load)")
     g.add_argument("--policy-config", default=None, metavar="FILE",
                    help="JSON file of PolicyConfig fields; with --load only the execution fields "
@@ -303,9 +388,11 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     try:
         opts = session_options_from_args(args)
+        journal_path = None if args.no_journal else args.journal or (f"{args.model}.journal" if args.model else None)
         cfg = ServerConfig(rate_hz=args.rate, record_hz=args.record_rate, clock=args.clock,
                            model_path=args.model, seed=args.seed,
-                           expect_teacher=args.expect_teacher)
+                           expect_teacher=args.expect_teacher, journal_path=journal_path,
+                           journal_fsync=args.journal_fsync)
         overrides = load_json_config(args.policy_config) if args.policy_config else {}
         policy = policy_or_error(args.load) if args.load else None
         if policy is not None:  # a learned policy keeps its data; only execution settings may change
@@ -313,13 +400,16 @@ def main(argv: list[str] | None = None) -> int:
             pcfg = policy.config
         else:
             pcfg = PolicyConfig.from_dict(overrides)
+        journal, usable = open_journal(journal_path, args.load, policy, cfg.journal_fsync)
+        if not usable:
+            cfg = dataclasses.replace(cfg, journal_path=None)
     except IlosaError as exc:
         log.error("%s", exc)
         return 2
     stop = threading.Event()
     stop_on_signals(stop)
     with Node("policy", opts, log) as node:
-        server = PolicyServer(node, cfg, pcfg, policy)
+        server = PolicyServer(node, cfg, pcfg, policy, journal)
         if policy is not None and args.execute:
             server.session.handle("execute", None)
         log.info("policy server up (%s clock, %.0f Hz, mode %s)", cfg.clock, cfg.rate_hz, server.mode)

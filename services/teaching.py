@@ -6,6 +6,11 @@ robot state (a dict shaped like the ``state`` message) with the button events an
 for it, and returns the ``impedance`` command to send (a dict without ``seq``). Events (recording
 started, trained, goal marked, ...) are queued on :attr:`TeachingSession.events` for the caller to
 publish. The policy server wraps this class; tests and the in-process harness use it directly.
+
+With a :class:`services.journal.Journal` attached (:attr:`TeachingSession.journal`), every correction
+and goal mark is written to it before it is applied to the policy. Training, loading and resetting
+detach the journal (it belongs to the previous base model); the owner attaches a new one against the
+saved new base, and may be told when training made one through ``on_trained``.
 """
 
 from __future__ import annotations
@@ -13,12 +18,14 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import IlosaError
+
+from .journal import Journal, JournalError
 
 log = logging.getLogger("ilosa.policy")
 
@@ -30,16 +37,23 @@ class TeachingSession:
 
     record_hz: demonstration recording rate [Hz] (authors: 10 Hz), by the robot clock.
     seed: seed of the training restarts.
+    journal: where each correction and goal mark is recorded before it is applied (None: nowhere);
+      it must have been started against the model ``policy`` was loaded from.
+    on_trained: called with no arguments after training made a new policy (the journal is then
+      detached; the policy server saves the model and attaches a journal against it).
     """
 
     def __init__(self, policy_config: PolicyConfig = PolicyConfig(), policy: Policy | None = None,
-                 record_hz: float = 10.0, seed: int = 0) -> None:
+                 record_hz: float = 10.0, seed: int = 0, journal: Journal | None = None,
+                 on_trained: Callable[[], None] | None = None) -> None:
         self.policy_config, self.policy, self.record_hz, self.seed = policy_config, policy, record_hz, seed
+        self.journal, self.on_trained = journal, on_trained
         self.mode = "trained" if policy is not None else "idle"
         self.demos: list[list[np.ndarray]] = []
         self.demo_joints: list[list[np.ndarray]] = []
         self.events: list[tuple[str, dict[str, Any]]] = []
-        self.counters = {"ticks": 0, "feedback_applied": 0, "goal_marks": 0, "commands_refused": 0}
+        self.counters = {"ticks": 0, "feedback_applied": 0, "goal_marks": 0, "commands_refused": 0,
+                         "journal_errors": 0}
         self.last_variance = 1.0
         self.now = 0.0
         self._last_record_t = -math.inf
@@ -80,9 +94,12 @@ class TeachingSession:
             self.mode = "trained" if self.policy is not None else "idle"
         elif name == "goal" and self.mode in ("executing", "trained") and self.policy is not None \
                 and state is not None:
-            self.policy.mark_goal(np.asarray(state["tcp_pos"], dtype=float))
-            self.counters["goal_marks"] += 1
-            self._event("goal_marked", position=[float(v) for v in state["tcp_pos"]], n_points=self.policy.size)
+            x = np.asarray(state["tcp_pos"], dtype=float)
+            if self._journaled("goal", x):
+                self.policy.mark_goal(x)
+                self.counters["goal_marks"] += 1
+                self._event("goal_marked", position=[float(v) for v in state["tcp_pos"]],
+                            n_points=self.policy.size)
 
     def train(self) -> None:
         keep = [i for i, d in enumerate(self.demos) if len(d) > 2]
@@ -91,19 +108,54 @@ class TeachingSession:
         self.mode = "training"
         t0 = time.perf_counter()
         self.policy = Policy.from_demonstrations(demos, joints=joints, config=self.policy_config, seed=self.seed)
+        self.detach_journal()
         took = time.perf_counter() - t0
         log.info("trained on %d demonstration(s): %d points in %.2f s", len(demos), self.policy.size, took)
         self.mode = "trained"
         self._event("trained", n_points=self.policy.size, demos=len(demos), training_s=round(took, 3),
                     hyperparameters={k: float(v) for k, v in self.policy.hyperparameters.items()})
+        if self.on_trained is not None:
+            self.on_trained()
 
     def load(self, policy: Policy, source: str) -> None:
+        self.detach_journal()
         self.policy = policy
         self.mode = "trained"
         self._event("model_loaded", path=source, n_points=policy.size)
 
     def reset(self) -> None:
+        self.detach_journal()
         self.policy, self.demos, self.demo_joints, self.mode = None, [], [], "idle"
+
+    def rebase(self, policy: Policy, journal: Journal | None) -> None:
+        """Continue from ``policy`` (just loaded from a saved base model) with ``journal`` started against it.
+
+        The mode and demonstrations stay; a policy read back from its file is used from here on, so
+        that the journal's replay onto that file rebuilds this policy bit for bit.
+        """
+        self.detach_journal()
+        self.policy, self.journal = policy, journal
+
+    def _journaled(self, kind: str, x: np.ndarray, inc: np.ndarray | None = None) -> bool:
+        """Record a feedback input before it is applied; False (and not applied) if the journal failed."""
+        if self.journal is None:
+            return True
+        try:
+            if kind == "goal":
+                self.journal.record_goal(x)
+            else:
+                self.journal.record_correction(x, inc)
+        except JournalError as exc:
+            self.counters["journal_errors"] += 1
+            log.error("%s input not applied: %s", kind, exc)
+            return False
+        return True
+
+    def detach_journal(self) -> None:
+        """Close and drop the journal (its file stays as it is)."""
+        if self.journal is not None:
+            self.journal.close()
+            self.journal = None
 
     # -- one tick --------------------------------------------------------------------------------------
     def tick(self, state: dict, buttons: list[str], feedback: list[np.ndarray]) -> dict[str, Any]:
@@ -115,8 +167,9 @@ class TeachingSession:
         for inc in feedback:
             inc = np.asarray(inc, dtype=float)
             if self.mode == "executing" and np.any(inc != 0.0):
-                self.policy.correct(x, inc)
-                self.counters["feedback_applied"] += 1
+                if self._journaled("correct", x, inc):
+                    self.policy.correct(x, inc)
+                    self.counters["feedback_applied"] += 1
         if self.mode == "recording" and self.now - self._last_record_t >= 1.0 / self.record_hz - 1e-9:
             self.demos[-1].append(x.copy())
             self.demo_joints[-1].append(np.asarray(state["q"], dtype=float))

@@ -1,0 +1,294 @@
+"""An append-only journal of the feedback a policy server applied, so corrections survive a crash.
+
+A saved model file is the *base*; the journal holds every feedback input applied to it since, in
+order. Loading the base and calling the same :class:`ilosa.Policy` methods with the same arguments in
+the same order rebuilds, bit for bit, the policy the server had (``Policy.correct`` and
+``Policy.mark_goal`` are deterministic). Pure file I/O: no Zenoh, no clock.
+
+File format, version 1 (big-endian)::
+
+    magic   8 bytes  b"ILOSAJL1"
+    frame   header:  {"format": "ilosa-journal", "version": 1,
+                      "base_sha256": hex SHA-256 of the base model file's bytes,
+                      "base_path": the path it was saved to (informative only)}
+    frame   record:  {"seq": 0, "kind": "correct", "x": [3 floats, m], "feedback": [3 floats, m]}
+    frame   record:  {"seq": 1, "kind": "goal", "x": [3 floats, m]}
+    ...
+
+    frame = length (uint32, payload bytes) | CRC-32 of the payload (uint32) | payload (msgpack map)
+
+Floats are msgpack float64, so positions and increments come back bit-identical. ``seq`` counts the
+records from 0 without gaps. A crash in the middle of writing leaves at most the last frame short or
+with a wrong CRC; a reader drops that *torn tail* (and a writer reopening the file truncates it). A
+bad frame followed by further data is corruption, not a torn write, and is an error.
+
+Durability: each record is handed to the operating system with one ``os.write`` before the correction
+is applied. Without ``fsync`` (the default) a record then survives a crash of the process (SIGKILL,
+a segfault, an exception) because it is in the kernel's page cache, but not a power loss or a kernel
+crash. With ``fsync=True`` every record is also forced to the disk before the call returns, so it
+survives a power loss too, at the cost of one disk flush (milliseconds on many disks) per correction.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import struct
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from ilosa.errors import IlosaError
+
+log = logging.getLogger("ilosa.journal")
+
+MAGIC = b"ILOSAJL1"
+FORMAT = "ilosa-journal"
+VERSION = 1
+KINDS = ("correct", "goal")
+_FRAME = struct.Struct(">II")  # payload length, CRC-32 of the payload
+MAX_FRAME = 1 << 16  # bytes; a record is under 100 bytes, a header under 1 KiB
+
+
+class JournalError(IlosaError):
+    """A journal file is unreadable, corrupt, of another version, or for another base model."""
+
+
+@dataclass(frozen=True)
+class Record:
+    """One applied feedback input.
+
+    seq: position in the journal, from 0.
+    kind: ``correct`` (a teleoperated attractor increment) or ``goal`` (a goal mark).
+    x: (3,) measured TCP position where it was applied [m].
+    feedback: (3,) attractor increment [m] for ``correct``; None for ``goal``.
+    """
+
+    seq: int
+    kind: str
+    x: np.ndarray
+    feedback: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class JournalContents:
+    """What :func:`read_journal` found.
+
+    base_sha256, base_path: the header's base model.
+    records: the intact records, in order.
+    valid_bytes: length of the intact prefix of the file [bytes]; torn_bytes: what follows it.
+    """
+
+    base_sha256: str
+    base_path: str
+    records: tuple[Record, ...]
+    valid_bytes: int
+    torn_bytes: int
+
+
+def file_digest(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of the bytes of the file at ``path`` (a model file: the journal's base)."""
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    except OSError as exc:
+        raise JournalError(f"cannot read base model {path}: {exc}") from exc
+    return h.hexdigest()
+
+
+def _vector(value: Any, name: str) -> np.ndarray:
+    v = np.asarray(value, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise JournalError(f"{name} must be 3 finite numbers [m], got {value!r}")
+    return v
+
+
+def _frame(payload: dict) -> bytes:
+    body = msgpack.packb(payload, use_bin_type=True)
+    return _FRAME.pack(len(body), zlib.crc32(body)) + body
+
+
+def _encode(record: Record) -> bytes:
+    fields: dict[str, Any] = {"seq": record.seq, "kind": record.kind, "x": [float(v) for v in record.x]}
+    if record.kind == "correct":
+        fields["feedback"] = [float(v) for v in record.feedback]
+    return _frame(fields)
+
+
+def _decode_record(payload: Any, where: str) -> Record:
+    if not isinstance(payload, dict) or payload.get("kind") not in KINDS:
+        raise JournalError(f"{where}: not a record (kind must be one of {', '.join(KINDS)})")
+    expected = {"seq", "kind", "x"} | ({"feedback"} if payload["kind"] == "correct" else set())
+    if set(payload) != expected:
+        raise JournalError(f"{where}: fields {sorted(payload)}, expected {sorted(expected)}")
+    seq = payload["seq"]
+    if not isinstance(seq, int) or isinstance(seq, bool):
+        raise JournalError(f"{where}: seq {seq!r} is not an integer")
+    fb = _vector(payload["feedback"], f"{where} feedback") if payload["kind"] == "correct" else None
+    return Record(seq, payload["kind"], _vector(payload["x"], f"{where} x"), fb)
+
+
+def _frames(data: bytes, start: int):
+    """Yield (offset, payload bytes or None for a bad frame, end) from ``start``; stops at the first bad frame."""
+    pos = start
+    while pos < len(data):
+        if len(data) - pos < _FRAME.size:
+            yield pos, None, len(data)
+            return
+        length, crc = _FRAME.unpack_from(data, pos)
+        end = pos + _FRAME.size + length
+        body = data[pos + _FRAME.size:end]
+        if not 0 < length <= MAX_FRAME or end > len(data) or zlib.crc32(body) != crc:
+            yield pos, None, min(end, len(data)) if 0 < length <= MAX_FRAME else pos + _FRAME.size
+            return
+        yield pos, body, end
+        pos = end
+
+
+def read_journal(path: str | os.PathLike) -> JournalContents:
+    """Read and check a journal file; a torn last frame is ignored (and counted in ``torn_bytes``).
+
+    Raises JournalError when the file is unreadable, does not start with a valid version-1 header,
+    holds a bad frame with data after it, a record of unknown shape, or sequence numbers with a gap.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise JournalError(f"cannot read journal {path}: {exc}") from exc
+    if data[:len(MAGIC)] != MAGIC:
+        raise JournalError(f"{path}: not an ilosa journal (starts with {data[:len(MAGIC)]!r}, "
+                           f"expected {MAGIC!r})")
+    frames = _frames(data, len(MAGIC))
+    first = next(frames, None)
+    if first is None or first[1] is None:
+        raise JournalError(f"{path}: the header frame is missing or damaged")
+    try:
+        header = msgpack.unpackb(first[1], raw=False)
+    except (ValueError, msgpack.UnpackException) as exc:
+        raise JournalError(f"{path}: the header is not msgpack ({exc})") from exc
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise JournalError(f"{path}: header format {header.get('format') if isinstance(header, dict) else None!r},"
+                           f" expected {FORMAT!r}")
+    if header.get("version") != VERSION:
+        raise JournalError(f"{path}: journal version {header.get('version')!r}, this reads version {VERSION}")
+    base = header.get("base_sha256")
+    if not isinstance(base, str) or len(base) != 64:
+        raise JournalError(f"{path}: header base_sha256 {base!r} is not a hex SHA-256")
+    records: list[Record] = []
+    valid = first[2]
+    for pos, body, end in frames:
+        if body is None:
+            if end < len(data) and any(data[pos:]):  # a zero-filled tail is what a power loss can leave
+                raise JournalError(f"{path}: damaged frame at byte {pos} with {len(data) - end} bytes after it; "
+                                   f"the journal is corrupt (not a torn last write)")
+            break
+        try:
+            payload = msgpack.unpackb(body, raw=False)
+        except (ValueError, msgpack.UnpackException) as exc:
+            raise JournalError(f"{path}: frame at byte {pos} is not msgpack ({exc})") from exc
+        rec = _decode_record(payload, f"{path} byte {pos}")
+        if rec.seq != len(records):
+            raise JournalError(f"{path}: record seq {rec.seq} at byte {pos}, expected {len(records)}")
+        records.append(rec)
+        valid = end
+    return JournalContents(base, str(header.get("base_path", "")), tuple(records), valid, len(data) - valid)
+
+
+class Journal:
+    """An open journal, appending records for one base model. Use :meth:`create` or :meth:`resume`.
+
+    path: the journal file. fsync: force every record to the disk (see the module docstring).
+    """
+
+    def __init__(self, path: Path, fd: int, base_sha256: str, next_seq: int, fsync: bool) -> None:
+        self.path, self._fd, self.base_sha256, self.next_seq, self.fsync = path, fd, base_sha256, next_seq, fsync
+
+    @classmethod
+    def create(cls, path: str | os.PathLike, base_path: str | os.PathLike, fsync: bool = False) -> "Journal":
+        """Start an empty journal against the model file ``base_path``, replacing ``path`` atomically."""
+        path = Path(path)
+        digest = file_digest(base_path)
+        tmp = path.with_name(path.name + ".tmp")
+        header = _frame({"format": FORMAT, "version": VERSION, "base_sha256": digest, "base_path": str(base_path)})
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as fh:
+                fh.write(MAGIC + header)
+                fh.flush()
+                if fsync:
+                    os.fsync(fh.fileno())
+            os.replace(tmp, path)
+            if fsync:
+                _fsync_dir(path.parent)
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+        except OSError as exc:
+            raise JournalError(f"cannot create journal {path}: {exc}") from exc
+        return cls(path, fd, digest, 0, fsync)
+
+    @classmethod
+    def resume(cls, path: str | os.PathLike, contents: JournalContents, fsync: bool = False) -> "Journal":
+        """Reopen a journal read with :func:`read_journal` for appending, cutting off its torn tail."""
+        path = Path(path)
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+            if contents.torn_bytes:
+                os.ftruncate(fd, contents.valid_bytes)
+                log.warning("journal %s: dropped a torn last record (%d bytes)", path, contents.torn_bytes)
+        except OSError as exc:
+            raise JournalError(f"cannot reopen journal {path}: {exc}") from exc
+        return cls(path, fd, contents.base_sha256, len(contents.records), fsync)
+
+    def record_correction(self, x, feedback) -> None:
+        """Append a correction: feedback (3,) [m] applied at x (3,) [m]. Call it before applying it."""
+        self._append(Record(self.next_seq, "correct", _vector(x, "x"), _vector(feedback, "feedback")))
+
+    def record_goal(self, x) -> None:
+        """Append a goal mark at x (3,) [m]. Call it before applying it."""
+        self._append(Record(self.next_seq, "goal", _vector(x, "x")))
+
+    def _append(self, record: Record) -> None:
+        if self._fd < 0:
+            raise JournalError(f"journal {self.path} is closed")
+        data = memoryview(_encode(record))
+        try:
+            while data:  # one write for a small frame on a regular file; the loop covers short writes
+                data = data[os.write(self._fd, data):]
+            if self.fsync:
+                os.fsync(self._fd)
+        except OSError as exc:
+            raise JournalError(f"cannot append to journal {self.path}: {exc}") from exc
+        self.next_seq += 1
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def replay(policy, records) -> int:
+    """Apply ``records`` to ``policy`` (an :class:`ilosa.Policy`) in order; returns how many were applied."""
+    for rec in records:
+        try:
+            if rec.kind == "correct":
+                policy.correct(rec.x, rec.feedback)
+            else:
+                policy.mark_goal(rec.x)
+        except IlosaError as exc:
+            raise JournalError(f"journal record {rec.seq} ({rec.kind}) cannot be applied: {exc}") from exc
+    return len(records)

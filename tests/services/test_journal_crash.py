@@ -1,0 +1,103 @@
+"""A SIGKILLed policy server loses no correction: restarted with --load, it replays its journal.
+
+Real processes on 127.0.0.1 (multicast off): one policy server executing a saved model with --model
+(so the journal is <model>.journal). The test's own session publishes a fixed robot state, sends
+corrections and a goal press, reads the commands and status, kills the server with SIGKILL, starts
+another with the same arguments and compares. The oracle is the library: the same inputs applied by
+hand to a freshly loaded model.
+"""
+
+import signal
+import threading
+
+import numpy as np
+
+from ilosa import Policy
+
+from .messages import VALID
+from .procs import Inbox, Mesh, wait_alive
+
+X = np.array([0.46, -0.08, 0.27])  # near the conftest model's demonstration start
+INCREMENTS = [np.array(v) for v in ([0.0, 0.0, 0.01], [0.005, -0.004, 0.0], [0.0, 0.008, 0.003],
+                                    [-0.006, 0.0, 0.004], [0.002, 0.002, -0.002])]
+GOAL_AFTER = 3  # the goal is pressed after this many corrections
+
+
+def publish_states(node, stop):
+    port = node.sender(node.keys.state, "state")
+    msg = {k: v for k, v in VALID["state"].items() if k != "seq"}
+    msg.update(tcp_pos=X.tolist(), clock="realtime", mode="impedance")
+    t = 0.0
+    while not stop.is_set():  # ends when the test sets stop
+        port.send({**msg, "t": t})
+        t += 0.01
+        stop.wait(0.01)
+
+
+def command_after(cmds, status, n_corrections):
+    """The first command sent after the status reports ``n_corrections``."""
+    status.wait_for(lambda k, m: m["mode"] == "executing" and m["n_corrections"] == n_corrections, timeout=20)
+    start = len(cmds.snapshot())
+    _, cmd = cmds.wait_for(lambda k, m: m["mode"] == "impedance", timeout=10, start=start)
+    _, st = status.snapshot()[-1]
+    return cmd, st
+
+
+def test_sigkilled_policy_restarts_with_every_correction(model_file, tmp_path):
+    model = tmp_path / "model.npz"
+    model.write_bytes(model_file.read_bytes())
+    args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute",
+            "--model", str(model))
+    base = Policy.load(model)
+    mesh = Mesh(1)
+    stop = threading.Event()
+    try:
+        server = mesh.start(0, *args, log=tmp_path / "policy1.log")
+        with mesh.node() as node:
+            status, cmds = Inbox(), Inbox()
+            node.subscribe(node.keys.policy_status, "policy_status", status)
+            node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
+            threading.Thread(target=publish_states, args=(node, stop), daemon=True).start()
+            wait_alive(node, ["policy"])
+            command_after(cmds, status, base.n_corrections)
+            feedback = node.sender(node.keys.teleop_feedback, "feedback", block=True)
+            buttons = node.sender(node.keys.teleop_buttons, "buttons", block=True)
+            for i, inc in enumerate(INCREMENTS):
+                if i == GOAL_AFTER:
+                    buttons.send({"t": 0.0, "state_seq": -1, "buttons": 1, "event": "goal", "source": "scripted"})
+                    status.wait_for(lambda k, m: m["n_corrections"] == base.n_corrections + i + 1, timeout=10)
+                feedback.send({"t": 0.0, "state_seq": -1, "translation": inc.tolist(), "rotation": [0.0] * 3,
+                               "source": "scripted", "buttons_seq": -1})
+                n = base.n_corrections + i + 1 + (i >= GOAL_AFTER)
+                status.wait_for(lambda k, m: m["n_corrections"] == n, timeout=10)  # applied before the next
+            n_total = base.n_corrections + len(INCREMENTS) + 1
+            killed_cmd, killed_status = command_after(cmds, status, n_total)
+            server.send_signal(signal.SIGKILL)
+            server.wait(timeout=10)
+            assert Policy.load(model).n_corrections == base.n_corrections  # nothing was saved
+
+            for inbox in (status, cmds):
+                with inbox.lock:
+                    inbox.items.clear()
+            server = mesh.start(0, *args, log=tmp_path / "policy2.log")
+            restarted_cmd, restarted_status = command_after(cmds, status, n_total)
+    finally:
+        stop.set()
+        mesh.stop()
+    assert "replayed 6 record(s)" in (tmp_path / "policy2.log").read_text()
+    for field in ("n_points", "n_corrections", "n_appended"):
+        assert restarted_status[field] == killed_status[field], field
+    for field in ("attractor", "stiffness", "nullspace_stiffness"):
+        assert np.array_equal(restarted_cmd[field], killed_cmd[field]), field
+    oracle = Policy.load(model_file)
+    for i, inc in enumerate(INCREMENTS):
+        if i == GOAL_AFTER:
+            oracle.mark_goal(X)
+        oracle.correct(X, inc)
+    expected = oracle.query(X)
+    assert oracle.size == killed_status["n_points"]
+    assert np.array_equal(killed_cmd["attractor"], expected.attractor)
+    assert np.array_equal(killed_cmd["stiffness"], expected.stiffness)
+    # the second server saved at shutdown: the model holds every correction and the journal starts afresh
+    assert Policy.load(model).n_corrections == n_total
+    assert "no journal" not in (tmp_path / "policy2.log").read_text()
