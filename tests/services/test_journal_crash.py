@@ -9,6 +9,7 @@ hand to a freshly loaded model.
 
 import signal
 import threading
+import time
 
 import numpy as np
 
@@ -23,13 +24,14 @@ INCREMENTS = [np.array(v) for v in ([0.0, 0.0, 0.01], [0.005, -0.004, 0.0], [0.0
 GOAL_AFTER = 3  # the goal is pressed after this many corrections
 
 
-def publish_states(node, stop):
+def publish_states(node, stop, where=None):
+    """The robot state at ``X``, or at ``where["x"]`` (changed by the test), every 10 ms of robot time."""
     port = node.sender(node.keys.state, "state")
     msg = {k: v for k, v in VALID["state"].items() if k != "seq"}
     msg.update(tcp_pos=X.tolist(), clock="realtime", mode="impedance")
     t = 0.0
     while not stop.is_set():  # ends when the test sets stop
-        port.send({**msg, "t": t})
+        port.send({**msg, "t": t, **({"tcp_pos": list(where["x"])} if where else {})})
         t += 0.01
         stop.wait(0.01)
 
@@ -41,6 +43,27 @@ def command_after(cmds, status, n_corrections):
     _, cmd = cmds.wait_for(lambda k, m: m["mode"] == "impedance", timeout=10, start=start)
     _, st = status.snapshot()[-1]
     return cmd, st
+
+
+def send_corrections(node, status, n0, goal_after=GOAL_AFTER):
+    """Send INCREMENTS with a goal press after ``goal_after`` of them, each applied before the next."""
+    feedback = node.sender(node.keys.teleop_feedback, "feedback", block=True)
+    buttons = node.sender(node.keys.teleop_buttons, "buttons", block=True)
+    for i, inc in enumerate(INCREMENTS):
+        if i == goal_after:
+            buttons.send({"t": 0.0, "state_seq": -1, "buttons": 1, "event": "goal", "source": "scripted"})
+            status.wait_for(lambda k, m: m["n_corrections"] == n0 + i + 1, timeout=10)
+        feedback.send({"t": 0.0, "state_seq": -1, "translation": inc.tolist(), "rotation": [0.0] * 3,
+                       "source": "scripted", "buttons_seq": -1})
+        n = n0 + i + 1 + (i >= goal_after)
+        status.wait_for(lambda k, m: m["n_corrections"] == n, timeout=10)
+    return n0 + len(INCREMENTS) + 1
+
+
+def clear(*inboxes):
+    for inbox in inboxes:
+        with inbox.lock:
+            inbox.items.clear()
 
 
 def test_sigkilled_policy_restarts_with_every_correction(model_file, tmp_path):
@@ -57,30 +80,21 @@ def test_sigkilled_policy_restarts_with_every_correction(model_file, tmp_path):
             status, cmds = Inbox(), Inbox()
             node.subscribe(node.keys.policy_status, "policy_status", status)
             node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
-            threading.Thread(target=publish_states, args=(node, stop), daemon=True).start()
+            publisher = threading.Thread(target=publish_states, args=(node, stop), daemon=True)
+            publisher.start()
             wait_alive(node, ["policy"])
             command_after(cmds, status, base.n_corrections)
-            feedback = node.sender(node.keys.teleop_feedback, "feedback", block=True)
-            buttons = node.sender(node.keys.teleop_buttons, "buttons", block=True)
-            for i, inc in enumerate(INCREMENTS):
-                if i == GOAL_AFTER:
-                    buttons.send({"t": 0.0, "state_seq": -1, "buttons": 1, "event": "goal", "source": "scripted"})
-                    status.wait_for(lambda k, m: m["n_corrections"] == base.n_corrections + i + 1, timeout=10)
-                feedback.send({"t": 0.0, "state_seq": -1, "translation": inc.tolist(), "rotation": [0.0] * 3,
-                               "source": "scripted", "buttons_seq": -1})
-                n = base.n_corrections + i + 1 + (i >= GOAL_AFTER)
-                status.wait_for(lambda k, m: m["n_corrections"] == n, timeout=10)  # applied before the next
-            n_total = base.n_corrections + len(INCREMENTS) + 1
+            n_total = send_corrections(node, status, base.n_corrections)
             killed_cmd, killed_status = command_after(cmds, status, n_total)
             server.send_signal(signal.SIGKILL)
             server.wait(timeout=10)
             assert Policy.load(model).n_corrections == base.n_corrections  # nothing was saved
 
-            for inbox in (status, cmds):
-                with inbox.lock:
-                    inbox.items.clear()
+            clear(status, cmds)
             server = mesh.start(0, *args, log=tmp_path / "policy2.log")
             restarted_cmd, restarted_status = command_after(cmds, status, n_total)
+            stop.set()
+            publisher.join(timeout=5)
     finally:
         stop.set()
         mesh.stop()
@@ -101,3 +115,59 @@ def test_sigkilled_policy_restarts_with_every_correction(model_file, tmp_path):
     # the second server saved at shutdown: the model holds every correction and the journal starts afresh
     assert Policy.load(model).n_corrections == n_total
     assert "no journal" not in (tmp_path / "policy2.log").read_text()
+
+
+def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp_path):
+    """No model at start: training saves one (the journal's base), and the corrections after it survive."""
+    model = tmp_path / "taught.npz"
+    start, goal = np.array([0.45, -0.1, 0.25]), np.array([0.5, 0.1, 0.35])
+    where = {"x": start}
+    mesh = Mesh(1)
+    stop = threading.Event()
+    try:
+        server = mesh.start(0, "services.policy_server", "--clock", "realtime", "--model", str(model),
+                            log=tmp_path / "teach1.log")
+        with mesh.node() as node:
+            status, cmds = Inbox(), Inbox()
+            node.subscribe(node.keys.policy_status, "policy_status", status)
+            node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
+            publisher = threading.Thread(target=publish_states, args=(node, stop, where), daemon=True)
+            publisher.start()
+            wait_alive(node, ["policy"])
+            status.wait_for(lambda k, m: m["mode"] == "idle", timeout=20)
+            assert node.request(node.keys.policy_ctl("record"))["ok"]
+            for s in np.linspace(0.0, 1.0, 25):  # a 2.5 s demonstration, recorded at 10 Hz
+                where["x"] = start + (goal - start) * (3 * s**2 - 2 * s**3)
+                time.sleep(0.1)
+            time.sleep(0.3)
+            reply = node.request(node.keys.policy_ctl("train"), timeout=60)
+            assert reply["ok"] and reply["mode"] == "trained", reply
+            assert model.exists()  # saved after training, as the journal's base
+            trained = Policy.load(model)
+            where["x"] = X  # hold there before executing, so that every input is applied at X
+            cmds.wait_for(lambda k, m: np.array_equal(m["attractor"], X), timeout=10, start=len(cmds.snapshot()))
+            assert node.request(node.keys.policy_ctl("execute"))["ok"]
+            n_total = send_corrections(node, status, trained.n_corrections, goal_after=1)
+            killed_cmd, killed_status = command_after(cmds, status, n_total)
+            server.send_signal(signal.SIGKILL)
+            server.wait(timeout=10)
+            clear(status, cmds)
+            mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model), "--execute",
+                       "--model", str(model), log=tmp_path / "teach2.log")
+            restarted_cmd, restarted_status = command_after(cmds, status, n_total)
+            stop.set()
+            publisher.join(timeout=5)
+    finally:
+        stop.set()
+        mesh.stop()
+    assert "replayed 6 record(s)" in (tmp_path / "teach2.log").read_text()
+    for field in ("n_points", "n_corrections", "n_appended"):
+        assert restarted_status[field] == killed_status[field], field
+    for field in ("attractor", "stiffness", "nullspace_stiffness"):
+        assert np.array_equal(restarted_cmd[field], killed_cmd[field]), field
+    oracle = trained
+    for i, inc in enumerate(INCREMENTS):
+        if i == 1:
+            oracle.mark_goal(X)
+        oracle.correct(X, inc)
+    assert np.array_equal(killed_cmd["attractor"], oracle.query(X).attractor)
