@@ -210,16 +210,15 @@ class PolicyServer:
         log.info("journal %s started against %s", self.cfg.journal_path, base_path)
 
     def _after_training(self) -> None:
-        """A new policy has no base file yet: save it (with --model) so the journal has one."""
-        if not self.cfg.journal_path:
-            return
+        """A new policy has no base file yet: save it (with --model), so that the journal has one."""
         if not self.cfg.model_path:
-            log.warning("corrections to the trained policy are not journaled: no --model to save it to")
+            if self.cfg.journal_path:
+                log.warning("corrections to the trained policy are not journaled: no --model to save it to")
             return
         try:
             self.save()
         except (IlosaError, OSError) as exc:
-            log.error("could not save the trained model, corrections are not journaled: %s", exc)
+            log.error("could not save the trained model (corrections are not journaled): %s", exc)
 
     def _publish_events(self) -> None:
         for name, detail in self.session.take_events():
