@@ -172,7 +172,7 @@ def read_journal(path: str | os.PathLike) -> JournalContents:
         raise JournalError(f"{path}: the header frame is missing or damaged")
     try:
         header = msgpack.unpackb(first[1], raw=False)
-    except (ValueError, msgpack.UnpackException) as exc:
+    except (ValueError, TypeError, msgpack.UnpackException) as exc:
         raise JournalError(f"{path}: the header is not msgpack ({exc})") from exc
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise JournalError(f"{path}: header format {header.get('format') if isinstance(header, dict) else None!r},"
@@ -192,7 +192,7 @@ def read_journal(path: str | os.PathLike) -> JournalContents:
             break
         try:
             payload = msgpack.unpackb(body, raw=False)
-        except (ValueError, msgpack.UnpackException) as exc:
+        except (ValueError, TypeError, msgpack.UnpackException) as exc:
             raise JournalError(f"{path}: frame at byte {pos} is not msgpack ({exc})") from exc
         rec = _decode_record(payload, f"{path} byte {pos}")
         if rec.seq != len(records):
