@@ -115,8 +115,10 @@ class GaussianProcess:
             raise NumericalError(
                 f"Cholesky of the {X.shape[0]}×{X.shape[0]} kernel matrix failed ({exc}); "
                 "increase noise_variance or jitter, or remove duplicate inputs") from exc
-        self.X, self.Y, self.L = X, Y, L
-        self.alpha = cho_solve((L, True), Y, check_finite=False)
+        # one memory layout for L whatever made it (fit, append, a model file): LAPACK's last bits depend on it,
+        # and a policy read back from its file must predict bit for bit what the one in memory did
+        self.X, self.Y, self.L = X, Y, np.ascontiguousarray(L)
+        self.alpha = cho_solve((self.L, True), Y, check_finite=False)
         return self
 
     def solve(self, V: np.ndarray) -> np.ndarray:

@@ -127,6 +127,7 @@ class LowRankVariance:
             return
         rho = np.sqrt(rho2)
         col = (np.append(k_new, self.s2) - self.phi @ phi_p) / rho
+        col[self.pivots] = 0.0  # exactly: kz = LZ φ_p, so that Φ[pivots] is LZ bit for bit (as a loaded cache)
         col[x_idx] = rho
         w = gp.solve(col)
         r = self.rank

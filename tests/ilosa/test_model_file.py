@@ -90,3 +90,24 @@ def test_wrong_version_format_and_checksum(policy, tmp_path):
     _rewrite(path, tmp_path / "k.npz", header_change=lambda h: h["config"].update(bogus=1))
     with pytest.raises(ModelFileError, match="unknown config keys"):
         Policy.load(tmp_path / "k.npz")
+
+
+def test_a_freshly_trained_policy_and_its_file_stay_bit_identical_through_corrections(demo, tmp_path, rng):
+    """Right after fitting and through appends that add pivots, the copy read back from its file does, bit for
+    bit, what the policy in memory does: a correction journal replayed onto the file relies on it."""
+    joints = [np.tile(np.linspace(0, 1, 7), (len(demo), 1))]
+    p = Policy.from_demonstrations([demo], joints, config=PolicyConfig(n_restarts=1), seed=0)
+    path = tmp_path / "fresh.npz"
+    p.save(path)
+    q = Policy.load(path)
+    inputs = [(demo[12] + rng.normal(scale=0.005, size=3), rng.normal(scale=0.003, size=3)) for _ in range(6)]
+    inputs += [(demo[5] + np.array([0.3, 0.0, 0.0]), np.array([0.004, 0.0, 0.0])),  # far off: appends a pivot
+               (demo[5] + np.array([0.0, 0.0, 0.4]), np.array([0.0, 0.0, -0.004]))]
+    grid = demo[::7] + rng.normal(scale=0.01, size=demo[::7].shape)
+    for x, eps in inputs:
+        ra, rb = p.correct(x, eps), q.correct(x, eps)
+        assert ra.appended == rb.appended
+        a, b = p.query_batch(grid), q.query_batch(grid)
+        for name in ("attractor", "stiffness", "variance", "f_stable", "nullspace_q"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert p.n_appended >= 2 and p.size == q.size
