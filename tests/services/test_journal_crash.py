@@ -66,6 +66,15 @@ def clear(*inboxes):
             inbox.items.clear()
 
 
+
+def assert_restart_replayed(log_path, killed, restarted, records=6):
+    """The restarted server replayed the journal and answers exactly as the killed one: (status, command) pairs."""
+    assert f"replayed {records} record(s)" in log_path.read_text()
+    for field in ("n_points", "n_corrections", "n_appended"):
+        assert restarted[0][field] == killed[0][field], field
+    for field in ("attractor", "stiffness", "nullspace_stiffness"):
+        assert np.array_equal(restarted[1][field], killed[1][field]), field
+
 def test_sigkilled_policy_restarts_with_every_correction(model_file, tmp_path):
     model = tmp_path / "model.npz"
     model.write_bytes(model_file.read_bytes())
@@ -98,11 +107,7 @@ def test_sigkilled_policy_restarts_with_every_correction(model_file, tmp_path):
     finally:
         stop.set()
         mesh.stop()
-    assert "replayed 6 record(s)" in (tmp_path / "policy2.log").read_text()
-    for field in ("n_points", "n_corrections", "n_appended"):
-        assert restarted_status[field] == killed_status[field], field
-    for field in ("attractor", "stiffness", "nullspace_stiffness"):
-        assert np.array_equal(restarted_cmd[field], killed_cmd[field]), field
+    assert_restart_replayed(tmp_path / "policy2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))
     oracle = Policy.load(model_file)
     for i, inc in enumerate(INCREMENTS):
         if i == GOAL_AFTER:
@@ -160,11 +165,7 @@ def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp
     finally:
         stop.set()
         mesh.stop()
-    assert "replayed 6 record(s)" in (tmp_path / "teach2.log").read_text()
-    for field in ("n_points", "n_corrections", "n_appended"):
-        assert restarted_status[field] == killed_status[field], field
-    for field in ("attractor", "stiffness", "nullspace_stiffness"):
-        assert np.array_equal(restarted_cmd[field], killed_cmd[field]), field
+    assert_restart_replayed(tmp_path / "teach2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))
     oracle = trained
     for i, inc in enumerate(INCREMENTS):
         if i == 1:
