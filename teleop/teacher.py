@@ -180,6 +180,7 @@ class UnplugTeacher:
         self._burst_step = np.zeros(3)
         self._burst_end = -np.inf
         self._pulling = False
+        self._closest, self._prev_dist = np.inf, np.inf  # this round's nearest approach to the goal
 
     # -- helpers ---------------------------------------------------------------------------------
     def _goto(self, phase: str, t: float) -> None:

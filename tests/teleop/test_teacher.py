@@ -79,6 +79,35 @@ def test_pushes_along_the_axis_when_the_plug_stays_in_and_toward_the_goal_when_s
     assert len(first_burst) <= cfg.burst_messages
 
 
+
+def test_steps_in_when_the_arm_drifts_away_from_the_goal_without_stopping():
+    """An arm that came within 1 cm and creeps off at 2 cm/s (faster than 'stuck') gets pushed back."""
+    cfg = TeacherConfig()
+    teacher = UnplugTeacher(SCENE)
+    _, _, t = run_demo(teacher)
+    goal = np.asarray(SCENE["goal"])
+    away = np.array([-1.0, 0.0, 0.0])
+    x = goal + np.array([0.0, -0.01, 0.0])
+    pushes, dist_at_first = [], None
+    for _ in range(600):
+        t += 0.01
+        x = x + away * 0.02 * 0.01
+        a = teacher.step(obs(t, x, vel=away * 0.02, seated=False))
+        if np.any(a.feedback):
+            if dist_at_first is None:
+                dist_at_first = float(np.linalg.norm(x - goal))
+            pushes.append(np.asarray(a.feedback))
+    assert pushes, "a person does not watch the arm wander off"
+    assert dist_at_first > cfg.leave_distance  # not before it has drifted clearly away
+    assert all(float(p @ away) < 0 for p in pushes)  # back toward the goal
+    still = UnplugTeacher(SCENE, TeacherConfig(leave_distance=10.0))  # someone who only helps a stopped arm
+    _, _, t = run_demo(still)
+    x = goal + np.array([0.0, -0.01, 0.0])
+    for _ in range(600):
+        t += 0.01
+        x = x + away * 0.02 * 0.01
+        assert not np.any(still.step(obs(t, x, vel=away * 0.02, seated=False)).feedback)
+
 def test_marks_the_goal_once_and_finishes_after_a_clean_round():
     teacher = UnplugTeacher(SCENE)
     _, _, t = run_demo(teacher)
