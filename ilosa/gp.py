@@ -115,9 +115,10 @@ class GaussianProcess:
             raise NumericalError(
                 f"Cholesky of the {X.shape[0]}×{X.shape[0]} kernel matrix failed ({exc}); "
                 "increase noise_variance or jitter, or remove duplicate inputs") from exc
-        # one memory layout for L whatever made it (fit, append, a model file): LAPACK's last bits depend on it,
+        # one memory layout for L whatever made it (fit, append, a model file): Fortran order, LAPACK's own
+        # (a C-ordered L makes every triangular solve copy it); the last bits of a solve depend on the layout,
         # and a policy read back from its file must predict bit for bit what the one in memory did
-        self.X, self.Y, self.L = X, Y, np.ascontiguousarray(L)
+        self.X, self.Y, self.L = X, Y, np.asfortranarray(L)
         self.alpha = cho_solve((self.L, True), Y, check_finite=False)
         return self
 
@@ -144,7 +145,7 @@ class GaussianProcess:
             raise NumericalError(f"block Cholesky update lost positive definiteness (c = {c:.3g})")
         b = solve_triangular(self.L, l, lower=True, trans="T", check_finite=False)
         n = self.n
-        L = np.zeros((n + 1, n + 1))
+        L = np.zeros((n + 1, n + 1), order="F")  # the layout fit() keeps
         L[:n, :n] = self.L
         L[n, :n] = l
         L[n, n] = np.sqrt(c)

@@ -104,7 +104,7 @@ def load_policy(path):
         n = X.shape[0]
         if X.shape != (n, 3) or Y.shape[0] != n or alpha.shape != Y.shape or data["L_packed"].shape != (n * (n + 1) // 2,):
             raise ModelFileError(f"{path}: inconsistent array shapes")
-        L = np.zeros((n, n))
+        L = np.zeros((n, n), order="F")  # the layout ilosa.gp keeps
         L[np.tril_indices(n)] = data["L_packed"]
         gp.X, gp.Y, gp.alpha, gp.L = X, Y, alpha, L
         lr = LowRankVariance.from_arrays(gp, config.lowrank_tolerance, data["pivots"], data["phi"], data["M"], data["T"])
