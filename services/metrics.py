@@ -21,27 +21,14 @@ from typing import Any
 
 import numpy as np
 
+from teleop.teacher import push_time
+
 GOAL_TOLERANCE_M = 0.03
 
 
-def feedback_time(times: list[float], gap_s: float = 0.2) -> float:
-    """Time spent pushing [s] from the robot times of the non-zero feedback messages (sorted).
-
-    Messages closer than ``gap_s`` form one continuous push, which lasts from its first message to its
-    last plus one device period (the median gap inside pushes, or 1/20 s when there is none).
-    """
-    ts = list(times)
-    if not ts:
-        return 0.0
-    gaps = np.diff(ts)
-    inner = gaps[gaps <= gap_s]
-    period = float(np.median(inner)) if inner.size else 1.0 / 20.0
-    total, start = 0.0, ts[0]
-    for prev, cur in zip(ts[:-1], ts[1:]):
-        if cur - prev > gap_s:
-            total += prev - start + period
-            start = cur
-    return total + ts[-1] - start + period
+#: time spent pushing [s] from the sorted robot times of the non-zero feedback messages; the device
+#: period is the median gap inside pushes (the same rule the scripted teachers report their pushes by)
+feedback_time = push_time
 
 
 class SessionMetrics:

@@ -128,6 +128,28 @@ class TeacherConfig:
             raise ConfigError(f"TeacherConfig.max_rounds={self.max_rounds} must be >= 1")
 
 
+def push_time(times, gap_s: float = 0.2, period_s: float | None = None) -> float:
+    """Time spent pushing the device [s] from the sorted times [s] of its non-zero messages.
+
+    Messages closer than ``gap_s`` form one continuous push, which lasts from its first message to its
+    last plus one device period: ``period_s``, or when None the median gap inside pushes (1/20 s when
+    there is none).
+    """
+    ts = [float(t) for t in times]
+    if not ts:
+        return 0.0
+    if period_s is None:
+        gaps = np.diff(ts)
+        inner = gaps[gaps <= gap_s]
+        period_s = float(np.median(inner)) if inner.size else 1.0 / 20.0
+    total, start = 0.0, ts[0]
+    for prev, cur in zip(ts[:-1], ts[1:]):
+        if cur - prev > gap_s:
+            total += prev - start + period_s
+            start = cur
+    return total + ts[-1] - start + period_s
+
+
 def polyline_point(points: np.ndarray, s: float) -> tuple[np.ndarray, bool]:
     """The point at arc length ``s`` [m] along ``points`` (k, 3); also whether the end was reached."""
     seg = np.diff(points, axis=0)

@@ -29,7 +29,7 @@ import numpy as np
 
 from ilosa.errors import ConfigError
 
-from .teacher import HandCommand, TeacherAction, polyline_point, require_positive
+from .teacher import HandCommand, TeacherAction, polyline_point, push_time, require_positive
 
 HABITS = ("down", "align", "mixed")
 #: the persona traits drawn uniformly from the config's (low, high) ranges
@@ -176,18 +176,6 @@ def persona(config: InsertTeacherConfig) -> Persona:
         habit = HABITS[config.seed % len(HABITS)] if config.vary else "mixed"
     home = bool(rng.uniform() < config.presses_home) if config.vary else True
     return Persona(habit=habit, presses_home=home, **traits)
-
-
-def push_time(times: list[float], gap_s: float = 0.2, period_s: float = 0.05) -> float:
-    """Time spent pushing [s]: messages closer than ``gap_s`` are one push, lasting first to last + a period."""
-    if not times:
-        return 0.0
-    total, start = 0.0, times[0]
-    for prev, cur in zip(times[:-1], times[1:]):
-        if cur - prev > gap_s:
-            total += prev - start + period_s
-            start = cur
-    return total + times[-1] - start + period_s
 
 
 class InsertTeacher:
