@@ -168,7 +168,7 @@ class PolicyServer:
             if not path:
                 raise ConfigError("load needs a 'path' (no --model given)")
             self.session.load(policy_or_error(path), str(path))
-            self._start_journal(str(path), self.policy)
+            self._start_journal(str(path))
             self._publish_events()
             return {"n_points": self.policy.size}
         if verb == "status":
@@ -190,23 +190,24 @@ class PolicyServer:
         tmp = f"{path}.tmp"
         self.policy.save(tmp)
         os.replace(tmp, path)  # a crash mid-save leaves the previous file (and its journal) whole
-        if self.cfg.journal_path:  # go on from the file's own copy, which a journal replay starts from
-            self._start_journal(str(path), policy_or_error(str(path)))
+        # the file reads back bit-identical to this policy (ilosa.model_file), so a replay onto it rebuilds
+        # what the corrections journaled from here on make of this one
+        self._start_journal(str(path))
         self.session.events.append(("model_saved", {"path": str(path), "n_points": self.policy.size}))
         self._publish_events()  # after "trained" when training asked for this save
         return str(path)
 
-    def _start_journal(self, base_path: str, policy: Policy) -> None:
-        """Continue with ``policy`` (read from ``base_path``) and a fresh journal against that file."""
+    def _start_journal(self, base_path: str) -> None:
+        """A fresh journal against ``base_path``, the file the current policy was just saved to or loaded from."""
         if not self.cfg.journal_path:
             return
         try:
             journal = Journal.create(self.cfg.journal_path, base_path, fsync=self.cfg.journal_fsync)
         except JournalError as exc:
-            self.session.rebase(policy, None)
+            self.session.attach_journal(None)
             log.error("corrections are not journaled from now on: %s", exc)
             return
-        self.session.rebase(policy, journal)
+        self.session.attach_journal(journal)
         log.info("journal %s started against %s", self.cfg.journal_path, base_path)
 
     def _after_training(self) -> None:

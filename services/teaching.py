@@ -127,14 +127,10 @@ class TeachingSession:
         self.detach_journal()
         self.policy, self.demos, self.demo_joints, self.mode = None, [], [], "idle"
 
-    def rebase(self, policy: Policy, journal: Journal | None) -> None:
-        """Continue from ``policy`` (just loaded from a saved base model) with ``journal`` started against it.
-
-        The mode and demonstrations stay; a policy read back from its file is used from here on, so
-        that the journal's replay onto that file rebuilds this policy bit for bit.
-        """
+    def attach_journal(self, journal: Journal | None) -> None:
+        """Record from now on in ``journal``, started against the file the policy was just saved to or loaded from."""
         self.detach_journal()
-        self.policy, self.journal = policy, journal
+        self.journal = journal
 
     def _journaled(self, kind: str, x: np.ndarray, inc: np.ndarray | None = None) -> bool:
         """Record a feedback input before it is applied; False (and not applied) if the journal failed."""
