@@ -40,7 +40,10 @@ def demo_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unpl
         ServiceSpec("plant", "services.plant_service",
                     ["--scene", scene, "--clock", clock, "--rate", r, "--participants",
                      "policy,teacher,logger" if lockstep else "policy,teacher",
-                     "--seed", str(seed)] + (plant_args or [])),
+                     "--seed", str(seed)]
+                    # lockstep freezes simulated time while the plant waits, so a slow answer (training with
+                    # 20 restarts on a loaded 2-core machine took over 60 s) must not count as a hung policy
+                    + (["--lockstep-timeout", "600"] if lockstep else []) + (plant_args or [])),
         ServiceSpec("policy", "services.policy_server",
                     ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed)]
                     + (["--expect-teacher"] if clock == "lockstep" else []) + (policy_args or [])),
