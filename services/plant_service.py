@@ -37,8 +37,7 @@ from ilosa.errors import ConfigError, IlosaError
 from .config_files import load_json_config
 from .disturbance import RandomForce
 from .keys import LOCKSTEP_ROLES
-from .session import (Node, Reply, add_session_arguments, session_options_from_args, setup_logging,
-                      stop_on_signals)
+from .session import Node, Reply, session_options_from_args, setup_logging, stop_on_signals
 
 log = logging.getLogger("ilosa.plant")
 
@@ -376,10 +375,8 @@ class PlantService:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_session_arguments(parser)
-    g = parser.add_argument_group("plant")
-    g.add_argument("--backend", default="sim", choices=("sim", "ros2"),
-                   help="sim: the MuJoCo Panda; ros2: a real arm through ROS 2 (see README)")
+    """The simulator backend's own options (the registry adds the session options, --backend, --log-level)."""
+    g = parser.add_argument_group("sim backend")
     g.add_argument("--scene", default="unplug", help="scene of the simulated plant (default %(default)s)")
     g.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
     g.add_argument("--rate", type=float, default=100.0, help="state / policy rate in Hz (default %(default)s)")
@@ -392,18 +389,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--sim-config", default=None, metavar="FILE", help="JSON file of SimConfig fields")
     g.add_argument("--max-time", type=float, default=0.0, help="stop after this much robot time [s] (0: never)")
-    g.add_argument("--log-level", default="INFO")
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa plant", description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    args, rest = parser.parse_known_args(argv)
-    if args.backend == "ros2":
-        from .ros2_bridge.bridge import main as ros2_main
-        return ros2_main([a for a in (argv or []) if a not in ("--backend", "ros2")])
-    if rest:
-        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+def run(args: argparse.Namespace) -> int:
+    """Run the simulator backend from parsed options; the exit code."""
     setup_logging(args.log_level)
     from sim_bridge import PandaSim, SimConfig  # imported here so that --help stays fast
 
@@ -425,6 +414,14 @@ def main(argv: list[str] | None = None) -> int:
         log.info("plant up: scene %s, %s clock, %.0f Hz", cfg.scene, cfg.clock, cfg.rate_hz)
         service.run(stop)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``ilosa plant``: the backend chosen by ``--backend`` (see :mod:`services.plant.registry`)."""
+    from .plant import registry
+
+    backend, args = registry.parse_args(argv, description=__doc__.split("\n\n")[0])
+    return backend.load().run(args)
 
 
 if __name__ == "__main__":

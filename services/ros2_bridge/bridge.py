@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -193,9 +194,9 @@ class Bridge:
 
 # -- command line -------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The bridge's own options (the session options come from ``services.session``)."""
+    """The bridge's own options (the session options come from ``services.session``; ``--backend`` and
+    ``--log-level`` from :mod:`services.plant.registry`, or :func:`main`)."""
     g = parser.add_argument_group("ros2 bridge")
-    g.add_argument("--backend", choices=["ros2"], default="ros2", help=argparse.SUPPRESS)
     g.add_argument("--profile", default="human_friendly",
                    help=f"shipped profile name ({', '.join(shipped_profiles())}) or a .json path "
                         "(default: %(default)s)")
@@ -227,12 +228,8 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     return BridgeConfig(profile, limits, args.rate, args.status_rate, args.dry_run, args.hold_only)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa plant --backend ros2", description=__doc__.split("\n")[0])
-    add_session_arguments(parser)
-    add_arguments(parser)
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
+def run(args: argparse.Namespace) -> int:
+    """Run the bridge from parsed options (``ilosa plant --backend ros2``); the exit code."""
     setup_logging(args.log_level)
     if args.list_profiles:
         for name in shipped_profiles():
@@ -258,3 +255,12 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         bridge.close()
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m services.ros2_bridge``: the same as ``ilosa plant --backend ros2``."""
+    from ..plant import registry
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    backend, args = registry.parse_args(["--backend", "ros2", *argv], description=__doc__.split("\n")[0])
+    return backend.load().run(args)

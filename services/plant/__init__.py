@@ -1,0 +1,35 @@
+"""Robot backends behind one protocol, one hold policy and one registry.
+
+Every plant -- the MuJoCo Panda (``sim``), a real arm through ROS 2 (``ros2``), libfranka
+(``franka``) -- is a :class:`~services.plant.protocol.Plant`: it reads its measured state, applies
+an impedance command or a compliant hold, performs named actions, advances time (simulation only)
+and closes. What is *not* the backend's business is shared:
+
+- :mod:`services.plant.hold` -- the one safe-hold policy and its :class:`HoldReason` vocabulary
+  (``not_resumed``, ``policy_lost``, ``command_timeout``, ...). A plant starts in hold and moves
+  only after an explicit resume followed by a fresh command.
+- :mod:`services.plant.registry` -- the list of backends (``ilosa plant --backend NAME``); each
+  backend module brings its own ``add_arguments(parser)`` and ``run(args) -> int``.
+
+API for a new backend (say ``services/franka/``)::
+
+    class FrankaPlant:                     # satisfies services.plant.protocol.Plant
+        scene = "real"; clocks = ("realtime",)
+        def reading(self) -> dict | None   # state-message fields (+ "age" [s]), None before the first sample
+        def command(self, cmd) -> bool     # a decoded ``impedance`` message; False: refused
+        def hold(self) -> None             # compliant hold at the measured pose, never refused
+        def actions(self) -> tuple[str, ...]
+        def act(self, name, request) -> str | None   # the event to publish, or None
+        def advance(self, dt) -> None      # real arms: nothing (time passes by itself)
+        def close(self) -> None
+
+and one line in :data:`services.plant.registry.BACKENDS`. The shared gate is
+``HoldPolicy(HoldConfig(command_timeout_s=..., max_state_age_s=...))``; call ``check(...)`` once per
+tick, ``resume(index)`` on ``plant/ctl/resume``, ``latch(HoldReason.SEND_FAILED, why)`` when the
+state cannot be sent.
+"""
+
+from .hold import HOLD_REASONS, HoldConfig, HoldPolicy, HoldReason, Verdict, reason_code
+from .protocol import Plant
+
+__all__ = ["Plant", "HoldPolicy", "HoldConfig", "HoldReason", "HOLD_REASONS", "Verdict", "reason_code"]
