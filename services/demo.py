@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 import threading
 import time
@@ -23,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from .experiments.metrics import data_efficiency
 from .launcher import Launcher, ServiceSpec
 from .session import setup_logging
 
@@ -100,7 +100,7 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
         codes = launcher.stop()
     n_in, n_app = status["n_corrections"], status["n_appended"]
     metrics.update(n_points=status["n_points"], feedback_inputs=n_in, appended=n_app,
-                   data_efficiency=(n_in - n_app) / n_in if n_in else math.nan)
+                   data_efficiency=data_efficiency(n_in, n_app))
     metrics["services"] = launcher.pids() + [{"name": "demo", "pid": os.getpid()}]
     metrics["exit_codes"] = codes
     metrics["teacher_exit_code"] = code
@@ -110,13 +110,13 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
     try:
         from ilosa import Policy
 
-        from .report import demos_from_mcap, plot_attractor_field
+        from .experiments.unplug.report import demos_from_mcap, plot_attractor_field
         demos = demos_from_mcap(out / "session.mcap")
         figure = Path(plot_attractor_field(Policy.load(out / "model.npz"), demos, out / "attractor_field.png",
                                            goal=np.asarray(info["goal"]) if info.get("goal") is not None else None)).name
     except Exception as exc:  # a missing figure must not lose the metrics
         log.warning("attractor field figure not written: %s", exc)
-    from .report import demo_report
+    from .experiments.unplug.report import demo_report
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     (out / "report.md").write_text(demo_report(metrics, figure, seed, clock))
     return metrics

@@ -3,7 +3,7 @@
 The MCAP file has one channel a key with a JSON Schema generated from
 ``services.schemas``, so Foxglove Studio opens it and shows every field.
 Messages are written by one writer thread; Zenoh callbacks only enqueue.
-The metrics (see :mod:`services.metrics`) are answered on
+The metrics (see :mod:`services.experiments.unplug.session_metrics`) are answered on
 ``logger/ctl/metrics`` and published on ``metrics`` once a second.
 """
 
@@ -25,7 +25,7 @@ from mcap.writer import Writer
 from ilosa.errors import IlosaError
 
 from . import schemas
-from .metrics import SessionMetrics
+from .experiments.unplug.session_metrics import SessionMetrics
 from .session import Node, add_session_arguments, session_options_from_args, setup_logging, stop_on_signals
 
 log = logging.getLogger("ilosa.logger")

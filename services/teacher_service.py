@@ -19,15 +19,14 @@ import time
 
 
 from ilosa.errors import IlosaError
-from teleop.teacher import make_teacher
 
+from .experiments.registry import make_teacher, teachers
 from .config_files import load_json_config
 
 from .session import Node, add_session_arguments, session_options_from_args, setup_logging, stop_on_signals
 
 log = logging.getLogger("ilosa.teacher")
 
-TASKS = ("unplug", "box", "whiteboard", "insert")
 
 
 class TeacherService:
@@ -81,7 +80,7 @@ class TeacherService:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_session_arguments(parser)
     g = parser.add_argument_group("scripted teacher")
-    g.add_argument("--task", default="unplug", help=f"task to teach: {', '.join(TASKS)} (default %(default)s)")
+    g.add_argument("--task", default="unplug", help=f"task to teach: {', '.join(teachers())} (default %(default)s)")
     g.add_argument("--teacher-config", default=None, metavar="FILE", help="JSON file of the teacher's config fields")
     g.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
     g.add_argument("--timeout", type=float, default=600.0, help="give up after this much wall time [s]")

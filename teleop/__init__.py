@@ -1,4 +1,5 @@
-"""Correction devices: a real 3Dconnexion SpaceNavigator/SpaceMouse and the scripted teacher.
+"""Correction devices: a real 3Dconnexion SpaceNavigator/SpaceMouse (input devices only; the scripted
+teachers are the experiments', in ``services/experiments/<task>/teacher.py``).
 
 Pure device and mapping code; nothing here imports Zenoh (``services/device_teleop.py``
 is the thin wrapper that publishes what these modules produce).

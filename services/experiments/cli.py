@@ -9,99 +9,64 @@ figures). ``ilosa experiment all`` runs every experiment and writes an index ``<
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import logging
 import math
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from ilosa.errors import ConfigError
+
 from ..session import setup_logging
-from .runner import SESSION_KEYS, PhaseResult, run_phase
+from .registry import Experiment, experiment, experiments
 
 log = logging.getLogger("ilosa.experiment")
 
-MODULES = ("unplug", "box", "whiteboard", "insert")
-
-
-def catalogue() -> dict[str, tuple[Any, dict]]:
-    """Every experiment name → (module, spec), from the modules that exist."""
-    out: dict[str, tuple[Any, dict]] = {}
-    for m in MODULES:
-        try:
-            mod = importlib.import_module(f"services.experiments.{m}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"services.experiments.{m}":
-                raise
-            continue
-        for name, spec in mod.SPECS.items():
-            out[name] = (mod, spec)
-    return out
-
-
-def _session_part(ph: PhaseResult) -> dict[str, Any]:
-    return {k: ph.session.get(k) for k in SESSION_KEYS}
-
-
-def run_once(name: str, mod: Any, spec: dict, seed: int, folder: Path, rate: float) -> tuple[dict, Any]:
-    """One run of an experiment; returns (metrics, recording or recordings)."""
-    common = dict(scene=spec["scene"], seed=seed, sim_config=spec.get("sim_config"), rate=rate,
-                  max_time_s=spec.get("max_time_s", 0.0))
-    if "phases" in spec:  # teach once, then execute the saved model in each variant
-        teach = run_phase(folder / "teach", task=spec["task"], teacher_config=spec.get("teacher_config"),
-                          policy_config=spec.get("policy_config"), **common)
-        metrics: dict[str, Any] = {"seed": seed, "teach": _session_part(teach)}
-        recs: dict[str, Any] = {}
-        for variant in spec["phases"][1:]:
-            d = spec["disturbed"]
-            ph = run_phase(folder / variant, task=d["task"], teacher_config=d.get("teacher_config"),
-                           policy_config={**d.get("policy_config", {}), "use_stabilisation": variant == "with_prior"},
-                           load=teach.folder / "model.npz", **common)
-            metrics[variant] = mod.analyse(name, ph.recording, ph.rounds)
-            recs[variant] = ph.recording
-        metrics["wall_s"] = round(teach.wall_s, 2)
-        return metrics, recs
-    ph = run_phase(folder, task=spec["task"], teacher_config=spec.get("teacher_config"),
-                   policy_config=spec.get("policy_config"), **common)
-    metrics = {"seed": seed, **_session_part(ph), **mod.analyse(name, ph.recording, ph.rounds),
-               "wall_s": round(ph.wall_s, 2)}
-    if (folder / "model.npz").exists():
-        metrics["model"] = str(folder / "model.npz")
-    return metrics, ph.recording
+#: the per-run metrics the progress log shows
+SHOWN = ("success", "goal_error_m", "data_efficiency", "feedback_time_s", "rounds_of_correction")
 
 
 def run_experiment(name: str, runs: int | None, seed: int, out: Path, rate: float = 100.0) -> dict[str, Any]:
-    cat = catalogue()
-    if name not in cat:
-        raise SystemExit(f"unknown experiment {name!r}; known: {', '.join(sorted(cat))}")
-    mod, spec = cat[name]
-    n = runs or spec["runs"]
+    """Every run of experiment ``name`` (seeds seed..seed+runs-1) into ``out/<name>``: metrics.json, report.md."""
+    exp: Experiment = experiment(name)
+    spec = exp.spec
+    n = runs or spec.runs
     folder = out / name
     folder.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     results, recs = [], []
     for i in range(n):
         t0 = time.monotonic()
-        m, rec = run_once(name, mod, spec, seed + i, folder / f"run{i + 1}", rate)
+        m, rec = exp.run(seed + i, folder / f"run{i + 1}", rate)
         results.append(m)
         recs.append(rec)
-        shown = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in m.items()
-                 if k in ("success", "goal_error_m", "data_efficiency", "feedback_time_s", "rounds_of_correction")}
+        shown = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in m.items() if k in SHOWN}
         log.info("[%s %d/%d] seed %d: %s (%.1f s)", name, i + 1, n, seed + i, json.dumps(shown), time.monotonic() - t0)
-    summary = mod.summarise(name, results)
+    summary = exp.summarise(results)
     wall = time.monotonic() - started
-    section = mod.report(name, summary, results, folder, recs)
-    cfg = {k: v for k, v in spec.items() if k != "runs"}
+    section = exp.report(summary, results, folder, recs)
+    cfg = spec.to_dict()
     (folder / "metrics.json").write_text(json.dumps({"experiment": name, "runs": results, "summary": summary,
                                                      "seeds": [seed + i for i in range(n)], "spec": cfg,
                                                      "wall_s": round(wall, 1)}, indent=1, default=_json))
     (folder / "report.md").write_text(
-        f"# Experiment `{name}`\n\n{(mod.__doc__ or '').strip()}\n\n"
+        f"# Experiment `{name}`\n\n{exp.doc.strip()}\n\n"
         f"{n} run(s), seeds {seed}..{seed + n - 1}, real processes in lockstep, {wall:.0f} s wall time.\n"
         f"Configuration: `{json.dumps(cfg, default=_json)}`\n\n{section}\n")
     return {"name": name, "summary": summary, "wall_s": wall, "runs": n}
+
+
+def list_table() -> str:
+    """One line per registered experiment: name, scene, default runs, description."""
+    exps = experiments()
+    w = max(len("experiment"), *(len(n) for n in exps))
+    sw = max(len("scene"), *(len(e.spec.scene) for e in exps.values()))
+    lines = [f"{'experiment':<{w}}  {'scene':<{sw}}  runs  description"]
+    lines += [f"{n:<{w}}  {e.spec.scene:<{sw}}  {e.spec.runs:>4}  {e.spec.description}" for n, e in exps.items()]
+    return "\n".join(lines)
 
 
 def _json(o: Any) -> Any:
@@ -117,21 +82,31 @@ def _json(o: Any) -> Any:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ilosa experiment", description=__doc__.split("\n\n")[0])
     parser.add_argument("name", help="experiment name, or 'all'; 'list' shows them")
-    parser.add_argument("--runs", type=int, default=None, help="runs (default: the experiment's own)")
+    parser.add_argument("--runs", type=int, default=None, help="runs, >= 1 (default: the experiment's own)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="out/experiments")
     parser.add_argument("--rate", type=float, default=100.0)
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
+    if args.runs is not None and args.runs < 1:
+        print(f"ilosa experiment: --runs must be >= 1, got {args.runs}", file=sys.stderr)
+        return 2
+    try:
+        known = experiments()
+    except ConfigError as exc:
+        print(f"ilosa experiment: {exc}", file=sys.stderr)
+        return 2
+    if args.name == "list":
+        print(list_table())
+        return 0
+    if args.name != "all" and args.name not in known:
+        print(f"ilosa experiment: unknown experiment {args.name!r}; known: {', '.join(known)}, all, list",
+              file=sys.stderr)
+        return 2
     setup_logging(args.log_level)
     os.environ.setdefault("MUJOCO_GL", "egl")
-    cat = catalogue()
-    if args.name == "list":
-        for name, (_mod, spec) in sorted(cat.items()):
-            log.info("%-20s scene %-10s %d runs", name, spec["scene"], spec["runs"])
-        return 0
     out = Path(args.out)
-    names = sorted(cat) if args.name == "all" else [args.name]
+    names = list(known) if args.name == "all" else [args.name]
     started = time.monotonic()
     done = []
     for name in names:

@@ -17,7 +17,7 @@ import numpy as np
 from ilosa import PolicyConfig
 
 from ..disturbance import RandomForce
-from ..metrics import SessionMetrics
+from .unplug.session_metrics import SessionMetrics
 from ..teaching import TeachingSession
 
 

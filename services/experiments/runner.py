@@ -14,11 +14,16 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Mapping
 
 from ..demo import demo_specs
 from ..launcher import Launcher
+from .contract import Note
+from .metrics import data_efficiency
 from .recording import Recording, from_mcap
+
+if TYPE_CHECKING:
+    from .registry import Experiment
 
 log = logging.getLogger("ilosa.experiment")
 
@@ -37,11 +42,18 @@ class PhaseResult:
 
     @property
     def rounds(self) -> list[dict]:
-        return [e[3] for e in self.recording.events if e[2] == "round_finished"]
+        """The teacher's round records as the notes carried them."""
+        return [e[3] for e in self.recording.events if e[2] == Note.ROUND_FINISHED]
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
 
 
 def _write(path: Path, obj: dict) -> str:
-    path.write_text(json.dumps(obj, indent=1))
+    path.write_text(json.dumps(_plain(obj), indent=1))
     return str(path)
 
 
@@ -78,5 +90,22 @@ def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: di
         launcher.stop()
     n_in, n_app = status["n_corrections"], status["n_appended"]
     session.update(n_points=status["n_points"], feedback_inputs=n_in, appended=n_app,
-                   data_efficiency=(n_in - n_app) / n_in if n_in else float("nan"))
+                   data_efficiency=data_efficiency(n_in, n_app))
     return PhaseResult(folder, session, from_mcap(folder / "session.mcap"), code, time.monotonic() - started)
+
+
+def session_part(ph: PhaseResult) -> dict[str, Any]:
+    """The session metrics every run reports (:data:`SESSION_KEYS`)."""
+    return {k: ph.session.get(k) for k in SESSION_KEYS}
+
+
+def run_single(exp: "Experiment", seed: int, folder: Path, rate: float) -> tuple[dict[str, Any], Recording]:
+    """One run of ``exp`` as one session: (metrics, recording)."""
+    spec = exp.spec
+    ph = run_phase(folder, scene=spec.scene, task=spec.task, seed=seed, teacher_config=spec.teacher_config,
+                   policy_config=spec.policy_config, sim_config=spec.sim_config, rate=rate,
+                   max_time_s=spec.max_time_s)
+    metrics = {"seed": seed, **session_part(ph), **exp.analyse(ph.recording, ph.rounds), "wall_s": round(ph.wall_s, 2)}
+    if (folder / "model.npz").exists():
+        metrics["model"] = str(folder / "model.npz")
+    return metrics, ph.recording

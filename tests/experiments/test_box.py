@@ -19,12 +19,12 @@ import pytest
 
 from ilosa import PolicyConfig
 from ilosa.errors import ConfigError
-from services.experiments import box
+from services.experiments.box import analysis as box
+from services.experiments.box.teacher import BoxTeacher, BoxTeacherConfig, minimum_jerk
 from services.experiments.inprocess import run_session
 from services.experiments.recording import from_trace
+from services.experiments.registry import experiment, make_teacher
 from sim_bridge import SimConfig
-from teleop.teacher import make_teacher
-from teleop.teacher_box import BoxTeacher, BoxTeacherConfig, minimum_jerk
 
 SEED = 1
 OTHER_SEED = 4
@@ -192,13 +192,14 @@ def test_config_is_validated_and_found_by_task_name():
 
 # -- sessions --------------------------------------------------------------------------------------------------
 def _session(name: str, seed: int = SEED):
-    spec = box.SPECS[name]
-    overrides = {**spec["teacher_config"], "seed": seed}
-    cfg = PolicyConfig.from_dict({**spec["policy_config"], "n_restarts": 5})
-    res = run_session(spec["scene"], lambda info: make_teacher(spec["task"], info, overrides), policy_config=cfg,
-                      sim_config=SimConfig.from_dict(spec["sim_config"]), seed=seed, max_time_s=spec["max_time_s"])
+    exp = experiment(name)
+    spec = exp.spec
+    overrides = {**spec.teacher_config, "seed": seed}
+    cfg = PolicyConfig.from_dict({**spec.policy_config, "n_restarts": 5})
+    res = run_session(spec.scene, lambda info: make_teacher(spec.task, info, overrides), policy_config=cfg,
+                      sim_config=SimConfig.from_dict(dict(spec.sim_config)), seed=seed, max_time_s=spec.max_time_s)
     rec = from_trace(res.trace)
-    return res, rec, {**box.analyse(name, rec, res.teacher.rounds), "seed": seed}
+    return res, rec, {**exp.analyse(rec, res.teacher.rounds), "seed": seed}
 
 
 @pytest.fixture(scope="module")
@@ -303,9 +304,9 @@ def test_reports_compare_the_variants_seed_by_seed(ilosa, ablation, tmp_path):
         folder.mkdir()
         res.session.policy.save(folder / "model.npz")
         m = {**m, "model": str(folder / "model.npz")}
-        s = box.summarise(name, [m])
+        s = experiment(name).summarise([m])
         assert s["runs"] == 1 and s["peak_velocity_mps"]["mean"] == pytest.approx(m["peak_velocity_mps"])
-        md = box.report(name, s, [m], folder, [rec])
+        md = experiment(name).report(s, [m], folder, [rec])
         (folder / "metrics.json").write_text(json.dumps({"runs": [m], "summary": s}, default=float))
         assert "4.16" in md and "95.82" in md  # the paper's Table III beside ours
         for f in ("box_velocity.png", f"{name}_field.png", "box_command.png"):

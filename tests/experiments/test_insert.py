@@ -1,16 +1,15 @@
 """Plug insertion by simulated non-expert teachers: personas, the person's behaviour, the analysis, a reduced run."""
 
-import math
-
 import numpy as np
 import pytest
 
 from ilosa import PolicyConfig
 from ilosa.errors import ConfigError
-from services.experiments import insert
+from services.experiments.insert.teacher import HABITS, InsertTeacher, InsertTeacherConfig, persona
+from services.experiments.metrics import push_time
 from services.experiments.recording import Recording, from_trace
-from teleop.teacher import make_teacher
-from teleop.teacher_insert import HABITS, InsertTeacher, InsertTeacherConfig, persona, push_time
+from services.experiments.registry import experiment, make_teacher
+from tests.experiments.same import assert_same
 
 SCENE = {"goal": [0.50, 0.15, 0.04], "socket_pos": [0.50, 0.15, 0.03], "hole_width": 0.021, "peg_reach": 0.04,
          "success_depth": 0.025, "hole_depth": 0.03, "chamfer": 0.006, "clearance": 0.001}
@@ -192,7 +191,7 @@ def fake_recording():
 
 
 def test_analysis_counts_rounds_times_and_efficiency_from_the_recording():
-    m = insert.analyse("insert", fake_recording(), [])
+    m = experiment("insert").analyse(fake_recording(), [])
     assert m["success"] and m["rounds"] == 2 and m["rounds_of_correction"] == 1
     assert m["demo_time_s"] == pytest.approx(6.0)
     assert m["total_time_s"] == pytest.approx(6.0 + 13.9 + 5.9)
@@ -204,21 +203,21 @@ def test_analysis_counts_rounds_times_and_efficiency_from_the_recording():
 
 def test_summary_and_report_put_table_v_beside_ours(tmp_path):
     rec = fake_recording()
-    m = insert.analyse("insert", rec, [])
+    m = experiment("insert").analyse(rec, [])
     runs = [dict(m, seed=0), dict(m, seed=1, success=False, rounds_of_correction=3)]
-    s = insert.summarise("insert", runs)
+    s = experiment("insert").summarise(runs)
     assert s["successes"] == 1 and s["runs"] == 2
     assert s["rounds_of_correction"]["mean"] == pytest.approx(2.0)
     assert not s["target"]["all_succeed"]
-    text = insert.report("insert", s, runs, tmp_path, [rec, rec])
+    text = experiment("insert").report(s, runs, tmp_path, [rec, rec])
     assert "17.49" in text and "193.85" in text and "2.07" in text and "1 of 2" in text
     assert (tmp_path / "insert_trajectories.png").stat().st_size > 1000
 
 
 def test_specs_use_the_papers_plugging_parameters():
-    spec = insert.SPECS["insert"]
-    assert spec["runs"] == 15 and spec["scene"] == "insert" and spec["task"] == "insert"
-    pc = PolicyConfig(**spec["policy_config"])
+    spec = experiment("insert").spec
+    assert spec.runs == 15 and spec.scene == "insert" and spec.task == "insert"
+    pc = PolicyConfig(**spec.policy_config)
     assert pc.k_max == 4000.0 and pc.delta_lim == 0.02
     assert pc.lengthscale_bounds == (0.025, 0.1) and pc.goal_rule == "exact"  # a cm-scale field; label as default
 
@@ -231,12 +230,12 @@ REDUCED_SEEDS = (0, 9)
 def reduced_run(seed):
     from services.experiments.inprocess import run_session
 
-    spec = insert.SPECS["insert"]
-    cfg = {**spec["teacher_config"], "seed": seed, "max_rounds": 4}
+    spec = experiment("insert").spec
+    cfg = {**spec.teacher_config, "seed": seed, "max_rounds": 4}
     res = run_session("insert", lambda info: make_teacher("insert", info, cfg),
-                      policy_config=PolicyConfig(**spec["policy_config"]), seed=seed, max_time_s=50.0)
+                      policy_config=PolicyConfig(**spec.policy_config), seed=seed, max_time_s=50.0)
     rec = from_trace(res.trace)
-    return res, rec, insert.analyse("insert", rec, res.teacher.rounds)
+    return res, rec, experiment("insert").analyse(rec, res.teacher.rounds)
 
 
 @pytest.fixture(scope="module")
@@ -280,5 +279,4 @@ def test_same_seed_same_metrics(runs):
     seed = REDUCED_SEEDS[0]
     _, _, m0 = runs[seed]
     _, _, m1 = reduced_run(seed)
-    assert m1 == m0 or all(
-        (isinstance(v, float) and math.isnan(v) and math.isnan(m1[k])) or m1[k] == v for k, v in m0.items())
+    assert_same(m1, m0)  # every key and leaf; NaN equals NaN

@@ -7,7 +7,8 @@ import sys
 import pytest
 
 from services.experiments.inprocess import run_session
-from teleop.teacher import TeacherConfig, UnplugTeacher
+from services.experiments.unplug.teacher import TeacherConfig, UnplugTeacher
+from tests.experiments.same import assert_same
 
 pytestmark = pytest.mark.slow
 
@@ -51,26 +52,27 @@ def test_the_prior_lowers_the_disturbed_goal_error(tmp_path):
 def _disturbance_in_process(seed: int) -> dict:
     """The disturbance experiment's run for ``seed`` in one process: teach, then execute the saved model."""
     from ilosa import PolicyConfig
-    from services.experiments import unplug as exp
+    from services.experiments.registry import experiment
     from services.experiments.recording import from_trace
-    from teleop.teacher import make_teacher
+    from services.experiments.registry import make_teacher
 
-    spec = exp.SPECS["disturbance"]
-    taught = run_session(spec["scene"], lambda info: make_teacher(spec["task"], info,
-                                                                  {**spec["teacher_config"], "seed": seed}),
-                         policy_config=PolicyConfig.from_dict(spec["policy_config"]), seed=seed)
+    exp = experiment("disturbance")
+    spec = exp.spec
+    taught = run_session(spec.scene, lambda info: make_teacher(spec.task, info,
+                                                                  {**spec.teacher_config, "seed": seed}),
+                         policy_config=PolicyConfig.from_dict(dict(spec.policy_config)), seed=seed)
     assert taught.teacher.success
     blob = taught.session.policy
     out = {}
-    for variant in spec["phases"][1:]:
-        d = spec["disturbed"]
-        overrides = {**d["policy_config"], "use_stabilisation": variant == "with_prior"}
+    for variant in spec.phases[1:]:
+        d = spec.disturbed
+        overrides = {**d.policy_config, "use_stabilisation": variant == "with_prior"}
         policy = _copy(blob)
         policy.configure_execution_inplace(**overrides)  # as the policy server does with --load
-        res = run_session(spec["scene"], lambda info: make_teacher(d["task"], info,
-                                                                   {**d["teacher_config"], "seed": seed}),
+        res = run_session(spec.scene, lambda info: make_teacher(d.task, info,
+                                                                   {**d.teacher_config, "seed": seed}),
                           policy_config=policy.config, seed=seed, policy=policy)
-        out[variant] = exp.analyse("disturbance", from_trace(res.trace), res.teacher.rounds)
+        out[variant] = exp.analyse(from_trace(res.trace), res.teacher.rounds)
     return out
 
 
@@ -90,4 +92,4 @@ def test_in_process_session_matches_itself_for_a_seed():
     cfg = TeacherConfig(variation=0.2, seed=3)
     a = run_session("unplug", lambda info: UnplugTeacher(info, cfg), seed=3, record_trace=False).metrics
     b = run_session("unplug", lambda info: UnplugTeacher(info, cfg), seed=3, record_trace=False).metrics
-    assert a == b or all(a[k] == b[k] for k in a if k != "round_details")
+    assert_same(a, b)  # every key, round_details included; NaN equals NaN

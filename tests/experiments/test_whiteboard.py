@@ -17,24 +17,25 @@ import pytest
 
 from ilosa import PolicyConfig
 from ilosa.errors import ConfigError
-from services.experiments import whiteboard as wb
 from services.experiments.inprocess import run_session
 from services.experiments.recording import from_trace
-from teleop.teacher import make_teacher
-from teleop.teacher_whiteboard import WhiteboardTeacherConfig, loop_cells, loop_points
+from services.experiments.registry import experiment, make_teacher
+from services.experiments.whiteboard import analysis as wb
+from services.experiments.whiteboard import report as wb_report
+from services.experiments.whiteboard.teacher import WhiteboardTeacherConfig, loop_cells, loop_points
 
 # a quicker session: fewer training restarts, 5 + 1 loops in the clean round
-FAST_POLICY = {**wb.SPECS["whiteboard"]["policy_config"], "n_restarts": 2}
+FAST_POLICY = {**experiment("whiteboard").spec.policy_config, "n_restarts": 2}
 
 
 def _run(name: str, seed: int, teacher: dict | None = None, policy: dict | None = None, max_time_s: float = 400.0):
-    spec = wb.SPECS[name]
-    overrides = {**spec["teacher_config"], **(teacher or {}), "seed": seed}
-    cfg = PolicyConfig.from_dict({**spec["policy_config"], **FAST_POLICY, **(policy or {})})
-    res = run_session(spec["scene"], lambda info: make_teacher(spec["task"], info, overrides), policy_config=cfg,
+    spec = experiment(name).spec
+    overrides = {**spec.teacher_config, **(teacher or {}), "seed": seed}
+    cfg = PolicyConfig.from_dict({**spec.policy_config, **FAST_POLICY, **(policy or {})})
+    res = run_session(spec.scene, lambda info: make_teacher(spec.task, info, overrides), policy_config=cfg,
                       seed=seed, max_time_s=max_time_s)
     rec = from_trace(res.trace)
-    return res, rec, wb.analyse(name, rec, res.teacher.rounds)
+    return res, rec, experiment(name).analyse(rec, res.teacher.rounds)
 
 
 @pytest.fixture(scope="module")
@@ -58,9 +59,9 @@ def test_loops_repeat_and_wipe(session):
 def test_corrections_press_into_the_board(session):
     """The replayed policy pushes into the board on the loop, as the corrections taught it."""
     res, rec, m = session
-    policy, demo = wb.replay_policy("whiteboard", rec)
+    policy, demo = wb_report.replay_policy(experiment("whiteboard").spec.policy_config, rec)
     assert policy.size == res.session.policy.size
-    plan = wb._plan(rec)
+    plan = wb.plan_of(rec)
     pts = loop_points(plan["loop_center"], plan["loop_half"], plan["loop_corner"], 0.0, 1, 1.0, 0.02)
     P = np.c_[np.full(len(pts), float(np.median(demo[-50:, 0]))), pts]
     ours = policy.query_batch(P)
@@ -77,9 +78,9 @@ def test_same_seed_same_metrics(session):
 
 def test_summary_and_report(session, tmp_path):
     _, rec, m = session
-    s = wb.summarise("whiteboard", [m])
+    s = experiment("whiteboard").summarise([m])
     assert s["runs"] == 1 and s["consistency_m"]["mean"] == pytest.approx(m["consistency_m"])
-    md = wb.report("whiteboard", s, [m], tmp_path, [rec])
+    md = experiment("whiteboard").report(s, [m], tmp_path, [rec])
     assert "0.003" in md and "98.54" in md  # the paper's numbers beside ours
     for f in ("whiteboard_loops.png", "whiteboard_field.png", "whiteboard_joints.png"):
         assert (tmp_path / f).stat().st_size > 1000

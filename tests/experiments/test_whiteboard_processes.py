@@ -13,10 +13,10 @@ import sys
 import pytest
 
 from ilosa import PolicyConfig
-from services.experiments import whiteboard as wb
+from services.experiments.registry import experiment, make_teacher
+from services.experiments.whiteboard import analysis as wb
 from services.experiments.inprocess import run_session
 from services.experiments.recording import from_trace
-from teleop.teacher import make_teacher
 
 pytestmark = pytest.mark.slow
 
@@ -45,12 +45,12 @@ def test_the_loop_repeats_and_wipes_through_the_processes(processes):
 def test_the_processes_and_the_in_process_harness_agree(processes):
     """Lockstep makes the processes a deterministic function of the seed: the harness gives the same session."""
     _, run = processes
-    spec = wb.SPECS["whiteboard"]
-    overrides = {**spec["teacher_config"], "seed": SEED}
-    res = run_session(spec["scene"], lambda info: make_teacher(spec["task"], info, overrides),
-                      policy_config=PolicyConfig.from_dict(spec["policy_config"]), seed=SEED,
-                      max_time_s=spec["max_time_s"])
-    here = wb.analyse("whiteboard", from_trace(res.trace), res.teacher.rounds)
+    spec = experiment("whiteboard").spec
+    overrides = {**spec.teacher_config, "seed": SEED}
+    res = run_session(spec.scene, lambda info: make_teacher(spec.task, info, overrides),
+                      policy_config=PolicyConfig.from_dict(dict(spec.policy_config)), seed=SEED,
+                      max_time_s=spec.max_time_s)
+    here = experiment("whiteboard").analyse(from_trace(res.trace), res.teacher.rounds)
     for key in ("demo_time_s", "feedback_messages", "loops", "rounds"):
         assert here[key] == run[key], key
     for key in ("consistency_m", "coverage_final", "normal_force_mean_N", "feedback_time_s"):

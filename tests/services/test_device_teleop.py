@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from services.session import Node, SessionOptions
-from teleop.fake_devices import FakeSpacenavd, HidrawFifo, buttons_report, split_reports
+from tests.teleop.fake_devices import FakeSpacenavd, HidrawFifo, buttons_report, split_reports
 from teleop.mapping import MappingConfig, map_axes
 
 ROOT = Path(__file__).resolve().parents[2]

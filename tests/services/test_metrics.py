@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from services.metrics import SessionMetrics
+from services.experiments.unplug.session_metrics import SessionMetrics
 
 
 def state(t, pos, seated=False, goal=(0.5, 0.0, 0.3)):

@@ -8,7 +8,7 @@ import pytest
 
 from teleop.backend import Connected, DeviceError, Lost, Motion
 from teleop.device import Device, DeviceSpec, make_backend, parse_device_spec
-from teleop.fake_devices import HidrawFifo, translation_report
+from .fake_devices import HidrawFifo, translation_report
 from teleop.hidraw import HidrawBackend
 from teleop.spacenavd import DEFAULT_SOCKET, SpacenavdBackend
 

@@ -7,7 +7,7 @@ import os
 import pytest
 
 from teleop.backend import Buttons, DeviceError, DeviceLost, Motion
-from teleop.fake_devices import (HidrawFifo, buttons_report, combined_report, rotation_report, split_reports,
+from .fake_devices import (HidrawFifo, buttons_report, combined_report, rotation_report, split_reports,
                                  translation_report)
 from teleop.hidraw import HidrawBackend, ReportParser, discover, is_3dconnexion, parse_hid_id, parse_uevent
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from teleop.backend import Buttons, DeviceError, DeviceLost, Motion
-from teleop.fake_devices import FakeSpacenavd, buttons_report, split_reports
+from .fake_devices import FakeSpacenavd, buttons_report, split_reports
 from teleop.hidraw import ReportParser
 from teleop.mapping import MappingConfig, map_axes
 from teleop.spacenavd import EVENT, EventDecoder, SpacenavdBackend, spnav_to_hid

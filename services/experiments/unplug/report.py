@@ -1,34 +1,67 @@
-"""Reports of a teaching session: the metrics table beside the paper's, and the attractor-field figure."""
+"""Reports of the unplug task: the experiment's section (Table I beside ours), the ``ilosa demo`` report
+(one session beside Table I), and the attractor-field figure both draw."""
 
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-#: paper Table I, single demonstration (max, mean, min)
-PAPER_UNPLUG_SINGLE = {
-    "demo_time_s": (8.00, 6.73, 5.67),
-    "feedback_time_s": (3.47, 1.96, 1.27),
-    "data_efficiency": (0.9706, 0.9536, 0.9286),
-    "goal_error_m": (0.016, 0.009, 0.003),
-}
+from ..contract import PolicyEvent
+from ..metrics import fmt, paper_table
+from ..paper import TABLE_I_MULTI, TABLE_I_SINGLE
 
-_LABELS = {"demo_time_s": "Demo time [s]", "feedback_time_s": "Feedback time [s]",
-           "data_efficiency": "Data efficiency [%]", "goal_error_m": "Goal error [m]"}
+#: Table I by experiment
+PAPER = {"unplug": TABLE_I_SINGLE, "unplug-multi": TABLE_I_MULTI}
+TARGET_GOAL_ERROR_M, TARGET_EFFICIENCY = 0.009, 0.95
+LABELS = {"demo_time_s": "Demo time [s]", "feedback_time_s": "Feedback time [s]",
+          "data_efficiency": "Data efficiency [%]", "goal_error_m": "Goal error [m]"}
+ROW_KEYS = ("demo_time_s", "feedback_time_s", "data_efficiency", "goal_error_m")
 
 
-def _fmt(key: str, value: float) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "n/a"
-    if key == "data_efficiency":
-        return f"{100 * value:.2f}"
-    if key == "goal_error_m":
-        return f"{value:.4f}"
-    return f"{value:.2f}"
+def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list) -> str:
+    """The experiment's markdown section: Table I beside ours, the targets, the field figure, one row a run."""
+    lines = [paper_table(PAPER[name], summary, LABELS), ""]
+    err, eff = summary["goal_error_m"]["mean"], summary["data_efficiency"]["mean"]
+    lines += [f"Successful (plug out, goal within 3 cm, clean final round): {summary['successes']} of "
+              f"{summary['runs']}.", "",
+              f"Targets (the paper's means): goal error ≤ {TARGET_GOAL_ERROR_M} m: "
+              f"{'met' if err <= TARGET_GOAL_ERROR_M else 'MISSED'} ({err:.4f} m); data efficiency ≥ "
+              f"{TARGET_EFFICIENCY:.0%}: {'met' if eff >= TARGET_EFFICIENCY else 'MISSED'} ({eff:.1%}). "
+              "Data efficiency counts every SpaceNavigator message (20 Hz) that changed the policy; the goal "
+              "mark always appends a point (as in the paper), so a session with few inputs scores low: "
+              "ten messages and one goal give 90 %.", ""]
+    model = runs[-1].get("model")
+    if model:
+        fig = _plot_field(model, recs[-1], out_dir / f"{name}_field.png")
+        lines += [f"![attractor field]({fig})", "",
+                  "Arrows: K_s·Δx in the plane the demonstrations span; shading: normalised variance "
+                  "(the furrow); red: the demonstrations.", ""]
+    lines += ["| run | seed | " + " | ".join(LABELS[k] for k in ROW_KEYS) + " |",
+              "|---|---|" + "---|" * len(ROW_KEYS)]
+    for i, r in enumerate(runs):
+        lines.append(f"| {i + 1} | {r['seed']} | " + " | ".join(fmt(k, r.get(k)) for k in ROW_KEYS) + " |")
+    return "\n".join(lines)
+
+
+def _plot_field(model: str, rec, path: Path) -> str:
+    from ilosa import Policy
+
+    demos, cur = [], None
+    for t, _src, name, _d in rec.events:
+        if name == PolicyEvent.RECORDING_STARTED:
+            cur = [t, None]
+        elif name == PolicyEvent.RECORDING_STOPPED and cur is not None:
+            cur[1] = t
+            w = rec.window(cur[0], cur[1])
+            if len(w.t) > 1:
+                demos.append(w.tcp_pos[::10])
+            cur = None
+    goal = rec.task[-1].get("goal") if rec.task else None
+    plot_attractor_field(Policy.load(model), demos, path, goal=np.asarray(goal) if goal is not None else None)
+    return path.name
 
 
 def demo_report(metrics: dict[str, Any], figure: str | None, seed: int, clock: str) -> str:
@@ -47,7 +80,7 @@ def demo_report(metrics: dict[str, Any], figure: str | None, seed: int, clock: s
         f"- {metrics['rounds']} execution round(s); {metrics['rounds_of_correction']} needed corrections, "
         f"{metrics['feedback_time_s']:.2f} s of feedback in {metrics['feedback_messages']} device messages.",
         f"- Final clean execution: plug {'out' if metrics['plug_out'] else 'still seated'}, goal error "
-        f"{_fmt('goal_error_m', metrics['goal_error_m'])} m (tolerance 0.03 m): "
+        f"{fmt('goal_error_m', metrics['goal_error_m'])} m (tolerance 0.03 m): "
         f"**{'success' if metrics['success'] else 'failure'}**.",
         f"- Database: {metrics['n_points']} points; {metrics['feedback_inputs']} feedback inputs of which "
         f"{metrics['appended']} appended points (goal marks included).",
@@ -59,12 +92,12 @@ def demo_report(metrics: dict[str, Any], figure: str | None, seed: int, clock: s
     ]
     for r in metrics.get("round_details", []):
         lines.append(f"| {r['round']} | {'yes' if r.get('feedback') else 'no'} | {'yes' if r['plug_out'] else 'no'} "
-                     f"| {_fmt('goal_error_m', r['goal_error_m'])} | {r.get('ended', '')} |")
+                     f"| {fmt('goal_error_m', r['goal_error_m'])} | {r.get('ended', '')} |")
     lines += ["", "## Metrics beside the paper (Table I, single demonstration, real Panda, human teachers)", "",
               "| metric | this run | paper max | paper mean | paper min |", "|---|---|---|---|---|"]
-    for key, (mx, mean, mn) in PAPER_UNPLUG_SINGLE.items():
-        lines.append(f"| {_LABELS[key]} | {_fmt(key, metrics.get(key))} | {_fmt(key, mx)} | {_fmt(key, mean)} "
-                     f"| {_fmt(key, mn)} |")
+    for key, (mx, mean, mn) in TABLE_I_SINGLE.items():
+        lines.append(f"| {LABELS[key]} | {fmt(key, metrics.get(key))} | {fmt(key, mx)} | {fmt(key, mean)} "
+                     f"| {fmt(key, mn)} |")
     lines += ["", "Demonstration and feedback times are robot (simulated) time. Data efficiency is the share of "
               "feedback inputs that modified existing data instead of appending a point (paper §IV).", ""]
     if figure:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from ilosa.errors import ConfigError
 
-from .teacher import HandCommand, TeacherAction
+from ..teacher import HandCommand, TeacherAction
 
 
 @dataclass(frozen=True)
@@ -29,6 +29,11 @@ class DisturbanceConfig:
 
 
 class DisturbedExecution:
+    """The person of the disturbance run: execute, switch the disturbance on, note the end, stop."""
+
+    Config = DisturbanceConfig
+    task = "disturbance"
+
     def __init__(self, scene: dict, config: DisturbanceConfig = DisturbanceConfig()) -> None:
         if scene.get("goal") is None:
             raise ConfigError("the disturbance run needs a scene with a goal")
@@ -53,6 +58,3 @@ class DisturbedExecution:
                                  note="disturbed_run_finished", note_detail={"duration_s": c.duration_s})
         return TeacherAction()
 
-
-TEACHER = DisturbedExecution
-CONFIG = DisturbanceConfig

@@ -1,4 +1,4 @@
-"""A scripted stand-in for the person who teaches ILoSA.
+"""A scripted stand-in for the person who teaches ILoSA to unplug (paper §IV-A).
 
 The teacher sees only what a person could see: the robot's motion (TCP position
 and velocity), the scene's visible task state (is the plug out, where is the
@@ -18,46 +18,15 @@ is repeatable.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import collections
 import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 
 from ilosa.errors import ConfigError
 
-
-def require_positive(config: object, names: tuple[str, ...]) -> None:
-    """ConfigError naming the first field of ``config`` among ``names`` that is not > 0."""
-    for name in names:
-        if not getattr(config, name) > 0:
-            raise ConfigError(f"{type(config).__name__}.{name}={getattr(config, name)} must be > 0")
-
-
-@dataclass(frozen=True)
-class HandCommand:
-    """The virtual hand in simulation: a spring-damper pulling the TCP toward ``target``.
-
-    stiffness in N/m, damping in N·s/m; ``action`` is a scene action ("none", "reset", ...).
-    """
-
-    active: bool = False
-    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    stiffness: float = 0.0
-    damping: float = 0.0
-    action: str = "none"
-
-
-@dataclass(frozen=True)
-class TeacherAction:
-    """What the teacher does in one tick: a button event, a feedback increment [m] (3,), the hand."""
-
-    event: str = "none"
-    feedback: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    hand: HandCommand = field(default_factory=HandCommand)
-    note: str = ""
-    note_detail: dict = field(default_factory=dict)
+from ..teacher import HandCommand, TeacherAction, polyline_point, require_positive
 
 
 @dataclass(frozen=True)
@@ -128,45 +97,15 @@ class TeacherConfig:
             raise ConfigError(f"TeacherConfig.max_rounds={self.max_rounds} must be >= 1")
 
 
-def push_time(times, gap_s: float = 0.2, period_s: float | None = None) -> float:
-    """Time spent pushing the device [s] from the sorted times [s] of its non-zero messages.
-
-    Messages closer than ``gap_s`` form one continuous push, which lasts from its first message to its
-    last plus one device period: ``period_s``, or when None the median gap inside pushes (1/20 s when
-    there is none).
-    """
-    ts = [float(t) for t in times]
-    if not ts:
-        return 0.0
-    if period_s is None:
-        gaps = np.diff(ts)
-        inner = gaps[gaps <= gap_s]
-        period_s = float(np.median(inner)) if inner.size else 1.0 / 20.0
-    total, start = 0.0, ts[0]
-    for prev, cur in zip(ts[:-1], ts[1:]):
-        if cur - prev > gap_s:
-            total += prev - start + period_s
-            start = cur
-    return total + ts[-1] - start + period_s
-
-
-def polyline_point(points: np.ndarray, s: float) -> tuple[np.ndarray, bool]:
-    """The point at arc length ``s`` [m] along ``points`` (k, 3); also whether the end was reached."""
-    seg = np.diff(points, axis=0)
-    lengths = np.linalg.norm(seg, axis=1)
-    for p0, d, ln in zip(points[:-1], seg, lengths):
-        if s <= ln:
-            return p0 + d * (s / ln if ln > 0 else 0.0), False
-        s -= ln
-    return points[-1].copy(), True
-
-
 class UnplugTeacher:
     """A person teaching the unplug task: demonstrate once, correct, mark the goal, repeat until clean.
 
     scene: what the person sees of the scene: ``goal`` (3,), ``socket_axis`` (3,) (the pulling direction).
     Call :meth:`step` with each observation (a dict with ``t``, ``tcp_pos``, ``twist``, ``task``).
     """
+
+    Config = TeacherConfig
+    task = "unplug"
 
     def __init__(self, scene: dict, config: TeacherConfig = TeacherConfig()) -> None:
         try:
@@ -374,27 +313,3 @@ class UnplugTeacher:
         self.rounds.append(record)
         self._goto("round_end", t)
         return TeacherAction(event="stop", note="round_finished", note_detail=record)
-
-
-def make_teacher(task: str, scene: dict, overrides: dict | None = None):
-    """The scripted teacher for ``task`` with its config's fields overridden by ``overrides``.
-
-    ``unplug`` is :class:`UnplugTeacher`; any other task names a module ``teleop.teacher_<task>``
-    exposing ``TEACHER`` (the class, constructed as ``TEACHER(scene, config)``) and ``CONFIG``
-    (its frozen config dataclass).
-    """
-    import importlib
-
-    if task == "unplug":
-        cls, cfg_cls = UnplugTeacher, TeacherConfig
-    else:
-        try:
-            mod = importlib.import_module(f"teleop.teacher_{task}")
-        except ModuleNotFoundError:
-            raise ConfigError(f"no scripted teacher for task {task!r}") from None
-        cls, cfg_cls = mod.TEACHER, mod.CONFIG
-    try:
-        cfg = cfg_cls(**(overrides or {}))
-    except TypeError as exc:
-        raise ConfigError(f"bad teacher config for {task!r}: {exc}") from None
-    return cls(scene, cfg)

@@ -43,7 +43,7 @@ import numpy as np
 
 from ilosa.errors import ConfigError
 
-from .teacher import HandCommand, TeacherAction, require_positive
+from ..teacher import HandCommand, TeacherAction, require_positive
 
 
 @dataclass(frozen=True)
@@ -143,6 +143,9 @@ class BoxTeacher:
     An observation is a dict with ``t`` [s], ``tcp_pos`` (3,), ``twist`` (6,) and ``task`` (``box_pos``,
     ``box_vel``, ``box_present``).
     """
+
+    Config = BoxTeacherConfig
+    task = "box"
 
     def __init__(self, scene: dict, config: BoxTeacherConfig = BoxTeacherConfig()) -> None:
         try:
@@ -378,6 +381,3 @@ class BoxTeacher:
         self._goto("removal_end", t)
         return TeacherAction(event="stop", note="removal_finished", note_detail=dict(self.removal))
 
-
-TEACHER = BoxTeacher
-CONFIG = BoxTeacherConfig

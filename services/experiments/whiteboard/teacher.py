@@ -34,7 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ilosa.errors import ConfigError
-from teleop.teacher import HandCommand, TeacherAction, polyline_point, require_positive
+
+from ..teacher import HandCommand, TeacherAction, polyline_point, require_positive
 
 
 @dataclass(frozen=True)
@@ -169,6 +170,9 @@ def loop_cells(center, half, corner: float, origin, cell: float, shape) -> list[
 
 class WhiteboardTeacher:
     """The wiping person: demonstrate a loop, press where it leaves dirt, watch clean loops; adapt to an obstacle."""
+
+    Config = WhiteboardTeacherConfig
+    task = "whiteboard"
 
     def __init__(self, scene: dict, config: WhiteboardTeacherConfig = WhiteboardTeacherConfig()) -> None:
         try:
@@ -451,6 +455,3 @@ class WhiteboardTeacher:
         self._goto("round_end", t)
         return TeacherAction(event="stop", note="round_finished", note_detail=record)
 
-
-TEACHER = WhiteboardTeacher
-CONFIG = WhiteboardTeacherConfig

@@ -1,50 +1,21 @@
-"""Plug insertion by fifteen non-expert teachers (paper §IV, "Evaluation with Non-Expert Users", Table V).
-
-A square peg (20 mm) goes into a square hole with 1 mm clearance, 30 mm deep; the socket's mouth has a
-45° lead-in bevel 6 mm deep (33 mm wide at the top), like a real socket's guiding entry, and the
-straight part below keeps the 1 mm clearance. Each run is one simulated participant
-(:mod:`teleop.teacher_insert`, persona drawn from the run's seed): a kinesthetic demonstration, then
-rounds of execution with corrections, the goal labelled once the peg is in, until a round inserts the
-peg without any input. The policy uses the paper's plugging parameters (K_max 4000 N/m, Δ_lim
-0.02 m) and one setting a user would choose for a millimetre task: the kernel lengthscales are
-trained within [0.025, 0.1] m instead of [0.025, 0.2] m (:data:`POLICY`).
-
-Per run (:func:`analyse`, from the recording and the teacher's round reports): rounds of correction
-(rounds with any input, corrections or the goal label; the clean verification round is not one),
-feedback time (time spent pushing the SpaceNavigator, pushes closer than 0.2 s counted as one
-continuous input lasting to one device period after the last message), total time (demonstration
-plus every round, the verification included), success, data efficiency of the corrections.
-"""
+"""The insertion experiment's report: Table V beside ours, the targets, what we found, one row per
+participant, and the trajectories figure."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from .recording import Recording
-from .tables import fmt, paper_table, stats
+from ..contract import POLICY, TEACHER, Note, PolicyEvent
+from ..metrics import fmt, paper_table, spans
+from ..paper import TABLE_V
+from ..recording import Recording
+from .analysis import SUCCESS_DEPTH_M, TARGET_MEAN_ROUNDS
 
-#: the paper's plugging parameters (§IV: "the only change ... K_max = 4000 N/m and ... 0.02 m"), and
-#: lengthscales trained up to 0.1 m (the default initial value) rather than 0.2 m: the task's features
-#: (a 33 mm mouth, a 4 cm descent after a 15 cm carry) are centimetres apart, and at 0.2 m the field
-#: blends the carry's sideways attractor into the descent, so the first execution lands 5-20 mm off
-POLICY = {"k_max": 4000.0, "delta_lim": 0.02, "lengthscale_bounds": (0.025, 0.1)}
-
-SPECS: dict[str, dict[str, Any]] = {
-    "insert": dict(scene="insert", task="insert", teacher_config={}, policy_config=dict(POLICY), sim_config={},
-                   runs=15, max_time_s=100.0),
-}
-
-#: Table V (feedback time [s], total time [s], rounds of correction): max, mean, min
-PAPER = {"feedback_time_s": (17.49, 4.72, 1.22), "total_time_s": (193.85, 95.84, 54.46),
-         "rounds_of_correction": (6, 2.07, 1)}
 LABELS = {"feedback_time_s": "Feedback time [s]", "total_time_s": "Total time [s]",
           "rounds_of_correction": "Rounds of correction", "demo_time_s": "Demo time [s]",
           "data_efficiency": "Data efficiency [%]"}
-TARGET_MEAN_ROUNDS = 2.07
 
 #: what was found about the setup (always printed: it is why the numbers look as they do)
 FINDINGS = (
@@ -68,122 +39,14 @@ FINDINGS = (
     "person pushes in bursts of 1-6 device messages (0.05-0.3 s), reacts in 0.2-0.5 s, carries the peg at 5-12 "
     "cm/s, and the scene is put back instantly between rounds; the paper's participants held the cap for seconds, "
     "hesitated and put the plug back by hand, which Table V's times include.")
-SUCCESS_DEPTH_M = 0.025
 
-
-def _spans(rec: Recording, start: str, stop: str, source: str) -> list[tuple[float, float]]:
-    """(t_start, t_stop) pairs of matching events, in order."""
-    out, t0 = [], None
-    for t, src, name, _ in rec.events:
-        if src != source:
-            continue
-        if name == start:
-            t0 = t
-        elif name == stop and t0 is not None:
-            out.append((t0, t))
-            t0 = None
-    return out
-
-
-def _depth_at(rec: Recording, t: float) -> float:
-    return float(rec.task[rec.at(t)].get("insertion_depth", 0.0)) if rec.task else math.nan
-
-
-def analyse(name: str, rec: Recording, teacher_rounds: list[dict]) -> dict[str, Any]:
-    """Per-run metrics of one participant, from the recording (events and task state)."""
-    demos = _spans(rec, "recording_started", "recording_stopped", "policy")
-    demo_time = float(sum(b - a for a, b in demos))
-    demo_depth = _depth_at(rec, demos[-1][1]) if demos else math.nan
-    finished = {round(t, 6): d for t, src, n, d in rec.events if n == "round_finished" and src == "teacher"}
-    spans = _spans(rec, "round_started", "round_finished", "teacher")
-    rounds = []
-    for a, b in spans:
-        d = dict(finished.get(round(b, 6), {}))
-        w = rec.window(a, b)
-        depth = np.array([tk.get("insertion_depth", 0.0) for tk in w.task]) if w.task else np.zeros(1)
-        rounds.append({"round": d.get("round", len(rounds) + 1), "duration_s": b - a,
-                       "feedback": bool(d.get("feedback", False)),
-                       "feedback_time_s": float(d.get("feedback_time_s", 0.0)),
-                       "feedback_messages": int(d.get("feedback_messages", 0)),
-                       "pushes": d.get("pushes", {}), "ended": d.get("ended", ""),
-                       "inserted": bool(_depth_at(rec, b) >= SUCCESS_DEPTH_M),
-                       "final_depth_m": _depth_at(rec, b), "max_depth_m": float(depth.max())})
-    if not rounds and teacher_rounds:  # a recording without round markers: trust the teacher's account
-        rounds = [dict(r, duration_s=math.nan) for r in teacher_rounds]
-    session = [d for _, src, n, d in rec.events if n == "session_finished" and src == "teacher"]
-    persona = dict(session[-1].get("persona", {})) if session else {}
-    if not persona:
-        started = [d for _, src, n, d in rec.events if n == "demonstration_started"]
-        persona = dict(started[0].get("persona", {})) if started else {}
-    last = rounds[-1] if rounds else None
-    success = bool(last and last["inserted"] and not last["feedback"])
-    goal_marks = rec.events_named("goal_marked", "policy")
-    trained = rec.events_named("trained", "policy")
-    stops = rec.events_named("executing_stopped", "policy")
-    n0 = int(trained[0][3].get("n_points", 0)) if trained else 0
-    n1 = int(stops[-1][3].get("n_points", n0)) if stops else n0
-    messages = int(sum(r["feedback_messages"] for r in rounds))
-    appended = max(n1 - n0 - len(goal_marks), 0)
-    retries = [d for _, _, n, d in rec.events if n == "demonstration_finished"]
-    return {
-        "success": success,
-        "rounds": len(rounds),
-        "rounds_of_correction": int(sum(1 for r in rounds if r["feedback"])),
-        "feedback_time_s": float(sum(r["feedback_time_s"] for r in rounds)),
-        "demo_time_s": demo_time,
-        "total_time_s": demo_time + float(sum(r["duration_s"] for r in rounds)),
-        "demo_depth_m": demo_depth,
-        "demo_retries": int(retries[0].get("retries", 0)) if retries else 0,
-        "goal_marked": bool(goal_marks),
-        "goal_depth_m": _depth_at(rec, goal_marks[0][0]) if goal_marks else math.nan,
-        "correction_messages": messages,
-        "appended_by_corrections": appended,
-        "data_efficiency": (messages - appended) / messages if messages else math.nan,
-        "final_depth_m": last["final_depth_m"] if last else math.nan,
-        "persona": persona,
-        "round_details": rounds,
-    }
-
-
-def summarise(name: str, runs: list[dict]) -> dict[str, Any]:
-    """Table V's max/mean/min, and how many participants succeeded."""
-    out: dict[str, Any] = {k: stats([r[k] for r in runs]) for k in ("feedback_time_s", "total_time_s",
-                                                                     "rounds_of_correction", "demo_time_s",
-                                                                     "data_efficiency")}
-    ok = [r for r in runs if r["success"]]
-    out["successes"] = len(ok)
-    out["runs"] = len(runs)
-    out["rounds_of_correction_successful"] = stats([r["rounds_of_correction"] for r in ok])
-    mean_rounds = out["rounds_of_correction"]["mean"]
-    out["target"] = {"all_succeed": len(ok) == len(runs),
-                     "mean_rounds_at_most_2.07": bool(mean_rounds <= TARGET_MEAN_ROUNDS) if ok else False}
-    helped = [r for r in runs if any(d.get("inserted") and d.get("feedback") for d in r.get("round_details", []))]
-    out["inserted_with_help"] = len(helped)  # participants who got the peg in at least once by correcting
-    pushed = lambda d: bool(d.get("feedback_messages", 0))  # noqa: E731 - SpaceNavigator input, not just the label
-    out["first_round_corrected"] = sum(1 for r in runs if r.get("round_details") and pushed(r["round_details"][0]))
-    out["ever_corrected"] = sum(1 for r in runs if any(pushed(d) for d in r.get("round_details", [])))
-    habits: dict[str, list[dict]] = {}
-    for r in runs:
-        habits.setdefault(r.get("persona", {}).get("habit", "?"), []).append(r)
-    out["by_habit"] = {h: {"runs": len(rs), "successes": sum(r["success"] for r in rs),
-                           "mean_rounds": float(np.mean([r["rounds_of_correction"] for r in rs]))}
-                       for h, rs in sorted(habits.items())}
-    careful: dict[str, list[dict]] = {}
-    for r in runs:
-        careful.setdefault(str(r.get("persona", {}).get("presses_home", "?")), []).append(r)
-    out["by_presses_home"] = {k: {"runs": len(rs), "successes": sum(r["success"] for r in rs),
-                                  "mean_rounds": float(np.mean([r["rounds_of_correction"] for r in rs]))}
-                              for k, rs in sorted(careful.items())}
-    return out
-
-
-def report(name: str, summary: dict, runs: list[dict], out_dir: Path, recs: list[Recording]) -> str:
+def report(summary: dict, runs: list[dict], out_dir: Path, recs: list[Recording]) -> str:
     """Markdown: our Table V beside the paper's, the targets, one row per participant, the figure."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     n, ok = summary["runs"], summary["successes"]
     mr = summary["rounds_of_correction"]["mean"]
-    lines = [paper_table(PAPER, summary, LABELS), "",
+    lines = [paper_table(TABLE_V, summary, LABELS), "",
              f"Participants who succeeded (a round inserted the peg ≥ 25 mm without any input): **{ok} of {n}** "
              f"(paper: 15 of 15). Mean rounds of correction: **{fmt('r', mr)}** (target ≤ {TARGET_MEAN_ROUNDS}; "
              f"{'met' if summary['target']['mean_rounds_at_most_2.07'] and ok == n else 'not met'}). "
@@ -256,11 +119,11 @@ def plot_insertions(recs: list[Recording], runs: list[dict], path: Path, hole=(0
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
     for i, rec in enumerate(recs):
         ok = bool(runs[i]["success"]) if i < len(runs) else False
-        demos = _spans(rec, "recording_started", "recording_stopped", "policy")
+        demos = spans(rec, PolicyEvent.RECORDING_STARTED, PolicyEvent.RECORDING_STOPPED, POLICY)
         # a round as executed: from the policy's execution start (after the scene's reset) to its end
-        execs = _spans(rec, "executing_started", "executing_stopped", "policy")
+        execs = spans(rec, PolicyEvent.EXECUTING_STARTED, PolicyEvent.EXECUTING_STOPPED, POLICY)
         rounds = [next(((x, y) for x, y in execs if a <= x <= b), (a, b))
-                  for a, b in _spans(rec, "round_started", "round_finished", "teacher")]
+                  for a, b in spans(rec, Note.ROUND_STARTED, Note.ROUND_FINISHED, TEACHER)]
         for (a, b), style in [(d, dict(color="0.6", lw=0.8)) for d in demos[:1]] + \
                 [(r, dict(color="tab:blue" if ok else "tab:red", lw=1.0)) for r in rounds[-1:]]:
             _, tips, _ = _tip_path(rec, a, b)

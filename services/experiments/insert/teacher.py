@@ -29,7 +29,8 @@ import numpy as np
 
 from ilosa.errors import ConfigError
 
-from .teacher import HandCommand, TeacherAction, polyline_point, push_time, require_positive
+from ..teacher import HandCommand, TeacherAction, polyline_point, require_positive
+from ..metrics import push_time
 
 HABITS = ("down", "align", "mixed")
 #: the persona traits drawn uniformly from the config's (low, high) ranges
@@ -185,6 +186,9 @@ class InsertTeacher:
     (centre of the hole's mouth), ``hole_width``, ``peg_reach`` (tip beyond the TCP).
     Observations: ``t``, ``tcp_pos``, ``twist``, ``task`` (``insertion_depth``, ``inserted``, ``peg_tip``).
     """
+
+    Config = InsertTeacherConfig
+    task = "insert"
 
     def __init__(self, scene: dict, config: InsertTeacherConfig = InsertTeacherConfig()) -> None:
         try:
@@ -508,6 +512,3 @@ class InsertTeacher:
         self._goto("round_end", t)
         return TeacherAction(event="stop", note="round_finished", note_detail=record)
 
-
-TEACHER = InsertTeacher
-CONFIG = InsertTeacherConfig

@@ -1,4 +1,8 @@
-"""The paper's metrics, computed from the messages of a teaching session (no Zenoh here).
+"""The unplug session's metrics (paper Table I), computed live from the messages of a teaching session.
+
+The logger (``services/logger.py``) feeds every session to it, whatever the task; the success test
+(plug out, TCP within 3 cm of the goal) is the unplug task's, and the other experiments' analyses
+replace it with their own. No Zenoh here.
 
 Fed every decoded message in arrival order by the logger (:meth:`SessionMetrics.feed`):
 
@@ -21,18 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from teleop.teacher import push_time
-
-GOAL_TOLERANCE_M = 0.03
-
-
-#: time spent pushing [s] from the sorted robot times of the non-zero feedback messages; the device
-#: period is the median gap inside pushes (the same rule the scripted teachers report their pushes by)
-feedback_time = push_time
+from ..contract import Note, PolicyEvent
+from ..metrics import GOAL_TOLERANCE_M, PUSH_GAP_S, data_efficiency, push_time
 
 
 class SessionMetrics:
-    def __init__(self, gap_s: float = 0.2, goal_tolerance: float = GOAL_TOLERANCE_M) -> None:
+    def __init__(self, gap_s: float = PUSH_GAP_S, goal_tolerance: float = GOAL_TOLERANCE_M) -> None:
         self.gap_s, self.goal_tolerance = gap_s, goal_tolerance
         self._states: collections.OrderedDict[float, dict] = collections.OrderedDict()
         self._demo_start: float | None = None
@@ -67,15 +65,15 @@ class SessionMetrics:
 
     def _event(self, msg: dict) -> None:
         name, t, detail = msg["name"], float(msg["t"]), msg["detail"]
-        if name == "recording_started":
+        if name == PolicyEvent.RECORDING_STARTED:
             self._demo_start = t
-        elif name == "recording_stopped" and self._demo_start is not None:
+        elif name == PolicyEvent.RECORDING_STOPPED and self._demo_start is not None:
             self.demo_times.append(t - self._demo_start)
             self._demo_start = None
-        elif name == "round_finished":
+        elif name == Note.ROUND_FINISHED:
             self._pending_rounds.append({"t": t, **detail})
             self._resolve()
-        elif name == "session_finished":
+        elif name == Note.SESSION_FINISHED:
             self.session = dict(detail)
         elif name == "safe_hold_entered":
             self.safe_holds += 1
@@ -95,7 +93,7 @@ class SessionMetrics:
         self._pending_rounds = still
 
     def feedback_time(self) -> float:
-        return feedback_time(self._push_times, self.gap_s)
+        return push_time(self._push_times, self.gap_s)
 
     def result(self) -> dict[str, Any]:
         ps = self.policy_status or {}
@@ -109,7 +107,7 @@ class SessionMetrics:
             "feedback_messages": self.feedback_messages,
             "feedback_inputs": n_inputs,
             "appended": n_app,
-            "data_efficiency": (n_inputs - n_app) / n_inputs if n_inputs else math.nan,
+            "data_efficiency": data_efficiency(n_inputs, n_app),
             "n_points": int(ps.get("n_points", 0)),
             "rounds": len(self.rounds),
             "rounds_of_correction": sum(1 for r in self.rounds if r.get("feedback")),

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from ilosa.errors import ConfigError
-from teleop.teacher import TeacherConfig, UnplugTeacher, polyline_point
+from services.experiments.teacher import polyline_point
+from services.experiments.unplug.teacher import TeacherConfig, UnplugTeacher
 
 SCENE = {"goal": [0.5, 0.2, 0.3], "socket_axis": [0.0, 0.0, 1.0]}
 START = np.array([0.5, -0.1, 0.1])

@@ -1,4 +1,4 @@
-"""Stand-ins for a real device: a hidraw FIFO and a spacenavd socket, for tests and demos.
+"""Stand-ins for a real device in tests: a hidraw FIFO and a spacenavd socket.
 
 - :class:`HidrawFifo` creates a FIFO where a ``/dev/hidrawN`` node would be and writes
   input reports into it in packet mode (``O_DIRECT``), so that each ``read()`` on the
@@ -21,9 +21,9 @@ import threading
 import time
 from pathlib import Path
 
-from .backend import DeviceError
-from .hidraw import REPORT_BUTTONS, REPORT_ROTATION, REPORT_TRANSLATION
-from .spacenavd import EVENT, UEV_MOTION, UEV_PRESS, UEV_RELEASE
+from teleop.backend import DeviceError
+from teleop.hidraw import REPORT_BUTTONS, REPORT_ROTATION, REPORT_TRANSLATION
+from teleop.spacenavd import EVENT, UEV_MOTION, UEV_PRESS, UEV_RELEASE
 
 
 def translation_report(x: int, y: int, z: int) -> bytes:
