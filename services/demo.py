@@ -40,12 +40,13 @@ def demo_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unpl
         ServiceSpec("plant", "services.plant_service",
                     ["--scene", scene, "--clock", clock, "--rate", r, "--participants",
                      "policy,teacher,logger" if lockstep else "policy,teacher",
-                     "--seed", str(seed)]
+                     "--seed", str(seed), "--data-dir", str(out)]
                     # lockstep freezes simulated time while the plant waits, so a slow answer (training with
                     # 20 restarts on a loaded 2-core machine took over 60 s) must not count as a hung policy
                     + (["--lockstep-timeout", "600"] if lockstep else []) + (plant_args or [])),
         ServiceSpec("policy", "services.policy_server",
-                    ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed)]
+                    ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed),
+                     "--data-dir", str(out)]
                     + (["--expect-teacher"] if clock == "lockstep" else []) + (policy_args or [])),
         ServiceSpec("teacher", "services.teacher_service",
                     ["--task", task, "--clock", clock] + ([] if max_rounds is None else ["--max-rounds", str(max_rounds)])
@@ -91,9 +92,9 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
         node = launcher.node
         metrics = node.request(node.keys.logger_ctl("metrics"), timeout=10.0)
         status = node.request(node.keys.policy_ctl("status"), timeout=10.0)
-        node.request(node.keys.policy_ctl("save"), {"path": str(out / "model.npz")}, timeout=10.0)
+        node.request(node.keys.policy_ctl("save"), {"path": "model.npz"}, timeout=10.0)
         info = node.request(node.keys.sim_ctl("info"), timeout=10.0)["info"]
-        snap = node.request(node.keys.sim_ctl("render"), {"path": str(out / "scene.png")}, timeout=60.0)
+        snap = node.request(node.keys.sim_ctl("render"), {"path": "scene.png"}, timeout=60.0)
         if not snap.get("ok"):
             log.warning("no scene snapshot: %s", snap.get("error"))
     finally:

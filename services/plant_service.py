@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -35,6 +36,7 @@ import numpy as np
 from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
+from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir
 from .disturbance import RandomForce
 from .keys import LOCKSTEP_ROLES
 from .session import Node, Reply, session_options_from_args, setup_logging, stop_on_signals
@@ -58,6 +60,7 @@ class PlantConfig:
       answer harms nothing; the plant enters safe hold after this long without one (a hung
       policy), or at once when the policy's token disappears.
     max_time_s: stop after this much robot time (0 = run until stopped).
+    data_dir: the only folder ``render`` requests may write pictures in (:mod:`services.datadir`).
     """
 
     scene: str = "unplug"
@@ -71,6 +74,7 @@ class PlantConfig:
     disturbance_period_s: float = 0.2
     lockstep_timeout_s: float = 60.0
     max_time_s: float = 0.0
+    data_dir: str = DEFAULT_DATA_DIR
 
     def __post_init__(self) -> None:
         if self.clock not in ("realtime", "lockstep"):
@@ -182,12 +186,24 @@ class PlantService:
         elif verb == "disturbance":
             self._set_disturbance(bool(request.get("on", True)))
         elif verb == "render":
-            path = request.get("path")
-            if not isinstance(path, str):
-                raise ConfigError("render needs a 'path' string")
-            self.sim.render(path, int(request.get("width", 640)), int(request.get("height", 480)))
-            return {"path": path}
+            return self._render(request)
         return {}
+
+    def _render(self, request: dict[str, Any]) -> dict[str, Any]:
+        """A PNG of the scene at ``path`` inside the data directory, ``width`` x ``height`` in [16, 4096] pixels."""
+        name = request.get("path")
+        size = [request.get("width", 640), request.get("height", 480)]
+        if not all(isinstance(v, int) and not isinstance(v, bool) and 16 <= v <= 4096 for v in size):
+            raise ConfigError(f"render width and height must be integers in [16, 4096], got {size}")
+        path = DataDir(self.cfg.data_dir).target(name, (".png",))
+        tmp = DataDir.tmp_beside(path)
+        try:
+            self.sim.render(str(tmp), *size)
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        return {"path": name}
 
     @property
     def robot_time(self) -> float:
@@ -389,6 +405,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--sim-config", default=None, metavar="FILE", help="JSON file of SimConfig fields")
     g.add_argument("--max-time", type=float, default=0.0, help="stop after this much robot time [s] (0: never)")
+    g.add_argument("--data-dir", default=DEFAULT_DATA_DIR, metavar="DIR",
+                   help="the only folder remote render requests may write in (default %(default)s)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -401,7 +419,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = PlantConfig(scene=args.scene, clock=args.clock, rate_hz=args.rate, cmd_timeout_s=args.cmd_timeout,
                           lockstep_timeout_s=args.lockstep_timeout,
                           participants=tuple(p for p in args.participants.split(",") if p), seed=args.seed,
-                          max_time_s=args.max_time)
+                          max_time_s=args.max_time, data_dir=args.data_dir)
         scfg = SimConfig.from_dict(load_json_config(args.sim_config)) if args.sim_config else SimConfig()
         sim = PandaSim(scene=args.scene, config=scfg, seed=args.seed)
     except IlosaError as exc:

@@ -49,6 +49,7 @@ from ilosa import Policy, PolicyConfig
 from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
+from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir
 from .journal import Journal, JournalError, file_digest, read_journal, replay
 from .teaching import TeachingSession, policy_or_error
 from .session import (Node, Reply, add_session_arguments, session_options_from_args, setup_logging,
@@ -69,6 +70,7 @@ class ServerConfig:
     model_path: where the model is saved on request without a path, after training and at shutdown.
     journal_path: the append-only journal of corrections (None: no journal).
     journal_fsync: force every journal record to the disk (survives a power loss, not only a crash).
+    data_dir: the only directory ``save`` and ``load`` requests may name files in (:mod:`services.datadir`).
     status_hz: status messages per second (by the state clock).
     state_timeout_s: realtime only; no command is sent from a state older than this.
     seed: seed of the training restarts.
@@ -87,6 +89,7 @@ class ServerConfig:
     expect_teacher: bool = False
     journal_path: str | None = None
     journal_fsync: bool = False
+    data_dir: str = DEFAULT_DATA_DIR
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 1000.0:
@@ -109,6 +112,7 @@ class PolicyServer:
         """``journal``: already started against the model ``policy`` was loaded from (see :func:`open_journal`)."""
         self.node, self.cfg = node, cfg
         self.keys = node.keys
+        self.data = DataDir(cfg.data_dir)
         self.session = TeachingSession(policy_config, policy, record_hz=cfg.record_hz, seed=cfg.seed,
                                        journal=journal, on_trained=self._after_training)
         self._inbox: queue.Queue = queue.Queue()
@@ -162,14 +166,20 @@ class PolicyServer:
     # -- control verbs (run on the server thread) ------------------------------------------------
     def _do_ctl(self, verb: str, request: dict[str, Any], state: dict | None) -> dict[str, Any]:
         if verb == "save":
-            return {"path": self.save(request.get("path"))}
+            name = request.get("path")
+            if name is None:
+                return {"path": self.save()}
+            self.save(str(self.data.target(name, (".npz",))))
+            return {"path": name}
         if verb == "load":
-            path = request.get("path") or self.cfg.model_path
-            if not path:
-                raise ConfigError("load needs a 'path' (no --model given)")
-            self.session.load(policy_or_error(path), str(path))
-            self._start_journal(str(path))
-            self._publish_events()
+            name = request.get("path")
+            if name is None:
+                if not self.cfg.model_path:
+                    raise ConfigError("load needs a 'path' (no --model given)")
+                path = self.cfg.model_path
+            else:
+                path = str(self.data.source(name, (".npz",)))
+            self._install(self._read_model(path, name), path)
             return {"n_points": self.policy.size}
         if verb == "status":
             return self._status_fields()
@@ -179,6 +189,22 @@ class PolicyServer:
         self.session.handle(verb, state)
         self._publish_events()
         return {"mode": self.mode}
+
+    @staticmethod
+    def _read_model(path: str, name: object = None) -> Policy:
+        """Load the model file ``path``; a request's ``name`` stands in for the path in the error."""
+        try:
+            return policy_or_error(path)
+        except IlosaError as exc:
+            if name is None:
+                raise
+            raise IlosaError(str(exc).replace(path, "<data>/" + str(name))) from None
+
+    def _install(self, policy: Policy, path: str) -> None:
+        """Make the policy loaded from ``path`` the current one, journaled against that file."""
+        self.session.load(policy, str(path))
+        self._start_journal(str(path))
+        self._publish_events()
 
     def save(self, path: str | None = None) -> str:
         path = path or self.cfg.model_path
@@ -376,6 +402,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="JSON file of PolicyConfig fields; with --load only the execution fields "
                         "(use_stabilisation, max_stabilising_force, theta, nullspace_stiffness)")
     g.add_argument("--seed", type=int, default=0, help="seed of the training restarts")
+    g.add_argument("--data-dir", default=DEFAULT_DATA_DIR, metavar="DIR",
+                   help="the only folder remote save/load requests may name files in (default %(default)s)")
     g.add_argument("--expect-teacher", action="store_true",
                    help="lockstep: wait for the teacher's answer to every state from the first one")
     g.add_argument("--log-level", default="INFO")
@@ -392,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = ServerConfig(rate_hz=args.rate, record_hz=args.record_rate, clock=args.clock,
                            model_path=args.model, seed=args.seed,
                            expect_teacher=args.expect_teacher, journal_path=journal_path,
-                           journal_fsync=args.journal_fsync)
+                           journal_fsync=args.journal_fsync, data_dir=args.data_dir)
         overrides = load_json_config(args.policy_config) if args.policy_config else {}
         policy = policy_or_error(args.load) if args.load else None
         if policy is not None:  # a learned policy keeps its data; only execution settings may change

@@ -10,8 +10,29 @@ Every message is a msgpack map with three common fields besides its own:
 :func:`encode` validates a dict and packs it; :func:`decode` unpacks and
 validates. Both raise :class:`ilosa.errors.SchemaError` naming the bad field.
 Vectors travel as lists of floats and come back as ``float64`` numpy arrays;
-every float must be finite unless the field says otherwise. Payloads larger
-than :data:`MAX_PAYLOAD` bytes are refused before they are unpacked.
+every float must be finite and within its field's physical bounds (below), and
+every int within its type. Payloads larger than :data:`MAX_PAYLOAD` bytes are
+refused before they are unpacked.
+
+Bounds, so that no single valid message can overflow a receiver (the largest
+values the baseline experiments sent are in brackets):
+
+- positions (``tcp_pos``, ``attractor``, hand ``target``) in the box :data:`WORKSPACE_LO`
+  .. :data:`WORKSPACE_HI` [m], the Panda's reach with margin: 0.855 m from the shoulder
+  at z = 0.333 m plus 0.107 m flange and about 0.2 m of tool puts the TCP within
+  1.17 m of the shoulder, inside x, y in [-1.2, 1.2], z in [-0.84, 1.5]; the box
+  adds 0.3-0.5 m [|x|, |y| <= 0.72, z in [0.008, 0.49]];
+- ``t`` in [0, :data:`T_MAX`] s: robot time from zero, or a Unix time until 2096,
+  whose nanoseconds still fit a uint64 (the MCAP log time) [<= 208 s];
+- ``seq``, ``state_seq`` and ``buttons_seq`` below 2**32 (MCAP's uint32 sequence;
+  49 days of states at 1 kHz) [<= 20,785];
+- unit quaternions (``tcp_quat``, ``attractor_quat``): entries in [-1.01, 1.01] and
+  norm in [0.99, 1.01], so a receiver's normalisation neither overflows nor meets a
+  zero norm; they are passed on unchanged (not renormalised) [norm 1 +- 1e-15];
+- joint angles within +-2 pi rad (Panda limits at most 3.75 rad) [3.2], joint and
+  Cartesian velocities within +-100 rad/s or m/s (Panda limits 2.6 rad/s, 2 m/s) [5.1],
+  external force within +-1e4 N [591], Cartesian stiffness in [0, 1e4] N/m (ILoSA's
+  K_max is 2000) [2000], null-space stiffness in [0, 1e3] N m/rad [5.0].
 """
 
 from __future__ import annotations
@@ -31,6 +52,22 @@ MAX_PAYLOAD = 64 * 1024
 MAX_STR = 256
 MAX_MAP = 64
 
+#: the box every position must lie in [m] (see the module docstring)
+WORKSPACE_LO = (-1.5, -1.5, -1.0)
+WORKSPACE_HI = (1.5, 1.5, 2.0)
+#: latest time a message may carry [s]
+T_MAX = 4.0e9
+#: largest sequence number (uint32)
+SEQ_MAX = 2**32 - 1
+#: tolerance of a unit quaternion's norm
+QUAT_TOL = 0.01
+Q_MAX = 2 * math.pi  # joint angle [rad]
+V_MAX = 100.0  # joint [rad/s] or Cartesian [m/s, rad/s] velocity
+F_MAX = 1.0e4  # force [N]
+K_MAX = 1.0e4  # Cartesian stiffness [N/m]
+KN_MAX = 1.0e3  # null-space stiffness [N m/rad]
+COUNT_MAX = 2**63 - 1  # counters (int64)
+
 MODES_PLANT = ("impedance", "kinesthetic", "hold")
 MODES_POLICY = ("idle", "recording", "training", "trained", "executing")
 BUTTON_EVENTS = ("none", "goal", "toggle", "record", "train", "execute", "stop")
@@ -44,8 +81,9 @@ class Field:
     """One field of a message.
 
     kind: ``float``, ``int``, ``bool``, ``str``, ``vec`` (``length`` floats),
-    ``enum`` (one of ``choices``), ``map`` (a small str-keyed map of JSON-like
-    values) or ``fvec`` (a float list of any length up to ``length``).
+    ``quat`` (a unit quaternion, see the module docstring), ``enum`` (one of ``choices``)
+    or ``map`` (a small str-keyed map of JSON-like values).
+    lo, hi: bounds of a number, or of every entry of a vector; a tuple bounds each entry.
     """
 
     name: str
@@ -53,8 +91,8 @@ class Field:
     length: int = 0
     optional: bool = False
     choices: tuple[str, ...] = ()
-    lo: float = -math.inf
-    hi: float = math.inf
+    lo: float | tuple[float, ...] = -math.inf
+    hi: float | tuple[float, ...] = math.inf
 
 
 @dataclass(frozen=True)
@@ -68,7 +106,9 @@ def _f(name, kind, **kw):
     return Field(name, kind, **kw)
 
 
-_COMMON = (_f("seq", "int", lo=0), _f("t", "float"))
+_COMMON = (_f("seq", "int", lo=0, hi=SEQ_MAX), _f("t", "float", lo=0.0, hi=T_MAX))
+_POS = dict(length=3, lo=WORKSPACE_LO, hi=WORKSPACE_HI)
+_SEQ_REF = dict(lo=-1, hi=SEQ_MAX)  # the seq of a message answered, or -1 for none
 
 SCHEMAS: dict[str, Schema] = {}
 
@@ -79,12 +119,12 @@ def _schema(kind: str, version: int, *fields: Field) -> None:
 
 _schema(
     "state", 1,
-    _f("tcp_pos", "vec", length=3),
-    _f("tcp_quat", "vec", length=4),
-    _f("twist", "vec", length=6),
-    _f("q", "vec", length=7),
-    _f("dq", "vec", length=7),
-    _f("f_ext", "vec", length=3),
+    _f("tcp_pos", "vec", **_POS),
+    _f("tcp_quat", "quat", length=4),
+    _f("twist", "vec", length=6, lo=-V_MAX, hi=V_MAX),
+    _f("q", "vec", length=7, lo=-Q_MAX, hi=Q_MAX),
+    _f("dq", "vec", length=7, lo=-V_MAX, hi=V_MAX),
+    _f("f_ext", "vec", length=3, lo=-F_MAX, hi=F_MAX),
     _f("mode", "enum", choices=MODES_PLANT),
     _f("safe_hold", "bool"),
     _f("hold_reason", "str"),
@@ -94,25 +134,25 @@ _schema(
 )
 _schema(
     "impedance", 1,
-    _f("state_seq", "int", lo=-1),
+    _f("state_seq", "int", **_SEQ_REF),
     _f("mode", "enum", choices=MODES_PLANT),
-    _f("attractor", "vec", length=3),
-    _f("attractor_quat", "vec", length=4, optional=True),
-    _f("stiffness", "vec", length=3, lo=0.0),
-    _f("nullspace_q", "vec", length=7, optional=True),
-    _f("nullspace_stiffness", "float", lo=0.0),
+    _f("attractor", "vec", **_POS),
+    _f("attractor_quat", "quat", length=4, optional=True),
+    _f("stiffness", "vec", length=3, lo=0.0, hi=K_MAX),
+    _f("nullspace_q", "vec", length=7, optional=True, lo=-Q_MAX, hi=Q_MAX),
+    _f("nullspace_stiffness", "float", lo=0.0, hi=KN_MAX),
 )
 _schema(
     "feedback", 1,
-    _f("state_seq", "int", lo=-1),
+    _f("state_seq", "int", **_SEQ_REF),
     _f("translation", "vec", length=3, lo=-1.0, hi=1.0),
     _f("rotation", "vec", length=3, lo=-math.pi, hi=math.pi),
     _f("source", "enum", choices=FEEDBACK_SOURCES),
-    _f("buttons_seq", "int", lo=-1),
+    _f("buttons_seq", "int", **_SEQ_REF),
 )
 _schema(
     "buttons", 1,
-    _f("state_seq", "int", lo=-1),
+    _f("state_seq", "int", **_SEQ_REF),
     _f("buttons", "int", lo=0, hi=2**32 - 1),
     _f("event", "enum", choices=BUTTON_EVENTS),
     _f("source", "enum", choices=FEEDBACK_SOURCES),
@@ -126,9 +166,9 @@ _schema(
 )
 _schema(
     "hand", 1,
-    _f("state_seq", "int", lo=-1),
+    _f("state_seq", "int", **_SEQ_REF),
     _f("active", "bool"),
-    _f("target", "vec", length=3),
+    _f("target", "vec", **_POS),
     _f("stiffness", "float", lo=0.0, hi=10000.0),
     _f("damping", "float", lo=0.0, hi=1000.0),
     _f("action", "enum", choices=HAND_ACTIONS),
@@ -136,11 +176,11 @@ _schema(
 _schema(
     "policy_status", 1,
     _f("mode", "enum", choices=MODES_POLICY),
-    _f("n_points", "int", lo=0),
-    _f("n_corrections", "int", lo=0),
-    _f("n_appended", "int", lo=0),
-    _f("rate_hz", "float", lo=0.0),
-    _f("overruns", "int", lo=0),
+    _f("n_points", "int", lo=0, hi=COUNT_MAX),
+    _f("n_corrections", "int", lo=0, hi=COUNT_MAX),
+    _f("n_appended", "int", lo=0, hi=COUNT_MAX),
+    _f("rate_hz", "float", lo=0.0, hi=1.0e6),
+    _f("overruns", "int", lo=0, hi=COUNT_MAX),
     _f("variance", "float", lo=0.0, hi=1.0),
     _f("hyperparameters", "map"),
     _f("counters", "map"),
@@ -151,7 +191,7 @@ _schema(
     _f("hold_reason", "str"),
     _f("scene", "str"),
     _f("clock", "enum", choices=CLOCKS),
-    _f("rtf", "float", lo=0.0),
+    _f("rtf", "float", lo=0.0, hi=1.0e6),
     _f("counters", "map"),
 )
 _schema(
@@ -175,6 +215,10 @@ def _check_float(name: str, value: Any, lo: float, hi: float) -> float:
     if not lo <= value <= hi:
         raise SchemaError(f"field {name!r}={value} outside [{lo}, {hi}]")
     return value
+
+
+def _per_entry(bound: float | tuple[float, ...], n: int) -> tuple[float, ...]:
+    return tuple(bound) if isinstance(bound, tuple) else (bound,) * n
 
 
 def _check_plain(name: str, value: Any, depth: int = 0) -> Any:
@@ -238,13 +282,21 @@ def _check_field(field: Field, value: Any, to_wire: bool) -> Any:
         if value not in field.choices:
             raise SchemaError(f"field {name!r}={value!r} is not one of {', '.join(field.choices)}")
         return value
-    if kind == "vec":
+    if kind in ("vec", "quat"):
         if isinstance(value, np.ndarray):
             value = value.tolist()
         if not isinstance(value, (list, tuple)) or len(value) != field.length:
             got = len(value) if isinstance(value, (list, tuple)) else type(value).__name__
             raise SchemaError(f"field {name!r} must be {field.length} numbers, got {got}")
-        vals = [_check_float(f"{name}[{i}]", v, field.lo, field.hi) for i, v in enumerate(value)]
+        if kind == "quat":
+            lo, hi = (-1.0 - QUAT_TOL,) * 4, (1.0 + QUAT_TOL,) * 4
+        else:
+            lo, hi = (_per_entry(field.lo, field.length), _per_entry(field.hi, field.length))
+        vals = [_check_float(f"{name}[{i}]", v, lo[i], hi[i]) for i, v in enumerate(value)]
+        if kind == "quat":  # entries are bounded, so the squares cannot overflow
+            norm = math.sqrt(math.fsum(v * v for v in vals))
+            if not 1.0 - QUAT_TOL <= norm <= 1.0 + QUAT_TOL:
+                raise SchemaError(f"field {name!r} must be a unit quaternion, got norm {norm:.6g}")
         return vals if to_wire else np.asarray(vals, dtype=np.float64)
     if kind == "map":
         if not isinstance(value, Mapping):

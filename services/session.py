@@ -141,7 +141,7 @@ class SendPort:
             seq = self.seq
             payload = schemas.encode(self.kind, {**message, "seq": seq})
             self._pub.put(payload)
-            self.seq += 1
+            self.seq = (seq + 1) % (schemas.SEQ_MAX + 1)  # a uint32 on the wire: wraps after 2**32 messages
             return seq
 
     def undeclare(self) -> None:
@@ -250,6 +250,10 @@ class Node:
                 query.reply(query.key_expr, schemas.pack_plain(reply))
             except SchemaError as exc:
                 query.reply(query.key_expr, schemas.pack_plain({"ok": False, "error": str(exc)}))
+            finally:
+                # finalise now: the asker's get() ends only when the query is dropped, and an error's
+                # traceback keeps this frame (and the query) alive until the cyclic GC runs
+                query.drop()
 
         self._entities.append(self.session.declare_queryable(key, on_query))
 

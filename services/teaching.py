@@ -53,7 +53,7 @@ class TeachingSession:
         self.demo_joints: list[list[np.ndarray]] = []
         self.events: list[tuple[str, dict[str, Any]]] = []
         self.counters = {"ticks": 0, "feedback_applied": 0, "goal_marks": 0, "commands_refused": 0,
-                         "journal_errors": 0}
+                         "journal_errors": 0, "feedback_refused": 0}
         self.last_variance = 1.0
         self.now = 0.0
         self._last_record_t = -math.inf
@@ -164,7 +164,12 @@ class TeachingSession:
             inc = np.asarray(inc, dtype=float)
             if self.mode == "executing" and np.any(inc != 0.0):
                 if self._journaled("correct", x, inc):
-                    self.policy.correct(x, inc)
+                    try:
+                        self.policy.correct(x, inc)
+                    except (IlosaError, ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+                        self.counters["feedback_refused"] += 1  # the policy holds at its next query if hurt
+                        log.error("correction at %s not applied: %s", x.tolist(), exc)
+                        continue
                     self.counters["feedback_applied"] += 1
         if self.mode == "recording" and self.now - self._last_record_t >= 1.0 / self.record_hz - 1e-9:
             self.demos[-1].append(x.copy())
@@ -182,7 +187,9 @@ class TeachingSession:
         elif self.mode == "executing":
             c = self.policy.query(x)
             self.last_variance = float(c.variance)
-            if np.all(np.isfinite(c.attractor)) and np.all(np.isfinite(c.stiffness)):
+            if np.all(np.isfinite(c.attractor)) and np.all(np.isfinite(c.stiffness)) \
+                    and math.isfinite(float(c.nullspace_stiffness)) \
+                    and (c.nullspace_q is None or np.all(np.isfinite(c.nullspace_q))):
                 msg.update(mode="impedance", attractor=c.attractor, stiffness=c.stiffness,
                            attractor_quat=self._orientation, nullspace_stiffness=float(c.nullspace_stiffness),
                            nullspace_q=c.nullspace_q)
@@ -195,7 +202,7 @@ class TeachingSession:
         return {
             "mode": self.mode, "n_points": p.size if p else 0,
             "n_corrections": p.n_corrections if p else 0, "n_appended": p.n_appended if p else 0,
-            "variance": float(min(max(self.last_variance, 0.0), 1.0)),
+            "variance": float(min(max(self.last_variance, 0.0), 1.0)) if math.isfinite(self.last_variance) else 1.0,
             "hyperparameters": {k: float(v) for k, v in p.hyperparameters.items()} if p else {},
         }
 

@@ -85,7 +85,7 @@ def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: di
         session = node.request(node.keys.logger_ctl("metrics"), timeout=10.0)
         status = node.request(node.keys.policy_ctl("status"), timeout=10.0)
         if status.get("n_points", 0) > 0:
-            node.request(node.keys.policy_ctl("save"), {"path": str(folder / "model.npz")}, timeout=10.0)
+            node.request(node.keys.policy_ctl("save"), {"path": "model.npz"}, timeout=10.0)
     finally:
         launcher.stop()
     n_in, n_app = status["n_corrections"], status["n_appended"]
