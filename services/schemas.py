@@ -81,9 +81,9 @@ class Field:
     """One field of a message.
 
     kind: ``float``, ``int``, ``bool``, ``str``, ``vec`` (``length`` floats),
-    ``quat`` (a unit quaternion, see the module docstring), ``enum`` (one of ``choices``)
-    or ``map`` (a small str-keyed map of JSON-like values).
+    ``enum`` (one of ``choices``) or ``map`` (a small str-keyed map of JSON-like values).
     lo, hi: bounds of a number, or of every entry of a vector; a tuple bounds each entry.
+    unit: a vector whose norm must be within QUAT_TOL of 1 (a quaternion).
     """
 
     name: str
@@ -93,6 +93,7 @@ class Field:
     choices: tuple[str, ...] = ()
     lo: float | tuple[float, ...] = -math.inf
     hi: float | tuple[float, ...] = math.inf
+    unit: bool = False
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,7 @@ def _f(name, kind, **kw):
 
 _COMMON = (_f("seq", "int", lo=0, hi=SEQ_MAX), _f("t", "float", lo=0.0, hi=T_MAX))
 _POS = dict(length=3, lo=WORKSPACE_LO, hi=WORKSPACE_HI)
+_QUAT = dict(length=4, lo=-1.0 - QUAT_TOL, hi=1.0 + QUAT_TOL, unit=True)
 _SEQ_REF = dict(lo=-1, hi=SEQ_MAX)  # the seq of a message answered, or -1 for none
 
 SCHEMAS: dict[str, Schema] = {}
@@ -120,7 +122,7 @@ def _schema(kind: str, version: int, *fields: Field) -> None:
 _schema(
     "state", 1,
     _f("tcp_pos", "vec", **_POS),
-    _f("tcp_quat", "quat", length=4),
+    _f("tcp_quat", "vec", **_QUAT),
     _f("twist", "vec", length=6, lo=-V_MAX, hi=V_MAX),
     _f("q", "vec", length=7, lo=-Q_MAX, hi=Q_MAX),
     _f("dq", "vec", length=7, lo=-V_MAX, hi=V_MAX),
@@ -137,7 +139,7 @@ _schema(
     _f("state_seq", "int", **_SEQ_REF),
     _f("mode", "enum", choices=MODES_PLANT),
     _f("attractor", "vec", **_POS),
-    _f("attractor_quat", "quat", length=4, optional=True),
+    _f("attractor_quat", "vec", optional=True, **_QUAT),
     _f("stiffness", "vec", length=3, lo=0.0, hi=K_MAX),
     _f("nullspace_q", "vec", length=7, optional=True, lo=-Q_MAX, hi=Q_MAX),
     _f("nullspace_stiffness", "float", lo=0.0, hi=KN_MAX),
@@ -282,18 +284,15 @@ def _check_field(field: Field, value: Any, to_wire: bool) -> Any:
         if value not in field.choices:
             raise SchemaError(f"field {name!r}={value!r} is not one of {', '.join(field.choices)}")
         return value
-    if kind in ("vec", "quat"):
+    if kind == "vec":
         if isinstance(value, np.ndarray):
             value = value.tolist()
         if not isinstance(value, (list, tuple)) or len(value) != field.length:
             got = len(value) if isinstance(value, (list, tuple)) else type(value).__name__
             raise SchemaError(f"field {name!r} must be {field.length} numbers, got {got}")
-        if kind == "quat":
-            lo, hi = (-1.0 - QUAT_TOL,) * 4, (1.0 + QUAT_TOL,) * 4
-        else:
-            lo, hi = (_per_entry(field.lo, field.length), _per_entry(field.hi, field.length))
+        lo, hi = _per_entry(field.lo, field.length), _per_entry(field.hi, field.length)
         vals = [_check_float(f"{name}[{i}]", v, lo[i], hi[i]) for i, v in enumerate(value)]
-        if kind == "quat":  # entries are bounded, so the squares cannot overflow
+        if field.unit:  # entries are bounded, so the squares cannot overflow
             norm = math.sqrt(math.fsum(v * v for v in vals))
             if not 1.0 - QUAT_TOL <= norm <= 1.0 + QUAT_TOL:
                 raise SchemaError(f"field {name!r} must be a unit quaternion, got norm {norm:.6g}")
