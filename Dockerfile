@@ -10,3 +10,6 @@ COPY teleop teleop
 COPY services services
 COPY deploy deploy
 RUN pip install --no-cache-dir .
+# no service needs root: run as an unprivileged user that can write only /out (the --data-dir of compose.yaml)
+RUN useradd --create-home --uid 10001 ilosa && mkdir -p /out && chown ilosa /out
+USER ilosa

@@ -1,9 +1,11 @@
 # ILoSA as one container per service plus a Zenoh router, for deployments across machines.
-# Build once (`docker compose build`), then `docker compose up`. Every service runs the same
-# console command a developer runs by hand, as a Zenoh client of the router. To put the plant on
-# the robot's PC and the policy elsewhere, run the plant's command there with
-# `--connect tcp/<router-host>:7447` (see README, "Across two machines").
-# tests/services/test_compose.py runs each command below as a local process on loopback.
+# Authenticated: every container joins as its own mTLS identity (deploy/zenoh/<identity>.mtls.json5)
+# and the router admits only certificates of the project's CA and filters every message by the
+# sender's certificate (the ACL in services/identity.py). First, once, on the host:
+#   ilosa keys init --out keys      # CA, certificates, keys (keep the folder private; not in the image)
+# then `docker compose build` and `docker compose up`. To put the plant on the robot's PC, run the
+# plant's command there with `--connect tls/<router-host>:7447` and its keys (see README, "Across two
+# machines"). tests/services/test_compose.py runs each command below as a local process on loopback.
 
 x-ilosa: &ilosa
   build: .
@@ -12,6 +14,7 @@ x-ilosa: &ilosa
     MUJOCO_GL: egl
   volumes:
     - ./out:/out
+    - ./keys:/keys:ro
   depends_on:
     - router
 
@@ -19,27 +22,32 @@ services:
   router:
     build: .
     image: ilosa:0.1
-    command: ["ilosa", "router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["ilosa", "router", "--listen", "tls/0.0.0.0:7447",
+              "--zenoh-config", "/app/deploy/zenoh/router.mtls.json5"]
+    volumes:
+      - ./keys:/keys:ro
     ports:
       - "7447:7447"
 
   plant:
     <<: *ilosa
-    command: ["ilosa", "plant", "--mode", "client", "--connect", "tcp/router:7447",
+    command: ["ilosa", "plant", "--mode", "client", "--connect", "tls/router:7447",
+              "--zenoh-config", "/app/deploy/zenoh/plant.mtls.json5", "--data-dir", "/out",
               "--scene", "unplug", "--clock", "realtime", "--rate", "100"]
 
   policy:
     <<: *ilosa
-    command: ["ilosa", "policy", "--mode", "client", "--connect", "tcp/router:7447",
+    command: ["ilosa", "policy", "--mode", "client", "--connect", "tls/router:7447",
+              "--zenoh-config", "/app/deploy/zenoh/policy.mtls.json5", "--data-dir", "/out",
               "--clock", "realtime", "--rate", "100", "--model", "/out/model.npz",
               "--policy-config", "/app/deploy/policy.json"]
 
   logger:
     <<: *ilosa
-    command: ["ilosa", "logger", "--mode", "client", "--connect", "tcp/router:7447",
-              "--out", "/out/session.mcap"]
+    command: ["ilosa", "logger", "--mode", "client", "--connect", "tls/router:7447",
+              "--zenoh-config", "/app/deploy/zenoh/logger.mtls.json5", "--out", "/out/session.mcap"]
 
   teacher:
     <<: *ilosa
-    command: ["ilosa", "teleop", "--teacher", "--mode", "client", "--connect", "tcp/router:7447",
-              "--task", "unplug", "--clock", "realtime"]
+    command: ["ilosa", "teleop", "--teacher", "--mode", "client", "--connect", "tls/router:7447",
+              "--zenoh-config", "/app/deploy/zenoh/teleop.mtls.json5", "--task", "unplug", "--clock", "realtime"]

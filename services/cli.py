@@ -8,6 +8,7 @@
 ``teleop``      a SpaceNavigator (``--device``) or the scripted teacher
 ``logger``      MCAP recorder and metrics
 ``router``      a Zenoh router for multi-host deployments
+``keys``        ``keys init``: a CA, per-service certificates and Zenoh configs with ACLs
 ==============  ===========================================================
 """
 
@@ -23,6 +24,7 @@ COMMANDS = {
     "plant": "services.plant_service",
     "logger": "services.logger",
     "router": "services.router",
+    "keys": "services.identity",
     "experiment": "services.experiments.cli",
 }
 

@@ -73,13 +73,13 @@ class Progress:
 
 
 def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 100.0,
-             timeout: float = 900.0) -> dict[str, Any]:
-    """Run the session and write its files; returns the metrics."""
+             timeout: float = 900.0, keys: Path | None = None) -> dict[str, Any]:
+    """Run the session and write its files; returns the metrics. ``keys``: run it under mTLS (see Launcher)."""
     out.mkdir(parents=True, exist_ok=True)
     specs = demo_specs(out, seed, clock, rate)
     stop = threading.Event()
     started = time.monotonic()
-    launcher = Launcher(specs, log_dir=out / "logs")
+    launcher = Launcher(specs, log_dir=out / "logs", keys=keys)
     progress = Progress()
     try:
         launcher.start()

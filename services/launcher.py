@@ -61,11 +61,14 @@ class Running:
 
 
 class Launcher:
+    """``keys``: a folder made by ``ilosa keys init``; every process then joins as its own mTLS identity
+    (``<identity>.mtls.json5``, see :mod:`services.identity`) on ``tls/`` endpoints."""
+
     def __init__(self, specs: list[ServiceSpec], robot: str = "panda", log_dir: Path | None = None,
-                 host: str = "127.0.0.1") -> None:
-        self.specs, self.robot, self.log_dir, self.host = specs, robot, log_dir, host
+                 host: str = "127.0.0.1", keys: Path | None = None) -> None:
+        self.specs, self.robot, self.log_dir, self.host, self.keys = specs, robot, log_dir, host, keys
         ports = free_ports(len(specs) + 1, host)
-        self.endpoints = [f"tcp/{host}:{p}" for p in ports]
+        self.endpoints = [f"{'tls' if keys else 'tcp'}/{host}:{p}" for p in ports]
         self.running: dict[str, Running] = {}
         self.node: Node | None = None
         self._alive: set[str] = set()
@@ -73,7 +76,13 @@ class Launcher:
 
     def options_for(self, index: int) -> SessionOptions:
         me = self.endpoints[index]
-        return SessionOptions(robot=self.robot, listen=(me,), connect=tuple(e for e in self.endpoints if e != me))
+        config = None
+        if self.keys:
+            from .identity import identity_of
+            name = self.specs[index].name if index < len(self.specs) else "launcher"
+            config = str(Path(self.keys) / f"{identity_of(name)}.mtls.json5")
+        return SessionOptions(robot=self.robot, listen=(me,), connect=tuple(e for e in self.endpoints if e != me),
+                              config_file=config)
 
     def start(self) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}

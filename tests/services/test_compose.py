@@ -1,5 +1,6 @@
 """compose.yaml describes a working deployment: each service's command, run as a local process on loopback
-(the router's host name replaced by 127.0.0.1), starts and talks to the others."""
+(the router's host name replaced by 127.0.0.1, the containers' /keys by keys made with ``ilosa keys init``),
+starts and talks to the others as its own mTLS identity."""
 
 import os
 import subprocess
@@ -9,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from services.identity import init, write_configs
 from services.launcher import free_ports
 from services.session import SessionOptions, Node
 
@@ -17,15 +19,31 @@ from .procs import Inbox, wait_alive
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def local_argv(command, port, out):
+def local_argv(command, port, out, configs):
     argv = []
     for word in command:
-        word = word.replace("tcp/router:7447", f"tcp/127.0.0.1:{port}").replace("tcp/0.0.0.0:7447",
-                                                                               f"tcp/127.0.0.1:{port}")
-        word = word.replace("/out/", f"{out}/").replace("/app/", f"{ROOT}/")
+        word = word.replace("tls/router:7447", f"tls/127.0.0.1:{port}").replace("tls/0.0.0.0:7447",
+                                                                               f"tls/127.0.0.1:{port}")
+        word = word.replace("/app/deploy/zenoh/", f"{configs}/")
+        word = "/".join([str(out)] + word.split("/")[2:]) if word == "/out" or word.startswith("/out/") else word
+        word = word.replace("/app/", f"{ROOT}/")
         argv.append(word)
     assert argv[0] == "ilosa"
     return [sys.executable, "-m", "services.cli", *argv[1:]]
+
+
+def test_the_image_runs_as_an_unprivileged_user():
+    users = [l.split()[1] for l in (ROOT / "Dockerfile").read_text().splitlines() if l.startswith("USER ")]
+    assert users and users[-1] not in ("root", "0"), users
+
+
+def test_shipped_zenoh_configs_are_the_generated_ones(tmp_path):
+    """deploy/zenoh is what services.identity writes for keys in /keys: the ACL cannot drift from the code."""
+    write_configs(tmp_path, "/keys")
+    shipped = sorted(p.name for p in (ROOT / "deploy" / "zenoh").iterdir())
+    assert shipped == sorted(p.name for p in tmp_path.iterdir())
+    for name in shipped:
+        assert (ROOT / "deploy" / "zenoh" / name).read_text() == (tmp_path / name).read_text(), name
 
 
 def test_compose_services_start_and_talk(tmp_path):
@@ -35,15 +53,19 @@ def test_compose_services_start_and_talk(tmp_path):
     for name, svc in services.items():
         assert svc.get("image") or svc.get("build"), name
     (port,) = free_ports(1)
+    keys, configs = tmp_path / "keys", tmp_path / "configs"
+    init(keys)
+    write_configs(configs, str(keys))
     procs = {}
     try:
         order = ["router"] + [n for n in services if n != "router"]
         for name in order:
-            procs[name] = subprocess.Popen(local_argv(services[name]["command"], port, tmp_path),
+            procs[name] = subprocess.Popen(local_argv(services[name]["command"], port, tmp_path, configs),
                                            stdout=open(tmp_path / f"{name}.log", "w"), stderr=subprocess.STDOUT,
                                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        opts = SessionOptions(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
-        with Node("tester", opts) as node:
+        opts = SessionOptions(mode="client", connect=(f"tls/127.0.0.1:{port}",),
+                              config_file=str(keys / "operator.mtls.json5"))
+        with Node("launcher", opts) as node:
             wait_alive(node, ["plant", "policy", "logger", "teacher"], timeout=60)
             states, cmds, events = Inbox(), Inbox(), Inbox()
             node.subscribe(node.keys.state, "state", states)
