@@ -19,8 +19,12 @@ File format, version 1 (big-endian)::
 
 Floats are msgpack float64, so positions and increments come back bit-identical. ``seq`` counts the
 records from 0 without gaps. A crash in the middle of writing leaves at most the last frame short or
-with a wrong CRC; a reader drops that *torn tail* (and a writer reopening the file truncates it). A
-bad frame followed by further data is corruption, not a torn write, and is an error.
+with a wrong CRC; a reader drops that *torn tail* (and a writer reopening the file truncates it). It is
+a torn tail only if what follows the last good frame is shorter than one record frame
+(:data:`MAX_RECORD_FRAME` bytes) and holds no intact frame, or is all zeros. Anything else (a bad frame
+followed by a good one, a length field flipped so that the rest of the file looks like one long torn
+frame, a bad record, a gap in ``seq``) is corruption: :class:`JournalCorrupt`, which carries the intact
+records before the damage. The file itself is never cut there; :func:`quarantine` copies it aside.
 
 Durability: each record is handed to the operating system with one ``os.write`` before the correction
 is applied. Without ``fsync`` (the default) a record then survives a crash of the process (SIGKILL,
@@ -53,10 +57,21 @@ VERSION = 1
 KINDS = ("correct", "goal")
 _FRAME = struct.Struct(">II")  # payload length, CRC-32 of the payload
 MAX_FRAME = 1 << 16  # bytes; a record is under 100 bytes, a header under 1 KiB
+#: longest record frame a writer makes [bytes]: header 8 + a msgpack map of seq, kind and two float64 triples
+MAX_RECORD_FRAME = 160
 
 
 class JournalError(IlosaError):
     """A journal file is unreadable, corrupt, of another version, or for another base model."""
+
+
+class JournalCorrupt(JournalError):
+    """A journal damaged before its last record. ``contents``: its intact records before the damage
+    (None when the header itself is damaged)."""
+
+    def __init__(self, message: str, contents: "JournalContents | None" = None) -> None:
+        super().__init__(message)
+        self.contents = contents
 
 
 @dataclass(frozen=True)
@@ -152,11 +167,21 @@ def _frames(data: bytes, start: int):
         pos = end
 
 
+def _intact_frame_after(data: bytes, start: int) -> bool:
+    """Whether any offset after ``start`` begins a frame whose length is plausible and whose CRC matches."""
+    for pos in range(start + 1, len(data) - _FRAME.size + 1):
+        length, crc = _FRAME.unpack_from(data, pos)
+        end = pos + _FRAME.size + length
+        if 0 < length <= MAX_FRAME and end <= len(data) and zlib.crc32(data[pos + _FRAME.size:end]) == crc:
+            return True
+    return False
+
+
 def read_journal(path: str | os.PathLike) -> JournalContents:
     """Read and check a journal file; a torn last frame is ignored (and counted in ``torn_bytes``).
 
-    Raises JournalError when the file is unreadable, does not start with a valid version-1 header,
-    holds a bad frame with data after it, a record of unknown shape, or sequence numbers with a gap.
+    Raises JournalError when the file is unreadable or not a version-1 journal, and JournalCorrupt
+    (a JournalError) when it is damaged anywhere but in a torn last record (see the module docstring).
     """
     path = Path(path)
     try:
@@ -169,7 +194,7 @@ def read_journal(path: str | os.PathLike) -> JournalContents:
     frames = _frames(data, len(MAGIC))
     first = next(frames, None)
     if first is None or first[1] is None:
-        raise JournalError(f"{path}: the header frame is missing or damaged")
+        raise JournalCorrupt(f"{path}: the header frame is missing or damaged")
     try:
         header = msgpack.unpackb(first[1], raw=False)
     except (ValueError, TypeError, msgpack.UnpackException) as exc:
@@ -184,22 +209,46 @@ def read_journal(path: str | os.PathLike) -> JournalContents:
         raise JournalError(f"{path}: header base_sha256 {base!r} is not a hex SHA-256")
     records: list[Record] = []
     valid = first[2]
+
+    def corrupt(why: str) -> JournalCorrupt:
+        prefix = JournalContents(base, str(header.get("base_path", "")), tuple(records), valid, len(data) - valid)
+        return JournalCorrupt(f"{path}: {why}; the journal is corrupt after {len(records)} intact record(s) "
+                              f"(not a torn last write)", prefix)
+
     for pos, body, end in frames:
         if body is None:
-            if end < len(data) and any(data[pos:]):  # a zero-filled tail is what a power loss can leave
-                raise JournalError(f"{path}: damaged frame at byte {pos} with {len(data) - end} bytes after it; "
-                                   f"the journal is corrupt (not a torn last write)")
-            break
+            rest = data[pos:]
+            if any(rest) and (len(rest) > MAX_RECORD_FRAME or _intact_frame_after(data, pos)):
+                raise corrupt(f"damaged frame at byte {pos} with {len(rest)} bytes from there")
+            break  # a torn last write, or the zero-filled tail a power loss can leave
         try:
             payload = msgpack.unpackb(body, raw=False)
-        except (ValueError, TypeError, msgpack.UnpackException) as exc:
-            raise JournalError(f"{path}: frame at byte {pos} is not msgpack ({exc})") from exc
-        rec = _decode_record(payload, f"{path} byte {pos}")
+            rec = _decode_record(payload, f"byte {pos}")
+        except (ValueError, TypeError, msgpack.UnpackException, JournalError) as exc:
+            raise corrupt(f"frame at byte {pos} is not a record ({exc})") from None
         if rec.seq != len(records):
-            raise JournalError(f"{path}: record seq {rec.seq} at byte {pos}, expected {len(records)}")
+            raise corrupt(f"record seq {rec.seq} at byte {pos}, expected {len(records)}")
         records.append(rec)
         valid = end
     return JournalContents(base, str(header.get("base_path", "")), tuple(records), valid, len(data) - valid)
+
+
+def quarantine(path: str | os.PathLike) -> Path:
+    """Copy the journal at ``path`` aside, byte for byte, to ``<path>.corrupt-<first 12 hex of its SHA-256>``.
+
+    The original stays where it is; the copy is what a person inspects or recovers from later.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+        copy = path.with_name(f"{path.name}.corrupt-{hashlib.sha256(data).hexdigest()[:12]}")
+        if not copy.exists():
+            tmp = copy.with_name(copy.name + ".tmp")
+            tmp.write_bytes(data)
+            os.replace(tmp, copy)
+    except OSError as exc:
+        raise JournalError(f"cannot copy the corrupt journal {path} aside: {exc}") from exc
+    return copy
 
 
 class Journal:

@@ -50,7 +50,7 @@ from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
 from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir
-from .journal import Journal, JournalError, file_digest, read_journal, replay
+from .journal import Journal, JournalCorrupt, JournalError, file_digest, quarantine, read_journal, replay
 from .teaching import TeachingSession, policy_or_error
 from .session import (Node, Reply, add_session_arguments, session_options_from_args, setup_logging,
                       stop_on_signals)
@@ -353,24 +353,47 @@ class PolicyServer:
 
 
 def open_journal(path: str | None, load: str | None, policy: Policy | None,
-                 fsync: bool) -> tuple[Journal | None, bool]:
+                 fsync: bool, recover: bool = False) -> tuple[Journal | None, bool]:
     """The journal at start-up: replay it onto ``policy`` if its base is the file ``load``.
 
     Returns (the open journal or None, whether ``path`` may be written in this run). A journal of
     another base, or found without ``--load``, is left as it is (and not written) if it holds
-    records; an empty one may be replaced. Raises JournalError if the file is corrupt.
+    records; an empty one may be replaced. A corrupt journal (anything but a torn last record) is
+    copied aside and left as it is; without ``recover`` that raises JournalError. With ``recover`` its
+    intact records before the damage are replayed and written to a fresh journal at ``path`` (the
+    copy keeps every byte of the old one).
     """
     if not path:
         return None, False
+    recovered = False
     try:
         contents = read_journal(path) if Path(path).exists() else None
+    except JournalCorrupt as exc:
+        copy = quarantine(path)
+        if not recover or exc.contents is None:
+            raise JournalError(f"{exc}; copied to {copy} and left as it is. Start with --journal-recover to "
+                               f"apply its intact records, or move it away, or use --no-journal") from None
+        contents, recovered = exc.contents, True
+        log.warning("journal %s is corrupt (copied to %s): recovering its %d intact record(s); %s",
+                    path, copy, len(contents.records), exc)
     except JournalError as exc:
         raise JournalError(f"{exc}; move it away, or start with --no-journal or another --journal") from None
     if contents is not None and load is not None and contents.base_sha256 == file_digest(load):
         n = replay(policy, contents.records)
         log.info("journal %s: replayed %d record(s) onto %s (%d points, %d corrections)",
                  path, n, load, policy.size, policy.n_corrections)
+        if recovered:  # a fresh file with the intact records; the damaged one survives as the copy
+            journal = Journal.create(path, load, fsync=fsync)
+            for rec in contents.records:
+                if rec.kind == "correct":
+                    journal.record_correction(rec.x, rec.feedback)
+                else:
+                    journal.record_goal(rec.x)
+            return journal, True
         return Journal.resume(path, contents, fsync=fsync), True
+    if recovered:
+        raise JournalError(f"journal {path} is corrupt and not for the model given; its copy is kept, "
+                           f"nothing was replayed. Move it away or start with --load of its base model")
     if contents is not None and contents.records:
         log.warning("journal %s holds %d record(s) for model %s (sha256 %s), not %s: not replayed, left "
                     "as it is, and no journal is kept in this run (start with --load %s to replay it, "
@@ -395,6 +418,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="append-only journal of corrections, replayed at start with --load "
                         "(default: <model>.journal with --model)")
     g.add_argument("--no-journal", action="store_true", help="keep no journal")
+    g.add_argument("--journal-recover", action="store_true",
+                   help="start even if the journal is corrupt: apply its intact records (it is copied aside first)")
     g.add_argument("--journal-fsync", action="store_true",
                    help="force every journal record to the disk (survives a power loss, slower)")
     g.add_argument("--execute", action="store_true", help="start executing right away (with --load)")
@@ -428,7 +453,7 @@ def main(argv: list[str] | None = None) -> int:
             pcfg = policy.config
         else:
             pcfg = PolicyConfig.from_dict(overrides)
-        journal, usable = open_journal(journal_path, args.load, policy, cfg.journal_fsync)
+        journal, usable = open_journal(journal_path, args.load, policy, cfg.journal_fsync, args.journal_recover)
         if not usable:
             cfg = dataclasses.replace(cfg, journal_path=None)
     except IlosaError as exc:
