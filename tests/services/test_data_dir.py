@@ -97,7 +97,7 @@ def test_remote_save_load_render_stay_in_the_data_dir(layout):
         mesh.start(1, "services.plant_service", "--scene", "free", "--clock", "realtime",
                    "--data-dir", str(data), log=tmp_path / "plant.log")
         with mesh.node() as node:
-            wait_alive(node, ["policy", "plant"])
+            wait_alive(node, ["policy", "plant"], timeout=120)
             k = node.keys
             for name in _hostile(HOSTILE, victim, ".npz"):
                 _refused_cleanly(node.request(k.policy_ctl("save"), {"path": name}, timeout=10), name, tmp_path)

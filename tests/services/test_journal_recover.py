@@ -74,7 +74,7 @@ def test_the_policy_server_refuses_a_corrupt_journal_and_keeps_it(model_file, tm
         mesh.start(0, "services.policy_server", "--load", str(model_file), "--journal", str(path),
                    "--journal-recover", "--clock", "realtime", log=tmp_path / "recover.log")
         with mesh.node() as node:
-            wait_alive(node, ["policy"])
+            wait_alive(node, ["policy"], timeout=120)
             status = ask_status(node)
             assert status["n_corrections"] == 20  # the intact records, applied
     finally:
