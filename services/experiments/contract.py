@@ -81,6 +81,11 @@ class RoundRecord:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
     @classmethod
+    def of(cls: type[R], record: "RoundRecord | dict[str, Any]") -> R:
+        """``record`` itself if it is one of ``cls`` (a teacher's own), else read back from a note's detail."""
+        return record if isinstance(record, cls) else cls.from_dict(record)
+
+    @classmethod
     def from_dict(cls: type[R], detail: dict[str, Any]) -> R:
         """The record back from a note's detail; ConfigError naming what is missing or unknown."""
         names = {f.name for f in dataclasses.fields(cls)}

@@ -20,7 +20,7 @@ import pytest
 from ilosa import PolicyConfig
 from ilosa.errors import ConfigError
 from services.experiments.box import analysis as box
-from services.experiments.box.teacher import BoxTeacher, BoxTeacherConfig, minimum_jerk
+from services.experiments.box.teacher import BoxRound, BoxTeacher, BoxTeacherConfig, minimum_jerk
 from services.experiments.inprocess import run_session
 from services.experiments.recording import from_trace
 from services.experiments.registry import experiment, make_teacher
@@ -150,7 +150,9 @@ def test_a_box_running_past_the_goal_is_braked_and_the_goal_marked_ahead_of_arri
 def test_the_box_is_taken_away_about_mid_way_and_the_session_ends_once_the_arm_rests():
     cfg = BoxTeacherConfig()
     teacher = BoxTeacher(SCENE, cfg)
-    teacher.rounds = [{"round": 1, "feedback": False, "success": True}]  # a clean round was had
+    teacher.rounds = [BoxRound(round=1, feedback=False, success=True, ended="settled", feedback_messages=0,
+                               feedback_t=[], goal_marked=False, goal_error_seen=0.01,
+                               box_pos_seen=[0.5, 0.14, 0.04])]  # a clean round was had
     teacher.phase, teacher.phase_t = "round_end", 0.0
     t, notes, actions = 0.0, [], []
     y, v = SCENE["box_start"][1], 0.2

@@ -5,7 +5,8 @@ import pytest
 
 from ilosa import PolicyConfig
 from ilosa.errors import ConfigError
-from services.experiments.insert.teacher import HABITS, InsertTeacher, InsertTeacherConfig, persona
+from services.experiments.insert.persona import HABITS, InsertTeacherConfig, persona
+from services.experiments.insert.teacher import InsertRound, InsertTeacher
 from services.experiments.metrics import push_time
 from services.experiments.recording import Recording, from_trace
 from services.experiments.registry import experiment, make_teacher
@@ -130,7 +131,7 @@ def test_an_inserted_peg_gets_the_goal_label_once_then_ends_the_round():
     assert events.count("goal") == 1
     assert "round_finished" in notes
     r = teacher.rounds[0]
-    assert r["inserted"] and r["feedback"] and r["goal_marked"]  # the label is input: a round of correction
+    assert r.inserted and r.feedback and r.goal_marked  # the label is input: a round of correction
 
 
 def first_round(seed, tcp, depth, steps=400, **cfg):
@@ -169,6 +170,12 @@ def test_a_peg_seen_over_the_lead_in_is_pressed_not_lined_up_by_a_trusting_perso
 
 
 # -- the analysis, on a hand-made recording -----------------------------------------------------------------
+def _round(k, feedback, feedback_s, messages):
+    return InsertRound(round=k, feedback=feedback, success=not feedback, ended="inserted", inserted=True,
+                       depth_seen=0.03, max_depth=0.03, feedback_messages=messages, feedback_time_s=feedback_s,
+                       pushes={}, goal_marked=True).to_dict()
+
+
 def fake_recording():
     t = np.arange(0, 30.0, 0.1)
     tasks = [{"insertion_depth": 0.0, "peg_tip": [0.5, 0.15, 0.05]} for _ in t]
@@ -179,12 +186,10 @@ def fake_recording():
           (6.0, "policy", "trained", {"n_points": 40}),
           (6.1, "teacher", "round_started", {"round": 1}),
           (15.0, "policy", "goal_marked", {"n_points": 41}),
-          (20.0, "teacher", "round_finished", {"round": 1, "feedback": True, "feedback_time_s": 1.5,
-                                               "feedback_messages": 10}),
+          (20.0, "teacher", "round_finished", _round(1, True, 1.5, 10)),
           (20.0, "policy", "executing_stopped", {"n_points": 42}),
           (20.1, "teacher", "round_started", {"round": 2}),
-          (26.0, "teacher", "round_finished", {"round": 2, "feedback": False, "feedback_time_s": 0.0,
-                                               "feedback_messages": 0}),
+          (26.0, "teacher", "round_finished", _round(2, False, 0.0, 0)),
           (26.0, "policy", "executing_stopped", {"n_points": 42}),
           (26.1, "teacher", "session_finished", {"success": True, "persona": {"habit": "align", "gain": 0.7}})]
     return Recording(t, np.zeros((len(t), 3)), np.zeros((len(t), 6)), np.zeros((len(t), 7)), tasks, ev)
@@ -266,7 +271,7 @@ def test_reduced_run_seats_the_peg_and_respects_the_physics_of_the_task(runs, se
     assert np.all(np.abs(fb) <= 0.04 + 1e-12)
     assert 1 <= m["rounds_of_correction"] < m["rounds"] <= 4
     assert m["total_time_s"] > m["demo_time_s"] > 0
-    assert m["success"] == (not res.teacher.rounds[-1]["feedback"] and res.teacher.rounds[-1]["inserted"])
+    assert m["success"] == (not res.teacher.rounds[-1].feedback and res.teacher.rounds[-1].inserted)
 
 
 def test_the_two_participants_differ(runs):

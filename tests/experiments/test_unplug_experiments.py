@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from services.experiments.inprocess import run_session
-from services.experiments.unplug.teacher import TeacherConfig, UnplugTeacher
+from services.experiments.unplug.teacher import UnplugTeacherConfig, UnplugTeacher
 from tests.experiments.same import assert_same
 
 pytestmark = pytest.mark.slow
@@ -89,7 +89,7 @@ def _copy(policy):
 
 
 def test_in_process_session_matches_itself_for_a_seed():
-    cfg = TeacherConfig(variation=0.2, seed=3)
+    cfg = UnplugTeacherConfig(variation=0.2, seed=3)
     a = run_session("unplug", lambda info: UnplugTeacher(info, cfg), seed=3, record_trace=False).metrics
     b = run_session("unplug", lambda info: UnplugTeacher(info, cfg), seed=3, record_trace=False).metrics
     assert_same(a, b)  # every key, round_details included; NaN equals NaN

@@ -5,7 +5,7 @@ import pytest
 
 from ilosa.errors import ConfigError
 from services.experiments.teacher import polyline_point
-from services.experiments.unplug.teacher import TeacherConfig, UnplugTeacher
+from services.experiments.unplug.teacher import UnplugTeacherConfig, UnplugTeacher
 
 SCENE = {"goal": [0.5, 0.2, 0.3], "socket_axis": [0.0, 0.0, 1.0]}
 START = np.array([0.5, -0.1, 0.1])
@@ -42,7 +42,7 @@ def test_demonstration_pulls_along_the_socket_axis_then_reaches_the_goal():
     teacher = UnplugTeacher(SCENE)
     events, targets, t_end = run_demo(teacher)
     assert events[0] == "record"
-    cfg = TeacherConfig()
+    cfg = UnplugTeacherConfig()
     first_moves = targets[1:20] - START
     assert np.allclose(first_moves[:, :2], 0.0) and np.all(first_moves[:, 2] >= 0)  # straight up the axis
     np.testing.assert_allclose(targets[-1], SCENE["goal"])
@@ -59,7 +59,7 @@ def test_pushes_along_the_axis_when_the_plug_stays_in_and_toward_the_goal_when_s
     assert "execute" in [a.event for a in acts]
     pulls = [np.asarray(a.feedback) for a in acts if np.any(a.feedback)]
     assert pulls, "a stuck plug must draw a correction"
-    cfg = TeacherConfig()
+    cfg = UnplugTeacherConfig()
     for p in pulls:
         np.testing.assert_allclose(p, [0, 0, cfg.pull_deflection * cfg.device_scale])
     times = [a for a in acts if np.any(a.feedback)]
@@ -83,7 +83,7 @@ def test_pushes_along_the_axis_when_the_plug_stays_in_and_toward_the_goal_when_s
 
 def test_steps_in_when_the_arm_drifts_away_from_the_goal_without_stopping():
     """An arm that came within 1 cm and creeps off at 2 cm/s (faster than 'stuck') gets pushed back."""
-    cfg = TeacherConfig()
+    cfg = UnplugTeacherConfig()
     teacher = UnplugTeacher(SCENE)
     _, _, t = run_demo(teacher)
     goal = np.asarray(SCENE["goal"])
@@ -101,7 +101,7 @@ def test_steps_in_when_the_arm_drifts_away_from_the_goal_without_stopping():
     assert pushes, "a person does not watch the arm wander off"
     assert dist_at_first > cfg.leave_distance  # not before it has drifted clearly away
     assert all(float(p @ away) < 0 for p in pushes)  # back toward the goal
-    still = UnplugTeacher(SCENE, TeacherConfig(leave_distance=10.0))  # someone who only helps a stopped arm
+    still = UnplugTeacher(SCENE, UnplugTeacherConfig(leave_distance=10.0))  # someone who only helps a stopped arm
     _, _, t = run_demo(still)
     x = goal + np.array([0.0, -0.01, 0.0])
     for _ in range(600):
@@ -123,12 +123,12 @@ def test_marks_the_goal_once_and_finishes_after_a_clean_round():
             break
     assert teacher.finished and teacher.success
     assert events.count("goal") == 1
-    assert teacher.rounds[-1]["success"] and not teacher.rounds[-1]["feedback"]
+    assert teacher.rounds[-1].success and not teacher.rounds[-1].feedback
     assert "session_finished" in notes
 
 
 def test_gives_up_after_the_round_limit():
-    teacher = UnplugTeacher(SCENE, TeacherConfig(max_rounds=2, round_timeout_s=1.0))
+    teacher = UnplugTeacher(SCENE, UnplugTeacherConfig(max_rounds=2, round_timeout_s=1.0))
     _, _, t = run_demo(teacher)
     for _ in range(2000):
         t += 0.01
@@ -140,6 +140,6 @@ def test_gives_up_after_the_round_limit():
 
 def test_config_is_validated():
     with pytest.raises(ConfigError, match="pull_deflection"):
-        TeacherConfig(pull_deflection=1.5)
+        UnplugTeacherConfig(pull_deflection=1.5)
     with pytest.raises(ConfigError, match="goal"):
         UnplugTeacher({"socket_axis": [0, 0, 1]})

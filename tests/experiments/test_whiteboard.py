@@ -22,7 +22,8 @@ from services.experiments.recording import from_trace
 from services.experiments.registry import experiment, make_teacher
 from services.experiments.whiteboard import analysis as wb
 from services.experiments.whiteboard import report as wb_report
-from services.experiments.whiteboard.teacher import WhiteboardTeacherConfig, loop_cells, loop_points
+from services.experiments.whiteboard.loop import loop_cells, loop_points
+from services.experiments.whiteboard.teacher import WhiteboardTeacherConfig
 
 # a quicker session: fewer training restarts, 5 + 1 loops in the clean round
 FAST_POLICY = {**experiment("whiteboard").spec.policy_config, "n_restarts": 2}

@@ -41,6 +41,7 @@ import numpy as np
 from ..contract import POLICY, TEACHER, Note, PolicyEvent
 from ..metrics import GOAL_TOLERANCE_M, data_efficiency, demo_time, feedback_time, stats
 from ..recording import Recording
+from .teacher import BoxRound
 
 PROFILE_STEP = 2  # keep every 2nd state of the removal run in the metrics (the figure's curve)
 
@@ -64,9 +65,9 @@ def push_frame(rec: Recording) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return goal, start, axis / np.linalg.norm(axis)
 
 
-def _teaching(rec: Recording, rounds: list[dict]) -> dict[str, Any]:
-    """Feedback time, inputs and data efficiency from the rounds' notes and the policy's events."""
-    times = [t for r in rounds for t in r.get("feedback_t", [])]
+def _teaching(rec: Recording, rounds: list[BoxRound]) -> dict[str, Any]:
+    """Feedback time, inputs and data efficiency from the rounds' records and the policy's events."""
+    times = [t for r in rounds for t in r.feedback_t]
     demo_s, feedback_s = demo_time(rec), feedback_time(times)
     marks = len(rec.events_named(PolicyEvent.GOAL_MARKED, POLICY))
     trained = rec.events_named(PolicyEvent.TRAINED, POLICY)
@@ -77,12 +78,12 @@ def _teaching(rec: Recording, rounds: list[dict]) -> dict[str, Any]:
     return {"demo_time_s": demo_s, "feedback_time_s": feedback_s, "feedback_messages": len(times), "goal_marks": marks,
             "feedback_inputs": inputs, "appended": n1 - n0, "n_points_trained": n0, "n_points": n1,
             "data_efficiency": data_efficiency(inputs, n1 - n0),
-            "rounds": len(rounds), "rounds_of_correction": sum(1 for r in rounds if r.get("feedback"))}
+            "rounds": len(rounds), "rounds_of_correction": sum(1 for r in rounds if r.feedback)}
 
 
-def _clean_round(rec: Recording, rounds: list[dict], goal: np.ndarray, axis: np.ndarray) -> dict[str, Any]:
+def _clean_round(rec: Recording, rounds: list[BoxRound], goal: np.ndarray, axis: np.ndarray) -> dict[str, Any]:
     ends = rec.events_named(Note.ROUND_FINISHED, TEACHER)
-    if not ends or not rounds or rounds[-1].get("feedback", True):
+    if not ends or not rounds or rounds[-1].feedback:
         return {"clean": False, "success": False, "goal_error_m": math.nan, "goal_error_along_m": math.nan,
                 "goal_error_lateral_m": math.nan}
     box = np.asarray(rec.task[rec.at(ends[-1][0])]["box_pos"], dtype=float)
@@ -121,8 +122,10 @@ def _removal(rec: Recording, goal: np.ndarray, start: np.ndarray, axis: np.ndarr
                         "v": [round(float(a), 5) for a in v[::PROFILE_STEP]]}}
 
 
-def analyse(name: str, rec: Recording, teacher_rounds: list[dict]) -> dict[str, Any]:
-    rounds = list(teacher_rounds) if teacher_rounds else [e[3] for e in rec.events_named(Note.ROUND_FINISHED)]
+def analyse(name: str, rec: Recording, teacher_rounds: list) -> dict[str, Any]:
+    """Per-run metrics of ``box`` or ``box-ablation`` from the recording and the teacher's round records
+    (the recording's ``round_finished`` notes when none are given)."""
+    rounds = [BoxRound.of(r) for r in (teacher_rounds or [e[3] for e in rec.events_named(Note.ROUND_FINISHED)])]
     goal, start, axis = push_frame(rec)
     out: dict[str, Any] = {"variant": VARIANT[name]}
     out.update(_teaching(rec, rounds))

@@ -35,7 +35,6 @@ function of the observations and the configuration: a lockstep run with a seed r
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 from dataclasses import dataclass
 
@@ -43,7 +42,8 @@ import numpy as np
 
 from ilosa.errors import ConfigError
 
-from ..teacher import HandCommand, TeacherAction, require_positive
+from ..contract import Note, RoundRecord
+from ..teacher import DelayedView, HandCommand, Teacher, TeacherAction, require_positive
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,23 @@ def minimum_jerk(s: float) -> float:
     return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
-class BoxTeacher:
+@dataclass(frozen=True)
+class BoxRound(RoundRecord):
+    """A box round as the person saw its end.
+
+    feedback_messages, feedback_t: the round's non-zero device messages and their robot times [s] (rounded
+    to 0.1 ms); goal_marked: the goal button was pressed in this round; goal_error_seen: the box's distance
+    from the goal [m]; box_pos_seen: where the box was seen (3,) [m]. ``feedback`` is any message or the mark.
+    """
+
+    feedback_messages: int
+    feedback_t: list
+    goal_marked: bool
+    goal_error_seen: float
+    box_pos_seen: list
+
+
+class BoxTeacher(Teacher):
     """The person of the box experiment; call :meth:`step` with each observation.
 
     scene: what the person sees of the scene: ``goal`` (3,) (the box's goal centre), ``box_start`` (3,),
@@ -167,43 +183,31 @@ class BoxTeacher:
                 config, demo_speed=config.demo_speed * f(), dwell_s=config.dwell_s * f(),
                 push_deflection=min(config.push_deflection * f(), 1.0), reaction_s=config.reaction_s * f(),
                 go_speed=config.go_speed * f())
-        self.cfg = config
+        super().__init__(config)
         self.push_length = float(np.dot(self.goal - self.box_start, self.axis))
         if not self.push_length > config.mark_radius:
             raise ConfigError(f"the goal must lie ahead of the box along the push axis, got "
                               f"{self.push_length:.3f} m")
-        self.phase, self.phase_t = "start", 0.0
-        self.round = 0
-        self.rounds: list[dict] = []
         self.removal: dict | None = None
         self.goal_marked = False
-        self.finished = False
-        self.success = False
         self._demo_from: np.ndarray | None = None
         self._demo_duration = 0.0
         self._demo_hold: np.ndarray | None = None
         self._lean, self._lean_t = 0.0, 0.0
-        self._seen: collections.deque = collections.deque()
+        self.view = DelayedView(config.reaction_s)
         self._reset_watch()
 
     # -- helpers ---------------------------------------------------------------------------------------------
-    def _goto(self, phase: str, t: float) -> None:
-        self.phase, self.phase_t = phase, t
-
     def _reset_watch(self) -> None:
-        self._seen.clear()
+        self.view.clear()
+        self.new_round()
         self._slow_since: float | None = None
         self._rest_since: float | None = None
         self._holding, self._hold_start, self._released_t = 0, -np.inf, -np.inf
         self._deflection = self.cfg.push_deflection
         self._last_message_t = -np.inf
-        self._feedback_t: list[float] = []
         self._marked_this_round = False
         self._removed_t: float | None = None
-
-    def _hand(self, target: np.ndarray, action: str = "none") -> HandCommand:
-        return HandCommand(True, tuple(float(a) for a in target), self.cfg.hand_stiffness, self.cfg.hand_damping,
-                           action)
 
     def _see(self, obs: dict, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         """The box's position and velocity and the TCP's speed as the person sees them: ``reaction_s`` old."""
@@ -211,10 +215,7 @@ class BoxTeacher:
         box = np.asarray(task.get("box_pos", self.box_start), dtype=float)
         box_vel = np.asarray(task.get("box_vel", (0.0, 0.0, 0.0)), dtype=float)
         tcp_speed = float(np.linalg.norm(np.asarray(obs["twist"], dtype=float)[:3]))
-        self._seen.append((t, box, box_vel, tcp_speed))
-        while len(self._seen) > 1 and self._seen[1][0] <= t - self.cfg.reaction_s:
-            self._seen.popleft()
-        _, box_seen, vel_seen, tcp_speed_seen = self._seen[0]
+        _, box_seen, vel_seen, tcp_speed_seen = self.view.see(t, box, box_vel, tcp_speed)
         return box_seen, vel_seen, tcp_speed_seen
 
     def remaining(self, box_pos: np.ndarray) -> float:
@@ -232,7 +233,7 @@ class BoxTeacher:
         if self.phase == "looking":
             if t - self.phase_t >= c.look_s:
                 self._goto("demo_wait", t)
-                return TeacherAction(event="record", note="demonstration_started")
+                return TeacherAction(event="record", note=Note.DEMONSTRATION_STARTED)
             return TeacherAction()
         if self.phase == "demo_wait":  # grip the paddle, then push
             if t - self.phase_t >= 0.1:
@@ -240,7 +241,7 @@ class BoxTeacher:
                 self._demo_duration = float(np.linalg.norm(self.tcp_goal - x)) / c.demo_speed
                 self._lean, self._lean_t = 0.0, t
                 self._goto("demo", t)
-            return TeacherAction(hand=self._hand(x))
+            return TeacherAction(hand=self.hand(x))
         if self.phase in ("demo", "demo_push"):
             box = self._see(obs, t)[0]
             s = (t - self.phase_t) / self._demo_duration if self.phase == "demo" else 1.0
@@ -254,13 +255,13 @@ class BoxTeacher:
                                               or t - self.phase_t > c.round_timeout_s):
                 self._demo_hold = x.copy()  # the box is at the goal: stop pushing, hold the paddle there
                 self._goto("demo_dwell", t)
-                return TeacherAction(hand=self._hand(self._demo_hold))
-            return TeacherAction(hand=self._hand(target))
+                return TeacherAction(hand=self.hand(self._demo_hold))
+            return TeacherAction(hand=self.hand(target))
         if self.phase == "demo_dwell":
             if t - self.phase_t >= c.dwell_s:
                 self._goto("demo_done", t)
-                return TeacherAction(event="train", note="demonstration_finished")
-            return TeacherAction(hand=self._hand(self._demo_hold))
+                return TeacherAction(event="train", note=Note.DEMONSTRATION_FINISHED)
+            return TeacherAction(hand=self.hand(self._demo_hold))
         if self.phase in ("demo_done", "round_end"):
             if t - self.phase_t >= 0.1:
                 return self._next_run(t)
@@ -272,10 +273,7 @@ class BoxTeacher:
                 return TeacherAction(event="execute")
             return TeacherAction()
         if self.phase == "removal_end":
-            self.finished, self.success = True, self.removal["ended"] == "at_rest"
-            self._goto("done", t)
-            return TeacherAction(note="session_finished",
-                                 note_detail={"rounds": self.round, "success": self.success})
+            return self.finish_session(t, self.removal["ended"] == "at_rest")
         if self.phase in ("executing", "removal"):
             box_seen, vel_seen, tcp_speed_seen = self._see(obs, t)
             if self.phase == "executing":
@@ -286,16 +284,14 @@ class BoxTeacher:
     def _next_run(self, t: float) -> TeacherAction:
         """After the demonstration or a round: another round, the removal run, or give up."""
         last = self.rounds[-1] if self.rounds else None
-        if last is not None and not last["feedback"]:  # the clean run: nothing left to teach
+        if last is not None and not last.feedback:  # the clean run: nothing left to teach
             self._goto("removal_reset", t)
-            return TeacherAction(hand=HandCommand(action="reset"), note="removal_started")
+            return TeacherAction(hand=HandCommand(action="reset"), note=Note.REMOVAL_STARTED)
         if self.round >= self.cfg.max_rounds:
-            self.finished, self.success = True, False
-            self._goto("done", t)
-            return TeacherAction(note="session_finished", note_detail={"rounds": self.round, "success": False})
+            return self.finish_session(t, False)
         self.round += 1
         self._goto("round_reset", t)
-        return TeacherAction(hand=HandCommand(action="reset"), note="round_started",
+        return TeacherAction(hand=HandCommand(action="reset"), note=Note.ROUND_STARTED,
                              note_detail={"round": self.round})
 
     # -- a round of execution -------------------------------------------------------------------------------
@@ -306,7 +302,7 @@ class BoxTeacher:
         slow = float(np.linalg.norm(box_vel)) < c.stall_speed
         self._slow_since = (self._slow_since if self._slow_since is not None else t) if slow else None
         slow_for = 0.0 if self._slow_since is None else t - self._slow_since
-        device_tick = t - self._last_message_t >= 1.0 / c.feedback_hz - 1e-9
+        device_tick = self.device_ready(t)
         if t - self.phase_t > c.round_timeout_s:
             return self._end_round(t, box, "timeout")
         # the person presses the goal button when they expect the box at the goal (their own delay ahead)
@@ -339,20 +335,15 @@ class BoxTeacher:
         return self._message(t)
 
     def _message(self, t: float) -> TeacherAction:
-        self._last_message_t = t
-        self._feedback_t.append(round(t, 4))
-        v = self._holding * self.axis * self._deflection * self.cfg.device_scale
-        return TeacherAction(feedback=tuple(float(a) for a in v))
+        return self.send(t, self._holding * self.axis * self._deflection * self.cfg.device_scale)
 
     def _end_round(self, t: float, box: np.ndarray, why: str) -> TeacherAction:
         error = float(np.linalg.norm(box - self.goal))
-        record = {"round": self.round, "feedback": bool(self._feedback_t or self._marked_this_round),
-                  "feedback_messages": len(self._feedback_t), "feedback_t": list(self._feedback_t),
-                  "goal_marked": self._marked_this_round, "success": error <= self.cfg.goal_tolerance,
-                  "goal_error_seen": error, "box_pos_seen": [float(v) for v in box], "ended": why}
-        self.rounds.append(record)
-        self._goto("round_end", t)
-        return TeacherAction(event="stop", note="round_finished", note_detail=record)
+        times = [round(m[0], 4) for m in self.round_messages]
+        return self.finish_round(t, BoxRound(
+            round=self.round, feedback=bool(times or self._marked_this_round), success=error <= self.cfg.goal_tolerance,
+            ended=why, feedback_messages=len(times), feedback_t=times, goal_marked=self._marked_this_round,
+            goal_error_seen=error, box_pos_seen=[float(v) for v in box]))
 
     # -- the removal run ------------------------------------------------------------------------------------
     def _watch_removal(self, t: float, box: np.ndarray, box_vel: np.ndarray, tcp_speed: float) -> TeacherAction:
@@ -362,7 +353,7 @@ class BoxTeacher:
             progress = (float(np.dot(box - self.box_start, self.axis)) + ahead) / self.push_length
             if progress >= c.removal_fraction:
                 self._removed_t = t
-                return TeacherAction(hand=HandCommand(action="remove_box"), note="box_removed",
+                return TeacherAction(hand=HandCommand(action="remove_box"), note=Note.BOX_REMOVED,
                                      note_detail={"box_pos_seen": [float(v) for v in box],
                                                   "progress": progress})
             if t - self.phase_t > c.round_timeout_s:
@@ -379,5 +370,5 @@ class BoxTeacher:
     def _end_removal(self, t: float, why: str) -> TeacherAction:
         self.removal = {"removed_t": self._removed_t, "ended": why}
         self._goto("removal_end", t)
-        return TeacherAction(event="stop", note="removal_finished", note_detail=dict(self.removal))
+        return TeacherAction(event="stop", note=Note.REMOVAL_FINISHED, note_detail=dict(self.removal))
 

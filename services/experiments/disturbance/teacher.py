@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 from ilosa.errors import ConfigError
 
-from ..teacher import HandCommand, TeacherAction
+from ..contract import Note, RoundRecord
+from ..teacher import HandCommand, Teacher, TeacherAction
 
 
 @dataclass(frozen=True)
@@ -28,7 +29,12 @@ class DisturbanceConfig:
             raise ConfigError("DisturbanceConfig needs settle_s >= 0 and duration_s > 0")
 
 
-class DisturbedExecution:
+@dataclass(frozen=True)
+class DisturbedRound(RoundRecord):
+    """The one disturbed execution (no feedback: the policy alone)."""
+
+
+class DisturbedExecution(Teacher):
     """The person of the disturbance run: execute, switch the disturbance on, note the end, stop."""
 
     Config = DisturbanceConfig
@@ -37,24 +43,22 @@ class DisturbedExecution:
     def __init__(self, scene: dict, config: DisturbanceConfig = DisturbanceConfig()) -> None:
         if scene.get("goal") is None:
             raise ConfigError("the disturbance run needs a scene with a goal")
-        self.cfg = config
-        self.phase, self.phase_t = "start", 0.0
-        self.finished = self.success = False
-        self.rounds: list[dict] = []
+        super().__init__(config)
 
     def step(self, obs: dict) -> TeacherAction:
         t = float(obs["t"])
         c = self.cfg
         if self.phase == "start":
-            self.phase, self.phase_t = "executing", t
-            return TeacherAction(event="execute", note="round_started", note_detail={"round": 1})
+            self.round = 1
+            self._goto("executing", t)
+            return TeacherAction(event="execute", note=Note.ROUND_STARTED, note_detail={"round": 1})
         if self.phase == "executing" and t - self.phase_t >= c.settle_s:
-            self.phase, self.phase_t = "disturbed", t
-            return TeacherAction(hand=HandCommand(action="disturbance_on"), note="disturbance_started")
+            self._goto("disturbed", t)
+            return TeacherAction(hand=HandCommand(action="disturbance_on"), note=Note.DISTURBANCE_STARTED)
         if self.phase == "disturbed" and t - self.phase_t >= c.duration_s:
-            self.phase, self.finished, self.success = "done", True, True
-            self.rounds.append({"round": 1, "feedback": False, "ended": "disturbed_run_finished"})
+            self.rounds.append(DisturbedRound(round=1, feedback=False, success=True, ended="disturbed_run_finished"))
+            self.finished, self.success = True, True
+            self._goto("done", t)
             return TeacherAction(event="stop", hand=HandCommand(action="disturbance_off"),
-                                 note="disturbed_run_finished", note_detail={"duration_s": c.duration_s})
+                                 note=Note.DISTURBED_RUN_FINISHED, note_detail={"duration_s": c.duration_s})
         return TeacherAction()
-

@@ -27,6 +27,7 @@ import numpy as np
 from ..contract import POLICY, TEACHER, Note, PolicyEvent
 from ..metrics import data_efficiency, demo_time, spans, stats
 from ..recording import Recording
+from .teacher import InsertRound
 
 #: the paper's plugging parameters (§IV: "the only change ... K_max = 4000 N/m and ... 0.02 m"), and
 #: lengthscales trained up to 0.1 m (the default initial value) rather than 0.2 m: the task's features
@@ -43,26 +44,25 @@ def _depth_at(rec: Recording, t: float) -> float:
     return float(rec.task[rec.at(t)].get("insertion_depth", 0.0)) if rec.task else math.nan
 
 
-def analyse(rec: Recording, teacher_rounds: list[dict]) -> dict[str, Any]:
+def analyse(rec: Recording, teacher_rounds: list) -> dict[str, Any]:
     """Per-run metrics of one participant, from the recording (events and task state)."""
     demos = spans(rec, PolicyEvent.RECORDING_STARTED, PolicyEvent.RECORDING_STOPPED, POLICY)
     demo_s = demo_time(rec)
     demo_depth = _depth_at(rec, demos[-1][1]) if demos else math.nan
-    finished = {round(t, 6): d for t, src, n, d in rec.events if n == Note.ROUND_FINISHED and src == TEACHER}
+    finished = {round(t, 6): InsertRound.from_dict(d) for t, src, n, d in rec.events
+                if n == Note.ROUND_FINISHED and src == TEACHER}
     rounds = []
     for a, b in spans(rec, Note.ROUND_STARTED, Note.ROUND_FINISHED, TEACHER):
-        d = dict(finished.get(round(b, 6), {}))
+        r = finished[round(b, 6)]
         w = rec.window(a, b)
         depth = np.array([tk.get("insertion_depth", 0.0) for tk in w.task]) if w.task else np.zeros(1)
-        rounds.append({"round": d.get("round", len(rounds) + 1), "duration_s": b - a,
-                       "feedback": bool(d.get("feedback", False)),
-                       "feedback_time_s": float(d.get("feedback_time_s", 0.0)),
-                       "feedback_messages": int(d.get("feedback_messages", 0)),
-                       "pushes": d.get("pushes", {}), "ended": d.get("ended", ""),
+        rounds.append({"round": r.round, "duration_s": b - a, "feedback": bool(r.feedback),
+                       "feedback_time_s": float(r.feedback_time_s), "feedback_messages": int(r.feedback_messages),
+                       "pushes": r.pushes, "ended": r.ended,
                        "inserted": bool(_depth_at(rec, b) >= SUCCESS_DEPTH_M),
                        "final_depth_m": _depth_at(rec, b), "max_depth_m": float(depth.max())})
     if not rounds and teacher_rounds:  # a recording without round markers: trust the teacher's account
-        rounds = [dict(r, duration_s=math.nan) for r in teacher_rounds]
+        rounds = [dict(InsertRound.of(r).to_dict(), duration_s=math.nan) for r in teacher_rounds]
     session = [d for _, src, n, d in rec.events if n == Note.SESSION_FINISHED and src == TEACHER]
     persona = dict(session[-1].get("persona", {})) if session else {}
     if not persona:

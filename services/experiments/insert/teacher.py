@@ -22,164 +22,38 @@ so a lockstep run with a seed is repeatable.
 from __future__ import annotations
 
 import collections
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
 from ilosa.errors import ConfigError
 
-from ..teacher import HandCommand, TeacherAction, polyline_point, require_positive
+from ..contract import Note, RoundRecord
 from ..metrics import push_time
-
-HABITS = ("down", "align", "mixed")
-#: the persona traits drawn uniformly from the config's (low, high) ranges
-TRAITS = ("gain", "direction_noise", "reaction_s", "patience_s", "deflection", "demo_speed", "wobble", "nudge",
-          "align_error", "lead_in_trust")
+from ..teacher import DelayedView, HandCommand, Teacher, TeacherAction, polyline_point
+from .persona import InsertTeacherConfig, persona
 
 
 @dataclass(frozen=True)
-class InsertTeacherConfig:
-    """How the inserting person behaves (SI units: m, s); ranges are (low, high) for :func:`persona`.
+class InsertRound(RoundRecord):
+    """An insertion round as the participant saw its end.
 
-    seed: which participant (draws the persona); vary: False gives every seed the middle of each range
-      and the "mixed" habit (a nominal person, for tests).
-    feedback_hz, device_scale, dead_band: the SpaceNavigator: message rate [Hz], attractor increment at
-      full deflection [m] (0.04), normalised deflection below which an axis reads zero (0.05).
-    gain: share of the seen error a burst adds up to; direction_noise: std of the noise added to the
-      unit direction of a push; nudge: the sideways part of a push is at most this [m] (the person knows
-      the hole is small and nudges until the peg slides); reaction_s: perception and reaction delay; patience_s: how long a stuck
-      peg is watched before a push, and between pushes; deflection: how far the cap is pushed (0..1);
-      demo_speed: hand speed while carrying the peg [m/s]; wobble: lateral wander of the carrying hand
-      [m]; align_error: std of where the person thinks the hole's centre is when lining up the peg
-      [m]; habit: "down" pushes mostly down and only a little sideways, "align" lines up first and
-      then pushes down, "mixed" does both in one push once the peg is within ``mixed_within`` [m] of the
-      hole ("random": the habits in turn by seed, so any three consecutive participants have all three).
-      A "down" person presses a stuck peg ``stubborn`` times in a round before lining it up.
-    seat_margin, presses_home: a careful person labels the goal with the peg pressed home, seen within
-      ``seat_margin`` of the hole's floor [m], and presses a peg that is in but stops short down first
-      (at most ``stubborn`` times); the others press the goal button as soon as the peg is in (past the
-      success depth). ``presses_home`` is the share of careful people among the participants.
-    hover: height of the peg tip above the mouth where the demonstrating hand lines it up [m].
-    approach: height of the peg tip above the mouth where the carry ends, over the hole [m].
-    insert_speed: hand speed pushing the peg down in the demonstration [m/s].
-    lateral_tolerance: a peg whose tip is seen within this of the hole's centre counts as lined up [m].
-    lead_in_trust: the socket's mouth is visibly bevelled (``chamfer`` in the scene); a person trusts
-      this share of the bevel (plus half the clearance) to guide a pressed peg in, and presses instead
-      of lining up once the peg is seen that close to the hole's centre (a trait: some are careful).
-    stuck_speed: below this TCP speed [m/s] the peg is seen as stuck; settle_s: an inserted peg this
-      long still ends the round; round_timeout_s: a round lasting longer fails; max_rounds: the
-      person gives up after this many rounds; between_rounds_s: pause between rounds.
-    burst_messages: at most this many messages in one push; push_depth: a downward push adds this
-      much beyond the remaining depth [m].
-    drift_speed, counter_s: a peg near the mouth seen sliding away from the hole faster than this [m/s]
-      gets a counter-push of its velocity times counter_s [s] (and a little toward the hole); the velocity
-      is judged over memory_s [s], and only beyond counter_beyond [m] from the hole's centre.
-    hand_stiffness, hand_damping: the virtual hand [N/m, N s/m].
+    inserted: the peg seen past the success depth (also ``success``); depth_seen, max_depth: its depth at
+    the end and the deepest this round [m]; feedback_messages, feedback_time_s: the round's device messages
+    and the time spent pushing [s]; pushes: how many pushes of each kind (down, align, mixed, press,
+    counter); goal_marked: the goal label was given (in this round or before).
     """
 
-    seed: int = 0
-    vary: bool = True
-    feedback_hz: float = 20.0
-    device_scale: float = 0.04
-    dead_band: float = 0.05
-    gain: tuple = (0.5, 1.2)
-    direction_noise: tuple = (0.05, 0.35)
-    reaction_s: tuple = (0.2, 0.5)
-    patience_s: tuple = (0.4, 1.5)
-    deflection: tuple = (0.05, 0.1)
-    demo_speed: tuple = (0.05, 0.12)
-    wobble: tuple = (0.0, 0.008)
-    nudge: tuple = (0.002, 0.005)
-    align_error: tuple = (0.0005, 0.003)
-    lead_in_trust: tuple = (0.2, 0.7)
-    habit: str = "random"
-    hover: float = 0.01
-    approach: float = 0.03
-    insert_speed: float = 0.03
-    lateral_tolerance: float = 0.0004
-    stuck_speed: float = 0.0015
-    settle_s: float = 0.5
-    round_timeout_s: float = 12.0
-    max_rounds: int = 6
-    between_rounds_s: float = 0.3
-    burst_messages: int = 6
-    push_depth: float = 0.005
-    drift_speed: float = 0.005
-    counter_s: float = 0.25
-    memory_s: float = 0.2
-    counter_beyond: float = 0.002
-    stubborn: int = 3
-    seat_margin: float = 0.0015
-    presses_home: float = 0.5
-    mixed_within: float = 0.004
-    hand_stiffness: float = 1000.0
-    hand_damping: float = 60.0
-
-    def __post_init__(self) -> None:
-        for name in TRAITS:
-            v = getattr(self, name)
-            try:
-                lo, hi = (float(a) for a in v)
-            except (TypeError, ValueError):
-                raise ConfigError(f"InsertTeacherConfig.{name}={v!r} must be a range (low, high)") from None
-            if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
-                raise ConfigError(f"InsertTeacherConfig.{name}={v!r} must satisfy 0 <= low <= high")
-            object.__setattr__(self, name, (lo, hi))
-        if not 0 < self.deflection[1] <= 1:
-            raise ConfigError(f"InsertTeacherConfig.deflection={self.deflection} must lie in (0, 1]")
-        require_positive(self, ("feedback_hz", "device_scale", "hover", "insert_speed", "lateral_tolerance", "stuck_speed",
-                     "settle_s", "round_timeout_s", "hand_stiffness", "approach"))
-        if self.demo_speed[0] <= 0 or self.patience_s[0] <= 0 or self.gain[0] <= 0:
-            raise ConfigError("InsertTeacherConfig: demo_speed, patience_s and gain must be > 0")
-        if not 0 <= self.dead_band < 1:
-            raise ConfigError(f"InsertTeacherConfig.dead_band={self.dead_band} must be in [0, 1)")
-        if self.habit not in HABITS + ("random",):
-            raise ConfigError(f"InsertTeacherConfig.habit={self.habit!r}; valid: {', '.join(HABITS)}, random")
-        if not 0 <= self.presses_home <= 1:
-            raise ConfigError(f"InsertTeacherConfig.presses_home={self.presses_home} must be in [0, 1]")
-        if self.max_rounds < 1 or self.burst_messages < 1:
-            raise ConfigError("InsertTeacherConfig.max_rounds and burst_messages must be >= 1")
+    inserted: bool
+    depth_seen: float
+    max_depth: float
+    feedback_messages: int
+    feedback_time_s: float
+    pushes: dict
+    goal_marked: bool
 
 
-@dataclass(frozen=True)
-class Persona:
-    """One participant (units as in :class:`InsertTeacherConfig`)."""
-
-    gain: float
-    direction_noise: float
-    reaction_s: float
-    patience_s: float
-    deflection: float
-    demo_speed: float
-    wobble: float
-    nudge: float
-    align_error: float
-    lead_in_trust: float
-    habit: str
-    presses_home: bool = True
-
-    def to_dict(self) -> dict:
-        return {f.name: (getattr(self, f.name) if isinstance(getattr(self, f.name), (str, bool))
-                         else round(float(getattr(self, f.name)), 6)) for f in fields(self)}
-
-
-def persona(config: InsertTeacherConfig) -> Persona:
-    """The participant for ``config.seed``: each trait uniform in its range (the middle if not ``vary``)."""
-    rng = np.random.default_rng([config.seed, 0x1A5E27])
-    traits = {}
-    for name in TRAITS:
-        lo, hi = getattr(config, name)
-        u = float(rng.uniform()) if config.vary else 0.5
-        traits[name] = lo + u * (hi - lo)
-    habit = config.habit
-    if habit == "random":  # balanced like a study's groups: seeds 0, 3, 6, ... push down first, and so on
-        habit = HABITS[config.seed % len(HABITS)] if config.vary else "mixed"
-    home = bool(rng.uniform() < config.presses_home) if config.vary else True
-    return Persona(habit=habit, presses_home=home, **traits)
-
-
-class InsertTeacher:
+class InsertTeacher(Teacher):
     """A person teaching the insertion: demonstrate once, correct in rounds, mark the goal, repeat until clean.
 
     scene: what the person sees of the scene: ``goal`` (TCP of a fully inserted peg), ``socket_pos``
@@ -201,29 +75,21 @@ class InsertTeacher:
             self.clearance = float(scene.get("clearance", 0.0))
         except (KeyError, ValueError, TypeError) as exc:
             raise ConfigError(f"the insert teacher needs the scene's goal and socket_pos: {exc}") from None
-        self.cfg = config
+        super().__init__(config)
         self.person = persona(config)
         self._rng = np.random.default_rng([config.seed, 0x5EE])
-        self.phase = "start"
-        self.phase_t = 0.0
-        self.round = 0
         self.round_input = False
-        self.round_msgs: list[float] = []
         self.round_kinds: collections.Counter = collections.Counter()
         self.goal_marked = False
         self.last_t: float | None = None
-        self.rounds: list[dict] = []
-        self.finished = False
-        self.success = False
         self.demo_retries = 0
         self.max_depth = 0.0
         self._down_pushes = 0
         self._home_presses = 0
-        self._seen: collections.deque = collections.deque()
+        # what was seen, kept a little beyond the reaction delay (memory_s) to judge a drift
+        self.view = DelayedView(self.person.reaction_s, config.memory_s)
         self._slow_since: float | None = None
-        self._burst: list[np.ndarray] = []
         self._burst_end = -np.inf
-        self._last_msg_t = -np.inf
         self._path: np.ndarray | None = None
         self._path_s = 0.0
         self._hand_target = np.zeros(3)
@@ -232,13 +98,10 @@ class InsertTeacher:
         self._progress_t = 0.0
 
     # -- helpers ---------------------------------------------------------------------------------
-    def _goto(self, phase: str, t: float) -> None:
-        self.phase, self.phase_t = phase, t
-
-    def _hand(self, target: np.ndarray, action: str = "none") -> HandCommand:
+    def hand(self, target: np.ndarray, action: str = "none") -> HandCommand:
+        """The hand toward ``target`` (3,) [m], remembered: the demonstration moves the hand from there."""
         self._hand_target = np.asarray(target, dtype=float)
-        return HandCommand(True, tuple(float(a) for a in target), self.cfg.hand_stiffness, self.cfg.hand_damping,
-                           action)
+        return super().hand(target, action)
 
     def _hover_tcp(self, xy: np.ndarray, hover: float) -> np.ndarray:
         """TCP position with the peg tip ``hover`` above the mouth, over ``xy``."""
@@ -277,7 +140,7 @@ class InsertTeacher:
     # -- demonstration ---------------------------------------------------------------------------------
     def _phase_start(self, t, dt, x, tip, depth, speed) -> TeacherAction:
         self._goto("demo_grab", t)
-        return TeacherAction(event="record", note="demonstration_started", note_detail={"persona":
+        return TeacherAction(event="record", note=Note.DEMONSTRATION_STARTED, note_detail={"persona":
                                                                                          self.person.to_dict()})
 
     def _phase_demo_grab(self, t, dt, x, tip, depth, speed) -> TeacherAction:
@@ -293,7 +156,7 @@ class InsertTeacher:
             self._path = np.array([x, lift, mid + side * wob, over, above])
             self._path_s = 0.0
             self._goto("demo_carry", t)
-        return TeacherAction(hand=self._hand(x))
+        return TeacherAction(hand=self.hand(x))
 
     def _phase_demo_carry(self, t, dt, x, tip, depth, speed) -> TeacherAction:
         self._path_s += self.person.demo_speed * dt
@@ -301,7 +164,7 @@ class InsertTeacher:
         if end:
             self._aim = self._aim_point()
             self._goto("demo_align", t)
-        return TeacherAction(hand=self._hand(target))
+        return TeacherAction(hand=self.hand(target))
 
     def _aim_point(self) -> np.ndarray:
         """Where the person believes the hole's centre is, this time they look (xy) [m]."""
@@ -317,7 +180,7 @@ class InsertTeacher:
         if n <= lim and speed < self.cfg.stuck_speed and t - self.phase_t > 0.3:
             self._depth_best, self._progress_t = depth, t
             self._goto("demo_insert", t)
-        return TeacherAction(hand=self._hand(hand))
+        return TeacherAction(hand=self.hand(hand))
 
     def _phase_demo_insert(self, t, dt, x, tip, depth, speed) -> TeacherAction:
         """Push the peg straight down; caught on the edge (no progress), lift, aim again and retry."""
@@ -334,16 +197,16 @@ class InsertTeacher:
             self.demo_retries += 1  # caught on the edge: back up, look again
             self._aim = self._aim_point()
             self._goto("demo_align", t)
-            return TeacherAction(hand=self._hand(self._hover_tcp(self._aim, 2 * self.cfg.hover)),
-                                 note="demonstration_retry", note_detail={"retry": self.demo_retries})
-        return TeacherAction(hand=self._hand(hand))
+            return TeacherAction(hand=self.hand(self._hover_tcp(self._aim, 2 * self.cfg.hover)),
+                                 note=Note.DEMONSTRATION_RETRY, note_detail={"retry": self.demo_retries})
+        return TeacherAction(hand=self.hand(hand))
 
     def _phase_demo_dwell(self, t, dt, x, tip, depth, speed) -> TeacherAction:
         if t - self.phase_t >= 0.5:
             self._goto("demo_done", t)
-            return TeacherAction(event="train", note="demonstration_finished",
+            return TeacherAction(event="train", note=Note.DEMONSTRATION_FINISHED,
                                  note_detail={"retries": self.demo_retries, "depth": depth})
-        return TeacherAction(hand=self._hand(self._hand_target))
+        return TeacherAction(hand=self.hand(self._hand_target))
 
     def _phase_demo_done(self, t, dt, x, tip, depth, speed) -> TeacherAction:
         if t - self.phase_t >= 0.1:
@@ -353,32 +216,27 @@ class InsertTeacher:
     # -- rounds ----------------------------------------------------------------------------------------
     def _start_round(self, t: float) -> TeacherAction:
         last = self.rounds[-1] if self.rounds else None
-        if last is not None and last["success"] and not last["feedback"]:
-            self.finished, self.success = True, True
-        elif self.round >= self.cfg.max_rounds:
-            self.finished, self.success = True, False
-        if self.finished:
-            self._goto("done", t)
-            return TeacherAction(note="session_finished", note_detail={
-                "rounds": self.round, "success": self.success,
-                "rounds_of_correction": sum(1 for r in self.rounds if r["feedback"]),
-                "persona": self.person.to_dict()})
+        clean = last is not None and last.success and not last.feedback
+        if clean or self.round >= self.cfg.max_rounds:
+            return self.finish_session(t, clean, rounds_of_correction=sum(1 for r in self.rounds if r.feedback),
+                                       persona=self.person.to_dict())
         self.round += 1
         self.round_input = False
-        self.round_msgs = []
+        self.new_round()
         self.round_kinds = collections.Counter()
         self.max_depth = 0.0
         self._down_pushes = 0
         self._home_presses = 0
         self._goto("round_reset", t)
-        return TeacherAction(hand=HandCommand(action="reset"), note="round_started", note_detail={"round": self.round})
+        return TeacherAction(hand=HandCommand(action="reset"), note=Note.ROUND_STARTED, note_detail={"round": self.round})
 
     def _phase_round_reset(self, t, dt, x, tip, depth, speed) -> TeacherAction:
         if t - self.phase_t >= self.cfg.between_rounds_s:
             self._goto("executing", t)
-            self._seen.clear()
+            self.view.clear()
             self._slow_since = None
-            self._burst, self._burst_end = [], -np.inf
+            self.burst.clear()
+            self._burst_end = -np.inf
             return TeacherAction(event="execute")
         return TeacherAction()
 
@@ -390,23 +248,17 @@ class InsertTeacher:
     def _phase_executing(self, t, dt, x, tip, depth, speed) -> TeacherAction:
         p, c = self.person, self.cfg
         self.max_depth = max(self.max_depth, depth)
-        self._seen.append((t, x, tip, depth, speed))  # what was seen, kept a little beyond the reaction delay
-        while len(self._seen) > 1 and self._seen[1][0] <= t - p.reaction_s - c.memory_s:
-            self._seen.popleft()
-        i = 0
-        while i + 1 < len(self._seen) and self._seen[i + 1][0] <= t - p.reaction_s:
-            i += 1
-        t_s, x_s, tip_s, depth_s, speed_s = self._seen[i]
+        t_s, x_s, tip_s, depth_s, speed_s = self.view.see(t, x, tip, depth, speed)
         inserted = depth_s >= self.success_depth
         slow = speed_s < c.stuck_speed
         self._slow_since = (self._slow_since if self._slow_since is not None else t) if slow else None
         slow_for = 0.0 if self._slow_since is None else t - self._slow_since
-        device_tick = t - self._last_msg_t >= 1.0 / c.feedback_hz - 1e-9
+        device_tick = self.device_ready(t)
         if t - self.phase_t > c.round_timeout_s:
             return self._end_round(t, depth, "timeout")
-        if self._burst:  # a push in progress: one message per device period
+        if self.burst:  # a push in progress: one message per device period
             if device_tick:
-                return self._send(t, self._burst.pop(0))
+                return self._send(t, self.burst.popleft())
             return TeacherAction()
         if inserted and slow_for >= c.settle_s:
             if not self.goal_marked:  # the peg is in: label the goal, once in the session
@@ -420,7 +272,7 @@ class InsertTeacher:
                     return TeacherAction()
                 self.goal_marked = self.round_input = True
                 self._slow_since = t
-                return TeacherAction(event="goal", note="goal_pressed", note_detail={"depth": depth_s})
+                return TeacherAction(event="goal", note=Note.GOAL_PRESSED, note_detail={"depth": depth_s})
             return self._end_round(t, depth, "inserted")
         if inserted or t - self._burst_end < p.patience_s or not device_tick:
             return TeacherAction()
@@ -434,10 +286,10 @@ class InsertTeacher:
     def _drift(self, t_s: float, tip: np.ndarray) -> np.ndarray | None:
         """A counter-push if the peg, near the mouth and not in, is seen sliding away from the hole."""
         c = self.cfg
-        if len(self._seen) < 2 or tip[2] - self.mouth[2] > c.approach:
+        if len(self.view) < 2 or tip[2] - self.mouth[2] > c.approach:
             return None
         # the lateral velocity seen over the memory_s before what is acted on now
-        old = self._seen[0]
+        old = self.view.oldest
         if t_s - old[0] < 0.5 * c.memory_s:
             return None
         v = (tip[:2] - old[2][:2]) / (t_s - old[0])
@@ -488,27 +340,25 @@ class InsertTeacher:
         msgs = [self._device(step) for _ in range(n)]
         msgs = [m for m in msgs if np.any(m != 0.0)] or [self._device(step / np.max(np.abs(step)) * step_len)]
         self.round_kinds[kind] += 1
-        self._burst = msgs[1:]
+        self.burst.clear()
+        self.queue_burst(msgs[1:])
         act = self._send(t, msgs[0])
         lateral = self.mouth[:2] - tip[:2]
-        return TeacherAction(feedback=act.feedback, note="push", note_detail={
+        return TeacherAction(feedback=act.feedback, note=Note.PUSH, note_detail={
             "kind": kind, "messages": len(msgs), "depth": depth, "lateral_mm": float(np.linalg.norm(lateral) * 1e3)})
 
     def _send(self, t: float, msg: np.ndarray) -> TeacherAction:
-        self._last_msg_t = self._burst_end = t
+        self._burst_end = t
         self.round_input = True
-        self.round_msgs.append(t)
-        return TeacherAction(feedback=tuple(float(v) for v in msg))
+        return self.send(t, msg)
 
     def _end_round(self, t: float, depth: float, why: str) -> TeacherAction:
         c = self.cfg
         inserted = depth >= self.success_depth
-        record = {"round": self.round, "feedback": self.round_input, "success": inserted, "inserted": inserted,
-                  "depth_seen": depth, "max_depth": self.max_depth, "ended": why,
-                  "feedback_messages": len(self.round_msgs),
-                  "feedback_time_s": push_time(self.round_msgs, period_s=1.0 / c.feedback_hz),
-                  "pushes": dict(self.round_kinds), "goal_marked": self.goal_marked}
-        self.rounds.append(record)
-        self._goto("round_end", t)
-        return TeacherAction(event="stop", note="round_finished", note_detail=record)
+        times = [m[0] for m in self.round_messages]
+        return self.finish_round(t, InsertRound(
+            round=self.round, feedback=self.round_input, success=inserted, ended=why, inserted=inserted,
+            depth_seen=depth, max_depth=self.max_depth, feedback_messages=len(times),
+            feedback_time_s=push_time(times, period_s=1.0 / c.feedback_hz), pushes=dict(self.round_kinds),
+            goal_marked=self.goal_marked))
 

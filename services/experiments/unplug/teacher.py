@@ -18,7 +18,6 @@ is repeatable.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 from dataclasses import dataclass
 
@@ -26,11 +25,12 @@ import numpy as np
 
 from ilosa.errors import ConfigError
 
-from ..teacher import HandCommand, TeacherAction, polyline_point, require_positive
+from ..contract import Note, RoundRecord
+from ..teacher import DelayedView, HandCommand, Teacher, TeacherAction, polyline_point, require_positive
 
 
 @dataclass(frozen=True)
-class TeacherConfig:
+class UnplugTeacherConfig:
     """How the scripted person behaves (SI units).
 
     feedback_hz: rate of the SpaceNavigator's messages; between them the teacher sends zero.
@@ -88,26 +88,34 @@ class TeacherConfig:
                      "pull_distance", "dwell_s", "leave_distance"))
         for name in ("pull_deflection", "push_deflection"):
             if not 0 < getattr(self, name) <= 1:
-                raise ConfigError(f"TeacherConfig.{name}={getattr(self, name)} must be in (0, 1]")
+                raise ConfigError(f"UnplugTeacherConfig.{name}={getattr(self, name)} must be in (0, 1]")
         if not 0 < self.nudge_gain <= 2 or self.burst_messages < 1:
-            raise ConfigError("TeacherConfig.nudge_gain must be in (0, 2] and burst_messages >= 1")
+            raise ConfigError("UnplugTeacherConfig.nudge_gain must be in (0, 2] and burst_messages >= 1")
         if not 0 <= self.variation < 1:
-            raise ConfigError(f"TeacherConfig.variation={self.variation} must be in [0, 1)")
+            raise ConfigError(f"UnplugTeacherConfig.variation={self.variation} must be in [0, 1)")
         if self.max_rounds < 1:
-            raise ConfigError(f"TeacherConfig.max_rounds={self.max_rounds} must be >= 1")
+            raise ConfigError(f"UnplugTeacherConfig.max_rounds={self.max_rounds} must be >= 1")
 
 
-class UnplugTeacher:
+@dataclass(frozen=True)
+class UnplugRound(RoundRecord):
+    """An unplug round as the person saw its end: is the plug out, how far the TCP was from the goal [m]."""
+
+    plug_out: bool
+    goal_error_seen: float
+
+
+class UnplugTeacher(Teacher):
     """A person teaching the unplug task: demonstrate once, correct, mark the goal, repeat until clean.
 
     scene: what the person sees of the scene: ``goal`` (3,), ``socket_axis`` (3,) (the pulling direction).
     Call :meth:`step` with each observation (a dict with ``t``, ``tcp_pos``, ``twist``, ``task``).
     """
 
-    Config = TeacherConfig
+    Config = UnplugTeacherConfig
     task = "unplug"
 
-    def __init__(self, scene: dict, config: TeacherConfig = TeacherConfig()) -> None:
+    def __init__(self, scene: dict, config: UnplugTeacherConfig = UnplugTeacherConfig()) -> None:
         try:
             self.goal = np.asarray(scene["goal"], dtype=float).reshape(3)
             self.axis = np.asarray(scene.get("socket_axis", (0.0, 0.0, 1.0)), dtype=float).reshape(3)
@@ -120,32 +128,20 @@ class UnplugTeacher:
             config = dataclasses.replace(config, pull_speed=config.pull_speed * f(),
                                          carry_speed=config.carry_speed * f(), bulge=config.bulge * f(),
                                          via_height=config.via_height * f(), dwell_s=config.dwell_s * f())
-        self.cfg = config
+        super().__init__(config)
         self.heights = list(config.demo_heights) or [config.via_height]
         self.demo_index = 0
-        self.phase = "start"
-        self.phase_t = 0.0
-        self.round = 0
         self.round_feedback = False
         self.goal_marked = False
         self.slow_since: float | None = None
-        self.last_feedback_t = -np.inf
         self.path: np.ndarray | None = None
         self.path_s = 0.0
         self.last_t: float | None = None
-        self.rounds: list[dict] = []
-        self.finished = False
-        self.success = False
-        self._seen: collections.deque = collections.deque()
-        self._burst_left = 0
-        self._burst_step = np.zeros(3)
+        self.view = DelayedView(config.reaction_s)
         self._burst_end = -np.inf
         self._pulling = False
+        self._reset_sent = False
         self._closest, self._prev_dist = np.inf, np.inf  # this round's nearest approach to the goal
-
-    # -- helpers ---------------------------------------------------------------------------------
-    def _goto(self, phase: str, t: float) -> None:
-        self.phase, self.phase_t = phase, t
 
     def _device(self, direction: np.ndarray, deflection: float) -> tuple[float, float, float]:
         """A cap push: a unit direction scaled like the device (deflection × device_scale per message)."""
@@ -154,10 +150,6 @@ class UnplugTeacher:
             return (0.0, 0.0, 0.0)
         v = direction / n * deflection * self.cfg.device_scale
         return tuple(float(a) for a in v)
-
-    def _hand(self, target: np.ndarray, action: str = "none") -> HandCommand:
-        return HandCommand(True, tuple(float(a) for a in target), self.cfg.hand_stiffness, self.cfg.hand_damping,
-                           action)
 
     # -- one observation -----------------------------------------------------------------------------
     def step(self, obs: dict) -> TeacherAction:
@@ -170,7 +162,7 @@ class UnplugTeacher:
         c = self.cfg
         if self.phase == "start":
             self._goto("demo_wait", t)
-            return TeacherAction(event="record", note="demonstration_started")
+            return TeacherAction(event="record", note=Note.DEMONSTRATION_STARTED)
         if self.phase == "demo_wait":
             if t - self.phase_t >= 0.1:
                 pull_end = x + self.axis * c.pull_distance
@@ -180,7 +172,7 @@ class UnplugTeacher:
                 self.path = np.array([x, pull_end, via, self.goal])
                 self.path_s = 0.0
                 self._goto("demo", t)
-            return TeacherAction(hand=self._hand(x))
+            return TeacherAction(hand=self.hand(x))
         if self.phase == "demo":
             pulled = np.dot(self.path[1] - self.path[0], self.path[1] - self.path[0]) ** 0.5
             speed_now = c.pull_speed if self.path_s < pulled else c.carry_speed
@@ -188,27 +180,27 @@ class UnplugTeacher:
             target, end = polyline_point(self.path, self.path_s)
             if end:
                 self._goto("demo_dwell", t)
-            return TeacherAction(hand=self._hand(target))
+            return TeacherAction(hand=self.hand(target))
         if self.phase == "demo_dwell":
             if t - self.phase_t >= c.dwell_s:
                 self.demo_index += 1
                 detail = {"demo": self.demo_index}
                 if self.demo_index < len(self.heights):  # end this one, put the plug back, record the next
                     self._goto("demo_next", t)
-                    return TeacherAction(event="stop", note="demonstration_finished", note_detail=detail)
+                    return TeacherAction(event="stop", note=Note.DEMONSTRATION_FINISHED, note_detail=detail)
                 self._goto("demo_done", t)
-                return TeacherAction(event="train", note="demonstration_finished", note_detail=detail)
-            return TeacherAction(hand=self._hand(self.goal))
+                return TeacherAction(event="train", note=Note.DEMONSTRATION_FINISHED, note_detail=detail)
+            return TeacherAction(hand=self.hand(self.goal))
         if self.phase == "demo_next":
             if t - self.phase_t < 0.1:
                 return TeacherAction()
-            if self.phase_t >= 0 and not getattr(self, "_reset_sent", False):
+            if self.phase_t >= 0 and not self._reset_sent:
                 self._reset_sent = True
                 return TeacherAction(hand=HandCommand(action="reset"))
             if t - self.phase_t >= 0.4:
                 self._reset_sent = False
                 self._goto("demo_wait", t)
-                return TeacherAction(event="record", note="demonstration_started",
+                return TeacherAction(event="record", note=Note.DEMONSTRATION_STARTED,
                                      note_detail={"demo": self.demo_index + 1})
             return TeacherAction()
         if self.phase == "demo_done":
@@ -219,17 +211,14 @@ class UnplugTeacher:
             if t - self.phase_t >= 0.3:
                 self._goto("executing", t)
                 self.slow_since = None
-                self._seen.clear()
-                self._burst_left, self._burst_end, self._pulling = 0, -np.inf, False
+                self.view.clear()
+                self.new_round()
+                self._burst_end, self._pulling = -np.inf, False
                 self._closest, self._prev_dist = np.inf, np.inf
                 return TeacherAction(event="execute")
             return TeacherAction()
-        if self.phase == "executing":
-            # the person acts on what they saw reaction_s ago
-            self._seen.append((t, x, speed, seated))
-            while len(self._seen) > 1 and self._seen[1][0] <= t - c.reaction_s:
-                self._seen.popleft()
-            _, x_seen, speed_seen, seated_seen = self._seen[0]
+        if self.phase == "executing":  # the person acts on what they saw reaction_s ago
+            _, x_seen, speed_seen, seated_seen = self.view.see(t, x, speed, seated)
             return self._watch(t, x_seen, speed_seen, seated_seen)
         if self.phase == "round_end":
             if t - self.phase_t >= 0.1:
@@ -238,18 +227,15 @@ class UnplugTeacher:
         return TeacherAction()
 
     def _start_round(self, t: float) -> TeacherAction:
-        if self.rounds and (self.rounds[-1]["success"] and not self.rounds[-1]["feedback"]):
-            self.finished, self.success = True, True
-        elif self.round >= self.cfg.max_rounds:
-            self.finished, self.success = True, False
-        if self.finished:
-            self._goto("done", t)
-            return TeacherAction(note="session_finished", note_detail={"rounds": self.round,
-                                                                       "success": self.success})
+        last = self.rounds[-1] if self.rounds else None
+        if last is not None and last.success and not last.feedback:
+            return self.finish_session(t, True)
+        if self.round >= self.cfg.max_rounds:
+            return self.finish_session(t, False)
         self.round += 1
         self.round_feedback = False
         self._goto("round_reset", t)
-        return TeacherAction(hand=HandCommand(action="reset"), note="round_started",
+        return TeacherAction(hand=HandCommand(action="reset"), note=Note.ROUND_STARTED,
                              note_detail={"round": self.round})
 
     def _watch(self, t: float, x: np.ndarray, speed: float, seated: bool) -> TeacherAction:
@@ -260,29 +246,26 @@ class UnplugTeacher:
         slow_for = 0.0 if self.slow_since is None else t - self.slow_since
         to_goal = self.goal - x
         dist = float(np.linalg.norm(to_goal))
-        device_tick = t - self.last_feedback_t >= 1.0 / c.feedback_hz - 1e-9
+        device_tick = self.device_ready(t)
         if elapsed > c.round_timeout_s:
-            return self._end_round(t, x, seated, dist, "timeout")
+            return self._end_round(t, seated, dist, "timeout")
         if not seated and dist < c.mark_radius and not self.goal_marked and speed < c.mark_speed:
             self.goal_marked = True  # the person presses the goal button as the arm reaches the goal
             return TeacherAction(event="goal")
         if not seated and dist < c.mark_radius and slow_for >= c.settle_s * 0.5:
             if slow_for >= c.settle_s:
-                return self._end_round(t, x, seated, dist, "settled")
+                return self._end_round(t, seated, dist, "settled")
             return TeacherAction()
         if not seated and dist < c.goal_tolerance and self.goal_marked and slow_for >= c.settle_s * 2:
-            return self._end_round(t, x, seated, dist, "settled")
-        if self._burst_left > 0:  # a nudge in progress: one device message per device period
+            return self._end_round(t, seated, dist, "settled")
+        if self.burst:  # a nudge in progress: one device message per device period
             if device_tick:
-                self._burst_left -= 1
-                self.last_feedback_t = t
                 self._burst_end = t
-                return TeacherAction(feedback=tuple(float(v) for v in self._burst_step))
+                return self.send_queued(t)
             return TeacherAction()
         if seated and self._pulling and t - self.phase_t > c.patience_s:
             if device_tick:  # keep pulling until the plug is seen to come out
-                self.last_feedback_t = t
-                return TeacherAction(feedback=self._device(self.axis, c.pull_deflection))
+                return self.send(t, self._device(self.axis, c.pull_deflection))
             return TeacherAction()
         self._pulling = False
         waited = t - self._burst_end >= c.patience_s
@@ -292,24 +275,20 @@ class UnplugTeacher:
         self._prev_dist = dist
         if (slow_for >= c.patience_s or leaving) and waited and device_tick:
             self.round_feedback = True
-            self.last_feedback_t = t
             self._burst_end = t
             if seated:  # the plug does not come out: pull along the socket axis until it does
                 self._pulling = True
-                return TeacherAction(feedback=self._device(self.axis, c.pull_deflection))
+                return self.send(t, self._device(self.axis, c.pull_deflection))
             # stopped short: nudge the attractor toward the goal by about the distance seen, in a short burst
             total = to_goal * c.nudge_gain
             n = max(1, int(np.ceil(np.linalg.norm(total) / (c.push_deflection * c.device_scale))))
             n = min(n, c.burst_messages)
-            self._burst_step = total / n
-            self._burst_left = n - 1
-            return TeacherAction(feedback=tuple(float(v) for v in self._burst_step))
+            step = total / n
+            self.queue_burst([step] * (n - 1))
+            return self.send(t, step)
         return TeacherAction()
 
-    def _end_round(self, t: float, x: np.ndarray, seated: bool, dist: float, why: str) -> TeacherAction:
+    def _end_round(self, t: float, seated: bool, dist: float, why: str) -> TeacherAction:
         success = (not seated) and dist <= self.cfg.goal_tolerance
-        record = {"round": self.round, "feedback": self.round_feedback, "success": success,
-                  "plug_out": not seated, "goal_error_seen": dist, "ended": why}
-        self.rounds.append(record)
-        self._goto("round_end", t)
-        return TeacherAction(event="stop", note="round_finished", note_detail=record)
+        return self.finish_round(t, UnplugRound(round=self.round, feedback=self.round_feedback, success=success,
+                                                ended=why, plug_out=not seated, goal_error_seen=dist))

@@ -39,6 +39,7 @@ import numpy as np
 from ..contract import POLICY, TEACHER, Note, PolicyEvent
 from ..metrics import data_efficiency, demo_time, feedback_time, stats
 from ..recording import Recording
+from .teacher import WhiteboardRound
 
 N_PHASE = 200
 COMPARED_LOOPS = 5
@@ -58,7 +59,7 @@ def rounds_of(rec: Recording, teacher_rounds: list[dict] | None) -> list[dict]:
     ends = rec.events_named(Note.ROUND_FINISHED, TEACHER)
     ex0 = rec.events_named(PolicyEvent.EXECUTING_STARTED, POLICY)
     ex1 = rec.events_named(PolicyEvent.EXECUTING_STOPPED, POLICY)
-    details = list(teacher_rounds) if teacher_rounds else [e[3] for e in ends]
+    details = [WhiteboardRound.of(r).to_dict() for r in (teacher_rounds or [e[3] for e in ends])]
     out = []
     for i, (t1_ev, d) in enumerate(zip(ends, details)):
         t1 = t1_ev[0]

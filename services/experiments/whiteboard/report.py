@@ -13,6 +13,7 @@ import numpy as np
 from ..contract import POLICY, TEACHER, Note, PolicyEvent
 from ..paper import TABLE_IV as PAPER
 from ..recording import Recording
+from .teacher import WhiteboardRound
 from .analysis import COMPARED_LOOPS, CONSISTENCY_TARGET_M, loops_of, plan_of, rounds_of, stage_of
 
 
@@ -131,7 +132,8 @@ def replay_policy(policy_config: Mapping, rec: Recording):
                           lengthscale=(hp["lengthscale_x"], hp["lengthscale_y"], hp["lengthscale_z"]))
     policy = Policy.from_demonstrations([X], joints=[Q], config=cfg, seed=int(plan.get("seed") or 0),
                                         train=not hp)
-    pushes = sorted(p for e in rec.events_named(Note.ROUND_FINISHED, TEACHER) for p in e[3].get("pushes", []))
+    pushes = sorted(p for e in rec.events_named(Note.ROUND_FINISHED, TEACHER)
+                    for p in WhiteboardRound.from_dict(e[3]).pushes)
     for p in pushes:  # the state the push was answered to: the tick nearest its time
         i = int(np.argmin(np.abs(rec.t - p[0])))
         policy.correct(rec.tcp_pos[i], np.asarray(p[1:4]))

@@ -28,14 +28,15 @@ The persona (demonstration speed, loop size, reaction time, push size) is drawn 
 
 from __future__ import annotations
 
-import collections
 from dataclasses import dataclass
 
 import numpy as np
 
 from ilosa.errors import ConfigError
 
-from ..teacher import HandCommand, TeacherAction, polyline_point, require_positive
+from ..contract import Note, RoundRecord
+from ..teacher import DelayedView, HandCommand, Teacher, TeacherAction, polyline_point, require_positive
+from .loop import loop_cells, loop_points
 
 
 @dataclass(frozen=True)
@@ -126,49 +127,33 @@ class WhiteboardTeacherConfig:
             raise ConfigError(f"obstacle_y must be (y_min, y_max) with y_min < y_max, got {self.obstacle_y}")
 
 
-def loop_outline(center, half, corner: float, step: float = 0.001) -> np.ndarray:
-    """(k, 2) closed loop (y, z) [m]: a rectangle of half-sizes ``half`` with rounded corners of radius
-    ``corner``, counter-clockwise in (y, z) from the middle of the +y side, a point every ``step`` of arc."""
-    a, b = half[0] - corner, half[1] - corner
-    pts = []
-    for k, (cy, cz) in enumerate(((a, b), (-a, b), (-a, -b), (a, -b))):
-        phi = np.linspace(k * np.pi / 2, (k + 1) * np.pi / 2, 30)
-        pts.append(np.c_[cy + corner * np.cos(phi), cz + corner * np.sin(phi)])
-    poly = np.vstack([[[a + corner, 0.0]]] + pts + [[[a + corner, 0.0]]])
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-    arc = np.r_[0.0, np.cumsum(seg)]
-    u = np.arange(0.0, arc[-1], step)
-    out = np.c_[np.interp(u, arc, poly[:, 0]), np.interp(u, arc, poly[:, 1])]
-    return out + np.asarray(center, dtype=float)
+@dataclass(frozen=True)
+class WhiteboardRound(RoundRecord):
+    """A wiping round as the person saw it.
+
+    stage: "original" or "obstacle"; loops: loops completed from the first contact; misses: wanted cells
+    seen left dirty; violations: observations above the height limit under the obstacle;
+    feedback_messages, pushes: the round's device messages and each one as [t, dx, dy, dz] ([s], [m]);
+    max_z_under_obstacle: the highest eraser z seen under the obstacle [m] (None if it never passed under;
+    obstacle stage only, absent from the note otherwise).
+    """
+
+    stage: str
+    loops: int
+    misses: int
+    violations: int
+    feedback_messages: int
+    pushes: list
+    max_z_under_obstacle: float | None = None
+
+    def to_dict(self) -> dict:
+        d = super().to_dict()
+        if self.stage != "obstacle":
+            del d["max_z_under_obstacle"]
+        return d
 
 
-def loop_points(center, half, corner: float, start_deg: float, direction: int, loops: float,
-                step: float = 0.001) -> np.ndarray:
-    """(k, 2) points (y, z) [m] along the loop from the point at angle ``start_deg`` about the centre,
-    for ``loops`` turns in ``direction`` (+1: angle increasing)."""
-    ring = loop_outline(center, half, corner, step)
-    if direction < 0:
-        ring = ring[::-1]
-    ang = np.degrees(np.arctan2(ring[:, 1] - center[1], ring[:, 0] - center[0]))
-    i0 = int(np.argmin(np.abs((ang - start_deg + 180.0) % 360.0 - 180.0)))
-    ring = np.roll(ring, -i0, axis=0)
-    n = int(round(len(ring) * loops))
-    return ring[np.arange(n + 1) % len(ring)]
-
-
-def loop_cells(center, half, corner: float, origin, cell: float, shape) -> list[list[int]]:
-    """Cells [i_y, j_z] whose centre lies within half a cell of the loop: the area the person wants clean."""
-    pts = loop_outline(center, half, corner, 0.002)
-    out = []
-    for i in range(shape[0]):
-        for j in range(shape[1]):
-            c = np.array([origin[0] + (i + 0.5) * cell, origin[1] + (j + 0.5) * cell])
-            if np.min(np.linalg.norm(pts - c, axis=1)) <= 0.5 * cell:
-                out.append([i, j])
-    return out
-
-
-class WhiteboardTeacher:
+class WhiteboardTeacher(Teacher):
     """The wiping person: demonstrate a loop, press where it leaves dirt, watch clean loops; adapt to an obstacle."""
 
     Config = WhiteboardTeacherConfig
@@ -186,7 +171,7 @@ class WhiteboardTeacher:
             self.contact_x = float(scene["tcp_x_at_contact"])
         except (KeyError, ValueError, TypeError) as exc:
             raise ConfigError(f"the whiteboard teacher needs the whiteboard scene's info: {exc}") from None
-        self.cfg = config
+        super().__init__(config)
         rng = np.random.default_rng(config.seed)
         j = config.jitter
         u = rng.uniform(-j, j, size=5) if j > 0 else np.zeros(5)
@@ -201,20 +186,18 @@ class WhiteboardTeacher:
         self.direction = config.loop_direction
         self.origin = (board[1] - w / 2, board[2] - h / 2)
         self.desired = {tuple(c) for c in loop_cells(self.center, self.half, self.corner, self.origin, self.cell, self.shape)}
-        self.phase, self.phase_t = "start", 0.0
         self.stage = "original"  # then "obstacle"
-        self.round, self.stage_rounds = 0, 0
-        self.rounds: list[dict] = []
-        self.finished = self.success = False
+        self.stage_rounds = 0
         self.last_t: float | None = None
-        self.last_feedback_t = -np.inf
+        self.view = DelayedView(self.reaction_s)
         self.path: np.ndarray | None = None
         self.path_s = 0.0
         self._reset_round_state()
 
     # -- helpers ---------------------------------------------------------------------------------
     def _reset_round_state(self) -> None:
-        self._seen: collections.deque = collections.deque()
+        self.view.clear()
+        self.new_round()
         self._cell: tuple[int, int] | None = None
         self._cell_wiped = False
         self._cell_yz = np.zeros(2)
@@ -225,21 +208,12 @@ class WhiteboardTeacher:
         self._loops_done = 0
         self._loop_dirty = False
         self._clean_streak = 0
-        self._burst: list[np.ndarray] = []
         self._burst_end = -np.inf
         self._down_end = -np.inf
         self._slow_since: float | None = None
-        self._round_push_times: list[float] = []
-        self._round_pushes: list[list[float]] = []
         self._round_misses = 0
         self._round_violations = 0
         self._max_z_under = -np.inf
-
-    def _goto(self, phase: str, t: float) -> None:
-        self.phase, self.phase_t = phase, t
-
-    def _hand(self, target) -> HandCommand:
-        return HandCommand(True, tuple(float(a) for a in target), self.cfg.hand_stiffness, self.cfg.hand_damping)
 
     def _cell_of(self, yz: np.ndarray) -> tuple[int, int] | None:
         i = int((yz[0] - self.origin[0]) // self.cell)
@@ -273,21 +247,21 @@ class WhiteboardTeacher:
         c = self.cfg
         if self.phase == "start":
             self._goto("demo_wait", t)
-            return TeacherAction(event="record", note="demonstration_started")
+            return TeacherAction(event="record", note=Note.DEMONSTRATION_STARTED)
         if self.phase == "demo_wait":
             if t - self.phase_t >= 0.1:
                 self.path = self._demo_path(x)
                 self.path_s = 0.0
                 self._goto("demo", t)
-            return TeacherAction(hand=self._hand(x))
+            return TeacherAction(hand=self.hand(x))
         if self.phase == "demo":
             speed = c.approach_speed if self.path_s < self._approach_len else self.demo_speed
             self.path_s += speed * dt
             target, end = polyline_point(self.path, self.path_s)
             if end:  # "train" while the hand still moves along the loop
                 self._goto("demo_done", t)
-                return TeacherAction(event="train", note="demonstration_finished", note_detail=self._plan())
-            return TeacherAction(hand=self._hand(target))
+                return TeacherAction(event="train", note=Note.DEMONSTRATION_FINISHED, note_detail=self._plan())
+            return TeacherAction(hand=self.hand(target))
         if self.phase in ("demo_done", "round_end"):
             if t - self.phase_t >= 0.1:
                 return self._start_round(t)
@@ -307,10 +281,7 @@ class WhiteboardTeacher:
             speed = float(np.linalg.norm(np.asarray(obs["twist"], dtype=float)[:3]))
             contact = bool(task.get("in_contact", False)) or force > 0.1 * self.wipe_force
             tw = np.asarray(obs["twist"], dtype=float)
-            self._seen.append((t, tip[1:].copy(), wiping, contact, speed, tw[1:3].copy()))
-            while len(self._seen) > 1 and self._seen[1][0] <= t - self.reaction_s:
-                self._seen.popleft()
-            return self._watch(t, *self._seen[0][1:])
+            return self._watch(t, *self.view.see(t, tip[1:].copy(), wiping, contact, speed, tw[1:3].copy())[1:])
         return TeacherAction()
 
     def _demo_path(self, x0: np.ndarray) -> np.ndarray:
@@ -337,24 +308,21 @@ class WhiteboardTeacher:
     def _start_round(self, t: float) -> TeacherAction:
         c = self.cfg
         last = self.rounds[-1] if self.rounds else None
-        stage_clean = last is not None and last["stage"] == self.stage and last["success"] and not last["feedback"]
+        stage_clean = last is not None and last.stage == self.stage and last.success and not last.feedback
         if stage_clean and self.stage == "original" and c.obstacle:
             self.stage, self.stage_rounds = "obstacle", 0
             self.round += 1
             self.stage_rounds += 1
             self._goto("round_reset", t)
-            return TeacherAction(hand=HandCommand(action="reset"), note="obstacle_placed",
+            return TeacherAction(hand=HandCommand(action="reset"), note=Note.OBSTACLE_PLACED,
                                  note_detail={"round": self.round, "obstacle_y": list(c.obstacle_y),
                                               "obstacle_z_max": c.obstacle_z_max})
         if stage_clean or self.stage_rounds >= c.max_rounds:
-            self.finished, self.success = True, bool(stage_clean)
-            self._goto("done", t)
-            return TeacherAction(note="session_finished", note_detail={"rounds": self.round, "success": self.success,
-                                                                       "stage": self.stage})
+            return self.finish_session(t, stage_clean, stage=self.stage)
         self.round += 1
         self.stage_rounds += 1
         self._goto("round_reset", t)
-        return TeacherAction(hand=HandCommand(action="reset"), note="round_started",
+        return TeacherAction(hand=HandCommand(action="reset"), note=Note.ROUND_STARTED,
                              note_detail={"round": self.round, "stage": self.stage})
 
     def _watch(self, t: float, yz: np.ndarray, wiping: bool, contact: bool, speed: float,
@@ -374,8 +342,8 @@ class WhiteboardTeacher:
                     and self._cell_ticks >= c.dirty_ticks and self._wanted(self._cell, self._cell_yz):
                 self._loop_dirty = True
                 self._round_misses += 1
-                if not self._burst and t - self._burst_end >= self.patience_s:
-                    self._burst = [-self.normal * self.press_step] * c.press_messages
+                if not self.burst and t - self._burst_end >= self.patience_s:
+                    self.queue_burst([-self.normal * self.press_step] * c.press_messages)
             self._cell, self._cell_wiped, self._cell_yz, self._cell_ticks = cell, wiping, yz.copy(), 1
         else:
             self._cell_wiped = self._cell_wiped or wiping
@@ -389,51 +357,48 @@ class WhiteboardTeacher:
                 if yz[1] > c.obstacle_z_max:
                     self._round_violations += 1
             if yz[1] > c.obstacle_z_max - c.obstacle_margin and t - self._down_end >= c.down_patience_s \
-                    and not self._burst:
+                    and not self.burst:
                 vn = float(np.linalg.norm(vel))
                 ahead = vel / vn if vn > c.stuck_speed else self._tangent(phi)[1:]
                 target = yz + ahead * c.obstacle_lead
                 target[1] = min(target[1], c.obstacle_z_max - 2 * c.obstacle_margin)
                 d = target - yz
                 self._loop_dirty = True
-                self._burst = [np.r_[0.0, d / np.linalg.norm(d)] * c.down_deflection * c.device_scale] \
-                    * c.down_messages
+                self.queue_burst([np.r_[0.0, d / np.linalg.norm(d)] * c.down_deflection * c.device_scale]
+                                 * c.down_messages)
                 self._down_end = t
             elif self._under_obstacle(float(yz[0])) and yz[1] < c.obstacle_z_max - 3 * c.obstacle_margin \
                     and vel[1] < -0.5 * float(np.linalg.norm(vel)) and t - self._down_end >= c.down_patience_s \
-                    and not self._burst:
+                    and not self.burst:
                 # diving under the obstacle into the loop: level it off, along the way it was going
                 along = np.array([0.0, np.sign(vel[0]) if vel[0] != 0 else -self.direction, 0.0])
                 self._loop_dirty = True
-                self._burst = [along * c.down_deflection * c.device_scale] * c.down_messages
+                self.queue_burst([along * c.down_deflection * c.device_scale] * c.down_messages)
                 self._down_end = t
         # stuck (friction or a dead spot of the field): nudge along the loop
         self._slow_since = (self._slow_since if self._slow_since is not None else t) if speed < c.stuck_speed \
             else None
-        if self._slow_since is not None and t - self._slow_since >= c.stuck_s and not self._burst \
+        if self._slow_since is not None and t - self._slow_since >= c.stuck_s and not self.burst \
                 and t - self.phase_t > 3.0:
-            self._burst = [self._tangent(phi) * c.nudge_deflection * c.device_scale]
+            self.queue_burst([self._tangent(phi) * c.nudge_deflection * c.device_scale])
             self._slow_since = t
         # a loop completed
         if self._phi_ref is not None and self._phi_unwrapped - self._phi_ref >= 2 * np.pi * (self._loops_done + 1):
             self._loops_done += 1
             self._clean_streak = 0 if self._loop_dirty else self._clean_streak + 1
             self._loop_dirty = False
-            fed = bool(self._round_push_times)
+            fed = bool(self.round_messages)
             if not fed and self._loops_done >= c.clean_loops:
                 return self._end_round(t, "loops")
             if fed and self._clean_streak >= c.confirm_loops:
                 return self._end_round(t, "corrected")
         if t - self.phase_t > c.round_timeout_s:
             return self._end_round(t, "timeout")
-        if self._burst and t - self.last_feedback_t >= 1.0 / c.feedback_hz - 1e-9:
-            fb = self._burst.pop(0)
-            self.last_feedback_t = t
-            self._round_push_times.append(t)
-            self._round_pushes.append([t] + [float(v) for v in fb])
-            if not self._burst:
+        sent = self.send_queued(t)
+        if sent is not None:
+            if not self.burst:
                 self._burst_end = t
-            return TeacherAction(feedback=tuple(float(v) for v in fb))
+            return sent
         return TeacherAction()
 
     def _tangent(self, phi: float) -> np.ndarray:
@@ -442,16 +407,13 @@ class WhiteboardTeacher:
         return v / np.linalg.norm(v)
 
     def _end_round(self, t: float, why: str) -> TeacherAction:
-        fed = bool(self._round_push_times)
+        fed = bool(self.round_messages)
         success = self._loops_done >= (1 if fed else self.cfg.clean_loops) and self._round_violations == 0 \
             and why != "timeout"
-        record = {"round": self.round, "stage": self.stage, "feedback": fed, "success": bool(success),
-                  "loops": self._loops_done, "misses": self._round_misses, "violations": self._round_violations,
-                  "feedback_messages": len(self._round_push_times),
-                  "pushes": self._round_pushes, "ended": why}
-        if self.stage == "obstacle":
-            record["max_z_under_obstacle"] = float(self._max_z_under) if np.isfinite(self._max_z_under) else None
-        self.rounds.append(record)
-        self._goto("round_end", t)
-        return TeacherAction(event="stop", note="round_finished", note_detail=record)
+        z = float(self._max_z_under) if np.isfinite(self._max_z_under) else None
+        return self.finish_round(t, WhiteboardRound(
+            round=self.round, feedback=fed, success=bool(success), ended=why, stage=self.stage,
+            loops=self._loops_done, misses=self._round_misses, violations=self._round_violations,
+            feedback_messages=len(self.round_messages), pushes=[[m[0], *m[1]] for m in self.round_messages],
+            max_z_under_obstacle=z if self.stage == "obstacle" else None))
 
