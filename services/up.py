@@ -24,11 +24,19 @@ log = logging.getLogger("ilosa.up")
 KNOWN = ("plant", "policy", "logger", "teacher")
 
 
+def _plant_args(args: argparse.Namespace) -> list[str]:
+    if getattr(args, "backend", "sim") == "franka":  # a real Franka over FCI (README "A real Franka (FCI)")
+        if not args.robot_ip:
+            raise ConfigError("--backend franka needs --robot-ip (the robot's FCI address)")
+        return ["--backend", "franka", "--robot-ip", args.robot_ip, "--rate", str(args.rate)] + \
+            (["--no-realtime"] if args.no_realtime else [])
+    return ["--scene", args.scene, "--clock", args.clock, "--rate", str(args.rate)]
+
+
 def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
     out = Path(args.out)
     table = {
-        "plant": ServiceSpec("plant", "services.plant_service",
-                             ["--scene", args.scene, "--clock", args.clock, "--rate", str(args.rate)]),
+        "plant": ServiceSpec("plant", "services.plant_service", _plant_args(args)),
         "policy": ServiceSpec("policy", "services.policy_server",
                               ["--clock", args.clock, "--rate", str(args.rate), "--model", str(out / "model.npz")]
                               + (["--load", args.load] if args.load else [])),
@@ -48,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
     parser.add_argument("--rate", type=float, default=100.0)
     parser.add_argument("--load", default=None, help="model file for the policy server")
+    parser.add_argument("--backend", default="sim", choices=("sim", "franka"), help="plant backend (default %(default)s)")
+    parser.add_argument("--robot-ip", default=None, help="with --backend franka: the robot's FCI address")
+    parser.add_argument("--no-realtime", action="store_true", help="with --backend franka: a simulator, no RT kernel")
     parser.add_argument("--out", default="out/up", help="folder for logs, model and recording")
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)

@@ -1,0 +1,5 @@
+"""``python -m services.franka`` = ``ilosa plant --backend franka``."""
+
+from .backend import main
+
+raise SystemExit(main())

@@ -1,0 +1,322 @@
+"""The Franka (FCI) plant backend: a real arm behind the same keys as the simulator.
+
+``ilosa plant --backend franka --robot-ip IP`` (or ``python -m services.franka``) runs two threads:
+
+- the **torque loop** (:mod:`.loop`), 1 kHz against libfranka, which runs the simulator's impedance law;
+- this **Zenoh side**, as the Node ``plant``, which every ``1/rate_hz`` s takes the loop's newest
+  snapshot, publishes ``state``, asks the hold policy (:func:`services.ros2_bridge.safety.decide`, the
+  project's pure hold rules and their reason codes) what may reach the arm given the newest
+  ``impedance`` command, and swaps the resulting :class:`.loop.Target` into the loop.
+
+Commands are decoded here (not by ``Node.subscribe``), so that a malformed or non-finite one is counted
+(``commands_invalid``) and forces a hold instead of leaving an older command in force; a command only ever
+reaches the loop as a validated :class:`.law.Setpoint`. Command ages are measured in **robot time** (the
+robot time of the newest state when the command arrived), so a simulator running slower than the wall
+clock times out exactly as the robot would. When the policy's liveliness token goes, its command is
+dropped and the arm holds at once (the callback swaps a hold in without waiting for the next tick).
+
+``plant/status`` carries the hold reason, the robot error if any (``robot_error: reflex: ...`` or
+``robot_error: network: ...``), and the loop statistics. ``sim/ctl/recover`` runs libfranka's
+``automatic_error_recovery`` (never done otherwise); ``sim/ctl/info`` describes the robot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import math
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from ilosa.errors import ConfigError, IlosaError, SchemaError
+
+from .. import schemas
+from ..ros2_bridge.safety import Command, Measured, decide
+from ..session import Node, SessionOptions, add_session_arguments, session_options_from_args, setup_logging, \
+    stop_on_signals
+from .config import FrankaConfig
+from .law import Setpoint
+from .loop import Snapshot, Target, TorqueLoop
+
+log = logging.getLogger("ilosa.franka")
+SCENE = "real"
+#: the interpreter's thread switch interval while the loop runs [s] (see :mod:`.loop`: pylibfranka keeps
+#: the GIL while it waits for a packet, so the Zenoh threads only run between cycles)
+SWITCH_INTERVAL_S = 1e-4
+
+
+class FrankaBackend:
+    """The Zenoh side of the backend; owns its Node and the :class:`TorqueLoop`."""
+
+    def __init__(self, opts: SessionOptions, cfg: FrankaConfig, loop: TorqueLoop | None = None) -> None:
+        self.cfg = cfg
+        self.loop = loop or TorqueLoop(cfg)
+        self.node = Node("plant", opts, log)
+        keys = self.node.keys
+        self.state_port = self.node.sender(keys.state, "state")
+        self.status_port = self.node.sender(keys.plant_status, "plant_status", block=True)
+        self.event_port = self.node.sender(keys.events("plant"), "event", block=True)
+        self._lock = threading.Lock()
+        self._command: Command | None = None
+        self._t_command = -math.inf  # robot time at which it arrived
+        self._policy_gone = False
+        self.counts = {"commands": 0, "commands_invalid": 0, "commands_forwarded": 0, "states": 0, "ticks": 0,
+                       "policy_lost": 0}
+        self._last_stiffness = np.zeros(3)
+        self._last_reason: str | None = None
+        self._last_error = ""
+        self._t_status = -math.inf
+        self._published: Snapshot | None = None
+        self._sub = self.node.session.declare_subscriber(keys.cmd_impedance, self._on_command)
+        self.node.watch_liveliness(keys.alive("policy"), self._on_policy_alive)
+        self.node.serve(f"{keys.base}/sim/ctl/recover", self._recover)
+        self.node.serve(keys.sim_ctl("info"), self._info)
+
+    # -- zenoh threads --------------------------------------------------------------------------------
+    def _robot_time(self) -> float:
+        snap = self.loop.snapshot
+        return -math.inf if snap is None else snap.t
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        t = self._robot_time()
+        try:
+            msg = schemas.decode("impedance", sample.payload.to_bytes())
+            cmd = Command(msg["mode"], msg["attractor"], msg["attractor_quat"], msg["stiffness"],
+                          msg["nullspace_q"], msg["nullspace_stiffness"], 0.0)
+        except SchemaError as exc:
+            self.node.dropped.drop("impedance", str(exc), log)
+            cmd = Command("hold", np.zeros(3), None, np.zeros(3), None, 0.0, 0.0, valid=False,
+                          detail=str(exc)[:160])
+        with self._lock:
+            self._command, self._t_command = cmd, t
+            self._policy_gone = False
+            self.counts["commands" if cmd.valid else "commands_invalid"] += 1
+        if not cmd.valid:  # at once, not at the next tick: a bad command must not leave an old one in force
+            self.loop.inbox = Target(None, f"command_invalid: {cmd.detail}")
+
+    def _on_policy_alive(self, _key: str, alive: bool) -> None:
+        if alive:
+            return
+        with self._lock:
+            self._command = None
+            self._policy_gone = True
+            self.counts["policy_lost"] += 1
+        self.loop.inbox = Target(None, "no_command: the policy's liveliness token is gone")
+        log.warning("policy liveliness token gone: holding until commands arrive again")
+
+    def _recover(self, _request: dict[str, Any]) -> dict[str, Any]:
+        if not self.loop.request_recovery():
+            raise ConfigError("no robot error to recover from (recover runs automatic_error_recovery after a reflex)")
+        with self._lock:
+            self._command = None  # only commands sent after the recovery may move the arm
+        return {"recovering": True}
+
+    def _info(self, _request: dict[str, Any]) -> dict[str, Any]:
+        lo, hi = self.cfg.joint_limits
+        return {"scene": SCENE, "info": {"robot_ip": self.cfg.robot_ip, "profile": self.cfg.profile,
+                                         "q_lower": lo.tolist(), "q_upper": hi.tolist(),
+                                         "modes": ["impedance", "kinesthetic", "hold"],
+                                         "max_stiffness": self.cfg.limits.max_stiffness,
+                                         "rotational_stiffness": self.cfg.gains.rotational_stiffness}}
+
+    # -- one tick -------------------------------------------------------------------------------------
+    def tick(self) -> Target | None:
+        """Publish the newest state, decide, swap the target into the loop; returns the target (None: no state)."""
+        snap = self.loop.snapshot
+        self.counts["ticks"] += 1
+        now = time.monotonic()
+        with self._lock:
+            cmd, t_cmd, gone = self._command, self._t_command, self._policy_gone
+        if self.loop.error:
+            with self._lock:
+                self._command = None
+            target = Target(None, self.loop.error)
+            reason = self.loop.error
+        elif snap is None:
+            target, reason = None, "no_state: no robot state yet"
+        else:
+            measured = Measured(snap.pos, snap.quat, snap.q, now - snap.wall)
+            command = None if (cmd is None or self.cfg.hold_only) else dataclasses.replace(cmd, age=snap.t - t_cmd)
+            out = decide(measured, command, self.cfg.limits, self._last_stiffness, 1.0 / self.cfg.rate_hz)
+            self._last_stiffness = out.stiffness
+            reason = out.hold_reason
+            if self.cfg.hold_only and reason.startswith("no_command"):
+                reason = "hold_only: started with --hold-only"
+            elif gone and reason.startswith("no_command"):
+                reason = "no_command: the policy's liveliness token is gone"
+            if out.safe_hold:
+                target = Target(None, reason)
+            else:
+                lo, hi = self.cfg.joint_limits
+                start_q = self.loop.start_q if self.loop.start_q is not None else snap.q
+                ns_q = start_q if out.nullspace_q is None else np.clip(out.nullspace_q, lo, hi)
+                ns_k = self.cfg.gains.nullspace_stiffness if out.nullspace_q is None else out.nullspace_stiffness
+                sp = Setpoint(out.mode, out.pose[0], out.pose[1], out.stiffness, ns_q, ns_k)
+                target = Target(sp, "", t_cmd)
+                self.counts["commands_forwarded"] += 1
+            if snap is not self._published:
+                self._published = snap
+                self._publish_state(snap)
+        if target is not None:
+            self.loop.inbox = target
+        self._report(reason, snap)
+        return target
+
+    def _publish_state(self, snap: Snapshot) -> None:
+        self.state_port.send({
+            "t": snap.t, "tcp_pos": snap.pos, "tcp_quat": snap.quat, "twist": snap.twist, "q": snap.q,
+            "dq": snap.dq, "f_ext": snap.f_ext, "mode": snap.mode, "safe_hold": bool(snap.hold_reason),
+            "hold_reason": snap.hold_reason[:schemas.MAX_STR], "scene": SCENE, "clock": "realtime", "task": {},
+        })
+        self.counts["states"] += 1
+
+    def counters(self) -> dict[str, Any]:
+        with self._lock:
+            counts = dict(self.counts)
+        snap = self.loop.snapshot
+        extra = {"last_command_t": self._t_command if math.isfinite(self._t_command) else -1.0,
+                 "hold_entered_t": snap.hold_t if snap is not None and math.isfinite(snap.hold_t) else -1.0,
+                 "connected": bool(self.loop.connected)}
+        return {**counts, **dict(self.loop.stats), **extra, **self.node.dropped.snapshot()}
+
+    def _report(self, reason: str, snap: Snapshot | None) -> None:
+        now = time.monotonic()
+        code = reason.split(":", 1)[0]
+        t = snap.t if snap is not None else 0.0
+        changed = code != self._last_reason
+        if changed or now - self._t_status >= 1.0 / self.cfg.status_hz:
+            self._t_status = now
+            self.status_port.send({"t": t, "safe_hold": bool(reason), "hold_reason": reason[:schemas.MAX_STR],
+                                   "scene": SCENE, "clock": "realtime", "rtf": 1.0, "counters": self.counters()})
+        if changed:
+            name = "safe_hold_entered" if reason else "safe_hold_left"
+            self.event_port.send({"t": t, "source": "plant", "name": name, "detail": {"reason": reason[:250]}})
+            (log.warning if reason else log.info)("%s: %s", name, reason or "forwarding commands")
+            self._last_reason = code
+        if self.loop.error != self._last_error:
+            self._last_error = self.loop.error
+            if self._last_error:
+                self.event_port.send({"t": t, "source": "plant", "name": "robot_error",
+                                      "detail": {"reason": self._last_error}})
+
+    # -- running --------------------------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> None:
+        """Start the loop and tick at ``rate_hz`` until ``stop`` is set or the loop ends."""
+        previous = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        self.loop.start()
+        period = 1.0 / self.cfg.rate_hz
+        deadline = time.monotonic()
+        try:
+            while not stop.is_set() and self.loop.is_alive():
+                self.tick()
+                deadline += period
+                delay = deadline - time.monotonic()
+                if delay < 0:
+                    deadline = time.monotonic()
+                else:
+                    stop.wait(delay)
+        finally:
+            self.loop.stop()
+            self.loop.join(timeout=5.0)
+            sys.setswitchinterval(previous)
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:  # already gone with a closed session
+            pass
+        self.node.close()
+
+
+# -- command line -------------------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The backend's own options (the session options come from ``services.session``)."""
+    g = parser.add_argument_group("franka (FCI) backend")
+    g.add_argument("--backend", choices=["franka"], default="franka", help=argparse.SUPPRESS)
+    g.add_argument("--robot-ip", required=False, default=None, help="the robot's FCI address (required)")
+    g.add_argument("--no-realtime", action="store_true",
+                   help="do not require a real-time kernel (a simulator only; the loop stays SCHED_OTHER)")
+    g.add_argument("--profile", default="fr3", choices=["fr3", "panda"], help="joint limits (default %(default)s)")
+    g.add_argument("--rate", type=float, default=100.0, help="state / hold-policy rate [Hz] (default %(default)s)")
+    g.add_argument("--status-rate", type=float, default=10.0, help="plant_status rate [Hz] (default %(default)s)")
+    g.add_argument("--cmd-timeout", type=float, default=0.05,
+                   help="hold when no valid command for this long, robot time [s] (default %(default)s)")
+    g.add_argument("--hold-only", action="store_true", help="never forward policy commands; hold at the measured pose")
+    g.add_argument("--dry-run", action="store_true",
+                   help="connect, read state, compute torques, send zero torques for --dry-run-cycles cycles, "
+                        "print one JSON line and exit")
+    g.add_argument("--dry-run-cycles", type=int, default=1000, help="cycles of --dry-run (default %(default)s)")
+    g.add_argument("--print-config", action="store_true", help="print the configuration as JSON and exit")
+    g.add_argument("--max-state-age", type=float, default=0.25,
+                   help="hold when the loop's newest state is older than this, wall time [s]; the loop's own "
+                        "command timeout runs in robot time (default %(default)s)")
+    g.add_argument("--max-stiffness", type=float, default=None, help="translational stiffness ceiling [N/m]")
+    g.add_argument("--max-attractor-offset", type=float, default=None,
+                   help="hold when the attractor is farther than this from the measured pose [m]")
+
+
+def config_from_args(args: argparse.Namespace) -> FrankaConfig:
+    if not args.robot_ip:
+        raise ConfigError("--robot-ip is required (the robot's FCI address, e.g. 172.16.0.2)")
+    base = FrankaConfig(robot_ip=args.robot_ip)
+    limits = base.limits.replace(command_timeout=args.cmd_timeout, max_state_age=args.max_state_age,
+                                 max_stiffness=args.max_stiffness,
+                                 max_attractor_offset=args.max_attractor_offset)
+    return FrankaConfig(robot_ip=args.robot_ip, realtime=not args.no_realtime, rate_hz=args.rate,
+                        status_hz=args.status_rate, cmd_timeout_s=args.cmd_timeout, hold_only=args.hold_only,
+                        dry_run=args.dry_run, profile=args.profile, limits=limits)
+
+
+def dry_run(cfg: FrankaConfig, cycles: int) -> dict[str, Any]:
+    """Connect, run ``cycles`` cycles of the law in hold while sending zero torques; a summary map."""
+    loop = TorqueLoop(cfg, max_cycles=cycles)
+    loop.run()  # in this thread: nothing else runs
+    snap = loop.snapshot
+    return {"ok": not loop.error and loop.stats["cycles"] >= cycles, "error": loop.error, **loop.stats,
+            "computed_torque_max": loop.computed_max.tolist(),
+            "tcp_pos": None if snap is None else snap.pos.tolist(), "q": None if snap is None else snap.q.tolist()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ilosa plant --backend franka", description=__doc__.split("\n")[0])
+    add_session_arguments(parser)
+    add_arguments(parser)
+    parser.add_argument("--log-level", default="INFO")
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    setup_logging(args.log_level)
+    try:
+        if args.print_config and not args.robot_ip:
+            args.robot_ip = FrankaConfig().robot_ip
+        cfg = config_from_args(args)
+        if args.print_config:
+            print(json.dumps(cfg.as_dict(), indent=1))  # the command's product
+            return 0
+        if args.dry_run:
+            if args.dry_run_cycles < 1:
+                raise ConfigError(f"--dry-run-cycles={args.dry_run_cycles} must be >= 1")
+            summary = dry_run(cfg, args.dry_run_cycles)
+            print(json.dumps(summary))  # the command's product
+            return 0 if summary["ok"] else 1
+        opts = session_options_from_args(args)
+    except IlosaError as exc:
+        log.error("%s", exc)
+        return 2
+    stop = threading.Event()
+    stop_on_signals(stop)
+    backend = FrankaBackend(opts, cfg)
+    log.info("franka backend up: robot %s (%s), %s%s", cfg.robot_ip, cfg.profile,
+             "real-time enforced" if cfg.realtime else "no real-time (simulator)",
+             ", HOLD ONLY" if cfg.hold_only else "")
+    try:
+        backend.run(stop)
+    finally:
+        backend.close()
+    return 0

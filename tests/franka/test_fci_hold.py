@@ -1,0 +1,40 @@
+"""Hold, against franky-sim through libfranka: the backend starts in hold and the arm stays put."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .conftest import Mesh, Watcher, backend_proc, wait_for
+
+
+def test_hold_keeps_the_arm_within_1_mm_for_5_s_of_robot_time(fr3, tmp_path):
+    mesh = Mesh(2)
+    backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend.log")
+    watch = Watcher(mesh.options(1))
+    try:
+        first = wait_for(watch.latest, 60.0, "a state from the franka backend")
+        assert first["safe_hold"] and first["mode"] == "hold" and first["scene"] == "real"
+        assert first["hold_reason"].startswith("no_command"), first["hold_reason"]
+        sim_start, sim_t0 = fr3.tcp()
+        t0 = first["t"]
+        watch.wait_robot_time(t0 + 5.0, 120.0)
+        sim_end, sim_t1 = fr3.tcp()
+        states = watch.since(t0)
+        pos = np.array([s["tcp_pos"] for s in states])
+        drift = np.linalg.norm(pos - pos[0], axis=1)
+        assert drift.max() < 1e-3, f"the held arm moved {1e3 * drift.max():.2f} mm"
+        assert all(s["safe_hold"] for s in states)
+        # the simulator's own TCP (not libfranka's O_T_EE) agrees, over >= 5 s of simulated time
+        assert sim_t1 - sim_t0 >= 5.0
+        assert np.linalg.norm(sim_end - sim_start) < 1e-3
+        np.testing.assert_allclose(sim_end, pos[-1], atol=2e-3)
+        # every robot-time step between states is whole milliseconds: one state packet per 1 ms
+        status = wait_for(lambda: watch.latest("status"), 10.0, "a plant_status")
+        c = status["counters"]
+        assert c["cycles"] > 4000 and c["nonfinite_torques"] == 0 and c["commands_forwarded"] == 0
+        assert c["connected"] is True
+    finally:
+        watch.close()
+        rc = backend.stop()
+    assert rc == 0, backend.text()[-3000:]
+    assert fr3.alive()
