@@ -74,6 +74,8 @@ class FrankaBackend:
         self._last_error = ""
         self._t_status = -math.inf
         self._published: Snapshot | None = None
+        self._rtf: float | None = None  # robot seconds per wall second (1 on a robot; less for a slow simulator)
+        self._rtf_mark: tuple[float, float] | None = None
         self._sub = self.node.session.declare_subscriber(keys.cmd_impedance, self._on_command)
         self.node.watch_liveliness(keys.alive("policy"), self._on_policy_alive)
         self.node.serve(f"{keys.base}/sim/ctl/recover", self._recover)
@@ -132,6 +134,12 @@ class FrankaBackend:
         snap = self.loop.snapshot
         self.counts["ticks"] += 1
         now = time.monotonic()
+        if snap is not None and self._rtf_mark is not None and now > self._rtf_mark[1] + 0.5:
+            rate = (snap.t - self._rtf_mark[0]) / (now - self._rtf_mark[1])
+            self._rtf = rate if self._rtf is None else 0.8 * self._rtf + 0.2 * rate
+            self._rtf_mark = (snap.t, now)
+        elif snap is not None and self._rtf_mark is None:
+            self._rtf_mark = (snap.t, now)
         with self._lock:
             cmd, t_cmd, gone = self._command, self._t_command, self._policy_gone
         if self.loop.error:
@@ -194,7 +202,8 @@ class FrankaBackend:
         if changed or now - self._t_status >= 1.0 / self.cfg.status_hz:
             self._t_status = now
             self.status_port.send({"t": t, "safe_hold": bool(reason), "hold_reason": reason[:schemas.MAX_STR],
-                                   "scene": SCENE, "clock": "realtime", "rtf": 1.0, "counters": self.counters()})
+                                   "scene": SCENE, "clock": "realtime", "rtf": max(0.0, self._rtf or 0.0),
+                                   "counters": self.counters()})
         if changed:
             name = "safe_hold_entered" if reason else "safe_hold_left"
             self.event_port.send({"t": t, "source": "plant", "name": name, "detail": {"reason": reason[:250]}})

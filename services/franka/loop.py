@@ -9,8 +9,8 @@ of robot time) the loop
 3. holds on its own, in robot time, when the target's command is older than ``cmd_timeout_s`` (so a dead
    or starved Zenoh side still ends in a hold), or when the target asks for a hold: the attractor is the
    TCP pose measured in the cycle the hold began, at the hold stiffness;
-4. runs :class:`.law.FrankaLaw` (the simulator's impedance law), refuses a non-finite torque (zero is
-   sent instead and counted), clips to the torque limits and the torque-rate limit, and writes it;
+4. runs :class:`.law.FrankaLaw` (the simulator's impedance law), refuses a non-finite torque or a failed
+   factorisation at a singularity (zero is sent instead, the robot still carrying its weight, and counted), clips to the torque limits and the torque-rate limit, and writes it;
 5. publishes an immutable :class:`Snapshot` (another reference swap) for the state messages.
 
 Nothing in a cycle logs, waits on a lock or touches Zenoh. Python still allocates small numpy temporaries;
@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from ilosa.errors import NumericalError
+
 from .config import FrankaConfig
 from .law import FrankaLaw, Setpoint, f_ext_from_franka, limit_torque, pose_from_franka
 
@@ -46,6 +48,7 @@ log = logging.getLogger("ilosa.franka.loop")
 RECONNECT_S = 1.0
 #: the first cycles of a connection (libfranka and the server warming up) do not count for the worst wall period
 WARMUP_CYCLES = 100
+_NAN7 = np.full(7, np.nan)
 
 
 @dataclass(frozen=True)
@@ -208,11 +211,12 @@ class TorqueLoop(threading.Thread):
                 target = self.inbox
                 if target is not active:
                     active = target
-                    stats["targets_installed"] += 1
-                    if target.setpoint is not None and not cfg.hold_only:
+                    fresh = t - target.t_cmd <= cfg.cmd_timeout_s  # a setpoint already too old never moves the arm
+                    if target.setpoint is not None and not cfg.hold_only and fresh:
                         law.install(target.setpoint)
                         holding, hold_reason = False, ""
-                    elif not holding or hold_reason != target.hold_reason:
+                        stats["targets_installed"] += 1
+                    elif target.setpoint is None and (not holding or hold_reason != target.hold_reason):
                         if not holding:
                             hold_t = t
                             stats["holds_entered"] += 1
@@ -231,7 +235,10 @@ class TorqueLoop(threading.Thread):
                 jac = np.asarray(model.zero_jacobian(state), dtype=float).reshape(6, 7, order="F")
                 mass = np.asarray(model.mass(state), dtype=float).reshape(7, 7, order="F")
                 cor = np.asarray(model.coriolis(state), dtype=float).reshape(7)
-                tau = law.torque(q, dq, pos, quat, jac, mass, cor)
+                try:
+                    tau = law.torque(q, dq, pos, quat, jac, mass, cor)
+                except NumericalError:  # a singular Lambda: no torque from the law this cycle (counted below)
+                    tau = _NAN7
                 if not np.all(np.isfinite(tau)):
                     stats["nonfinite_torques"] += 1
                     tau = np.zeros(7)
