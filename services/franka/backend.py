@@ -39,8 +39,7 @@ from ilosa.errors import ConfigError, IlosaError, SchemaError
 
 from .. import schemas
 from ..ros2_bridge.safety import Command, Measured, decide
-from ..session import Node, SessionOptions, add_session_arguments, session_options_from_args, setup_logging, \
-    stop_on_signals
+from ..session import Node, SessionOptions, session_options_from_args, setup_logging, stop_on_signals
 from .config import FrankaConfig
 from .law import Setpoint
 from .loop import Snapshot, Target, TorqueLoop
@@ -247,9 +246,9 @@ class FrankaBackend:
 
 # -- command line -------------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The backend's own options (the session options come from ``services.session``)."""
+    """The backend's own options (the session options, ``--backend`` and ``--log-level`` come from
+    :mod:`services.plant.registry`)."""
     g = parser.add_argument_group("franka (FCI) backend")
-    g.add_argument("--backend", choices=["franka"], default="franka", help=argparse.SUPPRESS)
     g.add_argument("--robot-ip", required=False, default=None, help="the robot's FCI address (required)")
     g.add_argument("--no-realtime", action="store_true",
                    help="do not require a real-time kernel (a simulator only; the loop stays SCHED_OTHER)")
@@ -294,12 +293,8 @@ def dry_run(cfg: FrankaConfig, cycles: int) -> dict[str, Any]:
             "tcp_pos": None if snap is None else snap.pos.tolist(), "q": None if snap is None else snap.q.tolist()}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa plant --backend franka", description=__doc__.split("\n")[0])
-    add_session_arguments(parser)
-    add_arguments(parser)
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+def run(args: argparse.Namespace) -> int:
+    """Run the backend from parsed options (``ilosa plant --backend franka``); the exit code."""
     setup_logging(args.log_level)
     try:
         if args.print_config and not args.robot_ip:
@@ -329,3 +324,12 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         backend.close()
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m services.franka``: the same as ``ilosa plant --backend franka``."""
+    from ..plant import registry
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    backend, args = registry.parse_args(["--backend", "franka", *argv], description=__doc__.split("\n")[0])
+    return backend.load().run(args)

@@ -35,6 +35,7 @@ class Backend:
 BACKENDS: dict[str, Backend] = {b.name: b for b in (
     Backend("sim", "services.plant_service", "the simulated MuJoCo Panda"),
     Backend("ros2", "services.ros2_bridge.bridge", "a real arm through ROS 2 (see README)"),
+    Backend("franka", "services.franka.backend", "a real Franka through libfranka / FCI (see README)"),
 )}
 DEFAULT = next(iter(BACKENDS))
 
