@@ -9,6 +9,8 @@
 ``logger``      MCAP recorder and metrics
 ``router``      a Zenoh router for multi-host deployments
 ``keys``        ``keys init``: a CA, per-service certificates and Zenoh configs with ACLs
+``ctl``         one control verb to the policy server (record, train, execute, ...)
+``train``       train a model offline from saved demonstrations
 ==============  ===========================================================
 """
 
@@ -26,6 +28,8 @@ COMMANDS = {
     "router": "services.router",
     "keys": "services.identity",
     "experiment": "services.experiments.cli",
+    "ctl": "services.ctl",
+    "train": "services.train",
 }
 
 

@@ -1,6 +1,7 @@
 """The teleop service for a real SpaceNavigator / SpaceMouse: device input on the teleop keys.
 
-It reads one device (``--device hidraw[:/dev/hidrawN]`` or ``spacenavd[:SOCKET]``, see
+It reads one device (``--device hidraw[:/dev/hidrawN]``, ``spacenavd[:SOCKET]`` or the keyboard,
+``keyboard[:TTY]``: arrows, PageUp/PageDown, space and Enter as the cap and buttons; see
 :mod:`teleop.device`), maps it with :class:`teleop.mapping.MappingConfig` and publishes,
 under the same keys and schemas as the scripted teacher (``source`` = ``device``):
 
@@ -34,6 +35,7 @@ import numpy as np
 from ilosa.errors import ConfigError, IlosaError
 from teleop.backend import Buttons, Connected, Event, Lost, Motion
 from teleop.device import DEFAULT_RETRY_S, Device, make_backend, parse_device_spec
+from teleop.keyboard import DEFAULT_HOLD_S
 from teleop.mapping import (MappingConfig, Mapped, button_events, format_axis_map, map_axes, parse_axis_map,
                             parse_button_role)
 
@@ -161,7 +163,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     d = MappingConfig()
     g = parser.add_argument_group("device teleop")
     g.add_argument("--device", default="hidraw", metavar="SPEC",
-                   help="hidraw, hidraw:/dev/hidrawN, spacenavd or spacenavd:SOCKET (default %(default)s)")
+                   help="hidraw, hidraw:/dev/hidrawN, spacenavd, spacenavd:SOCKET, keyboard (this terminal) "
+                        "or keyboard:/dev/pts/N (default %(default)s)")
+    g.add_argument("--key-hold", type=float, default=DEFAULT_HOLD_S, metavar="SECONDS",
+                   help="keyboard: how long a key press deflects its axis (default %(default)s)")
     g.add_argument("--echo", action="store_true", help="device check: print one JSON line per device event, no Zenoh")
     g.add_argument("--count", type=int, default=0, metavar="N", help="with --echo: stop after N lines (0: no limit)")
     g.add_argument("--rate", type=float, default=d.rate_hz, help="feedback rate [Hz] (default %(default)s)")
@@ -201,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     stop_on_signals(stop)
     try:
         cfg = mapping_from_args(args)
-        backend = make_backend(parse_device_spec(args.device), args.sysfs_root, args.dev_root)
+        backend = make_backend(parse_device_spec(args.device), args.sysfs_root, args.dev_root, cfg, args.key_hold)
         device = Device(backend, retry_s=args.retry, wait=stop.wait)
         if args.status_period <= 0:
             raise ConfigError(f"--status-period={args.status_period} must be > 0")

@@ -50,8 +50,10 @@ from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
 from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir
+from .demos import DemoFileError, demos_path_for, load_demos, save_demos
 from .journal import Journal, JournalCorrupt, JournalError, file_digest, quarantine, read_journal, replay
 from .teaching import TeachingSession, policy_or_error
+from .keys import POLICY_VERBS
 from .session import (Node, Reply, add_session_arguments, session_options_from_args, setup_logging,
                       stop_on_signals)
 
@@ -134,7 +136,7 @@ class PolicyServer:
         node.subscribe(self.keys.teleop_feedback, "feedback", lambda _k, m: self._inbox.put(("feedback", m)))
         node.subscribe(self.keys.teleop_buttons, "buttons", lambda _k, m: self._inbox.put(("buttons", m)))
         node.watch_liveliness(self.keys.lockstep_all, self._on_participant)
-        for verb in ("record", "train", "execute", "stop", "save", "load", "status", "reset"):
+        for verb in POLICY_VERBS:
             node.serve(self.keys.policy_ctl(verb), self._ctl_handler(verb))
         if cfg.clock == "lockstep":
             node.declare_token(self.keys.lockstep("policy"))
@@ -186,9 +188,11 @@ class PolicyServer:
         if verb == "reset":
             self.session.reset()
             return {}
-        self.session.handle(verb, state)
-        self._publish_events()
-        return {"mode": self.mode}
+        try:
+            self.session.handle(verb, state, strict=True)
+        finally:
+            self._publish_events()
+        return {"mode": self.mode, "demos": len(self.session.demos)}
 
     @staticmethod
     def _read_model(path: str, name: object = None) -> Policy:
@@ -203,6 +207,7 @@ class PolicyServer:
     def _install(self, policy: Policy, path: str) -> None:
         """Make the policy loaded from ``path`` the current one, journaled against that file."""
         self.session.load(policy, str(path))
+        self.load_demonstrations(str(path))
         self._start_journal(str(path))
         self._publish_events()
 
@@ -216,12 +221,30 @@ class PolicyServer:
         tmp = f"{path}.tmp"
         self.policy.save(tmp)
         os.replace(tmp, path)  # a crash mid-save leaves the previous file (and its journal) whole
+        if self.session.trained_demos:  # the raw data beside the model, for `ilosa train` (services.demos)
+            try:
+                save_demos(demos_path_for(path), self.session.trained_demos, self.policy.config, self.cfg.seed)
+            except DemoFileError as exc:
+                log.error("%s", exc)
         # the file reads back bit-identical to this policy (ilosa.model_file), so a replay onto it rebuilds
         # what the corrections journaled from here on make of this one
         self._start_journal(str(path))
         self.session.events.append(("model_saved", {"path": str(path), "n_points": self.policy.size}))
         self._publish_events()  # after "trained" when training asked for this save
         return str(path)
+
+    def load_demonstrations(self, model_path: str) -> None:
+        """Take the demonstrations kept beside a loaded model, so that another recording trains on them too."""
+        path = demos_path_for(model_path)
+        if not path.exists():
+            return
+        try:
+            kept = load_demos(path)
+        except DemoFileError as exc:
+            log.warning("demonstrations not loaded: %s", exc)
+            return
+        self.session.set_demonstrations(kept.demos)
+        log.info("%d demonstration(s) loaded from %s", len(kept.demos), path)
 
     def _start_journal(self, base_path: str) -> None:
         """A fresh journal against ``base_path``, the file the current policy was just saved to or loaded from."""
@@ -463,6 +486,8 @@ def main(argv: list[str] | None = None) -> int:
     stop_on_signals(stop)
     with Node("policy", opts, log) as node:
         server = PolicyServer(node, cfg, pcfg, policy, journal)
+        if args.load:
+            server.load_demonstrations(args.load)
         if policy is not None and args.execute:
             server.session.handle("execute", None)
         log.info("policy server up (%s clock, %.0f Hz, mode %s)", cfg.clock, cfg.rate_hz, server.mode)

@@ -241,8 +241,9 @@ class Node:
             try:
                 request = schemas.unpack_plain(query.payload.to_bytes() if query.payload else b"")
                 reply = {"ok": True, **handler(request)}
-            except IlosaError as exc:
-                reply = {"ok": False, "error": str(exc)}
+            except IlosaError as exc:  # the schema bounds a string at 256 characters
+                text = str(exc)
+                reply = {"ok": False, "error": text if len(text) <= 256 else text[:253] + "..."}
             except Exception as exc:  # reported to the caller, logged here
                 self.log.exception("control %s failed", key)
                 reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
@@ -307,7 +308,10 @@ class Reply:
         except queue.Empty:
             raise IlosaError(f"{what} was not handled within {timeout:.0f} s") from None
         if not ok:
-            raise value
+            try:
+                raise value
+            finally:  # no cycle frame -> exception -> traceback -> frame: it kept the zenoh query (and
+                del value  # its reply) alive until a garbage collection, so error replies timed out
         return value
 
 

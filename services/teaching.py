@@ -25,11 +25,18 @@ import numpy as np
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import IlosaError
 
+from .demos import Demonstration, demonstration_problem
 from .journal import Journal, JournalError
 
 log = logging.getLogger("ilosa.policy")
 
 TOGGLE = {"idle": "record", "recording": "train", "trained": "execute", "executing": "stop"}
+#: the events and control verbs :meth:`TeachingSession.handle` knows
+EVENTS = ("toggle", "record", "train", "execute", "stop", "goal", "discard")
+
+
+class EventRefused(IlosaError):
+    """A button event or control verb that does not apply in the current mode (nothing was changed)."""
 
 
 class TeachingSession:
@@ -51,9 +58,12 @@ class TeachingSession:
         self.mode = "trained" if policy is not None else "idle"
         self.demos: list[list[np.ndarray]] = []
         self.demo_joints: list[list[np.ndarray]] = []
+        self.demo_times: list[list[float]] = []
+        #: the demonstrations the current policy was trained on (what :mod:`services.demos` files keep)
+        self.trained_demos: list[Demonstration] = []
         self.events: list[tuple[str, dict[str, Any]]] = []
         self.counters = {"ticks": 0, "feedback_applied": 0, "goal_marks": 0, "commands_refused": 0,
-                         "journal_errors": 0, "feedback_refused": 0}
+                         "journal_errors": 0, "feedback_refused": 0, "events_refused": 0, "demos_refused": 0}
         self.last_variance = 1.0
         self.now = 0.0
         self._last_record_t = -math.inf
@@ -67,52 +77,119 @@ class TeachingSession:
         return out
 
     # -- buttons and control verbs ---------------------------------------------------------------------
-    def handle(self, name: str, state: dict | None = None) -> None:
-        """Apply a button event or control verb: toggle, record, train, execute, stop, goal."""
+    def handle(self, name: str, state: dict | None = None, strict: bool = False) -> None:
+        """Apply a button event or control verb: toggle, record, train, execute, stop, goal, discard.
+
+        An event that does not apply in the current mode (``execute`` while idle, ``goal`` with no
+        policy, ...) changes nothing: it is counted (``events_refused``) and, with ``strict`` (control
+        verbs), raised as :class:`EventRefused` naming the mode and what it accepts.
+        """
+        try:
+            self._handle(name, state)
+        except EventRefused as exc:
+            self.counters["events_refused"] += 1
+            if strict:
+                raise
+            log.info("%s", exc)
+
+    def _refuse(self, name: str, why: str = "") -> None:
+        ok = [e for e in EVENTS if e != "toggle" and self._accepts(e)]
+        raise EventRefused(f"{name!r} refused in mode {self.mode}{': ' + why if why else ''}; "
+                           f"accepted now: {', '.join(ok) or 'nothing'}")
+
+    def _accepts(self, name: str) -> bool:
+        m, p = self.mode, self.policy is not None
+        return {"record": m in ("idle", "trained"), "train": m in ("recording", "trained", "idle") and
+                any(len(d) for d in self.demos), "execute": m == "trained" and p,
+                "stop": m in ("recording", "executing"), "goal": m in ("executing", "trained") and p,
+                "discard": m in ("recording", "idle", "trained") and bool(self.demos)}.get(name, False)
+
+    def _handle(self, name: str, state: dict | None) -> None:
         if name == "toggle":
-            name = TOGGLE.get(self.mode, "none")
-        if name == "record" and self.mode in ("idle", "trained"):
+            if self.mode not in TOGGLE:  # training: nothing to walk to
+                self._refuse(name)
+            name = TOGGLE[self.mode]
+        if name not in EVENTS:
+            raise EventRefused(f"event {name!r} unknown; valid: {', '.join(EVENTS)}")
+        if not self._accepts(name):
+            self._refuse(name)
+        if name == "record":
             self.demos.append([])
             self.demo_joints.append([])
+            self.demo_times.append([])
             self._last_record_t = -math.inf
             self.mode = "recording"
             self._event("recording_started", demo=len(self.demos))
         elif name == "train":
             if self.mode == "recording":
-                self._event("recording_stopped", demo=len(self.demos), samples=len(self.demos[-1]))
-            if self.mode in ("recording", "trained", "idle") and any(len(d) > 2 for d in self.demos):
-                self.train()
-        elif name == "execute" and self.mode == "trained" and self.policy is not None:
+                self._stop_recording()
+            self.train()
+        elif name == "execute":
             self._orientation = None if state is None else np.asarray(state["tcp_quat"], dtype=float)
             self.mode = "executing"
             self._event("executing_started", n_points=self.policy.size)
-        elif name == "stop" and self.mode in ("recording", "executing"):
+        elif name == "stop":
             if self.mode == "recording":
-                self._event("recording_stopped", demo=len(self.demos), samples=len(self.demos[-1]))
+                self._stop_recording()
             else:
                 self._event("executing_stopped", n_points=self.policy.size)
             self.mode = "trained" if self.policy is not None else "idle"
-        elif name == "goal" and self.mode in ("executing", "trained") and self.policy is not None \
-                and state is not None:
+        elif name == "goal":
+            if state is None:
+                self._refuse(name, "no robot state yet")
             x = np.asarray(state["tcp_pos"], dtype=float)
             if self._journaled("goal", x):
                 self.policy.mark_goal(x)
                 self.counters["goal_marks"] += 1
                 self._event("goal_marked", position=[float(v) for v in state["tcp_pos"]],
                             n_points=self.policy.size)
+        elif name == "discard":
+            samples = len(self.demos[-1])
+            if self.mode == "recording":
+                self.mode = "trained" if self.policy is not None else "idle"
+            for lst in (self.demos, self.demo_joints, self.demo_times):
+                lst.pop()
+            self._event("demonstration_discarded", demo=len(self.demos) + 1, samples=samples,
+                        remaining=len(self.demos))
+
+    def _stop_recording(self) -> None:
+        self._event("recording_stopped", demo=len(self.demos), samples=len(self.demos[-1]))
+        self.mode = "trained" if self.policy is not None else "idle"
+
+    def demonstration(self, i: int) -> Demonstration:
+        """Recorded demonstration ``i`` as data (positions, joints, robot times)."""
+        n = len(self.demos[i])
+        return Demonstration(t=np.asarray(self.demo_times[i], dtype=float).reshape(n),
+                             x=np.asarray(self.demos[i], dtype=float).reshape(n, 3),
+                             q=np.asarray(self.demo_joints[i], dtype=float).reshape(n, -1) if n else np.zeros((0, 7)))
 
     def train(self) -> None:
-        keep = [i for i, d in enumerate(self.demos) if len(d) > 2]
-        demos = [np.asarray(self.demos[i]) for i in keep]
-        joints = [np.asarray(self.demo_joints[i]) for i in keep]
+        """Train on every recorded demonstration that is long enough; refused ones are dropped with a warning.
+
+        Raises :class:`EventRefused` (nothing trained, the previous policy kept) when none is left.
+        """
+        for i in reversed(range(len(self.demos))):
+            why = demonstration_problem(self.demonstration(i).x)
+            if why is not None:
+                self.counters["demos_refused"] += 1
+                log.warning("demonstration %d refused, not trained: %s", i + 1, why)
+                self._event("demonstration_refused", demo=i + 1, reason=why)
+                for lst in (self.demos, self.demo_joints, self.demo_times):
+                    del lst[i]
+        if not self.demos:
+            self.mode = "trained" if self.policy is not None else "idle"
+            raise EventRefused("nothing trained: no demonstration long enough (see the warning above); "
+                               "record another")
+        data = [self.demonstration(i) for i in range(len(self.demos))]
         self.mode = "training"
         t0 = time.perf_counter()
-        self.policy = Policy.from_demonstrations(demos, joints=joints, config=self.policy_config, seed=self.seed)
+        self.policy = train_policy(data, self.policy_config, self.seed)
+        self.trained_demos = data
         self.detach_journal()
         took = time.perf_counter() - t0
-        log.info("trained on %d demonstration(s): %d points in %.2f s", len(demos), self.policy.size, took)
+        log.info("trained on %d demonstration(s): %d points in %.2f s", len(data), self.policy.size, took)
         self.mode = "trained"
-        self._event("trained", n_points=self.policy.size, demos=len(demos), training_s=round(took, 3),
+        self._event("trained", n_points=self.policy.size, demos=len(data), training_s=round(took, 3),
                     hyperparameters={k: float(v) for k, v in self.policy.hyperparameters.items()})
         if self.on_trained is not None:
             self.on_trained()
@@ -123,9 +200,17 @@ class TeachingSession:
         self.mode = "trained"
         self._event("model_loaded", path=source, n_points=policy.size)
 
+    def set_demonstrations(self, demos: list[Demonstration]) -> None:
+        """Take ``demos`` (those a loaded policy was trained on) as the recorded ones."""
+        self.demos = [list(d.x) for d in demos]
+        self.demo_joints = [list(d.q) for d in demos]
+        self.demo_times = [list(d.t) for d in demos]
+        self.trained_demos = list(demos)
+
     def reset(self) -> None:
         self.detach_journal()
-        self.policy, self.demos, self.demo_joints, self.mode = None, [], [], "idle"
+        self.policy, self.demos, self.demo_joints, self.demo_times, self.mode = None, [], [], [], "idle"
+        self.trained_demos = []
 
     def attach_journal(self, journal: Journal | None) -> None:
         """Record from now on in ``journal``, started against the file the policy was just saved to or loaded from."""
@@ -174,6 +259,7 @@ class TeachingSession:
         if self.mode == "recording" and self.now - self._last_record_t >= 1.0 / self.record_hz - 1e-9:
             self.demos[-1].append(x.copy())
             self.demo_joints[-1].append(np.asarray(state["q"], dtype=float))
+            self.demo_times[-1].append(self.now)
             self._last_record_t = self.now
         self.counters["ticks"] += 1
         return self.command(state, x)
@@ -207,9 +293,15 @@ class TeachingSession:
         }
 
 
+def train_policy(demos: list[Demonstration], config: PolicyConfig, seed: int) -> Policy:
+    """The policy the server trains from ``demos`` (``ilosa train`` calls this too: the same numbers)."""
+    joints = [d.q for d in demos]
+    return Policy.from_demonstrations([d.x for d in demos], joints=joints, config=config, seed=seed)
+
+
 def policy_or_error(path: str) -> Policy:
     """Load a model file, naming the file in the error."""
     try:
         return Policy.load(path)
     except IlosaError as exc:
-        raise IlosaError(f"cannot load model {path}: {exc}") from None
+        raise IlosaError(str(exc) if str(path) in str(exc) else f"cannot load model {path}: {exc}") from None

@@ -6,6 +6,8 @@ Spec strings (the ``--device`` option)::
     hidraw                   the first 3Dconnexion node found under /sys/class/hidraw
     spacenavd                the daemon's socket at /var/run/spnav.sock
     spacenavd:/path/to.sock  the daemon's socket elsewhere
+    keyboard                 this terminal's keys (arrows, PageUp/PageDown, space, Enter; teleop.keyboard)
+    keyboard:/dev/pts/3      another terminal's keys
 """
 
 from __future__ import annotations
@@ -18,11 +20,19 @@ from typing import Any, Callable
 
 from .backend import Backend, Connected, DeviceError, DeviceLost, Event, Lost
 from .hidraw import HidrawBackend
+from .keyboard import DEFAULT_HOLD_S, KeyboardBackend
+from .mapping import MappingConfig
 from .spacenavd import DEFAULT_SOCKET, SpacenavdBackend
 
 log = logging.getLogger(__name__)
 
-KINDS = ("hidraw", "spacenavd")
+#: the devices: kind -> backend for (path or None, sysfs root, dev root, mapping, key hold time [s])
+BACKENDS: dict[str, Callable[..., Backend]] = {
+    "hidraw": lambda path, sysfs, dev, _m, _h: HidrawBackend(path, sysfs_root=sysfs, dev_root=dev),
+    "spacenavd": lambda path, _s, _d, _m, _h: SpacenavdBackend(path or DEFAULT_SOCKET),
+    "keyboard": lambda path, _s, _d, mapping, hold: KeyboardBackend(path, mapping, hold),
+}
+KINDS = tuple(BACKENDS)
 #: time between attempts to open an absent device [s]
 DEFAULT_RETRY_S = 0.25
 
@@ -39,21 +49,22 @@ class DeviceSpec:
 
 
 def parse_device_spec(text: str) -> DeviceSpec:
-    """``hidraw[:PATH]`` or ``spacenavd[:SOCKET]`` -> DeviceSpec; DeviceError otherwise."""
+    """``hidraw[:PATH]``, ``spacenavd[:SOCKET]`` or ``keyboard[:TTY]`` -> DeviceSpec; DeviceError otherwise."""
     kind, sep, path = str(text).strip().partition(":")
     if kind not in KINDS:
-        raise DeviceError(f"device {text!r} unknown; valid: hidraw, hidraw:/dev/hidrawN, spacenavd, spacenavd:SOCKET")
+        raise DeviceError(f"device {text!r} unknown; valid: hidraw, hidraw:/dev/hidrawN, spacenavd, spacenavd:SOCKET, "
+                          "keyboard, keyboard:/dev/pts/N")
     if sep and not path:
         raise DeviceError(f"device {text!r} has an empty path after ':'")
     return DeviceSpec(kind, path or None)
 
 
 def make_backend(spec: DeviceSpec, sysfs_root: str | os.PathLike = "/sys",
-                 dev_root: str | os.PathLike = "/dev") -> Backend:
-    """The backend for ``spec``; ``sysfs_root`` and ``dev_root`` serve hidraw discovery."""
-    if spec.kind == "hidraw":
-        return HidrawBackend(spec.path, sysfs_root=sysfs_root, dev_root=dev_root)
-    return SpacenavdBackend(spec.path or DEFAULT_SOCKET)
+                 dev_root: str | os.PathLike = "/dev", mapping: MappingConfig = MappingConfig(),
+                 key_hold_s: float = DEFAULT_HOLD_S) -> Backend:
+    """The backend for ``spec``; ``sysfs_root`` and ``dev_root`` serve hidraw discovery, ``mapping`` and
+    ``key_hold_s`` the keyboard (its keys name robot axes, so it inverts the mapping)."""
+    return BACKENDS[spec.kind](spec.path, sysfs_root, dev_root, mapping, key_hold_s)
 
 
 class Device:

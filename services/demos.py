@@ -1,0 +1,139 @@
+"""Demonstrations as data: the raw recordings a policy was trained on, in a versioned file beside the model.
+
+A demonstration is what the policy server sampled while recording, at the recording rate (authors:
+10 Hz) by the robot's clock:
+
+- ``t`` (T,) robot time of each sample [s], increasing;
+- ``x`` (T, 3) TCP position in the robot base frame [m];
+- ``q`` (T, 7) joint angles [rad] (or (T, 0) where the plant gave none).
+
+File (``<model>.demos.npz`` beside ``<model>``, written beside then renamed): an ``.npz`` without
+pickles holding ``format`` = ``"ilosa-demos"``, ``version`` (1), ``seed`` (of the training restarts),
+``policy_config`` (JSON of the :class:`ilosa.PolicyConfig` trained with) and per demonstration ``i``
+the arrays ``t_i``, ``x_i``, ``q_i``. ``ilosa train`` (:mod:`services.train`) trains from it
+offline, to the same numbers as the server.
+
+A demonstration is refused (not trained) when it has fewer than :data:`MIN_SAMPLES` samples or its
+path, the summed length of its steps ``sum_k |x_{k+1} - x_k|``, is under :data:`MIN_PATH_M`: such a
+"demonstration" is the arm standing still, and trains a policy with the kernel at its bounds.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ilosa import PolicyConfig
+from ilosa.errors import IlosaError
+
+FORMAT = "ilosa-demos"
+VERSION = 1
+#: fewest samples of a demonstration that is trained (at 10 Hz: half a second)
+MIN_SAMPLES = 5
+#: shortest path of a demonstration that is trained [m]
+MIN_PATH_M = 0.01
+
+
+class DemoFileError(IlosaError):
+    """A demonstrations file that cannot be read or written, or holds bad data."""
+
+
+@dataclass(frozen=True)
+class Demonstration:
+    """One recorded demonstration: ``t`` (T,) [s], ``x`` (T, 3) [m], ``q`` (T, 7) or (T, 0) [rad]."""
+
+    t: np.ndarray
+    x: np.ndarray
+    q: np.ndarray
+
+    def __post_init__(self) -> None:
+        t, x, q = (np.asarray(a, dtype=np.float64) for a in (self.t, self.x, self.q))
+        n = len(t)
+        if t.ndim != 1 or x.shape != (n, 3) or q.ndim != 2 or q.shape[0] != n or q.shape[1] not in (0, 7):
+            raise DemoFileError(f"demonstration shapes t {t.shape}, x {x.shape}, q {q.shape}; "
+                                "need (T,), (T, 3) and (T, 7) or (T, 0)")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x)) and np.all(np.isfinite(q))):
+            raise DemoFileError("demonstration holds a non-finite number")
+        if n > 1 and not np.all(np.diff(t) > 0):
+            raise DemoFileError("demonstration times must increase")
+        for name, a in (("t", t), ("x", x), ("q", q)):
+            object.__setattr__(self, name, a)
+
+    @property
+    def path_length(self) -> float:
+        """Summed length of the steps between samples [m]."""
+        return float(np.sum(np.linalg.norm(np.diff(self.x, axis=0), axis=1))) if len(self.x) > 1 else 0.0
+
+
+def demonstration_problem(x: np.ndarray) -> str | None:
+    """Why the positions ``x`` (T, 3) [m] are not a demonstration to train on, or None if they are."""
+    x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+    if len(x) < MIN_SAMPLES:
+        return f"{len(x)} sample(s), fewer than {MIN_SAMPLES}: record for longer"
+    path = float(np.sum(np.linalg.norm(np.diff(x, axis=0), axis=1)))
+    if path < MIN_PATH_M:
+        return (f"the arm moved {path * 1000:.1f} mm along its path, less than {MIN_PATH_M * 1000:.0f} mm: "
+                "it stood still; move it while recording")
+    return None
+
+
+def demos_path_for(model_path: str | os.PathLike) -> Path:
+    """Where the demonstrations of the model at ``model_path`` are kept: ``<model>.demos.npz``."""
+    return Path(f"{model_path}.demos.npz")
+
+
+def save_demos(path: str | os.PathLike, demos: list[Demonstration], config: PolicyConfig, seed: int) -> Path:
+    """Write ``demos`` (with the config and seed they were trained with) to ``path``, atomically."""
+    path = Path(path)
+    arrays: dict[str, np.ndarray] = {
+        "format": np.array(FORMAT), "version": np.array(VERSION, dtype=np.int64),
+        "seed": np.array(int(seed), dtype=np.int64), "n": np.array(len(demos), dtype=np.int64),
+        "policy_config": np.array(json.dumps(config.to_dict(), sort_keys=True)),
+    }
+    for i, d in enumerate(demos):
+        arrays[f"t_{i}"], arrays[f"x_{i}"], arrays[f"q_{i}"] = d.t, d.x, d.q
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise DemoFileError(f"cannot write demonstrations {path}: {exc}") from None
+    return path
+
+
+@dataclass(frozen=True)
+class DemoFile:
+    """What a demonstrations file holds."""
+
+    demos: list[Demonstration]
+    config: PolicyConfig
+    seed: int
+
+
+def load_demos(path: str | os.PathLike) -> DemoFile:
+    """Read a file written by :func:`save_demos`; DemoFileError naming the file and what is wrong."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            fmt = str(z["format"]) if "format" in z else "?"
+            if fmt != FORMAT:
+                raise DemoFileError(f"{path} is not a demonstrations file (format {fmt!r}, need {FORMAT!r})")
+            version = int(z["version"])
+            if version != VERSION:
+                raise DemoFileError(f"{path} has version {version}; this program reads version {VERSION}")
+            n = int(z["n"])
+            demos = [Demonstration(z[f"t_{i}"], z[f"x_{i}"], z[f"q_{i}"]) for i in range(n)]
+            config = PolicyConfig.from_dict(json.loads(str(z["policy_config"])))
+            seed = int(z["seed"])
+    except DemoFileError as exc:
+        raise DemoFileError(f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from None
+    except IlosaError as exc:
+        raise DemoFileError(f"{path}: {exc}") from None
+    except (OSError, KeyError, ValueError) as exc:
+        raise DemoFileError(f"cannot read demonstrations {path}: {exc}") from None
+    return DemoFile(demos, config, seed)
