@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("path", nargs="?", default=None, help="model file for save and load")
     parser.add_argument("--wait", type=float, default=5.0,
                         help="how long to look for the policy server [s] (default %(default)s)")
-    parser.add_argument("--timeout", type=float, default=120.0,
+    parser.add_argument("--timeout", type=float, default=600.0,
                         help="how long to wait for the reply [s]; training takes a while (default %(default)s)")
     add_session_arguments(parser)
     return parser

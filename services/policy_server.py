@@ -162,7 +162,8 @@ class PolicyServer:
         def handle(request: dict[str, Any]) -> Mapping[str, Any]:
             reply = Reply()
             self._inbox.put(("ctl", (verb, request, reply)))
-            return reply.wait(f"policy control {verb!r}")
+            # training runs on the server's thread and takes minutes on a busy machine
+            return reply.wait(f"policy control {verb!r}", timeout=600.0 if verb == "train" else 30.0)
         return handle
 
     # -- control verbs (run on the server thread) ------------------------------------------------

@@ -66,7 +66,7 @@ def up(tmp_path_factory):
         log.close()
 
 
-def ctl(endpoint: str, *args: str, timeout: float = 180.0) -> tuple[int, dict | None, str]:
+def ctl(endpoint: str, *args: str, timeout: float = 700.0) -> tuple[int, dict | None, str]:
     r = ilosa("ctl", *args, "--connect", endpoint, timeout=timeout)
     lines = r.stdout.strip().splitlines()
     assert len(lines) <= 1, r.stdout
@@ -137,6 +137,7 @@ def test_a_whole_session_by_ctl_then_offline_training(up, tmp_path):
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
         reply = node.request(node.keys.policy_ctl("status"))
         assert reply["mode"] == "trained" and reply["n_points"] > 0
+        all_states = states.snapshot()
 
     # the demonstrations kept beside the model are the recorded motion, at the recording rate
     kept = load_demos(demos_path_for(saved))
@@ -147,7 +148,7 @@ def test_a_whole_session_by_ctl_then_offline_training(up, tmp_path):
     steps = np.diff(d.t)
     assert np.all(steps >= 0.1 - 1e-9) and np.median(steps) <= 0.11
     assert d.q.shape == (len(d.t), 7)
-    by_t = {round(m["t"], 6): m for m in recorded}
+    by_t = {round(m["t"], 6): m for _k, m in all_states}
     hits = [i for i, t in enumerate(d.t) if round(float(t), 6) in by_t]
     assert len(hits) >= len(d.t) - 2
     for i in hits:  # each sample is a state the plant published
