@@ -43,7 +43,7 @@ def up(tmp_path_factory):
     log = open(out / "up.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--services", "plant,policy",
                              "--scene", "free", "--clock", "realtime", "--out", str(out)],
-                            stdout=log, stderr=subprocess.STDOUT, env=ENV, cwd=ROOT, start_new_session=True)
+                            stdout=log, stderr=subprocess.STDOUT, env=ENV, cwd=out, start_new_session=True)
     try:
         deadline = time.monotonic() + 120
         endpoints = None
@@ -121,15 +121,16 @@ def test_a_whole_session_by_ctl_then_offline_training(up, tmp_path):
         assert reply["mode"] == "executing" and reply["counters"]["goal_marks"] == 1
         assert node.request(node.keys.policy_ctl("stop"))["mode"] == "trained"
 
-        saved = tmp_path / "taught.npz"
-        code, reply, _ = ctl(ep, "save", str(saved))
-        assert code == 0 and reply == {"ok": True, "path": str(saved)}
+        # save and load name files in the policy server's data directory (its default: out/ where it runs)
+        saved = out / "out" / "taught.npz"
+        code, reply, _ = ctl(ep, "save", "taught.npz")
+        assert code == 0 and reply == {"ok": True, "path": "taught.npz"} and saved.exists()
 
         # the error paths: each one line, non-zero, nothing changed
-        code, reply, _ = ctl(ep, "load", str(tmp_path / "missing.npz"))
+        code, reply, _ = ctl(ep, "load", "missing.npz")
         assert code == 1 and reply["ok"] is False and "missing.npz" in reply["error"]
-        reply = node.request(node.keys.policy_ctl("save"), {"path": "/proc/forbidden/model.npz"})
-        assert reply["ok"] is False
+        code, reply, _ = ctl(ep, "save", str(tmp_path / "outside.npz"))  # outside the data directory
+        assert code == 1 and reply["ok"] is False and not (tmp_path / "outside.npz").exists()
         r = ilosa("ctl", "explode", "--connect", ep)
         assert r.returncode == 2 and r.stdout == "" and len(r.stderr.strip().splitlines()) == 1
         assert "explode" in r.stderr and "record" in r.stderr
