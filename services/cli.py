@@ -7,6 +7,7 @@
 ``plant``       the plant (``--backend sim`` or ``ros2``)
 ``teleop``      a SpaceNavigator (``--device``) or the scripted teacher
 ``logger``      MCAP recorder and metrics
+``viz``         the session live in Foxglove (WebSocket server, services, teleop)
 ``router``      a Zenoh router for multi-host deployments
 ``keys``        ``keys init``: a CA, per-service certificates and Zenoh configs with ACLs
 ``ctl``         one control verb to the policy server (record, train, execute, ...)
@@ -25,6 +26,7 @@ COMMANDS = {
     "policy": "services.policy_server",
     "plant": "services.plant_service",
     "logger": "services.logger",
+    "viz": "services.viz",
     "router": "services.router",
     "keys": "services.identity",
     "experiment": "services.experiments.cli",

@@ -5,8 +5,8 @@
 2. waits for every liveliness token;
 3. the teacher demonstrates kinesthetically, the policy trains, the teacher corrects rounds of
    execution and marks the goal, until a round succeeds without feedback (the clean execution);
-4. writes ``report.md``, ``metrics.json``, ``session.mcap``, ``model.npz``, ``attractor_field.png``
-   and one log per process to the output folder, and stops every process.
+4. writes ``report.md``, ``metrics.json``, ``session.mcap``, ``model.npz``, ``attractor_field.png``,
+   ``scene3d.png`` and one log per process to the output folder, and stops every process.
 """
 
 from __future__ import annotations
@@ -73,10 +73,14 @@ class Progress:
 
 
 def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 100.0,
-             timeout: float = 900.0, keys: Path | None = None) -> dict[str, Any]:
-    """Run the session and write its files; returns the metrics. ``keys``: run it under mTLS (see Launcher)."""
+             timeout: float = 900.0, keys: Path | None = None, live_port: int | None = None) -> dict[str, Any]:
+    """Run the session and write its files; returns the metrics. ``keys``: run it under mTLS (see Launcher).
+    ``live_port``: also serve it to Foxglove (``ilosa viz``)."""
     out.mkdir(parents=True, exist_ok=True)
     specs = demo_specs(out, seed, clock, rate)
+    if live_port is not None:  # ``ilosa viz``: it only listens, so the session is the same with or without it
+        specs.append(ServiceSpec("viz", "services.viz", ["--port", str(live_port)]))
+        log.info("live view: open ws://127.0.0.1:%d in Foxglove", live_port)
     stop = threading.Event()
     started = time.monotonic()
     launcher = Launcher(specs, log_dir=out / "logs", keys=keys)
@@ -114,12 +118,20 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
         from .experiments.unplug.report import demos_from_mcap, plot_attractor_field
         demos = demos_from_mcap(out / "session.mcap")
         figure = Path(plot_attractor_field(Policy.load(out / "model.npz"), demos, out / "attractor_field.png",
-                                           goal=np.asarray(info["goal"]) if info.get("goal") is not None else None)).name
+                                           goal=np.asarray(info["goal"]) if info.get("goal") is not None else None,
+                                           scene_info=info)).name
     except Exception as exc:  # a missing figure must not lose the metrics
         log.warning("attractor field figure not written: %s", exc)
+    scene3d = None
+    try:  # what Foxglove's 3D panel shows of the recording, drawn headless
+        from .scene_png import render_recording
+        scene3d = Path(render_recording(out / "session.mcap", out / "scene3d.png", out / "model.npz",
+                                        goal=np.asarray(info["goal"]) if info.get("goal") is not None else None)).name
+    except Exception as exc:
+        log.warning("3D scene figure not written: %s", exc)
     from .experiments.unplug.report import demo_report
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
-    (out / "report.md").write_text(demo_report(metrics, figure, seed, clock))
+    (out / "report.md").write_text(demo_report(metrics, figure, seed, clock, scene3d=scene3d))
     return metrics
 
 
@@ -129,6 +141,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"))
     parser.add_argument("--rate", type=float, default=100.0, help="policy rate in Hz (default %(default)s)")
     parser.add_argument("--timeout", type=float, default=900.0, help="wall-time limit of the session [s]")
+    parser.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                        help="serve the session to Foxglove (ilosa viz) on ws://127.0.0.1:PORT (default 8765)")
     parser.add_argument("--log-level", default="INFO")
 
 
@@ -140,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     out = Path(args.out)
     try:
-        m = run_demo(out, args.seed, args.clock, args.rate, args.timeout)
+        m = run_demo(out, args.seed, args.clock, args.rate, args.timeout, live_port=args.live)
     except (RuntimeError, ConnectionError) as exc:
         log.error("demo failed: %s", exc)
         return 1

@@ -34,7 +34,8 @@ ROOT = "ilosa"
 DEFAULT_ROBOT = "panda"
 
 #: verbs the policy server answers on ``policy/ctl/<verb>``
-POLICY_VERBS = ("record", "train", "execute", "stop", "goal", "discard", "save", "load", "status", "reset")
+POLICY_VERBS = ("record", "train", "execute", "stop", "goal", "discard", "save", "load", "status", "reset",
+                "configure")
 #: verbs the plant answers on ``sim/ctl/<verb>``
 SIM_VERBS = ("reset", "remove_box", "disturbance", "info", "render")
 #: verbs the logger answers on ``logger/ctl/<verb>``

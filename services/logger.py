@@ -1,8 +1,14 @@
 """The metrics logger: records every message under ``ilosa/<robot>/**`` to MCAP and computes the metrics.
 
 The MCAP file has one channel a key with a JSON Schema generated from
-``services.schemas``, so Foxglove Studio opens it and shows every field.
-Messages are written by one writer thread; Zenoh callbacks only enqueue.
+``services.schemas``, so Foxglove opens it and shows every field, the ``metrics``
+topic included. It is written by Foxglove's own MCAP writer (``foxglove-sdk``)
+into a :class:`services.mcap_sink.CrashSafeFile`: every ``COMMIT_PERIOD_S`` the
+current chunk is finished and committed, so the file opens with the standard
+reader at any moment and a SIGKILL loses at most that period.
+Messages are written by one writer thread; Zenoh callbacks only enqueue. A message
+the recorder or the metrics cannot take is counted (``refused_<kind>``) and
+skipped; the logger keeps running.
 The metrics (see :mod:`services.experiments.unplug.session_metrics`) are answered on
 ``logger/ctl/metrics`` and published on ``metrics`` once a second.
 """
@@ -10,6 +16,7 @@ The metrics (see :mod:`services.experiments.unplug.session_metrics`) are answere
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -17,16 +24,19 @@ import queue
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
+import foxglove
 import numpy as np
-from mcap.writer import Writer
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from ilosa.errors import IlosaError
 
 from . import schemas
 from .experiments.unplug.session_metrics import SessionMetrics
+from .mcap_sink import CrashSafeFile
 from .session import Node, add_session_arguments, session_options_from_args, setup_logging, stop_on_signals
+from .viz_scene import SceneBuilder, load_policy
 
 log = logging.getLogger("ilosa.logger")
 
@@ -54,51 +64,155 @@ def json_schema(kind: str) -> dict[str, Any]:
 
 
 def _plain(value: Any) -> Any:
+    """JSON-ready copy: arrays to lists, non-finite floats to None (JSON has neither)."""
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return _plain(value.tolist())
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
 
 
-class McapRecorder:
-    """Writes decoded messages to an MCAP file, one JSON channel a key."""
+def _array_list(value: Any) -> Any:
+    """``json.dumps`` default: arrays and numpy scalars as plain numbers."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
-    def __init__(self, path: str | Path) -> None:
+
+#: scene messages waiting at most; beyond, the scene skips messages (the JSON channels never do)
+SCENE_QUEUE_MAX = 2000
+
+#: messages waiting for the recorder above which the scene thread pauses
+SCENE_YIELD_BACKLOG = 50
+
+#: how often the writer finishes its chunk and commits it to disk [s]: the most a SIGKILL can lose
+COMMIT_PERIOD_S = 0.25
+
+
+class JsonChannels:
+    """One JSON channel a key (schema from :func:`json_schema`) in a ``foxglove.Context``: the wire, as it is."""
+
+    def __init__(self, context: foxglove.Context, lock: threading.Lock | None = None) -> None:
+        """``lock``: held around every log call when several threads log into ``context`` (see McapRecorder)."""
+        self.context = context
+        self.lock = lock or contextlib.nullcontext()
+        self._schemas: dict[str, foxglove.Schema] = {}
+        self._channels: dict[str, foxglove.Channel] = {}
+
+    def log(self, key: str, kind: str, msg: dict, log_time_ns: int) -> None:
+        """Log one decoded message; raises on a message JSON cannot carry (the caller counts and skips it)."""
+        try:
+            data = json.dumps(msg, allow_nan=False, default=_array_list).encode()
+        except ValueError:  # a non-finite float in a map: as null
+            data = json.dumps(_plain(msg), allow_nan=False).encode()
+        if kind not in self._schemas:
+            self._schemas[kind] = foxglove.Schema(name=f"ilosa.{kind}", encoding="jsonschema",
+                                                  data=json.dumps(json_schema(kind)).encode())
+        if key not in self._channels:
+            self._channels[key] = foxglove.Channel(key, schema=self._schemas[kind], message_encoding="json",
+                                                   context=self.context)
+        with self.lock:
+            self._channels[key].log(data, log_time=max(0, int(log_time_ns)))
+
+
+class McapRecorder:
+    """Writes decoded messages to an MCAP file, one JSON channel a key.
+
+    ``log_time`` is the wall-clock arrival time [ns]; a message's own ``t`` and ``seq`` stay in its JSON body
+    (so no value a peer sends can overflow an MCAP header field).
+    """
+
+    def __init__(self, path: str | Path, backlog: Callable[[], int] = lambda: 0) -> None:
+        """``backlog``: how many messages wait for :meth:`write`; the scene thread yields while it is large."""
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file)
-        self._writer.start(profile="", library="ilosa")
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
+        self.backlog = backlog
+        self.context = foxglove.Context()
+        self.file = CrashSafeFile(self.path)
+        # no size limit: the writer touches the file only in flush(), which this thread calls, so every commit
+        # ends on a record boundary whatever the scene thread logs meanwhile
+        options = MCAPWriteOptions(disable_seeking=True, compression=MCAPCompression.Zstd, compression_threads=0,
+                                   chunk_size=None)
+        self._writer = foxglove.open_mcap(self.file, context=self.context, writer_options=options)
+        # One lock around every call into the writer: the writer calls back into this file object (it needs the
+        # GIL) while it holds its own mutex, so a second thread entering it holding the GIL would deadlock.
+        # Waiting for a Python lock releases the GIL.
+        self.lock = threading.Lock()
+        self.json = JsonChannels(self.context, self.lock)
         self.count = 0
+        # the Foxglove-native channels, as ``ilosa viz``, built on a thread of their own so that the metrics and
+        # the wire's JSON never wait for a field being computed; what it cannot keep up with is skipped (counted)
+        self.scene = SceneBuilder(self.context, load_policy, lock=self.lock)
+        self.scene_errors = 0
+        self.scene_skipped = 0
+        self._scene_queue: queue.Queue = queue.Queue(maxsize=SCENE_QUEUE_MAX)
+        self._scene_thread = threading.Thread(target=self._scene_loop, name="scene", daemon=True)
+        self._scene_thread.start()
+        self._next_commit = time.monotonic() + COMMIT_PERIOD_S
+        self.commit()  # the header: the file is a valid (empty) recording from the start
 
     def write(self, key: str, kind: str, msg: dict, log_time_ns: int) -> None:
-        if kind not in self._schemas:
-            self._schemas[kind] = self._writer.register_schema(
-                name=f"ilosa.{kind}", encoding="jsonschema", data=json.dumps(json_schema(kind)).encode())
-        if key not in self._channels:
-            self._channels[key] = self._writer.register_channel(
-                topic=key, message_encoding="json", schema_id=self._schemas[kind])
-        data = json.dumps(_plain(msg), allow_nan=False).encode()
-        self._writer.add_message(channel_id=self._channels[key], log_time=log_time_ns, data=data,
-                                 publish_time=int(float(msg.get("t", 0.0)) * 1e9), sequence=int(msg.get("seq", 0)))
-        self.count += 1
+        """Record one message (and its part of the 3D scene); raises on a message JSON cannot carry."""
+        self.json.log(key, kind, msg, log_time_ns)
+        if kind != "metrics":
+            self.count += 1
+        if kind in SceneBuilder.KINDS:
+            try:
+                self._scene_queue.put_nowait((key, kind, msg, log_time_ns))
+            except queue.Full:
+                self.scene_skipped += 1
+
+    def _scene_loop(self) -> None:
+        while True:
+            item = self._scene_queue.get()
+            if item is None:
+                return
+            for _ in range(200):  # the wire and the metrics first: wait (≤ 1 s, GIL released) while they are behind
+                if self.backlog() <= SCENE_YIELD_BACKLOG:
+                    break
+                time.sleep(0.005)
+            try:
+                self.scene.feed(*item)
+            except Exception as exc:  # a scene that cannot be drawn loses no message
+                self.scene_errors += 1
+                if self.scene_errors == 1:
+                    log.warning("3D scene not updated for a %s message (logged once): %s: %s", item[1],
+                                type(exc).__name__, exc)
+
+    def maybe_commit(self) -> None:
+        """Commit when ``COMMIT_PERIOD_S`` has passed since the last commit."""
+        if time.monotonic() >= self._next_commit:
+            self.commit()
+
+    def commit(self) -> None:
+        """Finish the current chunk and put it on disk with a provisional trailer."""
+        with self.lock:
+            self._writer.flush()
+            self.file.commit()
+        self._next_commit = time.monotonic() + COMMIT_PERIOD_S
 
     def close(self) -> None:
-        self._writer.finish()
-        self._file.close()
+        self._scene_queue.put(None)  # after what is queued
+        self._scene_thread.join(timeout=30.0)
+        if self.scene_skipped:
+            log.info("3D scene: %d messages skipped while it was behind", self.scene_skipped)
+        with self.lock:
+            self._writer.close()
+            self.file.commit(final=True)
+        self.file.close()
 
 
 class LoggerService:
     def __init__(self, node: Node, out: Path | None) -> None:
         self.node = node
         self.metrics = SessionMetrics()
-        self.recorder = McapRecorder(out) if out else None
         self._queue: queue.Queue = queue.Queue()
+        self.recorder = McapRecorder(out, backlog=self._queue.qsize) if out else None
         self._lock = threading.Lock()
         node.subscribe(node.keys.all, None, self._on_message)
         node.serve(node.keys.logger_ctl("metrics"), lambda _r: self.snapshot())
@@ -107,7 +221,7 @@ class LoggerService:
 
     def _on_message(self, key: str, msg: Any) -> None:
         kind = self.node.keys.kind_of(key)
-        if kind is not None and kind != "metrics":
+        if kind is not None:
             self._queue.put((key, kind, msg, time.time_ns()))
 
     def _flush(self) -> dict[str, Any]:
@@ -124,6 +238,20 @@ class LoggerService:
         res["malformed"] = self.node.dropped.snapshot()
         return _plain(res)
 
+    def _take(self, key: str, kind: str, msg: Any, ns: int) -> None:
+        """Feed the metrics and record one message; whatever either cannot take is counted and skipped."""
+        if kind != "metrics":
+            try:
+                with self._lock:
+                    self.metrics.feed(kind, msg)
+            except Exception as exc:  # one message must never stop the logger
+                self.node.dropped.drop(f"{kind}_unmeasurable", f"{type(exc).__name__}: {exc}", log)
+        if self.recorder:
+            try:
+                self.recorder.write(key, kind, msg, ns)
+            except Exception as exc:
+                self.node.dropped.drop(f"{kind}_unrecordable", f"{type(exc).__name__}: {exc}", log)
+
     def run(self, stop: threading.Event) -> None:
         next_pub = time.monotonic() + 1.0
         while not stop.is_set() or not self._queue.empty():
@@ -133,19 +261,20 @@ class LoggerService:
                 key = None
             if key is not None:
                 if kind == "__flush__":
+                    if self.recorder:
+                        self.recorder.commit()
                     msg.set()
                 else:
-                    with self._lock:
-                        self.metrics.feed(kind, msg)
-                    if self.recorder:
-                        self.recorder.write(key, kind, msg, ns)
+                    self._take(key, kind, msg, ns)
+            if self.recorder:
+                self.recorder.maybe_commit()
             if time.monotonic() >= next_pub and not stop.is_set():
                 next_pub += 1.0
-                with self._lock:
-                    values = _plain({k: v for k, v in self.metrics.result().items() if k != "round_details"})
                 try:
+                    with self._lock:
+                        values = _plain({k: v for k, v in self.metrics.result().items() if k != "round_details"})
                     self.metrics_port.send({"t": float(self.metrics.last_t), "values": values})
-                except IlosaError as exc:
+                except Exception as exc:  # e.g. a session time outside the schema's range: not published
                     log.debug("metrics not published: %s", exc)
         if self.recorder:
             self.recorder.close()

@@ -189,6 +189,14 @@ class PolicyServer:
         if verb == "reset":
             self.session.reset()
             return {}
+        if verb == "configure":  # execution-only settings (Policy.EXECUTION_FIELDS); saved with the next save
+            if self.policy is None:
+                raise IlosaError("nothing to configure: no trained policy yet")
+            self.policy.configure_execution_inplace(**request)
+            config = {k: getattr(self.policy.config, k) for k in Policy.EXECUTION_FIELDS}
+            self.session.events.append(("policy_configured", config))
+            self._publish_events()
+            return {"config": config}
         try:
             self.session.handle(verb, state, strict=True)
         finally:

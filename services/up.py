@@ -21,7 +21,7 @@ from .session import setup_logging, stop_on_signals
 
 log = logging.getLogger("ilosa.up")
 
-KNOWN = ("plant", "policy", "logger", "teacher")
+KNOWN = ("plant", "policy", "logger", "teacher", "viz")
 
 
 def _plant_args(args: argparse.Namespace) -> list[str]:
@@ -42,6 +42,7 @@ def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
                               + (["--load", args.load] if args.load else [])),
         "logger": ServiceSpec("logger", "services.logger", ["--out", str(out / "session.mcap")]),
         "teacher": ServiceSpec("teacher", "services.teacher_service", ["--clock", args.clock], oneshot=True),
+        "viz": ServiceSpec("viz", "services.viz", ["--port", "8765"]),  # Foxglove: ws://127.0.0.1:8765
     }
     bad = [n for n in names if n not in table]
     if bad:

@@ -38,7 +38,7 @@ def test_demo_unplugs_and_reaches_the_goal(first):
 
 def test_demo_writes_its_files(first):
     _, _, folder = first
-    for name in ("report.md", "metrics.json", "session.mcap", "model.npz", "attractor_field.png"):
+    for name in ("report.md", "metrics.json", "session.mcap", "model.npz", "attractor_field.png", "scene3d.png"):
         assert (folder / name).stat().st_size > 0, name
     report = (folder / "report.md").read_text()
     assert "paper" in report and "Goal error" in report
@@ -46,7 +46,8 @@ def test_demo_writes_its_files(first):
         summary = make_reader(f).get_summary()
     topics = {c.topic for c in summary.channels.values()}
     assert {"ilosa/panda/state", "ilosa/panda/cmd/impedance", "ilosa/panda/teleop/feedback"} <= topics
-    assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+    assert all(s.encoding == "jsonschema" for s in summary.schemas.values() if s.name.startswith("ilosa."))
+    assert {"/viz/tf", "/viz/robot", "/viz/command", "/viz/log", "ilosa/panda/metrics"} <= topics
 
 
 def test_same_seed_same_metrics(first, tmp_path):

@@ -64,7 +64,8 @@ def _plot_field(model: str, rec, path: Path) -> str:
     return path.name
 
 
-def demo_report(metrics: dict[str, Any], figure: str | None, seed: int, clock: str) -> str:
+def demo_report(metrics: dict[str, Any], figure: str | None, seed: int, clock: str,
+                scene3d: str | None = None) -> str:
     """The markdown report of one ``ilosa demo`` run."""
     lines = [
         "# ILoSA demo: unplugging in simulation",
@@ -102,24 +103,36 @@ def demo_report(metrics: dict[str, Any], figure: str | None, seed: int, clock: s
               "feedback inputs that modified existing data instead of appending a point (paper §IV).", ""]
     if figure:
         lines += ["## Learned attractor field", "", f"![attractor field]({figure})", "",
-                  "Arrows: the commanded force K_s·Δx in the plane of the demonstration; shading: normalised "
-                  "variance; line: the demonstration.", ""]
+                  "Arrows: the direction of the commanded force K_s·Δx in the plane of the demonstration, coloured "
+                  "by its magnitude; shading: normalised variance; line: the demonstration from its start (green); "
+                  "the socket and the goal as the plant describes them.", ""]
+    if scene3d:
+        lines += ["## The 3D scene", "", f"![3D scene]({scene3d})", "",
+                  "What Foxglove's 3D panel shows of `session.mcap` (drawn from the same primitives): the arm "
+                  "from its measured joints, the attractor arrow and stiffness ellipsoid, the stabilising force, "
+                  "the demonstration and the field on the slice through the TCP, coloured by variance.", ""]
     lines += ["## Files", "", "- `metrics.json`: the numbers above", "- `scene.png`: the scene at the end (offscreen)",
+              "- `scene3d.png`: the recording's Foxglove 3D scene, drawn headless",
               "- `session.mcap`: every message "
-              "(open in Foxglove Studio)", "- `model.npz`: the learned policy (`ilosa.Policy.load`)",
+              "(open in Foxglove with `deploy/foxglove-layout.json`)", "- `model.npz`: the learned policy (`ilosa.Policy.load`)",
               "- `logs/`: one log per process", ""]
     return "\n".join(lines)
 
 
 def plot_attractor_field(policy: Any, demos: list[np.ndarray], path: str | Path, goal: np.ndarray | None = None,
-                         plane: str | None = None, n: int = 25) -> str:
+                         plane: str | None = None, n: int = 21, scene_info: dict | None = None) -> str:
     """Draw K_s·Δx as arrows over a slice of the workspace through the demonstrations; returns ``path``.
 
-    plane: two of "xyz", e.g. "yz"; by default the two axes along which the demonstrations extend most.
+    plane: two of "xyz", e.g. "yz"; by default the two axes along which the demonstrations extend most. The
+    slice sits at the median of the demonstrations along the third axis (named in the title). Arrows show the
+    direction of the commanded force, all of one length so that every head reads; colour is its magnitude
+    |K_s Δx| [N]. Shading: normalised variance. The demonstrations start at the green circle; ``scene_info``
+    (the plant's ``sim/ctl/info``) adds the socket of the unplug scene, and its ``goal`` when ``goal`` is None.
     """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
 
     pts = np.concatenate(demos) if demos else np.zeros((1, 3))
     if plane is None:
@@ -128,28 +141,54 @@ def plot_attractor_field(policy: Any, demos: list[np.ndarray], path: str | Path,
     axes = {"x": 0, "y": 1, "z": 2}
     a, b = axes[plane[0]], axes[plane[1]]
     other = 3 - a - b
+    info = scene_info or {}
+    if goal is None and info.get("goal") is not None:
+        goal = np.asarray(info["goal"], dtype=float)
     lo, hi = pts.min(axis=0) - 0.08, pts.max(axis=0) + 0.08
+    if b == 2:
+        lo[2] = max(lo[2], 0.0)  # nothing below the table
     ga, gb = np.meshgrid(np.linspace(lo[a], hi[a], n), np.linspace(lo[b], hi[b], n))
+    slice_at = float(np.median(pts[:, other]))
     grid = np.zeros((ga.size, 3))
-    grid[:, a], grid[:, b], grid[:, other] = ga.ravel(), gb.ravel(), float(np.median(pts[:, other]))
+    grid[:, a], grid[:, b], grid[:, other] = ga.ravel(), gb.ravel(), slice_at
     batch = policy.query_batch(grid)
     force = np.asarray(batch.stiffness) * np.asarray(batch.attractor_distance)
     var = np.asarray(batch.variance).reshape(ga.shape)
-    fig, ax = plt.subplots(figsize=(7, 5.5), dpi=110)
-    im = ax.pcolormesh(ga, gb, var, shading="auto", cmap="Greys", vmin=0, vmax=1, alpha=0.6)
-    fig.colorbar(im, ax=ax, label="normalised variance")
-    q = ax.quiver(ga, gb, force[:, a].reshape(ga.shape), force[:, b].reshape(ga.shape),
-                  np.linalg.norm(force, axis=1).reshape(ga.shape), cmap="viridis", angles="xy")
-    fig.colorbar(q, ax=ax, label="|K_s Δx| [N]")
-    for d in demos:
-        ax.plot(d[:, a], d[:, b], "r-", lw=1.5, label="demonstration" if d is demos[0] else None)
+    mag = np.linalg.norm(force[:, [a, b]], axis=1)
+    unit = np.where(mag[:, None] > 1e-9, force[:, [a, b]] / np.maximum(mag, 1e-12)[:, None], 0.0)
+    fig, ax = plt.subplots(figsize=(8, 6.2), dpi=110)
+    im = ax.pcolormesh(ga, gb, var, shading="auto", cmap="Greys", vmin=0, vmax=1, alpha=0.55)
+    fig.colorbar(im, ax=ax, label="normalised variance", pad=0.02)
+    q = ax.quiver(ga, gb, unit[:, 0].reshape(ga.shape), unit[:, 1].reshape(ga.shape), mag.reshape(ga.shape),
+                  cmap="viridis", angles="xy", pivot="mid", scale=n * 1.15, width=0.0045, headwidth=4.0,
+                  headlength=4.5, headaxislength=4.0)
+    fig.colorbar(q, ax=ax, label=f"|K_s Δx| in the {plane} plane [N]", pad=0.02)
+    sock = info.get("socket_pos")
+    if sock is not None:
+        from sim_bridge.scenes.unplug import SOCKET_HALF_WIDTH
+
+        sock = np.asarray(sock, dtype=float)
+        w = SOCKET_HALF_WIDTH
+        if b == 2:  # a vertical plane: the block from the table up to the socket face
+            rect = Rectangle((sock[a] - w, 0.0), 2 * w, sock[2], facecolor="#d9cfb8", edgecolor="#6b5a3a", lw=1.2)
+        else:
+            rect = Rectangle((sock[a] - w, sock[b] - w), 2 * w, 2 * w, facecolor="#d9cfb8", edgecolor="#6b5a3a",
+                             lw=1.2)
+        rect.set_label("socket")
+        ax.add_patch(rect)
+    for i, d in enumerate(demos):
+        ax.plot(d[:, a], d[:, b], "r-", lw=1.8, label="demonstration" if i == 0 else None, zorder=4)
+        ax.plot(d[0, a], d[0, b], "o", ms=9, mfc="limegreen", mec="k", label="demonstration start" if i == 0 else None,
+                zorder=5)
     if goal is not None:
-        ax.plot(goal[a], goal[b], "b*", ms=14, label="goal")
+        ax.plot(goal[a], goal[b], "b*", ms=15, mec="w", label="goal", zorder=5)
+    ax.set_xlim(lo[a], hi[a])
+    ax.set_ylim(lo[b], hi[b])
     ax.set_xlabel(f"{plane[0]} [m]")
     ax.set_ylabel(f"{plane[1]} [m]")
     ax.set_aspect("equal")
-    ax.legend(loc="best")
-    ax.set_title("ILoSA attractor field K_s·Δx")
+    ax.legend(loc="upper left", fontsize=8, framealpha=0.85)
+    ax.set_title(f"ILoSA attractor field K_s·Δx, slice {'xyz'[other]} = {slice_at:.3f} m")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -162,8 +201,11 @@ def demos_from_mcap(path: str | Path, robot: str = "panda") -> list[np.ndarray]:
 
     demos: list[list[np.ndarray]] = []
     recording = False
+    state_topic = f"ilosa/{robot}/state"
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic != state_topic and not channel.topic.endswith("/events/policy"):
+                continue  # the Foxglove scene channels are protobuf, and nothing here needs them
             msg = json.loads(message.data)
             if channel.topic.endswith("/events/policy"):
                 if msg["name"] == "recording_started":
