@@ -16,6 +16,7 @@ from .errors import ConfigError
 FEEDBACK_MODES = ("ilosa", "attractor_only")
 GOAL_RULES = ("exact", "append")
 CORRECTION_RULES = ("pseudoinverse", "kernel")
+ORIENTATIONS = ("hold", "nearest_demo")
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,11 @@ class PolicyConfig:
         for the accuracy/speed trade-off).
     Null space:
       nullspace_stiffness: joint-space stiffness at zero variance (5), scaled by (1 − variance).
+    Orientation of the attractor (applied by the caller; the GPs are position-only):
+      orientation: "hold" (default): the TCP orientation when execution starts, held; "nearest_demo":
+        the orientation recorded at the demonstration point nearest the TCP in the kernel's metric
+        (largest k(x, x_i)), approached by at most orientation_step [rad] per command (the authors'
+        released code: ILoSA/ILoSA.py, quat_goal = training_ori[index_max_k_star], slerp_sat 0.1).
     """
 
     k_mean: float = 600.0
@@ -79,6 +85,8 @@ class PolicyConfig:
     jitter: float = 1e-10
     lowrank_tolerance: float = 1e-8
     nullspace_stiffness: float = 5.0
+    orientation: str = "hold"
+    orientation_step: float = 0.1
 
     def __post_init__(self) -> None:
         def number(name, lo=None, hi=None, lo_open=False, hi_open=False):
@@ -126,6 +134,9 @@ class PolicyConfig:
             raise ConfigError(f"correction_rule must be one of {CORRECTION_RULES}, got {self.correction_rule!r}")
         if self.goal_rule not in GOAL_RULES:
             raise ConfigError(f"goal_rule must be one of {GOAL_RULES}, got {self.goal_rule!r}")
+        if self.orientation not in ORIENTATIONS:
+            raise ConfigError(f"orientation must be one of {ORIENTATIONS}, got {self.orientation!r}")
+        number("orientation_step", 0.0, math.pi, lo_open=True)
         if self.feedback_mode not in FEEDBACK_MODES:
             raise ConfigError(f"feedback_mode must be one of {FEEDBACK_MODES}, got {self.feedback_mode!r}")
         slo, shi = pair("signal_variance_bounds")

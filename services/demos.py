@@ -5,12 +5,13 @@ A demonstration is what the policy server sampled while recording, at the record
 
 - ``t`` (T,) robot time of each sample [s], increasing;
 - ``x`` (T, 3) TCP position in the robot base frame [m];
-- ``q`` (T, 7) joint angles [rad] (or (T, 0) where the plant gave none).
+- ``q`` (T, 7) joint angles [rad] (or (T, 0) where the plant gave none);
+- ``quat`` (T, 4) TCP orientation (w, x, y, z) (or (T, 0)), for ``PolicyConfig.orientation="nearest_demo"``.
 
 File (``<model>.demos.npz`` beside ``<model>``, written beside then renamed): an ``.npz`` without
 pickles holding ``format`` = ``"ilosa-demos"``, ``version`` (1), ``seed`` (of the training restarts),
 ``policy_config`` (JSON of the :class:`ilosa.PolicyConfig` trained with) and per demonstration ``i``
-the arrays ``t_i``, ``x_i``, ``q_i``. ``ilosa train`` (:mod:`services.train`) trains from it
+the arrays ``t_i``, ``x_i``, ``q_i`` and ``o_i`` (orientations). ``ilosa train`` (:mod:`services.train`) trains from it
 offline, to the same numbers as the server.
 
 A demonstration is refused (not trained) when it has fewer than :data:`MIN_SAMPLES` samples or its
@@ -44,23 +45,27 @@ class DemoFileError(IlosaError):
 
 @dataclass(frozen=True)
 class Demonstration:
-    """One recorded demonstration: ``t`` (T,) [s], ``x`` (T, 3) [m], ``q`` (T, 7) or (T, 0) [rad]."""
+    """One recorded demonstration: ``t`` (T,) [s], ``x`` (T, 3) [m], ``q`` (T, 7) or (T, 0) [rad],
+    ``quat`` (T, 4) or (T, 0) (w, x, y, z; None: none recorded)."""
 
     t: np.ndarray
     x: np.ndarray
     q: np.ndarray
+    quat: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t, x, q = (np.asarray(a, dtype=np.float64) for a in (self.t, self.x, self.q))
         n = len(t)
-        if t.ndim != 1 or x.shape != (n, 3) or q.ndim != 2 or q.shape[0] != n or q.shape[1] not in (0, 7):
-            raise DemoFileError(f"demonstration shapes t {t.shape}, x {x.shape}, q {q.shape}; "
-                                "need (T,), (T, 3) and (T, 7) or (T, 0)")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x)) and np.all(np.isfinite(q))):
+        o = np.zeros((n, 0)) if self.quat is None else np.asarray(self.quat, dtype=np.float64)
+        if t.ndim != 1 or x.shape != (n, 3) or q.ndim != 2 or q.shape[0] != n or q.shape[1] not in (0, 7) \
+                or o.ndim != 2 or o.shape[0] != n or o.shape[1] not in (0, 4):
+            raise DemoFileError(f"demonstration shapes t {t.shape}, x {x.shape}, q {q.shape}, quat {o.shape}; "
+                                "need (T,), (T, 3), (T, 7) or (T, 0), (T, 4) or (T, 0)")
+        if not all(np.all(np.isfinite(a)) for a in (t, x, q, o)):
             raise DemoFileError("demonstration holds a non-finite number")
         if n > 1 and not np.all(np.diff(t) > 0):
             raise DemoFileError("demonstration times must increase")
-        for name, a in (("t", t), ("x", x), ("q", q)):
+        for name, a in (("t", t), ("x", x), ("q", q), ("quat", o)):
             object.__setattr__(self, name, a)
 
     @property
@@ -95,7 +100,7 @@ def save_demos(path: str | os.PathLike, demos: list[Demonstration], config: Poli
         "policy_config": np.array(json.dumps(config.to_dict(), sort_keys=True)),
     }
     for i, d in enumerate(demos):
-        arrays[f"t_{i}"], arrays[f"x_{i}"], arrays[f"q_{i}"] = d.t, d.x, d.q
+        arrays[f"t_{i}"], arrays[f"x_{i}"], arrays[f"q_{i}"], arrays[f"o_{i}"] = d.t, d.x, d.q, d.quat
     tmp = path.with_name(path.name + ".tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -127,7 +132,8 @@ def load_demos(path: str | os.PathLike) -> DemoFile:
             if version != VERSION:
                 raise DemoFileError(f"{path} has version {version}; this program reads version {VERSION}")
             n = int(z["n"])
-            demos = [Demonstration(z[f"t_{i}"], z[f"x_{i}"], z[f"q_{i}"]) for i in range(n)]
+            demos = [Demonstration(z[f"t_{i}"], z[f"x_{i}"], z[f"q_{i}"], z[f"o_{i}"] if f"o_{i}" in z else None)
+                     for i in range(n)]
             config = PolicyConfig.from_dict(json.loads(str(z["policy_config"])))
             seed = int(z["seed"])
     except DemoFileError as exc:

@@ -59,6 +59,9 @@ class TeachingSession:
         self.demos: list[list[np.ndarray]] = []
         self.demo_joints: list[list[np.ndarray]] = []
         self.demo_times: list[list[float]] = []
+        self.demo_quats: list[list[np.ndarray]] = []
+        self._ori_X: np.ndarray | None = None  # trained positions (N, 3) and their orientations (N, 4)
+        self._ori_Q: np.ndarray | None = None
         #: the demonstrations the current policy was trained on (what :mod:`services.demos` files keep)
         self.trained_demos: list[Demonstration] = []
         self.events: list[tuple[str, dict[str, Any]]] = []
@@ -117,6 +120,7 @@ class TeachingSession:
             self.demos.append([])
             self.demo_joints.append([])
             self.demo_times.append([])
+            self.demo_quats.append([])
             self._last_record_t = -math.inf
             self.mode = "recording"
             self._event("recording_started", demo=len(self.demos))
@@ -147,7 +151,7 @@ class TeachingSession:
             samples = len(self.demos[-1])
             if self.mode == "recording":
                 self.mode = "trained" if self.policy is not None else "idle"
-            for lst in (self.demos, self.demo_joints, self.demo_times):
+            for lst in (self.demos, self.demo_joints, self.demo_times, self.demo_quats):
                 lst.pop()
             self._event("demonstration_discarded", demo=len(self.demos) + 1, samples=samples,
                         remaining=len(self.demos))
@@ -159,9 +163,11 @@ class TeachingSession:
     def demonstration(self, i: int) -> Demonstration:
         """Recorded demonstration ``i`` as data (positions, joints, robot times)."""
         n = len(self.demos[i])
+        quats = self.demo_quats[i]
         return Demonstration(t=np.asarray(self.demo_times[i], dtype=float).reshape(n),
                              x=np.asarray(self.demos[i], dtype=float).reshape(n, 3),
-                             q=np.asarray(self.demo_joints[i], dtype=float).reshape(n, -1) if n else np.zeros((0, 7)))
+                             q=np.asarray(self.demo_joints[i], dtype=float).reshape(n, -1) if n else np.zeros((0, 7)),
+                             quat=np.asarray(quats, dtype=float).reshape(n, 4) if n and np.size(quats) == 4 * n else None)
 
     def train(self) -> None:
         """Train on every recorded demonstration that is long enough; refused ones are dropped with a warning.
@@ -174,7 +180,7 @@ class TeachingSession:
                 self.counters["demos_refused"] += 1
                 log.warning("demonstration %d refused, not trained: %s", i + 1, why)
                 self._event("demonstration_refused", demo=i + 1, reason=why)
-                for lst in (self.demos, self.demo_joints, self.demo_times):
+                for lst in (self.demos, self.demo_joints, self.demo_times, self.demo_quats):
                     del lst[i]
         if not self.demos:
             self.mode = "trained" if self.policy is not None else "idle"
@@ -184,7 +190,7 @@ class TeachingSession:
         self.mode = "training"
         t0 = time.perf_counter()
         self.policy = train_policy(data, self.policy_config, self.seed)
-        self.trained_demos = data
+        self._set_trained(data)
         self.detach_journal()
         took = time.perf_counter() - t0
         log.info("trained on %d demonstration(s): %d points in %.2f s", len(data), self.policy.size, took)
@@ -205,12 +211,20 @@ class TeachingSession:
         self.demos = [list(d.x) for d in demos]
         self.demo_joints = [list(d.q) for d in demos]
         self.demo_times = [list(d.t) for d in demos]
-        self.trained_demos = list(demos)
+        self.demo_quats = [list(d.quat) for d in demos]
+        self._set_trained(list(demos))
+
+    def _set_trained(self, demos: list[Demonstration]) -> None:
+        self.trained_demos = demos
+        ok = bool(demos) and all(d.quat.shape[1] == 4 for d in demos)
+        self._ori_X = np.vstack([d.x for d in demos]) if ok else None
+        self._ori_Q = np.vstack([d.quat for d in demos]) if ok else None
 
     def reset(self) -> None:
         self.detach_journal()
         self.policy, self.demos, self.demo_joints, self.demo_times, self.mode = None, [], [], [], "idle"
-        self.trained_demos = []
+        self.demo_quats = []
+        self._set_trained([])
 
     def attach_journal(self, journal: Journal | None) -> None:
         """Record from now on in ``journal``, started against the file the policy was just saved to or loaded from."""
@@ -260,6 +274,7 @@ class TeachingSession:
             self.demos[-1].append(x.copy())
             self.demo_joints[-1].append(np.asarray(state["q"], dtype=float))
             self.demo_times[-1].append(self.now)
+            self.demo_quats[-1].append(np.asarray(state["tcp_quat"], dtype=float))
             self._last_record_t = self.now
         self.counters["ticks"] += 1
         return self.command(state, x)
@@ -276,12 +291,27 @@ class TeachingSession:
             if np.all(np.isfinite(c.attractor)) and np.all(np.isfinite(c.stiffness)) \
                     and math.isfinite(float(c.nullspace_stiffness)) \
                     and (c.nullspace_q is None or np.all(np.isfinite(c.nullspace_q))):
+                quat = self._orientation
+                if self.policy.config.orientation == "nearest_demo":
+                    quat = self._nearest_orientation(x, state.get("tcp_quat"))
                 msg.update(mode="impedance", attractor=c.attractor, stiffness=c.stiffness,
-                           attractor_quat=self._orientation, nullspace_stiffness=float(c.nullspace_stiffness),
+                           attractor_quat=quat, nullspace_stiffness=float(c.nullspace_stiffness),
                            nullspace_q=c.nullspace_q)
             else:  # never reached with a sound policy: a hold is sent instead of a bad number
                 self.counters["commands_refused"] += 1
         return msg
+
+    def _nearest_orientation(self, x: np.ndarray, current) -> np.ndarray | None:
+        """The recorded orientation of the trained point with the largest k(x, x_i), at most
+        ``orientation_step`` rad from ``current`` (the authors' slerp_sat); the held one without data."""
+        if self._ori_X is None or current is None:
+            if self._ori_X is None and not self.counters.get("orientation_fallback"):
+                log.warning("orientation 'nearest_demo' needs the demonstrations' orientations; holding the start one")
+            self.counters["orientation_fallback"] = 1
+            return self._orientation
+        ls = np.array([self.policy.hyperparameters[f"lengthscale_{a}"] for a in "xyz"])
+        goal = self._ori_Q[int(np.argmin(np.sum(((self._ori_X - x) / ls) ** 2, axis=1)))]
+        return slerp_limited(np.asarray(current, dtype=float), goal, self.policy.config.orientation_step)
 
     def status(self) -> dict[str, Any]:
         p = self.policy
@@ -291,6 +321,21 @@ class TeachingSession:
             "variance": float(min(max(self.last_variance, 0.0), 1.0)) if math.isfinite(self.last_variance) else 1.0,
             "hyperparameters": {k: float(v) for k, v in p.hyperparameters.items()} if p else {},
         }
+
+
+def slerp_limited(q0: np.ndarray, q1: np.ndarray, max_angle: float) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) from ``q0`` toward ``q1`` along the shorter arc, turned by at most
+    ``max_angle`` [rad] (the rotation angle, twice the angle between the quaternions on the sphere)."""
+    q0, q1 = q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1)
+    d = float(np.dot(q0, q1))
+    if d < 0.0:
+        q1, d = -q1, -d
+    half = math.acos(min(1.0, d))  # half the rotation angle between them
+    if 2.0 * half <= max_angle or half < 1e-12:
+        return q1
+    s = (max_angle / 2.0) / half
+    out = (math.sin((1 - s) * half) * q0 + math.sin(s * half) * q1) / math.sin(half)
+    return out / np.linalg.norm(out)
 
 
 def train_policy(demos: list[Demonstration], config: PolicyConfig, seed: int) -> Policy:

@@ -275,3 +275,42 @@ def test_discard_drops_the_last_demonstration():
     s.handle("train")
     assert s.policy.size == 30
     assert dict(s.take_events())["demonstration_discarded"]["remaining"] == 1
+
+
+# -- orientation of the attractor -------------------------------------------------------------------------
+def _quat_z(angle: float) -> np.ndarray:
+    return np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
+
+
+def test_orientation_hold_is_the_default_and_nearest_demo_follows_the_recording():
+    from services.teaching import slerp_limited
+
+    xs = line()
+    for orientation in ("hold", "nearest_demo"):
+        s = TeachingSession(CFG.replace(orientation=orientation))
+        s.handle("record")
+        for k, x in enumerate(xs):  # the hand turns 0.6 rad about z along the demonstration
+            s.tick({**state(k * 0.1, x), "tcp_quat": _quat_z(0.6 * k / (len(xs) - 1))}, [], [])
+        s.handle("train")
+        np.testing.assert_allclose(s.trained_demos[0].quat[-1], _quat_z(0.6))
+        start = {**state(10.0, xs[0]), "tcp_quat": _quat_z(0.0)}
+        s.handle("execute", start)
+        near_end = {**state(10.1, xs[-1]), "tcp_quat": _quat_z(0.55)}
+        q = s.tick(near_end, [], [])["attractor_quat"]
+        if orientation == "hold":
+            np.testing.assert_array_equal(q, _quat_z(0.0))
+        else:  # the last point's orientation, 0.05 rad away: reached in one step
+            np.testing.assert_allclose(q, _quat_z(0.6), atol=1e-12)
+            far = s.tick({**state(10.2, xs[-1]), "tcp_quat": _quat_z(0.0)}, [], [])["attractor_quat"]
+            np.testing.assert_allclose(far, _quat_z(0.1), atol=1e-12)  # at most orientation_step = 0.1 rad
+    np.testing.assert_allclose(slerp_limited(_quat_z(0.0), -_quat_z(0.3), 1.0), _quat_z(0.3), atol=1e-12)
+
+
+def test_nearest_demo_without_recorded_orientations_holds_the_start_one():
+    from services.demos import Demonstration
+
+    s = TeachingSession(CFG.replace(orientation="nearest_demo"))
+    s.set_demonstrations([Demonstration(t=np.arange(30) * 0.1, x=line(), q=np.zeros((30, 7)))])
+    s.train()
+    s.handle("execute", state(0.0, line()[0]))
+    np.testing.assert_array_equal(s.tick(state(0.1, line()[3]), [], [])["attractor_quat"], QUAT)
