@@ -1,0 +1,130 @@
+"""``ilosa plant --viewer``: the passive viewer on the running plant, fed from the wire, with its keys as a device.
+
+:class:`ViewerHook` sits in the plant process. The plant's loop calls :meth:`ViewerHook.tick` after
+every command period with the command in force and whether the loop is behind its deadline; the
+hook builds the :class:`sim_bridge.viewer.Overlay` (the commanded attractor and stiffness, the
+policy's mode and variance from ``policy/status``, the TCP positions while the plant is in
+``kinesthetic`` mode, i.e. the demonstration being recorded, at most every 0.1 s of robot time) and
+hands it to :class:`sim_bridge.viewer.PlantViewer`, which syncs the window at most 30 times a
+second and never when the loop is behind.
+
+The window's keys are a correction device (:mod:`teleop.keyboard`): arrows, PageUp/PageDown, space and
+Enter publish ``teleop/feedback`` and ``teleop/buttons`` exactly as ``ilosa teleop --device
+keyboard`` does (``source: device``; feedback at the mapping's rate while a key is held, and one zero
+message when it is released).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from teleop.backend import Buttons, Motion
+from teleop.keyboard import KeyState
+from teleop.mapping import MappingConfig, button_events, map_axes
+
+from .session import Node
+
+log = logging.getLogger("ilosa.plant.viewer")
+
+#: spacing of the drawn demonstration points [s of robot time]
+TRAIL_PERIOD_S = 0.1
+
+
+class ViewerHook:
+    """The viewer of one plant process (see the module docstring)."""
+
+    def __init__(self, node: Node, sim: Any, k_max: float, mapping: MappingConfig = MappingConfig(),
+                 viewer: Any = None) -> None:
+        from sim_bridge.viewer import PlantViewer
+
+        self.node, self.sim, self.k_max, self.mapping = node, sim, float(k_max), mapping
+        self._lock = threading.Lock()
+        self._policy: dict[str, Any] = {}
+        self.trail: list[np.ndarray] = []
+        self._last_trail_t = -np.inf
+        self._was_kinesthetic = False
+        self.keys = KeyState(mapping)
+        self._pending: list[str] = []
+        self._mask = 0
+        self._buttons_seq = -1
+        self._deflection = np.zeros(3)
+        self._next_feedback = 0.0
+        k = node.keys
+        self.feedback = node.sender(k.teleop_feedback, "feedback")
+        self.buttons = node.sender(k.teleop_buttons, "buttons", block=True)
+        node.subscribe(k.policy_status, "policy_status", self._on_status)
+        self.viewer = viewer or PlantViewer(sim, key_callback=self._on_key)
+        log.info("viewer open: double-click a link and Ctrl + right-drag to move it; keys: arrows, "
+                 "PageUp/PageDown, space = goal, Enter = toggle")
+
+    def _on_status(self, _key: str, msg: dict) -> None:
+        with self._lock:
+            self._policy = {"mode": msg["mode"], "variance": float(msg["variance"]), "n_points": msg["n_points"]}
+
+    def _on_key(self, name: str) -> None:  # the window's thread
+        with self._lock:
+            self._pending.append(name)
+
+    # -- the plant's loop ---------------------------------------------------------------------
+    def tick(self, t: float, tcp: np.ndarray, cmd: dict | None, plant_mode: str, behind: bool) -> None:
+        """After one command period at robot time ``t`` [s]: keys, trail, and a window sync if due."""
+        self._keys_to_wire(t)
+        kinesthetic = plant_mode == "kinesthetic"
+        if kinesthetic and not self._was_kinesthetic:
+            self.trail = []
+        if kinesthetic and t - self._last_trail_t >= TRAIL_PERIOD_S - 1e-9:
+            self.trail.append(np.array(tcp, dtype=float))
+            self._last_trail_t = t
+        self._was_kinesthetic = kinesthetic
+        with self._lock:
+            pol = dict(self._policy)
+        from sim_bridge.viewer import Overlay
+
+        attractor = stiffness = None
+        if cmd is not None and cmd.get("mode") == "impedance":
+            attractor, stiffness = np.asarray(cmd["attractor"]), np.asarray(cmd["stiffness"])
+        text = [("policy", f"{pol.get('mode', '?')}  ({pol.get('n_points', 0)} points)"), ("plant", plant_mode)]
+        if self.viewer.perturbed_body:
+            text.append(("mouse", f"{np.linalg.norm(self.viewer.wrench[:3]):.1f} N"))
+        self.viewer.update(Overlay(attractor=attractor, stiffness=stiffness,
+                                   variance=pol.get("variance") if pol.get("mode") == "executing" else None,
+                                   k_max=self.k_max, trail=self.trail, text=text), behind=behind)
+
+    def _keys_to_wire(self, t: float) -> None:
+        with self._lock:
+            pending, self._pending = self._pending, []
+        now = time.monotonic()
+        events = []
+        for name in pending:
+            events += self.keys.press(name, now)
+        events += self.keys.expire(now)
+        for ev in events:
+            if isinstance(ev, Motion):
+                was = self._deflection.any()
+                self._deflection = map_axes(ev.axes, self.mapping).translation
+                if was and not self._deflection.any():
+                    self._send_feedback(t)  # a zero at once on release, as a device does on a loss
+            elif isinstance(ev, Buttons):
+                for name in button_events(self._mask, ev.mask, self.mapping) or ("none",):
+                    self._buttons_seq = self.buttons.send({"t": t, "state_seq": -1, "buttons": ev.mask,
+                                                           "event": name, "source": "device"})
+                self._mask = ev.mask
+        if self._deflection.any() and now >= self._next_feedback:
+            self._send_feedback(t)
+            self._next_feedback = now + self.mapping.period
+
+    def _send_feedback(self, t: float) -> None:
+        self.feedback.send({"t": t, "state_seq": -1, "translation": self._deflection, "rotation": np.zeros(3),
+                            "source": "device", "buttons_seq": self._buttons_seq})
+
+    @property
+    def running(self) -> bool:
+        return self.viewer.running
+
+    def close(self) -> None:
+        self.viewer.close()
