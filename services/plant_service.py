@@ -132,6 +132,7 @@ class PlantService:
         for verb in ("reset", "remove_box", "disturbance", "info", "render"):
             node.serve(self.keys.sim_ctl(verb), self._ctl_handler(verb))
         self.sim.command(self.sim.state().tcp_pos, np.zeros(3), mode="hold")
+        self.viewer = None  # services.plant_viewer.ViewerHook with --viewer
 
     # -- zenoh threads --------------------------------------------------------------------------
     def _on_cmd(self, _key: str, msg: dict) -> None:
@@ -298,6 +299,8 @@ class PlantService:
         if took > 0:
             self._rtf = 0.9 * self._rtf + 0.1 * (self.cfg.substeps * 0.001 / took)
         self.counters["ticks"] += 1
+        if self.viewer is not None:
+            self.viewer.after_step(self.robot_time, self.cfg.clock == "realtime")
 
     def _done(self) -> bool:
         return self.cfg.max_time_s > 0 and self.robot_time >= self.cfg.max_time_s
@@ -407,6 +410,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--max-time", type=float, default=0.0, help="stop after this much robot time [s] (0: never)")
     g.add_argument("--data-dir", default=DEFAULT_DATA_DIR, metavar="DIR",
                    help="the only folder remote render requests may write in (default %(default)s)")
+    g.add_argument("--viewer", action="store_true",
+                   help="open MuJoCo's viewer on the plant (needs a display; see services/plant_viewer.py)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -429,8 +434,20 @@ def run(args: argparse.Namespace) -> int:
     stop_on_signals(stop)
     with Node("plant", opts, log) as node:
         service = PlantService(node, sim, cfg)
+        if args.viewer:
+            from .plant_viewer import ViewerHook
+
+            try:
+                service.viewer = ViewerHook(node, sim, k_max=scfg.max_stiffness)
+            except IlosaError as exc:
+                log.error("%s", exc)
+                return 2
         log.info("plant up: scene %s, %s clock, %.0f Hz", cfg.scene, cfg.clock, cfg.rate_hz)
-        service.run(stop)
+        try:
+            service.run(stop)
+        finally:
+            if service.viewer is not None:
+                service.viewer.close()
     return 0
 
 

@@ -1,8 +1,8 @@
 """``ilosa plant --viewer``: the passive viewer on the running plant, fed from the wire, with its keys as a device.
 
-:class:`ViewerHook` sits in the plant process. The plant's loop calls :meth:`ViewerHook.tick` after
-every command period with the command in force and whether the loop is behind its deadline; the
-hook builds the :class:`sim_bridge.viewer.Overlay` (the commanded attractor and stiffness, the
+:class:`ViewerHook` sits in the plant process. The plant's loop calls :meth:`ViewerHook.after_step` after
+every command period; the hook reads the command in force from the simulator, tells whether a
+realtime loop is behind the wall clock (then the window is not synced), and builds the :class:`sim_bridge.viewer.Overlay` (the commanded attractor and stiffness, the
 policy's mode and variance from ``policy/status``, the TCP positions while the plant is in
 ``kinesthetic`` mode, i.e. the demonstration being recorded, at most every 0.1 s of robot time) and
 hands it to :class:`sim_bridge.viewer.PlantViewer`, which syncs the window at most 30 times a
@@ -54,6 +54,7 @@ class ViewerHook:
         self._buttons_seq = -1
         self._deflection = np.zeros(3)
         self._next_feedback = 0.0
+        self._anchor: tuple[float, float] | None = None  # (wall, robot) time the pacing is measured from
         k = node.keys
         self.feedback = node.sender(k.teleop_feedback, "feedback")
         self.buttons = node.sender(k.teleop_buttons, "buttons", block=True)
@@ -71,27 +72,31 @@ class ViewerHook:
             self._pending.append(name)
 
     # -- the plant's loop ---------------------------------------------------------------------
-    def tick(self, t: float, tcp: np.ndarray, cmd: dict | None, plant_mode: str, behind: bool) -> None:
-        """After one command period at robot time ``t`` [s]: keys, trail, and a window sync if due."""
-        self._keys_to_wire(t)
-        kinesthetic = plant_mode == "kinesthetic"
+    def after_step(self, robot_t: float, realtime: bool) -> None:
+        """Called by the plant after every command period at robot time ``robot_t`` [s]."""
+        self._keys_to_wire(robot_t)
+        now = time.monotonic()
+        if self._anchor is None or now - self._anchor[0] - (robot_t - self._anchor[1]) > 0.5:
+            self._anchor = (now, robot_t)  # (re)anchored at the start and after the plant resynchronised
+        behind = realtime and now - self._anchor[0] > robot_t - self._anchor[1] + 0.02
+        cmd = self.sim.current_command
+        kinesthetic = cmd.mode == "kinesthetic"
         if kinesthetic and not self._was_kinesthetic:
             self.trail = []
-        if kinesthetic and t - self._last_trail_t >= TRAIL_PERIOD_S - 1e-9:
-            self.trail.append(np.array(tcp, dtype=float))
-            self._last_trail_t = t
+        if kinesthetic and robot_t - self._last_trail_t >= TRAIL_PERIOD_S - 1e-9:
+            self.trail.append(self.sim.data.site_xpos[self.sim._h.site].copy())
+            self._last_trail_t = robot_t
         self._was_kinesthetic = kinesthetic
         with self._lock:
             pol = dict(self._policy)
         from sim_bridge.viewer import Overlay
 
-        attractor = stiffness = None
-        if cmd is not None and cmd.get("mode") == "impedance":
-            attractor, stiffness = np.asarray(cmd["attractor"]), np.asarray(cmd["stiffness"])
-        text = [("policy", f"{pol.get('mode', '?')}  ({pol.get('n_points', 0)} points)"), ("plant", plant_mode)]
+        impedance = cmd.mode == "impedance"
+        text = [("policy", f"{pol.get('mode', '?')}  ({pol.get('n_points', 0)} points)"), ("plant", cmd.mode)]
         if self.viewer.perturbed_body:
             text.append(("mouse", f"{np.linalg.norm(self.viewer.wrench[:3]):.1f} N"))
-        self.viewer.update(Overlay(attractor=attractor, stiffness=stiffness,
+        self.viewer.update(Overlay(attractor=cmd.attractor if impedance else None,
+                                   stiffness=cmd.stiffness if impedance else None,
                                    variance=pol.get("variance") if pol.get("mode") == "executing" else None,
                                    k_max=self.k_max, trail=self.trail, text=text), behind=behind)
 

@@ -30,7 +30,8 @@ def _plant_args(args: argparse.Namespace) -> list[str]:
             raise ConfigError("--backend franka needs --robot-ip (the robot's FCI address)")
         return ["--backend", "franka", "--robot-ip", args.robot_ip, "--rate", str(args.rate)] + \
             (["--no-realtime"] if args.no_realtime else [])
-    return ["--scene", args.scene, "--clock", args.clock, "--rate", str(args.rate)]
+    return ["--scene", args.scene, "--clock", args.clock, "--rate", str(args.rate)] + \
+        (["--viewer"] if getattr(args, "viewer", False) else [])
 
 
 def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
@@ -61,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robot-ip", default=None, help="with --backend franka: the robot's FCI address")
     parser.add_argument("--no-realtime", action="store_true", help="with --backend franka: a simulator, no RT kernel")
     parser.add_argument("--out", default="out/up", help="folder for logs, model and recording")
+    parser.add_argument("--viewer", action="store_true", help="open MuJoCo's viewer on the plant (needs a display)")
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     setup_logging(args.log_level)

@@ -2,9 +2,10 @@
 
 :class:`PlantViewer` opens ``mujoco.viewer.launch_passive`` on a **mirror** ``MjData`` of the plant's
 model: the plant's loop calls :meth:`PlantViewer.update` every tick, and at most ``rate_hz`` times a
-second (by the wall clock) it copies the plant's state into the mirror, draws the overlay and syncs
+second (by its clock) it copies the plant's state into the mirror, draws the overlay and syncs
 the window. The plant's own data is never touched by the window's thread, and a sync is skipped
-rather than made late (``update(..., behind=True)``), so the viewer never slows physics.
+rather than made late (``update(..., behind=True)``), so the viewer does not slow physics below real
+time; a plant that cannot keep real time even without it still gets one sync per second.
 
 Overlay (:class:`Overlay`), in the base frame:
 
@@ -49,6 +50,8 @@ GLFW_KEYS = {265: "up", 264: "down", 263: "left", 262: "right", 266: "pageup", 2
              32: "space", 257: "enter", 335: "enter"}
 #: most demonstration points drawn
 MAX_TRAIL = 400
+#: a plant that is always behind still gets a window sync this often [s of wall time]
+MAX_SKIP_S = 1.0
 #: length of a stiffness arrow at k_max [m]
 ARROW_M = 0.15
 
@@ -153,6 +156,7 @@ class PlantViewer:
         cam.lookat[:] = (0.4, 0.0, 0.3)
         cam.distance, cam.azimuth, cam.elevation = 1.7, 150.0, -25.0
         self._next = clock()
+        self._last_sync_wall = -float("inf")
         self.syncs = 0
         self.skipped = 0
         self.wrench = np.zeros(6)  # the last perturbation applied [N, N m]
@@ -180,7 +184,7 @@ class PlantViewer:
         if now < self._next:
             return False
         self._next = max(self._next + self.period, now)
-        if behind:
+        if behind and time.monotonic() - self._last_sync_wall < MAX_SKIP_S:
             self.skipped += 1
             return False
         if not self.handle.is_running():
@@ -197,6 +201,7 @@ class PlantViewer:
         self.handle.sync()
         self.apply_perturbation()
         self.syncs += 1
+        self._last_sync_wall = time.monotonic()
         return True
 
     def apply_perturbation(self) -> None:
