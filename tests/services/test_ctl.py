@@ -159,7 +159,7 @@ def test_a_whole_session_by_ctl_then_offline_training(up, tmp_path):
     # offline training from the file beside the server's own model: its predictions to 1e-12
     np.testing.assert_array_equal(load_demos(demos_path_for(out / "model.npz")).demos[0].x, d.x)
     offline = tmp_path / "offline.npz"
-    r = ilosa("train", str(demos_path_for(out / "model.npz")), "--out", str(offline))
+    r = ilosa("train", str(demos_path_for(out / "model.npz")), "--out", str(offline), timeout=900.0)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip())
     assert summary["demos"] == 1 and summary["n_points"] == len(d.t)

@@ -95,14 +95,25 @@ def main(out: str) -> int:
     session.handle("record")
     t0 = float(sim.data.time)
     ref0 = grab()
-    recorded_tcp = tick(300, drag_along(ref0, t0, 2.5, DRAG))
+    wrenches = []
+    recorded_tcp = []
+    for _ in range(30):
+        recorded_tcp += tick(10, drag_along(ref0, t0, 2.5, DRAG))
+        wrenches.append(float(np.linalg.norm(viewer.wrench[:3])))
     release()
-    tick(30)
+    recorded_tcp += tick(30)
     session.handle("train")
+    session.handle("goal", state_of(sim, k))  # the hand let go at the end: mark it the goal, as the paper's teacher does
     demo = np.asarray(session.trained_demos[-1].x)
-    wrench_during_drag = float(np.linalg.norm(viewer.wrench[:3]))
+    wrench_during_drag = max(wrenches)
 
-    # screenshot while the trained policy's overlay is on
+    # execute from the demonstration's start: the policy reproduces the motion
+    sim.reset()
+    session.handle("execute", state_of(sim, k))
+    executed = tick(600)
+    ex = np.asarray(executed)
+
+    # screenshot while the policy executes: attractor, stiffness arrows and the demonstration drawn
     from PIL import ImageGrab
 
     deadline = time.monotonic() + 60.0
@@ -116,12 +127,6 @@ def main(out: str) -> int:
             break
     ImageGrab.grab(xdisplay=os.environ["DISPLAY"]).save(os.path.join(out, "viewer.png"))
 
-    # execute from the demonstration's start: the policy reproduces the motion
-    sim.reset()
-    session.handle("execute", state_of(sim, k))
-    executed = tick(600)
-    ex = np.asarray(executed)
-
     def dist_to_demo(p):
         return float(np.min(np.linalg.norm(demo - p, axis=1)))
 
@@ -129,7 +134,7 @@ def main(out: str) -> int:
     end_error = float(np.linalg.norm(ex[-1] - demo[-1]))
 
     # the same drag during execution is a disturbance the policy resists
-    x_before = ex[-1].copy()
+    x_before = sim.state().tcp_pos.copy()
     t1 = float(sim.data.time)
     ref1 = grab()
     disturbed = np.asarray(tick(200, drag_along(ref1, t1, 0.5, np.array([0.0, -0.10, 0.0]))))
@@ -139,7 +144,7 @@ def main(out: str) -> int:
     back = float(np.linalg.norm(recovered[-1] - x_before))
 
     print(json.dumps({
-        "tcp_moved_by_drag": float(np.linalg.norm(recorded_tcp[-1] - x_start)),
+        "tcp_moved_by_drag": float(np.linalg.norm(recorded_tcp[-31] - x_start)),
         "drag": float(np.linalg.norm(DRAG)),
         "demo_samples": int(len(demo)), "demo_path": float(np.sum(np.linalg.norm(np.diff(demo, axis=0), axis=1))),
         "demo_end": demo[-1].tolist(), "start": x_start.tolist(),
@@ -151,8 +156,11 @@ def main(out: str) -> int:
         "screenshot_std": float(shot.std()) if shot is not None else 0.0,
         "syncs": viewer.syncs, "viewer_running": viewer.running,
     }))
-    viewer.close()
-    return 0
+    sys.stdout.flush()
+    viewer.release()
+    # no viewer.close(): tearing GLFW down while the window's thread swaps buffers crashes the process on
+    # Xvfb (GLXBadDrawable, exit 139) after everything is measured; the X server cleans the window up
+    os._exit(0)
 
 
 if __name__ == "__main__":
