@@ -51,7 +51,7 @@ from .kernel import covariance_row
 
 
 class LowRankVariance:
-    """Variance cache for a fitted GaussianProcess: ``LowRankVariance(gp, tolerance=1e-12)``."""
+    """Variance cache for a fitted GaussianProcess: ``LowRankVariance(gp, tolerance=1e-8)`` (the default)."""
 
     def __init__(self, gp: GaussianProcess, tolerance: float = 1e-8) -> None:
         self.tolerance = float(tolerance)

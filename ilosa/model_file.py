@@ -1,26 +1,46 @@
-"""The policy file format, version 1 (no pickle).
+"""The policy file format, version 2 (no pickle), O(n) in size.
 
-A NumPy ``.npz`` archive (read with ``allow_pickle=False``) holding plain float64/int64
-arrays and one uint8 array ``header``, the UTF-8 JSON text
+A NumPy ``.npz`` archive (a zip of ``.npy`` members) holding plain float64 arrays and one uint8
+array ``header``, the UTF-8 JSON text
 
-    {"format": "ilosa-policy", "version": 1,
+    {"format": "ilosa-policy", "version": 2,
      "config": {...PolicyConfig.to_dict()...},
      "hyperparameters": {...}, "alpha_stable": float, "counters": {"n_corrections", "n_appended"},
-     "arrays": {name: [dtype, shape]}, "sha256": hex digest}
+     "n_fit": int, "arrays": {name: [dtype, shape]}, "sha256": hex digest}
 
-Arrays: X (n, 3) inputs [m]; Y (n, d) targets (Δx [m], K − K_mean [N/m], q − q̄ [rad]);
-alpha (n, d) = (K+σ²I)⁻¹Y; L_packed (n(n+1)/2,) lower Cholesky factor, row-major
-``tril_indices`` order; kernel (5,) = [s², l_x, l_y, l_z, σn²]; pivots (r,), phi (n, r),
-M (r, r), T (r, r) the low-rank variance cache; nullspace_mean (7,) or (0,) without null space.
-The SHA-256 runs over, for each array name in sorted order, the name, dtype, shape and
-raw bytes. The factorisation is stored (not recomputed) so a loaded policy predicts
-bit-identically to the saved one; the file is O(n²) in size (about 100 MB at n = 5000).
+Arrays: X (n, 3) inputs [m] in the order they entered the GP; Y (n, d) targets (Δx [m],
+K − K_mean [N/m], q − q̄ [rad]); alpha (n, d) = (K+σ²I)⁻¹Y as the writing process held it;
+kernel (5,) = [s², l_x, l_y, l_z, σn²]; nullspace_mean (7,) or (0,) without null space.
+The SHA-256 runs over, for each array name in sorted order, the name, dtype, shape and raw bytes.
+
+What is not stored, and why a restart is still bit-identical. The Cholesky factor and the
+low-rank variance cache depend on X and the kernel only, never on the targets. The writer built
+them by one ``fit`` of X[:n_fit] (LAPACK dpotrf) followed by one block update per appended point
+X[n_fit:], in order; the reader does exactly the same computations on the same inputs, so it gets
+the same bits (OpenBLAS is deterministic for a given input and thread count, and its dpotrf/dtrsm
+pack their operands, so the buffer's leading dimension does not matter; tested). A factorisation of
+all n points at once would *not* be bit-identical to the incrementally grown factor (the sums run in
+another order), which is why ``n_fit`` is stored. Y and α are stored because corrections change them
+by rank-one terms whose rounding a recomputation would not repeat. The file is then
+(3 + 2d)·8·n bytes plus the zip overhead (≈ 1.1 MB at n = 5000, d = 13), where version 1 stored
+the factor (≈ 100 MB at n = 5000). A load costs one fit of n_fit points plus O(n²) per appended point.
+
+Version 1 files (the factor and the cache stored, O(n²)) are still read: their factor is recomputed
+from their X in one fit (n_fit = n), so the loaded policy predicts what its writer did to rounding
+(≈ 1e-15 relative), not bit for bit; saving it writes version 2. A version-1 journal replays onto it.
+
+Limits, checked before any array is allocated: at most :data:`MAX_POINTS` points and
+:data:`MAX_OUTPUTS` outputs; members stored uncompressed, as ``np.savez`` writes them (so no member
+can expand beyond the file); every member exactly the size its own ``.npy`` header and the policy
+header imply (a 2 KiB member whose ``.npy`` header claims 10¹⁰ rows is refused before anything of
+that size is allocated), and never more bytes read from a member than it declares.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import zipfile
 from pathlib import Path
 
@@ -29,10 +49,17 @@ import numpy as np
 from .config import PolicyConfig
 from .errors import IlosaError, ModelFileError
 from .gp import GaussianProcess
-from .lowrank import LowRankVariance
+from .kernel import covariance_row
 
 FORMAT = "ilosa-policy"
-VERSION = 1
+VERSION = 2
+READS = (1, 2)
+#: largest database a file may hold: the factor rebuilt on load is n²/2 doubles (1.6 GB at 20 000)
+MAX_POINTS = 20_000
+MAX_OUTPUTS = 13
+MAX_HEADER_BYTES = 1 << 20
+_NPY_HEADER_MAX = 4096  # bytes of a .npy member before its data (numpy writes 128)
+_ALLOWED_DTYPES = {"float64": np.float64, "int64": np.int64, "uint8": np.uint8}
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:
@@ -49,19 +76,16 @@ def _digest(arrays: dict[str, np.ndarray]) -> str:
 def save_policy(policy, path) -> None:
     """Write ``policy`` to ``path`` (a .npz file; the suffix is not added)."""
     g = policy.gp
-    lr = policy._lr
-    n = g.n
     arrays = {
         "X": g.X, "Y": g.Y, "alpha": g.alpha,
-        "L_packed": g.L[np.tril_indices(n)],
         "kernel": np.r_[g.signal_variance, g.lengthscales, g.noise_variance],
-        "pivots": lr.pivots.astype(np.int64), "phi": lr.phi, "M": lr.M, "T": lr.T,
-        "nullspace_mean": np.zeros(0) if policy._q_mean is None else policy._q_mean,
+        "nullspace_mean": np.zeros(0) if policy.nullspace_mean is None else policy.nullspace_mean,
     }
     header = {
         "format": FORMAT, "version": VERSION, "config": policy.config.to_dict(),
         "hyperparameters": policy.hyperparameters, "alpha_stable": policy.stabilising_gain,
         "counters": {"n_corrections": policy.n_corrections, "n_appended": policy.n_appended},
+        "n_fit": g.n_fit,
         "arrays": {k: [str(v.dtype), list(v.shape)] for k, v in arrays.items()},
         "sha256": _digest(arrays),
     }
@@ -70,27 +94,124 @@ def save_policy(policy, path) -> None:
         np.savez(fh, header=np.frombuffer(text, dtype=np.uint8), **arrays)
 
 
+# ------------------------------------------------------------------------------------------ reading
+def _expected_shapes(header: dict, version: int) -> dict[str, tuple]:
+    """Array name → shape the header's own numbers imply, refused if out of limits."""
+    arrays = header.get("arrays")
+    if not isinstance(arrays, dict) or "X" not in arrays or "Y" not in arrays:
+        raise ModelFileError("header has no array table with X and Y")
+    try:
+        n = int(arrays["X"][1][0])
+        d = int(arrays["Y"][1][1])
+    except (TypeError, ValueError, IndexError, KeyError):
+        raise ModelFileError(f"header array table is malformed: X {arrays.get('X')!r}, Y {arrays.get('Y')!r}") from None
+    if not 1 <= n <= MAX_POINTS:
+        raise ModelFileError(f"header claims {n} points; valid: 1 to {MAX_POINTS}")
+    if not 1 <= d <= MAX_OUTPUTS:
+        raise ModelFileError(f"header claims {d} outputs; valid: 1 to {MAX_OUTPUTS}")
+    shapes = {"X": (n, 3), "Y": (n, d), "alpha": (n, d), "kernel": (5,)}
+    ns = arrays.get("nullspace_mean", [None, [0]])
+    shapes["nullspace_mean"] = (7,) if isinstance(ns, list) and len(ns) == 2 and ns[1] == [7] else (0,)
+    if version == 1:
+        try:
+            r = int(arrays["pivots"][1][0])
+        except (TypeError, ValueError, IndexError, KeyError):
+            raise ModelFileError("version-1 header has no valid pivots entry") from None
+        if not 0 <= r <= n:
+            raise ModelFileError(f"header claims {r} pivots for {n} points")
+        shapes.update({"L_packed": (n * (n + 1) // 2,), "pivots": (r,), "phi": (n, r), "M": (r, r), "T": (r, r)})
+    return shapes
+
+
+def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, shape: tuple, limit: int) -> np.ndarray:
+    """One .npy member, refused unless it holds exactly ``shape`` (≤ ``limit`` bytes of data)."""
+    with zf.open(info) as fh:
+        try:
+            version = np.lib.format.read_magic(fh)
+            if version == (1, 0):
+                got, fortran, dtype = np.lib.format.read_array_header_1_0(fh, max_header_size=_NPY_HEADER_MAX)
+            elif version in ((2, 0), (3, 0)):
+                got, fortran, dtype = np.lib.format.read_array_header_2_0(fh, max_header_size=_NPY_HEADER_MAX)
+            else:
+                raise ValueError(f"npy version {version}")
+        except ValueError as exc:
+            raise ModelFileError(f"member {info.filename}: not a valid .npy header ({exc})") from None
+        if dtype.str.lstrip("<=|") not in ("f8", "i8", "u1") or dtype.byteorder == ">" or dtype.hasobject:
+            raise ModelFileError(f"member {info.filename}: dtype {dtype}; valid: little-endian float64, int64, uint8")
+        if tuple(got) != tuple(shape):
+            raise ModelFileError(f"member {info.filename}: shape {tuple(got)}, the header implies {tuple(shape)}")
+        nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        if nbytes > limit or info.file_size != fh.tell() + nbytes:
+            raise ModelFileError(f"member {info.filename}: {info.file_size} bytes for {nbytes} bytes of data "
+                                 f"(limit {limit})")
+        raw = fh.read(nbytes + 1)  # at most one byte past the declared size, whatever the compression
+    if len(raw) != nbytes:
+        raise ModelFileError(f"member {info.filename}: {len(raw)} bytes of data, expected {nbytes}")
+    return np.frombuffer(raw, dtype=dtype).reshape(shape, order="F" if fortran else "C")
+
+
+def _read_archive(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """The header dict and the arrays of a policy file, every size checked before it is read."""
+    try:
+        if not path.is_file():
+            raise ModelFileError(f"{path}: not a regular file")
+        size = os.path.getsize(path)
+        with zipfile.ZipFile(path) as zf:
+            members = {i.filename: i for i in zf.infolist()}
+            packed = sorted(i.filename for i in members.values() if i.compress_type != zipfile.ZIP_STORED)
+            if packed:  # np.savez stores members uncompressed; a compressed one could expand without bound
+                raise ModelFileError(f"{path}: compressed members {packed}; valid: stored (uncompressed) members")
+            if "header.npy" not in members:
+                raise ModelFileError(f"{path}: no header; not an ilosa policy file")
+            hinfo = members["header.npy"]
+            if hinfo.file_size > MAX_HEADER_BYTES:
+                raise ModelFileError(f"{path}: header member is {hinfo.file_size} bytes, limit {MAX_HEADER_BYTES}")
+            with zf.open(hinfo) as fh:
+                try:
+                    np.lib.format.read_magic(fh)
+                    hshape, _, hdtype = np.lib.format.read_array_header_1_0(fh, max_header_size=_NPY_HEADER_MAX)
+                except ValueError as exc:
+                    raise ModelFileError(f"{path}: header member is not a valid .npy ({exc})") from None
+            if hdtype != np.uint8 or len(hshape) != 1:
+                raise ModelFileError(f"{path}: header member must be a 1-D uint8 array")
+            text = _read_member(zf, hinfo, hshape, MAX_HEADER_BYTES).tobytes()
+            try:
+                header = json.loads(text.decode())
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise ModelFileError(f"{path}: header is not valid JSON ({exc})") from None
+            if not isinstance(header, dict) or header.get("format") != FORMAT:
+                got = header.get("format") if isinstance(header, dict) else None
+                raise ModelFileError(f"{path}: format is {got!r}, expected {FORMAT!r}")
+            version = header.get("version")
+            if version not in READS:
+                raise ModelFileError(f"{path}: file version {version!r}, this library reads versions "
+                                     f"{', '.join(map(str, READS))}")
+            try:
+                shapes = _expected_shapes(header, version)
+            except ModelFileError as exc:
+                raise ModelFileError(f"{path}: {exc}") from None
+            names = {f"{k}.npy" for k in shapes} | {"header.npy"}
+            if set(members) != names:
+                raise ModelFileError(f"{path}: members {sorted(members)} do not match the header's {sorted(names)}")
+            limit = 8 * MAX_POINTS * (MAX_POINTS + 1) // 2
+            total = sum(i.file_size for i in members.values())
+            if total > size:
+                raise ModelFileError(f"{path}: members claim {total} bytes, more than the {size}-byte file holds")
+            data = {k: _read_member(zf, members[f"{k}.npy"], s, limit) for k, s in shapes.items()}
+    except ModelFileError:
+        raise
+    except (OSError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, KeyError, RuntimeError,
+            NotImplementedError) as exc:
+        raise ModelFileError(f"{path}: not a readable ilosa policy file ({exc})") from None
+    return header, data
+
+
 def load_policy(path):
-    """Read a policy file; ModelFileError if it is corrupt, truncated or of another version."""
+    """Read a policy file; ModelFileError if it is corrupt, truncated, oversized or of another version."""
     from .policy import Policy
 
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
-        raise ModelFileError(f"{path}: not a readable ilosa policy file ({exc})") from exc
-    if "header" not in data:
-        raise ModelFileError(f"{path}: no header; not an ilosa policy file")
-    try:
-        header = json.loads(data.pop("header").tobytes().decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ModelFileError(f"{path}: header is not valid JSON ({exc})") from exc
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
-        raise ModelFileError(f"{path}: format is {header.get('format') if isinstance(header, dict) else None!r}, "
-                             f"expected {FORMAT!r}")
-    if header.get("version") != VERSION:
-        raise ModelFileError(f"{path}: file version {header.get('version')!r}, this library reads version {VERSION}")
+    header, data = _read_archive(path)
     expected = header.get("arrays", {})
     if set(expected) != set(data):
         raise ModelFileError(f"{path}: arrays {sorted(data)} do not match the header's {sorted(expected)}")
@@ -99,19 +220,21 @@ def load_policy(path):
     try:
         config = PolicyConfig.from_dict(header["config"])
         s2, lx, ly, lz, sn2 = (float(v) for v in data["kernel"])
-        gp = GaussianProcess([lx, ly, lz], s2, sn2, config.jitter)
         X, Y, alpha = data["X"], data["Y"], data["alpha"]
         n = X.shape[0]
-        if X.shape != (n, 3) or Y.shape[0] != n or alpha.shape != Y.shape or data["L_packed"].shape != (n * (n + 1) // 2,):
-            raise ModelFileError(f"{path}: inconsistent array shapes")
-        L = np.zeros((n, n), order="F")  # the layout ilosa.gp keeps
-        L[np.tril_indices(n)] = data["L_packed"]
-        gp.X, gp.Y, gp.alpha, gp.L = X, Y, alpha, L
-        lr = LowRankVariance.from_arrays(gp, config.lowrank_tolerance, data["pivots"], data["phi"], data["M"], data["T"])
-        q_mean = data["nullspace_mean"] if data["nullspace_mean"].size else None
+        n_fit = n if header["version"] == 1 else int(header["n_fit"])
+        if not 1 <= n_fit <= n:
+            raise ModelFileError(f"{path}: n_fit {n_fit} outside 1..{n}")
+        gp = GaussianProcess([lx, ly, lz], s2, sn2, config.jitter).fit(X[:n_fit], Y[:n_fit])
+        q_mean = np.array(data["nullspace_mean"]) if data["nullspace_mean"].size else None
         c = header["counters"]
-        return Policy(gp, config, q_mean, lowrank=lr, alpha_stable=float(header["alpha_stable"]),
-                      n_corrections=int(c["n_corrections"]), n_appended=int(c["n_appended"]))
+        policy = Policy(gp, config, q_mean, alpha_stable=float(header["alpha_stable"]),
+                        n_corrections=int(c["n_corrections"]), n_appended=int(c["n_appended"]))
+        for i in range(n_fit, n):  # the writer's appends, in order: the same factor and cache, bit for bit
+            k = covariance_row(X[i], gp.X, gp.inv_l2, gp.signal_variance)
+            policy._append(X[i], Y[i], k)
+        gp.restore_targets(np.array(Y, order="K"), np.array(alpha, order="K"))
+        return policy
     except ModelFileError:
         raise
     except (IlosaError, KeyError, TypeError, ValueError, IndexError) as exc:

@@ -27,6 +27,11 @@ from .training import train as train_gp
 
 _GRAD_OFFSETS = np.array([-2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0])
 
+# the GP's output columns (module docstring): attractor distance, stiffness offset, joint-angle offset
+ATTRACTOR = slice(0, 3)
+STIFFNESS = slice(3, 6)
+NULLSPACE = slice(6, 13)
+
 
 def _point(x, name: str = "x") -> np.ndarray:
     a = np.asarray(x, dtype=float)
@@ -45,7 +50,7 @@ class Policy:
         self._config = config
         self._q_mean = None if nullspace_mean is None else np.asarray(nullspace_mean, dtype=float)
         self._lr = lowrank if lowrank is not None else LowRankVariance(gp, config.lowrank_tolerance)
-        self._alpha = self._stabilising_gain() if alpha_stable is None else float(alpha_stable)
+        self._gain = self._stabilising_gain() if alpha_stable is None else float(alpha_stable)
         self._n_corrections = int(n_corrections)
         self._n_appended = int(n_appended)
         # scaled coordinates about X[0] for the O(n) kernel row of query(): |a−b|² = |a|² + |b|² − 2a·b
@@ -109,7 +114,7 @@ class Policy:
                               f"changeable: {', '.join(self.EXECUTION_FIELDS)}")
         self._config = self._config.replace(**changes)
         if "max_stabilising_force" in changes:
-            self._alpha = self._stabilising_gain()
+            self._gain = self._stabilising_gain()
 
     # ---------------------------------------------------------------------- counters
     @property
@@ -153,8 +158,13 @@ class Policy:
 
     @property
     def stabilising_gain(self) -> float:
-        """α of f_stable = −α∇Σ [N per variance unit per m]."""
-        return self._alpha
+        """α of f_stable = −α∇Σ [N per variance unit per m] (not the GP's dual weights ``gp.alpha``)."""
+        return self._gain
+
+    @property
+    def nullspace_mean(self) -> np.ndarray | None:
+        """Prior mean q̄ (7,) [rad] of the null-space GP (a copy), or None without null space."""
+        return None if self._q_mean is None else self._q_mean.copy()
 
     @property
     def has_nullspace(self) -> bool:
@@ -186,11 +196,11 @@ class Policy:
         variance = min(max(1.0 - q / s2, 0.0), 1.0)
         ratio = (g.max_variance - q) / g.max_variance
         if c.use_stabilisation:
-            f_stable = stabilising_force_one(grad, self._alpha, c.max_stabilising_force)
+            f_stable = stabilising_force_one(grad, self._gain, c.max_stabilising_force)
         else:
             f_stable = np.zeros(3)
-        dx, K = modulate_one(mean[:3], c.k_mean + mean[3:6], f_stable, ratio, c)
-        ns_q = None if self._q_mean is None else self._q_mean + mean[6:13]
+        dx, K = modulate_one(mean[ATTRACTOR], c.k_mean + mean[STIFFNESS], f_stable, ratio, c)
+        ns_q = None if self._q_mean is None else self._q_mean + mean[NULLSPACE]
         return PolicyCommand(x + dx, dx, K, variance, f_stable, ns_q, c.nullspace_stiffness * (1.0 - variance))
 
     def query_batch(self, X, chunk: int = 2048) -> PolicyCommandBatch:
@@ -208,10 +218,10 @@ class Policy:
             q[a:a + chunk], grad[a:a + chunk] = self._lr.quadratic_batch(self._kz_batch(Xc), Xc)
         variance = np.clip(1.0 - q / g.signal_variance, 0.0, 1.0)
         ratio = (g.max_variance - q) / g.max_variance
-        f_stable = (stabilising_force(grad, self._alpha, c.max_stabilising_force)
+        f_stable = (stabilising_force(grad, self._gain, c.max_stabilising_force)
                     if c.use_stabilisation else np.zeros_like(X))
-        dx, K = modulate(mean[:, :3], c.k_mean + mean[:, 3:6], f_stable, ratio, c)
-        ns_q = None if self._q_mean is None else self._q_mean + mean[:, 6:13]
+        dx, K = modulate(mean[:, ATTRACTOR], c.k_mean + mean[:, STIFFNESS], f_stable, ratio, c)
+        ns_q = None if self._q_mean is None else self._q_mean + mean[:, NULLSPACE]
         return PolicyCommandBatch(X + dx, dx, K, variance, f_stable, ns_q, c.nullspace_stiffness * (1.0 - variance))
 
     # ------------------------------------------------------------------ corrections
@@ -231,23 +241,23 @@ class Policy:
         g, c = self._gp, self._config
         k = covariance_row(x, g.X, g.inv_l2, g.signal_variance)
         mean = k @ g.alpha
-        w = g.solve(k)  # Aᵀ = (K+σ²I)⁻¹ k*, (n,)
-        variance = min(max(1.0 - float(k @ w) / g.signal_variance, 0.0), 1.0)
-        K_gp = np.clip(c.k_mean + mean[3:6], c.k_min, c.k_max)
-        dx_inc, k_inc = interpret_feedback(eps, mean[:3], K_gp, c)
+        s = g.solved(k)  # Aᵀ = (K+σ²I)⁻¹ k*, (n,): the exact variance, and both rules' weights
+        variance = min(max(1.0 - float(k @ s.Wv) / g.signal_variance, 0.0), 1.0)
+        K_gp = np.clip(c.k_mean + mean[STIFFNESS], c.k_min, c.k_max)
+        dx_inc, k_inc = interpret_feedback(eps, mean[ATTRACTOR], K_gp, c)
         appended = variance > c.append_threshold
         if appended:
             y = mean.copy()
-            y[:3] += dx_inc
-            y[3:6] = K_gp + k_inc - c.k_mean
+            y[ATTRACTOR] += dx_inc
+            y[STIFFNESS] = K_gp + k_inc - c.k_mean
             self._append(x, y, k)
         else:
             e = np.zeros(g.alpha.shape[1])
-            e[:3], e[3:6] = dx_inc, k_inc
+            e[ATTRACTOR], e[STIFFNESS] = dx_inc, k_inc
             if c.correction_rule == "pseudoinverse":
-                self._spread(k, e)
-            else:
-                g.update_targets(np.outer(k / g.max_variance, e), np.outer(w / g.max_variance, e))
+                self._spread(s, e)
+            else:  # kernel rule: y ← y + k* eᵀ/Σ_max
+                g.shift_targets(s, e, g.max_variance)
         self._n_corrections += 1
         self._n_appended += int(appended)
         return CorrectionResult(bool(appended), dx_inc, k_inc)
@@ -259,25 +269,28 @@ class Policy:
         k = covariance_row(x, g.X, g.inv_l2, g.signal_variance)
         mean = k @ g.alpha
         y = mean.copy()
-        y[:3] = 0.0
-        y[3:6] = c.goal_stiffness - c.k_mean
+        y[ATTRACTOR] = 0.0
+        y[STIFFNESS] = c.goal_stiffness - c.k_mean
         self._append(x, y, k)
         if c.goal_rule == "exact":  # make the label hold: spread the residual at x with eq. 3
             k2 = covariance_row(x, g.X, g.inv_l2, g.signal_variance)
             residual = np.zeros(g.alpha.shape[1])
             residual[:6] = y[:6] - k2 @ g.alpha[:, :6]
-            self._spread(k2, residual)
+            self._spread(g.solved(k2), residual)
         self._n_corrections += 1
         self._n_appended += 1
-        K_gp = np.clip(c.k_mean + mean[3:6], c.k_min, c.k_max)
-        return CorrectionResult(True, -mean[:3], c.goal_stiffness - K_gp)
+        K_gp = np.clip(c.k_mean + mean[STIFFNESS], c.k_min, c.k_max)
+        return CorrectionResult(True, -mean[ATTRACTOR], c.goal_stiffness - K_gp)
 
-    def _spread(self, k: np.ndarray, e: np.ndarray) -> None:
-        """Paper eq. 3: y ← y + A⁺e with A = k*ᵀ(K+σ²I)⁻¹ (1×n), so μ(x) moves by exactly e (d,)."""
+    def _spread(self, s, e: np.ndarray) -> None:
+        """Paper eq. 3: y ← y + A⁺e with A = k*ᵀ(K+σ²I)⁻¹ (1×n), so μ(x) moves by exactly e (d,).
+
+        s = gp.solved(k*), so s.Wv = Aᵀ; A⁺ = Aᵀ/|A|², and α moves by (K+σ²I)⁻¹Aᵀ eᵀ/|A|².
+        """
         g = self._gp
-        w = g.solve(k)  # Aᵀ
+        w = s.Wv  # Aᵀ
         ww = float(w @ w)
-        g.update_targets(np.outer(w / ww, e), np.outer(g.solve(w) / ww, e))
+        g.shift_targets(g.solved(w), e, ww)
 
     def _append(self, x: np.ndarray, y: np.ndarray, k: np.ndarray) -> None:
         schur = self._gp.append(x, y)

@@ -2,16 +2,21 @@
 
 L-BFGS-B with the analytic gradient inside log-space bounds, started once from the
 given θ0 and then from ``n_restarts`` points drawn log-uniformly in the bounds with a
-seeded generator; the best optimum wins (like scikit-learn's ``n_restarts_optimizer``).
+seeded generator; the best converged optimum wins (like scikit-learn's ``n_restarts_optimizer``, which
+also warns about runs that did not converge).
 """
 
 from __future__ import annotations
+
+import logging
 
 import numpy as np
 from scipy.optimize import minimize
 
 from .errors import ConfigError, NumericalError
 from .gp import GaussianProcess
+
+log = logging.getLogger("ilosa.training")
 
 
 def train(X, Y, theta0, bounds, n_restarts: int = 20, seed: int = 0,
@@ -37,11 +42,20 @@ def train(X, Y, theta0, bounds, n_restarts: int = 20, seed: int = 0,
 
     rng = np.random.default_rng(seed)
     starts = [theta0] + [rng.uniform(b[:, 0], b[:, 1]) for _ in range(int(n_restarts))]
-    best_theta, best_value = None, np.inf
+    # (converged, −lml): an optimiser run that reports success beats any that does not; among equals the
+    # lower negative likelihood wins. A run that stopped without converging (iteration limit, a failed
+    # line search) counts only when no start converged, and then with a warning.
+    best_theta, best_key, best_message = None, (False, np.inf), ""
     for start in starts:
         res = minimize(objective, start, jac=True, method="L-BFGS-B", bounds=b)
-        if res.fun < best_value:
-            best_theta, best_value = res.x, float(res.fun)
+        value = float(res.fun)
+        if not np.isfinite(value):
+            continue
+        key = (bool(res.success), value)
+        if best_theta is None or (key[0] and not best_key[0]) or (key[0] == best_key[0] and value < best_key[1]):
+            best_theta, best_key, best_message = res.x, key, str(res.message)
     if best_theta is None:
         raise NumericalError("training failed: the likelihood was not finite from any start")
+    if not best_key[0]:
+        log.warning("training: no optimiser run converged; keeping the best unconverged one (%s)", best_message)
     return GaussianProcess.from_theta(best_theta, jitter).fit(probe.X, probe.Y)

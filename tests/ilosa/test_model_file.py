@@ -74,8 +74,8 @@ def _rewrite(path, out, header_change=None, array_change=None):
 def test_wrong_version_format_and_checksum(policy, tmp_path):
     path = tmp_path / "p.npz"
     policy.save(path)
-    _rewrite(path, tmp_path / "v.npz", header_change=lambda h: h.update(version=2))
-    with pytest.raises(ModelFileError, match="version 2"):
+    _rewrite(path, tmp_path / "v.npz", header_change=lambda h: h.update(version=3))
+    with pytest.raises(ModelFileError, match="version 3"):
         Policy.load(tmp_path / "v.npz")
     _rewrite(path, tmp_path / "f.npz", header_change=lambda h: h.update(format="other"))
     with pytest.raises(ModelFileError, match="format"):

@@ -1,0 +1,103 @@
+"""LAPACK/BLAS on the leading n×n block of a larger Fortran-ordered buffer, without copying it.
+
+A Cholesky factor that grows in place lives in a (cap, cap) Fortran array of which only the
+leading (n, n) block is used. scipy's f2py wrappers (``cho_solve``, ``solve_triangular``,
+``cholesky``) accept only contiguous arrays and would copy that non-contiguous view on every
+call, O(n²) each time. The functions here call the very routines those wrappers call
+(``dpotrf``; ``dtrsm``, which ``dtrtrs`` and ``dpotrs`` use for the solves) through the function
+pointers scipy exports in ``scipy.linalg.cython_lapack`` / ``cython_blas``, passing the buffer's
+leading dimension ``lda = cap``. OpenBLAS packs A into its own panels, so the results are the
+same bits as scipy's wrappers give on a contiguous copy (tested in tests/ilosa/test_lapack.py).
+
+Shapes: ``a`` (cap, cap) float64 Fortran-ordered, lower triangle of its (n, n) block used;
+``b`` (n,) or (n, k) float64 Fortran-ordered (contiguous), solved in place.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+from scipy.linalg import cython_blas, cython_lapack
+
+from .errors import NumericalError
+
+_P = ctypes.c_void_p
+
+
+def _function(module, name: str, nargs: int):
+    capsule = module.__pyx_capi__[name]
+    get_name = ctypes.pythonapi.PyCapsule_GetName
+    get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
+    get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
+    get_pointer.restype, get_pointer.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
+    return ctypes.CFUNCTYPE(None, *([_P] * nargs))(get_pointer(capsule, get_name(capsule)))
+
+
+_dtrsm = _function(cython_blas, "dtrsm", 11)
+_dpotrf = _function(cython_lapack, "dpotrf", 5)
+_dtrtrs = _function(cython_lapack, "dtrtrs", 10)
+_CHARS = {c: ctypes.create_string_buffer(c) for c in (b"L", b"N", b"T")}
+_ONE = ctypes.c_double(1.0)
+
+
+def _check(a: np.ndarray, n: int) -> None:
+    if a.dtype != np.float64 or not a.flags.f_contiguous or a.ndim != 2 or not (0 <= n <= min(a.shape)):
+        raise ValueError(f"need a Fortran-ordered float64 (cap, cap) buffer with n <= cap, got "
+                         f"{a.dtype} {a.shape} n={n}")
+
+
+def cholesky_inplace(a: np.ndarray, n: int) -> None:
+    """Overwrite the lower triangle of a[:n, :n] with its Cholesky factor L (L Lᵀ = A); the upper is not read."""
+    _check(a, n)
+    if n == 0:
+        return
+    nn, lda, info = ctypes.c_int(n), ctypes.c_int(a.shape[0]), ctypes.c_int(0)
+    _dpotrf(ctypes.addressof(_CHARS[b"L"]), ctypes.addressof(nn), a.ctypes.data, ctypes.addressof(lda),
+            ctypes.addressof(info))
+    if info.value != 0:
+        raise NumericalError(f"Cholesky factorisation failed: leading minor {info.value} of {n} is not "
+                             "positive definite (dpotrf info > 0)")
+
+
+def _rhs(b: np.ndarray, n: int) -> int:
+    if b.dtype != np.float64 or not b.flags.f_contiguous or b.shape[0] != n or b.ndim not in (1, 2):
+        raise ValueError(f"right-hand side must be Fortran-ordered float64 with {n} rows, got {b.dtype} {b.shape}")
+    return 1 if b.ndim == 1 else b.shape[1]
+
+
+def solve_lower(a: np.ndarray, n: int, b: np.ndarray, transpose: bool = False) -> np.ndarray:
+    """Solve L z = b (or Lᵀ z = b with transpose) in place for L = tril(a[:n, :n]) by ``dtrsm``; returns b.
+
+    Two of these (plain, then transposed) are bit for bit ``cho_solve`` (LAPACK ``dpotrs``).
+    b: (n,) or (n, k) float64, Fortran-contiguous (a 1-D array is); O(n² k).
+    """
+    _check(a, n)
+    k = _rhs(b, n)
+    if n == 0 or k == 0:
+        return b
+    m, nrhs, lda, ldb = ctypes.c_int(n), ctypes.c_int(k), ctypes.c_int(a.shape[0]), ctypes.c_int(n)
+    _dtrsm(ctypes.addressof(_CHARS[b"L"]), ctypes.addressof(_CHARS[b"L"]),
+           ctypes.addressof(_CHARS[b"T" if transpose else b"N"]), ctypes.addressof(_CHARS[b"N"]),
+           ctypes.addressof(m), ctypes.addressof(nrhs), ctypes.addressof(_ONE), a.ctypes.data,
+           ctypes.addressof(lda), b.ctypes.data, ctypes.addressof(ldb))
+    return b
+
+
+def solve_lower_trtrs(a: np.ndarray, n: int, b: np.ndarray, transpose: bool = False) -> np.ndarray:
+    """:func:`solve_lower` by LAPACK ``dtrtrs``, bit for bit ``scipy.linalg.solve_triangular(lower=True)``.
+
+    OpenBLAS implements ``dtrtrs`` itself (a triangular-vector kernel for one right-hand side), so
+    its last bits differ from ``dtrsm``'s; both are kept so that each caller keeps the bits it had.
+    """
+    _check(a, n)
+    k = _rhs(b, n)
+    if n == 0 or k == 0:
+        return b
+    nn, nrhs, lda, ldb, info = ctypes.c_int(n), ctypes.c_int(k), ctypes.c_int(a.shape[0]), ctypes.c_int(n), ctypes.c_int(0)
+    _dtrtrs(ctypes.addressof(_CHARS[b"L"]), ctypes.addressof(_CHARS[b"T" if transpose else b"N"]),
+            ctypes.addressof(_CHARS[b"N"]), ctypes.addressof(nn), ctypes.addressof(nrhs), a.ctypes.data,
+            ctypes.addressof(lda), b.ctypes.data, ctypes.addressof(ldb), ctypes.addressof(info))
+    if info.value != 0:
+        raise NumericalError(f"triangular solve failed: diagonal entry {info.value} of {n} is zero (dtrtrs)")
+    return b
