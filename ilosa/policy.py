@@ -56,7 +56,7 @@ class Policy:
         # scaled coordinates about X[0] for the O(n) kernel row of query(): |a−b|² = |a|² + |b|² − 2a·b
         self._origin = gp.X[0].copy()
         self._Xs = (gp.X - self._origin) / gp.lengthscales
-        self._Xs_n2 = np.einsum("ij,ij->i", self._Xs, self._Xs)
+        self._Xs_h = -0.5 * np.einsum("ij,ij->i", self._Xs, self._Xs)  # −½|X_s|²
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -176,14 +176,18 @@ class Policy:
         return cross_covariance(X, self._lr.Z, g.lengthscales, g.signal_variance)
 
     def _kernel_row(self, x: np.ndarray) -> np.ndarray:
-        """k(X, x) (n,) from cached scaled coordinates; relative error ~1e-15 against covariance_row."""
+        """k(X, x) (n,) from cached scaled coordinates; relative error ~1e-15 against covariance_row.
+
+        e = (−½|X_s|² − ½|x_s|²) + X_s x_s = −½|X_s − x_s|², clipped at 0, then k = s² exp(e). The factors
+        −½ and 2 are powers of two, so e is bit for bit −½ times the plain |a|² + |b|² − 2a·b.
+        """
         xs = (x - self._origin) / self._gp.lengthscales
-        sq = self._Xs_n2 + float(xs @ xs) - 2.0 * (self._Xs @ xs)
-        np.maximum(sq, 0.0, out=sq)
-        sq *= -0.5
-        np.exp(sq, out=sq)
-        sq *= self._gp.signal_variance
-        return sq
+        e = self._Xs_h + (-0.5 * float(xs @ xs))
+        e += self._Xs @ xs
+        np.minimum(e, 0.0, out=e)
+        np.exp(e, out=e)
+        e *= self._gp.signal_variance
+        return e
 
     def query(self, x) -> PolicyCommand:
         """The command at end-effector position x (3,) [m] (paper Alg. 1, ll. 21-25)."""
@@ -297,7 +301,7 @@ class Policy:
         self._lr.append(self._gp, k, schur)
         xs = (x - self._origin) / self._gp.lengthscales
         self._Xs = np.vstack([self._Xs, xs])
-        self._Xs_n2 = np.append(self._Xs_n2, xs @ xs)
+        self._Xs_h = np.append(self._Xs_h, -0.5 * (xs @ xs))
 
     # ------------------------------------------------------------------- model file
     def save(self, path) -> None:

@@ -104,3 +104,44 @@ def test_bad_arguments_raise():
         gp.predict(np.zeros((1, 3)))
     with pytest.raises(ConfigError, match="shape"):
         gp.fit(np.zeros((4, 2)), np.zeros(4))
+
+
+def test_factor_grows_in_place_and_still_matches_sklearn(rng):
+    """Appends beyond the buffer's capacity (several doublings) keep the factor exact."""
+    X, Y = data(140, rng)
+    gp = GaussianProcess(LS, S2, SN2).fit(X[:4], Y[:4])
+    caps = {gp.capacity}
+    for i in range(4, 140):
+        gp.append(X[i], Y[i])
+        caps.add(gp.capacity)
+    assert caps == {16, 32, 64, 128, 256} and gp.n == 140 and gp.n_fit == 4
+    check_against_sklearn(gp, X, Y, rng)
+    K = sk(X, Y).kernel_(X) + 1e-10 * np.eye(140)
+    np.testing.assert_allclose(gp.L @ gp.L.T, K, rtol=0, atol=1e-14)
+
+
+def test_fitted_state_is_read_only_and_rank_one_shifts_need_the_gps_own_solve(rng):
+    X, Y = data(30, rng)
+    gp = GaussianProcess(LS, S2, SN2).fit(X, Y)
+    for name in ("X", "Y", "alpha", "lengthscales"):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(gp, name)[0] = 1.0
+    for name in ("X", "Y", "alpha", "L", "n"):
+        with pytest.raises(AttributeError):
+            setattr(gp, name, np.zeros(3))
+    with pytest.raises(AttributeError, match="fixed"):
+        gp.noise_variance = 1.0
+    v = rng.normal(size=30)
+    e = np.array([1.0, 2.0, 3.0])
+    s = gp.solved(v)
+    gp.shift_targets(s, e, 2.0)
+    np.testing.assert_allclose(gp.Y, Y + np.outer(v / 2.0, e), rtol=1e-14)
+    check_against_sklearn(gp, X, gp.Y, rng)  # α followed Y: sklearn refitted on the new targets agrees
+    other = GaussianProcess(LS, S2, SN2).fit(X, Y)
+    with pytest.raises(IlosaError, match="shift_targets"):
+        gp.shift_targets(other.solved(v), e, 2.0)  # another GP's solve
+    gp.append(X[0] + 0.3, Y[0])
+    with pytest.raises(IlosaError, match="current factor"):
+        gp.shift_targets(s, e, 2.0)  # solved before the factor changed
+    with pytest.raises(ConfigError, match="divisor"):
+        gp.shift_targets(gp.solved(np.ones(31)), e, 0.0)
