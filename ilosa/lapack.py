@@ -9,13 +9,20 @@ pointers scipy exports in ``scipy.linalg.cython_lapack`` / ``cython_blas``, pass
 leading dimension ``lda = cap``. OpenBLAS packs A into its own panels, so the results are the
 same bits as scipy's wrappers give on a contiguous copy (tested in tests/ilosa/test_lapack.py).
 
+OpenBLAS's threaded dpotrf sums in an order that depends on its thread count (measured: the factor of
+250 points differs in its last bits between 1 and 2 threads), so :func:`blas_threads` and
+:func:`using_blas_threads` let a model file record the writer's setting and the reader repeat it.
+
 Shapes: ``a`` (cap, cap) float64 Fortran-ordered, lower triangle of its (n, n) block used;
 ``b`` (n,) or (n, k) float64 Fortran-ordered (contiguous), solved in place.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import re
+from pathlib import Path
 
 import numpy as np
 from scipy.linalg import cython_blas, cython_lapack
@@ -101,3 +108,49 @@ def solve_lower_trtrs(a: np.ndarray, n: int, b: np.ndarray, transpose: bool = Fa
     if info.value != 0:
         raise NumericalError(f"triangular solve failed: diagonal entry {info.value} of {n} is zero (dtrtrs)")
     return b
+
+
+_THREAD_FUNCTIONS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                     ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                     ("openblas_get_num_threads", "openblas_set_num_threads"))
+
+
+def _openblas_controls() -> list[tuple[str, object, object]]:
+    """(library file name, get, set) for every OpenBLAS this process has loaded (numpy's, scipy's); Linux only."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return []
+    controls = []
+    for path in sorted(set(re.findall(r"(/\S*openblas\S*\.so[.\d]*)$", maps, flags=re.M))):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get, set_ in _THREAD_FUNCTIONS:
+            if hasattr(lib, get) and hasattr(lib, set_):
+                getter, setter = getattr(lib, get), getattr(lib, set_)
+                getter.restype, getter.argtypes = ctypes.c_int, []
+                setter.restype, setter.argtypes = None, [ctypes.c_int]
+                controls.append((Path(path).name.split("-")[0], getter, setter))
+                break
+    return controls
+
+
+def blas_threads() -> dict[str, int]:
+    """Thread count of each loaded OpenBLAS, by library name (empty where it cannot be read)."""
+    return {name: int(get()) for name, get, _ in _openblas_controls()}
+
+
+@contextlib.contextmanager
+def using_blas_threads(counts: dict[str, int] | None):
+    """Run the block with the given OpenBLAS thread counts (those of :func:`blas_threads`), then restore."""
+    controls = [(name, get, set_) for name, get, set_ in _openblas_controls() if counts and name in counts]
+    before = [(set_, int(get())) for _, get, set_ in controls]
+    try:
+        for name, _, set_ in controls:
+            set_(max(1, int(counts[name])))
+        yield
+    finally:
+        for set_, n in before:
+            set_(n)

@@ -6,7 +6,7 @@ array ``header``, the UTF-8 JSON text
     {"format": "ilosa-policy", "version": 2,
      "config": {...PolicyConfig.to_dict()...},
      "hyperparameters": {...}, "alpha_stable": float, "counters": {"n_corrections", "n_appended"},
-     "n_fit": int, "arrays": {name: [dtype, shape]}, "sha256": hex digest}
+     "n_fit": int, "blas_threads": {library: int}, "arrays": {name: [dtype, shape]}, "sha256": hex digest}
 
 Arrays: X (n, 3) inputs [m] in the order they entered the GP; Y (n, d) targets (Δx [m],
 K − K_mean [N/m], q − q̄ [rad]); alpha (n, d) = (K+σ²I)⁻¹Y as the writing process held it;
@@ -17,8 +17,11 @@ What is not stored, and why a restart is still bit-identical. The Cholesky facto
 low-rank variance cache depend on X and the kernel only, never on the targets. The writer built
 them by one ``fit`` of X[:n_fit] (LAPACK dpotrf) followed by one block update per appended point
 X[n_fit:], in order; the reader does exactly the same computations on the same inputs, so it gets
-the same bits (OpenBLAS is deterministic for a given input and thread count, and its dpotrf/dtrsm
-pack their operands, so the buffer's leading dimension does not matter; tested). A factorisation of
+the same bits. OpenBLAS is deterministic for a given input and thread count, and its dpotrf/dtrsm
+pack their operands, so the buffer's leading dimension does not matter; but its threaded dpotrf
+sums in a thread-count-dependent order, so the header records the writer's OpenBLAS thread counts
+(``blas_threads``, :func:`ilosa.lapack.blas_threads`) and the reader rebuilds under the same ones
+(tested with a writer on 1 thread and a reader on the default). A factorisation of
 all n points at once would *not* be bit-identical to the incrementally grown factor (the sums run in
 another order), which is why ``n_fit`` is stored. Y and α are stored because corrections change them
 by rank-one terms whose rounding a recomputation would not repeat. The file is then
@@ -50,6 +53,7 @@ from .config import PolicyConfig
 from .errors import IlosaError, ModelFileError
 from .gp import GaussianProcess
 from .kernel import covariance_row
+from .lapack import blas_threads, using_blas_threads
 
 FORMAT = "ilosa-policy"
 VERSION = 2
@@ -85,7 +89,7 @@ def save_policy(policy, path) -> None:
         "format": FORMAT, "version": VERSION, "config": policy.config.to_dict(),
         "hyperparameters": policy.hyperparameters, "alpha_stable": policy.stabilising_gain,
         "counters": {"n_corrections": policy.n_corrections, "n_appended": policy.n_appended},
-        "n_fit": g.n_fit,
+        "n_fit": g.n_fit, "blas_threads": blas_threads(),
         "arrays": {k: [str(v.dtype), list(v.shape)] for k, v in arrays.items()},
         "sha256": _digest(arrays),
     }
@@ -225,14 +229,18 @@ def load_policy(path):
         n_fit = n if header["version"] == 1 else int(header["n_fit"])
         if not 1 <= n_fit <= n:
             raise ModelFileError(f"{path}: n_fit {n_fit} outside 1..{n}")
-        gp = GaussianProcess([lx, ly, lz], s2, sn2, config.jitter).fit(X[:n_fit], Y[:n_fit])
+        threads = header.get("blas_threads", {})
+        if not isinstance(threads, dict) or not all(isinstance(v, int) and 1 <= v <= 4096 for v in threads.values()):
+            raise ModelFileError(f"{path}: blas_threads must map library names to 1..4096, got {threads!r}")
         q_mean = np.array(data["nullspace_mean"]) if data["nullspace_mean"].size else None
         c = header["counters"]
-        policy = Policy(gp, config, q_mean, alpha_stable=float(header["alpha_stable"]),
-                        n_corrections=int(c["n_corrections"]), n_appended=int(c["n_appended"]))
-        for i in range(n_fit, n):  # the writer's appends, in order: the same factor and cache, bit for bit
-            k = covariance_row(X[i], gp.X, gp.inv_l2, gp.signal_variance)
-            policy._append(X[i], Y[i], k)
+        with using_blas_threads(threads):  # OpenBLAS's threaded dpotrf sums in a thread-count-dependent order
+            gp = GaussianProcess([lx, ly, lz], s2, sn2, config.jitter).fit(X[:n_fit], Y[:n_fit])
+            policy = Policy(gp, config, q_mean, alpha_stable=float(header["alpha_stable"]),
+                            n_corrections=int(c["n_corrections"]), n_appended=int(c["n_appended"]))
+            for i in range(n_fit, n):  # the writer's appends, in order: the same factor and cache, bit for bit
+                k = covariance_row(X[i], gp.X, gp.inv_l2, gp.signal_variance)
+                policy._append(X[i], Y[i], k)
         gp.restore_targets(np.array(Y, order="K"), np.array(alpha, order="K"))
         return policy
     except ModelFileError:

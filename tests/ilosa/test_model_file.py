@@ -258,3 +258,40 @@ def test_compressed_members_are_refused_without_expanding_them(policy, tmp_path)
     finally:
         tracemalloc.stop()
     assert peak < 16 * 2**20
+
+
+_WRITER = """
+import sys, numpy as np
+sys.path.insert(0, {root!r})
+from ilosa import Policy
+from tests.ilosa.conftest import curve
+demos = [curve(T=150, seed=s) for s in range(3)]
+p = Policy.from_demonstrations(demos, train=False)
+rng = np.random.default_rng(0)
+for i in range(20):
+    p.correct(demos[0][i] + (0.4 if i % 2 else 0.01), rng.normal(scale=0.003, size=3))
+p.save({path!r})
+Q = np.vstack(demos)[::7] + 0.02
+b = p.query_batch(Q)
+np.savez({out!r}, Q=Q, attractor=b.attractor, stiffness=b.stiffness, variance=b.variance)
+"""
+
+
+def test_a_file_written_with_other_blas_threads_reads_back_bit_identical(tmp_path):
+    """The writer runs OpenBLAS on one thread, this process on its default: the rebuild repeats the writer's
+    thread count, so the loaded policy answers bit for bit what the writer's did."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parents[2])
+    path, out = tmp_path / "w.npz", tmp_path / "answers.npz"
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONPATH=root)
+    subprocess.run([sys.executable, "-c", _WRITER.format(root=root, path=str(path), out=str(out))], env=env,
+                   check=True, timeout=300)
+    q = Policy.load(path)
+    with np.load(out) as ref:
+        b = q.query_batch(ref["Q"])
+        for name in ("attractor", "stiffness", "variance"):
+            np.testing.assert_array_equal(getattr(b, name), ref[name], err_msg=name)
