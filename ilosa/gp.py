@@ -25,7 +25,7 @@ from scipy.linalg import LinAlgError, cho_solve, cholesky
 
 from .errors import ConfigError, IlosaError, NumericalError
 from .kernel import covariance_row, cross_covariance
-from .lapack import cholesky_inplace, solve_lower, solve_lower_trtrs
+from .lapack import cholesky_inplace, solve_lower, solve_lower_trtrs, zeros_buffer
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -67,7 +67,7 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return v
 
 
-_FILL_COLUMNS = 256  # kernel columns computed per block in fit(): bounds the (n, 256, 3) temporary
+_FILL_COLUMNS = 64  # kernel columns computed per block in fit(): bounds the (n, 64, 3) temporaries
 
 
 class GaussianProcess:
@@ -195,7 +195,7 @@ class GaussianProcess:
         # Fortran order, LAPACK's own (a C-ordered L made every triangular solve copy it); the last bits
         # of a solve depend on the layout, and a policy read back from its file must predict bit for bit
         # what the one in memory did
-        buf = np.zeros((max(2 * n, 16), max(2 * n, 16)), order="F")
+        buf = zeros_buffer(max(2 * n, 16))
         for a in range(0, n, _FILL_COLUMNS):
             b = min(a + _FILL_COLUMNS, n)
             buf[a:n, a:b] = cross_covariance(X[a:], X[a:b], self.lengthscales, self.signal_variance)
@@ -234,7 +234,7 @@ class GaussianProcess:
     def _grow(self) -> None:
         """Double the factor's buffer, copying the lower triangle of the used block by column blocks."""
         n, cap = self.n, 2 * self.capacity
-        buf = np.zeros((cap, cap), order="F")
+        buf = zeros_buffer(cap)
         for a in range(0, n, _FILL_COLUMNS):
             b = min(a + _FILL_COLUMNS, n)
             buf[a:n, a:b] = self._Lbuf[a:n, a:b]

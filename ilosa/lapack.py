@@ -154,3 +154,28 @@ def using_blas_threads(counts: dict[str, int] | None):
     finally:
         for set_, n in before:
             set_(n)
+
+
+_MADV_NOHUGEPAGE = 15  # Linux <sys/mman.h>
+
+
+def zeros_buffer(cap: int) -> np.ndarray:
+    """A (cap, cap) Fortran-ordered float64 zero buffer whose untouched pages stay out of resident memory.
+
+    The zeros come lazily from the kernel (calloc of a large block maps zero pages), but numpy asks for
+    2 MiB transparent huge pages on large arrays, and a 2 MiB page spans ~13 columns of a (2·10⁴)²
+    buffer: writing only the lower triangle of the used block then made the whole buffer resident
+    (measured: 1.7 GB instead of 0.4 GB at n = 10⁴). Huge pages are therefore declined for this
+    buffer (madvise MADV_NOHUGEPAGE; Linux only, a no-op elsewhere).
+    """
+    buf = np.zeros((cap, cap), order="F")
+    if buf.nbytes >= 1 << 22:
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            page = 4096
+            start = buf.ctypes.data // page * page
+            libc.madvise(ctypes.c_void_p(start), ctypes.c_size_t(buf.ctypes.data + buf.nbytes - start),
+                         ctypes.c_int(_MADV_NOHUGEPAGE))
+        except (OSError, AttributeError):
+            pass
+    return buf
