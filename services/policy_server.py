@@ -41,9 +41,12 @@ import os
 import queue
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
+
+import numpy as np
 
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import ConfigError, IlosaError
@@ -60,6 +63,9 @@ from .session import (Node, Reply, add_session_arguments, session_options_from_a
 log = logging.getLogger("ilosa.policy")
 
 CLOCKS = ("realtime", "lockstep")
+#: realtime: button events applied per tick (more are counted and dropped), inbox items handled per tick
+MAX_BUTTONS_PER_TICK = 8
+MAX_INBOX_PER_TICK = 64
 
 
 @dataclass(frozen=True)
@@ -132,9 +138,25 @@ class PolicyServer:
         self.cmd = node.sender(self.keys.cmd_impedance, "impedance", block=cfg.clock == "lockstep")
         self.status = node.sender(self.keys.policy_status, "policy_status")
         self.events = node.sender(self.keys.events("policy"), "event", block=True)
-        node.subscribe(self.keys.state, "state", lambda _k, m: self._inbox.put(("state", m)))
-        node.subscribe(self.keys.teleop_feedback, "feedback", lambda _k, m: self._inbox.put(("feedback", m)))
-        node.subscribe(self.keys.teleop_buttons, "buttons", lambda _k, m: self._inbox.put(("buttons", m)))
+        self.feedback_coalesced = 0  # realtime: feedback messages merged into another one of the same tick
+        self.buttons_dropped = 0  # realtime: button events beyond MAX_BUTTONS_PER_TICK in one tick
+        self._worker: ThreadPoolExecutor | None = None
+        self._training_replies: list[Reply] = []  # realtime: 'train' requests answered once training is done
+        if cfg.clock == "lockstep":  # every message in order through the inbox: a seed fixes every number
+            node.subscribe(self.keys.state, "state", lambda _k, m: self._inbox.put(("state", m)))
+            node.subscribe(self.keys.teleop_feedback, "feedback", lambda _k, m: self._inbox.put(("feedback", m)))
+            node.subscribe(self.keys.teleop_buttons, "buttons", lambda _k, m: self._inbox.put(("buttons", m)))
+        else:  # bounded slots: the newest state, the sum of the tick's feedback, a few buttons
+            self._slot = threading.Lock()
+            self._rt_state: tuple[dict, float] | None = None
+            self._rt_feedback = np.zeros(3)
+            self._rt_feedback_n = 0
+            self._rt_buttons: list[dict] = []
+            node.subscribe(self.keys.state, "state", self._on_state_rt)
+            node.subscribe(self.keys.teleop_feedback, "feedback", self._on_feedback_rt)
+            node.subscribe(self.keys.teleop_buttons, "buttons", self._on_buttons_rt)
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy-background")
+            self.session.background = lambda fit, done: self._in_background(fit, done, self.session.training_failed)
         node.watch_liveliness(self.keys.lockstep_all, self._on_participant)
         for verb in POLICY_VERBS:
             node.serve(self.keys.policy_ctl(verb), self._ctl_handler(verb))
@@ -149,7 +171,48 @@ class PolicyServer:
     def mode(self) -> str:
         return self.session.mode
 
-    # -- zenoh-thread entry points (they only enqueue) ------------------------------------------
+    # -- zenoh-thread entry points (they only enqueue or fill a slot) --------------------------
+    def _on_state_rt(self, _key: str, msg: dict) -> None:
+        with self._slot:
+            self._rt_state = (msg, time.monotonic())
+
+    def _on_feedback_rt(self, _key: str, msg: dict) -> None:
+        """Coalesce: a tick applies the sum of its feedback increments once (each axis within [-1, 1] m)."""
+        with self._slot:
+            self._rt_feedback += msg["translation"]
+            self._rt_feedback_n += 1
+
+    def _on_buttons_rt(self, _key: str, msg: dict) -> None:
+        with self._slot:
+            if msg["event"] == "none":
+                return
+            if len(self._rt_buttons) < MAX_BUTTONS_PER_TICK:
+                self._rt_buttons.append(msg)
+            else:
+                self.buttons_dropped += 1
+
+    def _take_rt(self) -> tuple[dict | None, float, list[dict], list[dict]]:
+        """The newest state, when it came, this tick's feedback (at most one, coalesced) and buttons."""
+        with self._slot:
+            state, at = self._rt_state if self._rt_state is not None else (None, -math.inf)
+            feedback = []
+            if self._rt_feedback_n:
+                feedback = [{"translation": np.clip(self._rt_feedback, -1.0, 1.0)}]
+                self.feedback_coalesced += self._rt_feedback_n - 1
+                self._rt_feedback, self._rt_feedback_n = np.zeros(3), 0
+            buttons, self._rt_buttons = self._rt_buttons, []
+        return state, at, feedback, buttons
+
+    def _in_background(self, job: Callable[[], Any], done: Callable[[Any], None],
+                       failed: Callable[[BaseException], None]) -> None:
+        """Run ``job()`` on the background thread; then ``done(result)`` or ``failed(error)`` on this one."""
+        future = self._worker.submit(job)
+        future.add_done_callback(lambda f: self._inbox.put(("done", (f, done, failed))))
+
+    def close(self) -> None:
+        if self._worker is not None:
+            self._worker.shutdown(wait=False, cancel_futures=True)
+
     def _on_participant(self, key: str, alive: bool) -> None:
         role = self.keys.last_chunk(key)
         with self._plock:
@@ -175,13 +238,7 @@ class PolicyServer:
             self.save(str(self.data.target(name, (".npz",))))
             return {"path": name}
         if verb == "load":
-            name = request.get("path")
-            if name is None:
-                if not self.cfg.model_path:
-                    raise ConfigError("load needs a 'path' (no --model given)")
-                path = self.cfg.model_path
-            else:
-                path = str(self.data.source(name, (".npz",)))
+            name, path = self._load_path(request)
             self._install(self._read_model(path, name), path)
             return {"n_points": self.policy.size}
         if verb == "status":
@@ -202,6 +259,29 @@ class PolicyServer:
         finally:
             self._publish_events()
         return {"mode": self.mode, "demos": len(self.session.demos)}
+
+    def _load_path(self, request: dict[str, Any]) -> tuple[object, str]:
+        """(the request's name, the file to read) of a ``load``; DataPathError if it is not in the data dir."""
+        name = request.get("path")
+        if name is None:
+            if not self.cfg.model_path:
+                raise ConfigError("load needs a 'path' (no --model given)")
+            return None, self.cfg.model_path
+        return name, str(self.data.source(name, (".npz",)))
+
+    def _load_in_background(self, request: dict[str, Any], reply: Reply) -> None:
+        """Realtime ``load``: the file is read and checked off the control thread, installed on it."""
+        try:
+            name, path = self._load_path(request)
+        except IlosaError as exc:
+            reply.answer(lambda: _raise(exc))
+            return
+
+        def done(policy: Policy) -> None:
+            self._install(policy, path)
+            reply.answer(lambda: {"n_points": policy.size})
+
+        self._in_background(lambda: self._read_model(path, name), done, lambda exc: reply.answer(lambda: _raise(exc)))
 
     @staticmethod
     def _read_model(path: str, name: object = None) -> Policy:
@@ -302,6 +382,8 @@ class PolicyServer:
         return {"t": self.session.now, **self.session.status(), "rate_hz": float(rate), "overruns": self.overruns,
                 "counters": {**self.session.counters, "states_stale": self.states_stale,
                              "feedback_dropped_stale": self.feedback_dropped,
+                             **({"feedback_coalesced": self.feedback_coalesced, "buttons_dropped": self.buttons_dropped}
+                                if self._worker is not None else {}),
                              **self.node.dropped.snapshot()}}
 
     # -- loops -----------------------------------------------------------------------------------------
@@ -319,7 +401,29 @@ class PolicyServer:
             self._last_buttons_seq[value["source"]] = value["seq"]
         elif kind == "ctl":
             verb, request, reply = value
-            reply.answer(lambda: self._do_ctl(verb, request, state))
+            if verb == "load" and self._worker is not None:
+                self._load_in_background(request, reply)
+            elif verb == "train" and self._worker is not None:
+                try:
+                    result = self._do_ctl(verb, request, state)
+                except Exception as exc:  # handed to the asker like any other answer
+                    reply.answer(lambda: _raise(exc))
+                else:
+                    if self.mode == "training":  # answered when the background fit is done (below)
+                        self._training_replies.append(reply)
+                    else:
+                        reply.answer(lambda: result)
+            else:
+                reply.answer(lambda: self._do_ctl(verb, request, state))
+        elif kind == "done":  # a background job finished: apply its result here, on the control thread
+            future, done, failed = value
+            exc = future.exception() if not future.cancelled() else IlosaError("cancelled at shutdown")
+            (failed(exc) if exc is not None else done(future.result()))
+            self._publish_events()
+            if self.mode != "training":
+                for waiting in self._training_replies:
+                    waiting.answer(lambda: {"mode": self.mode})
+                self._training_replies = []
         return None
 
     def run(self, stop: threading.Event) -> None:
@@ -356,18 +460,14 @@ class PolicyServer:
         period = 1.0 / self.cfg.rate_hz
         deadline = time.monotonic()
         latest: dict | None = None
-        latest_at = -math.inf
         while not stop.is_set():
-            while True:
+            for _ in range(MAX_INBOX_PER_TICK):  # control requests and finished background jobs
                 try:
                     kind, value = self._inbox.get_nowait()
                 except queue.Empty:
                     break
-                new = self._dispatch(kind, value, latest)
-                if new is not None:
-                    latest, latest_at = new, time.monotonic()
-            feedback = self._feedback.pop(-1, [])
-            buttons, self._buttons = self._buttons, []
+                self._dispatch(kind, value, latest)
+            latest, latest_at, feedback, buttons = self._take_rt()
             if latest is not None and time.monotonic() - latest_at <= self.cfg.state_timeout_s:
                 self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
                 self.tick(latest, feedback, buttons)
@@ -382,6 +482,10 @@ class PolicyServer:
                 self.overruns += 1
                 if delay < -10 * period:  # far behind (e.g. after training): resynchronise
                     deadline = time.monotonic()
+
+
+def _raise(exc: BaseException):
+    raise exc
 
 
 def open_journal(path: str | None, load: str | None, policy: Policy | None,
@@ -503,6 +607,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             server.run(stop)
         finally:
+            server.close()
             if cfg.model_path and server.policy is not None:
                 try:
                     server.save()

@@ -55,6 +55,8 @@ class TeachingSession:
                  on_trained: Callable[[], None] | None = None) -> None:
         self.policy_config, self.policy, self.record_hz, self.seed = policy_config, policy, record_hz, seed
         self.journal, self.on_trained = journal, on_trained
+        #: runs a training fit off the caller's thread (see :meth:`train`); None: fit in place
+        self.background: Callable[[Callable[[], Policy], Callable[[Policy], None]], None] | None = None
         self.mode = "trained" if policy is not None else "idle"
         self.demos: list[list[np.ndarray]] = []
         self.demo_joints: list[list[np.ndarray]] = []
@@ -173,6 +175,10 @@ class TeachingSession:
         """Train on every recorded demonstration that is long enough; refused ones are dropped with a warning.
 
         Raises :class:`EventRefused` (nothing trained, the previous policy kept) when none is left.
+        With :attr:`background` set the fit is handed to it: ``background(fit, done)`` runs ``fit()``
+        (pure: it touches nothing of the session) elsewhere, then calls ``done(policy)`` on the
+        session's own thread; the mode stays ``training`` (commands hold) until then. Without it
+        (lockstep) the fit happens here, so the state that asked for it is answered after training.
         """
         for i in reversed(range(len(self.demos))):
             why = demonstration_problem(self.demonstration(i).x)
@@ -189,7 +195,22 @@ class TeachingSession:
         data = [self.demonstration(i) for i in range(len(self.demos))]
         self.mode = "training"
         t0 = time.perf_counter()
-        self.policy = train_policy(data, self.policy_config, self.seed)
+        config, seed = self.policy_config, self.seed
+
+        def fit() -> Policy:
+            return train_policy(data, config, seed)
+
+        if self.background is not None:
+            self.background(fit, lambda policy: self.finish_training(policy, t0, data))
+            return
+        self.finish_training(fit(), t0, data)
+
+    def finish_training(self, policy: Policy, t0: float, data: list) -> None:
+        """Make the fitted ``policy`` the current one (unless a load or reset came first); see :meth:`train`."""
+        if self.mode != "training":
+            log.info("a training result was dropped: the session left 'training' meanwhile (now %s)", self.mode)
+            return
+        self.policy = policy
         self._set_trained(data)
         self.detach_journal()
         took = time.perf_counter() - t0
@@ -199,6 +220,13 @@ class TeachingSession:
                     hyperparameters={k: float(v) for k, v in self.policy.hyperparameters.items()})
         if self.on_trained is not None:
             self.on_trained()
+
+    def training_failed(self, exc: BaseException) -> None:
+        """A background fit raised: leave ``training`` for the previous mode's successor, say why."""
+        if self.mode == "training":
+            self.mode = "trained" if self.policy is not None else "idle"
+            log.error("training failed, now %s: %s", self.mode, exc)
+            self._event("training_failed", error=str(exc)[:200])
 
     def load(self, policy: Policy, source: str) -> None:
         self.detach_journal()
