@@ -63,7 +63,9 @@ from .session import (Node, Reply, add_session_arguments, session_options_from_a
 log = logging.getLogger("ilosa.policy")
 
 CLOCKS = ("realtime", "lockstep")
-#: realtime: button events applied per tick (more are counted and dropped), inbox items handled per tick
+#: realtime: feedback increments applied per tick (more are summed into the last one), button events
+#: applied per tick (more are counted and dropped), inbox items handled per tick
+MAX_FEEDBACK_PER_TICK = 8
 MAX_BUTTONS_PER_TICK = 8
 MAX_INBOX_PER_TICK = 64
 
@@ -149,8 +151,7 @@ class PolicyServer:
         else:  # bounded slots: the newest state, the sum of the tick's feedback, a few buttons
             self._slot = threading.Lock()
             self._rt_state: tuple[dict, float] | None = None
-            self._rt_feedback = np.zeros(3)
-            self._rt_feedback_n = 0
+            self._rt_feedback: list[np.ndarray] = []
             self._rt_buttons: list[dict] = []
             node.subscribe(self.keys.state, "state", self._on_state_rt)
             node.subscribe(self.keys.teleop_feedback, "feedback", self._on_feedback_rt)
@@ -177,10 +178,14 @@ class PolicyServer:
             self._rt_state = (msg, time.monotonic())
 
     def _on_feedback_rt(self, _key: str, msg: dict) -> None:
-        """Coalesce: a tick applies the sum of its feedback increments once (each axis within [-1, 1] m)."""
+        """Rate limit: a tick applies at most MAX_FEEDBACK_PER_TICK increments; a burst beyond is summed
+        into the last one (applied with each axis clipped to the schema's [-1, 1] m)."""
         with self._slot:
-            self._rt_feedback += msg["translation"]
-            self._rt_feedback_n += 1
+            if len(self._rt_feedback) < MAX_FEEDBACK_PER_TICK:
+                self._rt_feedback.append(np.array(msg["translation"], dtype=float))
+            else:
+                self._rt_feedback[-1] += msg["translation"]
+                self.feedback_coalesced += 1
 
     def _on_buttons_rt(self, _key: str, msg: dict) -> None:
         with self._slot:
@@ -192,14 +197,11 @@ class PolicyServer:
                 self.buttons_dropped += 1
 
     def _take_rt(self) -> tuple[dict | None, float, list[dict], list[dict]]:
-        """The newest state, when it came, this tick's feedback (at most one, coalesced) and buttons."""
+        """The newest state, when it came, this tick's feedback and buttons (bounded in number)."""
         with self._slot:
             state, at = self._rt_state if self._rt_state is not None else (None, -math.inf)
-            feedback = []
-            if self._rt_feedback_n:
-                feedback = [{"translation": np.clip(self._rt_feedback, -1.0, 1.0)}]
-                self.feedback_coalesced += self._rt_feedback_n - 1
-                self._rt_feedback, self._rt_feedback_n = np.zeros(3), 0
+            feedback = [{"translation": np.clip(inc, -1.0, 1.0)} for inc in self._rt_feedback]
+            self._rt_feedback = []
             buttons, self._rt_buttons = self._rt_buttons, []
         return state, at, feedback, buttons
 

@@ -1,7 +1,7 @@
 """Control stays on time under a feedback flood (real plant and policy processes, realtime, loopback).
 
-The policy server applies at most one feedback increment per tick, the sum of what arrived since the
-last one, so a burst of 20,000 costs a tick the same as one message. Measured in robot time: the
+The policy server applies at most MAX_FEEDBACK_PER_TICK (8) feedback increments per tick and sums the
+rest of a burst into the last one, so a burst of 20,000 costs a tick no more than eight messages. Measured in robot time: the
 commands the plant receives answer states whose robot times ``t`` advance by one period (10 ms) per
 tick; the test asserts that no two consecutive commands during and after the burst are further apart
 than one period plus BOUND_S.
@@ -20,6 +20,8 @@ import threading
 import time
 
 import numpy as np
+
+from services.policy_server import MAX_FEEDBACK_PER_TICK
 
 from .procs import Inbox, Mesh, wait_alive
 
@@ -71,7 +73,7 @@ def test_a_burst_of_20000_feedback_messages_stops_commands_for_at_most_a_tick_pl
         assert len(times) > 100 and gaps.max() <= PERIOD_S + BOUND_S, (gaps.max(), np.sort(gaps)[-5:])
         # every message was received and merged, none applied on its own
         applied = st1["n_corrections"] - st0["n_corrections"]
-        assert 0 < applied < N_BURST / 10, applied  # one correction per tick, not one per message
+        assert 0 < applied <= MAX_FEEDBACK_PER_TICK * len(times), applied  # bounded per tick, not one per message
         assert all(p.poll() is None for p in mesh.procs)
     finally:
         mesh.stop()
