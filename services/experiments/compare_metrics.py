@@ -4,9 +4,11 @@
 ``BEFORE`` (an ``ilosa experiment all --runs 1 --seed 0 --out BEFORE`` tree, or an ``ilosa demo --out`` folder),
 loads its twin at the same relative path below ``AFTER`` and walks both JSON documents together. Numbers must
 agree to ``tol`` (absolute, or relative to the larger magnitude where that is above 1), every other value
-exactly, and both must have the same keys. Wall-clock figures and file paths differ between any two runs and
-are skipped: keys named ``wall_s`` or ending in ``_wall_s``, and keys ``model``, ``path``, ``folder``,
-``recording``. Prints one line per difference and a summary; exit 0 when nothing differs, 1 otherwise.
+exactly, and both must have the same keys. What differs between any two runs of the same code is skipped:
+wall-clock figures (keys ``wall_s``, ``wall_time_s`` or ending in ``_wall_s``), file paths (``model``, ``path``,
+``folder``, ``recording``), the demo's process ids (``services``), and two figures of the logger's own
+recording that depend on when it was stopped after the session ended (``messages``, the number of messages
+recorded, and ``session_time_s``, the robot time of the last state recorded). Prints one line per difference and a summary; exit 0 when nothing differs, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import sys
 from pathlib import Path
 from typing import Any, Iterator
 
-SKIPPED = {"wall_s", "model", "path", "folder", "recording"}
+SKIPPED = {"wall_s", "wall_time_s", "model", "path", "folder", "recording", "services", "messages",
+           "session_time_s"}
 
 
 def skipped(key: str) -> bool:
