@@ -4,20 +4,26 @@
 
 - the **torque loop** (:mod:`.loop`), 1 kHz against libfranka, which runs the simulator's impedance law;
 - this **Zenoh side**, as the Node ``plant``, which every ``1/rate_hz`` s takes the loop's newest
-  snapshot, publishes ``state``, asks the hold policy (:func:`services.ros2_bridge.safety.decide`, the
-  project's pure hold rules and their reason codes) what may reach the arm given the newest
+  snapshot, publishes ``state``, asks the hold policy what may reach the arm given the newest
   ``impedance`` command, and swaps the resulting :class:`.loop.Target` into the loop.
 
 Commands are decoded here (not by ``Node.subscribe``), so that a malformed or non-finite one is counted
 (``commands_invalid``) and forces a hold instead of leaving an older command in force; a command only ever
 reaches the loop as a validated :class:`.law.Setpoint`. Command ages are measured in **robot time** (the
 robot time of the newest state when the command arrived), so a simulator running slower than the wall
-clock times out exactly as the robot would. When the policy's liveliness token goes, its command is
-dropped and the arm holds at once (the callback swaps a hold in without waiting for the next tick).
+clock times out exactly as the robot would. When the policy's liveliness token goes, the arm holds at
+once (the callback swaps a hold in without waiting for the next tick).
 
-``plant/status`` carries the hold reason, the robot error if any (``robot_error: reflex: ...`` or
-``robot_error: network: ...``), and the loop statistics. ``sim/ctl/recover`` runs libfranka's
-``automatic_error_recovery`` (never done otherwise); ``sim/ctl/info`` describes the robot.
+The gate is the project's one hold policy, :class:`services.plant.hold.HoldPolicy`, on robot time: the arm
+starts in the latched ``not_resumed`` hold and moves only after ``plant/ctl/resume`` and then a fresh
+command; a robot error latches ``plant_fault``. What passes the gate is shaped as the ROS 2 bridge shapes
+it (:func:`services.ros2_bridge.safety.decide`: stiffness ceiling and rate limit, attractor distance,
+null-space clip); an ``attractor_jump`` found there is reported through the gate.
+
+``plant/status`` carries the hold reason, the robot error if any (``plant_fault: robot_error: reflex: ...``
+or ``...: network: ...``), and the loop statistics. ``plant/ctl/recover`` runs libfranka's
+``automatic_error_recovery`` (never done otherwise), ``plant/ctl/resume`` releases the latched hold,
+``sim/ctl/info`` describes the robot.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ import zenoh
 from ilosa.errors import ConfigError, IlosaError, SchemaError
 
 from .. import schemas
+from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
 from ..ros2_bridge.safety import Command, Measured, decide
 from ..session import Node, SessionOptions, session_options_from_args, setup_logging, stop_on_signals
 from .config import FrankaConfig
@@ -65,7 +72,14 @@ class FrankaBackend:
         self._lock = threading.Lock()
         self._command: Command | None = None
         self._t_command = -math.inf  # robot time at which it arrived
-        self._policy_gone = False
+        self._index = 0  # commands received so far (the hold policy's command index)
+        self._policy_alive = True
+        self._resume = False
+        self._latched_error = ""
+        self.gate = HoldPolicy(HoldConfig(command_timeout_s=cfg.cmd_timeout_s,
+                                          max_state_age_s=cfg.limits.max_state_age, start_latched=True))
+        if cfg.hold_only:
+            self.gate.latch(HoldReason.HOLD_ONLY, "started with --hold-only")
         self.counts = {"commands": 0, "commands_invalid": 0, "commands_forwarded": 0, "states": 0, "ticks": 0,
                        "policy_lost": 0}
         self._last_stiffness = np.zeros(3)
@@ -77,7 +91,8 @@ class FrankaBackend:
         self._rtf_mark: tuple[float, float] | None = None
         self._sub = self.node.session.declare_subscriber(keys.cmd_impedance, self._on_command)
         self.node.watch_liveliness(keys.alive("policy"), self._on_policy_alive)
-        self.node.serve(f"{keys.base}/sim/ctl/recover", self._recover)
+        self.node.serve(f"{keys.base}/plant/ctl/resume", self._on_resume)
+        self.node.serve(f"{keys.base}/plant/ctl/recover", self._recover)
         self.node.serve(keys.sim_ctl("info"), self._info)
 
     # -- zenoh threads --------------------------------------------------------------------------------
@@ -97,27 +112,31 @@ class FrankaBackend:
                           detail=str(exc)[:160])
         with self._lock:
             self._command, self._t_command = cmd, t
-            self._policy_gone = False
+            self._index += 1
             self.counts["commands" if cmd.valid else "commands_invalid"] += 1
         if not cmd.valid:  # at once, not at the next tick: a bad command must not leave an old one in force
-            self.loop.inbox = Target(None, f"command_invalid: {cmd.detail}")
+            self.loop.inbox = Target(None, f"{HoldReason.COMMAND_INVALID.value}: {cmd.detail}")
 
     def _on_policy_alive(self, _key: str, alive: bool) -> None:
-        if alive:
-            return
         with self._lock:
-            self._command = None
-            self._policy_gone = True
-            self.counts["policy_lost"] += 1
-        self.loop.inbox = Target(None, "no_command: the policy's liveliness token is gone")
-        log.warning("policy liveliness token gone: holding until commands arrive again")
+            self._policy_alive = alive
+            if not alive:
+                self.counts["policy_lost"] += 1
+        if not alive:  # at once, not at the next tick
+            self.loop.inbox = Target(None, f"{HoldReason.POLICY_LOST.value}: policy liveliness token lost")
+            log.warning("policy liveliness token gone: holding until commands arrive again")
 
     def _recover(self, _request: dict[str, Any]) -> dict[str, Any]:
         if not self.loop.request_recovery():
             raise ConfigError("no robot error to recover from (recover runs automatic_error_recovery after a reflex)")
+        return {"recovering": True, "note": "the arm holds until 'resume' and a fresh command"}
+
+    def _on_resume(self, _request: dict[str, Any]) -> dict[str, Any]:
+        if self.loop.error:
+            raise ConfigError(f"the robot reports {self.loop.error!r}: 'recover' first")
         with self._lock:
-            self._command = None  # only commands sent after the recovery may move the arm
-        return {"recovering": True}
+            self._resume = True
+        return {"resumed": True, "note": "commands sent from now on move the arm"}
 
     def _info(self, _request: dict[str, Any]) -> dict[str, Any]:
         lo, hi = self.cfg.joint_limits
@@ -129,7 +148,7 @@ class FrankaBackend:
 
     # -- one tick -------------------------------------------------------------------------------------
     def tick(self) -> Target | None:
-        """Publish the newest state, decide, swap the target into the loop; returns the target (None: no state)."""
+        """Publish the newest state, ask the hold policy, swap the target into the loop; returns it (None: no state)."""
         snap = self.loop.snapshot
         self.counts["ticks"] += 1
         now = time.monotonic()
@@ -140,26 +159,35 @@ class FrankaBackend:
         elif snap is not None and self._rtf_mark is None:
             self._rtf_mark = (snap.t, now)
         with self._lock:
-            cmd, t_cmd, gone = self._command, self._t_command, self._policy_gone
-        if self.loop.error:
-            with self._lock:
-                self._command = None
-            target = Target(None, self.loop.error)
-            reason = self.loop.error
-        elif snap is None:
-            target, reason = None, "no_state: no robot state yet"
+            cmd, t_cmd, index, alive = self._command, self._t_command, self._index, self._policy_alive
+            resume, self._resume = self._resume, False
+        gate = self.gate
+        if self.loop.error and self.loop.error != self._latched_error:
+            self._latched_error = self.loop.error
+            gate.latch(HoldReason.PLANT_FAULT, self.loop.error)
+        if resume:
+            gate.resume(index)
+        verdict = gate.check(now=snap.t if snap is not None else -math.inf, index=index, received_at=t_cmd,
+                             valid=cmd is None or cmd.valid, detail="" if cmd is None else cmd.detail,
+                             policy_alive=alive, state_age=None if snap is None else now - snap.wall)
+        target: Target | None = None
+        if verdict.hold or snap is None:
+            if snap is not None or self.loop.error:
+                target = Target(None, verdict.text)
         else:
-            measured = Measured(snap.pos, snap.quat, snap.q, now - snap.wall)
-            command = None if (cmd is None or self.cfg.hold_only) else dataclasses.replace(cmd, age=snap.t - t_cmd)
-            out = decide(measured, command, self.cfg.limits, self._last_stiffness, 1.0 / self.cfg.rate_hz)
+            # the real arm's command shaping (ros2_bridge.safety.decide): stiffness ceiling and rate,
+            # attractor distance, null-space clip; its holds are reported through the shared gate
+            measured = Measured(snap.pos, snap.quat, snap.q, 0.0)
+            out = decide(measured, dataclasses.replace(cmd, age=0.0), self.cfg.limits, self._last_stiffness,
+                         1.0 / self.cfg.rate_hz)
             self._last_stiffness = out.stiffness
-            reason = out.hold_reason
-            if self.cfg.hold_only and reason.startswith("no_command"):
-                reason = "hold_only: started with --hold-only"
-            elif gone and reason.startswith("no_command"):
-                reason = "no_command: the policy's liveliness token is gone"
-            if out.safe_hold:
-                target = Target(None, reason)
+            code = out.hold_reason.split(":", 1)[0]
+            if code == "commanded_hold":  # the policy asked for hold: forwarded, not a safe hold
+                target = Target(None, "", t_cmd)
+            elif out.safe_hold:
+                verdict = gate.hold(HoldReason.ATTRACTOR_JUMP if code == "attractor_jump" else
+                                    HoldReason.COMMAND_INVALID, out.hold_reason.split(":", 1)[-1].strip(), index)
+                target = Target(None, verdict.text)
             else:
                 lo, hi = self.cfg.joint_limits
                 start_q = self.loop.start_q if self.loop.start_q is not None else snap.q
@@ -168,9 +196,10 @@ class FrankaBackend:
                 sp = Setpoint(out.mode, out.pose[0], out.pose[1], out.stiffness, ns_q, ns_k)
                 target = Target(sp, "", t_cmd)
                 self.counts["commands_forwarded"] += 1
-            if snap is not self._published:
-                self._published = snap
-                self._publish_state(snap)
+        reason = verdict.text
+        if snap is not None and snap is not self._published:
+            self._published = snap
+            self._publish_state(snap)
         if target is not None:
             self.loop.inbox = target
         self._report(reason, snap)

@@ -109,7 +109,7 @@ class TorqueLoop(threading.Thread):
         super().__init__(name="franka-torque-loop", daemon=True)
         self.cfg = cfg
         self.max_cycles = max_cycles
-        self.inbox: Target = Target(None, "no_command: started in hold")
+        self.inbox: Target = Target(None, "not_resumed: started in hold; waiting for resume")
         self.snapshot: Snapshot | None = None
         self.stop_event = threading.Event()
         self._recover = threading.Event()
@@ -223,7 +223,7 @@ class TorqueLoop(threading.Thread):
                             law.install(Setpoint("hold", pos.copy(), quat.copy(), hold_k, q.copy(),
                                                  cfg.gains.nullspace_stiffness))
                         holding = True
-                        hold_reason = target.hold_reason or "hold_only: started with --hold-only"
+                        hold_reason = target.hold_reason  # "" for a hold the policy itself asked for
                 if not holding and t - active.t_cmd > cfg.cmd_timeout_s:
                     holding, hold_t = True, t
                     hold_reason = (f"command_timeout: no command for {1e3 * (t - active.t_cmd):.0f} ms of robot "

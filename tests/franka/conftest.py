@@ -46,7 +46,7 @@ class Fr3Sim:
         self.proc = subprocess.Popen([sys.executable, "-m", "services.franka.simulator", *args], cwd=ROOT, env=ENV,
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True)
-        line = self._line(60.0)
+        line = self._line(300.0)  # imports and the model build took over 60 s on a loaded 2-core machine
         assert line.startswith("ready "), f"simulator did not start: {line!r} {self._stderr()}"
         self.host = line.split()[1]
 
@@ -184,6 +184,12 @@ class Watcher:
     def wait_robot_time(self, t: float, timeout: float) -> dict:
         return wait_for(lambda: (lambda s: s if s is not None and s["t"] >= t else None)(self.latest()),
                         timeout, f"robot time {t:.3f} s")
+
+    def resume(self) -> dict:
+        """Release the backend's latched start hold (``plant/ctl/resume``); the reply."""
+        reply = self.node.request(f"{self.keys.base}/plant/ctl/resume", timeout=30.0)
+        assert reply.get("ok"), reply
+        return reply
 
     def close(self) -> None:
         self.node.close()

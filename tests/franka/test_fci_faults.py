@@ -34,6 +34,8 @@ def test_policy_killed_the_arm_holds_within_50_ms_of_robot_time_and_stays_put(fr
     policy = Proc([str(ROOT / "tests" / "franka" / "policy_stub.py"), "0.0", "0.0", "0.0", str(STIFFNESS),
                    *session_argv(mesh.options(1))], tmp_path / "policy.log")
     try:
+        wait_for(watch.latest, 240.0, "a state from the franka backend")
+        watch.resume()
         on = wait_for(lambda: next((s for s in watch.since(0.0) if not s["safe_hold"]), None), 90.0,
                       "the backend forwarding the policy's commands")
         assert on["mode"] == "impedance"
@@ -47,7 +49,7 @@ def test_policy_killed_the_arm_holds_within_50_ms_of_robot_time_and_stays_put(fr
         reaction = c["hold_entered_t"] - c["last_command_t"]
         print(f"hold {1e3 * reaction:.1f} ms of robot time after the last command ({st['hold_reason']})")
         assert reaction <= 0.050, st
-        assert st["hold_reason"].startswith(("no_command", "command_timeout")), st["hold_reason"]
+        assert st["hold_reason"].startswith(("policy_lost", "command_timeout")), st["hold_reason"]
         moved, states = held_displacement(watch, c["hold_entered_t"], 1.0, 90.0)
         assert all(s["safe_hold"] for s in states)
         assert moved < 1e-3, f"the held arm moved {1e3 * moved:.2f} mm"
@@ -82,7 +84,8 @@ def test_malformed_and_nan_commands_never_reach_the_torque_loop(fr3, tmp_path):
     backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend.log")
     watch = Watcher(mesh.options(1), name="policy")
     try:
-        first = wait_for(watch.latest, 60.0, "a state from the franka backend")
+        first = wait_for(watch.latest, 240.0, "a state from the franka backend")
+        watch.resume()  # released, so that only the commands' own faults can hold the arm
         payloads = bad_commands(5)
         pub = watch.node.session.declare_publisher(watch.keys.cmd_impedance)
         for p in payloads:
@@ -110,7 +113,7 @@ def test_backend_killed_the_simulator_survives_and_a_new_backend_reconnects_in_h
     watch = Watcher(mesh.options(1))
     backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend1.log")
     try:
-        first = wait_for(watch.latest, 60.0, "a state from the first backend")
+        first = wait_for(watch.latest, 240.0, "a state from the first backend")
         watch.wait_robot_time(first["t"] + 0.2, 60.0)
         backend.kill()
         assert backend.proc.returncode == -9
@@ -118,8 +121,8 @@ def test_backend_killed_the_simulator_survives_and_a_new_backend_reconnects_in_h
         assert fr3.alive()
         n = len(watch.states)
         backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend2.log")
-        again = wait_for(lambda: watch.states[n:] and watch.states[-1], 90.0, "a state from the restarted backend")
-        assert again["safe_hold"] and again["mode"] == "hold" and again["hold_reason"].startswith("no_command")
+        again = wait_for(lambda: watch.states[n:] and watch.states[-1], 240.0, "a state from the restarted backend")
+        assert again["safe_hold"] and again["mode"] == "hold" and again["hold_reason"].startswith("not_resumed")
         # the arm is where the killed backend left it (franky-sim holds the joints while nobody is connected)
         assert np.linalg.norm(np.asarray(again["tcp_pos"]) - pos_killed) < 2e-3
         st = wait_for(lambda: next((s for s in watch.status[::-1] if s["counters"]["cycles"] > 50

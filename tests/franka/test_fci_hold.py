@@ -2,19 +2,32 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 
-from .conftest import Mesh, Watcher, backend_proc, wait_for
+from services.session import session_argv
+
+from .conftest import ENV, ROOT, Mesh, Watcher, backend_proc, wait_for
+
+
+def ctl(mesh: Mesh, verb: str) -> dict:
+    r = subprocess.run([sys.executable, "-m", "services.franka.ctl", verb, "--timeout", "30",
+                        *session_argv(mesh.options(2))], cwd=ROOT, env=ENV, capture_output=True, text=True,
+                       timeout=120)
+    return json.loads(r.stdout.strip().splitlines()[-1])
 
 
 def test_hold_keeps_the_arm_within_1_mm_for_5_s_of_robot_time(fr3, tmp_path):
-    mesh = Mesh(2)
+    mesh = Mesh(3)
     backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend.log")
     watch = Watcher(mesh.options(1))
     try:
-        first = wait_for(watch.latest, 60.0, "a state from the franka backend")
+        first = wait_for(watch.latest, 240.0, "a state from the franka backend")
         assert first["safe_hold"] and first["mode"] == "hold" and first["scene"] == "real"
-        assert first["hold_reason"].startswith("no_command"), first["hold_reason"]
+        assert first["hold_reason"].startswith("not_resumed"), first["hold_reason"]
         sim_start, sim_t0 = fr3.tcp()
         t0 = first["t"]
         watch.wait_robot_time(t0 + 5.0, 120.0)
@@ -33,6 +46,11 @@ def test_hold_keeps_the_arm_within_1_mm_for_5_s_of_robot_time(fr3, tmp_path):
         c = status["counters"]
         assert c["cycles"] > 4000 and c["nonfinite_torques"] == 0 and c["commands_forwarded"] == 0
         assert c["connected"] is True
+        # the operator's verbs: info answers; recover without a robot error is refused with a reason
+        info = ctl(mesh, "info")
+        assert info["ok"] and info["scene"] == "real" and info["info"]["profile"] == "fr3"
+        refused = ctl(mesh, "recover")
+        assert refused["ok"] is False and "no robot error" in refused["error"]
     finally:
         watch.close()
         rc = backend.stop()

@@ -75,7 +75,7 @@ def test_a_constant_force_deflects_the_tcp_by_f_over_k(tmp_path, friction):
     backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend.log")
     watch = Watcher(mesh.options(1))
     try:
-        first = wait_for(watch.latest, 60.0, "a state from the franka backend")
+        first = wait_for(watch.latest, 240.0, "a state from the franka backend")
         p0, quat0 = np.asarray(first["tcp_pos"]), np.asarray(first["tcp_quat"])
 
         def cmd(st):
@@ -84,6 +84,7 @@ def test_a_constant_force_deflects_the_tcp_by_f_over_k(tmp_path, friction):
             return c
 
         watch.make = cmd
+        watch.resume()
         on = wait_for(lambda: next((s for s in watch.since(first["t"]) if not s["safe_hold"]), None), 60.0,
                       "the backend forwarding impedance commands")
         assert on["mode"] == "impedance"
