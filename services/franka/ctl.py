@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import threading
 
 from ..session import Node, add_session_arguments, session_options_from_args, setup_logging
 
@@ -26,6 +27,12 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging("WARNING")
     with Node("operator", session_options_from_args(args), log) as node:
         key = node.keys.sim_ctl("info") if args.verb == "info" else f"{node.keys.base}/plant/ctl/{args.verb}"
+        # a query sent before the session has reached the plant finds nobody: wait for its token first
+        seen = threading.Event()
+        node.watch_liveliness(node.keys.alive("plant"), lambda _k, alive: alive and seen.set())
+        if not seen.wait(args.timeout):
+            log.error("no plant on the mesh within %.0f s (its token %s)", args.timeout, node.keys.alive("plant"))
+            return 1
         try:
             reply = node.request(key, timeout=args.timeout)
         except ConnectionError as exc:
