@@ -127,8 +127,9 @@ class Proc:
         return self.proc.returncode
 
     def text(self) -> str:
-        self._out.flush()
-        return self.log.read_text()
+        if not self._out.closed:
+            self._out.flush()
+        return f"exit code {self.proc.returncode}\n" + self.log.read_text()
 
 
 def backend_proc(mesh: Mesh, i: int, host: str, log: Path, *extra: str) -> Proc:
