@@ -1,6 +1,5 @@
 """The ``ilosa`` command: one entry point, a subcommand per program.
 
-==============  ===========================================================
 ``demo``        the whole teaching session headless (the main job)
 ``up``          start a chosen set of services and supervise them
 ``policy``      the policy server
@@ -13,50 +12,86 @@
 ``ctl``         one control verb to the policy server (record, train, execute, ...)
 ``train``       train a model offline from saved demonstrations
 ==============  ===========================================================
+=======
+Each command is one :func:`command` line below (name, module, one line of help); a new
+program adds its line and nothing else. ``ilosa --help`` prints the list, ``ilosa <command>
+--help`` the command's options.
 """
 
 from __future__ import annotations
 
 import importlib
 import sys
-
-COMMANDS = {
-    "demo": "services.demo",
-    "up": "services.up",
-    "policy": "services.policy_server",
-    "plant": "services.plant_service",
-    "logger": "services.logger",
-    "viz": "services.viz",
-    "router": "services.router",
-    "keys": "services.identity",
-    "experiment": "services.experiments.cli",
-    "ctl": "services.ctl",
-    "train": "services.train",
-}
+from dataclasses import dataclass
+from typing import Callable
 
 
-def _teleop(argv: list[str]) -> int:
-    if any(a == "--device" or a.startswith("--device=") for a in argv):
-        return importlib.import_module("services.device_teleop").main(argv)
-    argv = [a for a in argv if a != "--teacher"]
-    return importlib.import_module("services.teacher_service").main(argv)
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: ``module.entry(argv) -> exit code``."""
+
+    name: str
+    module: str
+    summary: str
+    entry: str = "main"
+
+    def load(self) -> Callable[[list[str]], int]:
+        return getattr(importlib.import_module(self.module), self.entry)
+
+
+#: every command, in the order ``ilosa --help`` lists them
+COMMANDS: dict[str, Command] = {}
+
+
+def command(name: str, module: str, summary: str, entry: str = "main") -> None:
+    """Register a subcommand (one line per program)."""
+    COMMANDS[name] = Command(name, module, summary, entry)
+
+
+command("demo", "services.demo", "the whole teaching session headless, as separate processes (the main job)")
+command("experiment", "services.experiments.cli", "the paper's experiments in simulation ('list' shows them)")
+command("up", "services.up", "start a chosen set of services and supervise them")
+command("policy", "services.policy_server", "the policy server (learning and execution)")
+command("plant", "services.plant_service", "the plant: --backend sim (MuJoCo Panda) or ros2 (a real arm)")
+command("teleop", "services.teleop_cli", "the teacher's input: a SpaceNavigator (--device) or the scripted teacher (--task)")
+command("logger", "services.logger", "MCAP recorder and session metrics")
+command("viz", "services.viz", "the 3D scene live in Foxglove (a WebSocket server)")
+command("router", "services.router", "a Zenoh router for deployments across machines")
+command("keys", "services.identity", "'keys init': a CA, per-service certificates and Zenoh configs with ACLs")
+command("ctl", "services.ctl", "one control verb to the policy server (record, train, execute, ...)")
+command("train", "services.train", "train a model offline from saved demonstrations")
+
+
+def version() -> str:
+    try:
+        from importlib.metadata import PackageNotFoundError, version as _version
+        return _version("ilosa")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def usage() -> str:
+    width = max(len(n) for n in COMMANDS)
+    lines = ["usage: ilosa <command> [options]", "", "commands:"]
+    lines += [f"  {c.name:<{width}}  {c.summary}" for c in COMMANDS.values()]
+    lines += ["", "Run 'ilosa <command> --help' for a command's options; 'ilosa --version' for the version."]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__.strip())
-        print("\nRun 'ilosa <command> --help' for a command's options.")
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage(), file=sys.stdout if argv else sys.stderr)
         return 0 if argv else 2
+    if argv[0] in ("-V", "--version"):
+        print(f"ilosa {version()}")
+        return 0
     cmd, rest = argv[0], argv[1:]
-    if cmd == "teleop":
-        return _teleop(rest)
-    module = COMMANDS.get(cmd)
-    if module is None:
-        print(f"ilosa: unknown command {cmd!r}; commands: {', '.join(sorted([*COMMANDS, 'teleop']))}",
-              file=sys.stderr)
+    entry = COMMANDS.get(cmd)
+    if entry is None:
+        print(f"ilosa: unknown command {cmd!r}; commands: {', '.join(COMMANDS)} (ilosa --help)", file=sys.stderr)
         return 2
-    return importlib.import_module(module).main(rest)
+    return entry.load()(rest)
 
 
 if __name__ == "__main__":

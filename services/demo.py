@@ -23,8 +23,11 @@ from typing import Any
 import numpy as np
 
 from .experiments.metrics import data_efficiency
+from .keys import DEFAULT_ROBOT
 from .launcher import Launcher, ServiceSpec
-from .session import setup_logging
+from .runtime import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, add_log_argument, guarded, make_parser, output_folder,
+                      resolve_argv, setup_logging, stop_on_signals)
+from .session import SessionOptions, check_session_options
 
 log = logging.getLogger("ilosa.demo")
 
@@ -73,35 +76,45 @@ class Progress:
 
 
 def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 100.0,
-             timeout: float = 900.0, keys: Path | None = None, live_port: int | None = None) -> dict[str, Any]:
+             timeout: float = 900.0, keys: Path | None = None, robot: str = DEFAULT_ROBOT,
+             zenoh_config: str | None = None, stop: threading.Event | None = None,
+             live_port: int | None = None) -> dict[str, Any]:
     """Run the session and write its files; returns the metrics. ``keys``: run it under mTLS (see Launcher).
-    ``live_port``: also serve it to Foxglove (``ilosa viz``)."""
-    out.mkdir(parents=True, exist_ok=True)
+    ``stop`` (Ctrl-C) ends it early (:class:`Interrupted`). ``live_port``: also serve it to Foxglove (``ilosa viz``)."""
+    out = output_folder(out)
     specs = demo_specs(out, seed, clock, rate)
     if live_port is not None:  # ``ilosa viz``: it only listens, so the session is the same with or without it
         specs.append(ServiceSpec("viz", "services.viz", ["--port", str(live_port)]))
         log.info("live view: open ws://127.0.0.1:%d in Foxglove", live_port)
-    stop = threading.Event()
+    stop = stop or threading.Event()
     started = time.monotonic()
-    launcher = Launcher(specs, log_dir=out / "logs", keys=keys)
+    launcher = Launcher(specs, robot=robot, log_dir=out / "logs", keys=keys, config_file=zenoh_config)
     progress = Progress()
     try:
         launcher.start()
         launcher.node.subscribe(launcher.node.keys.events_all, "event", progress)
-        launcher.wait_alive([s.name for s in specs], timeout=60.0)
+        launcher.wait_alive([s.name for s in specs], timeout=60.0, stop=stop)
+        if stop.is_set():
+            raise Interrupted("the demo was interrupted")
         log.info("all services up: %s", ", ".join(f"{p['name']}={p['pid']}" for p in launcher.pids()))
         code = launcher.wait_exit("teacher", timeout, stop)
         if code is None:
+            if stop.is_set():
+                raise Interrupted("the demo was interrupted")
             raise RuntimeError("the session did not finish: " + launcher.tail("teacher"))
         node = launcher.node
+        log.info("session over: collecting the metrics from the logger and saving the model to %s",
+                 out / "model.npz")
         metrics = node.request(node.keys.logger_ctl("metrics"), timeout=10.0)
         status = node.request(node.keys.policy_ctl("status"), timeout=10.0)
         node.request(node.keys.policy_ctl("save"), {"path": "model.npz"}, timeout=10.0)
         info = node.request(node.keys.sim_ctl("info"), timeout=10.0)["info"]
+        log.info("rendering the final scene to %s", out / "scene.png")
         snap = node.request(node.keys.sim_ctl("render"), {"path": "scene.png"}, timeout=60.0)
         if not snap.get("ok"):
             log.warning("no scene snapshot: %s", snap.get("error"))
     finally:
+        log.info("stopping the services (logs in %s)", out / "logs")
         codes = launcher.stop()
     n_in, n_app = status["n_corrections"], status["n_appended"]
     metrics.update(n_points=status["n_points"], feedback_inputs=n_in, appended=n_app,
@@ -112,6 +125,7 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
     metrics["wall_time_s"] = round(time.monotonic() - started, 2)
     metrics["seed"], metrics["clock"] = seed, clock
     figure = None
+    log.info("drawing the learned attractor field from %s", out / "session.mcap")
     try:
         from ilosa import Policy
 
@@ -135,33 +149,57 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
     return metrics
 
 
+class Interrupted(Exception):
+    """Ctrl-C during the demo: the services were stopped, nothing was written."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"))
-    parser.add_argument("--rate", type=float, default=100.0, help="policy rate in Hz (default %(default)s)")
-    parser.add_argument("--timeout", type=float, default=900.0, help="wall-time limit of the session [s]")
+    parser.add_argument("--out", default="out/demo", metavar="DIR",
+                        help="output folder, made if missing (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the plant and of the training (default: %(default)s)")
+    parser.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"),
+                        help="lockstep: reproducible, as fast as the machine allows; realtime: paced to the wall "
+                             "clock (default: %(default)s)")
+    parser.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="policy rate [Hz] (default: %(default)s)")
+    parser.add_argument("--timeout", type=float, default=900.0, metavar="S",
+                        help="wall-time limit of the session [s] (default: %(default)s)")
     parser.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
-                        help="serve the session to Foxglove (ilosa viz) on ws://127.0.0.1:PORT (default 8765)")
-    parser.add_argument("--log-level", default="INFO")
+                        help="serve the session to Foxglove (ilosa viz) on ws://127.0.0.1:PORT "
+                             "(default: off; PORT 8765 when given alone)")
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id in every key (default: %(default)s)")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="zenoh JSON5 config file every service reads first (default: none)")
+    add_log_argument(parser)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa demo", description=__doc__.split("\n\n")[0])
+    parser = make_parser("ilosa demo", __doc__)
     add_arguments(parser)
-    args = parser.parse_args(argv)
+    args = parser.parse_args(resolve_argv(argv))
     setup_logging(args.log_level)
     os.environ.setdefault("MUJOCO_GL", "egl")
-    out = Path(args.out)
-    try:
-        m = run_demo(out, args.seed, args.clock, args.rate, args.timeout, live_port=args.live)
-    except (RuntimeError, ConnectionError) as exc:
-        log.error("demo failed: %s", exc)
-        return 1
-    log.info("%s: goal error %.4f m, data efficiency %.1f %%, feedback %.2f s, %d points; report in %s",
-             "SUCCESS" if m["success"] else "FAILURE", m["goal_error_m"], 100 * m["data_efficiency"],
-             m["feedback_time_s"], m["n_points"], out / "report.md")
-    return 0 if m["success"] else 1
+    stop = stop_on_signals()
+
+    def body() -> int:
+        check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
+        out = output_folder(args.out)
+        try:
+            m = run_demo(out, args.seed, args.clock, args.rate, args.timeout, robot=args.robot,
+                         zenoh_config=args.zenoh_config, stop=stop, live_port=args.live)
+        except Interrupted as exc:
+            log.error("%s: services stopped, nothing written", exc)
+            return EXIT_INTERRUPTED
+        except (RuntimeError, ConnectionError) as exc:
+            log.error("demo failed: %s", exc)
+            return EXIT_FAILED
+        log.info("%s: goal error %.4f m, data efficiency %.1f %%, feedback %.2f s, %d points, %.0f s",
+                 "SUCCESS" if m["success"] else "FAILURE", m["goal_error_m"], 100 * m["data_efficiency"],
+                 m["feedback_time_s"], m["n_points"], m["wall_time_s"])
+        print(f"report: {out / 'report.md'}")  # the command's product: where to look
+        return EXIT_OK if m["success"] else EXIT_FAILED
+
+    return guarded(log, body)
 
 
 if __name__ == "__main__":

@@ -39,9 +39,14 @@ from teleop.keyboard import DEFAULT_HOLD_S
 from teleop.mapping import (MappingConfig, Mapped, button_events, format_axis_map, map_axes, parse_axis_map,
                             parse_button_role)
 
-from .session import Node, add_session_arguments, session_options_from_args, setup_logging, stop_on_signals
+from .runtime import EXIT_FAILED, Pacer, Plan, service_main
+from .session import Node
 
 log = logging.getLogger("ilosa.teleop")
+
+
+class DeviceAbsent(IlosaError):
+    """No input device where the command line said to look."""
 
 NODE_NAME = "teleop"
 _ZERO = Mapped(np.zeros(3), np.zeros(3))
@@ -110,20 +115,18 @@ class DeviceTeleop:
                           "detail": (detail or self.device.detail)[:256], "counters": self.device.counters()})
 
     def run(self, stop: threading.Event) -> None:
-        """Poll the device and publish until ``stop`` is set."""
-        period = self.cfg.period
-        next_feedback = next_status = time.monotonic()
+        """Poll the device and publish until ``stop`` is set: feedback every period, status every status period."""
+        pacer = Pacer(self.cfg.period)
+        next_status = time.monotonic()
         self.send_status()
         while not stop.is_set():
-            wait = min(next_feedback, next_status) - time.monotonic()
+            wait = min(pacer.remaining(), next_status - time.monotonic())
             for event in self.device.poll(min(max(wait, 0.0), _MAX_POLL_S)):
                 self.handle(event)
-            now = time.monotonic()
-            if now >= next_feedback:
+            if pacer.remaining() <= 0:
                 self.send_feedback()
-                next_feedback += period
-                if next_feedback < now:  # fell behind: keep the rate, skip the backlog
-                    next_feedback = now + period
+                pacer.advance()  # fell behind: the schedule restarts from now, no backlog
+            now = time.monotonic()
             if now >= next_status:
                 self.send_status()
                 next_status = now + self.status_period_s
@@ -133,11 +136,37 @@ class DeviceTeleop:
         self.send_status("stopped")
 
 
-def echo(device: Device, cfg: MappingConfig, stop: threading.Event, out: IO[str], count: int = 0) -> int:
-    """The device check: one JSON line per device event on ``out`` until ``stop`` (or ``count`` lines)."""
+class _Quiet(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return False
+
+
+def first_contact(device: Device) -> list[Event]:
+    """Try the device once, without the retry warning; DeviceAbsent (one line: what was looked for) if absent."""
+    quiet = _Quiet()
+    dev_log = logging.getLogger(Device.__module__)
+    dev_log.addFilter(quiet)
+    try:
+        events = device.poll(0.0)
+    finally:
+        dev_log.removeFilter(quiet)
+    if not device.connected:
+        reason = device.detail.removeprefix("absent: ")
+        raise DeviceAbsent(f"no SpaceNavigator found ({reason}); plug one in, or add --wait to wait for it")
+    return events
+
+
+def echo(device: Device, cfg: MappingConfig, stop: threading.Event, out: IO[str], count: int = 0,
+         wait: bool = True) -> int:
+    """The device check: one JSON line per device event on ``out`` until ``stop`` (or ``count`` lines).
+
+    ``wait`` False: DeviceAbsent at once when no device is there (else it waits to be plugged in).
+    """
     mapped, mask, lines, started = _ZERO, 0, 0, time.monotonic()
+    pending = [] if wait else first_contact(device)
     while not stop.is_set() and (count <= 0 or lines < count):
-        for event in device.poll(0.05):
+        events, pending = pending or device.poll(0.05), []
+        for event in events:
             line: dict = {"event": type(event).__name__.lower(), "t": round(time.monotonic() - started, 4)}
             if isinstance(event, Motion):
                 mapped = map_axes(event.axes, cfg)
@@ -159,33 +188,39 @@ def echo(device: Device, cfg: MappingConfig, stop: threading.Event, out: IO[str]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_session_arguments(parser)
+    """The device's own options (the session options are the template's)."""
     d = MappingConfig()
-    g = parser.add_argument_group("device teleop")
+    g = parser.add_argument_group("SpaceNavigator (ilosa teleop --device SPEC)")
     g.add_argument("--device", default="hidraw", metavar="SPEC",
                    help="hidraw, hidraw:/dev/hidrawN, spacenavd, spacenavd:SOCKET, keyboard (this terminal) "
-                        "or keyboard:/dev/pts/N (default %(default)s)")
-    g.add_argument("--key-hold", type=float, default=DEFAULT_HOLD_S, metavar="SECONDS",
-                   help="keyboard: how long a key press deflects its axis (default %(default)s)")
-    g.add_argument("--echo", action="store_true", help="device check: print one JSON line per device event, no Zenoh")
-    g.add_argument("--count", type=int, default=0, metavar="N", help="with --echo: stop after N lines (0: no limit)")
-    g.add_argument("--rate", type=float, default=d.rate_hz, help="feedback rate [Hz] (default %(default)s)")
-    g.add_argument("--full-scale", type=float, default=d.full_scale, help="raw count of a full deflection (default %(default)s)")
-    g.add_argument("--dead-band", type=float, default=d.dead_band, help="dead band on the normalised axis (default %(default)s)")
-    g.add_argument("--scale", type=float, default=d.translation_scale,
-                   help="attractor increment at full deflection [m] (default %(default)s)")
-    g.add_argument("--rotation-scale", type=float, default=d.rotation_scale,
-                   help="rotation at full deflection [rad] (default %(default)s)")
+                        "or keyboard:/dev/pts/N (default: %(default)s)")
+    g.add_argument("--key-hold", type=float, default=DEFAULT_HOLD_S, metavar="S",
+                   help="keyboard: how long a key press deflects its axis [s] (default: %(default)s)")
+    g.add_argument("--echo", action="store_true",
+                   help="device check: print one JSON line per device event, no Zenoh; exits 1 at once when "
+                        "no device is found, unless --wait")
+    g.add_argument("--wait", action="store_true", help="with --echo: wait for a device to be plugged in")
+    g.add_argument("--count", type=int, default=0, metavar="N", help="with --echo: stop after N lines (default: 0, no limit)")
+    g.add_argument("--rate", type=float, default=d.rate_hz, metavar="HZ", help="feedback rate [Hz] (default: %(default)s)")
+    g.add_argument("--full-scale", type=float, default=d.full_scale, metavar="COUNTS",
+                   help="raw device count of a full deflection (default: %(default)s)")
+    g.add_argument("--dead-band", type=float, default=d.dead_band, metavar="FRACTION",
+                   help="dead band on the axis normalised to [-1, 1] (default: %(default)s)")
+    g.add_argument("--scale", type=float, default=d.translation_scale, metavar="M",
+                   help="attractor increment at full deflection [m] (default: %(default)s)")
+    g.add_argument("--rotation-scale", type=float, default=d.rotation_scale, metavar="RAD",
+                   help="rotation at full deflection [rad] (default: %(default)s)")
     g.add_argument("--axis-map", default=format_axis_map(d.axis_map, d.axis_signs), metavar="SPEC",
-                   help="signed device axis for robot x,y,z,rx,ry,rz (default %(default)s)")
+                   help="signed device axis for robot x,y,z,rx,ry,rz (default: %(default)s)")
     g.add_argument("--button", action="append", default=None, metavar="INDEX=EVENT",
-                   help="button role, 0-based index (repeatable; replaces the default 0=goal 1=toggle)")
-    g.add_argument("--status-period", type=float, default=1.0, help="status message period [s] (default %(default)s)")
-    g.add_argument("--retry", type=float, default=DEFAULT_RETRY_S,
-                   help="time between attempts to open an absent device [s] (default %(default)s)")
-    g.add_argument("--sysfs-root", default="/sys", help="sysfs root for hidraw discovery (default %(default)s)")
-    g.add_argument("--dev-root", default="/dev", help="directory of hidraw nodes (default %(default)s)")
-    g.add_argument("--log-level", default="INFO")
+                   help="button role, 0-based index (repeatable; default: 0=goal 1=toggle)")
+    g.add_argument("--status-period", type=float, default=1.0, metavar="S",
+                   help="status message period [s] (default: %(default)s)")
+    g.add_argument("--retry", type=float, default=DEFAULT_RETRY_S, metavar="S",
+                   help="time between attempts to open an absent device [s] (default: %(default)s)")
+    g.add_argument("--sysfs-root", default="/sys", metavar="DIR",
+                   help="sysfs root for hidraw discovery (default: %(default)s)")
+    g.add_argument("--dev-root", default="/dev", metavar="DIR", help="directory of hidraw nodes (default: %(default)s)")
 
 
 def mapping_from_args(args: argparse.Namespace) -> MappingConfig:
@@ -197,34 +232,30 @@ def mapping_from_args(args: argparse.Namespace) -> MappingConfig:
                          rotation_scale=args.rotation_scale, button_roles=roles, rate_hz=args.rate)
 
 
+def prepare(args: argparse.Namespace, stop: threading.Event) -> Plan | int:
+    cfg = mapping_from_args(args)
+    if args.status_period <= 0:
+        raise ConfigError(f"--status-period={args.status_period} must be > 0")
+    if args.count < 0:
+        raise ConfigError(f"--count={args.count} must be >= 0")
+    backend = make_backend(parse_device_spec(args.device), args.sysfs_root, args.dev_root, cfg, args.key_hold)
+    device = Device(backend, retry_s=args.retry, wait=stop.wait)
+    if args.echo:
+        try:
+            return echo(device, cfg, stop, sys.stdout, args.count, wait=args.wait)
+        except DeviceAbsent as exc:
+            log.error("%s", exc)
+            return EXIT_FAILED
+        finally:
+            device.close()
+    return Plan(lambda node: DeviceTeleop(node, device, cfg, args.status_period),
+                banner=f"teleop up: {device.name}, {cfg.rate_hz:.0f} Hz, axis map {args.axis_map}",
+                linger_s=0.1, finish=lambda _service: device.close())
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa teleop", description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    setup_logging(args.log_level)
-    stop = threading.Event()
-    stop_on_signals(stop)
-    try:
-        cfg = mapping_from_args(args)
-        backend = make_backend(parse_device_spec(args.device), args.sysfs_root, args.dev_root, cfg, args.key_hold)
-        device = Device(backend, retry_s=args.retry, wait=stop.wait)
-        if args.status_period <= 0:
-            raise ConfigError(f"--status-period={args.status_period} must be > 0")
-        opts = None if args.echo else session_options_from_args(args)
-    except IlosaError as exc:
-        log.error("%s", exc)
-        return 2
-    try:
-        if args.echo:
-            return echo(device, cfg, stop, sys.stdout, args.count)
-        with Node(NODE_NAME, opts, log) as node:
-            service = DeviceTeleop(node, device, cfg, args.status_period)
-            log.info("teleop up: %s, %.0f Hz, axis map %s", device.name, cfg.rate_hz, args.axis_map)
-            service.run(stop)
-            time.sleep(0.1)  # let the last messages leave before the session closes
-        return 0
-    finally:
-        device.close()
+    return service_main(argv, name=NODE_NAME, prog="ilosa teleop", doc=__doc__,
+                        add_arguments=add_arguments, prepare=prepare)
 
 
 if __name__ == "__main__":

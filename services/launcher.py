@@ -20,6 +20,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ilosa.errors import ConfigError
+
 from .session import Node, SessionOptions, session_argv
 
 log = logging.getLogger("ilosa.launcher")
@@ -61,13 +63,31 @@ class Running:
 
 
 class Launcher:
-    """``keys``: a folder made by ``ilosa keys init``; every process then joins as its own mTLS identity
+    """``port_base``: fixed ports ``port_base + i`` for the i-th service and the launcher's own session
+    last (None: free ports). ``config_file``: a Zenoh JSON5 file every process reads first.
+    ``keys``: a folder made by ``ilosa keys init``; every process then joins as its own mTLS identity
     (``<identity>.mtls.json5``, see :mod:`services.identity`) on ``tls/`` endpoints."""
 
     def __init__(self, specs: list[ServiceSpec], robot: str = "panda", log_dir: Path | None = None,
-                 host: str = "127.0.0.1", keys: Path | None = None) -> None:
+                 host: str = "127.0.0.1", keys: Path | None = None, port_base: int | None = None,
+                 config_file: str | None = None) -> None:
         self.specs, self.robot, self.log_dir, self.host, self.keys = specs, robot, log_dir, host, keys
-        ports = free_ports(len(specs) + 1, host)
+        self.config_file = config_file
+        if keys and config_file:
+            raise ConfigError("--keys and --zenoh-config exclude each other: the keys folder has each service's config")
+        if port_base is None:
+            ports = free_ports(len(specs) + 1, host)
+        else:
+            if not 1 <= port_base <= 65535 - len(specs):
+                raise ConfigError(f"port base {port_base} outside [1, {65535 - len(specs)}]")
+            ports = [port_base + i for i in range(len(specs) + 1)]
+            for port in ports:
+                with socket.socket() as probe:
+                    try:
+                        probe.bind((host, port))
+                    except OSError as exc:
+                        raise ConfigError(f"port {port} on {host} is not free ({exc.strerror}); choose another "
+                                          f"--port-base (it needs {len(ports)} ports in a row)") from None
         self.endpoints = [f"{'tls' if keys else 'tcp'}/{host}:{p}" for p in ports]
         self.running: dict[str, Running] = {}
         self.node: Node | None = None
@@ -76,13 +96,18 @@ class Launcher:
 
     def options_for(self, index: int) -> SessionOptions:
         me = self.endpoints[index]
-        config = None
+        config = self.config_file
         if self.keys:
             from .identity import identity_of
             name = self.specs[index].name if index < len(self.specs) else "launcher"
             config = str(Path(self.keys) / f"{identity_of(name)}.mtls.json5")
         return SessionOptions(robot=self.robot, listen=(me,), connect=tuple(e for e in self.endpoints if e != me),
                               config_file=config)
+
+    def endpoint_of(self, name: str) -> str:
+        """The endpoint the service ``name`` listens on (``launcher`` for the launcher's own session)."""
+        names = [s.name for s in self.specs] + ["launcher"]
+        return self.endpoints[names.index(name)]
 
     def start(self) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -111,10 +136,10 @@ class Launcher:
         with self._lock:
             return set(self._alive)
 
-    def wait_alive(self, names: list[str], timeout: float = 60.0) -> None:
-        """Block until every named service holds its token; RuntimeError naming the missing ones."""
+    def wait_alive(self, names: list[str], timeout: float = 60.0, stop: threading.Event | None = None) -> None:
+        """Block until every named service holds its token (or ``stop`` is set); RuntimeError naming the missing ones."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
             missing = set(names) - self.alive()
             if not missing:
                 return
@@ -122,7 +147,9 @@ class Launcher:
             if dead:
                 raise RuntimeError(f"service(s) exited during start-up: {', '.join(dead)}; {self.tail(dead[0])}")
             time.sleep(0.05)
-        raise RuntimeError(f"service(s) not up within {timeout:.0f} s: {', '.join(sorted(missing))}")
+        if stop is not None and stop.is_set():
+            return
+        raise RuntimeError(f"service(s) not up within {timeout:.0f} s: {', '.join(sorted(set(names) - self.alive()))}")
 
     def tail(self, name: str, lines: int = 15) -> str:
         r = self.running.get(name)

@@ -35,7 +35,8 @@ from ilosa.errors import IlosaError
 from . import schemas
 from .experiments.unplug.session_metrics import SessionMetrics
 from .mcap_sink import CrashSafeFile
-from .session import Node, add_session_arguments, session_options_from_args, setup_logging, stop_on_signals
+from .runtime import Plan, output_file, service_main
+from .session import Node
 from .viz_scene import SceneBuilder, load_policy
 
 log = logging.getLogger("ilosa.logger")
@@ -282,33 +283,23 @@ class LoggerService:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_session_arguments(parser)
+    """The logger's own options (the session options are the template's)."""
     g = parser.add_argument_group("logger")
-    g.add_argument("--out", default=None, help="MCAP file to write (default: none, metrics only)")
+    g.add_argument("--out", default=None, metavar="FILE",
+                   help="MCAP file to write, its folder made if missing (default: none, metrics only)")
     g.add_argument("--lockstep", action="store_true",
                    help="join the lockstep clock, so that simulated time starts only once the logger records")
-    g.add_argument("--log-level", default="INFO")
+
+
+def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
+    out = output_file(args.out, "recording") if args.out else None
+    return Plan(lambda node: LoggerService(node, out), lockstep_role="logger" if args.lockstep else None,
+                banner=f"logger up{f', recording to {out}' if out else ''}")
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa logger", description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    setup_logging(args.log_level)
-    stop = threading.Event()
-    stop_on_signals(stop)
-    try:
-        opts = session_options_from_args(args)
-    except IlosaError as exc:
-        log.error("%s", exc)
-        return 2
-    with Node("logger", opts, log) as node:
-        service = LoggerService(node, Path(args.out) if args.out else None)
-        if args.lockstep:  # subscribed: the plant may start time now and nothing from t = 0 is missed
-            node.declare_token(node.keys.lockstep("logger"))
-        log.info("logger up%s", f", recording to {args.out}" if args.out else "")
-        service.run(stop)
-    return 0
+    return service_main(argv, name="logger", prog="ilosa logger", doc=__doc__, add_arguments=add_arguments,
+                        prepare=prepare)
 
 
 if __name__ == "__main__":

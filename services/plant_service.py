@@ -39,7 +39,8 @@ from .config_files import load_json_config
 from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir
 from .disturbance import RandomForce
 from .keys import LOCKSTEP_ROLES
-from .session import Node, Reply, session_options_from_args, setup_logging, stop_on_signals
+from .runtime import Pacer, Plan, paced, run_service
+from .session import Node, Reply
 
 log = logging.getLogger("ilosa.plant")
 
@@ -310,10 +311,11 @@ class PlantService:
 
     def _run_realtime(self, stop: threading.Event) -> None:
         period = self.cfg.substeps * 0.001
-        deadline = time.monotonic()
         seen_cmd = None
         status_every = max(1, int(self.cfg.rate_hz / 10))
-        while not stop.is_set() and not self._done():
+        for _ in paced(Pacer(period, resync_after_s=0.5), stop):
+            if self._done():
+                break
             self._run_ctl()
             with self._lock:
                 cmd, at, alive = self._latest_cmd, self._latest_cmd_at, self.policy_alive
@@ -331,12 +333,6 @@ class PlantService:
             self.publish_state()
             if self.counters["ticks"] % status_every == 0:
                 self._status()
-            deadline += period
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                stop.wait(delay)
-            elif delay < -0.5:
-                deadline = time.monotonic()
 
     def _run_lockstep(self, stop: threading.Event) -> None:
         expected = set(self.cfg.participants)
@@ -395,60 +391,61 @@ class PlantService:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The simulator backend's own options (the registry adds the session options, --backend, --log-level)."""
+    from sim_bridge.scenes import SCENES
+
     g = parser.add_argument_group("sim backend")
-    g.add_argument("--scene", default="unplug", help="scene of the simulated plant (default %(default)s)")
-    g.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
-    g.add_argument("--rate", type=float, default=100.0, help="state / policy rate in Hz (default %(default)s)")
-    g.add_argument("--cmd-timeout", type=float, default=0.05,
-                   help="realtime: safe hold after this many s without commands (default %(default)s)")
-    g.add_argument("--lockstep-timeout", type=float, default=60.0,
-                   help="lockstep: safe hold after this many s of wall time without an answer (default %(default)s)")
-    g.add_argument("--participants", default="policy",
-                   help="comma-separated lockstep roles to wait for before time starts (default %(default)s)")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--sim-config", default=None, metavar="FILE", help="JSON file of SimConfig fields")
-    g.add_argument("--max-time", type=float, default=0.0, help="stop after this much robot time [s] (0: never)")
+    g.add_argument("--scene", default="unplug", choices=tuple(SCENES), metavar="SCENE",
+                   help=f"scene of the simulated plant: {', '.join(SCENES)} (default: %(default)s)")
+    g.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"),
+                   help="realtime: physics paced to the wall clock; lockstep: the plant is the clock and "
+                        "waits for every participant's answer (default: %(default)s)")
+    g.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                   help="state / policy rate [Hz], a divisor of the 1000 Hz physics (default: %(default)s)")
+    g.add_argument("--cmd-timeout", type=float, default=0.05, metavar="S",
+                   help="realtime: safe hold after this long without commands [s] (default: %(default)s)")
+    g.add_argument("--lockstep-timeout", type=float, default=60.0, metavar="S",
+                   help="lockstep: safe hold after this much wall time without an answer [s] (default: %(default)s)")
+    g.add_argument("--participants", default="policy", metavar="ROLES",
+                   help="comma-separated lockstep roles to wait for before time starts (default: %(default)s)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the simulator and its disturbance forces (default: %(default)s)")
+    g.add_argument("--sim-config", default=None, metavar="FILE",
+                   help="JSON file of SimConfig fields (default: none, SimConfig's defaults)")
+    g.add_argument("--max-time", type=float, default=0.0, metavar="S",
+                   help="stop after this much robot time [s] (default: 0, never)")
     g.add_argument("--data-dir", default=DEFAULT_DATA_DIR, metavar="DIR",
-                   help="the only folder remote render requests may write in (default %(default)s)")
+                   help="the only folder remote render requests may write in (default: %(default)s)")
     g.add_argument("--viewer", action="store_true",
                    help="open MuJoCo's viewer on the plant (needs a display; see services/plant_viewer.py)")
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the simulator backend from parsed options; the exit code."""
-    setup_logging(args.log_level)
+def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
     from sim_bridge import PandaSim, SimConfig  # imported here so that --help stays fast
 
-    try:
-        opts = session_options_from_args(args)
-        cfg = PlantConfig(scene=args.scene, clock=args.clock, rate_hz=args.rate, cmd_timeout_s=args.cmd_timeout,
-                          lockstep_timeout_s=args.lockstep_timeout,
-                          participants=tuple(p for p in args.participants.split(",") if p), seed=args.seed,
-                          max_time_s=args.max_time, data_dir=args.data_dir)
-        scfg = SimConfig.from_dict(load_json_config(args.sim_config)) if args.sim_config else SimConfig()
-        sim = PandaSim(scene=args.scene, config=scfg, seed=args.seed)
-    except IlosaError as exc:
-        log.error("%s", exc)
-        return 2
-    stop = threading.Event()
-    stop_on_signals(stop)
-    with Node("plant", opts, log) as node:
+    cfg = PlantConfig(scene=args.scene, clock=args.clock, rate_hz=args.rate, cmd_timeout_s=args.cmd_timeout,
+                      lockstep_timeout_s=args.lockstep_timeout,
+                      participants=tuple(p for p in args.participants.split(",") if p), seed=args.seed,
+                      max_time_s=args.max_time, data_dir=args.data_dir)
+    scfg = SimConfig.from_dict(load_json_config(args.sim_config)) if args.sim_config else SimConfig()
+    sim = PandaSim(scene=args.scene, config=scfg, seed=args.seed)
+
+    def build(node: Node) -> PlantService:
         service = PlantService(node, sim, cfg)
         if args.viewer:
             from .plant_viewer import ViewerHook
 
-            try:
-                service.viewer = ViewerHook(node, sim, k_max=scfg.max_stiffness)
-            except IlosaError as exc:
-                log.error("%s", exc)
-                return 2
-        log.info("plant up: scene %s, %s clock, %.0f Hz", cfg.scene, cfg.clock, cfg.rate_hz)
-        try:
-            service.run(stop)
-        finally:
-            if service.viewer is not None:
-                service.viewer.close()
-    return 0
+            service.viewer = ViewerHook(node, sim, k_max=scfg.max_stiffness)  # IlosaError: one line, exit 2
+        return service
+
+    def finish(service: PlantService) -> None:
+        if service.viewer is not None:
+            service.viewer.close()
+
+    return Plan(build, banner=f"plant up: scene {cfg.scene}, {cfg.clock} clock, {cfg.rate_hz:.0f} Hz", finish=finish)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the simulator backend from parsed options (the service template); the exit code."""
+    return run_service(args, name="plant", prog="ilosa plant", prepare=prepare)
 
 
 def main(argv: list[str] | None = None) -> int:

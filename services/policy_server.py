@@ -57,8 +57,8 @@ from .demos import DemoFileError, demos_path_for, load_demos, save_demos
 from .journal import Journal, JournalCorrupt, JournalError, file_digest, quarantine, read_journal, replay
 from .teaching import TeachingSession, policy_or_error
 from .keys import POLICY_VERBS
-from .session import (Node, Reply, add_session_arguments, session_options_from_args, setup_logging,
-                      stop_on_signals)
+from .runtime import Pacer, Plan, paced, service_main
+from .session import Node, Reply
 
 log = logging.getLogger("ilosa.policy")
 
@@ -161,8 +161,6 @@ class PolicyServer:
         node.watch_liveliness(self.keys.lockstep_all, self._on_participant)
         for verb in POLICY_VERBS:
             node.serve(self.keys.policy_ctl(verb), self._ctl_handler(verb))
-        if cfg.clock == "lockstep":
-            node.declare_token(self.keys.lockstep("policy"))
 
     @property
     def policy(self) -> Policy | None:
@@ -460,9 +458,9 @@ class PolicyServer:
 
     def _run_realtime(self, stop: threading.Event) -> None:
         period = 1.0 / self.cfg.rate_hz
-        deadline = time.monotonic()
+        pacer = Pacer(period, resync_after_s=10 * period)  # far behind (e.g. after training): resynchronise
         latest: dict | None = None
-        while not stop.is_set():
+        for _tick in paced(pacer, stop):
             for _ in range(MAX_INBOX_PER_TICK):  # control requests and finished background jobs
                 try:
                     kind, value = self._inbox.get_nowait()
@@ -476,14 +474,7 @@ class PolicyServer:
             elif latest is not None:
                 self.states_stale += 1
                 self.feedback_dropped += sum(1 for f in feedback if any(v != 0.0 for v in f["translation"]))
-            deadline += period
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                stop.wait(delay)
-            else:
-                self.overruns += 1
-                if delay < -10 * period:  # far behind (e.g. after training): resynchronise
-                    deadline = time.monotonic()
+            self.overruns = pacer.overruns
 
 
 def _raise(exc: BaseException):
@@ -545,13 +536,17 @@ def open_journal(path: str | None, load: str | None, policy: Policy | None,
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_session_arguments(parser)
+    """The policy server's own options (the session options are the template's)."""
     g = parser.add_argument_group("policy server")
-    g.add_argument("--rate", type=float, default=100.0, help="control rate in Hz (default %(default)s, max 1000)")
-    g.add_argument("--record-rate", type=float, default=10.0, help="recording rate in Hz (default %(default)s)")
-    g.add_argument("--clock", choices=CLOCKS, default="realtime", help="clock (default %(default)s)")
-    g.add_argument("--model", default=None, help="model file: saved on request and at shutdown")
-    g.add_argument("--load", default=None, metavar="FILE", help="load a saved model at start")
+    g.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                   help="control rate [Hz], at most 1000 (default: %(default)s)")
+    g.add_argument("--record-rate", type=float, default=10.0, metavar="HZ",
+                   help="rate of recorded demonstration points [Hz] (default: %(default)s)")
+    g.add_argument("--clock", choices=CLOCKS, default="realtime",
+                   help="realtime: tick on the wall clock; lockstep: answer every plant state (default: %(default)s)")
+    g.add_argument("--model", default=None, metavar="FILE",
+                   help="model file: saved on request and at shutdown (default: none)")
+    g.add_argument("--load", default=None, metavar="FILE", help="load a saved model at start (default: none)")
     g.add_argument("--journal", default=None, metavar="FILE",
                    help="append-only journal of corrections, replayed at start with --load "
                         "(default: <model>.journal with --model)")
@@ -563,60 +558,55 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--execute", action="store_true", help="start executing right away (with --load)")
     g.add_argument("--policy-config", default=None, metavar="FILE",
                    help="JSON file of PolicyConfig fields; with --load only the execution fields "
-                        "(use_stabilisation, max_stabilising_force, theta, nullspace_stiffness)")
-    g.add_argument("--seed", type=int, default=0, help="seed of the training restarts")
+                        "(use_stabilisation, max_stabilising_force, theta, nullspace_stiffness) (default: none)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the training restarts (default: %(default)s)")
     g.add_argument("--data-dir", default=DEFAULT_DATA_DIR, metavar="DIR",
-                   help="the only folder remote save/load requests may name files in (default %(default)s)")
+                   help="the only folder remote save/load requests may name files in (default: %(default)s)")
     g.add_argument("--expect-teacher", action="store_true",
                    help="lockstep: wait for the teacher's answer to every state from the first one")
-    g.add_argument("--log-level", default="INFO")
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa policy", description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    setup_logging(args.log_level)
-    try:
-        opts = session_options_from_args(args)
-        journal_path = None if args.no_journal else args.journal or (f"{args.model}.journal" if args.model else None)
-        cfg = ServerConfig(rate_hz=args.rate, record_hz=args.record_rate, clock=args.clock,
-                           model_path=args.model, seed=args.seed,
-                           expect_teacher=args.expect_teacher, journal_path=journal_path,
-                           journal_fsync=args.journal_fsync, data_dir=args.data_dir)
-        overrides = load_json_config(args.policy_config) if args.policy_config else {}
-        policy = policy_or_error(args.load) if args.load else None
-        if policy is not None:  # a learned policy keeps its data; only execution settings may change
-            policy.configure_execution_inplace(**overrides)
-            pcfg = policy.config
-        else:
-            pcfg = PolicyConfig.from_dict(overrides)
-        journal, usable = open_journal(journal_path, args.load, policy, cfg.journal_fsync, args.journal_recover)
-        if not usable:
-            cfg = dataclasses.replace(cfg, journal_path=None)
-    except IlosaError as exc:
-        log.error("%s", exc)
-        return 2
-    stop = threading.Event()
-    stop_on_signals(stop)
-    with Node("policy", opts, log) as node:
+def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
+    journal_path = None if args.no_journal else args.journal or (f"{args.model}.journal" if args.model else None)
+    cfg = ServerConfig(rate_hz=args.rate, record_hz=args.record_rate, clock=args.clock,
+                       model_path=args.model, seed=args.seed,
+                       expect_teacher=args.expect_teacher, journal_path=journal_path,
+                       journal_fsync=args.journal_fsync, data_dir=args.data_dir)
+    overrides = load_json_config(args.policy_config) if args.policy_config else {}
+    policy = policy_or_error(args.load) if args.load else None
+    if policy is not None:  # a learned policy keeps its data; only execution settings may change
+        policy.configure_execution_inplace(**overrides)
+        pcfg = policy.config
+    else:
+        pcfg = PolicyConfig.from_dict(overrides)
+    journal, usable = open_journal(journal_path, args.load, policy, cfg.journal_fsync, args.journal_recover)
+    if not usable:
+        cfg = dataclasses.replace(cfg, journal_path=None)
+
+    def build(node: Node) -> PolicyServer:
         server = PolicyServer(node, cfg, pcfg, policy, journal)
         if args.load:
             server.load_demonstrations(args.load)
         if policy is not None and args.execute:
             server.session.handle("execute", None)
         log.info("policy server up (%s clock, %.0f Hz, mode %s)", cfg.clock, cfg.rate_hz, server.mode)
-        try:
-            server.run(stop)
-        finally:
-            server.close()
-            if cfg.model_path and server.policy is not None:
-                try:
-                    server.save()
-                    log.info("model saved to %s", cfg.model_path)
-                except IlosaError as exc:
-                    log.error("could not save the model at shutdown: %s", exc)
-    return 0
+        return server
+
+    def finish(server: PolicyServer) -> None:
+        server.close()
+        if cfg.model_path and server.policy is not None:
+            try:
+                server.save()
+                log.info("model saved to %s", cfg.model_path)
+            except IlosaError as exc:
+                log.error("could not save the model at shutdown: %s", exc)
+
+    return Plan(build, lockstep_role="policy" if cfg.clock == "lockstep" else None, finish=finish)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return service_main(argv, name="policy", prog="ilosa policy", doc=__doc__, add_arguments=add_arguments,
+                        prepare=prepare)
 
 
 if __name__ == "__main__":

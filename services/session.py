@@ -19,9 +19,10 @@ import collections
 import json
 import logging
 import queue
-import signal
+import re
 import threading
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import zenoh
@@ -61,11 +62,68 @@ class SessionOptions:
         Keys(self.robot)  # validates the id
         if self.mode not in MODES:
             raise ConfigError(f"session mode {self.mode!r} unknown; valid: {', '.join(MODES)}")
-        for ep in self.listen + self.connect:
-            if not isinstance(ep, str) or "/" not in ep:
-                raise ConfigError(f"endpoint {ep!r} must look like tcp/127.0.0.1:7447")
+        for ep in self.listen:
+            check_endpoint(ep, "listen")
+        for ep in self.connect:
+            check_endpoint(ep, "connect")
         if not 100 <= self.lease_ms <= 60_000:
             raise ConfigError(f"lease_ms={self.lease_ms} outside [100, 60000]")
+
+
+#: Zenoh link protocols whose address is ``host:port``
+IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+#: every link protocol an endpoint may name
+PROTOCOLS = IP_PROTOCOLS + ("unixsock-stream", "unixpipe", "serial", "vsock")
+
+
+def check_endpoint(endpoint: Any, role: str = "connect") -> None:
+    """ConfigError unless ``endpoint`` is ``<protocol>/<address>`` with a valid port (before any session).
+
+    ``role`` is ``listen`` (port 0: any free port) or ``connect`` (port 1..65535). Zenoh itself accepts
+    ``tcp/127.0.0.1:notaport`` and then connects to nothing, silently.
+    """
+    example = "tcp/127.0.0.1:7447"
+    if not isinstance(endpoint, str) or "/" not in endpoint:
+        raise ConfigError(f"--{role} endpoint {endpoint!r} must look like {example}")
+    proto, _, address = endpoint.partition("/")
+    address = address.split("?", 1)[0].split("#", 1)[0]
+    if proto not in PROTOCOLS:
+        raise ConfigError(f"--{role} endpoint {endpoint!r}: protocol {proto!r} unknown; valid: {', '.join(PROTOCOLS)}")
+    if not address:
+        raise ConfigError(f"--{role} endpoint {endpoint!r} has no address after {proto}/")
+    if proto not in IP_PROTOCOLS:
+        return
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or host in ("[]",):
+        raise ConfigError(f"--{role} endpoint {endpoint!r} must be {proto}/HOST:PORT, e.g. {example}")
+    low = 0 if role == "listen" else 1
+    if not port.isdigit() or not low <= int(port) <= 65535:
+        raise ConfigError(f"--{role} endpoint {endpoint!r}: port {port!r} is not a number in [{low}, 65535]")
+
+
+def _zenoh_error_text(exc: BaseException) -> str:
+    """A Zenoh error in one line, without the source paths of its Rust build."""
+    text = str(exc)
+    where = re.search(r"-->\s*(\d+):(\d+)", text)
+    reason = re.search(r"=\s*(.+?)(?:\s+at\s+/\S+)?\.?\s*$", text, re.S)
+    if reason:
+        msg = " ".join(reason.group(1).split())
+    else:
+        msg = " ".join(re.sub(r"\s+at\s+/\S+", "", text).split())
+    return f"line {where.group(1)}, column {where.group(2)}: {msg}" if where else msg
+
+
+def check_session_options(opts: "SessionOptions") -> None:
+    """Everything that can be checked before a session opens: the config file is read and merged.
+
+    Raises ConfigError naming the file when it is missing or not valid JSON5.
+    """
+    if opts.config_file:
+        path = Path(opts.config_file)
+        if not path.is_file():
+            raise ConfigError(f"zenoh config file {path} not found" if not path.exists()
+                              else f"zenoh config file {path} is not a file")
+    make_config(opts)
 
 
 def add_session_arguments(parser: argparse.ArgumentParser) -> None:
@@ -74,11 +132,12 @@ def add_session_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id in every key (default: %(default)s)")
     g.add_argument("--mode", default="peer", choices=MODES, help="zenoh session mode (default: %(default)s)")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; default: none)")
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to connect to (repeatable)")
-    g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
-    g.add_argument("--zenoh-config", default=None, metavar="FILE", help="zenoh JSON5 config file read first")
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; default: none)")
+    g.add_argument("--multicast", action="store_true", help="enable multicast scouting (default: off)")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="zenoh JSON5 config file read first; the options above override it (default: none)")
 
 
 def session_options_from_args(args: argparse.Namespace) -> SessionOptions:
@@ -103,8 +162,12 @@ def session_argv(opts: SessionOptions) -> list[str]:
 
 
 def make_config(opts: SessionOptions) -> zenoh.Config:
-    """Build the zenoh configuration (values are JSON5 text)."""
-    conf = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
+    """Build the zenoh configuration (values are JSON5 text); ConfigError naming a bad config file."""
+    try:
+        conf = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
+    except (zenoh.ZError, OSError) as exc:
+        raise ConfigError(f"zenoh config file {opts.config_file} is not a valid Zenoh JSON5 config: "
+                          f"{_zenoh_error_text(exc)}") from None
     conf.insert_json5("mode", json.dumps(opts.mode))
     if opts.listen or not opts.config_file:
         conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
@@ -120,10 +183,12 @@ def make_config(opts: SessionOptions) -> zenoh.Config:
 
 
 def open_session(opts: SessionOptions) -> zenoh.Session:
+    config = make_config(opts)
     try:
-        return zenoh.open(make_config(opts))
+        return zenoh.open(config)
     except zenoh.ZError as exc:
-        raise ConfigError(f"cannot open a zenoh session with {opts}: {exc}") from None
+        raise ConfigError(f"cannot open a zenoh session (listen {', '.join(opts.listen) or 'none'}, connect "
+                          f"{', '.join(opts.connect) or 'none'}): {_zenoh_error_text(exc)}") from None
 
 
 class SendPort:
@@ -327,16 +392,14 @@ def request(session: zenoh.Session, key: str, payload: Mapping[str, Any] | None 
 
 
 def stop_on_signals(stop: threading.Event) -> None:
-    """Set ``stop`` on SIGINT or SIGTERM so that a service shuts down cleanly."""
+    """Set ``stop`` on SIGINT or SIGTERM (see :func:`services.runtime.stop_on_signals`)."""
+    from .runtime import stop_on_signals as _stop_on_signals
 
-    def handler(signum: int, _frame: object) -> None:
-        log.info("signal %d: stopping", signum)
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    _stop_on_signals(stop)
 
 
 def setup_logging(level: str = "INFO") -> None:
-    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    """The one logging format (see :func:`services.runtime.setup_logging`)."""
+    from .runtime import setup_logging as _setup_logging
+
+    _setup_logging(level)

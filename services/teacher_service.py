@@ -16,17 +16,17 @@ import logging
 import queue
 import threading
 import time
+from dataclasses import dataclass
+from typing import Any
 
+from ilosa.errors import ConfigError, IlosaError
 
-from ilosa.errors import IlosaError
-
-from .experiments.registry import make_teacher, teachers
 from .config_files import load_json_config
-
-from .session import Node, add_session_arguments, session_options_from_args, setup_logging, stop_on_signals
+from .experiments.registry import make_teacher, teachers
+from .runtime import Plan, service_main
+from .session import Node
 
 log = logging.getLogger("ilosa.teacher")
-
 
 
 class TeacherService:
@@ -77,55 +77,75 @@ class TeacherService:
         return 0 if self.teacher.success else 1
 
 
+def known_tasks() -> tuple[str, ...]:
+    """The tasks with a scripted teacher (the experiments registry's)."""
+    return tuple(teachers())
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_session_arguments(parser)
-    g = parser.add_argument_group("scripted teacher")
-    g.add_argument("--task", default="unplug", help=f"task to teach: {', '.join(teachers())} (default %(default)s)")
-    g.add_argument("--teacher-config", default=None, metavar="FILE", help="JSON file of the teacher's config fields")
-    g.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
-    g.add_argument("--timeout", type=float, default=600.0, help="give up after this much wall time [s]")
-    g.add_argument("--max-rounds", type=int, default=None, help="override the teacher's round limit")
-    g.add_argument("--log-level", default="INFO")
+    """The scripted teacher's own options (the session options are the template's)."""
+    g = parser.add_argument_group("scripted teacher (ilosa teleop --teacher / --task TASK)")
+    g.add_argument("--teacher", action="store_true",
+                   help="use the scripted teacher (implied by --task; the default task is unplug)")
+    g.add_argument("--task", default="unplug", choices=known_tasks(), metavar="TASK",
+                   help=f"task to teach: {', '.join(known_tasks())} (default: %(default)s)")
+    g.add_argument("--teacher-config", default=None, metavar="FILE",
+                   help="JSON file of the teacher's config fields (default: the task's own)")
+    g.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"),
+                   help="realtime: answer the newest state; lockstep: answer every state, holding a "
+                        "lockstep/teacher token (default: %(default)s)")
+    g.add_argument("--timeout", type=float, default=600.0, metavar="S",
+                   help="give up after this much wall time [s] (default: %(default)s)")
+    g.add_argument("--wait-plant", type=float, default=30.0, metavar="S",
+                   help="wait this long for a plant to answer sim/ctl/info [s] (default: %(default)s)")
+    g.add_argument("--max-rounds", type=int, default=None, metavar="N",
+                   help="override the teacher's limit of correction rounds (default: the task's own)")
+
+
+def _wait_for_scene(node: Node, stop: threading.Event, wait_s: float) -> dict:
+    """The plant's scene info; IlosaError after ``wait_s`` seconds without an answer."""
+    key = node.keys.sim_ctl("info")
+    deadline = time.monotonic() + wait_s
+    while not stop.is_set() and time.monotonic() < deadline:
+        try:
+            return node.request(key, timeout=1.0)["info"]
+        except (ConnectionError, KeyError):
+            stop.wait(0.1)
+    where = ", ".join(node.opts.connect) or "no --connect endpoint"
+    raise IlosaError(f"no plant answered {key} within {wait_s:.0f} s ({where}): the scripted teacher needs "
+                     "a plant's scene; start one with 'ilosa plant' or point --connect at it")
+
+
+def prepare(args: argparse.Namespace, stop: threading.Event) -> Plan:
+    overrides = load_json_config(args.teacher_config) if args.teacher_config else {}
+    if args.max_rounds is not None:
+        if args.max_rounds < 1:
+            raise ConfigError(f"--max-rounds={args.max_rounds} must be >= 1")
+        overrides["max_rounds"] = args.max_rounds
+    if not args.timeout > 0 or not args.wait_plant > 0:
+        raise ConfigError(f"--timeout={args.timeout} and --wait-plant={args.wait_plant} must be > 0 s")
+
+    def build(node: Node) -> Any:
+        teacher = make_teacher(args.task, _wait_for_scene(node, stop, args.wait_plant), overrides)
+        service = TeacherService(node, teacher, args.clock)
+        return _Run(service, args.timeout)
+
+    return Plan(build, lockstep_role="teacher" if args.clock == "lockstep" else None,
+                banner=f"teacher up: task {args.task}, {args.clock} clock", linger_s=0.2)
+
+
+@dataclass
+class _Run:
+    service: TeacherService
+    timeout_s: float
+
+    def run(self, stop: threading.Event) -> int:
+        return self.service.run(stop, self.timeout_s)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa teleop --teacher", description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    setup_logging(args.log_level)
-    stop = threading.Event()
-    stop_on_signals(stop)
-    try:
-        opts = session_options_from_args(args)
-        overrides = load_json_config(args.teacher_config) if args.teacher_config else {}
-        if args.max_rounds is not None:
-            overrides["max_rounds"] = args.max_rounds
-    except IlosaError as exc:
-        log.error("%s", exc)
-        return 2
-    with Node("teacher", opts, log) as node:
-        info = None
-        deadline = time.monotonic() + 30.0
-        while info is None and not stop.is_set() and time.monotonic() < deadline:
-            try:
-                info = node.request(node.keys.sim_ctl("info"), timeout=1.0)["info"]
-            except (ConnectionError, KeyError):
-                time.sleep(0.1)
-        if info is None:
-            log.error("no plant answered %s: the teacher needs to see the scene", node.keys.sim_ctl("info"))
-            return 2
-        try:
-            teacher = make_teacher(args.task, info, overrides)
-        except IlosaError as exc:
-            log.error("%s", exc)
-            return 2
-        service = TeacherService(node, teacher, args.clock)
-        if args.clock == "lockstep":
-            node.declare_token(node.keys.lockstep("teacher"))
-        log.info("teacher up: task %s, %s clock", args.task, args.clock)
-        code = service.run(stop, args.timeout)
-        time.sleep(0.2)  # let the last events leave before the session closes
-        return code
+    return service_main(argv, name="teacher", prog="ilosa teleop", doc=__doc__,
+                        add_arguments=add_arguments, prepare=prepare)
 
 
 if __name__ == "__main__":

@@ -3,21 +3,25 @@
 Example: ``ilosa up --services plant,policy,logger --scene unplug`` starts the
 simulated plant, the policy server and the logger on loopback peers and keeps
 them running until Ctrl-C, or until one of them dies (then all are stopped).
-Connect a SpaceNavigator with ``ilosa teleop --device hidraw`` on the same
-machine (``--connect`` to any endpoint printed at start-up).
+It prints which service listens where: connect a SpaceNavigator with
+``ilosa teleop --device hidraw --connect <an endpoint>`` on the same machine.
+``--port-base 7447`` puts the services on fixed ports 7447, 7448, ... in the
+order of ``--services`` (the supervisor's own session last).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import threading
 from pathlib import Path
 
 from ilosa.errors import ConfigError
 
+from .keys import DEFAULT_ROBOT
 from .launcher import Launcher, ServiceSpec
-from .session import setup_logging, stop_on_signals
+from .runtime import (EXIT_FAILED, EXIT_OK, add_log_argument, guarded, make_parser, output_folder, resolve_argv,
+                      setup_logging, stop_on_signals)
+from .session import SessionOptions, check_session_options
 
 log = logging.getLogger("ilosa.up")
 
@@ -42,55 +46,92 @@ def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
                               ["--clock", args.clock, "--rate", str(args.rate), "--model", str(out / "model.npz")]
                               + (["--load", args.load] if args.load else [])),
         "logger": ServiceSpec("logger", "services.logger", ["--out", str(out / "session.mcap")]),
-        "teacher": ServiceSpec("teacher", "services.teacher_service", ["--clock", args.clock], oneshot=True),
+        "teacher": ServiceSpec("teacher", "services.teacher_service",
+                               ["--task", args.task, "--clock", args.clock], oneshot=True),
         "viz": ServiceSpec("viz", "services.viz", ["--port", "8765"]),  # Foxglove: ws://127.0.0.1:8765
     }
     bad = [n for n in names if n not in table]
     if bad:
         raise ConfigError(f"unknown service(s) {', '.join(bad)}; valid: {', '.join(KNOWN)}")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"--services {','.join(names)} names a service twice")
     return [table[n] for n in names]
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa up", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--services", default="plant,policy,logger", help="comma-separated (default %(default)s)")
-    parser.add_argument("--scene", default="unplug")
-    parser.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
-    parser.add_argument("--rate", type=float, default=100.0)
-    parser.add_argument("--load", default=None, help="model file for the policy server")
-    parser.add_argument("--backend", default="sim", choices=("sim", "franka"), help="plant backend (default %(default)s)")
-    parser.add_argument("--robot-ip", default=None, help="with --backend franka: the robot's FCI address")
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from sim_bridge.scenes import SCENES
+
+    parser.add_argument("--services", default="plant,policy,logger",
+                        help=f"comma-separated, from {', '.join(KNOWN)} (default: %(default)s)")
+    parser.add_argument("--scene", default="unplug", choices=tuple(SCENES), metavar="SCENE",
+                        help=f"scene of the simulated plant: {', '.join(SCENES)} (default: %(default)s)")
+    parser.add_argument("--task", default="unplug", help="the teacher's task, with --services ...,teacher "
+                                                         "(default: %(default)s)")
+    parser.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"),
+                        help="clock of every service (default: %(default)s)")
+    parser.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                        help="state / policy rate [Hz] (default: %(default)s)")
+    parser.add_argument("--load", default=None, metavar="FILE", help="model file for the policy server (default: none)")
+    parser.add_argument("--backend", default="sim", choices=("sim", "franka"), help="plant backend (default: %(default)s)")
+    parser.add_argument("--robot-ip", default=None,
+                        help="with --backend franka: the robot's FCI address (default: none, required)")
     parser.add_argument("--no-realtime", action="store_true", help="with --backend franka: a simulator, no RT kernel")
-    parser.add_argument("--out", default="out/up", help="folder for logs, model and recording")
+    parser.add_argument("--out", default="out/up", metavar="DIR",
+                        help="folder for the logs, the model and the recording (default: %(default)s)")
     parser.add_argument("--viewer", action="store_true", help="open MuJoCo's viewer on the plant (needs a display)")
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
+    parser.add_argument("--port-base", type=int, default=None, metavar="PORT",
+                        help="fixed ports PORT, PORT+1, ... for the services in --services order, the supervisor "
+                             "last (default: free ports)")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address every service listens on (default: %(default)s, this machine only)")
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id in every key (default: %(default)s)")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="zenoh JSON5 config file every service reads first (default: none)")
+    add_log_argument(parser)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser("ilosa up", __doc__)
+    add_arguments(parser)
+    args = parser.parse_args(resolve_argv(argv))
     setup_logging(args.log_level)
-    try:
+    stop = stop_on_signals()
+
+    def body() -> int:
         specs = specs_for([n for n in args.services.split(",") if n], args)
-    except ConfigError as exc:
-        log.error("%s", exc)
-        return 2
-    stop = threading.Event()
-    stop_on_signals(stop)
-    launcher = Launcher(specs, log_dir=Path(args.out) / "logs")
-    try:
-        launcher.start()
-        launcher.wait_alive([s.name for s in specs], timeout=60.0)
-        log.info("up: %s; endpoints %s", ", ".join(f"{p['name']}={p['pid']}" for p in launcher.pids()),
-                 ", ".join(launcher.endpoints))
-        while not stop.is_set():
-            failed = launcher.poll_failures()
-            if failed:
-                log.error("%s exited; stopping everything. %s", failed[0], launcher.tail(failed[0]))
-                return 1
-            stop.wait(0.2)
-        return 0
-    except RuntimeError as exc:
-        log.error("%s", exc)
-        return 1
-    finally:
-        launcher.stop()
+        check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
+        out = output_folder(args.out)
+        launcher = Launcher(specs, robot=args.robot, log_dir=out / "logs", host=args.host,
+                            port_base=args.port_base, config_file=args.zenoh_config)
+        try:
+            launcher.start()
+            launcher.wait_alive([s.name for s in specs], timeout=60.0, stop=stop)
+            if stop.is_set():
+                return EXIT_OK
+            width = max(len(s.name) for s in specs)
+            lines = [f"  {s.name:<{width}}  pid {launcher.running[s.name].proc.pid:<7d} listens on "
+                     f"{launcher.endpoint_of(s.name)}   log {out / 'logs' / (s.name + '.log')}" for s in specs]
+            if "logger" in args.services.split(","):
+                lines.append(f"  recording  {out / 'session.mcap'}")
+            if "policy" in args.services.split(","):
+                lines.append(f"  model      {out / 'model.npz'} (saved on request and at shutdown)")
+            log.info("up (robot %s); Ctrl-C stops everything:\n%s\n  connect another program with --connect %s",
+                     args.robot, "\n".join(lines), launcher.endpoint_of(specs[0].name))
+            while not stop.is_set():
+                failed = launcher.poll_failures()
+                if failed:
+                    log.error("%s exited; stopping everything. %s", failed[0], launcher.tail(failed[0]))
+                    return EXIT_FAILED
+                stop.wait(0.2)
+            return EXIT_OK
+        except RuntimeError as exc:
+            log.error("%s", exc)
+            return EXIT_FAILED
+        finally:
+            launcher.stop()
+
+    return guarded(log, body)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from typing import Any
 
 from ilosa.errors import ConfigError
 
+from ..runtime import EXIT_INTERRUPTED
 from ..session import setup_logging
 from .registry import Experiment, experiment, experiments
 
@@ -80,6 +81,15 @@ def _json(o: Any) -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Ctrl-C: the running session's processes are stopped (the runner's ``finally``), exit 130."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        log.error("interrupted: the running session's processes were stopped")
+        return EXIT_INTERRUPTED
+
+
+def _main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ilosa experiment", description=__doc__.split("\n\n")[0])
     parser.add_argument("name", help="experiment name, or 'all'; 'list' shows them")
     parser.add_argument("--runs", type=int, default=None, help="runs, >= 1 (default: the experiment's own)")
@@ -120,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
                   for d in done]
         (out / "report.md").write_text("\n".join(lines) + "\n")
         log.info("all experiments: %.0f s; index in %s", total, out / "report.md")
+    print(f"report: {out / 'report.md' if args.name == 'all' else out / names[0] / 'report.md'}")
     return 0
 
 

@@ -16,6 +16,7 @@ from typing import Sequence
 
 from ilosa.errors import ConfigError
 
+from ..runtime import add_log_argument, make_parser, resolve_argv
 from ..session import add_session_arguments
 
 
@@ -50,19 +51,20 @@ def backend(name: str) -> Backend:
 def _backend_arg(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", default=DEFAULT, choices=tuple(BACKENDS),
                         help="; ".join(f"{b.name}: {b.summary}" for b in BACKENDS.values())
-                        + " (default %(default)s)")
+                        + "; 'ilosa plant --backend NAME --help' lists a backend's options (default: %(default)s)")
 
 
 def parse_args(argv: Sequence[str] | None, prog: str = "ilosa plant",
                description: str = "") -> tuple[Backend, argparse.Namespace]:
     """Pick the backend from ``argv`` (None: ``sys.argv[1:]``), then parse with its own options."""
-    pre = argparse.ArgumentParser(add_help=False)
+    argv = resolve_argv(argv)
+    pre = make_parser(prog, None, add_help=False)
     _backend_arg(pre)
     known, _ = pre.parse_known_args(argv)
     chosen = BACKENDS[known.backend]
-    parser = argparse.ArgumentParser(prog=f"{prog} --backend {chosen.name}", description=description)
-    add_session_arguments(parser)
+    parser = make_parser(f"{prog} --backend {chosen.name}", description)
     _backend_arg(parser)
     chosen.load().add_arguments(parser)
-    parser.add_argument("--log-level", default="INFO")
+    add_session_arguments(parser)
+    add_log_argument(parser)
     return chosen, parser.parse_args(argv)

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -37,8 +36,8 @@ import zenoh
 from ilosa.errors import ConfigError, SchemaError
 
 from .. import schemas
-from ..session import Node, SessionOptions, add_session_arguments, session_options_from_args, setup_logging, \
-    stop_on_signals
+from ..runtime import Pacer, Plan, paced, resolve_argv, run_service
+from ..session import Node, SessionOptions
 from .profiles import Profile, load_profile, shipped_profiles
 from .ros_io import RosSide
 from .safety import Command, Measured, Output, SafetyLimits, decide
@@ -169,20 +168,13 @@ class Bridge:
     # -- running -----------------------------------------------------------------------------
     def run(self, stop: threading.Event, max_ticks: int | None = None) -> None:
         """Tick at ``rate_hz`` until ``stop`` is set (or ``max_ticks`` ticks); overruns are counted."""
-        period = 1.0 / self.config.rate_hz
-        deadline = time.monotonic()
-        ticks = 0
-        while not stop.is_set() and (max_ticks is None or ticks < max_ticks):
+        pacer = Pacer(1.0 / self.config.rate_hz)  # a late tick restarts the schedule: no catch-up burst
+        for ticks in paced(pacer, stop):
+            if max_ticks is not None and ticks >= max_ticks:
+                break
             self.tick()
-            ticks += 1
-            deadline += period
-            delay = deadline - time.monotonic()
-            if delay < 0:
-                self.counts["overruns"] += 1
-                deadline = time.monotonic()
-            else:
-                stop.wait(delay)
-
+            with self._lock:
+                self.counts["overruns"] = pacer.overruns
     def close(self) -> None:
         try:
             self._cmd_sub.undeclare()
@@ -208,13 +200,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="never forward policy commands; only send the compliant hold at the measured pose")
     g.add_argument("--rate", type=float, default=100.0, help="control ticks per second [Hz] (default: %(default)s)")
     g.add_argument("--status-rate", type=float, default=10.0, help="plant_status rate [Hz] (default: %(default)s)")
-    g.add_argument("--max-state-age", type=float, default=None, help="stale robot state beyond this [s]")
-    g.add_argument("--command-timeout", type=float, default=None, help="hold when no command for this long [s]")
+    g.add_argument("--max-state-age", type=float, default=None, help="stale robot state beyond this [s] (default: the profile's)")
+    g.add_argument("--command-timeout", type=float, default=None, help="hold when no command for this long [s] (default: the profile's)")
     g.add_argument("--max-attractor-offset", type=float, default=None,
-                   help="hold when the attractor is farther than this from the measured pose [m]")
-    g.add_argument("--max-stiffness", type=float, default=None, help="translational stiffness ceiling [N/m]")
-    g.add_argument("--max-stiffness-rate", type=float, default=None, help="stiffness increase limit [N/m/s]")
-    g.add_argument("--hold-stiffness", type=float, default=None, help="stiffness of a compliant hold [N/m]")
+                   help="hold when the attractor is farther than this from the measured pose [m] "
+                        "(default: the profile's)")
+    g.add_argument("--max-stiffness", type=float, default=None, help="translational stiffness ceiling [N/m] (default: the profile's)")
+    g.add_argument("--max-stiffness-rate", type=float, default=None, help="stiffness increase limit [N/m/s] (default: the profile's)")
+    g.add_argument("--hold-stiffness", type=float, default=None, help="stiffness of a compliant hold [N/m] (default: the profile's)")
 
 
 def config_from_args(args: argparse.Namespace) -> BridgeConfig:
@@ -228,39 +221,29 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     return BridgeConfig(profile, limits, args.rate, args.status_rate, args.dry_run, args.hold_only)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the bridge from parsed options (``ilosa plant --backend ros2``); the exit code."""
-    setup_logging(args.log_level)
+def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan | int:
     if args.list_profiles:
         for name in shipped_profiles():
             print(name)  # the command's product
         return 0
-    try:
-        config = config_from_args(args)
-        if args.print_keys:
-            for role, spec in config.profile.topics.items():
-                print(f"{role:28s} {spec.topic:55s} {config.profile.key(role)}")  # the command's product
-            return 0
-        opts = session_options_from_args(args)
-        bridge = Bridge(opts, config)
-    except ConfigError as exc:
-        log.error("%s", exc)
-        return 2
-    stop = threading.Event()
-    stop_on_signals(stop)
-    log.info("ros2 bridge up: profile %s (%s keys)%s%s", config.profile.name, config.profile.key_format,
-             ", DRY RUN" if config.dry_run else "", ", HOLD ONLY" if config.hold_only else "")
-    try:
-        bridge.run(stop)
-    finally:
-        bridge.close()
-    return 0
+    config = config_from_args(args)
+    if args.print_keys:
+        for role, spec in config.profile.topics.items():
+            print(f"{role:28s} {spec.topic:55s} {config.profile.key(role)}")  # the command's product
+        return 0
+    return Plan(lambda opts: Bridge(opts, config), own_node=True, finish=lambda bridge: bridge.close(),
+                banner=f"ros2 bridge up: profile {config.profile.name} ({config.profile.key_format} keys)"
+                       f"{', DRY RUN' if config.dry_run else ''}{', HOLD ONLY' if config.hold_only else ''}")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the bridge from parsed options (``ilosa plant --backend ros2``, the service template); the exit code."""
+    return run_service(args, name="plant", prog="ilosa plant --backend ros2", prepare=prepare)
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m services.ros2_bridge``: the same as ``ilosa plant --backend ros2``."""
     from ..plant import registry
 
-    argv = list(sys.argv[1:] if argv is None else argv)
-    backend, args = registry.parse_args(["--backend", "ros2", *argv], description=__doc__.split("\n")[0])
+    backend, args = registry.parse_args(["--backend", "ros2", *resolve_argv(argv)], description=__doc__.split("\n")[0])
     return backend.load().run(args)

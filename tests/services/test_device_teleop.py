@@ -17,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from services.session import Node, SessionOptions
@@ -230,12 +231,17 @@ def test_default_rate_and_counters_in_the_status(tmp_path, mesh):
         wait_for(lambda: feedback_equal(rec, 0, EXPECTED[0]), timeout=15)
         wait_for(lambda: any(m["counters"].get("unknown_report_ids") == 1 and m["counters"].get("short_reads") == 1
                              for _, m in rec.since("teleop_status")), timeout=2)
-        # feedback at the default fixed rate (20 Hz), holding the deflection: count over a 1 s window
+        # feedback at the default fixed rate (20 Hz), holding the deflection: the next 21 messages (a bounded
+        # wait for a count, no sleep), none skipped, one period apart on the sender's clock (the median step,
+        # so that one late tick on a loaded machine does not decide it; 10 or 40 Hz would fail)
         t0 = time.monotonic()
-        time.sleep(1.0)
-        window = [m for t, m in rec.since("feedback", t0) if t < t0 + 1.0]
-        assert 15 <= len(window) <= 25, len(window)
+        window = wait_for(lambda: [m for _, m in rec.since("feedback", t0)][:21] if len(rec.since("feedback", t0)) >= 21
+                          else None, timeout=15)
+        seqs = [m["seq"] for m in window]
+        assert seqs == list(range(seqs[0], seqs[0] + 21)), seqs
         assert all(m["translation"].tolist() == EXPECTED[0] for m in window)
+        step = float(np.median(np.diff([m["t"] for m in window])))
+        assert 0.7 * CFG.period < step < 1.3 * CFG.period, step
     finally:
         assert stop_service(proc) == 0
         dev.unplug()

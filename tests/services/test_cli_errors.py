@@ -1,0 +1,186 @@
+"""A careless user's inputs, each run as the real command in a subprocess: one line on stderr, no traceback,
+a non-zero exit, and the line names what was wrong (issue 11, item 2)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from services.launcher import free_ports
+
+ROOT = Path(__file__).resolve().parents[2]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def ilosa(*argv: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "services.cli", *argv], cwd=ROOT, env=ENV, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def one_line(proc: subprocess.CompletedProcess) -> str:
+    """The single non-empty stderr line (and no traceback)."""
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+def test_demo_out_that_cannot_be_made():
+    proc = ilosa("demo", "--out", "/proc/forbidden")
+    assert proc.returncode == 2
+    line = one_line(proc)
+    assert "/proc/forbidden" in line and "cannot be written" in line
+
+
+def test_demo_out_that_is_a_file(tmp_path):
+    f = tmp_path / "a_file"
+    f.write_text("keep me")
+    proc = ilosa("demo", "--out", str(f))
+    assert proc.returncode == 2
+    line = one_line(proc)
+    assert str(f) in line and "is a file" in line
+    assert f.read_text() == "keep me"
+
+
+def test_logger_out_that_cannot_be_written():
+    proc = ilosa("logger", "--out", "/proc/forbidden/x.mcap")
+    assert proc.returncode == 2
+    line = one_line(proc)
+    assert "/proc/forbidden/x.mcap" in line and "cannot be written" in line
+
+
+def test_plant_zenoh_config_with_bad_json5_names_the_file(tmp_path):
+    bad = tmp_path / "bad.json5"
+    bad.write_text('{ mode: "peer", listen: { ')
+    proc = ilosa("plant", "--zenoh-config", str(bad))
+    assert proc.returncode == 2
+    line = one_line(proc)
+    assert str(bad) in line and "JSON5" in line and "line 1" in line
+    assert ".cargo" not in line and ".rs" not in line
+
+
+def test_missing_zenoh_config_file(tmp_path):
+    proc = ilosa("policy", "--zenoh-config", str(tmp_path / "nope.json5"))
+    assert proc.returncode == 2
+    assert "nope.json5 not found" in one_line(proc)
+
+
+@pytest.mark.parametrize("command, option, endpoint, word", [
+    (["plant"], "--connect", "tcp/127.0.0.1:notaport", "'notaport'"),
+    (["plant"], "--listen", "tcp/127.0.0.1:99999", "'99999'"),
+    (["plant"], "--connect", "tpc/127.0.0.1:7447", "'tpc'"),
+    (["policy"], "--listen", "tcp/127.0.0.1:http", "'http'"),
+    (["logger"], "--connect", "tcp/127.0.0.1", "HOST:PORT"),
+    (["teleop", "--task", "unplug"], "--connect", "tcp/127.0.0.1:notaport", "'notaport'"),
+    (["teleop", "--device", "hidraw"], "--connect", "tcp/127.0.0.1:0", "'0'"),
+    (["plant", "--backend", "ros2"], "--connect", "tcp/127.0.0.1:notaport", "'notaport'"),
+])
+def test_every_endpoint_is_checked_before_the_session_opens(command, option, endpoint, word):
+    proc = ilosa(*command, option, endpoint)
+    assert proc.returncode == 2
+    line = one_line(proc)
+    assert endpoint in line and word in line and option in line
+
+
+def test_teleop_unknown_task():
+    proc = ilosa("teleop", "--task", "nosuch")
+    assert proc.returncode == 2
+    line = one_line(proc)
+    assert "'nosuch'" in line and "unplug" in line
+
+
+def test_bare_teleop_says_what_to_choose():
+    proc = ilosa("teleop", timeout=20)
+    assert proc.returncode == 2
+    line = one_line(proc)
+    assert "--device" in line and "--task" in line
+
+
+def test_teacher_without_a_plant_says_so_after_its_wait():
+    port, = free_ports(1)
+    proc = ilosa("teleop", "--task", "unplug", "--wait-plant", "1", "--listen", f"tcp/127.0.0.1:{port}",
+                 "--log-level", "WARNING")
+    assert proc.returncode == 2
+    line = one_line(proc)
+    assert "no plant answered" in line and "ilosa plant" in line
+
+
+def test_echo_without_a_device_exits_1_saying_where_it_looked(tmp_path):
+    proc = ilosa("teleop", "--device", "hidraw", "--echo", "--sysfs-root", str(tmp_path), timeout=20)
+    assert proc.returncode == 1
+    line = one_line(proc)
+    assert "no SpaceNavigator found" in line and f"{tmp_path}/class/hidraw" in line and "--wait" in line
+
+
+def test_echo_with_wait_waits_for_the_device(tmp_path):
+    from tests.teleop.fake_devices import HidrawFifo
+
+    path = tmp_path / "hidraw0"
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "teleop", "--device", f"hidraw:{path}", "--echo",
+                             "--wait", "--count", "1", "--retry", "0.02"], cwd=ROOT, env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    fifo = HidrawFifo(path)
+    try:
+        os.mkfifo(path)  # plugged in after the start: the echo has been waiting, not exited
+        fifo.plug(timeout=30.0)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
+        fifo.unplug()
+    assert proc.returncode == 0, err
+    assert '"event": "connected"' in out.splitlines()[0]
+
+
+def _children(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_ctrl_c_on_experiment_stops_the_children_and_exits_130(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "experiment", "unplug", "--runs", "1",
+                             "--out", str(tmp_path)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        children: list[int] = []
+        while time.monotonic() < deadline and len(children) < 4:  # logger, plant, policy, teacher
+            children = _children(proc.pid)
+            time.sleep(0.1)
+        assert len(children) >= 4, children
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert "interrupted" in err.strip().splitlines()[-1]
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(_alive(c) for c in children):
+        time.sleep(0.1)
+    assert not [c for c in children if _alive(c)]
