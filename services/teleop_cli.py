@@ -12,13 +12,20 @@ from __future__ import annotations
 
 import sys
 
-from . import device_teleop, teacher_service
+import importlib
+
 from .runtime import EXIT_USAGE, add_log_argument, make_parser
 from .session import add_session_arguments
 
 PROG = "ilosa teleop"
-CHOOSE = (f"{PROG}: choose the input: --device hidraw|spacenavd (a SpaceNavigator) or --teacher / --task TASK "
-          f"(the scripted teacher, tasks {', '.join(teacher_service.known_tasks())}); see {PROG} --help")
+# imported when chosen: a device needs none of the experiments' teachers, and they take long to import
+DEVICE, TEACHER = "services.device_teleop", "services.teacher_service"
+
+
+def choose() -> str:
+    tasks = importlib.import_module(TEACHER).known_tasks()
+    return (f"{PROG}: choose the input: --device hidraw|spacenavd (a SpaceNavigator) or --teacher / --task TASK "
+            f"(the scripted teacher, tasks {', '.join(tasks)}); see {PROG} --help")
 
 
 def _given(argv: list[str], *options: str) -> bool:
@@ -28,8 +35,8 @@ def _given(argv: list[str], *options: str) -> bool:
 def help_text() -> str:
     """Both programs' options in one help page."""
     parser = make_parser(PROG, __doc__, add_help=False)
-    device_teleop.add_arguments(parser)
-    teacher_service.add_arguments(parser)
+    importlib.import_module(DEVICE).add_arguments(parser)
+    importlib.import_module(TEACHER).add_arguments(parser)
     add_session_arguments(parser)
     add_log_argument(parser)
     return parser.format_help()
@@ -43,13 +50,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: --device and --teacher/--task exclude each other: one input per process", file=sys.stderr)
         return EXIT_USAGE
     if device:
-        return device_teleop.main(argv)
+        return importlib.import_module(DEVICE).main(argv)
     if teacher:
-        return teacher_service.main(argv)
+        return importlib.import_module(TEACHER).main(argv)
     if _given(argv, "-h", "--help"):
         print(help_text())
         return 0
-    print(CHOOSE, file=sys.stderr)
+    print(choose(), file=sys.stderr)
     return EXIT_USAGE
 
 

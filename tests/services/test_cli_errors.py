@@ -4,9 +4,11 @@ a non-zero exit, and the line names what was wrong (issue 11, item 2)."""
 from __future__ import annotations
 
 import os
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -119,23 +121,29 @@ def test_echo_without_a_device_exits_1_saying_where_it_looked(tmp_path):
 
 
 def test_echo_with_wait_waits_for_the_device(tmp_path):
-    from tests.teleop.fake_devices import HidrawFifo
-
     path = tmp_path / "hidraw0"
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "teleop", "--device", f"hidraw:{path}", "--echo",
                              "--wait", "--count", "1", "--retry", "0.02"], cwd=ROOT, env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    fifo = HidrawFifo(path)
     try:
-        os.mkfifo(path)  # plugged in after the start: the echo has been waiting, not exited
-        fifo.plug(timeout=30.0)
-        out, err = proc.communicate(timeout=30)
+        # the node appears once the echo has said it is waiting (its first failed open): it waited, not exited
+        lines: queue.Queue = queue.Queue()
+        threading.Thread(target=lambda: [lines.put(x) for x in iter(proc.stderr.readline, "")] + [lines.put("")],
+                         daemon=True).start()
+        seen = []
+        for _ in range(20):  # start-up on a loaded machine is slow; EOF ("") if it exited instead
+            seen.append(lines.get(timeout=120))
+            if "retrying" in seen[-1] or not seen[-1]:
+                break
+        assert "retrying" in seen[-1] and str(path) in seen[-1], seen
+        os.mkfifo(path)
+        proc.wait(timeout=60)  # the echo exits after its one line
+        out = proc.stdout.read()
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=5)
-        fifo.unplug()
-    assert proc.returncode == 0, err
+    assert proc.returncode == 0
     assert '"event": "connected"' in out.splitlines()[0]
 
 
