@@ -19,13 +19,14 @@ The access-control list (:func:`acl`), per key under ``ilosa/<robot>/``, with de
 =============  ==================================================================================
 identity       may publish / declare (every identity may subscribe and watch liveliness)
 =============  ==================================================================================
-``plant``      ``state``, ``plant/status``, ``events/plant``; token ``alive/plant``; serves ``sim/ctl/*``
+``plant``      ``state``, ``plant/status``, ``events/plant``; token ``alive/plant``; serves ``sim/ctl/*``,
+               ``plant/ctl/*``
 ``policy``     ``cmd/impedance``, ``policy/status``, ``events/policy``; tokens ``alive/policy``,
-               ``lockstep/policy``; serves ``policy/ctl/*``
+               ``lockstep/policy``; serves ``policy/ctl/*``; asks ``plant/ctl/resume``
 ``teleop``     ``teleop/*``, ``sim/hand``, ``events/teacher``; tokens ``alive/teacher``, ``alive/teleop``,
                ``lockstep/teacher``; asks ``sim/ctl/info``
 ``logger``     ``metrics``, ``events/logger``; tokens ``alive/logger``, ``lockstep/logger``; serves ``logger/ctl/*``
-``operator``   asks ``policy/ctl/*``, ``sim/ctl/*``, ``logger/ctl/*`` (the launcher of ``ilosa demo``/``up``);
+``operator``   asks ``policy/ctl/*``, ``sim/ctl/*``, ``plant/ctl/*``, ``logger/ctl/*`` (the launcher of ``ilosa demo``/``up``);
                token ``alive/launcher``
 ``viewer``     nothing: it reads only
 ``router``     relays everything (its clients hear the others through it; it filters by the sender)
@@ -59,16 +60,16 @@ _K = "ilosa/*/"
 #: ingress rights per identity: message kind -> key expressions (relative to ilosa/<robot>/)
 RIGHTS: dict[str, dict[str, tuple[str, ...]]] = {
     "plant": {"put": ("state", "plant/status", "events/plant"), "liveliness_token": ("alive/plant",),
-              "declare_queryable": ("sim/ctl/*",), "reply": ("sim/ctl/*",)},
+              "declare_queryable": ("sim/ctl/*", "plant/ctl/*"), "reply": ("sim/ctl/*", "plant/ctl/*")},
     "policy": {"put": ("cmd/impedance", "policy/status", "events/policy"),
                "liveliness_token": ("alive/policy", "lockstep/policy"),
-               "declare_queryable": ("policy/ctl/*",), "reply": ("policy/ctl/*",)},
+               "declare_queryable": ("policy/ctl/*",), "reply": ("policy/ctl/*",), "query": ("plant/ctl/resume",)},
     "teleop": {"put": ("teleop/*", "sim/hand", "events/teacher"),
                "liveliness_token": ("alive/teacher", "alive/teleop", "lockstep/teacher"),
                "query": ("sim/ctl/info",)},
     "logger": {"put": ("metrics", "events/logger"), "liveliness_token": ("alive/logger", "lockstep/logger"),
                "declare_queryable": ("logger/ctl/*",), "reply": ("logger/ctl/*",)},
-    "operator": {"query": ("policy/ctl/*", "sim/ctl/*", "logger/ctl/*"), "liveliness_token": ("alive/launcher",)},
+    "operator": {"query": ("policy/ctl/*", "sim/ctl/*", "plant/ctl/*", "logger/ctl/*"), "liveliness_token": ("alive/launcher",)},
     "viewer": {},
 }
 _READ = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")

@@ -17,7 +17,8 @@ key                                from -> to           payload (``services.sche
 ``ilosa/<r>/events/<source>``      any -> logger        ``event``
 ``ilosa/<r>/metrics``              logger -> all        ``metrics``
 ``ilosa/<r>/policy/ctl/<verb>``    queryable            request/reply maps (``ctl``)
-``ilosa/<r>/sim/ctl/<verb>``       queryable            request/reply maps (``ctl``)
+``ilosa/<r>/plant/ctl/<verb>``     queryable            request/reply maps (``ctl``): every plant backend
+``ilosa/<r>/sim/ctl/<verb>``       queryable            request/reply maps (``ctl``): the simulator
 ``ilosa/<r>/logger/ctl/<verb>``    queryable            request/reply maps (``ctl``)
 ``ilosa/<r>/alive/<service>``      liveliness token     (none)
 ``ilosa/<r>/lockstep/<role>``      liveliness token     (none): a lockstep participant (policy, teacher, logger)
@@ -36,8 +37,10 @@ DEFAULT_ROBOT = "panda"
 #: verbs the policy server answers on ``policy/ctl/<verb>``
 POLICY_VERBS = ("record", "train", "execute", "stop", "goal", "discard", "save", "load", "status", "reset",
                 "configure")
-#: verbs the plant answers on ``sim/ctl/<verb>``
-SIM_VERBS = ("reset", "remove_box", "disturbance", "info", "render")
+#: verbs every plant backend answers on ``plant/ctl/<verb>`` (``resume``: leave the start-up hold)
+PLANT_VERBS = ("resume",)
+#: verbs the simulated plant answers on ``sim/ctl/<verb>``; scene actions go by name through ``act``
+SIM_VERBS = ("reset", "act", "disturbance", "info", "render")
 #: verbs the logger answers on ``logger/ctl/<verb>``
 LOGGER_VERBS = ("metrics", "flush")
 #: roles that take part in the lockstep clock; ``logger`` only joins (time starts once it records) and
@@ -90,6 +93,9 @@ class Keys:
 
     def policy_ctl(self, verb: str) -> str:
         return self._chosen("policy/ctl", verb, POLICY_VERBS, "policy control verb")
+
+    def plant_ctl(self, verb: str) -> str:
+        return self._chosen("plant/ctl", verb, PLANT_VERBS, "plant control verb")
 
     def sim_ctl(self, verb: str) -> str:
         return self._chosen("sim/ctl", verb, SIM_VERBS, "sim control verb")

@@ -1,22 +1,25 @@
-"""The plant service: the simulated Panda behind the same keys a real arm bridge speaks.
+"""The plant service: a robot backend behind the ``state`` / ``cmd/impedance`` keys, the simulator by default.
 
-It publishes the robot ``state`` and applies the newest valid ``impedance``
-command (zero-order hold between commands), the teacher's virtual ``hand`` in
-simulation, and the ``sim/ctl/*`` controls (reset, remove_box, disturbance,
-info, render).
+It publishes the robot ``state`` and applies the newest valid ``impedance`` command (zero-order
+hold between commands); in simulation also the teacher's virtual ``hand`` and actions, and the
+``sim/ctl/*`` controls (reset, act, disturbance, info, render). The backend is a
+:class:`services.plant.protocol.Plant` (here :class:`sim_bridge.SimPlant`); the command line picks
+it through :mod:`services.plant.registry`.
 
-Safety: every command is clamped and checked by :class:`sim_bridge.PandaSim`
-(non-finite values refused). If no valid command arrives within
-``--cmd-timeout`` (wall clock) or the policy's liveliness token disappears, the
-plant holds compliantly at its current pose, says so in its state and status,
-and resumes when commands return.
+Safety: one :class:`services.plant.hold.HoldPolicy` decides when commands pass. The plant starts in
+hold (``not_resumed``) and moves only after ``plant/ctl/resume`` (the policy server sends it when it
+starts recording or executing) followed by a fresh command, so a restarted plant never resumes
+motion by itself. If no valid command arrives within ``--cmd-timeout`` (wall clock) or the policy's
+liveliness token disappears, the plant holds compliantly at its current pose, says so in its state
+and status, and resumes when commands return. A state it cannot send (for example a non-finite
+force) is caught: the plant holds (``send_failed``) and keeps running.
 
-Clocks: ``realtime`` paces 1 kHz physics to the wall clock. ``lockstep`` makes
-the plant the clock: it publishes state ``k``, waits for the command (policy)
-and hand (teacher) answering ``k`` from every participant holding a
-``lockstep/<role>`` token, then steps one policy period. Before all the
-expected participants have joined, simulated time does not move (a ``logger``
-participant only joins, so that the recording holds every message from t = 0).
+Clocks: ``realtime`` paces physics to the wall clock (``1 / --rate`` per tick, in steps of
+``SimConfig.timestep``). ``lockstep`` makes the plant the clock: it publishes state ``k``, waits for
+the command (policy) and hand (teacher) answering ``k`` from every participant holding a
+``lockstep/<role>`` token, then steps one policy period. Before all the expected participants have
+joined, simulated time does not move (a ``logger`` participant only joins, so that the recording
+holds every message from t = 0).
 """
 
 from __future__ import annotations
@@ -31,14 +34,14 @@ import time
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-import numpy as np
-
 from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
 from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir
-from .disturbance import RandomForce
 from .keys import LOCKSTEP_ROLES
+from .plant import registry
+from .plant.hold import HoldConfig, HoldPolicy, HoldReason, Verdict
+from .plant.protocol import Plant
 from .runtime import Pacer, Plan, paced, run_service
 from .session import Node, Reply
 
@@ -52,8 +55,8 @@ RESEND_S = 5.0
 class PlantConfig:
     """Settings of the plant process.
 
-    rate_hz: state messages per second; under lockstep also the policy period
-      (physics substeps per tick = 1000 / rate_hz).
+    rate_hz: state messages per second; under lockstep also the policy period. ``1 / rate_hz``
+      must be a whole number of physics steps (``SimConfig.timestep``); the plant checks.
     cmd_timeout_s: safe hold after this long without a valid command [s].
     participants: lockstep roles that must join before simulated time starts.
     disturbance_*: the N(mean, std) N per-axis force re-drawn every period [s].
@@ -80,8 +83,8 @@ class PlantConfig:
     def __post_init__(self) -> None:
         if self.clock not in ("realtime", "lockstep"):
             raise ConfigError(f"clock {self.clock!r} unknown; valid: realtime, lockstep")
-        if not 1.0 <= self.rate_hz <= 1000.0 or abs(1000.0 / self.rate_hz - round(1000.0 / self.rate_hz)) > 1e-9:
-            raise ConfigError(f"rate_hz={self.rate_hz} must divide 1000 Hz physics (e.g. 10, 100, 500, 1000)")
+        if not 1.0 <= self.rate_hz <= 1000.0:
+            raise ConfigError(f"rate_hz={self.rate_hz} outside [1, 1000] Hz")
         if not 0.001 <= self.cmd_timeout_s <= 10.0:
             raise ConfigError(f"cmd_timeout_s={self.cmd_timeout_s} outside [0.001, 10] s")
         if not 0.01 <= self.lockstep_timeout_s <= 600.0:
@@ -95,55 +98,71 @@ class PlantConfig:
             raise ConfigError(f"max_time_s={self.max_time_s} must be >= 0")
 
     @property
-    def substeps(self) -> int:
-        return int(round(1000.0 / self.rate_hz))
+    def period_s(self) -> float:
+        """One tick of the plant [s]."""
+        return 1.0 / self.rate_hz
 
 
 class PlantService:
-    """Wraps one :class:`sim_bridge.PandaSim`; all sim calls happen on the thread running :meth:`run`."""
+    """Serves one :class:`~services.plant.protocol.Plant`; all plant calls happen on the thread running :meth:`run`.
 
-    def __init__(self, node: Node, sim: Any, cfg: PlantConfig) -> None:
-        self.node, self.sim, self.cfg = node, sim, cfg
+    The simulator's extras (``hand``, ``render``, ``info``) are used when the plant has them.
+    """
+
+    def __init__(self, node: Node, plant: Plant, cfg: PlantConfig) -> None:
+        self.node, self.plant, self.cfg = node, plant, cfg
+        if cfg.clock not in plant.clocks:
+            raise ConfigError(f"clock {cfg.clock!r} not supported by this plant; valid: {', '.join(plant.clocks)}")
+        self.period = cfg.period_s
+        self.substeps = plant.substeps(self.period) if hasattr(plant, "substeps") else 1
         self.keys = node.keys
         self._lock = threading.Lock()
         self._cmds: dict[int, dict] = {}
         self._latest_cmd: dict | None = None
         self._latest_cmd_at = -math.inf
+        self._n_cmds = 0  # commands received so far; the index of the latest
         self._hands: dict[int, dict] = {}
         self._ctl: queue.Queue = queue.Queue()
         self._participants: set[str] = set()
-        self._joined = threading.Event()
         self._wake = threading.Condition(self._lock)
         self.policy_alive = False
-        self.safe_hold = True
-        self.hold_reason = "no command yet"
-        self.counters = {"commands": 0, "commands_refused": 0, "safe_holds": 0, "ticks": 0}
-        self.disturbance = RandomForce(cfg.disturbance_mean, cfg.disturbance_std, cfg.disturbance_period_s, cfg.seed)
-        self._rtf = 0.0
-        self._t_offset = 0.0  # robot time keeps running across scene resets
-        self.info = sim.scene_info()
         lockstep = cfg.clock == "lockstep"
+        self.hold_policy = HoldPolicy(HoldConfig(command_timeout_s=None if lockstep else cfg.cmd_timeout_s))
+        self.safe_hold = True
+        self.hold_reason = self.hold_policy.current.text
+        self.counters = {"commands": 0, "commands_refused": 0, "safe_holds": 0, "ticks": 0, "send_errors": 0,
+                         "actions_refused": 0}
+        self._rtf = 0.0
+        self.info = getattr(plant, "info", {})
         self.state_port = node.sender(self.keys.state, "state", block=lockstep)
         self.status_port = node.sender(self.keys.plant_status, "plant_status")
         self.events = node.sender(self.keys.events("plant"), "event", block=True)
         node.subscribe(self.keys.cmd_impedance, "impedance", self._on_cmd)
-        node.subscribe(self.keys.sim_hand, "hand", self._on_hand)
+        if hasattr(plant, "hand"):
+            node.subscribe(self.keys.sim_hand, "hand", self._on_hand)
         node.watch_liveliness(self.keys.alive("policy"), self._on_policy_alive)
         node.watch_liveliness(self.keys.lockstep_all, self._on_participant)
-        for verb in ("reset", "remove_box", "disturbance", "info", "render"):
+        node.serve(self.keys.plant_ctl("resume"), self._ctl_handler("resume"))
+        for verb in ("reset", "act", "disturbance", "info", "render"):
             node.serve(self.keys.sim_ctl(verb), self._ctl_handler(verb))
-        self.sim.command(self.sim.state().tcp_pos, np.zeros(3), mode="hold")
         self.viewer = None  # services.plant_viewer.ViewerHook with --viewer
 
     # -- zenoh threads --------------------------------------------------------------------------
     def _on_cmd(self, _key: str, msg: dict) -> None:
         with self._wake:
+            self._n_cmds += 1
             self._latest_cmd, self._latest_cmd_at = msg, time.monotonic()
             if self.cfg.clock == "lockstep":
-                self._cmds[msg["state_seq"]] = msg
+                self._cmds[msg["state_seq"]] = (msg, self._n_cmds)
             self._wake.notify_all()
 
     def _on_hand(self, _key: str, msg: dict) -> None:
+        if msg["action"] != "none" and msg["action"] not in self.plant.actions():
+            log.error("hand action %r refused: unknown in scene %r; valid: none, %s", msg["action"][:64],
+                      self.plant.scene, ", ".join(self.plant.actions()))
+            msg = {**msg, "action": "none"}  # the hand itself still answers the state
+            with self._wake:
+                self.counters["actions_refused"] += 1
         with self._wake:
             self._hands[msg["state_seq"]] = msg
             self._wake.notify_all()
@@ -178,21 +197,32 @@ class PlantService:
             reply.answer(lambda: self._do_ctl(verb, request))
 
     def _do_ctl(self, verb: str, request: dict[str, Any]) -> dict[str, Any]:
+        if verb == "resume":
+            with self._lock:
+                newest = self._n_cmds
+            self.hold_policy.resume(newest)
+            log.info("resume requested: commands after #%d may move the arm", newest)
+            self._event("resume_requested")
+            return {"hold_reason": self.hold_reason}
         if verb == "info":
-            return {"scene": self.cfg.scene, "info": self.info}
+            return {"scene": self.cfg.scene, "info": self.info, "actions": list(self.plant.actions())}
         if verb == "reset":
-            self._reset()
-        elif verb == "remove_box":
-            self.sim.remove_box()
-            self._event("box_removed")
+            self._act("reset")
+        elif verb == "act":
+            name = request.get("name")
+            if not isinstance(name, str):
+                raise ConfigError(f"act needs a 'name' string; valid: {', '.join(self.plant.actions())}")
+            self._act(self.plant.check_action(name) if hasattr(self.plant, "check_action") else name)
         elif verb == "disturbance":
-            self._set_disturbance(bool(request.get("on", True)))
+            self._act("disturbance_on" if bool(request.get("on", True)) else "disturbance_off")
         elif verb == "render":
             return self._render(request)
         return {}
 
     def _render(self, request: dict[str, Any]) -> dict[str, Any]:
         """A PNG of the scene at ``path`` inside the data directory, ``width`` x ``height`` in [16, 4096] pixels."""
+        if not hasattr(self.plant, "render"):
+            raise ConfigError("this plant cannot render")
         name = request.get("path")
         size = [request.get("width", 640), request.get("height", 480)]
         if not all(isinstance(v, int) and not isinstance(v, bool) and 16 <= v <= 4096 for v in size):
@@ -200,7 +230,7 @@ class PlantService:
         path = DataDir(self.cfg.data_dir).target(name, (".png",))
         tmp = DataDir.tmp_beside(path)
         try:
-            self.sim.render(str(tmp), *size)
+            self.plant.render(str(tmp), *size)
             os.replace(tmp, path)
         finally:
             if tmp.exists():
@@ -209,96 +239,82 @@ class PlantService:
 
     @property
     def robot_time(self) -> float:
-        """Robot time [s]: simulated time plus the time before every scene reset."""
-        return float(self.sim.state().t) + self._t_offset
+        """Robot time [s] (for the simulator: simulated time plus the time before every scene reset)."""
+        return float(self.plant.time)
 
-    def _reset(self) -> None:
-        self._t_offset = self.robot_time
-        self.sim.reset()
-        self.sim.set_hand(None)
-        self.sim.apply_force(np.zeros(3))
-        self.disturbance.stop()
-        self.sim.command(self.sim.state().tcp_pos, np.zeros(3), mode="hold")
-        self._event("scene_reset")
-
-    def _set_disturbance(self, on: bool) -> None:
-        if on:
-            self.disturbance.start(self.robot_time)
-        else:
-            self.disturbance.stop()
-            self.sim.apply_force(np.zeros(3))
-        self._event("disturbance_on" if on else "disturbance_off")
+    def _act(self, name: str) -> None:
+        event = self.plant.act(name)
+        if event:
+            self._event(event)
 
     def _event(self, name: str, **detail: Any) -> None:
-        self.events.send({"t": self.robot_time, "source": "plant", "name": name, "detail": detail})
+        self._send(self.events, {"t": self.robot_time, "source": "plant", "name": name, "detail": detail}, "event")
 
-    def _enter_hold(self, reason: str) -> None:
+    def _send(self, port: Any, msg: dict, what: str) -> int | None:
+        """Send ``msg``; a failure (for example a non-finite value) is counted and logged, never raised."""
+        try:
+            return port.send(msg)
+        except Exception as exc:  # the plant must outlive any message it cannot send
+            self.counters["send_errors"] += 1
+            n = self.counters["send_errors"]
+            if n == 1 or n % 1000 == 0:
+                log.error("could not send the plant's %s (#%d): %s", what, n, exc)
+            return None
+
+    def _enter_hold(self, verdict: Verdict) -> None:
         if not self.safe_hold:
-            log.warning("safe hold: %s", reason)
+            log.warning("safe hold: %s", verdict.text)
             self.counters["safe_holds"] += 1
-            self.sim.command(self.sim.state().tcp_pos, np.zeros(3), mode="hold")
-            self._event("safe_hold_entered", reason=reason)
-        self.safe_hold, self.hold_reason = True, reason
+            self.plant.hold()
+            self._event("safe_hold_entered", reason=verdict.text)
+        self.safe_hold, self.hold_reason = True, verdict.text
 
     def _apply_cmd(self, msg: dict) -> None:
-        ok = self.sim.command(msg["attractor"], msg["stiffness"], attractor_quat=msg["attractor_quat"],
-                              nullspace_q=msg["nullspace_q"], nullspace_stiffness=msg["nullspace_stiffness"],
-                              mode=msg["mode"])
+        ok = self.plant.command(msg)
         self.counters["commands"] += 1
         if not ok:
             self.counters["commands_refused"] += 1
             return
         if self.safe_hold:
-            if self.hold_reason != "no command yet":
-                log.info("commands are back: leaving safe hold")
+            log.info("commands pass: leaving safe hold (%s)", self.hold_reason)
             self._event("safe_hold_left")
         self.safe_hold, self.hold_reason = False, ""
 
     def _apply_hand(self, msg: dict) -> None:
-        action = msg["action"]
-        if action == "reset":
-            self._reset()
-        elif action == "remove_box":
-            self.sim.remove_box()
-            self._event("box_removed")
-        elif action in ("disturbance_on", "disturbance_off"):
-            self._set_disturbance(action == "disturbance_on")
+        if msg["action"] != "none":
+            self._act(msg["action"])
         if msg["active"]:
-            self.sim.set_hand(msg["target"], stiffness=msg["stiffness"], damping=msg["damping"])
+            self.plant.hand(msg["target"], stiffness=msg["stiffness"], damping=msg["damping"])
         else:
-            self.sim.set_hand(None)
+            self.plant.hand(None)
 
-    def publish_state(self) -> int:
-        st = self.sim.state()
-        task = dict(st.task)
-        if self.info.get("goal") is not None:
-            task["goal"] = [float(v) for v in self.info["goal"]]
-        return self.state_port.send({
-            "t": float(st.t) + self._t_offset, "tcp_pos": st.tcp_pos, "tcp_quat": st.tcp_quat, "twist": st.twist, "q": st.q,
-            "dq": st.dq, "f_ext": st.f_ext, "mode": "hold" if self.safe_hold else st.mode,
-            "safe_hold": self.safe_hold, "hold_reason": self.hold_reason, "scene": self.cfg.scene,
-            "clock": self.cfg.clock, "task": task,
-        })
+    def publish_state(self) -> int | None:
+        """Send the state; None (and a ``send_failed`` hold until resume) when it cannot be sent."""
+        reading = self.plant.reading()
+        seq = self._send(self.state_port, {
+            **reading, "mode": "hold" if self.safe_hold else reading["mode"], "safe_hold": self.safe_hold, "hold_reason": self.hold_reason[:256], "scene": self.cfg.scene,
+            "clock": self.cfg.clock,
+        }, "state")
+        if seq is None:
+            self._enter_hold(self.hold_policy.latch(HoldReason.SEND_FAILED, "the plant's state could not be "
+                                                    "sent (see the plant log); waiting for resume"))
+        return seq
 
     def _status(self) -> None:
-        self.status_port.send({
-            "t": self.robot_time, "safe_hold": self.safe_hold, "hold_reason": self.hold_reason,
+        self._send(self.status_port, {
+            "t": self.robot_time, "safe_hold": self.safe_hold, "hold_reason": self.hold_reason[:256],
             "scene": self.cfg.scene, "clock": self.cfg.clock, "rtf": float(self._rtf),
-            "counters": {**self.counters, "sim_refused": int(getattr(self.sim, "refused_commands", 0)),
+            "counters": {**self.counters, "sim_refused": int(getattr(getattr(self.plant, "sim", None),
+                                                                      "refused_commands", 0)),
                          **self.node.dropped.snapshot()},
-        })
+        }, "plant_status")
 
     def _step(self) -> None:
         t0 = time.perf_counter()
-        t = self.robot_time
-        for i in range(self.cfg.substeps):
-            force = self.disturbance.update(t + i * 0.001) if self.disturbance.on else None
-            if force is not None:
-                self.sim.apply_force(force)
-            self.sim.step(1)
+        self.plant.advance(self.period)
         took = time.perf_counter() - t0
         if took > 0:
-            self._rtf = 0.9 * self._rtf + 0.1 * (self.cfg.substeps * 0.001 / took)
+            self._rtf = 0.9 * self._rtf + 0.1 * (self.period / took)
         self.counters["ticks"] += 1
         if self.viewer is not None:
             self.viewer.after_step(self.robot_time, self.cfg.clock == "realtime")
@@ -309,26 +325,29 @@ class PlantService:
     def run(self, stop: threading.Event) -> None:
         (self._run_lockstep if self.cfg.clock == "lockstep" else self._run_realtime)(stop)
 
+    def _gate(self, index: int, cmd: dict | None, received_at: float, alive: bool) -> None:
+        """Ask the hold policy about the latest command and apply the verdict."""
+        verdict = self.hold_policy.check(now=time.monotonic(), index=index, received_at=received_at,
+                                         policy_alive=alive)
+        if verdict.hold:
+            self._enter_hold(verdict)
+        elif cmd is not None:
+            self._apply_cmd(cmd)
+
     def _run_realtime(self, stop: threading.Event) -> None:
-        period = self.cfg.substeps * 0.001
-        seen_cmd = None
+        seen = 0
         status_every = max(1, int(self.cfg.rate_hz / 10))
-        for _ in paced(Pacer(period, resync_after_s=0.5), stop):
+        for _ in paced(Pacer(self.period, resync_after_s=0.5), stop):
             if self._done():
                 break
             self._run_ctl()
             with self._lock:
-                cmd, at, alive = self._latest_cmd, self._latest_cmd_at, self.policy_alive
+                cmd, at, index, alive = self._latest_cmd, self._latest_cmd_at, self._n_cmds, self.policy_alive
                 hands, self._hands = self._hands, {}
             for seq in sorted(hands):
                 self._apply_hand(hands[seq])
-            if not alive and cmd is not None:
-                self._enter_hold("policy liveliness token lost")
-            elif cmd is not None and time.monotonic() - at > self.cfg.cmd_timeout_s:
-                self._enter_hold(f"no command for more than {self.cfg.cmd_timeout_s * 1000:.0f} ms")
-            elif cmd is not None and cmd is not seen_cmd:
-                self._apply_cmd(cmd)
-            seen_cmd = cmd
+            self._gate(index, cmd if index != seen else None, at, alive)
+            seen = index
             self._step()
             self.publish_state()
             if self.counters["ticks"] % status_every == 0:
@@ -352,8 +371,10 @@ class PlantService:
             k = self.publish_state()
             if self.counters["ticks"] % status_every == 0:
                 self._status()
+            cmd = hand = None
+            newest = self._n_cmds
             waited_from = resent_at = time.monotonic()
-            while not stop.is_set():
+            while k is not None and not stop.is_set():
                 self._run_ctl()
                 with self._wake:
                     now_present = set(self._participants)
@@ -363,10 +384,13 @@ class PlantService:
                         cmd, hand = self._cmds.pop(k, None), self._hands.pop(k, None)
                         self._cmds = {s: c for s, c in self._cmds.items() if s > k}
                         self._hands = {s: h for s, h in self._hands.items() if s > k}
+                        newest = self._n_cmds
                         break
                     if now_present - present:  # somebody (re)joined: give them a state to answer
                         present = now_present
                         k = self.publish_state()
+                        if k is None:
+                            break
                         continue
                     present = now_present
                     self._wake.wait(0.01)
@@ -375,18 +399,22 @@ class PlantService:
                     self.counters["states_resent"] = self.counters.get("states_resent", 0) + 1
                     k = self.publish_state()
                 if time.monotonic() - waited_from > self.cfg.lockstep_timeout_s and need_cmd:
-                    self._enter_hold(f"no command for state {k} within {self.cfg.lockstep_timeout_s:.1f} s")
-            else:
+                    self._enter_hold(self.hold_policy.hold(
+                        HoldReason.COMMAND_TIMEOUT, f"no command for state {k} within "
+                        f"{self.cfg.lockstep_timeout_s:.1f} s", latest_index=self._n_cmds))
+            if stop.is_set():
                 break
             if "policy" not in present:
-                self._enter_hold("policy liveliness token lost")
+                self._enter_hold(self.hold_policy.hold(HoldReason.POLICY_LOST, "policy liveliness token lost",
+                                                       latest_index=newest))
             if hand is not None:
                 self._apply_hand(hand)
             if cmd is not None:
-                self._apply_cmd(cmd)
+                msg, index = cmd
+                self._gate(index, msg, math.inf, True)
             self._step()
             if not present:  # nobody to lock to: hold in real time like a real arm
-                stop.wait(self.cfg.substeps * 0.001)
+                stop.wait(self.period)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -419,28 +447,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
-    from sim_bridge import PandaSim, SimConfig  # imported here so that --help stays fast
+    from sim_bridge import SimConfig, SimPlant  # imported here so that --help stays fast
 
     cfg = PlantConfig(scene=args.scene, clock=args.clock, rate_hz=args.rate, cmd_timeout_s=args.cmd_timeout,
                       lockstep_timeout_s=args.lockstep_timeout,
                       participants=tuple(p for p in args.participants.split(",") if p), seed=args.seed,
                       max_time_s=args.max_time, data_dir=args.data_dir)
     scfg = SimConfig.from_dict(load_json_config(args.sim_config)) if args.sim_config else SimConfig()
-    sim = PandaSim(scene=args.scene, config=scfg, seed=args.seed)
+    plant = SimPlant(scene=args.scene, config=scfg, seed=args.seed,
+                     disturbance=(cfg.disturbance_mean, cfg.disturbance_std, cfg.disturbance_period_s))
+    plant.substeps(cfg.period_s)  # a rate that is not a whole number of physics steps: one line, exit 2
 
     def build(node: Node) -> PlantService:
-        service = PlantService(node, sim, cfg)
+        service = PlantService(node, plant, cfg)
         if args.viewer:
             from .plant_viewer import ViewerHook
 
-            service.viewer = ViewerHook(node, sim, k_max=scfg.max_stiffness)  # IlosaError: one line, exit 2
+            service.viewer = ViewerHook(node, plant.sim, k_max=scfg.max_stiffness)  # IlosaError: one line, exit 2
         return service
 
     def finish(service: PlantService) -> None:
         if service.viewer is not None:
             service.viewer.close()
+        plant.close()
 
-    return Plan(build, banner=f"plant up: scene {cfg.scene}, {cfg.clock} clock, {cfg.rate_hz:.0f} Hz", finish=finish)
+    return Plan(build, banner=f"plant up: scene {cfg.scene}, {cfg.clock} clock, {cfg.rate_hz:.0f} Hz, "
+                              "in hold until resumed", finish=finish)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -449,9 +481,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``ilosa plant``: the backend chosen by ``--backend`` (see :mod:`services.plant.registry`)."""
-    from .plant import registry
-
     backend, args = registry.parse_args(argv, description=__doc__.split("\n\n")[0])
     return backend.load().run(args)
 

@@ -68,6 +68,9 @@ CLOCKS = ("realtime", "lockstep")
 MAX_FEEDBACK_PER_TICK = 8
 MAX_BUTTONS_PER_TICK = 8
 MAX_INBOX_PER_TICK = 64
+#: the plant's resume: wait this long for its answer [s]; realtime retries after RESUME_RETRY_S [s] of wall
+#: time, lockstep (time frozen while it waits) up to RESUME_TRIES times before sending its command anyway
+RESUME_TIMEOUT_S, RESUME_RETRY_S, RESUME_TRIES = 2.0, 1.0, 20
 
 
 @dataclass(frozen=True)
@@ -136,6 +139,7 @@ class PolicyServer:
         self._tick_times: list[float] = []
         self.overruns = 0
         self.states_stale = 0
+        self._resume_retry_at = -math.inf
         self.feedback_dropped = 0  # corrections that arrived while the robot state was stale (not applied)
         self.cmd = node.sender(self.keys.cmd_impedance, "impedance", block=cfg.clock == "lockstep")
         self.status = node.sender(self.keys.policy_status, "policy_status")
@@ -369,10 +373,32 @@ class PolicyServer:
         cmd = self.session.tick(state, [b["event"] for b in buttons if b["event"] != "none"],
                                 [f["translation"] for f in feedback])
         self._publish_events()
+        if self.session.resume_wanted:
+            self._resume_plant()
         self.cmd.send(cmd)
         if state["t"] - self._last_status_t >= 1.0 / self.cfg.status_hz - 1e-9:
             self._last_status_t = state["t"]
             self.status.send(self._status_fields())
+
+    def _resume_plant(self) -> None:
+        """Ask the plant to leave its start-up hold before the first command of a recording or execution."""
+        if time.monotonic() < self._resume_retry_at:
+            return
+        tries = RESUME_TRIES if self.cfg.clock == "lockstep" else 1
+        for attempt in range(tries):
+            try:
+                reply = self.node.request(self.keys.plant_ctl("resume"), timeout=RESUME_TIMEOUT_S)
+                if reply.get("ok"):
+                    self.session.resume_wanted = False
+                    log.info("plant resumed")
+                    return
+                why = str(reply.get("error", reply))
+            except Exception as exc:  # no plant yet, or a link down: the plant stays in hold, we retry
+                why = str(exc)
+            if attempt + 1 < tries:
+                time.sleep(0.1)
+        self._resume_retry_at = time.monotonic() + RESUME_RETRY_S
+        log.warning("the plant did not resume (%s); it holds until it does, retrying", why[:200])
 
     def _status_fields(self) -> dict[str, Any]:
         rate = 0.0

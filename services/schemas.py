@@ -71,7 +71,6 @@ COUNT_MAX = 2**63 - 1  # counters (int64)
 MODES_PLANT = ("impedance", "kinesthetic", "hold")
 MODES_POLICY = ("idle", "recording", "training", "trained", "executing")
 BUTTON_EVENTS = ("none", "goal", "toggle", "record", "train", "execute", "stop")
-HAND_ACTIONS = ("none", "reset", "remove_box", "disturbance_on", "disturbance_off")
 FEEDBACK_SOURCES = ("device", "scripted")
 CLOCKS = ("realtime", "lockstep")
 
@@ -173,7 +172,7 @@ _schema(
     _f("target", "vec", **_POS),
     _f("stiffness", "float", lo=0.0, hi=10000.0),
     _f("damping", "float", lo=0.0, hi=1000.0),
-    _f("action", "enum", choices=HAND_ACTIONS),
+    _f("action", "str"),  # "none" or an action of the plant's scene, checked by the plant
 )
 _schema(
     "policy_status", 1,

@@ -73,6 +73,9 @@ class TeachingSession:
         self.now = 0.0
         self._last_record_t = -math.inf
         self._orientation: np.ndarray | None = None
+        #: set when a ``record`` or ``execute`` starts moving the arm: the owner must send the plant's
+        #: ``resume`` before the next command (a plant starts, and restarts, in hold)
+        self.resume_wanted = False
 
     def _event(self, name: str, **detail: Any) -> None:
         self.events.append((name, detail))
@@ -125,6 +128,7 @@ class TeachingSession:
             self.demo_quats.append([])
             self._last_record_t = -math.inf
             self.mode = "recording"
+            self.resume_wanted = True  # the arm is to move: the plant must be resumed first
             self._event("recording_started", demo=len(self.demos))
         elif name == "train":
             if self.mode == "recording":
@@ -133,6 +137,7 @@ class TeachingSession:
         elif name == "execute":
             self._orientation = None if state is None else np.asarray(state["tcp_quat"], dtype=float)
             self.mode = "executing"
+            self.resume_wanted = True
             self._event("executing_started", n_points=self.policy.size)
         elif name == "stop":
             if self.mode == "recording":

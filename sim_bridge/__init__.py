@@ -25,7 +25,8 @@ from .config import SimConfig  # noqa: E402
 from .errors import ModelError, SceneError, SimulationError  # noqa: E402
 from .scenes import SCENES  # noqa: E402
 from .sim import PandaSim  # noqa: E402
+from .plant import SimPlant  # noqa: E402
 from .state import PlantState  # noqa: E402
 
-__all__ = ["PandaSim", "SimConfig", "PlantState", "SCENES", "MODES", "Command",
+__all__ = ["PandaSim", "SimPlant", "SimConfig", "PlantState", "SCENES", "MODES", "Command",
            "ModelError", "SceneError", "SimulationError"]

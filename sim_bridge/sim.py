@@ -1,6 +1,6 @@
 """The simulated plant: a MuJoCo Panda under Cartesian impedance control, in a task scene.
 
-Each physics step (``SimConfig.timestep``, 1 ms) runs the controller on the
+Each physics step (``SimConfig.timestep``, default 1 ms) runs the controller on the
 state after ``mj_step1`` (kinematics, mass-matrix factor and bias forces are
 current), writes the motor torques and the external wrench, runs ``mj_step2``,
 lets the scene read constraint and contact forces (current only now), snapshots
@@ -227,12 +227,23 @@ class PandaSim:
         self._has_force = self._hand is not None or bool(f.any())
         return True
 
-    def remove_box(self) -> None:
-        """Take the box away (box scene only): the contact-loss experiment."""
-        if self.scene_name != "box":
-            raise SceneError(f"remove_box needs the 'box' scene, this is {self.scene_name!r}")
-        self._scene.remove(self.model, self.data)
+    def scene_actions(self) -> tuple[str, ...]:
+        """Names of the actions the scene declares (``Scene.actions``), e.g. ``("remove_box",)`` in ``box``."""
+        return tuple(self._scene.actions)
+
+    def scene_action(self, name: str) -> str:
+        """Perform the scene's action ``name``; returns the name of the event it makes.
+
+        Unknown names raise SceneError naming the scene's actions.
+        """
+        actions = self._scene.actions
+        if name not in actions:
+            raise SceneError(f"scene {self.scene_name!r} has no action {name!r}; "
+                             f"valid: {', '.join(actions) or 'none'}")
+        method, event = actions[name]
+        getattr(self._scene, method)(self.model, self.data)
         mujoco.mj_step1(self.model, self.data)
+        return event
 
     # -------------------------------------------------------------- stepping
     def step(self, n: int = 1) -> None:

@@ -16,7 +16,6 @@ import numpy as np
 
 from ilosa import PolicyConfig
 
-from ..disturbance import RandomForce
 from .unplug.session_metrics import SessionMetrics
 from ..teaching import TeachingSession
 
@@ -55,30 +54,27 @@ def run_session(scene: str, teacher_factory, policy_config: PolicyConfig = Polic
     """Run ``teacher_factory(scene_info)`` teaching in ``scene`` until it finishes or ``max_time_s``.
 
     policy: an already learned :class:`ilosa.Policy` to start from (mode ``trained``), e.g. a loaded model.
+    The plant is the plant service's own :class:`sim_bridge.SimPlant`: hand actions, the hand, then
+    the policy's command, then one period ``1 / rate_hz`` of physics, as in the lockstep plant.
     """
-    from sim_bridge import PandaSim, SimConfig
+    from sim_bridge import SimConfig, SimPlant
 
-    sim = PandaSim(scene=scene, config=sim_config or SimConfig(), seed=seed)
-    info = sim.scene_info()
+    plant = SimPlant(scene, config=sim_config or SimConfig(), seed=seed, disturbance=disturbance)
+    period = 1.0 / rate_hz
+    plant.substeps(period)  # a rate that is not a whole number of physics steps is refused here
+    info = plant.info
     teacher = teacher_factory(info)
     session = TeachingSession(policy_config, policy=policy, seed=seed)
     metrics = SessionMetrics()
-    force = RandomForce(*disturbance, seed=seed)
     trace = Trace()
-    substeps = int(round(1000.0 / rate_hz))
-    offset, k = 0.0, 0
-    sim.command(sim.state().tcp_pos, np.zeros(3), mode="hold")
+    k = 0
     while not getattr(teacher, "finished", False):
-        st = sim.state()
-        t = float(st.t) + offset
+        reading = plant.reading()
+        t, task = reading["t"], reading["task"]
         if t > max_time_s:
             break
-        task = dict(st.task)
-        if info.get("goal") is not None:
-            task["goal"] = list(info["goal"])
-        state = {"seq": k, "t": t, "tcp_pos": st.tcp_pos, "tcp_quat": st.tcp_quat, "twist": st.twist, "q": st.q,
-                 "dq": st.dq, "f_ext": st.f_ext, "mode": st.mode, "task": task}
-        metrics.feed("state", {"t": t, "tcp_pos": st.tcp_pos, "task": task})
+        state = {"seq": k, **reading}
+        metrics.feed("state", {"t": t, "tcp_pos": reading["tcp_pos"], "task": task})
         action = teacher.step(state)
         if action.note:
             metrics.feed("event", {"t": t, "name": action.note, "detail": action.note_detail})
@@ -90,42 +86,25 @@ def run_session(scene: str, teacher_factory, policy_config: PolicyConfig = Polic
             metrics.feed("event", {"t": t, "name": name, "detail": detail})
             trace.events.append((t, "policy", name, detail))
         h = action.hand
-        if h.action == "reset":
-            offset = t
-            sim.reset()
-            sim.apply_force(np.zeros(3))
-            force.stop()
-            sim.command(sim.state().tcp_pos, np.zeros(3), mode="hold")
-        elif h.action == "remove_box":
-            sim.remove_box()
-        elif h.action == "disturbance_on":
-            force.start(t)
-        elif h.action == "disturbance_off":
-            force.stop()
-            sim.apply_force(np.zeros(3))
         if h.action != "none":
+            plant.act(h.action)
             trace.events.append((t, "plant", h.action, {}))
-        sim.set_hand(np.asarray(h.target) if h.active else None, **({"stiffness": h.stiffness, "damping": h.damping}
-                                                                      if h.active else {}))
-        if h.action != "reset":
-            sim.command(cmd["attractor"], cmd["stiffness"], attractor_quat=cmd["attractor_quat"],
-                        nullspace_q=cmd["nullspace_q"], nullspace_stiffness=cmd["nullspace_stiffness"],
-                        mode=cmd["mode"])
+        if h.active:
+            plant.hand(np.asarray(h.target), stiffness=h.stiffness, damping=h.damping)
+        else:
+            plant.hand(None)
+        plant.command(cmd)
         if record_trace:
             trace.t.append(t)
-            trace.tcp_pos.append(np.array(st.tcp_pos))
-            trace.twist.append(np.array(st.twist))
-            trace.q.append(np.array(st.q))
+            trace.tcp_pos.append(np.array(reading["tcp_pos"]))
+            trace.twist.append(np.array(reading["twist"]))
+            trace.q.append(np.array(reading["q"]))
             trace.task.append(task)
             trace.mode.append(session.mode)
             trace.stiffness.append(np.array(cmd["stiffness"]))
             trace.attractor.append(np.array(cmd["attractor"]))
             trace.feedback.append(fb)
-        for _ in range(substeps):
-            f = force.update(float(sim.state().t) + offset)
-            if f is not None:
-                sim.apply_force(f)
-            sim.step(1)
+        plant.advance(period)
         k += 1
     metrics.feed("policy_status", session.status())
     return SessionResult(teacher, session, trace, metrics.result())

@@ -15,6 +15,7 @@ API for a new backend (say ``services/franka/``)::
 
     class FrankaPlant:                     # satisfies services.plant.protocol.Plant
         scene = "real"; clocks = ("realtime",)
+        time: float                        # robot time now [s] (a property)
         def reading(self) -> dict | None   # state-message fields (+ "age" [s]), None before the first sample
         def command(self, cmd) -> bool     # a decoded ``impedance`` message; False: refused
         def hold(self) -> None             # compliant hold at the measured pose, never refused
@@ -23,7 +24,10 @@ API for a new backend (say ``services/franka/``)::
         def advance(self, dt) -> None      # real arms: nothing (time passes by itself)
         def close(self) -> None
 
-and one line in :data:`services.plant.registry.BACKENDS`. The shared gate is
+and one line in :data:`services.plant.registry.BACKENDS` naming a module with
+``add_arguments(parser)`` and ``run(args) -> int``. ``services.plant_service.PlantService(node, plant,
+PlantConfig(clock="realtime", ...))`` serves any such plant on the wire (state, commands, hold policy,
+``plant/ctl/resume``, status and events, send errors caught); the simulator is served by the same class. The shared gate is
 ``HoldPolicy(HoldConfig(command_timeout_s=..., max_state_age_s=...))``; call ``check(...)`` once per
 tick, ``resume(index)`` on ``plant/ctl/resume``, ``latch(HoldReason.SEND_FAILED, why)`` when the
 state cannot be sent.

@@ -7,12 +7,12 @@ command is forwarded or the arm holds, with one :class:`HoldReason`. Every backe
 
 Rules, in order (the first that fires is the reason):
 
-1. **latched** hold -- ``not_resumed`` (the plant has just started or restarted), ``send_failed``
-   (the plant could not send its own state), ``plant_fault`` (the backend failed, e.g. physics
-   diverged): the arm holds until an explicit :meth:`HoldPolicy.resume` *and* then a command
-   received after that resume (a *fresh* one). A command older than the resume never releases it.
-2. ``no_state`` / ``state_stale``: the backend has no measured state, or it is older than
+1. ``no_state`` / ``state_stale``: the backend has no measured state, or it is older than
    ``max_state_age_s`` (real arms only; the simulator's state is always current).
+2. **latched** hold -- ``not_resumed`` (the plant has just started or restarted), ``send_failed``
+   (the plant could not send its own state), ``plant_fault`` (the backend failed), ``hold_only``:
+   the arm holds until an explicit :meth:`HoldPolicy.resume` *and* then a command received after
+   that resume (a *fresh* one). A command older than the resume never releases it.
 3. ``policy_lost``: the policy's liveliness token went away (transient: it clears with a fresh
    command once the token is back).
 4. ``no_command``: resumed (or never latched) but no command received yet.
@@ -161,17 +161,16 @@ class HoldPolicy:
         valid/detail: whether it passed validation (and why not). policy_alive: the liveliness
         token is present. state_age: age of the measured state [s] (None: no state yet).
         """
-        if self._latched is not None:
-            if self._resumed_at is None or index <= self._resumed_at:
-                self.current = self._latched
-                return self.current
-            self._latched = None
+        if self._latched is not None and self._resumed_at is not None and index > self._resumed_at:
+            self._latched = None  # resumed, and a fresh command since
         if state_age is None:
             return self._set(Verdict(HoldReason.NO_STATE, "no robot state received yet"))
         limit = self.config.max_state_age_s
         if limit is not None and not (state_age <= limit):
             return self._set(Verdict(HoldReason.STATE_STALE,
                                      f"robot state {1e3 * state_age:.0f} ms old > {1e3 * limit:.0f} ms"))
+        if self._latched is not None:
+            return self._set(self._latched)
         if not policy_alive and index > 0:
             return self._set(Verdict(HoldReason.POLICY_LOST, "policy liveliness token lost"))
         if index <= 0:

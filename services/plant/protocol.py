@@ -13,6 +13,7 @@ A plant is driven from one thread (the plant service's), once per tick of period
    ``command`` returns False when the backend refuses it (its own limits); the previous command
    then stays in force. ``hold`` is a compliant hold at the measured pose and is never refused.
 3. :meth:`Plant.advance` -- a simulator steps ``dt`` of physics; a real arm does nothing.
+   :attr:`Plant.time` is robot time [s], the ``t`` of events.
 
 Actions are named (:meth:`Plant.actions`, :meth:`Plant.act`): the simulator's ``reset``,
 ``disturbance_on``/``off`` and what its scene declares (``remove_box`` in ``box``). An unknown
@@ -32,6 +33,11 @@ class Plant(Protocol):
 
     scene: str
     clocks: tuple[str, ...]
+
+    @property
+    def time(self) -> float:
+        """Robot time now [s] (the simulator's: simulated time across resets; a real arm's: its clock)."""
+        ...
 
     def reading(self) -> dict[str, Any] | None: ...
 

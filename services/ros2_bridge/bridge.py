@@ -3,7 +3,9 @@
 Each tick (``--rate`` Hz, default 100) the bridge
 
 1. takes the latest robot state from the ROS side (:class:`.ros_io.RosSide`),
-2. asks :func:`.safety.decide` what may reach the controller, given the latest
+2. asks the shared hold policy (:mod:`services.plant.hold`: start-up latch until
+   ``plant/ctl/resume``, stale state, the policy's liveliness, command age) and then
+   :func:`.safety.decide` what may reach the controller, given the latest
    ``impedance`` command (zero-order hold) and the limits,
 3. sends that to the controller's topics (or prints it with ``--dry-run``),
 4. publishes our ``state`` when a new, fresh robot sample arrived, and
@@ -12,8 +14,11 @@ Each tick (``--rate`` Hz, default 100) the bridge
 It runs as the Node ``plant``, so a policy sees a plant. Commands are decoded
 here rather than by ``Node.subscribe`` so that a malformed one (for example a
 non-finite value) forces a hold instead of silently leaving the previous
-command in force. When the policy's liveliness token goes away, its last
-command is dropped and the bridge holds.
+command in force. When the policy's liveliness token goes away the bridge
+holds (``policy_lost``) until a fresh command arrives with the token back. The
+bridge starts in hold (``not_resumed``) and forwards nothing until a resume on
+``plant/ctl/resume`` and then a fresh command, so a restarted bridge never moves
+the arm by itself.
 
 Entry point: ``main(argv)`` (``python -m services.ros2_bridge``, or
 ``ilosa plant --backend ros2``); ``add_arguments`` adds the bridge's own
@@ -40,6 +45,7 @@ from ..runtime import Pacer, Plan, paced, resolve_argv, run_service
 from ..session import Node, SessionOptions
 from .profiles import Profile, load_profile, shipped_profiles
 from .ros_io import RosSide
+from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
 from .safety import Command, Measured, Output, SafetyLimits, decide
 
 log = logging.getLogger("ilosa.ros2_bridge")
@@ -77,12 +83,20 @@ class Bridge:
         self.state_port = self.node.sender(keys.state, "state")
         self.status_port = self.node.sender(keys.plant_status, "plant_status", block=True)
         self.event_port = self.node.sender(keys.events("plant"), "event", block=True)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # guards everything below that the Zenoh threads touch, counts included
         self._command: Command | None = None
         self._t_command = 0.0
+        self._n_commands = 0  # commands received so far, valid or not: the index of the latest
+        self._policy_alive = False
+        self._resume_at: int | None = None
         self.counts = {"commands": 0, "commands_invalid": 0, "ticks": 0, "overruns": 0, "states": 0, "holds": 0}
+        self.hold = HoldPolicy(HoldConfig(command_timeout_s=config.limits.command_timeout,
+                                          max_state_age_s=config.limits.max_state_age))
+        if config.hold_only:
+            self.hold.latch(HoldReason.HOLD_ONLY, "started with --hold-only")
         self._cmd_sub = self.node.session.declare_subscriber(keys.cmd_impedance, self._on_command)
         self.node.watch_liveliness(keys.alive("policy"), self._on_policy_alive)
+        self.node.serve(keys.plant_ctl("resume"), self._on_resume)
         self._last_stiffness = np.zeros(3)
         self._last_count = -1
         self._last_reason: str | None = None
@@ -101,18 +115,29 @@ class Bridge:
                           detail=str(exc)[:160])
         with self._lock:
             self._command, self._t_command = cmd, now
+            self._n_commands += 1
             self.counts["commands" if cmd.valid else "commands_invalid"] += 1
 
     def _on_policy_alive(self, key: str, alive: bool) -> None:
+        with self._lock:
+            self._policy_alive = alive
         if not alive:
-            with self._lock:
-                self._command = None
             log.warning("policy liveliness token gone: holding until commands arrive again")
 
-    def _command_now(self, now: float) -> Command | None:
+    def _on_resume(self, request: dict[str, Any]) -> dict[str, Any]:
+        if self.config.hold_only:
+            raise ConfigError("not resumed: the bridge was started with --hold-only and never forwards commands")
         with self._lock:
-            cmd = self._command
-            return None if cmd is None else dataclasses.replace(cmd, age=now - self._t_command)
+            self._resume_at = self._n_commands
+        log.info("resume requested: commands after #%d may move the arm", self._resume_at)
+        return {}
+
+    def _command_now(self, now: float) -> tuple[Command | None, int, float, bool, int | None]:
+        """The latest command with its age, its index, when it came, the policy's liveliness, a pending resume."""
+        with self._lock:
+            cmd, resume, self._resume_at = self._command, self._resume_at, None
+            aged = None if cmd is None else dataclasses.replace(cmd, age=now - self._t_command)
+            return aged, self._n_commands, self._t_command, self._policy_alive, resume
 
     # -- one tick ----------------------------------------------------------------------------
     def tick(self) -> Output:
@@ -123,14 +148,19 @@ class Bridge:
         measured = None
         if sample is not None:
             measured = Measured(sample.pos, sample.quat, sample.q, now - min(sample.t_pose, sample.t_joint))
-        command = None if self.config.hold_only else self._command_now(now)
-        out = decide(measured, command, self.config.limits, self._last_stiffness, dt)
-        if self.config.hold_only and out.hold_reason.startswith("no_command"):
-            out = dataclasses.replace(out, hold_reason="hold_only: started with --hold-only")
+        command, index, received_at, alive, resume = self._command_now(now)
+        if resume is not None:
+            self.hold.resume(resume)
+        verdict = self.hold.check(now=now, index=index if command is not None else 0, received_at=received_at,
+                                  valid=command is None or command.valid,
+                                  detail="" if command is None else command.detail, policy_alive=alive,
+                                  state_age=None if measured is None else measured.age)
+        out = decide(measured, command, self.config.limits, self._last_stiffness, dt, verdict)
         self.ros.send(out)
         self._last_stiffness = out.stiffness
-        self.counts["ticks"] += 1
-        self.counts["holds"] += int(out.safe_hold)
+        with self._lock:
+            self.counts["ticks"] += 1
+            self.counts["holds"] += int(out.safe_hold)
         fresh = measured is not None and measured.age <= self.config.limits.max_state_age
         if fresh and sample.count != self._last_count:
             self._last_count = sample.count
@@ -138,13 +168,30 @@ class Bridge:
         self._report(out, now)
         return out
 
+    def _send(self, port: Any, msg: dict, what: str) -> bool:
+        """Send ``msg``; a failure (a non-finite sample, a closed link) is counted and logged, never raised."""
+        try:
+            port.send(msg)
+            return True
+        except Exception as exc:  # the bridge must outlive any message it cannot send
+            with self._lock:
+                self.counts["send_errors"] = n = self.counts.get("send_errors", 0) + 1
+            if n == 1 or n % 1000 == 0:
+                log.error("could not send the bridge's %s (#%d): %s", what, n, exc)
+            return False
+
     def _publish_state(self, sample: Any, out: Output, now: float) -> None:
-        self.state_port.send({
+        sent = self._send(self.state_port, {
             "t": now, "tcp_pos": sample.pos, "tcp_quat": sample.quat, "twist": sample.twist, "q": sample.q,
             "dq": sample.dq, "f_ext": sample.force, "mode": out.mode, "safe_hold": out.safe_hold,
             "hold_reason": out.hold_reason[:schemas.MAX_STR], "scene": SCENE, "clock": "realtime", "task": {},
-        })
-        self.counts["states"] += 1
+        }, "state")
+        if not sent:
+            self.hold.latch(HoldReason.SEND_FAILED, "the robot state could not be sent (see the bridge log); "
+                            "waiting for resume")
+            return
+        with self._lock:
+            self.counts["states"] += 1
 
     def counters(self) -> dict[str, int]:
         with self._lock:
@@ -156,12 +203,13 @@ class Bridge:
         changed = code != self._last_reason
         if changed or now - self._t_status >= 1.0 / self.config.status_hz:
             self._t_status = now
-            self.status_port.send({"t": now, "safe_hold": out.safe_hold, "hold_reason": out.hold_reason[:256],
-                                   "scene": SCENE, "clock": "realtime", "rtf": 1.0, "counters": self.counters()})
+            self._send(self.status_port, {"t": now, "safe_hold": out.safe_hold, "hold_reason": out.hold_reason[:256],
+                                          "scene": SCENE, "clock": "realtime", "rtf": 1.0,
+                                          "counters": self.counters()}, "plant_status")
         if changed:
             name = "safe_hold_entered" if out.safe_hold else "safe_hold_left"
-            self.event_port.send({"t": now, "source": "plant", "name": name,
-                                  "detail": {"reason": out.hold_reason[:256]}})
+            self._send(self.event_port, {"t": now, "source": "plant", "name": name,
+                                         "detail": {"reason": out.hold_reason[:256]}}, "event")
             (log.warning if out.safe_hold else log.info)("%s: %s", name, out.hold_reason or "forwarding commands")
             self._last_reason = code
 
@@ -175,6 +223,7 @@ class Bridge:
             self.tick()
             with self._lock:
                 self.counts["overruns"] = pacer.overruns
+
     def close(self) -> None:
         try:
             self._cmd_sub.undeclare()

@@ -1,21 +1,22 @@
-"""What reaches the controller: the policy's command when it is safe, otherwise a compliant hold.
+"""What reaches a real arm's controller: the policy's command, shaped to the limits, or a compliant hold.
 
-Pure: :func:`decide` takes the measured robot state, the latest command, the
-limits and the stiffness sent last tick, and returns the :class:`Output` to
-send. It imports neither Zenoh nor ROS; the bridge calls it once per tick.
+Pure: :func:`decide` takes the measured robot state, the latest command, the limits, the stiffness
+sent last tick and the tick's :class:`services.plant.hold.Verdict` (the shared hold policy already
+ruled on missing or stale state, the start-up latch, the policy's liveliness and command age), and
+returns the :class:`Output` to send. It imports neither Zenoh nor ROS; the bridge calls it once per
+tick. Hold reasons are the shared :class:`services.plant.hold.HoldReason` codes.
 
 Rules, in order (the first that fires gives the hold reason):
 
-1. no robot state yet                 -> hold without a pose (stiffness only), reason ``no_state``
-2. state older than ``max_state_age`` -> hold without a pose, reason ``state_stale``
-   (the last pose cannot be trusted, so only the stiffness is lowered)
-3. no valid command yet / too old     -> hold at the measured pose, ``no_command`` / ``command_timeout``
-4. a non-finite or malformed command  -> hold at the measured pose, ``command_invalid``
+1. the hold policy holds               -> its reason; without a pose (stiffness only) for ``no_state``
+                                          and ``state_stale`` (the last pose cannot be trusted)
+2. a non-finite or malformed command   -> hold at the measured pose, ``command_invalid``
+3. the command asks for ``hold``       -> the compliant hold at the measured pose, forwarded (the
+                                          policy's choice, not a safe hold: no hold reason)
+4. ``kinesthetic``                     -> equilibrium at the measured pose, zero stiffness
 5. attractor farther than ``max_attractor_offset`` from the measured position
-                                      -> hold at the measured pose, ``attractor_jump``
-6. the command asks for ``hold``      -> hold at the measured pose, ``commanded_hold``
-7. ``kinesthetic``                    -> equilibrium at the measured pose, zero stiffness
-8. ``impedance``                      -> the command, stiffness clipped to ``[0, max_stiffness]``
+                                       -> hold at the measured pose, ``attractor_jump``
+6. ``impedance``                       -> the command, stiffness clipped to ``[0, max_stiffness]``
 
 A hold is the measured pose with ``hold_stiffness`` [N/m] on each axis.
 Stiffness *increases* are rate-limited to ``max_stiffness_rate`` [N/m/s] in
@@ -33,8 +34,10 @@ import numpy as np
 
 from ilosa.errors import ConfigError
 
-HOLD_REASONS = ("no_state", "state_stale", "no_command", "command_timeout", "command_invalid",
-                "attractor_jump", "commanded_hold")
+from ..plant.hold import FORWARD, HoldReason, Verdict
+
+#: reasons after which the measured pose is not sent (only the stiffness drops)
+_NO_POSE = (HoldReason.NO_STATE, HoldReason.STATE_STALE)
 
 
 @dataclass(frozen=True)
@@ -157,26 +160,22 @@ def _hold(measured: Measured | None, limits: SafetyLimits, last: np.ndarray, dt:
 
 
 def decide(measured: Measured | None, command: Command | None, limits: SafetyLimits,
-           last_stiffness: np.ndarray, dt: float) -> Output:
+           last_stiffness: np.ndarray, dt: float, verdict: Verdict = FORWARD) -> Output:
     """The output for one tick of ``dt`` [s]; see the module docstring for the rules."""
     last = np.asarray(last_stiffness, dtype=np.float64)
-    if measured is None:
-        return _hold(None, limits, last, dt, "no_state: no robot state received yet", with_pose=False)
-    if not math.isfinite(measured.age) or measured.age > limits.max_state_age:
-        return _hold(measured, limits, last, dt, f"state_stale: robot state {1e3 * measured.age:.0f} ms old "
-                     f"> {1e3 * limits.max_state_age:.0f} ms", with_pose=False)
+    if verdict.hold:
+        return _hold(measured, limits, last, dt, verdict.text, with_pose=verdict.reason not in _NO_POSE)
+    if measured is None:  # the hold policy rules on this first; kept so that no pose is ever made up
+        return _hold(None, limits, last, dt, Verdict(HoldReason.NO_STATE, "no robot state").text, with_pose=False)
     if command is None:
-        return _hold(measured, limits, last, dt, "no_command: no valid impedance command yet")
+        return _hold(measured, limits, last, dt, Verdict(HoldReason.NO_COMMAND, "no valid impedance command").text)
     if not command.valid:
-        return _hold(measured, limits, last, dt, f"command_invalid: {command.detail}")
-    if command.age > limits.command_timeout:
-        return _hold(measured, limits, last, dt, f"command_timeout: last command {1e3 * command.age:.0f} ms old "
-                     f"> {1e3 * limits.command_timeout:.0f} ms")
+        return _hold(measured, limits, last, dt, Verdict(HoldReason.COMMAND_INVALID, command.detail).text)
     if not _finite(command.attractor, command.attractor_quat, command.stiffness, command.nullspace_q,
                    command.nullspace_stiffness):
         return _hold(measured, limits, last, dt, "command_invalid: non-finite value in the command")
     if command.mode == "hold":
-        return _hold(measured, limits, last, dt, "commanded_hold: the policy asked for hold")
+        return _hold(measured, limits, last, dt, "")
     if command.mode == "kinesthetic":
         return Output("kinesthetic", (measured.pos.copy(), measured.quat.copy()), np.zeros(3), False,
                       measured.q.copy(), 0.0, "")

@@ -48,6 +48,9 @@ class Scene:
     """Base class: the empty table. Subclasses override what they need."""
 
     name = "free"
+    #: the actions a person or a teacher can take in this scene, by name: name -> (method of the
+    #: scene called with (model, data), event the plant publishes after it); see PandaSim.scene_action
+    actions: dict[str, tuple[str, str]] = {}
     #: start TCP position [m] (before jitter) and orientation wxyz
     start_pos = np.array([0.45, 0.0, 0.30])
     start_quat = DOWN_QUAT

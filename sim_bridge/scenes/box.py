@@ -10,7 +10,7 @@ contact between two flat faces gives MuJoCo only one or two points at an edge as
 soon as the paddle tilts a fraction of a degree, and the box then rocks and yaws
 off the push line; nine points spread over the face push it square. Friction uses
 elliptic cones, so a sliding box slides straight. ``remove_box`` parks the box far
-off the table to reproduce the contact-loss experiment.
+off the table to reproduce the contact-loss experiment (the scene's one action).
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ class BoxScene(Scene):
 
     name = "box"
     start_quat = DOWN_QUAT
+    actions = {"remove_box": ("remove", "box_removed")}
 
     def __init__(self, config) -> None:
         super().__init__(config)

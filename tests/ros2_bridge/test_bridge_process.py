@@ -42,6 +42,12 @@ class Policy:
         self.node.subscribe(keys.state, "state", self._on_state)
         self.node.subscribe(keys.plant_status, "plant_status", self._on_status)
 
+    def start(self, make) -> None:
+        """Resume the plant (it starts in hold), then answer every state with ``make(state)``."""
+        reply = self.node.request(self.keys.plant_ctl("resume"), timeout=10.0)
+        assert reply.get("ok"), reply
+        self.make = make
+
     def _on_state(self, key, msg) -> None:
         with self._lock:
             self.states.append(msg)
@@ -99,13 +105,13 @@ def test_state_flows_up_and_commands_arrive_as_controller_messages(ports):
         np.testing.assert_allclose(st["q"], Q)
         np.testing.assert_allclose(st["f_ext"], [1.0, 2.0, 3.0])
         assert st["scene"] == "real" and st["clock"] == "realtime" and st["task"] == {}
-        # before any command: a compliant hold at the measured pose, and the status says why
-        wait_for(lambda: pol.reason_seen("no_command"), 5.0, "a no_command status")
+        # before a resume: a compliant hold at the measured pose, and the status says why
+        wait_for(lambda: pol.reason_seen("not_resumed"), 5.0, "a not_resumed status")
         hold = wait_for(lambda: fake.messages("command.stiffness"), 5.0, "a hold stiffness")[-1]
         np.testing.assert_allclose(hold.data, [50, 50, 50, 30, 30, 30, 0])
         np.testing.assert_allclose(pose_of(fake.messages("command.equilibrium_pose")[-1]), POS)
 
-        pol.make = impedance
+        pol.start(impedance)
         t0 = time.monotonic()
         wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose",
                                                                                        t0)),
@@ -129,7 +135,7 @@ def test_attractor_jump_is_never_forwarded(ports):
     jump = POS + np.array([0.0, 0.3, 0.0])
     with rig(ports) as (fake, bridge, pol):
         wait_for(lambda: pol.states, 15.0, "a state")
-        pol.make = lambda s: impedance(s, attractor=jump)
+        pol.start(lambda s: impedance(s, attractor=jump))
         wait_for(lambda: pol.reason_seen("attractor_jump"), 5.0, "an attractor_jump status")
         time.sleep(0.2)
         poses = [pose_of(m) for m in fake.messages("command.equilibrium_pose")]
@@ -140,7 +146,7 @@ def test_attractor_jump_is_never_forwarded(ports):
 def test_non_finite_command_gives_a_hold(ports):
     with rig(ports) as (fake, bridge, pol):
         st = wait_for(lambda: pol.states[-1] if pol.states else None, 15.0, "a state")
-        pol.make = impedance
+        pol.start(impedance)
         wait_for(lambda: pol.status and not pol.status[-1]["safe_hold"], 5.0, "forwarding")
         pol.make = None
         bad = {"v": 1, "seq": 0, "t": st["t"], "state_seq": st["seq"], "mode": "impedance",
@@ -161,7 +167,7 @@ def test_non_finite_command_gives_a_hold(ports):
 def test_stale_or_missing_state_forwards_no_command(ports):
     with rig(ports) as (fake, bridge, pol):
         wait_for(lambda: pol.states, 15.0, "a state")
-        pol.make = impedance
+        pol.start(impedance)
         wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose")),
                  5.0, "forwarding")
         fake.publishing.clear()                      # the robot goes silent
@@ -180,7 +186,7 @@ def test_stale_or_missing_state_forwards_no_command(ports):
 
 def test_missing_state_from_the_start(ports):
     with rig(ports, publishing=False) as (fake, bridge, pol):
-        pol.make = impedance
+        pol.start(impedance)
         s = wait_for(lambda: pol.reason_seen("no_state"), 15.0, "a no_state status")
         assert s["safe_hold"]
         wait_for(lambda: fake.messages("command.stiffness"), 5.0, "the hold stiffness")
@@ -191,7 +197,7 @@ def test_missing_state_from_the_start(ports):
 def test_dry_run_prints_ros_messages_and_publishes_none(ports):
     with rig(ports, extra=("--dry-run",)) as (fake, bridge, pol):
         wait_for(lambda: pol.states, 15.0, "a state")
-        pol.make = impedance
+        pol.start(impedance)
         line = wait_for(lambda: next((json.loads(l) for l in list(bridge.lines) if '"/equilibrium_pose"' in l and
                                       np.allclose([json.loads(l)["message"]["pose"]["position"][k]
                                                    for k in "xyz"], ATTRACTOR)), None),
@@ -206,7 +212,7 @@ def test_dry_run_prints_ros_messages_and_publishes_none(ports):
 def test_franka_ros2_profile_without_stiffness_topic(ports):
     with rig(ports, profile="franka_ros2_cartesian_impedance") as (fake, bridge, pol):
         wait_for(lambda: pol.states, 15.0, "a state")
-        pol.make = impedance
+        pol.start(impedance)
         wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose")),
                  5.0, "the attractor on the example controller's equilibrium_pose")
         assert {r for r, *_ in fake.received} == {"command.equilibrium_pose"}
@@ -232,9 +238,9 @@ def test_the_real_policy_server_drives_the_bridge(ports):
             with Node("watcher", opts) as node:
                 status: list[dict] = []
                 node.subscribe(Keys().plant_status, "plant_status", lambda k, m: status.append(m))
-                # idle policy: hold commands, forwarded as the bridge's hold at the measured pose
-                wait_for(lambda: any(s["hold_reason"].startswith("commanded_hold") for s in status), 20.0,
-                         "the policy server's hold arriving at the bridge")
+                # idle policy: it has not resumed the bridge, which holds at the measured pose
+                wait_for(lambda: any(s["hold_reason"].startswith("not_resumed") for s in status), 20.0,
+                         "the bridge holding before the policy server resumes it")
                 reply = node.request(Keys().policy_ctl("record"), {}, timeout=5.0)
                 assert reply.get("ok"), reply
                 t0 = time.monotonic()
@@ -281,7 +287,7 @@ def test_rmw_zenoh_keys_and_attachment(ports, tmp_path):
 def test_policy_leaving_gives_a_hold(ports):
     with rig(ports) as (fake, bridge, pol):
         wait_for(lambda: pol.states, 15.0, "a state")
-        pol.make = impedance
+        pol.start(impedance)
         wait_for(lambda: pol.status and not pol.status[-1]["safe_hold"], 5.0, "forwarding")
         watcher = Node("watcher", SessionOptions(listen=(endpoint(ports[3]),), connect=(endpoint(ports[1]),)))
         try:
@@ -289,7 +295,7 @@ def test_policy_leaving_gives_a_hold(ports):
             watcher.subscribe(Keys().plant_status, "plant_status", lambda k, m: seen.append(m))
             time.sleep(0.3)
             pol.node.close()                          # the policy's liveliness token goes away
-            s = wait_for(lambda: next((m for m in seen if m["hold_reason"].startswith("no_command")), None),
+            s = wait_for(lambda: next((m for m in seen if m["hold_reason"].startswith("policy_lost")), None),
                          5.0, "a hold after the policy left")
             assert s["safe_hold"]
         finally:

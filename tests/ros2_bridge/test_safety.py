@@ -1,11 +1,16 @@
-"""The safety rules: every doubtful case gives a hold with a reason, never the policy's command."""
+"""The safety rules: every doubtful case gives a hold with a reason, never the policy's command.
+
+State and command age go through the shared hold policy (services.plant.hold) as the bridge runs it,
+then decide() shapes the command.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from services.ros2_bridge.safety import Command, Measured, SafetyLimits, decide, rate_limit
+from services.plant.hold import HoldConfig, HoldPolicy
+from services.ros2_bridge.safety import Command, Measured, SafetyLimits, decide as shape, rate_limit
 
 LIM = SafetyLimits(max_state_age=0.05, command_timeout=0.25, max_attractor_offset=0.08, max_stiffness=2000.0,
                    max_stiffness_rate=4000.0, hold_stiffness=50.0)
@@ -13,6 +18,18 @@ DT = 0.01
 POS = np.array([0.4, 0.0, 0.5])
 QUAT = np.array([0.0, 1.0, 0.0, 0.0])
 Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+
+def decide(measured, command, limits, last, dt):
+    """The bridge's tick: the hold policy (resumed, the policy alive) rules first, then the shaping."""
+    gate = HoldPolicy(HoldConfig(command_timeout_s=limits.command_timeout, max_state_age_s=limits.max_state_age,
+                                 start_latched=False))
+    now = 10.0
+    verdict = gate.check(now=now, index=0 if command is None else 1,
+                         received_at=now - (0.0 if command is None else command.age),
+                         valid=command is None or command.valid, detail="" if command is None else command.detail,
+                         state_age=None if measured is None else measured.age)
+    return shape(measured, command, limits, last, dt, verdict)
 
 
 def measured(age: float = 0.005) -> Measured:
@@ -112,8 +129,16 @@ def test_kinesthetic_is_zero_stiffness_at_the_measured_pose():
     np.testing.assert_array_equal(out.pose[0], POS)
 
 
-def test_commanded_hold_is_reported():
-    assert_hold(decide(measured(), command(mode="hold"), LIM, np.full(3, 600.0), DT), "commanded_hold")
+def test_commanded_hold_is_forwarded_as_a_hold_not_a_safe_hold():
+    out = decide(measured(), command(mode="hold"), LIM, np.full(3, 600.0), DT)
+    assert out.mode == "hold" and not out.safe_hold and out.hold_reason == ""
+    np.testing.assert_array_equal(out.pose[0], POS)
+    assert np.all(out.stiffness <= LIM.hold_stiffness)
+
+
+def test_shaping_alone_never_makes_up_a_pose_or_forwards_nothing():
+    assert_hold(shape(None, command(), LIM, np.full(3, 600.0), DT), "no_state", with_pose=False)
+    assert_hold(shape(measured(), None, LIM, np.full(3, 600.0), DT), "no_command")
 
 
 def test_nullspace_target_is_clamped_near_the_measured_joints():

@@ -62,6 +62,12 @@ def test_each_rule_fires_alone(kwargs, reason):
 
 
 def test_rules_fire_in_the_documented_order():
+    fresh = HoldPolicy(CFG)
+    # a missing or stale state is said before the start-up latch, which is said before everything else
+    assert fresh.check(now=9.0, index=0, state_age=None).reason is HoldReason.NO_STATE
+    assert fresh.check(now=9.0, index=0, state_age=1.0).reason is HoldReason.STATE_STALE
+    assert fresh.check(now=9.0, index=3, received_at=0.0, valid=False, policy_alive=False).reason \
+        is HoldReason.NOT_RESUMED
     p = resumed()
     # stale state beats a lost policy, a lost policy beats an invalid command, invalid beats old
     assert p.check(now=9.0, index=1, received_at=0.0, valid=False, policy_alive=False,

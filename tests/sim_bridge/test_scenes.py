@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from sim_bridge import SCENES, PandaSim, SimConfig
+from sim_bridge import SCENES, PandaSim, SceneError, SimConfig
 
 
 def test_scene_names_and_info_are_json_able():
@@ -123,14 +123,15 @@ def test_box_removed_mid_push_is_a_contact_loss():
     sim = PandaSim("box")
     push_box(sim, 100)
     v_push = abs(sim.state().twist[1])
-    sim.remove_box()
+    assert sim.scene_actions() == ("remove_box",)
+    assert sim.scene_action("remove_box") == "box_removed"
     task = sim.state().task
     assert task["box_present"] is False
     assert np.linalg.norm(np.asarray(task["box_pos"])[:2]) > 2.0
     push_box(sim, 30)
     assert abs(sim.state().twist[1]) > 1.5 * v_push  # the pusher speeds up once the load is gone
-    with pytest.raises(Exception):
-        PandaSim("free").remove_box()
+    with pytest.raises(SceneError, match="has no action 'remove_box'; valid: none"):
+        PandaSim("free").scene_action("remove_box")
 
 
 def press_board(sim, depth, k=600.0, steps=2000):

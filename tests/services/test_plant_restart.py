@@ -1,0 +1,94 @@
+"""A plant, restarted under a running policy, stays in hold until it is told to resume (issue 18, item 6).
+
+Real processes on 127.0.0.1: the simulated plant (realtime, free scene) and the policy server executing a
+saved reach. The plant is killed and started again while the policy keeps commanding; the new plant must
+not follow those commands until ``plant/ctl/resume``. Bounded by message counts and deadlines, not by
+wall-clock thresholds.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+import numpy as np
+
+from services.keys import Keys
+from services.plant.hold import reason_code
+
+from .procs import Inbox, Mesh, wait_alive
+
+PLANT = ("services.plant_service", "--scene", "free", "--clock", "realtime")
+HELD_STATES = 60  # states of the restarted plant checked while the policy keeps commanding
+
+
+def test_a_restarted_plant_holds_until_resume_while_the_policy_commands(model_file, tmp_path):
+    mesh = Mesh(2)
+    try:
+        plant = mesh.start(0, *PLANT, log=tmp_path / "plant.log")
+        mesh.start(1, "services.policy_server", "--clock", "realtime", "--load", str(model_file), "--execute",
+                   log=tmp_path / "policy.log")
+        with mesh.node() as node:
+            states, cmds = Inbox(), Inbox()
+            node.subscribe(node.keys.state, "state", states)
+            node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
+            wait_alive(node, ["plant", "policy"], timeout=180)  # a loaded machine starts slowly
+            # the policy resumed the first plant when it started executing: the arm moves
+            states.wait_for(lambda k, m: not m["safe_hold"], timeout=60)
+
+            plant.send_signal(signal.SIGKILL)
+            plant.wait(timeout=10)
+            n0 = len(states.snapshot())
+            mesh.start(0, *PLANT, log=tmp_path / "plant2.log")
+            # the new plant's robot time starts again near 0
+            _, first = states.wait_for(lambda k, m: m["t"] < 0.5, timeout=60, start=n0)
+            i0 = next(i for i, (_, m) in enumerate(states.snapshot()) if i >= n0 and m is first)
+            c0 = len(cmds.snapshot())
+            states.wait_for(lambda k, m: m["t"] >= first["t"] + (HELD_STATES - 1) * 0.01, timeout=60, start=i0)
+            held = [m for _, m in states.snapshot()[i0:]]
+            assert len(cmds.snapshot()) - c0 >= 10, "the policy kept commanding the restarted plant"
+            assert all(m["safe_hold"] and reason_code(m["hold_reason"]) == "not_resumed" for m in held), \
+                {m["hold_reason"] for m in held}
+            assert all(m["mode"] == "hold" for m in held)
+            drift = max(float(np.linalg.norm(m["tcp_pos"] - first["tcp_pos"])) for m in held)
+            assert drift < 1e-3, drift  # the executing policy's attractor is not followed
+
+            # an explicit resume, then the policy's next (fresh) command moves the arm again
+            reply = node.request(Keys().plant_ctl("resume"), timeout=20)
+            assert reply["ok"], reply
+            n1 = len(states.snapshot())
+            _, moving = states.wait_for(lambda k, m: not m["safe_hold"], timeout=60, start=n1)
+            assert moving["hold_reason"] == ""
+            states.wait_for(lambda k, m: np.linalg.norm(m["tcp_pos"] - first["tcp_pos"]) > 5e-3, timeout=60,
+                            start=n1)
+    finally:
+        mesh.stop()
+
+
+def test_a_state_that_cannot_be_sent_holds_and_the_plant_keeps_running(tmp_path):
+    """A hand target of 1e305 m makes the force estimate infinite: the state send fails, the plant holds."""
+    from services.plant_service import PlantConfig, PlantService
+    from services.session import Node
+    from sim_bridge import SimPlant
+
+    mesh = Mesh(1)
+    with Node("plant", mesh.options(0)) as plant_node, mesh.node() as watcher:
+        status = Inbox()
+        watcher.subscribe(watcher.keys.plant_status, "plant_status", status)
+        plant = SimPlant("free")
+        service = PlantService(plant_node, plant, PlantConfig(scene="free", clock="realtime", max_time_s=0.3))
+        service.hold_policy.resume(0)
+        plant.hand([1e305, 0.0, 0.0])
+        service.run(threading.Event())  # 30 ticks of robot time; it must return, not raise
+        assert service.counters["ticks"] == 30
+        assert service.counters["send_errors"] >= 30  # every state failed, and each was caught
+        assert service.safe_hold and reason_code(service.hold_reason) == "send_failed"
+        _, st = status.wait_for(lambda k, m: reason_code(m["hold_reason"]) == "send_failed", timeout=20)
+        assert st["safe_hold"] and st["counters"]["send_errors"] >= 1
+        # the hand let go, the plant sends its state again but holds until resumed
+        plant.hand(None)
+        service.cfg = PlantConfig(scene="free", clock="realtime", max_time_s=0.6)
+        errors = service.counters["send_errors"]
+        service.run(threading.Event())
+        assert service.counters["send_errors"] == errors
+        assert service.safe_hold and reason_code(service.hold_reason) == "send_failed"
