@@ -311,7 +311,12 @@ class PlantService:
 
     def _step(self) -> None:
         t0 = time.perf_counter()
-        self.plant.advance(self.period)
+        try:
+            self.plant.advance(self.period)
+        except IlosaError as exc:  # the backend recovered (the simulator reset its scene): hold, say why
+            log.error("%s", exc)
+            self._enter_hold(self.hold_policy.latch(HoldReason.PLANT_FAULT, f"{exc}; waiting for resume"))
+            self._event("plant_fault", reason=str(exc)[:200])
         took = time.perf_counter() - t0
         if took > 0:
             self._rtf = 0.9 * self._rtf + 0.1 * (self.period / took)

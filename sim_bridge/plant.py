@@ -31,6 +31,7 @@ from ilosa.errors import ConfigError
 
 from .config import SimConfig
 from .disturbance import RandomForce
+from .errors import SimulationError
 from .sim import PandaSim
 
 #: actions every simulated scene offers (the scene may add its own)
@@ -67,17 +68,40 @@ class SimPlant:
         return n
 
     def advance(self, dt: float) -> None:
-        """Step ``dt`` [s] of physics, the disturbance re-drawn on its own period of robot time."""
+        """Step ``dt`` [s] of physics, the disturbance re-drawn on its own period of robot time.
+
+        If the physics diverges (non-finite state, or MuJoCo resetting an unstable simulation, which
+        would send its clock back), the scene is reset at the robot time the period ends, hand and
+        disturbance off, and SimulationError is raised: robot time never goes back.
+        """
         n = self.substeps(dt)
-        if not self.force.on:
-            self.sim.step(n)
-            return
         t, h = self.time, self.timestep
-        for i in range(n):
-            f = self.force.update(t + i * h)
-            if f is not None:
-                self.sim.apply_force(f)
-            self.sim.step(1)
+        t_end = t + n * h
+        try:
+            if not self.force.on:
+                self.sim.step(n)
+            else:
+                for i in range(n):
+                    f = self.force.update(t + i * h)
+                    if f is not None:
+                        self.sim.apply_force(f)
+                    self.sim.step(1)
+            diverged = abs(self.time - t_end) > 1e-9 * max(1.0, t_end)
+            why = f"MuJoCo reset an unstable simulation at t = {t:.3f} s"
+        except SimulationError as exc:
+            diverged, why = True, str(exc)
+        if diverged:
+            self._restart(t_end)
+            raise SimulationError(f"physics diverged ({why}); the scene was reset")
+
+    def _restart(self, t: float) -> None:
+        """Reset the scene so that robot time reads ``t`` [s]; hand and disturbance off, hold."""
+        self.sim.reset()
+        self.t_offset = t - float(self.sim.data.time)
+        self.sim.set_hand(None)
+        self.sim.apply_force(np.zeros(3))
+        self.force.stop()
+        self.hold()
 
     # -- state and commands ---------------------------------------------------------------------------
     def reading(self) -> dict[str, Any]:
@@ -120,12 +144,7 @@ class SimPlant:
         """Perform action ``name``; returns the event it makes."""
         self.check_action(name)
         if name == "reset":
-            self.t_offset = self.time
-            self.sim.reset()
-            self.sim.set_hand(None)
-            self.sim.apply_force(np.zeros(3))
-            self.force.stop()
-            self.hold()
+            self._restart(self.time)
             return "scene_reset"
         if name == "disturbance_on":
             self.force.start(self.time)

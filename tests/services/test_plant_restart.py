@@ -8,6 +8,7 @@ wall-clock thresholds.
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import threading
 
@@ -65,30 +66,66 @@ def test_a_restarted_plant_holds_until_resume_while_the_policy_commands(model_fi
         mesh.stop()
 
 
-def test_a_state_that_cannot_be_sent_holds_and_the_plant_keeps_running(tmp_path):
-    """A hand target of 1e305 m makes the force estimate infinite: the state send fails, the plant holds."""
+def _served(plant, max_time_s: float):
+    """A PlantService on loopback around ``plant``, resumed, with a watcher of its status."""
     from services.plant_service import PlantConfig, PlantService
     from services.session import Node
-    from sim_bridge import SimPlant
 
     mesh = Mesh(1)
-    with Node("plant", mesh.options(0)) as plant_node, mesh.node() as watcher:
+    node, watcher = Node("plant", mesh.options(0)), mesh.node()
+    service = PlantService(node, plant, PlantConfig(scene=plant.scene, clock="realtime", max_time_s=max_time_s))
+    service.hold_policy.resume(0)
+    return node, watcher, service
+
+
+def test_a_state_that_cannot_be_sent_holds_and_the_plant_keeps_running():
+    """A non-finite force estimate makes the state unsendable: the send is caught, the plant holds and runs."""
+    from sim_bridge import SimPlant
+
+    class Unsendable(SimPlant):
+        broken = True
+
+        def reading(self):
+            r = super().reading()
+            if self.broken:
+                r["f_ext"] = np.array([np.inf, 0.0, 0.0])
+            return r
+
+    plant = Unsendable("free")
+    node, watcher, service = _served(plant, 0.3)
+    try:
         status = Inbox()
         watcher.subscribe(watcher.keys.plant_status, "plant_status", status)
-        plant = SimPlant("free")
-        service = PlantService(plant_node, plant, PlantConfig(scene="free", clock="realtime", max_time_s=0.3))
-        service.hold_policy.resume(0)
-        plant.hand([1e305, 0.0, 0.0])
         service.run(threading.Event())  # 30 ticks of robot time; it must return, not raise
         assert service.counters["ticks"] == 30
-        assert service.counters["send_errors"] >= 30  # every state failed, and each was caught
+        assert service.counters["send_errors"] == 30  # every state failed, and each was caught
         assert service.safe_hold and reason_code(service.hold_reason) == "send_failed"
-        _, st = status.wait_for(lambda k, m: reason_code(m["hold_reason"]) == "send_failed", timeout=20)
+        _, st = status.wait_for(lambda k, m: reason_code(m["hold_reason"]) == "send_failed", timeout=30)
         assert st["safe_hold"] and st["counters"]["send_errors"] >= 1
-        # the hand let go, the plant sends its state again but holds until resumed
-        plant.hand(None)
-        service.cfg = PlantConfig(scene="free", clock="realtime", max_time_s=0.6)
-        errors = service.counters["send_errors"]
+        # sendable again: the plant publishes, but holds until it is resumed
+        plant.broken = False
+        service.cfg = dataclasses.replace(service.cfg, max_time_s=0.6)
         service.run(threading.Event())
-        assert service.counters["send_errors"] == errors
+        assert service.counters["send_errors"] == 30 and service.counters["ticks"] == 60
         assert service.safe_hold and reason_code(service.hold_reason) == "send_failed"
+    finally:
+        watcher.close()
+        node.close()
+
+
+def test_a_hand_target_of_1e305_m_neither_kills_the_plant_nor_sends_time_back():
+    """The force is infinite, MuJoCo resets the unstable simulation: the plant resets its scene, holds, runs on."""
+    from sim_bridge import SimPlant
+
+    plant = SimPlant("free")
+    node, watcher, service = _served(plant, 0.3)
+    try:
+        plant.hand([1e305, 0.0, 0.0])
+        service.run(threading.Event())
+        assert service.counters["ticks"] == 30 and abs(plant.time - 0.3) < 1e-9  # robot time never went back
+        assert service.safe_hold and reason_code(service.hold_reason) == "plant_fault", service.hold_reason
+        start = np.asarray(SimPlant("free").reading()["tcp_pos"])
+        assert np.linalg.norm(plant.reading()["tcp_pos"] - start) < 1e-2  # the scene was reset and holds
+    finally:
+        watcher.close()
+        node.close()
