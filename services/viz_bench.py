@@ -94,12 +94,19 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.runs):
             for watched in (False, True):
-                r = one(watched, args.clock, Path(tmp) / f"{'viz' if watched else 'base'}{i}")
+                try:
+                    r = one(watched, args.clock, Path(tmp) / f"{'viz' if watched else 'base'}{i}")
+                except (RuntimeError, ConnectionError) as exc:  # a session that failed is a row, not a crash
+                    r = {"failed": str(exc)[:120]}
                 rows.append((watched, r))
     print(f"| run ({args.clock}) | viz + client | policy overruns | plant RTF (median) | success | goal error [m] "
           f"| wall [s] | client messages |")
     print("|---|---|---|---|---|---|---|---|")
     for i, (watched, r) in enumerate(rows):
+        if "failed" in r:
+            print(f"| {i // 2 + 1} | {'yes' if watched else 'no (baseline)'} | session failed: {r['failed']} "
+                  "| | | | | |")
+            continue
         print(f"| {i // 2 + 1} | {'yes' if watched else 'no (baseline)'} | {r['overruns']} | {r['rtf']:.3f} "
               f"| {r['success']} | {r['goal_error_m']:.4f} | {r['wall_s']:.1f} | {r['client_messages']} |")
     return 0
