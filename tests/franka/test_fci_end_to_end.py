@@ -8,7 +8,8 @@
    logger recording; the TCP must come within ``TOLERANCE`` of the taught goal (the demonstration's last
    point) within 10 s of robot time, and the MCAP recording must show the session.
 
-Tolerance: on 2026-12-16 the FR3 was 12.8 mm from the goal 6 s after execution began and still closing in.
+Tolerance: on 2026-12-16 the FR3 was 12.8 mm from the goal 6 s after execution began and still closing in;
+in another run it came within 2 cm after 3.9 s of robot time and was 15.3 mm away 1 s later.
 The shortfall is the one ``test_fci_impedance`` measures: the bundled model's joint friction holds back
 about 6 N against the spring, and near the goal the policy's attractor sits only a few centimetres ahead
 of the TCP, so friction leaves the last centimetre or so to a slow creep. 2 cm leaves room for a loaded
