@@ -43,9 +43,16 @@ class Policy:
         self.node.subscribe(keys.plant_status, "plant_status", self._on_status)
 
     def start(self, make) -> None:
-        """Resume the plant (it starts in hold), then answer every state with ``make(state)``."""
-        reply = self.node.request(self.keys.plant_ctl("resume"), timeout=10.0)
-        assert reply.get("ok"), reply
+        """Resume the plant (it starts in hold), then answer every state with ``make(state)``.
+
+        The bridge may still be starting (its queryable not there yet): the request is retried, bounded.
+        """
+        def resumed():
+            try:
+                return self.node.request(self.keys.plant_ctl("resume"), timeout=10.0).get("ok")
+            except ConnectionError:
+                return False
+        wait_for(resumed, 60.0, "the bridge answering plant/ctl/resume", step=0.5)
         self.make = make
 
     def _on_state(self, key, msg) -> None:
