@@ -48,9 +48,9 @@ def up(tmp_path_factory):
         deadline = time.monotonic() + 120
         endpoints = None
         while time.monotonic() < deadline and proc.poll() is None:
-            m = re.search(r"endpoints (\S.*)$", (out / "up.log").read_text(), re.M)
-            if m:
-                endpoints = [e.strip() for e in m.group(1).split(",")]
+            text = (out / "up.log").read_text()
+            if "connect another program" in text:  # up has listed which service listens where
+                endpoints = re.findall(r"listens on (\S+)", text)
                 break
             time.sleep(0.1)
         assert endpoints, f"ilosa up did not come up: {(out / 'up.log').read_text()[-2000:]}"
