@@ -41,6 +41,10 @@ from .viz_scene import SceneBuilder, load_policy
 
 log = logging.getLogger("ilosa.logger")
 
+#: how long a flush (and so a metrics request) waits for the writer thread to drain its queue [s]: the
+#: session's last events were missing from the metrics when 10 s were not enough on a loaded machine
+FLUSH_WAIT_S = 60.0
+
 _JSON_TYPES = {"float": {"type": "number"}, "int": {"type": "integer"}, "bool": {"type": "boolean"},
                "str": {"type": "string"}, "map": {"type": "object"}}
 
@@ -226,9 +230,11 @@ class LoggerService:
             self._queue.put((key, kind, msg, time.time_ns()))
 
     def _flush(self) -> dict[str, Any]:
+        """Wait until everything received before this call is recorded and counted (at most FLUSH_WAIT_S)."""
         done = threading.Event()
         self._queue.put(("", "__flush__", done, 0))
-        done.wait(10.0)
+        if not done.wait(FLUSH_WAIT_S):
+            log.warning("flush: %d messages still queued after %.0f s", self._queue.qsize(), FLUSH_WAIT_S)
         return {}
 
     def snapshot(self) -> dict[str, Any]:

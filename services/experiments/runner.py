@@ -82,7 +82,8 @@ def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: di
         if code is None and not (max_time_s and plant.poll() == 0):
             raise RuntimeError(f"session in {folder} did not finish: {launcher.tail('teacher')}")
         node = launcher.node
-        session = node.request(node.keys.logger_ctl("metrics"), timeout=10.0)
+        # the logger drains its queue before it answers (up to 60 s on a loaded machine)
+        session = node.request(node.keys.logger_ctl("metrics"), timeout=75.0)
         status = node.request(node.keys.policy_ctl("status"), timeout=10.0)
         if status.get("n_points", 0) > 0:
             node.request(node.keys.policy_ctl("save"), {"path": "model.npz"}, timeout=10.0)
