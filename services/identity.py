@@ -66,7 +66,8 @@ RIGHTS: dict[str, dict[str, tuple[str, ...]]] = {
                "declare_queryable": ("policy/ctl/*",), "reply": ("policy/ctl/*",), "query": ("plant/ctl/resume",)},
     "teleop": {"put": ("teleop/*", "sim/hand", "events/teacher"),
                "liveliness_token": ("alive/teacher", "alive/teleop", "lockstep/teacher"),
-               "query": ("sim/ctl/info",)},
+               # the scripted teacher asks the logger to flush before it exits, so its last events are recorded
+               "query": ("sim/ctl/info", "logger/ctl/flush")},
     "logger": {"put": ("metrics", "events/logger"), "liveliness_token": ("alive/logger", "lockstep/logger"),
                "declare_queryable": ("logger/ctl/*",), "reply": ("logger/ctl/*",)},
     "operator": {"query": ("policy/ctl/*", "sim/ctl/*", "plant/ctl/*", "logger/ctl/*"), "liveliness_token": ("alive/launcher",)},

@@ -60,6 +60,18 @@ class TeacherService:
         self.feedback.send({"t": t, "state_seq": k, "translation": list(action.feedback),
                             "rotation": [0.0, 0.0, 0.0], "source": "scripted", "buttons_seq": self.last_buttons_seq})
 
+    def barrier(self, timeout_s: float = 30.0) -> None:
+        """Return once a logger, if one listens, has recorded everything this teacher sent.
+
+        The session's last events (``round_finished``, ``session_finished``) are sent just before the teacher
+        exits; on a loaded machine a fixed linger lost them. A request travels behind this session's earlier
+        messages, and the logger answers ``flush`` only after recording all it received before it.
+        """
+        try:
+            self.node.request(self.node.keys.logger_ctl("flush"), timeout=timeout_s)
+        except ConnectionError:  # no logger in this session, or it is gone: nothing to wait for
+            pass
+
     def run(self, stop: threading.Event, timeout_s: float) -> int:
         started = time.monotonic()
         while not stop.is_set() and not self.teacher.finished:
@@ -140,7 +152,9 @@ class _Run:
     timeout_s: float
 
     def run(self, stop: threading.Event) -> int:
-        return self.service.run(stop, self.timeout_s)
+        code = self.service.run(stop, self.timeout_s)
+        self.service.barrier()
+        return code
 
 
 def main(argv: list[str] | None = None) -> int:
