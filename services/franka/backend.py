@@ -41,11 +41,11 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from ilosa.errors import ConfigError, IlosaError, SchemaError
+from ilosa.errors import ConfigError, IlosaError
 
 from .. import schemas
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
-from ..ros2_bridge.safety import Command, Measured, decide
+from ..ros2_bridge.safety import Command, Measured, decide, decode_command
 from ..session import Node, SessionOptions, session_options_from_args, setup_logging, stop_on_signals
 from .config import FrankaConfig
 from .law import Setpoint
@@ -102,14 +102,7 @@ class FrankaBackend:
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         t = self._robot_time()
-        try:
-            msg = schemas.decode("impedance", sample.payload.to_bytes())
-            cmd = Command(msg["mode"], msg["attractor"], msg["attractor_quat"], msg["stiffness"],
-                          msg["nullspace_q"], msg["nullspace_stiffness"], 0.0)
-        except SchemaError as exc:
-            self.node.dropped.drop("impedance", str(exc), log)
-            cmd = Command("hold", np.zeros(3), None, np.zeros(3), None, 0.0, 0.0, valid=False,
-                          detail=str(exc)[:160])
+        cmd = decode_command(sample.payload.to_bytes(), self.node.dropped, log)
         with self._lock:
             self._command, self._t_command = cmd, t
             self._index += 1

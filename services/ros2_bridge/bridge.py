@@ -38,7 +38,7 @@ from typing import Any, Callable, TextIO
 import numpy as np
 import zenoh
 
-from ilosa.errors import ConfigError, SchemaError
+from ilosa.errors import ConfigError
 
 from .. import schemas
 from ..runtime import Pacer, Plan, paced, resolve_argv, run_service
@@ -46,7 +46,7 @@ from ..session import Node, SessionOptions
 from .profiles import Profile, load_profile, shipped_profiles
 from .ros_io import RosSide
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
-from .safety import Command, Measured, Output, SafetyLimits, decide
+from .safety import Command, Measured, Output, SafetyLimits, decide, decode_command
 
 log = logging.getLogger("ilosa.ros2_bridge")
 SCENE = "real"
@@ -105,14 +105,7 @@ class Bridge:
     # -- inputs ------------------------------------------------------------------------------
     def _on_command(self, sample: zenoh.Sample) -> None:
         now = self.clock()
-        try:
-            msg = schemas.decode("impedance", sample.payload.to_bytes())
-            cmd = Command(msg["mode"], msg["attractor"], msg["attractor_quat"], msg["stiffness"],
-                          msg["nullspace_q"], msg["nullspace_stiffness"], 0.0)
-        except SchemaError as exc:
-            self.node.dropped.drop("impedance", str(exc), log)
-            cmd = Command("hold", np.zeros(3), None, np.zeros(3), None, 0.0, 0.0, valid=False,
-                          detail=str(exc)[:160])
+        cmd = decode_command(sample.payload.to_bytes(), self.node.dropped, log)
         with self._lock:
             self._command, self._t_command = cmd, now
             self._n_commands += 1

@@ -32,7 +32,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ilosa.errors import ConfigError
+from ilosa.errors import ConfigError, SchemaError
+
+from .. import schemas
 
 from ..plant.hold import FORWARD, HoldReason, Verdict
 
@@ -117,6 +119,18 @@ class Command:
     age: float
     valid: bool = True
     detail: str = ""
+
+
+def decode_command(payload: bytes, dropped: Any, log: Any) -> Command:
+    """The ``impedance`` message in ``payload`` as a :class:`Command` of age 0, or, when it fails validation, an
+    invalid hold command carrying the reason (counted and logged once per kind through ``dropped.drop``)."""
+    try:
+        msg = schemas.decode("impedance", payload)
+    except SchemaError as exc:
+        dropped.drop("impedance", str(exc), log)
+        return Command("hold", np.zeros(3), None, np.zeros(3), None, 0.0, 0.0, valid=False, detail=str(exc)[:160])
+    return Command(msg["mode"], msg["attractor"], msg["attractor_quat"], msg["stiffness"], msg["nullspace_q"],
+                   msg["nullspace_stiffness"], 0.0)
 
 
 @dataclass(frozen=True)
