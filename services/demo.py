@@ -144,7 +144,9 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
     except Exception as exc:
         log.warning("3D scene figure not written: %s", exc)
     from .experiments.unplug.report import demo_report
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    from .experiments.metrics import rounded
+    # six significant digits (the comparison of two demos before and after a change reads these: --tol 1e-6)
+    (out / "metrics.json").write_text(json.dumps(rounded(metrics), indent=2, default=float))
     (out / "report.md").write_text(demo_report(metrics, figure, seed, clock, scene3d=scene3d))
     return metrics
 

@@ -58,6 +58,22 @@ def data_efficiency(inputs: int, appended: int) -> float:
     return (inputs - appended) / inputs if inputs else math.nan
 
 
+def rounded(value: Any, digits: int = 6) -> Any:
+    """``value`` with every float rounded to ``digits`` significant digits, for files people read.
+
+    Robot times are whole ticks of 10 ms and positions matter to the micrometre, but sums of ticks carry
+    binary noise (4.029999999999681 s); six significant digits keep every meaningful figure. NaN and
+    infinities stay as they are; maps and lists are rounded inside.
+    """
+    if isinstance(value, float):
+        return float(f"{value:.{digits}g}") if math.isfinite(value) else value
+    if isinstance(value, dict):
+        return {k: rounded(v, digits) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [rounded(v, digits) for v in value]
+    return value
+
+
 def stats(values: Iterable[Any]) -> dict[str, float]:
     """max, mean, min of the finite values (NaN when there are none), and how many there were."""
     v = [float(x) for x in values if x is not None and math.isfinite(float(x))]

@@ -28,3 +28,14 @@ def test_a_moved_number_a_missing_key_and_a_missing_file_are_reported(tmp_path):
     assert any("/runs[0]/goal_error_m" in line for line in lines)
     assert any("/extra: only in before" in line for line in lines)
     assert main([str(tmp_path / "a"), str(tmp_path / "b")]) == 1
+
+
+def test_rounded_keeps_six_significant_digits_and_the_structure():
+    import math
+
+    from services.experiments.metrics import rounded
+
+    doc = {"t": 4.029999999999681, "e": [0.006470165067889876, float("nan")], "n": 3, "ok": True, "s": "x"}
+    r = rounded(doc)
+    assert r["t"] == 4.03 and r["e"][0] == 0.00647017 and math.isnan(r["e"][1])
+    assert r["n"] == 3 and r["ok"] is True and r["s"] == "x"

@@ -88,12 +88,18 @@ def demo_report(metrics: dict[str, Any], figure: str | None, seed: int, clock: s
         "",
         "## Rounds",
         "",
-        "| round | corrections given | plug out | goal error [m] | ended |",
-        "|---|---|---|---|---|",
+        "Two goal errors per round: *measured* is the TCP's distance from the goal in the plant's state at the "
+        "moment the round ended (what the metrics use); *seen* is what the scripted person saw when deciding to "
+        "end it, a reaction delay (0.25 s) earlier, so the arm may still have been moving.",
+        "",
+        "| round | corrections given | plug out | goal error measured [m] | goal error seen [m] | ended |",
+        "|---|---|---|---|---|---|",
     ]
     for r in metrics.get("round_details", []):
+        seen = r.get("goal_error_seen")
         lines.append(f"| {r['round']} | {'yes' if r.get('feedback') else 'no'} | {'yes' if r['plug_out'] else 'no'} "
-                     f"| {fmt('goal_error_m', r['goal_error_m'])} | {r.get('ended', '')} |")
+                     f"| {fmt('goal_error_m', r['goal_error_m'])} "
+                     f"| {fmt('goal_error_m', seen) if seen is not None else '—'} | {r.get('ended', '')} |")
     lines += ["", "## Metrics beside the paper (Table I, single demonstration, real Panda, human teachers)", "",
               "| metric | this run | paper max | paper mean | paper min |", "|---|---|---|---|---|"]
     for key, (mx, mean, mn) in TABLE_I_SINGLE.items():
