@@ -4,7 +4,7 @@ the seed that escapes (slow: one teaching session and one disturbed execution in
 import numpy as np
 import pytest
 
-from services.disturbance import RandomForce
+from sim_bridge.disturbance import RandomForce
 from services.experiments.disturbance.divergence import DisturbedTrace, disturbance_forces, summarise
 
 

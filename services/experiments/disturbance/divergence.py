@@ -68,7 +68,7 @@ class DisturbedTrace:
 def disturbance_forces(seed: int, start: float, t: np.ndarray, mean: float = 10.0, std: float = 5.0,
                        period: float = 0.2) -> np.ndarray:
     """(T, 3) the force in effect at each tick time ``t``: the plant's seeded draws from ``start`` on."""
-    from ...disturbance import RandomForce
+    from sim_bridge.disturbance import RandomForce
 
     rf = RandomForce(mean, std, period, seed=seed)
     rf.start(start)
