@@ -82,6 +82,11 @@ def _run_attacks(attackers: dict[str, zenoh.Config], control: zenoh.Config, mode
                  operator: Node):
     inbox = Inbox()
     operator.subscribe(K.state, "state", inbox)
+    # a plant starts in hold until resumed (as the policy server does when it executes): resume it first, as
+    # the policy's identity, so that any command that got through would move the arm
+    with _open(control, mode, connect) as s:
+        replies = [r for r in s.get(K.plant_ctl("resume"), timeout=5.0) if r.ok is not None]
+    assert replies, "the policy identity may ask plant/ctl/resume and the plant answers"
     x0 = _position(inbox)
     results = {}
     for name, config in attackers.items():
