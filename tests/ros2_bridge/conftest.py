@@ -15,7 +15,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -23,6 +23,7 @@ import pytest
 from services.ros2_bridge import cdr
 from services.ros2_bridge.profiles import Profile
 from services.session import SessionOptions, open_session
+from tests.polling import wait_for  # noqa: F401  (the tests of this folder import it from here)
 
 ROOT = Path(__file__).resolve().parents[2]
 POS = np.array([0.4, 0.05, 0.45])
@@ -40,15 +41,6 @@ def endpoint(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
 
 
-def wait_for(predicate: Callable[[], Any], timeout: float, what: str, step: float = 0.01) -> Any:
-    """Poll ``predicate`` until it returns something truthy, at most ``timeout`` seconds."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(step)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 class FakeRos:
