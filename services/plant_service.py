@@ -42,6 +42,7 @@ from .keys import LOCKSTEP_ROLES
 from .plant import registry
 from .plant.hold import HoldConfig, HoldPolicy, HoldReason, Verdict
 from .plant.protocol import Plant
+from .roster import Roster
 from .runtime import Pacer, Plan, paced, run_service
 from .session import Node, Reply
 
@@ -123,7 +124,6 @@ class PlantService:
         self._n_cmds = 0  # commands received so far; the index of the latest
         self._hands: dict[int, dict] = {}
         self._ctl: queue.Queue = queue.Queue()
-        self._participants: set[str] = set()
         self._wake = threading.Condition(self._lock)
         self.policy_alive = False
         lockstep = cfg.clock == "lockstep"
@@ -141,7 +141,7 @@ class PlantService:
         if hasattr(plant, "hand"):
             node.subscribe(self.keys.sim_hand, "hand", self._on_hand)
         node.watch_liveliness(self.keys.alive("policy"), self._on_policy_alive)
-        node.watch_liveliness(self.keys.lockstep_all, self._on_participant)
+        self.roster = Roster(node, self._on_participant)
         node.serve(self.keys.plant_ctl("resume"), self._ctl_handler("resume"))
         for verb in ("reset", "act", "disturbance", "info", "render"):
             node.serve(self.keys.sim_ctl(verb), self._ctl_handler(verb))
@@ -172,10 +172,8 @@ class PlantService:
             self.policy_alive = alive
             self._wake.notify_all()
 
-    def _on_participant(self, key: str, alive: bool) -> None:
-        role = self.keys.last_chunk(key)
+    def _on_participant(self, _role: str, _alive: bool) -> None:
         with self._wake:
-            (self._participants.add if alive else self._participants.discard)(role)
             self._wake.notify_all()
 
     def _ctl_handler(self, verb: str):
@@ -294,6 +292,8 @@ class PlantService:
         seq = self._send(self.state_port, {
             **reading, "mode": "hold" if self.safe_hold else reading["mode"], "safe_hold": self.safe_hold, "hold_reason": self.hold_reason[:256], "scene": self.cfg.scene,
             "clock": self.cfg.clock,
+            # lockstep: whom time waits for, so that each answering service first sees them all (services.roster)
+            "participants": ",".join(sorted(self.roster.present())) if self.cfg.clock == "lockstep" else None,
         }, "state")
         if seq is None:
             self._enter_hold(self.hold_policy.latch(HoldReason.SEND_FAILED, "the plant's state could not be "
@@ -365,7 +365,7 @@ class PlantService:
         while not stop.is_set() and not self._done():
             self._run_ctl()
             with self._lock:
-                present = set(self._participants)
+                present = set(self.roster.present())
             if not started:
                 if not expected <= present:
                     with self._wake:
@@ -382,7 +382,7 @@ class PlantService:
             while k is not None and not stop.is_set():
                 self._run_ctl()
                 with self._wake:
-                    now_present = set(self._participants)
+                    now_present = set(self.roster.present())
                     need_cmd = "policy" in now_present and k not in self._cmds
                     need_hand = "teacher" in now_present and k not in self._hands
                     if not (need_cmd or need_hand):

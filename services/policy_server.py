@@ -57,6 +57,7 @@ from .demos import DemoFileError, demos_path_for, load_demos, save_demos
 from .journal import Journal, JournalCorrupt, JournalError, file_digest, quarantine, read_journal, replay
 from .teaching import TeachingSession, policy_or_error
 from .keys import POLICY_VERBS
+from .roster import Roster
 from .runtime import Pacer, Plan, paced, service_main
 from .session import Node, Reply
 
@@ -71,6 +72,8 @@ MAX_INBOX_PER_TICK = 64
 #: the plant's resume: wait this long for its answer [s]; realtime retries after RESUME_RETRY_S [s] of wall
 #: time, lockstep (time frozen while it waits) up to RESUME_TRIES times before sending its command anyway
 RESUME_TIMEOUT_S, RESUME_RETRY_S, RESUME_TRIES = 2.0, 1.0, 20
+#: lockstep: longest wall time a state waits for the participants it lists to be seen (services.roster) [s]
+PARTICIPANT_WAIT_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -132,12 +135,10 @@ class PolicyServer:
         self._feedback: dict[int, dict] = {}
         self._buttons: list[dict] = []
         self._last_buttons_seq: dict[str, int] = {}
-        self._participants: set[str] = set()
-        self._teacher_left = False
-        self._plock = threading.Lock()
         self._last_status_t = -math.inf
         self._tick_times: list[float] = []
         self.overruns = 0
+        self._warned_unseen = False
         self.states_stale = 0
         self._resume_retry_at = -math.inf
         self.feedback_dropped = 0  # corrections that arrived while the robot state was stale (not applied)
@@ -162,7 +163,7 @@ class PolicyServer:
             node.subscribe(self.keys.teleop_buttons, "buttons", self._on_buttons_rt)
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy-background")
             self.session.background = lambda fit, done: self._in_background(fit, done, self.session.training_failed)
-        node.watch_liveliness(self.keys.lockstep_all, self._on_participant)
+        self.roster = Roster(node, lambda _role, _alive: self._inbox.put(("wake", None)))
         for verb in POLICY_VERBS:
             node.serve(self.keys.policy_ctl(verb), self._ctl_handler(verb))
 
@@ -216,14 +217,6 @@ class PolicyServer:
     def close(self) -> None:
         if self._worker is not None:
             self._worker.shutdown(wait=False, cancel_futures=True)
-
-    def _on_participant(self, key: str, alive: bool) -> None:
-        role = self.keys.last_chunk(key)
-        with self._plock:
-            (self._participants.add if alive else self._participants.discard)(role)
-            if role == "teacher" and not alive:
-                self._teacher_left = True
-        self._inbox.put(("wake", None))
 
     def _ctl_handler(self, verb: str):
         def handle(request: dict[str, Any]) -> Mapping[str, Any]:
@@ -458,19 +451,28 @@ class PolicyServer:
     def _run_lockstep(self, stop: threading.Event) -> None:
         pending: dict | None = None
         latest: dict | None = None
+        seen_by = 0.0
         while not stop.is_set():
             try:
                 kind, value = self._inbox.get(timeout=0.05)
             except queue.Empty:
-                continue
-            new = self._dispatch(kind, value, latest)
+                kind = value = None
+            new = self._dispatch(kind, value, latest) if kind is not None else None
             if new is not None:
                 pending = latest = new
+                seen_by = time.monotonic() + PARTICIPANT_WAIT_S
             if pending is None:
                 continue
             k = pending["seq"]
-            with self._plock:
-                teacher = "teacher" in self._participants or (self.cfg.expect_teacher and not self._teacher_left)
+            unseen = self.roster.missing(pending)
+            if unseen and time.monotonic() < seen_by:
+                continue  # what this tick sends must reach every participant the plant counts (services.roster)
+            if unseen and not self._warned_unseen:
+                self._warned_unseen = True
+                log.warning("lockstep: acting on state %d without having seen %s within %.0f s", k,
+                            ", ".join(sorted(unseen)), PARTICIPANT_WAIT_S)
+            present = self.roster.present()
+            teacher = "teacher" in present or (self.cfg.expect_teacher and not self.roster.has_left("teacher"))
             fb = self._feedback.get(k)
             if teacher:
                 if fb is None or self._last_buttons_seq.get(fb["source"], -1) < fb["buttons_seq"]:

@@ -132,6 +132,7 @@ _schema(
     _f("scene", "str"),
     _f("clock", "enum", choices=CLOCKS),
     _f("task", "map"),
+    _f("participants", "str", optional=True),  # lockstep: the roles the clock counts, comma separated
 )
 _schema(
     "impedance", 1,

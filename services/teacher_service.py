@@ -23,10 +23,14 @@ from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
 from .experiments.registry import make_teacher, teachers
+from .roster import Roster
 from .runtime import Plan, service_main
 from .session import Node
 
 log = logging.getLogger("ilosa.teacher")
+
+#: lockstep: longest wall time a state waits for the participants it lists to be seen (services.roster) [s]
+PARTICIPANT_WAIT_S = 10.0
 
 
 class TeacherService:
@@ -43,6 +47,8 @@ class TeacherService:
         self._states: queue.Queue = queue.Queue()
         self.last_buttons_seq = -1
         node.subscribe(k.state, "state", lambda _k, m: self._states.put(m))
+        self.roster = Roster(node)
+        self._warned_unseen = False
 
     def answer(self, state: dict) -> None:
         action = self.teacher.step(state)
@@ -85,6 +91,12 @@ class TeacherService:
             if self.clock == "realtime":  # act on the newest state only
                 while not self._states.empty():
                     state = self._states.get_nowait()
+            else:  # what this answer sends must reach every participant the plant counts (services.roster)
+                unseen = self.roster.wait_for(state, PARTICIPANT_WAIT_S)
+                if unseen and not self._warned_unseen:
+                    self._warned_unseen = True
+                    log.warning("lockstep: answering state %d without having seen %s within %.0f s",
+                                state["seq"], ", ".join(sorted(unseen)), PARTICIPANT_WAIT_S)
             self.answer(state)
         return 0 if self.teacher.success else 1
 
