@@ -74,7 +74,7 @@ class FrankaBackend:
         self._t_command = -math.inf  # robot time at which it arrived
         self._index = 0  # commands received so far (the hold policy's command index)
         self._policy_alive = True
-        self._resume = False
+        self._resume: int | None = None  # a resume asked for: the newest command index at that moment
         self._latched_error = ""
         self.gate = HoldPolicy(HoldConfig(command_timeout_s=cfg.cmd_timeout_s,
                                           max_state_age_s=cfg.limits.max_state_age, start_latched=True))
@@ -127,8 +127,8 @@ class FrankaBackend:
     def _on_resume(self, _request: dict[str, Any]) -> dict[str, Any]:
         if self.loop.error:
             raise ConfigError(f"the robot reports {self.loop.error!r}: 'recover' first")
-        with self._lock:
-            self._resume = True
+        with self._lock:  # the index now, not at the next tick: a command sent after this reply is fresh
+            self._resume = self._index
         return {"resumed": True, "note": "commands sent from now on move the arm"}
 
     def _info(self, _request: dict[str, Any]) -> dict[str, Any]:
@@ -153,13 +153,13 @@ class FrankaBackend:
             self._rtf_mark = (snap.t, now)
         with self._lock:
             cmd, t_cmd, index, alive = self._command, self._t_command, self._index, self._policy_alive
-            resume, self._resume = self._resume, False
+            resume, self._resume = self._resume, None
         gate = self.gate
         if self.loop.error and self.loop.error != self._latched_error:
             self._latched_error = self.loop.error
             gate.latch(HoldReason.PLANT_FAULT, self.loop.error)
-        if resume:
-            gate.resume(index)
+        if resume is not None:
+            gate.resume(resume)
         verdict = gate.check(now=snap.t if snap is not None else -math.inf, index=index, received_at=t_cmd,
                              valid=cmd is None or cmd.valid, detail="" if cmd is None else cmd.detail,
                              policy_alive=alive, state_age=None if snap is None else now - snap.wall)
