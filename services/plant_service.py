@@ -31,8 +31,10 @@ import os
 import queue
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any, Mapping
+from pathlib import Path
+from typing import Any, Callable, Mapping
 
 from ilosa.errors import ConfigError, IlosaError
 
@@ -50,6 +52,8 @@ log = logging.getLogger("ilosa.plant")
 
 #: lockstep: a state still unanswered after this much wall time is published again [s]
 RESEND_S = 5.0
+#: renders waiting for the render thread at most; more are refused
+RENDERS_QUEUED = 4
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,8 @@ class PlantService:
         for verb in ("reset", "act", "disturbance", "info", "render"):
             node.serve(self.keys.sim_ctl(verb), self._ctl_handler(verb))
         self.viewer = None  # services.plant_viewer.ViewerHook with --viewer
+        self._renderer: ThreadPoolExecutor | None = None  # render off the plant thread (_render_later)
+        self._renders_queued = 0
 
     # -- zenoh threads --------------------------------------------------------------------------
     def _on_cmd(self, _key: str, msg: dict) -> None:
@@ -192,7 +198,10 @@ class PlantService:
                 verb, request, reply = self._ctl.get_nowait()
             except queue.Empty:
                 return
-            reply.answer(lambda: self._do_ctl(verb, request))
+            if verb == "render" and hasattr(self.plant, "renderer_of_now"):
+                self._render_later(request, reply)
+            else:
+                reply.answer(lambda: self._do_ctl(verb, request))
 
     def _do_ctl(self, verb: str, request: dict[str, Any]) -> dict[str, Any]:
         if verb == "resume":
@@ -217,23 +226,67 @@ class PlantService:
             return self._render(request)
         return {}
 
-    def _render(self, request: dict[str, Any]) -> dict[str, Any]:
-        """A PNG of the scene at ``path`` inside the data directory, ``width`` x ``height`` in [16, 4096] pixels."""
-        if not hasattr(self.plant, "render"):
-            raise ConfigError("this plant cannot render")
+    def _render_target(self, request: dict[str, Any]) -> tuple[Any, Path, list[int]]:
+        """The request's name, the file inside the data directory and ``[width, height]`` in [16, 4096] pixels."""
         name = request.get("path")
         size = [request.get("width", 640), request.get("height", 480)]
         if not all(isinstance(v, int) and not isinstance(v, bool) and 16 <= v <= 4096 for v in size):
             raise ConfigError(f"render width and height must be integers in [16, 4096], got {size}")
-        path = DataDir(self.cfg.data_dir).target(name, (".png",))
+        return name, DataDir(self.cfg.data_dir).target(name, (".png",)), size
+
+    @staticmethod
+    def _write_png(draw: Callable[..., str], path: Path, size: list[int]) -> None:
         tmp = DataDir.tmp_beside(path)
         try:
-            self.plant.render(str(tmp), *size)
+            draw(str(tmp), *size)
             os.replace(tmp, path)
         finally:
             if tmp.exists():
                 tmp.unlink()
+
+    def _render(self, request: dict[str, Any]) -> dict[str, Any]:
+        """A PNG of the scene at ``path`` inside the data directory, drawn on this thread (a plant without
+        :meth:`renderer_of_now`)."""
+        if not hasattr(self.plant, "render"):
+            raise ConfigError("this plant cannot render")
+        name, path, size = self._render_target(request)
+        self._write_png(self.plant.render, path, size)
         return {"path": name}
+
+    def _render_later(self, request: dict[str, Any], reply: Reply) -> None:
+        """``render`` off the plant thread: the scene is copied between two steps, drawn and written on the
+        render thread (a large picture takes hundreds of ms), and physics goes on meanwhile. At most
+        ``RENDERS_QUEUED`` wait; more are refused."""
+        try:
+            name, path, size = self._render_target(request)
+            if self._renders_queued >= RENDERS_QUEUED:
+                raise ConfigError(f"render refused: {RENDERS_QUEUED} renders already waiting")
+            draw = self.plant.renderer_of_now()
+        except IlosaError as exc:
+            reply.fail(exc)
+            return
+        with self._lock:
+            self._renders_queued += 1
+
+        def write() -> dict[str, Any]:
+            self._write_png(draw, path, size)
+            return {"path": name}
+
+        def job() -> None:
+            try:
+                reply.answer(write)
+            finally:
+                with self._lock:
+                    self._renders_queued -= 1
+
+        if self._renderer is None:
+            self._renderer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="plant-render")
+        self._renderer.submit(job)
+
+    def close(self) -> None:
+        """Finish the renders asked for (the plant thread has stopped)."""
+        if self._renderer is not None:
+            self._renderer.shutdown(wait=True, cancel_futures=False)
 
     @property
     def robot_time(self) -> float:
@@ -472,6 +525,7 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
         return service
 
     def finish(service: PlantService) -> None:
+        service.close()
         if service.viewer is not None:
             service.viewer.close()
         plant.close()

@@ -367,6 +367,10 @@ class Reply:
             log.exception("control request failed")
             self._slot.put((False, IlosaError(f"{type(exc).__name__}: {exc}")))
 
+    def fail(self, exc: BaseException) -> None:
+        """Pass an error found elsewhere (for example on a background thread) to the waiter, as :meth:`answer` would."""
+        self.answer(lambda: _reraise(exc))
+
     def wait(self, what: str, timeout: float = 30.0) -> Mapping[str, Any]:
         try:
             ok, value = self._slot.get(timeout=timeout)
@@ -378,6 +382,10 @@ class Reply:
             finally:  # no cycle frame -> exception -> traceback -> frame: it kept the zenoh query (and
                 del value  # its reply) alive until a garbage collection, so error replies timed out
         return value
+
+
+def _reraise(exc: BaseException):
+    raise exc
 
 
 def request(session: zenoh.Session, key: str, payload: Mapping[str, Any] | None = None,

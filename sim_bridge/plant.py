@@ -23,7 +23,7 @@ the scene's own     ``Scene.actions`` (``box``: ``remove_box``)                 
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -157,6 +157,10 @@ class SimPlant:
 
     def render(self, path: str, width: int = 640, height: int = 480) -> str:
         return self.sim.render(path, width, height)
+
+    def renderer_of_now(self) -> Callable[..., str]:
+        """The scene as it is now, to render later on another thread (:meth:`PandaSim.renderer_of_now`)."""
+        return self.sim.renderer_of_now()
 
     def close(self) -> None:
         """Nothing to release (the model goes with the object)."""

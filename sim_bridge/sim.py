@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Any
+from typing import Any, Callable
 
 import mujoco
 import numpy as np
@@ -333,9 +333,20 @@ class PandaSim:
 
     def render(self, path: str, width: int = 640, height: int = 480, camera: str | int = -1) -> str:
         """Write an offscreen PNG of the current state to ``path``; returns the path."""
+        return self.renderer_of_now()(path, width, height, camera)
+
+    def renderer_of_now(self) -> Callable[..., str]:
+        """A function that renders the state as it is now (a copy of ``data``), on any thread, later.
+
+        So that a slow render (hundreds of ms for a large picture) need not stop physics: the caller takes
+        the copy between two steps and renders it elsewhere. Returns ``render(path, width, height, camera)``.
+        """
+        import copy
+
         from .render import render_png
 
-        return render_png(self.model, self.data, path, width, height, camera)
+        model, frozen = self.model, copy.copy(self.data)
+        return lambda path, width=640, height=480, camera=-1: render_png(model, frozen, path, width, height, camera)
 
     def view(self) -> None:
         """Open MuJoCo's passive viewer (needs a display); blocks until it is closed, stepping in real time."""
