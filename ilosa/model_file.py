@@ -77,25 +77,39 @@ def _digest(arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
-def save_policy(policy, path) -> None:
-    """Write ``policy`` to ``path`` (a .npz file; the suffix is not added)."""
+def snapshot_policy(policy) -> tuple[dict, dict[str, np.ndarray]]:
+    """What :func:`save_policy` writes, copied now: ``(header, arrays)``, O(n) (the arrays are copies).
+
+    So that a caller may write the file later or elsewhere (:func:`write_snapshot`) while the policy
+    goes on changing (corrections update Y and α in place).
+    """
     g = policy.gp
     arrays = {
-        "X": g.X, "Y": g.Y, "alpha": g.alpha,
+        "X": np.array(g.X), "Y": np.array(g.Y), "alpha": np.array(g.alpha),
         "kernel": np.r_[g.signal_variance, g.lengthscales, g.noise_variance],
-        "nullspace_mean": np.zeros(0) if policy.nullspace_mean is None else policy.nullspace_mean,
+        "nullspace_mean": np.zeros(0) if policy.nullspace_mean is None else np.array(policy.nullspace_mean),
     }
     header = {
         "format": FORMAT, "version": VERSION, "config": policy.config.to_dict(),
-        "hyperparameters": policy.hyperparameters, "alpha_stable": policy.stabilising_gain,
+        "hyperparameters": dict(policy.hyperparameters), "alpha_stable": policy.stabilising_gain,
         "counters": {"n_corrections": policy.n_corrections, "n_appended": policy.n_appended},
         "n_fit": g.n_fit, "blas_threads": blas_threads(),
         "arrays": {k: [str(v.dtype), list(v.shape)] for k, v in arrays.items()},
-        "sha256": _digest(arrays),
     }
-    text = json.dumps(header, sort_keys=True).encode()
+    return header, arrays
+
+
+def write_snapshot(snapshot: tuple[dict, dict[str, np.ndarray]], path) -> None:
+    """Write a :func:`snapshot_policy` to ``path`` (a .npz file; the suffix is not added)."""
+    header, arrays = snapshot
+    text = json.dumps({**header, "sha256": _digest(arrays)}, sort_keys=True).encode()
     with open(Path(path), "wb") as fh:
         np.savez(fh, header=np.frombuffer(text, dtype=np.uint8), **arrays)
+
+
+def save_policy(policy, path) -> None:
+    """Write ``policy`` to ``path`` (a .npz file; the suffix is not added)."""
+    write_snapshot(snapshot_policy(policy), path)
 
 
 # ------------------------------------------------------------------------------------------ reading

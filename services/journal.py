@@ -261,10 +261,13 @@ class Journal:
         self.path, self._fd, self.base_sha256, self.next_seq, self.fsync = path, fd, base_sha256, next_seq, fsync
 
     @classmethod
-    def create(cls, path: str | os.PathLike, base_path: str | os.PathLike, fsync: bool = False) -> "Journal":
-        """Start an empty journal against the model file ``base_path``, replacing ``path`` atomically."""
+    def create(cls, path: str | os.PathLike, base_path: str | os.PathLike, fsync: bool = False,
+               base_digest: str | None = None) -> "Journal":
+        """Start an empty journal against the model file ``base_path``, replacing ``path`` atomically.
+
+        base_digest: the file's SHA-256 when the caller has it already (None: read the file)."""
         path = Path(path)
-        digest = file_digest(base_path)
+        digest = base_digest or file_digest(base_path)
         tmp = path.with_name(path.name + ".tmp")
         header = _frame({"format": FORMAT, "version": VERSION, "base_sha256": digest, "base_path": str(base_path)})
         try:

@@ -39,9 +39,10 @@ import logging
 import math
 import os
 import queue
+import stat
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -50,6 +51,7 @@ import numpy as np
 
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import ConfigError, IlosaError
+from ilosa.model_file import snapshot_policy, write_snapshot
 
 from .config_files import load_json_config
 from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir
@@ -139,6 +141,9 @@ class PolicyServer:
         self._tick_times: list[float] = []
         self.overruns = 0
         self._warned_unseen = False
+        self._saving: str | None = None  # realtime: the path a background save is writing
+        self._save_next: str | None = None  # a save asked for after training while one was running
+        self.saves_started = self.saves_failed = 0  # realtime: background saves begun, and failed
         self.states_stale = 0
         self._resume_retry_at = -math.inf
         self.feedback_dropped = 0  # corrections that arrived while the robot state was stale (not applied)
@@ -215,8 +220,10 @@ class PolicyServer:
         future.add_done_callback(lambda f: self._inbox.put(("done", (f, done, failed))))
 
     def close(self) -> None:
-        if self._worker is not None:
-            self._worker.shutdown(wait=False, cancel_futures=True)
+        if self._worker is not None:  # a file being written is finished first (a fit is left behind)
+            self._worker.shutdown(wait=self._saving is not None, cancel_futures=True)
+            if self._saving is not None:
+                self._end_recording()
 
     def _ctl_handler(self, verb: str):
         def handle(request: dict[str, Any]) -> Mapping[str, Any]:
@@ -271,14 +278,14 @@ class PolicyServer:
         try:
             name, path = self._load_path(request)
         except IlosaError as exc:
-            reply.answer(lambda: _raise(exc))
+            reply.fail(exc)
             return
 
         def done(policy: Policy) -> None:
             self._install(policy, path)
             reply.answer(lambda: {"n_points": policy.size})
 
-        self._in_background(lambda: self._read_model(path, name), done, lambda exc: reply.answer(lambda: _raise(exc)))
+        self._in_background(lambda: self._read_model(path, name), done, lambda exc: reply.fail(exc))
 
     @staticmethod
     def _read_model(path: str, name: object = None) -> Policy:
@@ -298,26 +305,107 @@ class PolicyServer:
         self._publish_events()
 
     def save(self, path: str | None = None) -> str:
+        """Save the policy to ``path`` (default ``--model``) on this thread and journal against it; returns the path."""
+        path = self._save_path(path)
+        tmp, digest = self._write_beside(snapshot_policy(self.policy), list(self.session.trained_demos),
+                                         self.policy.config, path)
+        self._saved(path, tmp, digest, self.policy, [])
+        return path
+
+    def _save_path(self, path: str | None) -> str:
         path = path or self.cfg.model_path
         if not path:
             raise ConfigError("save needs a 'path' (no --model given)")
         if self.policy is None:
             raise IlosaError("nothing to save: no trained policy yet")
+        return str(path)
+
+    def _write_beside(self, snapshot, demos: list, config: PolicyConfig, path: str) -> tuple[str, str]:
+        """Write the model next to ``path`` (``<path>.tmp``) and the demonstrations beside it; any thread.
+
+        Returns the temporary file and its SHA-256. The rename onto ``path`` is :meth:`_saved`'s, on the
+        control thread, just before the journal moves to it: a crash in between loses nothing that a
+        save on one thread would have kept.
+        """
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         tmp = f"{path}.tmp"
-        self.policy.save(tmp)
-        os.replace(tmp, path)  # a crash mid-save leaves the previous file (and its journal) whole
-        if self.session.trained_demos:  # the raw data beside the model, for `ilosa train` (services.demos)
+        write_snapshot(snapshot, tmp)  # may block (a hung network file system; a FIFO someone left there)
+        if not stat.S_ISREG(os.lstat(tmp).st_mode):
+            raise IlosaError(f"save refused: {Path(tmp).name} beside the model is not a regular file")
+        if demos:  # the raw data beside the model, for `ilosa train` (services.demos)
             try:
-                save_demos(demos_path_for(path), self.session.trained_demos, self.policy.config, self.cfg.seed)
+                save_demos(demos_path_for(path), demos, config, self.cfg.seed)
             except DemoFileError as exc:
                 log.error("%s", exc)
+        return tmp, file_digest(tmp)
+
+    def _saved(self, path: str, tmp: str, digest: str, policy: Policy, since: list) -> None:
+        """Control thread: put the written file in place and journal against it, then the corrections
+        ``since`` the snapshot was taken (they are in the old journal, not in the file)."""
+        os.replace(tmp, path)  # a crash mid-save leaves the previous file (and its journal) whole
+        if policy is not self.policy:  # trained anew meanwhile: that policy is saved on its own
+            log.info("model saved to %s (a policy trained since then is not in it)", path)
+            return
         # the file reads back bit-identical to this policy (ilosa.model_file), so a replay onto it rebuilds
         # what the corrections journaled from here on make of this one
-        self._start_journal(str(path))
-        self.session.events.append(("model_saved", {"path": str(path), "n_points": self.policy.size}))
+        self._start_journal(path, digest, since)
+        self.session.events.append(("model_saved", {"path": str(path), "n_points": policy.size}))
         self._publish_events()  # after "trained" when training asked for this save
-        return str(path)
+
+    def _save_in_background(self, path: str | None, reply: Reply | None = None, name: object = None) -> None:
+        """Realtime ``save``: the policy is copied here (O(n)) and written on the background thread, while
+        this thread goes on commanding; the file is renamed into place here when it is written. One save
+        at a time: a request meanwhile is refused, a save after training waits for the running one."""
+        try:
+            path = self._save_path(path)
+            if self._saving is not None:
+                if reply is None:
+                    self._save_next = path
+                    return
+                raise IlosaError("a save is running; ask again when it is done")
+        except IlosaError as exc:
+            if reply is not None:
+                reply.fail(exc)
+            else:
+                log.error("could not save the model: %s", exc)
+            return
+        policy, since = self.policy, []
+        if self.session.journal is not None:  # what is applied while the file is written: in the next journal too
+            self.session.journal = _Recording(self.session.journal, since)
+        self._saving = path
+        self.saves_started += 1
+        snapshot, demos = snapshot_policy(policy), list(self.session.trained_demos)
+
+        def done(result: tuple[str, str]) -> None:
+            self._end_recording()
+            try:
+                self._saved(path, *result, policy, since)
+            except OSError as exc:
+                failed(exc)
+                return
+            if reply is not None:
+                reply.answer(lambda: {"path": name if name is not None else path})
+            self._save_queued()
+
+        def failed(exc: BaseException) -> None:
+            self._end_recording()
+            self.saves_failed += 1
+            log.error("could not save the model to %s: %s", path, exc)
+            if reply is not None:
+                reply.fail(exc if isinstance(exc, IlosaError) else IlosaError(f"save failed: {exc}"))
+            self._save_queued()
+
+        self._in_background(lambda: self._write_beside(snapshot, demos, policy.config, path), done, failed)
+
+    def _end_recording(self) -> None:
+        self._saving = None
+        if isinstance(self.session.journal, _Recording):
+            self.session.journal = self.session.journal.journal
+
+    def _save_queued(self) -> None:
+        path, self._save_next = self._save_next, None
+        if path is not None:
+            self._save_in_background(path)
 
     def load_demonstrations(self, model_path: str) -> None:
         """Take the demonstrations kept beside a loaded model, so that another recording trains on them too."""
@@ -332,12 +420,16 @@ class PolicyServer:
         self.session.set_demonstrations(kept.demos)
         log.info("%d demonstration(s) loaded from %s", len(kept.demos), path)
 
-    def _start_journal(self, base_path: str) -> None:
-        """A fresh journal against ``base_path``, the file the current policy was just saved to or loaded from."""
+    def _start_journal(self, base_path: str, digest: str | None = None, since: list = ()) -> None:
+        """A fresh journal against ``base_path``, the file the current policy was just saved to or loaded from
+        (``digest``: its SHA-256 when known), holding first the records ``since`` (see :class:`_Recording`)."""
         if not self.cfg.journal_path:
             return
         try:
-            journal = Journal.create(self.cfg.journal_path, base_path, fsync=self.cfg.journal_fsync)
+            journal = Journal.create(self.cfg.journal_path, base_path, fsync=self.cfg.journal_fsync,
+                                     base_digest=digest)
+            for kind, x, inc in since:
+                journal.record_goal(x) if kind == "goal" else journal.record_correction(x, inc)
         except JournalError as exc:
             self.session.attach_journal(None)
             log.error("corrections are not journaled from now on: %s", exc)
@@ -350,6 +442,9 @@ class PolicyServer:
         if not self.cfg.model_path:
             if self.cfg.journal_path:
                 log.warning("corrections to the trained policy are not journaled: no --model to save it to")
+            return
+        if self._worker is not None:  # realtime: written off the control thread
+            self._save_in_background(None)
             return
         try:
             self.save()
@@ -401,7 +496,8 @@ class PolicyServer:
         return {"t": self.session.now, **self.session.status(), "rate_hz": float(rate), "overruns": self.overruns,
                 "counters": {**self.session.counters, "states_stale": self.states_stale,
                              "feedback_dropped_stale": self.feedback_dropped,
-                             **({"feedback_coalesced": self.feedback_coalesced, "buttons_dropped": self.buttons_dropped}
+                             **({"feedback_coalesced": self.feedback_coalesced, "buttons_dropped": self.buttons_dropped,
+                                 "saves_started": self.saves_started, "saves_failed": self.saves_failed}
                                 if self._worker is not None else {}),
                              **self.node.dropped.snapshot()}}
 
@@ -422,11 +518,19 @@ class PolicyServer:
             verb, request, reply = value
             if verb == "load" and self._worker is not None:
                 self._load_in_background(request, reply)
+            elif verb == "save" and self._worker is not None:
+                name = request.get("path")
+                try:
+                    path = None if name is None else str(self.data.target(name, (".npz",)))
+                except IlosaError as exc:
+                    reply.fail(exc)
+                else:
+                    self._save_in_background(path, reply, name)
             elif verb == "train" and self._worker is not None:
                 try:
                     result = self._do_ctl(verb, request, state)
                 except Exception as exc:  # handed to the asker like any other answer
-                    reply.answer(lambda: _raise(exc))
+                    reply.fail(exc)
                 else:
                     if self.mode == "training":  # answered when the background fit is done (below)
                         self._training_replies.append(reply)
@@ -439,7 +543,7 @@ class PolicyServer:
             exc = future.exception() if not future.cancelled() else IlosaError("cancelled at shutdown")
             (failed(exc) if exc is not None else done(future.result()))
             self._publish_events()
-            if self.mode != "training":
+            if self.mode != "training" and self._saving is None:  # trained, and saved (the journal's base)
                 for waiting in self._training_replies:
                     waiting.answer(lambda: {"mode": self.mode})
                 self._training_replies = []
@@ -505,8 +609,26 @@ class PolicyServer:
             self.overruns = pacer.overruns
 
 
-def _raise(exc: BaseException):
-    raise exc
+class _Recording:
+    """A journal that also keeps what it records in ``since``: (kind, x, feedback) tuples.
+
+    While a save writes the file off the control thread, corrections go on; they are journaled
+    against the old file as usual, and copied into the journal against the new file once it is in place.
+    """
+
+    def __init__(self, journal: Journal, since: list) -> None:
+        self.journal, self.since = journal, since
+
+    def record_correction(self, x, feedback) -> None:
+        self.journal.record_correction(x, feedback)
+        self.since.append(("correct", np.array(x, dtype=float), np.array(feedback, dtype=float)))
+
+    def record_goal(self, x) -> None:
+        self.journal.record_goal(x)
+        self.since.append(("goal", np.array(x, dtype=float), None))
+
+    def close(self) -> None:
+        self.journal.close()
 
 
 def open_journal(path: str | None, load: str | None, policy: Policy | None,
