@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import faulthandler
 import logging
 import os
 import queue
@@ -123,6 +124,8 @@ def stop_on_signals(stop: threading.Event | None = None) -> threading.Event:
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+    # a service that does not stop: `kill -USR1 <pid>` writes every thread's stack to its log (stderr)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     return stop
 
 
