@@ -412,6 +412,9 @@ class PolicyServer:
         path = demos_path_for(model_path)
         if not path.exists():
             return
+        if not path.is_file():  # a FIFO would block the start-up for ever
+            log.warning("demonstrations not loaded: %s is not a regular file", path.name)
+            return
         try:
             kept = load_demos(path)
         except DemoFileError as exc:

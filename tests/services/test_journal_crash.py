@@ -172,3 +172,64 @@ def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp
             oracle.mark_goal(X)
         oracle.correct(X, inc)
     assert np.array_equal(killed_cmd["attractor"], oracle.query(X).attractor)
+
+
+def test_corrections_made_while_a_save_is_written_survive_a_sigkill(model_file, tmp_path):
+    """Realtime saves write off the control thread: what is applied meanwhile goes into the next journal too.
+
+    The save is held in its last write (a FIFO where it writes the demonstrations beside the model) while the
+    corrections arrive; then it completes, the server is SIGKILLed and restarted: the file has none of them,
+    its journal all of them.
+    """
+    import os
+
+    from ilosa import PolicyConfig
+    from services.demos import Demonstration, demos_path_for, save_demos
+
+    model = tmp_path / "model.npz"
+    model.write_bytes(model_file.read_bytes())
+    n = 10
+    save_demos(demos_path_for(model), [Demonstration(np.linspace(0, 1, n), np.tile(X, (n, 1)), np.zeros((n, 0)))],
+               PolicyConfig(), 0)  # loaded with the model: a save writes them again
+    stuck = tmp_path / "model.npz.demos.npz.tmp"
+    os.mkfifo(stuck)
+    args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute",
+            "--model", str(model))
+    base = Policy.load(model)
+    mesh = Mesh(1)
+    stop = threading.Event()
+    try:
+        server = mesh.start(0, *args, log=tmp_path / "policy1.log")
+        with mesh.node() as node:
+            status, cmds = Inbox(), Inbox()
+            node.subscribe(node.keys.policy_status, "policy_status", status)
+            node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
+            publisher = threading.Thread(target=publish_states, args=(node, stop), daemon=True)
+            publisher.start()
+            wait_alive(node, ["policy"])
+            command_after(cmds, status, base.n_corrections)
+            replies = []
+            asker = threading.Thread(target=lambda: replies.append(
+                node.request(node.keys.policy_ctl("save"), timeout=60)), daemon=True)
+            asker.start()
+            status.wait_for(lambda k, m: m["counters"].get("saves_started", 0) >= 1, timeout=20)
+            n_total = send_corrections(node, status, base.n_corrections)  # applied while the save waits
+            assert not replies, "the save ended before its write could"
+            with open(stuck, "rb") as fifo:
+                assert len(fifo.read()) > 0
+            asker.join(timeout=60)
+            assert replies and replies[0]["ok"], replies
+            os.remove(demos_path_for(model))  # the FIFO, renamed into place by the save: not a file to load
+            killed_cmd, killed_status = command_after(cmds, status, n_total)
+            server.send_signal(signal.SIGKILL)
+            server.wait(timeout=10)
+            assert Policy.load(model).n_corrections == base.n_corrections  # the file was copied before them
+            clear(status, cmds)
+            mesh.start(0, *args, log=tmp_path / "policy2.log")
+            restarted_cmd, restarted_status = command_after(cmds, status, n_total)
+            stop.set()
+            publisher.join(timeout=5)
+    finally:
+        stop.set()
+        mesh.stop()
+    assert_restart_replayed(tmp_path / "policy2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))
