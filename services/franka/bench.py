@@ -7,8 +7,12 @@ Three rows, same run, same machine, each against a fresh franky-sim process on i
   snapshot), without the Zenoh side;
 - ``law only``: one :meth:`FrankaLaw.torque` call on fixed libfranka arrays, no robot (the compute budget).
 
+- ``backend: loop + Zenoh side``: the whole backend in one process (the loop's thread, state at 100 Hz and
+  status on a loopback Node), so the cost of sharing the interpreter with the Zenoh side shows;
+
 Columns: cycles, wall rate [Hz], late cycles (robot-time period > 1.5 ms: packets the loop missed), worst
-robot-time period [ms], mean wall time per cycle [ms]. franky-sim is a Python server: its own step rate is
+robot-time period [ms], mean wall time per cycle [ms], mean CPU time of this process per cycle [ms] (every
+thread; the difference between wall and CPU time is waiting: for franky-sim's packet, or for a core). franky-sim is a Python server: its own step rate is
 the ceiling of the first two rows (the README's table says what this machine measured).
 """
 
@@ -47,6 +51,13 @@ class _Sim:
         self.proc.wait(timeout=10)
 
 
+def _timed(fn) -> tuple[float, float]:
+    """Wall and CPU time (this process, every thread) [s] of ``fn()``."""
+    w, c = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - w, time.process_time() - c
+
+
 def bare(host: str, cycles: int) -> dict:
     import pylibfranka as plf
 
@@ -55,29 +66,55 @@ def bare(host: str, cycles: int) -> dict:
     ctrl = robot.start_torque_control()
     zero = plf.Torques([0.0] * 7)
     late, worst = 0, 0.0
-    t0 = time.perf_counter()
-    for _ in range(cycles):
-        _state, period = ctrl.readOnce()
-        p = period.to_sec()
-        late += p > 0.0015
-        worst = max(worst, p)
-        ctrl.writeOnce(zero)
-    wall = time.perf_counter() - t0
+
+    def body() -> None:
+        nonlocal late, worst
+        for _ in range(cycles):
+            _state, period = ctrl.readOnce()
+            p = period.to_sec()
+            late += p > 0.0015
+            worst = max(worst, p)
+            ctrl.writeOnce(zero)
+
+    wall, cpu = _timed(body)
     fin = plf.Torques([0.0] * 7)
     fin.motion_finished = True
     ctrl.readOnce()
     ctrl.writeOnce(fin)
-    return {"cycles": cycles, "hz": cycles / wall, "late": late, "worst_ms": worst * 1e3, "ms": wall / cycles * 1e3}
+    return {"cycles": cycles, "hz": cycles / wall, "late": late, "worst_ms": worst * 1e3, "ms": wall / cycles * 1e3,
+            "cpu_ms": cpu / cycles * 1e3}
 
 
 def ours(host: str, cycles: int) -> dict:
     loop = TorqueLoop(FrankaConfig(robot_ip=host, realtime=False), max_cycles=cycles)
-    t0 = time.perf_counter()
-    loop.run()
-    wall = time.perf_counter() - t0
+    wall, cpu = _timed(loop.run)
+    return _loop_row(loop, wall, cpu)
+
+
+def backend(host: str, cycles: int) -> dict:
+    """The whole backend in one process: the loop's thread plus the Zenoh side (state at 100 Hz, status at
+    10 Hz, a Node on loopback with no peer), as ``ilosa plant --backend franka`` runs it."""
+    import threading
+
+    from ..session import SessionOptions
+    from .backend import FrankaBackend
+    from ..launcher import free_ports
+
+    cfg = FrankaConfig(robot_ip=host, realtime=False)
+    loop = TorqueLoop(cfg, max_cycles=cycles)
+    be = FrankaBackend(SessionOptions(listen=(f"tcp/127.0.0.1:{free_ports(1)[0]}",)), cfg, loop=loop)
+    try:
+        wall, cpu = _timed(lambda: be.run(threading.Event()))
+    finally:
+        be.close()
+    return _loop_row(loop, wall, cpu)
+
+
+def _loop_row(loop: TorqueLoop, wall: float, cpu: float) -> dict:
     s = loop.stats
+    n = max(s["cycles"], 1)
     return {"cycles": s["cycles"], "hz": s["cycles"] / wall, "late": s["late_cycles"],
-            "worst_ms": s["worst_period_ms"], "ms": wall / max(s["cycles"], 1) * 1e3}
+            "worst_ms": s["worst_period_ms"], "ms": wall / n * 1e3, "cpu_ms": cpu / n * 1e3}
 
 
 def law_only(reps: int) -> dict:
@@ -95,11 +132,13 @@ def law_only(reps: int) -> dict:
     law = FrankaLaw()
     law.install(Setpoint("impedance", st.tcp_pos + 0.01, st.tcp_quat, np.full(3, 500.0), st.q, 5.0))
     args = (st.q, st.dq, st.tcp_pos, st.tcp_quat, np.vstack([jp, jr]), mass, np.asarray(d.qfrc_bias))
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        law.torque(*args)
-    wall = time.perf_counter() - t0
-    return {"cycles": reps, "hz": reps / wall, "late": "-", "worst_ms": "-", "ms": wall / reps * 1e3}
+    def body() -> None:
+        for _ in range(reps):
+            law.torque(*args)
+
+    wall, cpu = _timed(body)
+    return {"cycles": reps, "hz": reps / wall, "late": "-", "worst_ms": "-", "ms": wall / reps * 1e3,
+            "cpu_ms": cpu / reps * 1e3}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -107,19 +146,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cycles", type=int, default=3000, help="cycles per row (default %(default)s)")
     args = parser.parse_args(argv)
     rows = []
-    for name, fn in (("bare pylibfranka (baseline)", bare), ("torque loop (ours)", ours)):
+    for name, fn in (("bare pylibfranka (baseline)", bare), ("torque loop (ours)", ours),
+                     ("backend: loop + Zenoh side", backend)):
         sim = _Sim()
         try:
             rows.append((name, fn(sim.host, args.cycles)))
         finally:
             sim.close()
     rows.append(("law only (ours, no robot)", law_only(args.cycles)))
-    print(f"| {'row':28s} | cycles | wall Hz | late > 1.5 ms | worst period ms | ms / cycle |")  # the product
-    print(f"|{'-' * 30}|-------:|--------:|--------------:|----------------:|-----------:|")
-    for name, r in rows:
+    print(f"| {'row':28s} | cycles | wall Hz | late > 1.5 ms | worst period ms | ms / cycle | CPU ms / cycle |")
+    print(f"|{'-' * 30}|-------:|--------:|--------------:|----------------:|-----------:|---------------:|")
+    for name, r in rows:  # the command's product
         worst = r["worst_ms"] if isinstance(r["worst_ms"], str) else f"{r['worst_ms']:.1f}"
         print(f"| {name:28s} | {r['cycles']:6d} | {r['hz']:7.0f} | {str(r['late']):>13s} | {worst:>15s} "
-              f"| {r['ms']:10.3f} |")
+              f"| {r['ms']:10.3f} | {r['cpu_ms']:14.3f} |")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return 0
 
 
