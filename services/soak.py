@@ -4,13 +4,15 @@ Plant (unplug scene), policy server and logger run as processes on loopback, in 
 teacher teaches one session after another (restarted whenever it finishes), so the policy trains,
 executes and saves again and again. Every ``--every`` seconds (default 30) one table row is printed:
 the resident memory of each process [MiB] (``VmRSS`` in ``/proc/<pid>/status``), the plant's safe holds
-so far, the policy's missed deadlines (``overruns``) so far and the teacher sessions started.
+so far, the policy's missed deadlines (``overruns``) so far, the teacher sessions started and the
+machine's 1-minute load average (the realtime clock's holds and overruns depend on it).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import subprocess
 import sys
 import tempfile
@@ -68,8 +70,8 @@ def soak(minutes: float, every_s: float, folder: Path) -> list[dict]:
         start = time.monotonic()
         next_row = start + every_s
         print("| t [s] | " + " | ".join(f"{s.name} RSS [MiB]" for s in specs[:3])
-              + " | safe holds | policy overruns | teacher sessions |")
-        print("|---" * 7 + "|")
+              + " | safe holds | policy overruns | teacher sessions | load 1 min |")
+        print("|---" * 8 + "|")
         while time.monotonic() - start < 60.0 * minutes:
             failed = launcher.poll_failures()
             if failed:
@@ -84,11 +86,11 @@ def soak(minutes: float, every_s: float, folder: Path) -> list[dict]:
                 row = {"t_s": round(time.monotonic() - start, 1),
                        **{f"rss_{n}_mib": rss_mib(launcher.running[n].proc.pid) for n in ("plant", "policy", "logger")},
                        "safe_holds": plant.get().get("counters", {}).get("safe_holds"),
-                       "overruns": policy.get().get("overruns"), "sessions": sessions}
+                       "overruns": policy.get().get("overruns"), "sessions": sessions, "load": os.getloadavg()[0]}
                 rows.append(row)
                 print(f"| {row['t_s']:.0f} | {row['rss_plant_mib']:.1f} | {row['rss_policy_mib']:.1f} | "
-                      f"{row['rss_logger_mib']:.1f} | {row['safe_holds']} | {row['overruns']} | {sessions} |",
-                      flush=True)
+                      f"{row['rss_logger_mib']:.1f} | {row['safe_holds']} | {row['overruns']} | {sessions} | "
+                      f"{row['load']:.1f} |", flush=True)
             time.sleep(0.2)
     return rows
 
