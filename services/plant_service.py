@@ -346,7 +346,9 @@ class PlantService:
             **reading, "mode": "hold" if self.safe_hold else reading["mode"], "safe_hold": self.safe_hold, "hold_reason": self.hold_reason[:256], "scene": self.cfg.scene,
             "clock": self.cfg.clock,
             # lockstep: whom time waits for, so that each answering service first sees them all (services.roster)
-            "participants": ",".join(sorted(self.roster.present())) if self.cfg.clock == "lockstep" else None,
+            # (known roles only: a stray token cannot lengthen the state beyond its schema)
+            "participants": ",".join(sorted(self.roster.present() & set(LOCKSTEP_ROLES)))
+            if self.cfg.clock == "lockstep" else None,
         }, "state")
         if seq is None:
             self._enter_hold(self.hold_policy.latch(HoldReason.SEND_FAILED, "the plant's state could not be "
