@@ -1,8 +1,8 @@
 """``python -m services.soak --minutes N``: run the realtime system for N minutes and record how it holds up.
 
 Plant (unplug scene), policy server and logger run as processes on loopback, in realtime; the scripted
-teacher teaches one session after another (restarted whenever it finishes), so the policy trains,
-executes and saves again and again. Every ``--every`` seconds (default 30) one table row is printed:
+teacher teaches one session after another (restarted whenever it finishes, after a ``reset`` of the
+policy, so that every session starts from nothing), so the policy trains, executes and saves again and again. Every ``--every`` seconds (default 30) one table row is printed:
 the resident memory of each process [MiB] (``VmRSS`` in ``/proc/<pid>/status``), the plant's safe holds
 so far, the policy's missed deadlines (``overruns``) so far, the teacher sessions started and the
 machine's 1-minute load average (the realtime clock's holds and overruns depend on it).
@@ -76,7 +76,10 @@ def soak(minutes: float, every_s: float, folder: Path) -> list[dict]:
             failed = launcher.poll_failures()
             if failed:
                 raise RuntimeError(f"{failed[0]} died during the soak: {launcher.tail(failed[0])}")
-            if teacher.poll() is not None:  # a session ended: teach the next one
+            if teacher.poll() is not None:  # a session ended: forget it and teach the next one from scratch
+                # (without the reset the policy keeps every demonstration and trains on all of them: the
+                # model and the training time grow session by session, and RSS would measure that, not leaks)
+                launcher.node.request(launcher.node.keys.policy_ctl("reset"), timeout=60.0)
                 teacher = subprocess.Popen(teacher_argv, stdout=open(folder / "logs" / f"teacher{sessions}.log", "w"),
                                            stderr=subprocess.STDOUT)
                 launcher.running["teacher"].proc = teacher
@@ -92,6 +95,11 @@ def soak(minutes: float, every_s: float, folder: Path) -> list[dict]:
                       f"{row['rss_logger_mib']:.1f} | {row['safe_holds']} | {row['overruns']} | {sessions} | "
                       f"{row['load']:.1f} |", flush=True)
             time.sleep(0.2)
+        # the logger finishes its 3D scene queue and the recording's index before it exits (tens of seconds
+        # on a loaded machine after an hour): a short grace would kill it and leave the recording unindexed
+        codes = launcher.stop(grace_s=120.0)
+        if any(code not in (0, None) for name, code in codes.items() if name != "teacher"):  # (cut short: 1)
+            log.warning("exit codes at the end of the soak: %s", codes)
     return rows
 
 
