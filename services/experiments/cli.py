@@ -8,7 +8,6 @@ figures). ``ilosa experiment all`` runs every experiment and writes an index ``<
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -20,7 +19,7 @@ from typing import Any
 
 from ilosa.errors import ConfigError
 
-from ..runtime import EXIT_INTERRUPTED
+from ..runtime import EXIT_INTERRUPTED, add_log_argument, make_parser
 from ..session import setup_logging
 from .registry import Experiment, experiment, experiments
 
@@ -90,13 +89,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa experiment", description=__doc__.split("\n\n")[0])
+    parser = make_parser("ilosa experiment", __doc__)  # a bad option is one line, as for every command
     parser.add_argument("name", help="experiment name, or 'all'; 'list' shows them")
     parser.add_argument("--runs", type=int, default=None, help="runs, >= 1 (default: the experiment's own)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="out/experiments")
-    parser.add_argument("--rate", type=float, default=100.0)
-    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first run (default: %(default)s)")
+    parser.add_argument("--out", default="out/experiments", help="output folder (default: %(default)s)")
+    parser.add_argument("--rate", type=float, default=100.0, help="control rate [Hz] (default: %(default)s)")
+    add_log_argument(parser)
     args = parser.parse_args(argv)
     if args.runs is not None and args.runs < 1:
         print(f"ilosa experiment: --runs must be >= 1, got {args.runs}", file=sys.stderr)

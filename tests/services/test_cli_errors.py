@@ -90,6 +90,18 @@ def test_every_endpoint_is_checked_before_the_session_opens(command, option, end
     assert endpoint in line and word in line and option in line
 
 
+@pytest.mark.parametrize("argv, word", [
+    (("experiment", "unplug", "--runs", "abc"), "--runs"),
+    (("experiment", "unplug", "--runs", "0"), "--runs"),
+    (("experiment", "nonsense"), "nonsense"),
+    (("experiment", "unplug", "--log-level", "loud"), "--log-level"),
+])
+def test_experiment_options(argv, word):
+    proc = ilosa(*argv)
+    assert proc.returncode == 2
+    assert word in one_line(proc)
+
+
 def test_teleop_unknown_task():
     proc = ilosa("teleop", "--task", "nosuch")
     assert proc.returncode == 2
