@@ -10,6 +10,8 @@ the template owns the rest, so that these rules hold for every service alike:
 - **errors**: a bad value (:class:`ilosa.errors.IlosaError`, an unreadable or
   unwritable file) is one line on stderr naming it, and nothing has been started;
   every Zenoh endpoint and config file is checked before the session opens.
+- **alive**: the ``alive/<name>`` token is declared after ``build``, so a peer that
+  sees it finds every subscriber and control handler of the service already there.
 - **lockstep**: a service that answers the lockstep clock declares its
   ``lockstep/<role>`` token after its subscribers exist and before it runs
   (:attr:`Plan.lockstep_role`); a token declared earlier could make the plant start
@@ -240,8 +242,10 @@ def run_service(args: argparse.Namespace, *, name: str, prog: str,
         raise ConfigError(f"{prog}: a Plan needs the session options")
     service = None
     try:
-        with (contextlib.nullcontext() if plan.own_node else Node(name, opts, log)) as node:
+        with (contextlib.nullcontext() if plan.own_node else Node(name, opts, log, alive=False)) as node:
             service = plan.build(opts if plan.own_node else node)
+            if node is not None:  # alive once its handlers exist: a request right after the token finds them
+                node.declare_alive()
             if plan.lockstep_role:
                 if node is None:
                     raise ConfigError(f"{prog}: a lockstep role needs the template's Node")

@@ -238,7 +238,10 @@ class Node:
     Use as a context manager; :meth:`close` undeclares everything.
     """
 
-    def __init__(self, name: str, opts: SessionOptions, logger: logging.Logger | None = None) -> None:
+    def __init__(self, name: str, opts: SessionOptions, logger: logging.Logger | None = None,
+                 alive: bool = True) -> None:
+        """``alive``: declare ``alive/<name>`` now; False leaves it to :meth:`declare_alive`, once the
+        service's subscribers and queryables exist (the service template does so)."""
         self.name = name
         self.opts = opts
         self.keys = Keys(opts.robot)
@@ -246,8 +249,17 @@ class Node:
         self.session = open_session(opts)
         self.dropped = DropCounter()
         self._entities: list[Any] = []
-        self._token = self.session.liveliness().declare_token(self.keys.alive(name))
-        self._entities.append(self._token)
+        self._token = None
+        if alive:
+            self.declare_alive()
+
+    def declare_alive(self) -> None:
+        """Declare the ``alive/<name>`` token (once). A peer that sees it has seen every subscriber and
+        queryable declared before it too (a session sends its declarations down each link in order), so a
+        control request right after the token appears finds its handler."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+            self._entities.append(self._token)
 
     # -- declaring ---------------------------------------------------------------------------
     def sender(self, key: str, kind: str, block: bool = False) -> SendPort:

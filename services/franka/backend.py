@@ -64,7 +64,7 @@ class FrankaBackend:
     def __init__(self, opts: SessionOptions, cfg: FrankaConfig, loop: TorqueLoop | None = None) -> None:
         self.cfg = cfg
         self.loop = loop or TorqueLoop(cfg)
-        self.node = Node("plant", opts, log)
+        self.node = Node("plant", opts, log, alive=False)  # alive at the end, once its handlers exist
         keys = self.node.keys
         self.state_port = self.node.sender(keys.state, "state")
         self.status_port = self.node.sender(keys.plant_status, "plant_status", block=True)
@@ -94,6 +94,7 @@ class FrankaBackend:
         self.node.serve(f"{keys.base}/plant/ctl/resume", self._on_resume)
         self.node.serve(f"{keys.base}/plant/ctl/recover", self._recover)
         self.node.serve(keys.sim_ctl("info"), self._info)
+        self.node.declare_alive()
 
     # -- zenoh threads --------------------------------------------------------------------------------
     def _robot_time(self) -> float:

@@ -77,7 +77,7 @@ class Bridge:
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.config = config
         self.clock = clock
-        self.node = Node("plant", opts, log)
+        self.node = Node("plant", opts, log, alive=False)  # alive below, once its handlers exist
         keys = self.node.keys
         self.ros = RosSide(self.node.session, config.profile, dry_run=config.dry_run, out=out, clock=clock)
         self.state_port = self.node.sender(keys.state, "state")
@@ -97,6 +97,7 @@ class Bridge:
         self._cmd_sub = self.node.session.declare_subscriber(keys.cmd_impedance, self._on_command)
         self.node.watch_liveliness(keys.alive("policy"), self._on_policy_alive)
         self.node.serve(keys.plant_ctl("resume"), self._on_resume)
+        self.node.declare_alive()
         self._last_stiffness = np.zeros(3)
         self._last_count = -1
         self._last_reason: str | None = None
