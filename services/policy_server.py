@@ -59,7 +59,7 @@ from .demos import DemoFileError, demos_path_for, load_demos, save_demos
 from .journal import Journal, JournalCorrupt, JournalError, file_digest, quarantine, read_journal, replay
 from .teaching import TeachingSession, policy_or_error
 from .keys import POLICY_VERBS
-from .roster import Roster
+from .roster import PARTICIPANT_WAIT_S, Roster
 from .runtime import Pacer, Plan, paced, service_main
 from .session import Node, Reply
 
@@ -74,8 +74,6 @@ MAX_INBOX_PER_TICK = 64
 #: the plant's resume: wait this long for its answer [s]; realtime retries after RESUME_RETRY_S [s] of wall
 #: time, lockstep (time frozen while it waits) up to RESUME_TRIES times before sending its command anyway
 RESUME_TIMEOUT_S, RESUME_RETRY_S, RESUME_TRIES = 2.0, 1.0, 20
-#: lockstep: longest wall time a state waits for the participants it lists to be seen (services.roster) [s]
-PARTICIPANT_WAIT_S = 10.0
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,9 @@ from typing import Callable
 
 from .session import Node
 
+#: longest wall time a service waits for the participants a state lists to be seen, before it acts anyway [s]
+PARTICIPANT_WAIT_S = 10.0
+
 
 def listed(state: dict) -> frozenset[str]:
     """The participants a state names (its optional ``participants`` field; empty under realtime)."""

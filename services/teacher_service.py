@@ -23,14 +23,11 @@ from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
 from .experiments.registry import make_teacher, teachers
-from .roster import Roster
+from .roster import PARTICIPANT_WAIT_S, Roster
 from .runtime import Plan, service_main
 from .session import Node
 
 log = logging.getLogger("ilosa.teacher")
-
-#: lockstep: longest wall time a state waits for the participants it lists to be seen (services.roster) [s]
-PARTICIPANT_WAIT_S = 10.0
 
 
 class TeacherService:
