@@ -7,6 +7,7 @@ another with the same arguments and compares. The oracle is the library: the sam
 hand to a freshly loaded model.
 """
 
+import contextlib
 import signal
 import threading
 import time
@@ -60,11 +61,36 @@ def send_corrections(node, status, n0, goal_after=GOAL_AFTER):
     return n0 + len(INCREMENTS) + 1
 
 
+@contextlib.contextmanager
+def policy_session(*args, log, where=None):
+    """One policy server started with ``args`` and the test's node, subscribed to its status and commands.
+
+    Yields ``(mesh, server, node, status, cmds)`` while a thread publishes the robot state (see
+    :func:`publish_states`); on leaving, the publisher and every process the mesh started are ended.
+    """
+    mesh = Mesh(1)
+    stop = threading.Event()
+    try:
+        server = mesh.start(0, *args, log=log)
+        with mesh.node() as node:
+            status, cmds = Inbox(), Inbox()
+            node.subscribe(node.keys.policy_status, "policy_status", status)
+            node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
+            publisher = threading.Thread(target=publish_states, args=(node, stop, where), daemon=True)
+            publisher.start()
+            wait_alive(node, ["policy"])
+            yield mesh, server, node, status, cmds
+            stop.set()
+            publisher.join(timeout=5)
+    finally:
+        stop.set()
+        mesh.stop()
+
+
 def clear(*inboxes):
     for inbox in inboxes:
         with inbox.lock:
             inbox.items.clear()
-
 
 
 def assert_restart_replayed(log_path, killed, restarted, records=6):
@@ -75,38 +101,24 @@ def assert_restart_replayed(log_path, killed, restarted, records=6):
     for field in ("attractor", "stiffness", "nullspace_stiffness"):
         assert np.array_equal(restarted[1][field], killed[1][field]), field
 
+
 def test_sigkilled_policy_restarts_with_every_correction(model_file, tmp_path):
     model = tmp_path / "model.npz"
     model.write_bytes(model_file.read_bytes())
     args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute",
             "--model", str(model))
     base = Policy.load(model)
-    mesh = Mesh(1)
-    stop = threading.Event()
-    try:
-        server = mesh.start(0, *args, log=tmp_path / "policy1.log")
-        with mesh.node() as node:
-            status, cmds = Inbox(), Inbox()
-            node.subscribe(node.keys.policy_status, "policy_status", status)
-            node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
-            publisher = threading.Thread(target=publish_states, args=(node, stop), daemon=True)
-            publisher.start()
-            wait_alive(node, ["policy"])
-            command_after(cmds, status, base.n_corrections)
-            n_total = send_corrections(node, status, base.n_corrections)
-            killed_cmd, killed_status = command_after(cmds, status, n_total)
-            server.send_signal(signal.SIGKILL)
-            server.wait(timeout=10)
-            assert Policy.load(model).n_corrections == base.n_corrections  # nothing was saved
+    with policy_session(*args, log=tmp_path / "policy1.log") as (mesh, server, node, status, cmds):
+        command_after(cmds, status, base.n_corrections)
+        n_total = send_corrections(node, status, base.n_corrections)
+        killed_cmd, killed_status = command_after(cmds, status, n_total)
+        server.send_signal(signal.SIGKILL)
+        server.wait(timeout=10)
+        assert Policy.load(model).n_corrections == base.n_corrections  # nothing was saved
 
-            clear(status, cmds)
-            server = mesh.start(0, *args, log=tmp_path / "policy2.log")
-            restarted_cmd, restarted_status = command_after(cmds, status, n_total)
-            stop.set()
-            publisher.join(timeout=5)
-    finally:
-        stop.set()
-        mesh.stop()
+        clear(status, cmds)
+        server = mesh.start(0, *args, log=tmp_path / "policy2.log")
+        restarted_cmd, restarted_status = command_after(cmds, status, n_total)
     assert_restart_replayed(tmp_path / "policy2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))
     oracle = Policy.load(model_file)
     for i, inc in enumerate(INCREMENTS):
@@ -127,44 +139,29 @@ def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp
     model = tmp_path / "taught.npz"
     start, goal = np.array([0.45, -0.1, 0.25]), np.array([0.5, 0.1, 0.35])
     where = {"x": start}
-    mesh = Mesh(1)
-    stop = threading.Event()
-    try:
-        server = mesh.start(0, "services.policy_server", "--clock", "realtime", "--model", str(model),
-                            log=tmp_path / "teach1.log")
-        with mesh.node() as node:
-            status, cmds = Inbox(), Inbox()
-            node.subscribe(node.keys.policy_status, "policy_status", status)
-            node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
-            publisher = threading.Thread(target=publish_states, args=(node, stop, where), daemon=True)
-            publisher.start()
-            wait_alive(node, ["policy"])
-            status.wait_for(lambda k, m: m["mode"] == "idle", timeout=20)
-            assert node.request(node.keys.policy_ctl("record"))["ok"]
-            for s in np.linspace(0.0, 1.0, 25):  # a 2.5 s demonstration, recorded at 10 Hz
-                where["x"] = start + (goal - start) * (3 * s**2 - 2 * s**3)
-                time.sleep(0.1)
-            time.sleep(0.3)
-            reply = node.request(node.keys.policy_ctl("train"), timeout=60)
-            assert reply["ok"] and reply["mode"] == "trained", reply
-            assert model.exists()  # saved after training, as the journal's base
-            trained = Policy.load(model)
-            where["x"] = X  # hold there before executing, so that every input is applied at X
-            cmds.wait_for(lambda k, m: np.array_equal(m["attractor"], X), timeout=10, start=len(cmds.snapshot()))
-            assert node.request(node.keys.policy_ctl("execute"))["ok"]
-            n_total = send_corrections(node, status, trained.n_corrections, goal_after=1)
-            killed_cmd, killed_status = command_after(cmds, status, n_total)
-            server.send_signal(signal.SIGKILL)
-            server.wait(timeout=10)
-            clear(status, cmds)
-            mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model), "--execute",
-                       "--model", str(model), log=tmp_path / "teach2.log")
-            restarted_cmd, restarted_status = command_after(cmds, status, n_total)
-            stop.set()
-            publisher.join(timeout=5)
-    finally:
-        stop.set()
-        mesh.stop()
+    with policy_session("services.policy_server", "--clock", "realtime", "--model", str(model),
+                        log=tmp_path / "teach1.log", where=where) as (mesh, server, node, status, cmds):
+        status.wait_for(lambda k, m: m["mode"] == "idle", timeout=20)
+        assert node.request(node.keys.policy_ctl("record"))["ok"]
+        for s in np.linspace(0.0, 1.0, 25):  # a 2.5 s demonstration, recorded at 10 Hz
+            where["x"] = start + (goal - start) * (3 * s**2 - 2 * s**3)
+            time.sleep(0.1)
+        time.sleep(0.3)
+        reply = node.request(node.keys.policy_ctl("train"), timeout=60)
+        assert reply["ok"] and reply["mode"] == "trained", reply
+        assert model.exists()  # saved after training, as the journal's base
+        trained = Policy.load(model)
+        where["x"] = X  # hold there before executing, so that every input is applied at X
+        cmds.wait_for(lambda k, m: np.array_equal(m["attractor"], X), timeout=10, start=len(cmds.snapshot()))
+        assert node.request(node.keys.policy_ctl("execute"))["ok"]
+        n_total = send_corrections(node, status, trained.n_corrections, goal_after=1)
+        killed_cmd, killed_status = command_after(cmds, status, n_total)
+        server.send_signal(signal.SIGKILL)
+        server.wait(timeout=10)
+        clear(status, cmds)
+        mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model), "--execute",
+                   "--model", str(model), log=tmp_path / "teach2.log")
+        restarted_cmd, restarted_status = command_after(cmds, status, n_total)
     assert_restart_replayed(tmp_path / "teach2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))
     oracle = trained
     for i, inc in enumerate(INCREMENTS):
@@ -196,40 +193,25 @@ def test_corrections_made_while_a_save_is_written_survive_a_sigkill(model_file, 
     args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute",
             "--model", str(model))
     base = Policy.load(model)
-    mesh = Mesh(1)
-    stop = threading.Event()
-    try:
-        server = mesh.start(0, *args, log=tmp_path / "policy1.log")
-        with mesh.node() as node:
-            status, cmds = Inbox(), Inbox()
-            node.subscribe(node.keys.policy_status, "policy_status", status)
-            node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
-            publisher = threading.Thread(target=publish_states, args=(node, stop), daemon=True)
-            publisher.start()
-            wait_alive(node, ["policy"])
-            command_after(cmds, status, base.n_corrections)
-            replies = []
-            asker = threading.Thread(target=lambda: replies.append(
-                node.request(node.keys.policy_ctl("save"), timeout=60)), daemon=True)
-            asker.start()
-            status.wait_for(lambda k, m: m["counters"].get("saves_started", 0) >= 1, timeout=20)
-            n_total = send_corrections(node, status, base.n_corrections)  # applied while the save waits
-            assert not replies, "the save ended before its write could"
-            with open(stuck, "rb") as fifo:
-                assert len(fifo.read()) > 0
-            asker.join(timeout=60)
-            assert replies and replies[0]["ok"], replies
-            os.remove(demos_path_for(model))  # the FIFO, renamed into place by the save: not a file to load
-            killed_cmd, killed_status = command_after(cmds, status, n_total)
-            server.send_signal(signal.SIGKILL)
-            server.wait(timeout=10)
-            assert Policy.load(model).n_corrections == base.n_corrections  # the file was copied before them
-            clear(status, cmds)
-            mesh.start(0, *args, log=tmp_path / "policy2.log")
-            restarted_cmd, restarted_status = command_after(cmds, status, n_total)
-            stop.set()
-            publisher.join(timeout=5)
-    finally:
-        stop.set()
-        mesh.stop()
+    with policy_session(*args, log=tmp_path / "policy1.log") as (mesh, server, node, status, cmds):
+        command_after(cmds, status, base.n_corrections)
+        replies = []
+        asker = threading.Thread(target=lambda: replies.append(
+            node.request(node.keys.policy_ctl("save"), timeout=60)), daemon=True)
+        asker.start()
+        status.wait_for(lambda k, m: m["counters"].get("saves_started", 0) >= 1, timeout=20)
+        n_total = send_corrections(node, status, base.n_corrections)  # applied while the save waits
+        assert not replies, "the save ended before its write could"
+        with open(stuck, "rb") as fifo:
+            assert len(fifo.read()) > 0
+        asker.join(timeout=60)
+        assert replies and replies[0]["ok"], replies
+        os.remove(demos_path_for(model))  # the FIFO, renamed into place by the save: not a file to load
+        killed_cmd, killed_status = command_after(cmds, status, n_total)
+        server.send_signal(signal.SIGKILL)
+        server.wait(timeout=10)
+        assert Policy.load(model).n_corrections == base.n_corrections  # the file was copied before them
+        clear(status, cmds)
+        mesh.start(0, *args, log=tmp_path / "policy2.log")
+        restarted_cmd, restarted_status = command_after(cmds, status, n_total)
     assert_restart_replayed(tmp_path / "policy2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))
