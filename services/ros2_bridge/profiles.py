@@ -15,14 +15,21 @@ role                           types                                       requi
 ``state.wrench``               geometry_msgs/msg/WrenchStamped             no
 ``command.equilibrium_pose``   geometry_msgs/msg/PoseStamped               yes
 ``command.stiffness``          std_msgs/msg/Float{32,64}MultiArray         no
-``command.nullspace``          std_msgs/msg/Float{32,64}MultiArray         no
+``command.nullspace``          std_msgs/msg/Float{32,64}MultiArray, or     no
+                               sensor_msgs/msg/JointState (7 positions)
 =============================  ==========================================  =========
+
+A controller whose stiffness is a ROS parameter rather than a topic (CRISP's
+``cartesian_impedance_controller``) names it in an optional ``parameters``
+section instead of ``command.stiffness``: the node's ``set_parameters`` service
+and the parameter name of each stiffness slot (see :class:`ParameterSpec`).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -40,15 +47,20 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "state.wrench": cdr.WRENCH_TYPES,
     "command.equilibrium_pose": cdr.POSE_TYPES,
     "command.stiffness": cdr.ARRAY_TYPES,
-    "command.nullspace": cdr.ARRAY_TYPES,
+    "command.nullspace": cdr.ARRAY_TYPES + cdr.JOINT_TYPES,
 }
 REQUIRED_ROLES = ("state.joint_states", "state.pose", "command.equilibrium_pose")
 #: slots a stiffness array may hold: translational [N/m], rotational [N m/rad], null-space [N m/rad]
 STIFFNESS_SLOTS = ("kx", "ky", "kz", "krx", "kry", "krz", "k_nullspace")
 
 _TOP_FIELDS = {"name", "description", "key_format", "key_prefix", "domain_id", "frame_id", "joint_names",
-               "state", "command", "rotational_stiffness", "f_ext_sign", "safety"}
+               "state", "command", "rotational_stiffness", "f_ext_sign", "safety", "parameters"}
 _TOPIC_FIELDS = {"topic", "type", "type_hash", "layout"}
+_PARAM_FIELDS = {"service", "type_hash", "names", "rate_hz", "deadband", "timeout_s"}
+#: a ROS 2 parameter name: tokens joined by dots (``task.k_pos_x``)
+_PARAM_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
+#: the parameter-setting service type every ROS 2 node serves as ``<node>/set_parameters``
+SET_PARAMETERS_TYPE = "rcl_interfaces/srv/SetParameters"
 
 
 class ProfileError(ConfigError):
@@ -64,6 +76,28 @@ class TopicSpec:
     type: str
     type_hash: str = ""
     layout: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """Stiffness set as ROS 2 parameters of the controller's node through its ``set_parameters`` service.
+
+    service: the service name, e.g. ``/cartesian_impedance_controller/set_parameters``.
+    type_hash: rmw_zenoh only: the RIHS01 hash of ``rcl_interfaces/srv/SetParameters`` (from
+        ``ros2 service info -v``, or ``TypeHashNotSupported`` on Humble).
+    names: stiffness slot (:data:`STIFFNESS_SLOTS`) -> parameter name (``kx`` -> ``task.k_pos_x``).
+    rate_hz: at most this many calls per second [Hz], one at a time (0 < rate_hz <= 10).
+    deadband: a new call only when some value moved by more than ``deadband`` times its size
+        (relative, in [0, 0.5]) or went to or from zero.
+    timeout_s: a call without an answer after this long is a fault [s] (0 < timeout_s <= 5).
+    """
+
+    service: str
+    names: tuple[tuple[str, str], ...]
+    type_hash: str = ""
+    rate_hz: float = 10.0
+    deadband: float = 0.02
+    timeout_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -86,6 +120,7 @@ class Profile:
     rotational_stiffness: float = 30.0
     f_ext_sign: float = 1.0
     safety: Mapping[str, float] = field(default_factory=dict)
+    parameters: ParameterSpec | None = None
 
     def spec(self, role: str) -> TopicSpec | None:
         return self.topics.get(role)
@@ -98,6 +133,29 @@ class Profile:
         if self.key_format == "ros2dds":
             return rosnames.ros2dds_key(spec.topic, self.key_prefix)
         return rosnames.rmw_zenoh_key(self.domain_id, spec.topic, spec.type, spec.type_hash)
+
+    def service_key(self) -> str | None:
+        """The Zenoh key of the ``set_parameters`` service (a queryable), or None without ``parameters``.
+
+        zenoh-bridge-ros2dds maps a service name like a topic name (``ros2_name_to_key_expr``);
+        rmw_zenoh keys a service ``<domain>/<name>/rcl_interfaces::srv::dds_::SetParameters_/<hash>``.
+        """
+        spec = self.parameters
+        if spec is None:
+            return None
+        if self.key_format == "ros2dds":
+            return rosnames.ros2dds_key(spec.service, self.key_prefix)
+        return (f"{self.domain_id}/{rosnames.topic_chunks(spec.service)}/rcl_interfaces::srv::dds_::"
+                f"SetParameters_/{rosnames.check_type_hash(spec.type_hash)}")
+
+
+def stiffness_slots(output: Any, rotational_stiffness: float) -> dict[str, float]:
+    """The value of every stiffness slot for a :class:`~.safety.Output`: ``kx..kz`` its translational
+    stiffness [N/m], ``krx..krz`` ``rotational_stiffness`` [N m/rad] (0 when ``output.rotational`` is False,
+    i.e. kinesthetic), ``k_nullspace`` its null-space stiffness [N m/rad]."""
+    rot = float(rotational_stiffness) if output.rotational else 0.0
+    return dict(zip(STIFFNESS_SLOTS, [*(float(k) for k in output.stiffness), rot, rot, rot,
+                                      float(output.nullspace_stiffness)]))
 
 
 def shipped_profiles() -> list[str]:
@@ -171,6 +229,44 @@ def _topic(role: str, raw: Any, key_format: str, origin: str) -> TopicSpec:
     return TopicSpec(role, topic, typename, type_hash, layout)
 
 
+def _parameters(raw: Any, key_format: str, origin: str) -> ParameterSpec:
+    where = f"profile {origin}: parameters"
+    if not isinstance(raw, Mapping):
+        raise ProfileError(f"{where} must be a map with 'service' and 'names', got {raw!r}")
+    extra = set(raw) - _PARAM_FIELDS
+    if extra:
+        raise ProfileError(f"{where} has unknown fields {sorted(extra)}; valid: {sorted(_PARAM_FIELDS)}")
+    try:
+        service = rosnames.check_topic(raw.get("service"))
+        type_hash = raw.get("type_hash", "")
+        if key_format == "rmw_zenoh":
+            rosnames.check_type_hash(type_hash)
+    except ConfigError as exc:
+        raise ProfileError(f"{where}: {exc}") from None
+    names = raw.get("names")
+    if not isinstance(names, Mapping) or not names:
+        raise ProfileError(f"{where}.names must map stiffness slots ({', '.join(STIFFNESS_SLOTS)}) to "
+                           f"parameter names, got {names!r}")
+    for slot, pname in names.items():
+        if slot not in STIFFNESS_SLOTS:
+            raise ProfileError(f"{where}.names: slot {slot!r} unknown; valid: {', '.join(STIFFNESS_SLOTS)}")
+        if not isinstance(pname, str) or not _PARAM_NAME.match(pname):
+            raise ProfileError(f"{where}.names.{slot}: {pname!r} is not a parameter name like task.k_pos_x")
+    if len(set(names.values())) != len(names):
+        raise ProfileError(f"{where}.names: two slots share one parameter: {dict(names)}")
+    rate = _number(raw, "rate_hz", 10.0, origin)
+    deadband = _number(raw, "deadband", 0.02, origin)
+    timeout = _number(raw, "timeout_s", 0.5, origin)
+    if not 0.0 < rate <= 10.0:
+        raise ProfileError(f"{where}.rate_hz={rate} outside (0, 10] Hz")
+    if not 0.0 <= deadband <= 0.5:
+        raise ProfileError(f"{where}.deadband={deadband} outside [0, 0.5]")
+    if not 0.0 < timeout <= 5.0:
+        raise ProfileError(f"{where}.timeout_s={timeout} outside (0, 5] s")
+    ordered = tuple((s, names[s]) for s in STIFFNESS_SLOTS if s in names)
+    return ParameterSpec(service, ordered, type_hash, rate, deadband, timeout)
+
+
 def parse_profile(raw: Any, origin: str = "<dict>") -> Profile:
     """Validate a profile's JSON value and return the frozen :class:`Profile`."""
     if not isinstance(raw, Mapping):
@@ -218,12 +314,16 @@ def parse_profile(raw: Any, origin: str = "<dict>") -> Profile:
     safety = raw.get("safety", {})
     if not isinstance(safety, Mapping):
         raise ProfileError(f"profile {origin}: safety must be a map of limit overrides")
+    params = None if raw.get("parameters") is None else _parameters(raw["parameters"], key_format, origin)
+    if params is not None and "command.stiffness" in topics:
+        raise ProfileError(f"profile {origin}: stiffness goes by the command.stiffness topic or by parameters, "
+                           "not both")
     profile = Profile(
         name=name, description=str(raw.get("description", "")), key_format=key_format, key_prefix=key_prefix,
         domain_id=domain_id, frame_id=str(raw.get("frame_id", "base")), joint_names=tuple(joint_names),
-        topics=topics, rotational_stiffness=rot, f_ext_sign=sign, safety=dict(safety),
+        topics=topics, rotational_stiffness=rot, f_ext_sign=sign, safety=dict(safety), parameters=params,
     )
-    keys = [profile.key(r) for r in topics]
+    keys = [profile.key(r) for r in topics] + ([profile.service_key()] if params is not None else [])
     if len(set(keys)) != len(keys):
         raise ProfileError(f"profile {origin}: two roles share one key: {keys}")
     return profile

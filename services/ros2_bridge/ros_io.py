@@ -26,7 +26,7 @@ import numpy as np
 import zenoh
 
 from . import cdr
-from .profiles import STIFFNESS_SLOTS, Profile
+from .profiles import Profile, stiffness_slots
 from .rosnames import rmw_attachment
 from .safety import Output
 
@@ -177,12 +177,15 @@ class RosSide:
             out.append(("command.equilibrium_pose", cdr.pose_stamped(pos, quat, prof.frame_id, t_ns)))
         spec = prof.spec("command.stiffness")
         if spec is not None:
-            rot = prof.rotational_stiffness if output.rotational else 0.0
-            slot = dict(zip(STIFFNESS_SLOTS, [*output.stiffness, rot, rot, rot, output.nullspace_stiffness]))
+            slot = stiffness_slots(output, prof.rotational_stiffness)
             out.append(("command.stiffness", cdr.multi_array([slot[s] for s in spec.layout], spec.type)))
         spec = prof.spec("command.nullspace")
         if spec is not None and output.nullspace_q is not None:
-            out.append(("command.nullspace", cdr.multi_array(output.nullspace_q, spec.type)))
+            if spec.type in cdr.JOINT_TYPES:  # positions only, in the profile's joint order (CRISP's target_joint)
+                out.append(("command.nullspace", cdr.joint_state(prof.joint_names, output.nullspace_q, [], [], t_ns,
+                                                                 prof.frame_id)))
+            else:
+                out.append(("command.nullspace", cdr.multi_array(output.nullspace_q, spec.type)))
         return out
 
     def send(self, output: Output, t_ns: int | None = None) -> int:

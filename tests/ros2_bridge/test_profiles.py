@@ -12,9 +12,71 @@ from services.ros2_bridge.profiles import ProfileError, load_profile, parse_prof
 from services.ros2_bridge.safety import SafetyLimits
 
 
-def raw_human_friendly() -> dict:
-    res = profiles.resources.files("services.ros2_bridge").joinpath("profiles", "human_friendly.json")
+def raw_shipped(name: str) -> dict:
+    res = profiles.resources.files("services.ros2_bridge").joinpath("profiles", f"{name}.json")
     return json.loads(res.read_text())
+
+
+def raw_human_friendly() -> dict:
+    return raw_shipped("human_friendly")
+
+
+#: the stiffness parameters of CRISP's cartesian_impedance_controller, as its generate_parameter_library file
+#: src/cartesian_impedance_controller.yaml (utiasDSL/crisp_controllers 80935489) declares them: task.k_pos_*,
+#: task.k_rot_* and nullspace.stiffness, all of type double
+CRISP_STIFFNESS_PARAMETERS = {"kx": "task.k_pos_x", "ky": "task.k_pos_y", "kz": "task.k_pos_z",
+                              "krx": "task.k_rot_x", "kry": "task.k_rot_y", "krz": "task.k_rot_z",
+                              "k_nullspace": "nullspace.stiffness"}
+
+
+def test_crisp_profile_streams_the_pose_and_sets_stiffness_as_parameters():
+    p = load_profile("crisp")
+    assert p.key("command.equilibrium_pose") == "target_pose"
+    assert p.spec("command.nullspace").type == "sensor_msgs/msg/JointState"
+    assert p.key("command.nullspace") == "target_joint"
+    assert (p.key("state.pose"), p.key("state.joint_states")) == ("current_pose", "joint_states")
+    assert p.spec("command.stiffness") is None and p.spec("state.wrench") is None
+    assert dict(p.parameters.names) == CRISP_STIFFNESS_PARAMETERS
+    assert p.service_key() == "cartesian_impedance_controller/set_parameters"
+    assert p.parameters.rate_hz <= 10.0 and p.parameters.timeout_s <= 1.0
+    SafetyLimits.from_mapping(p.safety)
+
+
+def test_parameter_service_keys_follow_the_key_format():
+    raw = raw_shipped("crisp")
+    raw["key_prefix"] = "lab/fr3"
+    assert parse_profile(raw).service_key() == "lab/fr3/cartesian_impedance_controller/set_parameters"
+    raw = raw_shipped("crisp")
+    raw.update(key_format="rmw_zenoh", domain_id=7)
+    for group in ("state", "command"):
+        for spec in raw[group].values():
+            if spec is not None:
+                spec["type_hash"] = "RIHS01_" + "ab" * 32
+    with pytest.raises(ProfileError, match=r"parameters: type hash"):
+        parse_profile(raw)
+    raw["parameters"]["type_hash"] = "RIHS01_" + "cd" * 32
+    assert parse_profile(raw).service_key() == \
+        "7/cartesian_impedance_controller/set_parameters/rcl_interfaces::srv::dds_::SetParameters_/RIHS01_" + "cd" * 32
+
+
+@pytest.mark.parametrize("mutate, match", [
+    (lambda r: r["parameters"]["names"].update(kq="task.k_q"), r"slot 'kq' unknown; valid: kx, ky"),
+    (lambda r: r["parameters"]["names"].update(kx="task k"), r"names\.kx: 'task k' is not a parameter name"),
+    (lambda r: r["parameters"]["names"].update(ky="task.k_pos_x"), r"two slots share one parameter"),
+    (lambda r: r["parameters"].update(rate_hz=50), r"rate_hz=50.0 outside \(0, 10\] Hz"),
+    (lambda r: r["parameters"].update(timeout_s=0), r"timeout_s=0.0 outside"),
+    (lambda r: r["parameters"].update(deadband=-1), r"deadband=-1.0 outside"),
+    (lambda r: r["parameters"].update(service="no spaces"), r"parameters: topic 'no spaces'"),
+    (lambda r: r["parameters"].update(retries=3), r"unknown fields \['retries'\]"),
+    (lambda r: r["parameters"].update(names={}), r"names must map stiffness slots"),
+    (lambda r: r["command"].update(stiffness={"topic": "/s", "type": "std_msgs/msg/Float64MultiArray",
+                                              "layout": ["kx"]}), r"topic or by parameters, not both"),
+])
+def test_bad_parameter_sections_name_the_bad_field(mutate, match):
+    raw = raw_shipped("crisp")
+    mutate(raw)
+    with pytest.raises(ProfileError, match=match):
+        parse_profile(raw, "test")
 
 
 def test_shipped_profiles_load_with_their_documented_topics():
@@ -78,7 +140,7 @@ def test_bad_profiles_name_the_bad_field(mutate, match):
 
 
 def test_unknown_profile_lists_the_shipped_ones(tmp_path):
-    with pytest.raises(ProfileError, match="shipped: franka_ros2_cartesian_impedance, human_friendly"):
+    with pytest.raises(ProfileError, match="shipped: crisp, franka_ros2_cartesian_impedance, human_friendly"):
         load_profile("nope")
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
