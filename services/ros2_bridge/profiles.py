@@ -13,6 +13,7 @@ role                           types                                       requi
 ``state.joint_states``         sensor_msgs/msg/JointState                  yes
 ``state.pose``                 geometry_msgs/msg/PoseStamped (TCP, base)   yes
 ``state.wrench``               geometry_msgs/msg/WrenchStamped             no
+``state.robot_state``          franka_msgs/msg/FrankaRobotState            no
 ``command.equilibrium_pose``   geometry_msgs/msg/PoseStamped               yes
 ``command.stiffness``          std_msgs/msg/Float{32,64}MultiArray         no
 ``command.nullspace``          std_msgs/msg/Float{32,64}MultiArray, or     no
@@ -23,6 +24,9 @@ A controller whose stiffness is a ROS parameter rather than a topic (CRISP's
 ``cartesian_impedance_controller``) names it in an optional ``parameters``
 section instead of ``command.stiffness``: the node's ``set_parameters`` service
 and the parameter name of each stiffness slot (see :class:`ParameterSpec`).
+
+A state topic may give ``rate_hz``, the rate [Hz] it is published at: its freshness is then judged
+against its own period as well as the bridge's ``max_state_age`` (see :mod:`services.plant.freshness`).
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "state.joint_states": cdr.JOINT_TYPES,
     "state.pose": cdr.POSE_TYPES,
     "state.wrench": cdr.WRENCH_TYPES,
+    "state.robot_state": ("franka_msgs/msg/FrankaRobotState",),
     "command.equilibrium_pose": cdr.POSE_TYPES,
     "command.stiffness": cdr.ARRAY_TYPES,
     "command.nullspace": cdr.ARRAY_TYPES + cdr.JOINT_TYPES,
@@ -55,7 +60,7 @@ STIFFNESS_SLOTS = ("kx", "ky", "kz", "krx", "kry", "krz", "k_nullspace")
 
 _TOP_FIELDS = {"name", "description", "key_format", "key_prefix", "domain_id", "frame_id", "joint_names",
                "state", "command", "rotational_stiffness", "f_ext_sign", "safety", "parameters"}
-_TOPIC_FIELDS = {"topic", "type", "type_hash", "layout"}
+_TOPIC_FIELDS = {"topic", "type", "type_hash", "layout", "rate_hz"}
 _PARAM_FIELDS = {"service", "type_hash", "names", "rate_hz", "deadband", "timeout_s"}
 #: a ROS 2 parameter name: tokens joined by dots (``task.k_pos_x``)
 _PARAM_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
@@ -69,13 +74,15 @@ class ProfileError(ConfigError):
 
 @dataclass(frozen=True)
 class TopicSpec:
-    """One ROS topic: name, message type, the rmw_zenoh type hash, and for stiffness arrays the slot layout."""
+    """One ROS topic: name, message type, the rmw_zenoh type hash, for stiffness arrays the slot layout,
+    and for a state topic the rate it is published at [Hz] (0: not given)."""
 
     role: str
     topic: str
     type: str
     type_hash: str = ""
     layout: tuple[str, ...] = ()
+    rate_hz: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -226,7 +233,11 @@ def _topic(role: str, raw: Any, key_format: str, origin: str) -> TopicSpec:
             raise ProfileError(f"{where}.layout {list(layout)!r} must list slots from {', '.join(STIFFNESS_SLOTS)}")
     elif "layout" in raw:
         raise ProfileError(f"{where}: 'layout' only applies to command.stiffness")
-    return TopicSpec(role, topic, typename, type_hash, layout)
+    rate_hz = raw.get("rate_hz", 0.0)
+    if "rate_hz" in raw and (not role.startswith("state.") or isinstance(rate_hz, bool)
+                             or not isinstance(rate_hz, (int, float)) or not 0.1 <= rate_hz <= 10000.0):
+        raise ProfileError(f"{where}.rate_hz {rate_hz!r} must be a state topic's publishing rate in [0.1, 10000] Hz")
+    return TopicSpec(role, topic, typename, type_hash, layout, float(rate_hz))
 
 
 def _parameters(raw: Any, key_format: str, origin: str) -> ParameterSpec:
