@@ -7,7 +7,11 @@ Each tick (``--rate`` Hz, default 100) the bridge
    ``plant/ctl/resume``, stale state, the policy's liveliness, command age) and then
    :func:`.safety.decide` what may reach the controller, given the latest
    ``impedance`` command (zero-order hold) and the limits,
-3. sends that to the controller's topics (or prints it with ``--dry-run``),
+3. sends that to the controller's topics (or prints it with ``--dry-run``), and for a
+   profile whose stiffness is a ROS parameter offers the stiffness to its
+   :class:`.parameters.ParameterSetter` (rate-limited ``set_parameters`` calls; a
+   rejected, undecodable or unanswered call latches a ``plant_fault`` hold and is
+   reported on ``events/plant``),
 4. publishes our ``state`` when a new, fresh robot sample arrived, and
    ``plant_status`` at ``--status-rate`` and whenever the hold reason changes.
 
@@ -43,7 +47,8 @@ from ilosa.errors import ConfigError
 from .. import schemas
 from ..runtime import Pacer, Plan, paced, resolve_argv, run_service
 from ..session import Node, SessionOptions
-from .profiles import Profile, load_profile, shipped_profiles
+from .parameters import ParameterFault, ParameterSetter
+from .profiles import Profile, load_profile, shipped_profiles, stiffness_slots
 from .ros_io import RosSide
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
 from .safety import Command, Measured, Output, SafetyLimits, decide, decode_command
@@ -80,6 +85,8 @@ class Bridge:
         self.node = Node("plant", opts, log, alive=False)  # alive below, once its handlers exist
         keys = self.node.keys
         self.ros = RosSide(self.node.session, config.profile, dry_run=config.dry_run, out=out, clock=clock)
+        self.params = None if config.profile.parameters is None else \
+            ParameterSetter(self.node.session, config.profile, dry_run=config.dry_run, out=out, clock=clock)
         self.state_port = self.node.sender(keys.state, "state")
         self.status_port = self.node.sender(keys.plant_status, "plant_status", block=True)
         self.event_port = self.node.sender(keys.events("plant"), "event", block=True)
@@ -121,6 +128,9 @@ class Bridge:
     def _on_resume(self, request: dict[str, Any]) -> dict[str, Any]:
         if self.config.hold_only:
             raise ConfigError("not resumed: the bridge was started with --hold-only and never forwards commands")
+        if self.params is not None and self.params.unresolved:
+            raise ConfigError(f"not resumed: the controller's stiffness is not set ({self.params.unresolved}); "
+                              "the bridge holds until a set_parameters call succeeds")
         with self._lock:
             self._resume_at = self._n_commands
         log.info("resume requested: commands after #%d may move the arm", self._resume_at)
@@ -151,6 +161,11 @@ class Bridge:
                                   state_age=None if measured is None else measured.age)
         out = decide(measured, command, self.config.limits, self._last_stiffness, dt, verdict)
         self.ros.send(out)
+        if self.params is not None:  # never stiffness alone: without a pose the controller keeps what it has
+            fault, first = self.params.step(None if out.pose is None else
+                                            stiffness_slots(out, self.config.profile.rotational_stiffness), now)
+            if fault is not None:
+                self._param_fault(fault, first, now)
         self._last_stiffness = out.stiffness
         with self._lock:
             self.counts["ticks"] += 1
@@ -161,6 +176,18 @@ class Bridge:
             self._publish_state(sample, out, now)
         self._report(out, now)
         return out
+
+    def _param_fault(self, fault: ParameterFault, first: bool, now: float) -> None:
+        """A stiffness that did not take effect latches a ``plant_fault`` hold: the arm holds at its measured
+        pose, and a resume is refused until a later call succeeds (the hold's own stiffness calls go on). The
+        first fault after a success is logged and sent as an event."""
+        self.hold.latch(HoldReason.PLANT_FAULT, f"controller stiffness not set: {fault.text}"[:240])
+        if not first:
+            return
+        log.error("controller parameters not set (%s): holding until a call succeeds and a resume", fault.text)
+        self._send(self.event_port, {"t": now, "source": "plant", "name": "controller_parameters_failed",
+                                     "detail": {"kind": fault.kind, "reason": fault.detail[:200],
+                                                "service": self.config.profile.parameters.service}}, "event")
 
     def _send(self, port: Any, msg: dict, what: str) -> bool:
         """Send ``msg``; a failure (a non-finite sample, a closed link) is counted and logged, never raised."""
@@ -190,7 +217,8 @@ class Bridge:
     def counters(self) -> dict[str, int]:
         with self._lock:
             counts = dict(self.counts)
-        return {**counts, **self.ros.counters(), **self.node.dropped.snapshot()}
+        params = {} if self.params is None else self.params.counters()
+        return {**counts, **self.ros.counters(), **params, **self.node.dropped.snapshot()}
 
     def _report(self, out: Output, now: float) -> None:
         code = out.hold_reason.split(":", 1)[0]
@@ -223,6 +251,8 @@ class Bridge:
             self._cmd_sub.undeclare()
         except Exception:  # already gone with a closed session
             pass
+        if self.params is not None:
+            self.params.close()
         self.ros.close()
         self.node.close()
 
@@ -273,6 +303,9 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan | int:
     if args.print_keys:
         for role, spec in config.profile.topics.items():
             print(f"{role:28s} {spec.topic:55s} {config.profile.key(role)}")  # the command's product
+        if config.profile.parameters is not None:
+            print(f"{'parameters (service)':28s} {config.profile.parameters.service:55s} "
+                  f"{config.profile.service_key()}")  # the command's product
         return 0
     return Plan(lambda opts: Bridge(opts, config), own_node=True, finish=lambda bridge: bridge.close(),
                 banner=f"ros2 bridge up: profile {config.profile.name} ({config.profile.key_format} keys)"
