@@ -50,9 +50,9 @@ REQUEST_TYPE = "rcl_interfaces/msg/SetParameters_Request"
 RESPONSE_TYPE = "rcl_interfaces/msg/SetParameters_Response"
 #: rcl_interfaces/msg/ParameterType.PARAMETER_DOUBLE
 PARAMETER_DOUBLE = 3
-#: how long Zenoh keeps an unanswered query open [s]: longer than any profile's timeout_s, so that a slow
-#: answer is judged by the bridge's clock (a ``timeout``), and an absent service by Zenoh (``no_answer``)
-ZENOH_TIMEOUT_S = 5.0
+#: how long Zenoh keeps an unanswered query open, in units of the profile's timeout_s: longer, so that the
+#: bridge's clock judges a slow answer first; a query Zenoh ends sooner found no service (``no_answer``)
+ZENOH_TIMEOUT_FACTOR = 2.0
 
 # rosbags' ROS 2 store holds the rcl_interfaces messages but not the service's request and response;
 # their definitions are those of rcl_interfaces/srv/SetParameters.srv (ros2/rcl_interfaces 2.2.0)
@@ -132,7 +132,8 @@ class ParameterFault:
 @dataclass
 class _Call:
     seq: int
-    t_sent: float
+    t_sent: float      # the caller's ``now`` [s]
+    t_clock: float     # self.clock() when sent [s]: the Zenoh callbacks have no ``now``
     values: tuple[tuple[str, float], ...]
     done: bool = False
 
@@ -179,7 +180,6 @@ class ParameterSetter:
         self.counts = collections.Counter()
         self._unresolved = ""
         self._ok_at_fault = 0
-        self._cancel = zenoh.CancellationToken()  # ends the queries still open when the bridge closes
         self._closed = False
 
     # -- the tick's side ---------------------------------------------------------------------------
@@ -192,7 +192,7 @@ class ParameterSetter:
             if not changed(dict(values), self._applied, self.spec.deadband):
                 return False
             self._seq += 1
-            call = _Call(self._seq, now, values)
+            call = _Call(self._seq, now, self.clock(), values)
             self._inflight, self._t_last = call, now
             self.counts["param_calls"] += 1
         try:
@@ -212,8 +212,8 @@ class ParameterSetter:
         try:
             self.session.get(self.key, zenoh.handlers.Callback(lambda reply: self._on_reply(call, reply),
                                                                lambda: self._on_done(call)),
-                             payload=payload, attachment=attachment, timeout=ZENOH_TIMEOUT_S,
-                             cancellation_token=self._cancel)
+                             payload=payload, attachment=attachment,
+                             timeout=ZENOH_TIMEOUT_FACTOR * self.spec.timeout_s)
         except Exception as exc:  # a closed session, a bad key: a fault, never a crash of the tick
             self._finish(call, ParameterFault("error", f"query not sent: {exc}", values))
         return True
@@ -266,10 +266,9 @@ class ParameterSetter:
             return {k: int(v) for k, v in self.counts.items()}
 
     def close(self) -> None:
-        """Cancel the queries still open (a silent service would otherwise hold the session's close)."""
+        """Send no more calls (a query still open ends by its Zenoh timeout, 2 timeout_s at most)."""
         with self._lock:
             self._closed = True
-        self._cancel.cancel()
 
     # -- the Zenoh side ------------------------------------------------------------------------------
     def _on_reply(self, call: _Call, reply: zenoh.Reply) -> None:
@@ -292,7 +291,11 @@ class ParameterSetter:
         self._finish(call, ParameterFault("rejected", "; ".join(refused)[:200], call.values) if refused else None)
 
     def _on_done(self, call: _Call) -> None:
-        self._finish(call, ParameterFault("no_answer", f"no service answered on {self.key}", call.values))
+        if self.clock() - call.t_clock >= self.spec.timeout_s:  # ended by Zenoh's timeout: still a timeout
+            self._finish(call, ParameterFault("timeout", f"no reply from {self.key} within "
+                                              f"{1e3 * self.spec.timeout_s:.0f} ms", call.values))
+        else:
+            self._finish(call, ParameterFault("no_answer", f"no service answered on {self.key}", call.values))
 
     def _finish(self, call: _Call, fault: ParameterFault | None) -> None:
         """Close ``call`` with its outcome; only its first outcome counts (a late reply, the final callback

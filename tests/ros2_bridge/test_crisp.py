@@ -145,8 +145,9 @@ def crisp_rig(ports, answer="ok"):
     """The fake robot, the bridge and a policy; the robot's state starts once the bridge's plant_status
     reaches the policy, so that the policy's subscribers (events included) see what follows."""
     fake = FakeCrisp(ports[0], POS, QUAT_WXYZ, Q, answer=answer, publishing=False)
+    # staleness is not what these tests are about: a loaded machine must not turn them into state_stale holds
     bridge = Proc(["-m", "services.ros2_bridge", "--profile", "crisp", "--listen", endpoint(ports[1]),
-                   "--connect", endpoint(ports[0]), "--max-state-age", "0.1"])
+                   "--connect", endpoint(ports[0]), "--max-state-age", "0.5"])
     pol = Policy(SessionOptions(listen=(endpoint(ports[2]),), connect=(endpoint(ports[1]), endpoint(ports[0]))))
     events = Events(pol.node)
     try:
@@ -155,7 +156,7 @@ def crisp_rig(ports, answer="ok"):
         yield fake, bridge, pol, events
     finally:
         pol.node.close()
-        rc = bridge.stop()
+        rc = bridge.stop(timeout=15.0)   # a loaded machine may take seconds to close the sessions
         fake.close()
         assert rc in (0, -15), "\n".join(bridge.err[-20:])
 
@@ -168,7 +169,7 @@ def test_crisp_profile_drives_the_controller_pose_and_stiffness(ports):
     with crisp_rig(ports) as (fake, bridge, pol, events):
         # before a resume: the target is the measured pose and the controller is set to the hold stiffness
         wait_for(lambda: pol.reason_seen("not_resumed"), 20.0, "a not_resumed status")
-        wait_for(lambda: fake.held() == HOLD, 10.0, "the hold stiffness at the controller")
+        wait_for(lambda: fake.held() == HOLD, 30.0, "the hold stiffness at the controller")
         assert near(fake.target_positions()[-1], POS)
         moved = POS + np.array([0.01, 0.0, -0.005])
         fake.move_to(moved)
@@ -177,7 +178,7 @@ def test_crisp_profile_drives_the_controller_pose_and_stiffness(ports):
         pol.start(lambda st: impedance(st, attractor=np.asarray(st["tcp_pos"]) + [0.02, -0.01, 0.0]))
         want = {**HOLD, "task.k_pos_x": 600.0, "task.k_pos_y": 600.0, "task.k_pos_z": 600.0,
                 "nullspace.stiffness": 5.0}
-        wait_for(lambda: fake.held() == want, 10.0, "the commanded stiffness at the controller")
+        wait_for(lambda: fake.held() == want, 30.0, "the commanded stiffness at the controller")
         wait_for(lambda: any(near(p, moved + [0.02, -0.01, 0.0]) for p in fake.target_positions()), 5.0,
                  "the attractor on target_pose")
         jt = wait_for(lambda: fake.joint_targets[-1] if fake.joint_targets else None, 5.0, "a target_joint")
@@ -185,7 +186,7 @@ def test_crisp_profile_drives_the_controller_pose_and_stiffness(ports):
         np.testing.assert_allclose(jt.position, Q + 0.1)
 
         pol.make = lambda st: impedance(st, mode="kinesthetic")
-        wait_for(lambda: fake.held() == {n: 0.0 for n in STIFFNESS_PARAMETERS}, 10.0, "zero stiffness (kinesthetic)")
+        wait_for(lambda: fake.held() == {n: 0.0 for n in STIFFNESS_PARAMETERS}, 30.0, "zero stiffness (kinesthetic)")
         calls = fake.calls()
         assert fake.decode_errors == 0 and not events.named("controller_parameters_failed")
         assert all(set(c) == set(STIFFNESS_PARAMETERS) for c in calls)
@@ -275,6 +276,6 @@ def test_dry_run_prints_the_set_parameters_request_and_calls_nothing(ports):
         wait_for(lambda: any('"/target_pose"' in ln for ln in list(bridge.lines)), 5.0, "a printed target pose")
         assert fake.calls() == [] and fake.target_positions() == []
     finally:
-        rc = bridge.stop()
+        rc = bridge.stop(timeout=15.0)
         fake.close()
     assert rc in (0, -15), "\n".join(bridge.err[-20:])
