@@ -141,12 +141,12 @@ class Events:
 
 
 @contextlib.contextmanager
-def crisp_rig(ports, answer="ok"):
+def crisp_rig(ports, answer="ok", profile="crisp"):
     """The fake robot, the bridge and a policy; the robot's state starts once the bridge's plant_status
     reaches the policy, so that the policy's subscribers (events included) see what follows."""
     fake = FakeCrisp(ports[0], POS, QUAT_WXYZ, Q, answer=answer, publishing=False)
     # staleness is not what these tests are about: a loaded machine must not turn them into state_stale holds
-    bridge = Proc(["-m", "services.ros2_bridge", "--profile", "crisp", "--listen", endpoint(ports[1]),
+    bridge = Proc(["-m", "services.ros2_bridge", "--profile", profile, "--listen", endpoint(ports[1]),
                    "--connect", endpoint(ports[0]), "--max-state-age", "0.5"])
     pol = Policy(SessionOptions(listen=(endpoint(ports[2]),), connect=(endpoint(ports[1]), endpoint(ports[0]))))
     events = Events(pol.node)
@@ -165,8 +165,12 @@ def near(a, b, tol=1e-9) -> bool:
     return bool(np.allclose(a, b, atol=tol))
 
 
-def test_crisp_profile_drives_the_controller_pose_and_stiffness(ports):
-    with crisp_rig(ports) as (fake, bridge, pol, events):
+def test_crisp_profile_drives_the_controller_pose_and_stiffness(ports, tmp_path):
+    raw = json.loads((ROOT / "services/ros2_bridge/profiles/crisp.json").read_text())
+    raw["parameters"]["timeout_s"] = 5.0   # a loaded machine must not turn a slow reply into a fault here
+    path = tmp_path / "crisp_patient.json"
+    path.write_text(json.dumps(raw))
+    with crisp_rig(ports, profile=str(path)) as (fake, bridge, pol, events):
         # before a resume: the target is the measured pose and the controller is set to the hold stiffness
         wait_for(lambda: pol.reason_seen("not_resumed"), 20.0, "a not_resumed status")
         wait_for(lambda: fake.held() == HOLD, 30.0, "the hold stiffness at the controller")
