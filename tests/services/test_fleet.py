@@ -1,0 +1,125 @@
+"""A fleet through Zenoh routers as real processes on 127.0.0.1 (multicast off, the shipped router configs):
+two robots through one router, each commanded only by its own policy, and one plant/policy pair across two
+routers linked router to router. The oracle is the library: every command must be what the robot's own model
+file answers at the state the command names (``state_seq``), and not what the other robot's would."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from ilosa import Policy
+from services.fleet import ROUTER_CONFIGS, Fleet, FleetConfig, Monitor, fleet_layout, make_models, robot_ids
+from services.launcher import free_ports
+from services.session import Node, SessionOptions
+
+from .procs import Inbox
+
+ANSWERS = 20  # impedance commands per robot, each checked against the oracle
+WAIT_S = 300.0  # bound on start-up plus ANSWERS commands per robot on a loaded 2-core machine
+
+
+def answered(monitor: Monitor, robot: str) -> list[tuple[dict, dict]]:
+    """(state, command) pairs of ``robot``: each impedance command with the state it names."""
+    with monitor._lock:
+        kept = list(monitor.kept[robot])
+    states = {m["seq"]: m for kind, m in kept if kind == "state"}
+    return [(states[m["state_seq"]], m) for kind, m in kept
+            if kind == "impedance" and m["mode"] == "impedance" and m["state_seq"] in states]
+
+
+def run_until_answered(cfg: FleetConfig, tmp_path) -> tuple[dict[str, list], list, dict, list]:
+    """Start the fleet, wait (bounded) for ANSWERS commands per robot, stop every process by its handle.
+    Returns the pairs per robot, the model files, the last plant status per robot and the sessions."""
+    models = make_models(tmp_path / "models", cfg.robots, cfg.scene)
+    specs, sessions, monitor_opts = fleet_layout(cfg, models, tmp_path)
+    with Fleet(specs, sessions, monitor_opts, log_dir=tmp_path / "logs") as fleet:
+        fleet.start()
+        monitor = Monitor(fleet.node.session, robot_ids(cfg.robots), keep=True)
+        try:
+            deadline = time.monotonic() + WAIT_S
+            while time.monotonic() < deadline:
+                assert not fleet.poll_failures(), fleet.tail(fleet.poll_failures()[0])
+                if all(len(answered(monitor, r)) >= ANSWERS for r in monitor.robots):
+                    break
+                time.sleep(0.1)
+            pairs = {r: answered(monitor, r) for r in monitor.robots}
+            statuses = {r: monitor.tally[r].status_last for r in monitor.robots}
+        finally:
+            monitor.close()
+    for robot, got in pairs.items():
+        assert len(got) >= ANSWERS, f"{robot}: {len(got)} commands answered within {WAIT_S:.0f} s"
+    assert monitor.malformed == 0
+    return pairs, models, statuses, sessions
+
+
+def check_own_policy(pairs: list[tuple[dict, dict]], own: Policy, others: list[Policy]) -> None:
+    for state, cmd in pairs:
+        x = np.asarray(state["tcp_pos"], dtype=float)
+        want = own.query(x)
+        np.testing.assert_allclose(cmd["attractor"], want.attractor, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(cmd["stiffness"], want.stiffness, rtol=0, atol=1e-9)
+        for other in others:  # the oracle tells the robots apart at this very state
+            assert np.max(np.abs(other.query(x).attractor - want.attractor)) > 1e-4
+
+
+def test_two_robots_through_one_router_each_commanded_only_by_its_own_policy(tmp_path):
+    cfg = FleetConfig(robots=2, routers=1)
+    pairs, models, statuses, _ = run_until_answered(cfg, tmp_path)
+    policies = [Policy.load(m) for m in models]
+    for i, robot in enumerate(robot_ids(2)):
+        check_own_policy(pairs[robot], policies[i], policies[:i] + policies[i + 1:])
+        assert statuses[robot]["counters"]["commands"] > 0  # the plant took commands (from its own prefix only)
+
+
+def test_a_plant_and_its_policy_across_two_linked_routers(tmp_path):
+    cfg = FleetConfig(robots=1, routers=2)
+    pairs, models, statuses, sessions = run_until_answered(cfg, tmp_path)
+    router_a, router_b, plant, policy = sessions
+    assert router_b.connect == router_a.listen and not router_a.connect  # linked router to router
+    assert plant.connect == router_a.listen and policy.connect == router_b.listen  # each on its own router
+    assert plant.mode == policy.mode == "client"
+    check_own_policy(pairs["r00"], Policy.load(models[0]), [])
+    # the plant, a client of router A only, applied commands from the policy, a client of router B only
+    assert statuses["r00"]["counters"]["commands"] >= ANSWERS // 2
+
+
+def _router_config(tmp_path, port: int | None) -> str:
+    """deploy/fleet/router-a.json5 with its listening port changed (or no listening endpoint at all)."""
+    text = ROUTER_CONFIGS[0].read_text()
+    assert '"tcp/127.0.0.1:7447"' in text
+    text = text.replace('"tcp/127.0.0.1:7447"', f'"tcp/127.0.0.1:{port}"' if port else "")
+    path = tmp_path / "router.json5"
+    path.write_text(text)
+    return str(path)
+
+
+def test_a_router_listens_where_its_config_file_says(tmp_path):
+    (port,) = free_ports(1)
+    proc = subprocess.Popen([sys.executable, "-m", "services.router", "--zenoh-config", _router_config(tmp_path, port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    try:
+        opts = SessionOptions(robot="r07", mode="client", connect=(f"tcp/127.0.0.1:{port}",))
+        with Node("a", opts) as sender, Node("b", opts) as receiver:
+            inbox = Inbox()
+            receiver.subscribe(receiver.keys.events_all, None, inbox)
+            port_ = sender.sender(sender.keys.events("a"), "event")
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and not inbox.snapshot():
+                port_.send({"t": 0.0, "source": "a", "name": "hello", "detail": {}})
+                time.sleep(0.1)
+            assert inbox.snapshot() and inbox.snapshot()[0][1]["name"] == "hello"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+
+
+def test_a_router_that_would_listen_nowhere_is_one_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "services.router", "--zenoh-config", _router_config(tmp_path, None)],
+                          capture_output=True, text=True, timeout=60)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "listens nowhere" in lines[0], proc.stderr
