@@ -145,6 +145,22 @@ class Fleet(Launcher):
     def options_for(self, index: int) -> SessionOptions:
         return self.sessions[index]
 
+    def stop(self, grace_s: float = 10.0) -> dict[str, int | None]:
+        """Stop the services (and the monitor) first, then the routers they leave through; the exit codes."""
+        everyone = self.running
+        is_router = {name: r.spec.module == "services.router" for name, r in everyone.items()}
+        codes: dict[str, int | None] = {}
+        try:
+            self.running = {n: r for n, r in everyone.items() if not is_router[n]}
+            codes.update(super().stop(grace_s))
+        finally:
+            self.running = {n: r for n, r in everyone.items() if is_router[n]}
+            try:
+                codes.update(super().stop(grace_s))
+            finally:
+                self.running = everyone
+        return codes
+
 
 def fleet_layout(cfg: FleetConfig, models: list[Path], folder: Path,
                  ports: list[int] | None = None) -> tuple[list[ServiceSpec], list[SessionOptions], SessionOptions]:

@@ -7,6 +7,11 @@ It prints which service listens where: connect a SpaceNavigator with
 ``ilosa teleop --device hidraw --connect <an endpoint>`` on the same machine.
 ``--port-base 7447`` puts the services on fixed ports 7447, 7448, ... in the
 order of ``--services`` (the supervisor's own session last).
+
+``ilosa up --robots N [--routers 2]`` runs a fleet instead: N simulated plants, each with its own policy
+server executing (``--load`` for every robot, else a synthetic demonstration each), under ``ilosa/r00/``,
+``ilosa/r01/``, ... through one ``ilosa router`` or two linked router to router (plants on the first,
+policies on the second; ``deploy/fleet/``). ``python -m services.fleet`` measures such a fleet.
 """
 
 from __future__ import annotations
@@ -84,6 +89,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "last (default: free ports)")
     parser.add_argument("--host", default="127.0.0.1",
                         help="address every service listens on (default: %(default)s, this machine only)")
+    f = parser.add_argument_group("fleet")
+    f.add_argument("--robots", type=int, default=None, metavar="N",
+                   help="a fleet of N plant/policy pairs under ilosa/r00/ ... through routers, instead of "
+                        "--services (default: none)")
+    f.add_argument("--routers", type=int, default=1, choices=(1, 2),
+                   help="with --robots: 1 router, or 2 linked (plants on one, policies on the other) "
+                        "(default: %(default)s)")
     g = parser.add_argument_group("zenoh")
     g.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id in every key (default: %(default)s)")
     g.add_argument("--zenoh-config", default=None, metavar="FILE",
@@ -99,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = stop_on_signals()
 
     def body() -> int:
+        if args.robots is not None:
+            return run_fleet(args, stop)
         specs = specs_for([n for n in args.services.split(",") if n], args)
         check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
         out = output_folder(args.out)
@@ -132,6 +146,53 @@ def main(argv: list[str] | None = None) -> int:
             launcher.stop()
 
     return guarded(log, body)
+
+
+def run_fleet(args: argparse.Namespace, stop) -> int:
+    """``--robots N``: start the fleet (:mod:`services.fleet`), say where everything is, supervise until Ctrl-C."""
+    import shutil
+
+    from .fleet import Fleet, FleetConfig, Monitor, fleet_layout, make_models, robot_ids, wait_ready
+
+    if args.services != "plant,policy,logger" or args.backend != "sim" or args.clock != "realtime":
+        raise ConfigError("--robots runs each robot's sim plant and policy in realtime: leave out --services, "
+                          "--backend and --clock")
+    cfg = FleetConfig(robots=args.robots, routers=args.routers, rate_hz=args.rate, scene=args.scene)
+    out = output_folder(args.out)
+    if args.load:
+        if not Path(args.load).is_file():
+            raise ConfigError(f"--load {args.load}: no such model file")
+        models = [out / "models" / f"{r}.npz" for r in robot_ids(cfg.robots)]
+        output_folder(out / "models")
+        for m in models:
+            shutil.copyfile(args.load, m)
+    else:
+        models = make_models(out / "models", cfg.robots, cfg.scene)
+    specs, sessions, monitor_opts = fleet_layout(cfg, models, out)
+    with Fleet(specs, sessions, monitor_opts, log_dir=out / "logs") as fleet:
+        fleet.start()
+        monitor = Monitor(fleet.node.session, robot_ids(cfg.robots))
+        try:
+            wait_ready(fleet, monitor, 600.0, stop)
+            if stop.is_set():
+                return EXIT_OK
+            routers = [" ".join(o.listen) for o in sessions if o.mode == "router"]
+            log.info("fleet up: %d robots (%s) through %s; logs in %s; Ctrl-C stops everything\n"
+                     "  connect another program with --mode client --connect %s --robot r00",
+                     cfg.robots, ", ".join(robot_ids(cfg.robots)), " linked to ".join(reversed(routers)),
+                     out / "logs", routers[0])
+            while not stop.is_set():
+                failed = fleet.poll_failures()
+                if failed:
+                    log.error("%s exited; stopping everything. %s", failed[0], fleet.tail(failed[0]))
+                    return EXIT_FAILED
+                stop.wait(0.2)
+            return EXIT_OK
+        except RuntimeError as exc:
+            log.error("%s", exc)
+            return EXIT_FAILED
+        finally:
+            monitor.close()
 
 
 if __name__ == "__main__":

@@ -5,10 +5,12 @@ file answers at the state the command names (``state_seq``), and not what the ot
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -123,3 +125,32 @@ def test_a_router_that_would_listen_nowhere_is_one_line(tmp_path):
                           capture_output=True, text=True, timeout=60)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "listens nowhere" in lines[0], proc.stderr
+
+
+def test_up_robots_runs_a_fleet_and_stops_every_process(tmp_path):
+    err = tmp_path / "up.err"
+    with open(err, "w") as stream:
+        proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--robots", "2", "--out", str(tmp_path / "up")],
+                                stdout=subprocess.DEVNULL, stderr=stream, start_new_session=True)
+    try:
+        deadline = time.monotonic() + WAIT_S
+        while time.monotonic() < deadline and "fleet up" not in err.read_text():
+            assert proc.poll() is None, err.read_text()
+            time.sleep(0.1)
+        text = err.read_text()
+        assert "fleet up: 2 robots (r00, r01)" in text, text
+        router = text.split("--connect ")[1].split()[0]
+        pids = [int(line.split("(pid ")[1].rstrip(")")) for line in text.splitlines() if "started " in line]
+        assert len(pids) == 5  # the router, two plants, two policies
+        with Node("probe", SessionOptions(robot="r01", mode="client", connect=(router,))) as node:
+            inbox = Inbox()
+            node.subscribe(node.keys.cmd_impedance, "impedance", inbox)
+            inbox.wait_for(lambda _k, m: m["mode"] == "impedance", timeout=60)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=60) == 0
+        for pid in pids:  # every service the fleet started has exited (and was reaped by it)
+            assert not Path(f"/proc/{pid}").exists() or "Z" in Path(f"/proc/{pid}/stat").read_text().split(")")[1][:3]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
