@@ -14,7 +14,8 @@ clock) and prints one row per N:
 - commands/s per robot (mean over robots, and the slowest robot);
 - **in deadline**: the share of the states published in the window that were answered by a command
   (``state_seq`` = the state's ``seq``) within one period 1/rate of the state's arrival, i.e. before the
-  next state is due; a state never answered is a miss;
+  next state is due; a state never answered is a miss; **within hold timeout**: the same share with the
+  plants' ``--cmd-timeout`` (50 ms) as the deadline;
 - state→command latency p50 and p99 [ms] (first answer to each state; with two routers it includes the
   two crossings of the link);
 - the plants' safe holds (a command later than ``--cmd-timeout``, 50 ms of wall time, holds the arm) and
@@ -327,7 +328,7 @@ def summarise(cfg: FleetConfig, monitor: Monitor, window_s: float, cpu: dict[str
     """One table row from the monitor's tallies and the CPU seconds used per process in the window."""
     period = cfg.period_s
     latencies: list[float] = []
-    states = in_time = 0
+    states = in_time = in_timeout = 0
     rates = []
     holds = overruns = 0
     with monitor._lock:
@@ -338,6 +339,7 @@ def summarise(cfg: FleetConfig, monitor: Monitor, window_s: float, cpu: dict[str
                 if answer is not None:
                     latencies.append(answer - at)
                     in_time += answer - at <= period
+                    in_timeout += answer - at <= cfg.cmd_timeout_s
             rates.append(t.commands / window_s)
             holds += counter_delta(t.status_first, t.status_last, "counters", "safe_holds")
             overruns += counter_delta(t.policy_first, t.policy_last, "overruns")
@@ -350,6 +352,7 @@ def summarise(cfg: FleetConfig, monitor: Monitor, window_s: float, cpu: dict[str
     return {"robots": cfg.robots, "routers": cfg.routers, "rate_hz": cfg.rate_hz,
             "cmd_rate_mean": statistics.fmean(rates), "cmd_rate_min": min(rates), "states": states,
             "in_deadline_pct": 100.0 * in_time / states if states else math.nan,
+            "in_timeout_pct": 100.0 * in_timeout / states if states else math.nan,
             "p50_ms": 1e3 * percentile(latencies, 0.5), "p99_ms": 1e3 * percentile(latencies, 0.99),
             "safe_holds": holds, "overruns": overruns, "malformed": monitor.malformed,
             "cpu_plant_pct": share("plant"), "cpu_policy_pct": share("policy"),
@@ -357,13 +360,14 @@ def summarise(cfg: FleetConfig, monitor: Monitor, window_s: float, cpu: dict[str
             "cpu_monitor_pct": 100.0 * cpu.get("monitor", math.nan) / window_s, "load_1min": os.getloadavg()[0]}
 
 
-HEADER = ("| N | routers | commands/s per robot (slowest) | in deadline % | state→command p50 / p99 [ms] | "
+HEADER = ("| N | routers | commands/s per robot (slowest) | in deadline % | within hold timeout % | "
+          "state→command p50 / p99 [ms] | "
           "safe holds | policy overruns | CPU plant / policy / routers / monitor [% core] | load 1 min |")
 
 
 def format_row(row: dict[str, Any]) -> str:
     return (f"| {row['robots']} | {row['routers']} | {row['cmd_rate_mean']:.1f} ({row['cmd_rate_min']:.1f}) | "
-            f"{row['in_deadline_pct']:.2f} | {row['p50_ms']:.2f} / {row['p99_ms']:.2f} | {row['safe_holds']} | "
+            f"{row['in_deadline_pct']:.2f} | {row['in_timeout_pct']:.2f} | {row['p50_ms']:.2f} / {row['p99_ms']:.2f} | {row['safe_holds']} | "
             f"{row['overruns']} | {row['cpu_plant_pct']:.1f} / {row['cpu_policy_pct']:.1f} / "
             f"{row['cpu_routers_pct']:.1f} / {row['cpu_monitor_pct']:.1f} | {row['load_1min']:.2f} |")
 
@@ -454,7 +458,7 @@ def main(argv: list[str] | None = None) -> int:
         out = output_folder(args.out) if args.out else Path(tempfile.mkdtemp(prefix="ilosa-fleet-"))
         print(f"Fleet at {args.rate:g} Hz, {args.seconds:g} s windows, {os.cpu_count()} cores; "
               f"load average at start {os.getloadavg()[0]:.2f}", flush=True)
-        print(HEADER + "\n" + "|---" * 10 + "|", flush=True)
+        print(HEADER + "\n" + "|---" * HEADER.count(" | ") + "|---|", flush=True)
         for cfg in configs:
             folder = out / f"n{cfg.robots}-routers{cfg.routers}"
             try:

@@ -10,12 +10,14 @@ import signal
 import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
 import numpy as np
 
 from ilosa import Policy
-from services.fleet import ROUTER_CONFIGS, Fleet, FleetConfig, Monitor, fleet_layout, make_models, robot_ids
+from services.fleet import (ROUTER_CONFIGS, Fleet, FleetConfig, Monitor, fleet_layout, make_models, robot_ids,
+                            summarise)
 from services.launcher import free_ports
 from services.session import Node, SessionOptions
 
@@ -154,3 +156,28 @@ def test_up_robots_runs_a_fleet_and_stops_every_process(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=5)
+
+
+class _NoSession:
+    """Stands in for a Zenoh session: the monitor's arithmetic is fed by hand."""
+
+    def declare_subscriber(self, _key, _callback):
+        return types.SimpleNamespace(undeclare=lambda: None)
+
+
+def test_the_deadline_share_counts_late_and_unanswered_states_as_misses():
+    monitor = Monitor(_NoSession(), ["r00"])
+    monitor._note("r00", "state", {"seq": 0}, -1.0)  # before the window: not counted
+    monitor.start_window()
+    for kind, msg, at in [("state", {"seq": 1}, 0.000), ("impedance", {"state_seq": 1, "mode": "impedance"}, 0.004),
+                          ("state", {"seq": 2}, 0.010), ("impedance", {"state_seq": 2, "mode": "impedance"}, 0.025),
+                          ("state", {"seq": 3}, 0.020),  # never answered
+                          ("impedance", {"state_seq": 1, "mode": "impedance"}, 0.030),  # a second answer to 1
+                          ("state", {"seq": 4}, 0.030), ("impedance", {"state_seq": 4, "mode": "impedance"}, 0.090)]:
+        monitor._note("r00", kind, msg, at)
+    row = summarise(FleetConfig(robots=1, rate_hz=100.0, cmd_timeout_s=0.05), monitor, window_s=2.0, cpu={})
+    assert row["states"] == 4
+    assert row["in_deadline_pct"] == 25.0  # state 1 (4 ms); 2 is 15 ms late, 3 unanswered, 4 takes 60 ms
+    assert row["in_timeout_pct"] == 50.0  # states 1 and 2 within 50 ms
+    assert row["cmd_rate_mean"] == 2.0  # 4 commands in 2 s
+    assert abs(row["p50_ms"] - 15.0) < 1e-9 and abs(row["p99_ms"] - 60.0) < 1e-9  # of 4, 15, 60 ms
