@@ -42,6 +42,17 @@ def test_crisp_profile_streams_the_pose_and_sets_stiffness_as_parameters():
     SafetyLimits.from_mapping(p.safety)
 
 
+def test_wrench_sign_and_state_rates_per_profile():
+    # ours is the environment's force on the robot: franka_ros2's external_wrench_in_base_frame is libfranka's
+    # O_F_ext_hat_K (robot on environment), human_friendly's /force_torque_ext is its negation already
+    assert load_profile("franka_ros2_cartesian_impedance").f_ext_sign == -1.0
+    assert load_profile("human_friendly").f_ext_sign == 1.0
+    # franka_ros's joint_state_publisher runs at 30 Hz: the profile says so, for the per-topic freshness
+    assert load_profile("human_friendly").spec("state.joint_states").rate_hz == 30.0
+    assert "a41a16407bbf5ee3063cffc9eaa5524a69f32033" in load_profile("human_friendly").description
+    assert load_profile("franka_ros2_cartesian_impedance").description.startswith("POSITION-OVERWRITING")
+
+
 def test_parameter_service_keys_follow_the_key_format():
     raw = raw_shipped("crisp")
     raw["key_prefix"] = "lab/fr3"
