@@ -92,7 +92,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f = parser.add_argument_group("fleet")
     f.add_argument("--robots", type=int, default=None, metavar="N",
                    help="a fleet of N plant/policy pairs under ilosa/r00/ ... through routers, instead of "
-                        "--services (default: none)")
+                        "--services; --port-base puts the router(s) on PORT, PORT+1 (default: none)")
     f.add_argument("--routers", type=int, default=1, choices=(1, 2),
                    help="with --robots: 1 router, or 2 linked (plants on one, policies on the other) "
                         "(default: %(default)s)")
@@ -154,10 +154,16 @@ def run_fleet(args: argparse.Namespace, stop) -> int:
 
     from .fleet import Fleet, FleetConfig, Monitor, fleet_layout, make_models, robot_ids, wait_ready
 
-    if args.services != "plant,policy,logger" or args.backend != "sim" or args.clock != "realtime":
-        raise ConfigError("--robots runs each robot's sim plant and policy in realtime: leave out --services, "
-                          "--backend and --clock")
+    if args.services != "plant,policy,logger" or args.backend != "sim" or args.clock != "realtime" \
+            or args.robot != DEFAULT_ROBOT or args.zenoh_config:
+        raise ConfigError("--robots runs each robot's sim plant and policy in realtime under ilosa/r00/ ...: "
+                          "leave out --services, --backend, --clock, --robot and --zenoh-config")
     cfg = FleetConfig(robots=args.robots, routers=args.routers, rate_hz=args.rate, scene=args.scene)
+    ports = None
+    if args.port_base is not None:  # the routers on PORT (and PORT+1), so that others find them
+        if not 1 <= args.port_base <= 65535 - cfg.routers:
+            raise ConfigError(f"--port-base {args.port_base} outside [1, {65535 - cfg.routers}]")
+        ports = [args.port_base + i for i in range(cfg.routers)]
     out = output_folder(args.out)
     if args.load:
         if not Path(args.load).is_file():
@@ -168,7 +174,7 @@ def run_fleet(args: argparse.Namespace, stop) -> int:
             shutil.copyfile(args.load, m)
     else:
         models = make_models(out / "models", cfg.robots, cfg.scene)
-    specs, sessions, monitor_opts = fleet_layout(cfg, models, out)
+    specs, sessions, monitor_opts = fleet_layout(cfg, models, out, ports)
     with Fleet(specs, sessions, monitor_opts, log_dir=out / "logs") as fleet:
         fleet.start()
         monitor = Monitor(fleet.node.session, robot_ids(cfg.robots))

@@ -131,8 +131,10 @@ def test_a_router_that_would_listen_nowhere_is_one_line(tmp_path):
 
 def test_up_robots_runs_a_fleet_and_stops_every_process(tmp_path):
     err = tmp_path / "up.err"
+    (port,) = free_ports(1)
     with open(err, "w") as stream:
-        proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--robots", "2", "--out", str(tmp_path / "up")],
+        proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--robots", "2", "--port-base", str(port),
+                                 "--out", str(tmp_path / "up")],
                                 stdout=subprocess.DEVNULL, stderr=stream, start_new_session=True)
     try:
         deadline = time.monotonic() + WAIT_S
@@ -142,6 +144,7 @@ def test_up_robots_runs_a_fleet_and_stops_every_process(tmp_path):
         text = err.read_text()
         assert "fleet up: 2 robots (r00, r01)" in text, text
         router = text.split("--connect ")[1].split()[0]
+        assert router == f"tcp/127.0.0.1:{port}"  # where --port-base put the router
         pids = [int(line.split("(pid ")[1].rstrip(")")) for line in text.splitlines() if "started " in line]
         assert len(pids) == 5  # the router, two plants, two policies
         with Node("probe", SessionOptions(robot="r01", mode="client", connect=(router,))) as node:
@@ -181,3 +184,12 @@ def test_the_deadline_share_counts_late_and_unanswered_states_as_misses():
     assert row["in_timeout_pct"] == 50.0  # states 1 and 2 within 50 ms
     assert row["cmd_rate_mean"] == 2.0  # 4 commands in 2 s
     assert abs(row["p50_ms"] - 15.0) < 1e-9 and abs(row["p99_ms"] - 60.0) < 1e-9  # of 4, 15, 60 ms
+
+
+def test_up_robots_with_options_it_cannot_honour_is_one_line(tmp_path):
+    for extra in (["--services", "plant"], ["--robot", "x"], ["--clock", "lockstep"], ["--robots", "0"]):
+        proc = subprocess.run([sys.executable, "-m", "services.cli", "up", "--robots", "2", *extra,
+                               "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1, (extra, proc.stderr)
+    assert not (tmp_path / "logs").exists()  # nothing was started
