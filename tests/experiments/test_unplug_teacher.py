@@ -127,6 +127,42 @@ def test_marks_the_goal_once_and_finishes_after_a_clean_round():
     assert "session_finished" in notes
 
 
+def _session_that_stops_short_after_the_label(config, short_m, limit=8000):
+    """Round 1: the plug sticks until pulled, then the arm is at the goal (labelled there); later rounds the
+    arm comes to rest ``short_m`` [m] from the goal. Returns the teacher and the feedback of rounds >= 2."""
+    teacher = UnplugTeacher(SCENE, config)
+    _, _, t = run_demo(teacher)
+    goal = np.asarray(SCENE["goal"])
+    rest = goal + np.array([short_m, 0.0, 0.0])
+    pulled, later = False, []
+    for _ in range(limit):
+        t += 0.01
+        if teacher.round <= 1:
+            pulled = pulled or (teacher.phase == "executing" and bool(teacher.round_messages))
+            a = teacher.step(obs(t, goal if pulled else START, seated=not pulled))
+        else:
+            a = teacher.step(obs(t, rest, seated=False))
+            if np.any(a.feedback):
+                later.append(np.asarray(a.feedback))
+        if teacher.finished:
+            break
+    return teacher, later
+
+
+def test_an_arm_at_rest_within_the_tolerance_after_the_label_is_left_alone():
+    """Once the goal is labelled, an arm that stops 1.5 cm off (inside the 3 cm task tolerance) is done: no
+    correction, the round is clean and ends the session; a stricter person would have nudged it."""
+    teacher, later = _session_that_stops_short_after_the_label(UnplugTeacherConfig(), 0.015)
+    assert teacher.rounds[0].feedback and teacher.goal_marked
+    assert later == [] and teacher.finished and teacher.success and len(teacher.rounds) == 2
+    assert teacher.rounds[-1].goal_error_seen == pytest.approx(0.015)
+    strict, later = _session_that_stops_short_after_the_label(UnplugTeacherConfig(accept_radius=0.005), 0.015)
+    assert later, "a person content only within 5 mm corrects an arm 15 mm off"
+    assert all(float(p[0]) < 0 for p in later)  # back toward the goal
+    outside, later = _session_that_stops_short_after_the_label(UnplugTeacherConfig(), 0.04)
+    assert later, "an arm outside the task's tolerance is still corrected"
+
+
 def test_gives_up_after_the_round_limit():
     teacher = UnplugTeacher(SCENE, UnplugTeacherConfig(max_rounds=2, round_timeout_s=1.0))
     _, _, t = run_demo(teacher)
@@ -143,3 +179,5 @@ def test_config_is_validated():
         UnplugTeacherConfig(pull_deflection=1.5)
     with pytest.raises(ConfigError, match="goal"):
         UnplugTeacher({"socket_axis": [0, 0, 1]})
+    with pytest.raises(ConfigError, match="accept_radius"):
+        UnplugTeacherConfig(accept_radius=0.0)

@@ -50,6 +50,12 @@ class UnplugTeacherConfig:
       different heights); empty for one demonstration at ``via_height``.
     leave_distance: a person also steps in when the arm, having come closer, drifts away from the goal
       again by more than this [m] (it is moving, so waiting for it to stop would let it wander off).
+    accept_radius: once the goal is labelled, an arm that stops (or creeps) closer to the goal than this [m]
+      has done the task (the paper's people corrected until the goal was reached within 3 cm), so the
+      person leaves it alone and waits for it to settle. Correcting it there anyway is what made the earlier
+      teacher need up to six rounds: a nudge at the labelled goal point falls on an axis the label made
+      stiff, the force-preserving rule turns it into a stiffness change (softer, since the nudge shortens
+      the attractor distance) and the next execution overshoots.
     variation, seed: a person never moves the same way twice: demonstration speeds, arc and dwell
       vary by up to ±``variation`` (relative), drawn from ``seed``.
     """
@@ -81,11 +87,12 @@ class UnplugTeacherConfig:
     seed: int = 0
     dwell_s: float = 1.0
     leave_distance: float = 0.03
+    accept_radius: float = 0.03
 
     def __post_init__(self) -> None:
         require_positive(self, ("feedback_hz", "device_scale", "stuck_speed", "patience_s", "goal_tolerance", "mark_radius",
                      "settle_s", "round_timeout_s", "hand_stiffness", "pull_speed", "carry_speed",
-                     "pull_distance", "dwell_s", "leave_distance"))
+                     "pull_distance", "dwell_s", "leave_distance", "accept_radius"))
         for name in ("pull_deflection", "push_deflection"):
             if not 0 < getattr(self, name) <= 1:
                 raise ConfigError(f"UnplugTeacherConfig.{name}={getattr(self, name)} must be in (0, 1]")
@@ -273,7 +280,8 @@ class UnplugTeacher(Teacher):
         # it got close and is now drifting off: a person steps in as they would for a stopped arm
         leaving = not seated and dist > self._closest + c.leave_distance and dist > self._prev_dist
         self._prev_dist = dist
-        if (slow_for >= c.patience_s or leaving) and waited and device_tick:
+        content = self.goal_marked and not seated and dist < c.accept_radius  # done: no correction needed
+        if (slow_for >= c.patience_s or leaving) and waited and device_tick and not content:
             self.round_feedback = True
             self._burst_end = t
             if seated:  # the plug does not come out: pull along the socket axis until it does
