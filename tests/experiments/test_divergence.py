@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from sim_bridge.disturbance import RandomForce
-from services.experiments.disturbance.divergence import DisturbedTrace, disturbance_forces, summarise
+from services.experiments.disturbance.divergence import DisturbedTrace, disturbance_forces, scan_summary, summarise
 
 
 def _trace(variance, force=None):
@@ -41,6 +41,15 @@ def test_the_reconstructed_pushes_are_the_plants_draws():
     for k in range(7):
         in_period = (t >= 0.5 + 0.2 * k - 1e-9) & (t < 0.5 + 0.2 * (k + 1) - 1e-9)
         assert np.all(F[in_period] == draws[k]), k
+
+
+def test_a_scan_names_the_seeds_that_escape_with_the_prior():
+    rows = [{"seed": 3, "with_prior": 0.02, "without_prior": 0.5}, {"seed": 4, "with_prior": 0.4, "without_prior": 0.6},
+            {"seed": 5, "with_prior": 0.03, "without_prior": 0.05}]
+    s = scan_summary(rows)
+    assert s["diverged_with_prior"] == [4] and s["diverged_without_prior"] == 2 and s["runs"] == 3
+    assert s["mean_with_prior_m"] == 0.15 and s["median_with_prior_m"] == 0.03
+    assert s["ratio_without_over_with"] == round((1.15 / 3) / 0.15, 2)
 
 
 @pytest.mark.slow

@@ -17,6 +17,10 @@ zero beyond; and where Σ/Σ_max > θ = 0.99 the stiffness is modulated to zero.
 the peak faster than f_stable and the impedance can brake it leaves the hand limp in a region where nothing
 pulls it back: the run diverges. The summary gives the moment the hand left the furrow (Σ/Σ_max first above
 0.5), the largest prior force before it, and the pushes just before it.
+
+``--scan 20-39`` instead runs each seed's teaching and both disturbed executions in one process and prints the
+experiment's goal errors (mean over the last 2 s, :mod:`.analysis`), which seeds escape with the prior, the
+means and their ratio: a block of seeds without the four processes of ``ilosa experiment disturbance``.
 """
 
 from __future__ import annotations
@@ -85,17 +89,27 @@ def disturbance_forces(seed: int, start: float, t: np.ndarray, mean: float = 10.
     return out
 
 
-def trace_run(seed: int, variant: str = "with_prior") -> DisturbedTrace:
-    """Teach for ``seed`` and execute the taught policy under the disturbance, in one process."""
-    from ilosa import Policy, PolicyConfig
+def teach(seed: int):
+    """The disturbance experiment's teaching session for ``seed``, in one process (its ``SessionResult``)."""
+    from ilosa import PolicyConfig
 
     from ..inprocess import run_session
     from ..registry import experiment, make_teacher
 
     spec = experiment("disturbance").spec
-    taught = run_session(spec.scene, lambda info: make_teacher(spec.task, info, {**spec.teacher_config, "seed": seed}),
-                         policy_config=PolicyConfig.from_dict(dict(spec.policy_config)), seed=seed,
-                         record_trace=False)
+    return run_session(spec.scene, lambda info: make_teacher(spec.task, info, {**spec.teacher_config, "seed": seed}),
+                       policy_config=PolicyConfig.from_dict(dict(spec.policy_config)), seed=seed, record_trace=False)
+
+
+def execute(taught, seed: int, variant: str):
+    """Execute the policy ``taught`` learned, saved and loaded as the experiment does, under the disturbance;
+    returns the executed policy and the execution's ``SessionResult``."""
+    from ilosa import Policy
+
+    from ..inprocess import run_session
+    from ..registry import experiment, make_teacher
+
+    spec = experiment("disturbance").spec
     with tempfile.TemporaryDirectory() as d:  # the experiment executes the saved model, so do the same
         taught.session.policy.save(Path(d) / "model.npz")
         policy = Policy.load(Path(d) / "model.npz")
@@ -103,6 +117,43 @@ def trace_run(seed: int, variant: str = "with_prior") -> DisturbedTrace:
     policy.configure_execution_inplace(**{**d.policy_config, "use_stabilisation": variant == "with_prior"})
     res = run_session(spec.scene, lambda info: make_teacher(d.task, info, {**d.teacher_config, "seed": seed}),
                       policy_config=policy.config, seed=seed, policy=policy)
+    return policy, res
+
+
+def scan(seeds: list[int]) -> list[dict]:
+    """For each seed, the experiment's goal errors with and without the prior, in one process (the same
+    numbers as ``ilosa experiment disturbance``: the analysis of :mod:`.analysis` on the in-process trace)."""
+    from ..recording import from_trace
+    from .analysis import disturbed_goal_error
+
+    rows = []
+    for seed in seeds:
+        taught = teach(seed)
+        row: dict = {"seed": seed, "teach_success": bool(taught.metrics["success"]),
+                     "teach_feedback_time_s": round(float(taught.metrics["feedback_time_s"]), 2)}
+        for variant in ("with_prior", "without_prior"):
+            _, res = execute(taught, seed, variant)
+            row[variant] = round(disturbed_goal_error(from_trace(res.trace))["goal_error_m"], 4)
+        rows.append(row)
+    return rows
+
+
+def scan_summary(rows: list[dict]) -> dict:
+    """Means, median and divergence counts of :func:`scan` rows (diverged: mean error above 0.1 m)."""
+    from .analysis import DIVERGED_M
+
+    w = np.array([r["with_prior"] for r in rows])
+    wo = np.array([r["without_prior"] for r in rows])
+    return {"runs": len(rows), "mean_with_prior_m": round(float(w.mean()), 4),
+            "median_with_prior_m": round(float(np.median(w)), 4), "mean_without_prior_m": round(float(wo.mean()), 4),
+            "ratio_without_over_with": round(float(wo.mean() / max(w.mean(), 1e-12)), 2),
+            "diverged_with_prior": [r["seed"] for r in rows if r["with_prior"] > DIVERGED_M],
+            "diverged_without_prior": int(np.sum(wo > DIVERGED_M))}
+
+
+def trace_run(seed: int, variant: str = "with_prior") -> DisturbedTrace:
+    """Teach for ``seed`` and execute the taught policy under the disturbance, in one process."""
+    policy, res = execute(teach(seed), seed, variant)
     tr = res.trace.arrays()
     start = next(t for t, source, name, _ in res.trace.events if name == "disturbance_on")
     cmds = [policy.query(x) for x in tr["tcp_pos"]]  # the policy takes no feedback while disturbed
@@ -188,7 +239,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=18, help="the run's seed (default: 18, one that escapes)")
     ap.add_argument("--variant", choices=("with_prior", "without_prior"), default="with_prior")
     ap.add_argument("--out", type=Path, default=Path("out/divergence"), help="folder of the figure")
+    ap.add_argument("--scan", metavar="SEEDS", help="instead: which runs of these seeds (e.g. 20-39) escape; one "
+                    "JSON line per seed, then a summary")
     args = ap.parse_args(argv)
+    if args.scan:
+        from ..unplug.breakdown import seeds_arg
+
+        rows = []
+        for seed in seeds_arg(args.scan):
+            rows.extend(scan([seed]))
+            print(json.dumps(rows[-1]), flush=True)
+        print(json.dumps({"summary": scan_summary(rows)}))
+        return 0
     tr = trace_run(args.seed, args.variant)
     fig = plot(tr, args.out / f"divergence_seed{args.seed}.png")
     print(json.dumps({**summarise(tr), "figure": str(fig)}))
