@@ -19,10 +19,17 @@ diagonalisation" of Albu-Schaeffer et al., ICRA 2003): with the Cholesky factor
 which decouples ``Lambda a + D v + K e = 0`` into critically damped modes
 (zeta = 1). One 6x6 Cholesky, one triangular inverse and one 6x6 symmetric
 eigendecomposition per step, called straight through LAPACK, with no explicit
-inverse of ``Lambda^-1`` or of ``M``. Torque limits are enforced by the motors'
-control range (MuJoCo clamps ``ctrl``); :func:`clip_torque` reports the same clip.
-The caller supplies ``X = J M^-1`` (6, n) (from ``mj_solveM``), so
-``J M^-1 tau_0 = X tau_0`` needs no second solve.
+inverse of ``Lambda^-1`` or of ``M``; every product goes into a buffer made once.
+Torque limits are enforced by the motors' control range (MuJoCo clamps ``ctrl``);
+:func:`clip_torque` reports the same clip. The caller supplies ``X = J M^-1`` (6, n)
+(from ``mj_solveM``), so ``J M^-1 tau_0 = X tau_0`` needs no second solve.
+
+The order of the floating-point operations is part of the behaviour: a zero
+stiffness (kinesthetic mode) gives ``w^2 = 0`` computed as round-off (~1e-13 of
+``|S|``), which ``sqrt`` turns into a damping of ~1e-7 that depends on the last
+bit of every input, so a rearranged but equivalent formula (e.g. one ``dsygv``
+for the whole generalised problem, 2x faster) moves recorded trajectories by
+~1e-8 and the experiments' metrics beyond 1e-9. Speed-ups here keep the bits.
 """
 
 from __future__ import annotations
@@ -44,7 +51,15 @@ class CartesianImpedance:
     def __init__(self, damping_ratio: float = 1.0) -> None:
         self.zeta2 = 2.0 * float(damping_ratio)
         self._lam_inv = np.empty((6, 6))
+        self._ctk = np.empty((6, 6))
+        self._s = np.empty((6, 6))
+        self._p = np.empty((6, 6))
         self._rhs = np.empty((2, 6))
+        self._twist, self._xtau0 = self._rhs
+        self._a = np.empty((2, 6))
+        self._pv, self._pxtau0 = self._a
+        self._wrench = np.empty(6)
+        self._pg = np.empty(6)
 
     def torque(
         self,
@@ -81,21 +96,20 @@ class CartesianImpedance:
             raise NumericalError(
                 f"J M^-1 J^T is not positive definite (dpotrf info {info}): the arm is at a singularity")
         cinv, _ = lapack.dtrtri(c, lower=1)
-        w2, vecs, info = lapack.dsyev((c.T * k6) @ c)
+        w2, vecs, info = lapack.dsyev(np.dot(np.multiply(c.T, k6, out=self._ctk), c, out=self._s))
         if info != 0:
             raise NumericalError(f"eigendecomposition of C^T K C failed (dsyev info {info})")
-        p = cinv.T @ vecs
-        rhs = self._rhs
-        rhs[0] = twist
-        np.dot(x, tau0, out=rhs[1])
-        a = rhs @ p  # rows: P^T v, P^T J M^-1 tau0
+        p = np.dot(cinv.T, vecs, out=self._p)
+        self._twist[:] = twist
+        np.dot(x, tau0, out=self._xtau0)
+        np.dot(self._rhs, p, out=self._a)  # rows: P^T v, P^T J M^-1 tau0
         np.abs(w2, out=w2)  # eigenvalues of a PSD matrix; clears -0 and round-off
         np.sqrt(w2, out=w2)
         w2 *= self.zeta2
-        w2 *= a[0]
-        w2 += a[1]
-        wrench = k6 * err
-        wrench -= p @ w2
+        w2 *= self._pv
+        w2 += self._pxtau0
+        wrench = np.multiply(k6, err, out=self._wrench)
+        wrench -= np.dot(p, w2, out=self._pg)
         if d_extra is not None:
             wrench -= d_extra * twist
         tau = jac.T @ wrench

@@ -27,7 +27,7 @@ from .errors import SceneError, SimulationError
 from .ik import solve_ik
 from .kinematics import READY_Q
 from .model import build_model
-from .scenes import SCENES, make_scene
+from .scenes import SCENES, Scene, make_scene
 from .state import PlantState
 
 log = logging.getLogger(__name__)
@@ -63,13 +63,18 @@ class PandaSim:
         acontig = np.array_equal(h.actuators, np.arange(h.actuators[0], h.actuators[0] + 7))
         self._acts = slice(int(h.actuators[0]), int(h.actuators[0]) + 7) if acontig else h.actuators
         self._jac = np.zeros((6, nv))
+        self._jacp, self._jacr = self._jac[:3], self._jac[3:]
         self._x = np.zeros((6, nv))
+        self._twist = np.zeros(6)
         self._tau0 = np.zeros(nv)
         self._err = np.zeros(6)
+        self._err_p, self._err_r = self._err[:3], self._err[3:]
         self._k6 = np.zeros(6)
         self._d_extra = np.zeros(6)
         self._quat = np.zeros(4)
         self._dquat = np.zeros(3)
+        self._vel_arm = np.zeros(7)
+        self._bind_views()
         self._f_applied = np.zeros(3)
         self._tau = np.zeros(7)
         self._xfrc_on = False
@@ -80,6 +85,26 @@ class PandaSim:
         self._seed = seed
         self.refused_commands = 0
         self.reset(seed)
+
+    def _bind_views(self) -> None:
+        """Views into ``data`` the 1 kHz loop reads and writes, made once (``data`` never moves).
+
+        Arm joints at non-contiguous addresses (a user model) are gathered every step instead.
+        """
+        d, h = self.data, self._h
+        self._max_dist = self.config.max_attractor_distance
+        self._gather = not all(isinstance(s, slice) for s in (self._dofs, self._qs))
+        acts = isinstance(self._acts, slice)
+        self._ctrl_arm, self._acts_in = (d.ctrl[self._acts], slice(None)) if acts else (d.ctrl, self._acts)
+        after = self._scene.after_step
+        self._after_step = None if getattr(after, "__func__", None) is Scene.after_step else after
+        self._qvel, self._bias = d.qvel, d.qfrc_bias
+        self._xpos, self._xmat = d.site_xpos[h.site], d.site_xmat[h.site]
+        if self._gather:
+            self._q_arm, self._dq_arm, self._tau0_arm = np.zeros(7), np.zeros(7), np.zeros(7)
+        else:
+            self._q_arm, self._dq_arm = d.qpos[self._qs], d.qvel[self._dofs]
+            self._tau0_arm = self._tau0[self._dofs]
 
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | None = None) -> PlantState:
@@ -248,38 +273,43 @@ class PandaSim:
     # -------------------------------------------------------------- stepping
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps, the controller running every step."""
-        m, d, scene = self.model, self.data, self._scene
+        m, d, after_step, control = self.model, self.data, self._after_step, self._control
         for _ in range(int(n)):
-            self._control()
+            control()
             mujoco.mj_step2(m, d)
-            scene.after_step(m, d)
+            if after_step is not None:  # scenes without readouts of their own skip the call
+                after_step(m, d)
             mujoco.mj_step1(m, d)  # leaves qfrc_constraint of this step in place
         if not np.isfinite(d.qpos).all() or not np.isfinite(d.qvel).all():
             raise SimulationError(f"physics diverged at t = {d.time:.3f} s; reset the plant")
 
     def _control(self) -> None:
         m, d = self.model, self.data
-        site = self._h.site
         cmd = self._cmd
-        jac, err = self._jac, self._err
-        mujoco.mj_jacSite(m, d, jac[:3], jac[3:], site)
+        jac = self._jac
+        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._h.site)
         mujoco.mj_solveM(m, d, self._x, jac)
-        twist = jac @ d.qvel
-        pos = d.site_xpos[site]
-        quat = self._quat
-        mujoco.mju_mat2Quat(quat, d.site_xmat[site])
-        np.subtract(cmd.attractor, pos, out=err[:3])
-        dist = mujoco.mju_norm3(err[:3])
-        if dist > self.config.max_attractor_distance:
-            err[:3] *= self.config.max_attractor_distance / dist
+        twist = np.dot(jac, self._qvel, out=self._twist)
+        pos, quat = self._xpos, self._quat
+        mujoco.mju_mat2Quat(quat, self._xmat)
+        err_p = np.subtract(cmd.attractor, pos, out=self._err_p)
+        dist = mujoco.mju_norm3(err_p)
+        if dist > self._max_dist:
+            err_p *= self._max_dist / dist
         mujoco.mju_subQuat(self._dquat, cmd.attractor_quat, quat)
-        mujoco.mju_rotVecQuat(err[3:], self._dquat, quat)
-        tau0 = self._tau0
-        dofs = self._dofs
-        tau0[dofs] = self._kn * (cmd.nullspace_q - d.qpos[self._qs]) - self._dn * d.qvel[dofs]
-        tau = self._ctrl.torque(jac, self._x, d.qfrc_bias, err, twist, self._k6, self._d_extra, tau0)
-        self._tau = tau_arm = tau[dofs]
-        d.ctrl[self._acts] = tau_arm  # the motors' control range enforces the torque limits
+        mujoco.mju_rotVecQuat(self._err_r, self._dquat, quat)
+        # posture torque tau0 = K_n (q_n - q) - D_n dq on the arm joints
+        if self._gather:
+            np.take(d.qpos, self._qs, out=self._q_arm)
+            np.take(d.qvel, self._dofs, out=self._dq_arm)
+        t0 = np.subtract(cmd.nullspace_q, self._q_arm, out=self._tau0_arm)
+        t0 *= self._kn
+        t0 -= np.multiply(self._dq_arm, self._dn, out=self._vel_arm)
+        if self._gather:
+            self._tau0[self._dofs] = t0
+        tau = self._ctrl.torque(jac, self._x, self._bias, self._err, twist, self._k6, self._d_extra, self._tau0)
+        self._tau = tau_arm = tau[self._dofs]
+        self._ctrl_arm[self._acts_in] = tau_arm  # the motors' control range enforces the torque limits
         if self._has_force:  # external wrench at the TCP: disturbance plus the virtual hand
             f = self._force
             if self._hand is not None:

@@ -88,12 +88,16 @@ class WhiteboardScene(Scene):
         total = 0.0
         point = None
         if data.ncon:
+            contact = data.contact  # one view of the contact list per step (it is rebuilt on access)
             tip, board = self.tip_geom, self.board_geom
-            for i, (a, b) in enumerate(data.contact.geom.tolist()):
+            last = -1
+            for i, (a, b) in enumerate(contact.geom.tolist()):
                 if (a == tip and b == board) or (a == board and b == tip):
                     mujoco.mj_contactForce(model, data, i, self._buf)
                     total += float(self._buf[0])
-                    point = data.contact.pos[i].copy()
+                    last = i
+            if last >= 0:
+                point = contact.pos[last].copy()
         slot = self.k % self.window
         self._sum += total - self.forces[slot]
         self.forces[slot] = total

@@ -78,3 +78,24 @@ def test_user_mjcf_with_position_servos_is_driven_by_torque(tmp_path):
     sim.apply_force([6.0, 0, 0])
     sim.step(3000)
     assert (sim.state().tcp_pos - p0)[0] * 600 == pytest.approx(6.0, rel=0.01)
+
+
+def test_arm_joints_at_scattered_addresses_are_gathered(tmp_path):
+    """A user model with a passive joint between joint4 and joint5 in dof order: F = K dx still holds."""
+    pendulum = ('<body name="bob" pos="0 0 0"><joint name="bob_j" type="hinge" axis="0 0 1" damping="2"/>'
+                '<geom name="bob_g" type="sphere" size="0.01" mass="0.01" contype="0" conaffinity="0"/></body>\n')
+    xml = panda_mjcf()
+    i = xml.index('<body name="link5"')
+    path = tmp_path / "scattered.xml"
+    path.write_text(xml[:i] + pendulum + xml[i:])
+    sim = PandaSim("free", SimConfig(model_path=str(path)))
+    assert sim.model.nv == 8 and sim._gather  # dof 4 is the pendulum's: the arm is not one slice
+    p0 = sim.state().tcp_pos
+    sim.command(p0, [800, 800, 800])
+    sim.apply_force([0.0, 8.0, -4.0])
+    sim.step(3000)
+    st = sim.state()
+    np.testing.assert_allclose((st.tcp_pos - p0) * 800, [0.0, 8.0, -4.0], atol=0.08)
+    # the posture torque reads the right joints: the arm rests near its start configuration (0.28 rad off
+    # and still moving when it read a stale q)
+    assert np.abs(st.q - sim.start_q).max() < 0.05 and np.abs(st.dq).max() < 1e-3

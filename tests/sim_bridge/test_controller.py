@@ -74,3 +74,46 @@ def test_nullspace_torque_produces_no_task_acceleration():
     # and it is the textbook projector (I - J^T Lambda J M^-1) tau0
     lam = np.linalg.inv(jac @ np.linalg.solve(m, jac.T))
     np.testing.assert_allclose(tau, tau0 - jac.T @ lam @ jac @ np.linalg.solve(m, tau0), atol=1e-9)
+
+
+def _textbook_torque(m, jac, b, e, v, k6, tau0, zeta=1.0):
+    """tau = J^T (K e - D v) + (I - J^T Lambda J M^-1) tau0 + b with D from the explicit formula."""
+    lam = np.linalg.inv(jac @ np.linalg.solve(m, jac.T))
+    d = critical_damping(lam, k6, zeta)
+    return jac.T @ (k6 * e - d @ v) + tau0 - jac.T @ lam @ jac @ np.linalg.solve(m, tau0) + b
+
+
+def test_whole_law_matches_the_textbook_with_regular_and_singular_stiffness():
+    """Stiffness, damping, null-space projection and bias together, K > 0 and K with zeros."""
+    rng = np.random.default_rng(4)
+    for zeta in (1.0, 0.7):
+        ctrl = CartesianImpedance(zeta)
+        for k_trans in ([600.0, 2000.0, 4000.0], [0.0, 1500.0, 300.0], [0.0, 0.0, 0.0]):
+            k6 = np.r_[k_trans, 30.0, 30.0, 30.0]
+            for _ in range(5):
+                m, jac = random_arm(rng)
+                x = np.linalg.solve(m, jac.T).T
+                n = m.shape[0]
+                e, v = rng.normal(size=6) * 0.02, rng.normal(size=6) * 0.3
+                b, tau0 = rng.normal(size=n), rng.normal(size=n) * 5
+                tau = ctrl.torque(jac, x, b, e, v, k6, None, tau0)
+                ref = _textbook_torque(m, jac, b, e, v, k6, tau0, zeta)
+                # a zero stiffness leaves the damping of its mode at sqrt(round-off) in both codes
+                atol = 1e-9 if min(k_trans) > 0 else 1e-5
+                np.testing.assert_allclose(tau, ref, rtol=1e-9, atol=atol)
+
+
+def test_singular_task_inertia_is_refused_naming_it():
+    from ilosa.errors import NumericalError
+    rng = np.random.default_rng(5)
+    m, jac = random_arm(rng)
+    jac[5] = jac[4]  # two equal rows: J M^-1 J^T is singular
+    x = np.linalg.solve(m, jac.T).T
+    n = m.shape[0]
+    for k6 in (np.r_[600.0, 600, 600, 30, 30, 30], np.r_[0.0, 0, 0, 30, 30, 30]):
+        try:
+            CartesianImpedance().torque(jac, x, np.zeros(n), np.zeros(6), np.zeros(6), k6, None, np.zeros(n))
+        except NumericalError as exc:
+            assert "positive definite" in str(exc) or "failed" in str(exc)
+        else:
+            raise AssertionError(f"a singular J M^-1 J^T gave a torque with k6 = {k6}")
