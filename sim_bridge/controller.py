@@ -61,6 +61,11 @@ class CartesianImpedance:
         self._wrench = np.empty(6)
         self._pg = np.empty(6)
 
+    @property
+    def twist_buffer(self) -> np.ndarray:
+        """(6,) where a caller may compute the twist it then passes, saving one copy a step."""
+        return self._twist
+
     def torque(
         self,
         jac: np.ndarray,
@@ -86,9 +91,29 @@ class CartesianImpedance:
             modal one, or None.
         tau0: (n,) posture torque to project into the null space [N m].
 
+        ``tau = J^T F + tau0 + bias`` with ``F`` from :meth:`wrench`.
+        """
+        tau = jac.T @ self.wrench(jac, x, err, twist, k6, d_extra, tau0)
+        tau += tau0
+        tau += bias
+        return tau
+
+    def wrench(
+        self,
+        jac: np.ndarray,
+        x: np.ndarray,
+        err: np.ndarray,
+        twist: np.ndarray,
+        k6: np.ndarray,
+        d_extra: np.ndarray | None,
+        tau0: np.ndarray,
+    ) -> np.ndarray:
+        """The task wrench ``F`` (6,) [N, N m] of ``tau = J^T F + tau0 + bias`` (arguments as :meth:`torque`).
+
         With ``P = C^-T V`` (so ``Lambda = P P^T`` and ``D = 2 zeta P W^1/2 P^T``) the
         damping and the null-space terms share one product with ``P^T``:
         ``F = K e - P (2 zeta W^1/2 P^T v + P^T J M^-1 tau0) - D_extra v``.
+        The result is a buffer of this object, overwritten by the next call.
         """
         lam_inv = np.dot(x, jac.T, out=self._lam_inv)
         c, info = lapack.dpotrf(lam_inv, lower=1, clean=1)
@@ -100,7 +125,8 @@ class CartesianImpedance:
         if info != 0:
             raise NumericalError(f"eigendecomposition of C^T K C failed (dsyev info {info})")
         p = np.dot(cinv.T, vecs, out=self._p)
-        self._twist[:] = twist
+        if twist is not self._twist:
+            self._twist[:] = twist
         np.dot(x, tau0, out=self._xtau0)
         np.dot(self._rhs, p, out=self._a)  # rows: P^T v, P^T J M^-1 tau0
         np.abs(w2, out=w2)  # eigenvalues of a PSD matrix; clears -0 and round-off
@@ -112,10 +138,7 @@ class CartesianImpedance:
         wrench -= np.dot(p, w2, out=self._pg)
         if d_extra is not None:
             wrench -= d_extra * twist
-        tau = jac.T @ wrench
-        tau += tau0
-        tau += bias
-        return tau
+        return wrench
 
 
 def clip_torque(tau: np.ndarray, limits: np.ndarray) -> np.ndarray:

@@ -65,7 +65,6 @@ class PandaSim:
         self._jac = np.zeros((6, nv))
         self._jacp, self._jacr = self._jac[:3], self._jac[3:]
         self._x = np.zeros((6, nv))
-        self._twist = np.zeros(6)
         self._tau0 = np.zeros(nv)
         self._err = np.zeros(6)
         self._err_p, self._err_r = self._err[:3], self._err[3:]
@@ -94,8 +93,11 @@ class PandaSim:
         d, h = self.data, self._h
         self._max_dist = self.config.max_attractor_distance
         self._gather = not all(isinstance(s, slice) for s in (self._dofs, self._qs))
-        acts = isinstance(self._acts, slice)
-        self._ctrl_arm, self._acts_in = (d.ctrl[self._acts], slice(None)) if acts else (d.ctrl, self._acts)
+        self._arm_slices = not self._gather and isinstance(self._acts, slice)
+        self._jac_t, self._jtf = self._jac.T, np.zeros(self.model.nv)
+        if self._arm_slices:
+            self._ctrl_arm, self._jtf_arm = d.ctrl[self._acts], self._jtf[self._dofs]
+            self._bias_arm = d.qfrc_bias[self._dofs]
         after = self._scene.after_step
         self._after_step = None if getattr(after, "__func__", None) is Scene.after_step else after
         self._qvel, self._bias = d.qvel, d.qfrc_bias
@@ -289,7 +291,7 @@ class PandaSim:
         jac = self._jac
         mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._h.site)
         mujoco.mj_solveM(m, d, self._x, jac)
-        twist = np.dot(jac, self._qvel, out=self._twist)
+        twist = np.dot(jac, self._qvel, out=self._ctrl.twist_buffer)
         pos, quat = self._xpos, self._quat
         mujoco.mju_mat2Quat(quat, self._xmat)
         err_p = np.subtract(cmd.attractor, pos, out=self._err_p)
@@ -307,9 +309,18 @@ class PandaSim:
         t0 -= np.multiply(self._dq_arm, self._dn, out=self._vel_arm)
         if self._gather:
             self._tau0[self._dofs] = t0
-        tau = self._ctrl.torque(jac, self._x, self._bias, self._err, twist, self._k6, self._d_extra, self._tau0)
-        self._tau = tau_arm = tau[self._dofs]
-        self._ctrl_arm[self._acts_in] = tau_arm  # the motors' control range enforces the torque limits
+        wrench = self._ctrl.wrench(jac, self._x, self._err, twist, self._k6, self._d_extra, self._tau0)
+        # tau = J^T F + tau0 + bias, written straight into the arm's ctrl (the motors' control range
+        # enforces the torque limits)
+        jtf = np.dot(self._jac_t, wrench, out=self._jtf)
+        if self._arm_slices:
+            tau = np.add(self._jtf_arm, self._tau0_arm, out=self._ctrl_arm)
+            self._tau = np.add(tau, self._bias_arm, out=tau)
+        else:
+            jtf += self._tau0
+            jtf += self._bias
+            self._tau = tau_arm = jtf[self._dofs]
+            d.ctrl[self._acts] = tau_arm
         if self._has_force:  # external wrench at the TCP: disturbance plus the virtual hand
             f = self._force
             if self._hand is not None:
