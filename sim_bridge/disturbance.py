@@ -28,6 +28,10 @@ class RandomForce:
     def stop(self) -> None:
         self.on = False
 
+    def due(self, t: float) -> bool:
+        """Whether :meth:`update` at robot time ``t`` [s] would draw a new force (it draws nothing itself)."""
+        return self.on and not t < self._next - 1e-9
+
     def update(self, t: float) -> np.ndarray | None:
         if not self.on or t < self._next - 1e-9:
             return None

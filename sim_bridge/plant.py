@@ -80,12 +80,17 @@ class SimPlant:
         try:
             if not self.force.on:
                 self.sim.step(n)
-            else:
-                for i in range(n):
+            else:  # the force changes only on its own period: step whole runs between two draws
+                i = 0
+                while i < n:
                     f = self.force.update(t + i * h)
                     if f is not None:
                         self.sim.apply_force(f)
-                    self.sim.step(1)
+                    j = i + 1
+                    while j < n and not self.force.due(t + j * h):
+                        j += 1
+                    self.sim.step(j - i)
+                    i = j
             diverged = abs(self.time - t_end) > 1e-9 * max(1.0, t_end)
             why = f"MuJoCo reset an unstable simulation at t = {t:.3f} s"
         except SimulationError as exc:
