@@ -17,7 +17,7 @@ once (the callback swaps a hold in without waiting for the next tick).
 The gate is the project's one hold policy, :class:`services.plant.hold.HoldPolicy`, on robot time: the arm
 starts in the latched ``not_resumed`` hold and moves only after ``plant/ctl/resume`` and then a fresh
 command; a robot error latches ``plant_fault``. What passes the gate is shaped as the ROS 2 bridge shapes
-it (:func:`services.ros2_bridge.safety.decide`: stiffness ceiling and rate limit, attractor distance,
+it (:func:`services.plant.shaping.decide`: stiffness ceiling and rate limit, attractor distance,
 null-space clip); an ``attractor_jump`` found there is reported through the gate.
 
 ``plant/status`` carries the hold reason, the robot error if any (``plant_fault: robot_error: reflex: ...``
@@ -45,7 +45,7 @@ from ilosa.errors import ConfigError, IlosaError
 
 from .. import schemas
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
-from ..ros2_bridge.safety import Command, Measured, decide, decode_command
+from ..plant.shaping import Command, Measured, Stiffness, decide, decode_command
 from ..session import Node, SessionOptions, session_options_from_args, setup_logging, stop_on_signals
 from .config import FrankaConfig
 from .law import Setpoint
@@ -82,7 +82,7 @@ class FrankaBackend:
             self.gate.latch(HoldReason.HOLD_ONLY, "started with --hold-only")
         self.counts = {"commands": 0, "commands_invalid": 0, "commands_forwarded": 0, "states": 0, "ticks": 0,
                        "policy_lost": 0}
-        self._last_stiffness = np.zeros(3)
+        self._last = Stiffness.zero()  # what the shaping last let through (its rate limits start from it)
         self._last_reason: str | None = None
         self._last_error = ""
         self._t_status = -math.inf
@@ -169,12 +169,12 @@ class FrankaBackend:
             if snap is not None or self.loop.error:
                 target = Target(None, verdict.text)
         else:
-            # the real arm's command shaping (ros2_bridge.safety.decide): stiffness ceiling and rate,
+            # the real arm's command shaping (services.plant.shaping.decide): stiffness ceiling and rate,
             # attractor distance, null-space clip; its holds are reported through the shared gate
             measured = Measured(snap.pos, snap.quat, snap.q, 0.0)
-            out = decide(measured, dataclasses.replace(cmd, age=0.0), self.cfg.limits, self._last_stiffness,
-                         1.0 / self.cfg.rate_hz)
-            self._last_stiffness = out.stiffness
+            out = decide(measured, dataclasses.replace(cmd, age=0.0), self.cfg.limits, self._last,
+                         1.0 / self.cfg.rate_hz, rotational=self.cfg.gains.rotational_stiffness)
+            self._last = out.applied
             code = out.hold_reason.split(":", 1)[0]
             if code == "commanded_hold":  # the policy asked for hold: forwarded, not a safe hold
                 target = Target(None, "", t_cmd)

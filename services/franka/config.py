@@ -22,7 +22,7 @@ import numpy as np
 from ilosa.errors import ConfigError
 from sim_bridge.kinematics import JOINT_LOWER, JOINT_UPPER, TORQUE_LIMITS
 
-from ..ros2_bridge.safety import SafetyLimits
+from ..plant.shaping import SafetyLimits
 from .law import Gains
 
 #: joint limits [rad] per robot profile: (lower (7,), upper (7,))

@@ -8,7 +8,8 @@ command is forwarded or the arm holds, with one :class:`HoldReason`. Every backe
 Rules, in order (the first that fires is the reason):
 
 1. ``no_state`` / ``state_stale``: the backend has no measured state, or it is older than
-   ``max_state_age_s`` (real arms only; the simulator's state is always current).
+   ``max_state_age_s``, or the backend found one of its state topics stale (``stale``, judged per
+   topic by :mod:`services.plant.freshness`) (real arms only; the simulator's state is always current).
 2. **latched** hold -- ``not_resumed`` (the plant has just started or restarted), ``send_failed``
    (the plant could not send its own state), ``plant_fault`` (the backend failed), ``hold_only``:
    the arm holds until an explicit :meth:`HoldPolicy.resume` *and* then a command received after
@@ -155,11 +156,13 @@ class HoldPolicy:
 
     # -- the verdict of one tick ----------------------------------------------------------------------
     def check(self, *, now: float, index: int, received_at: float = -math.inf, valid: bool = True,
-              detail: str = "", policy_alive: bool = True, state_age: float | None = 0.0) -> Verdict:
+              detail: str = "", policy_alive: bool = True, state_age: float | None = 0.0,
+              stale: str = "") -> Verdict:
         """The verdict for the latest command (``index`` 0: none yet) received at ``received_at``.
 
         valid/detail: whether it passed validation (and why not). policy_alive: the liveliness
         token is present. state_age: age of the measured state [s] (None: no state yet).
+        stale: why a state topic is stale ("" when all are fresh or the backend does not judge per topic).
         """
         if self._latched is not None and self._resumed_at is not None and index > self._resumed_at:
             self._latched = None  # resumed, and a fresh command since
@@ -169,6 +172,8 @@ class HoldPolicy:
         if limit is not None and not (state_age <= limit):
             return self._set(Verdict(HoldReason.STATE_STALE,
                                      f"robot state {1e3 * state_age:.0f} ms old > {1e3 * limit:.0f} ms"))
+        if stale:
+            return self._set(Verdict(HoldReason.STATE_STALE, stale))
         if self._latched is not None:
             return self._set(self._latched)
         if not policy_alive and index > 0:

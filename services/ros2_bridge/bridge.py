@@ -4,9 +4,11 @@ Each tick (``--rate`` Hz, default 100) the bridge
 
 1. takes the latest robot state from the ROS side (:class:`.ros_io.RosSide`),
 2. asks the shared hold policy (:mod:`services.plant.hold`: start-up latch until
-   ``plant/ctl/resume``, stale state, the policy's liveliness, command age) and then
-   :func:`.safety.decide` what may reach the controller, given the latest
-   ``impedance`` command (zero-order hold) and the limits,
+   ``plant/ctl/resume``, stale state judged per topic by :class:`.safety.StateWatch`,
+   the robot's mode and errors when the profile has a robot-state topic (latched as
+   ``plant_fault: robot_error: ...`` while they last), the policy's liveliness, command
+   age) and then the shared :func:`services.plant.shaping.decide` what may reach the
+   controller, given the latest ``impedance`` command (zero-order hold) and the limits,
 3. sends that to the controller's topics (or prints it with ``--dry-run``), and for a
    profile whose stiffness is a ROS parameter offers the stiffness to its
    :class:`.parameters.ParameterSetter` (rate-limited ``set_parameters`` calls; a
@@ -49,9 +51,9 @@ from ..runtime import Pacer, Plan, paced, resolve_argv, run_service
 from ..session import Node, SessionOptions
 from .parameters import ParameterFault, ParameterSetter
 from .profiles import Profile, load_profile, shipped_profiles, stiffness_slots
-from .ros_io import RosSide
+from .ros_io import STATE_ROLES, RosSide
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
-from .safety import Command, Measured, Output, SafetyLimits, decide, decode_command
+from .safety import Command, Measured, Output, SafetyLimits, StateWatch, Stiffness, decide, decode_command
 
 log = logging.getLogger("ilosa.ros2_bridge")
 SCENE = "real"
@@ -84,7 +86,8 @@ class Bridge:
         self.clock = clock
         self.node = Node("plant", opts, log, alive=False)  # alive below, once its handlers exist
         keys = self.node.keys
-        self.ros = RosSide(self.node.session, config.profile, dry_run=config.dry_run, out=out, clock=clock)
+        self.ros = RosSide(self.node.session, config.profile, dry_run=config.dry_run, out=out, clock=clock,
+                           watch=StateWatch(config.profile, config.limits, STATE_ROLES))
         self.params = None if config.profile.parameters is None else \
             ParameterSetter(self.node.session, config.profile, dry_run=config.dry_run, out=out, clock=clock)
         self.state_port = self.node.sender(keys.state, "state")
@@ -97,15 +100,16 @@ class Bridge:
         self._policy_alive = False
         self._resume_at: int | None = None
         self.counts = {"commands": 0, "commands_invalid": 0, "ticks": 0, "overruns": 0, "states": 0, "holds": 0}
-        self.hold = HoldPolicy(HoldConfig(command_timeout_s=config.limits.command_timeout,
-                                          max_state_age_s=config.limits.max_state_age))
+        # freshness is judged per topic by the StateWatch (passed to check() as ``stale``)
+        self.hold = HoldPolicy(HoldConfig(command_timeout_s=config.limits.command_timeout, max_state_age_s=None))
         if config.hold_only:
             self.hold.latch(HoldReason.HOLD_ONLY, "started with --hold-only")
         self._cmd_sub = self.node.session.declare_subscriber(keys.cmd_impedance, self._on_command)
         self.node.watch_liveliness(keys.alive("policy"), self._on_policy_alive)
         self.node.serve(keys.plant_ctl("resume"), self._on_resume)
         self.node.declare_alive()
-        self._last_stiffness = np.zeros(3)
+        self._last = Stiffness.zero()  # what the controller holds (assumed nothing at start)
+        self._fault = ""
         self._last_count = -1
         self._last_reason: str | None = None
         self._t_status = -np.inf
@@ -149,28 +153,35 @@ class Bridge:
         now = self.clock()
         dt = 1.0 / self.config.rate_hz
         sample = self.ros.snapshot()
+        stale, robot_fault = self.ros.judge(now)
         measured = None
         if sample is not None:
             measured = Measured(sample.pos, sample.quat, sample.q, now - min(sample.t_pose, sample.t_joint))
         command, index, received_at, alive, resume = self._command_now(now)
+        if robot_fault:  # latched again every tick while the robot reports it; resume + fresh command after it
+            self.hold.latch(HoldReason.PLANT_FAULT, f"robot_error: {robot_fault}")
+            if robot_fault != self._fault:
+                log.error("the robot reports %s: holding until it is gone, a resume and a fresh command",
+                          robot_fault)
+        self._fault = robot_fault
         if resume is not None:
             self.hold.resume(resume)
         verdict = self.hold.check(now=now, index=index if command is not None else 0, received_at=received_at,
                                   valid=command is None or command.valid,
                                   detail="" if command is None else command.detail, policy_alive=alive,
-                                  state_age=None if measured is None else measured.age)
-        out = decide(measured, command, self.config.limits, self._last_stiffness, dt, verdict)
+                                  state_age=None if measured is None else measured.age, stale=stale)
+        out = decide(measured, command, self.config.limits, self._last, dt, verdict,
+                     rotational=self.config.profile.rotational_stiffness)
         self.ros.send(out)
         if self.params is not None:  # never stiffness alone: without a pose the controller keeps what it has
-            fault, first = self.params.step(None if out.pose is None else
-                                            stiffness_slots(out, self.config.profile.rotational_stiffness), now)
+            fault, first = self.params.step(None if out.pose is None else stiffness_slots(out), now)
             if fault is not None:
                 self._param_fault(fault, first, now)
-        self._last_stiffness = out.stiffness
+        self._last = out.applied
         with self._lock:
             self.counts["ticks"] += 1
             self.counts["holds"] += int(out.safe_hold)
-        fresh = measured is not None and measured.age <= self.config.limits.max_state_age
+        fresh = measured is not None and not stale
         if fresh and sample.count != self._last_count:
             self._last_count = sample.count
             self._publish_state(sample, out, now)
@@ -278,6 +289,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--max-attractor-offset", type=float, default=None,
                    help="hold when the attractor is farther than this from the measured pose [m] "
                         "(default: the profile's)")
+    g.add_argument("--max-orientation-offset", type=float, default=None,
+                   help="hold when the attractor orientation is farther than this from the measured one [rad] "
+                        "(default: the profile's)")
     g.add_argument("--max-stiffness", type=float, default=None, help="translational stiffness ceiling [N/m] (default: the profile's)")
     g.add_argument("--max-stiffness-rate", type=float, default=None, help="stiffness increase limit [N/m/s] (default: the profile's)")
     g.add_argument("--hold-stiffness", type=float, default=None, help="stiffness of a compliant hold [N/m] (default: the profile's)")
@@ -288,7 +302,8 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     profile = load_profile(args.profile)
     limits = SafetyLimits.from_mapping(profile.safety).replace(
         max_state_age=args.max_state_age, command_timeout=args.command_timeout,
-        max_attractor_offset=args.max_attractor_offset, max_stiffness=args.max_stiffness,
+        max_attractor_offset=args.max_attractor_offset, max_orientation_offset=args.max_orientation_offset,
+        max_stiffness=args.max_stiffness,
         max_stiffness_rate=args.max_stiffness_rate, hold_stiffness=args.hold_stiffness,
     )
     return BridgeConfig(profile, limits, args.rate, args.status_rate, args.dry_run, args.hold_only)

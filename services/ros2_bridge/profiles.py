@@ -156,12 +156,13 @@ class Profile:
                 f"SetParameters_/{rosnames.check_type_hash(spec.type_hash)}")
 
 
-def stiffness_slots(output: Any, rotational_stiffness: float) -> dict[str, float]:
-    """The value of every stiffness slot for a :class:`~.safety.Output`: ``kx..kz`` its translational
-    stiffness [N/m], ``krx..krz`` ``rotational_stiffness`` [N m/rad] (0 when ``output.rotational`` is False,
-    i.e. kinesthetic), ``k_nullspace`` its null-space stiffness [N m/rad]."""
-    rot = float(rotational_stiffness) if output.rotational else 0.0
-    return dict(zip(STIFFNESS_SLOTS, [*(float(k) for k in output.stiffness), rot, rot, rot,
+def stiffness_slots(output: Any) -> dict[str, float]:
+    """The value of every stiffness slot for a :class:`services.plant.shaping.Output`: ``kx..kz`` its
+    translational stiffness [N/m], ``krx..krz`` its rotational stiffness [N m/rad] (the profile's
+    ``rotational_stiffness``, rate-limited by the shaping; 0 in kinesthetic), ``k_nullspace`` its
+    null-space stiffness [N m/rad]."""
+    return dict(zip(STIFFNESS_SLOTS, [*(float(k) for k in output.stiffness),
+                                      *(float(k) for k in output.rotational_stiffness),
                                       float(output.nullspace_stiffness)]))
 
 

@@ -3,11 +3,18 @@
 :class:`RosSide` owns the Zenoh subscribers and publishers on the ROS keys. It
 keeps the latest decoded sample of each state topic with its receipt time on
 the monotonic clock (under a lock: callbacks run on Zenoh threads). A payload
-that does not decode is counted per role and dropped, never raised.
+that does not decode is counted per role and dropped, never raised. Every
+sample's header stamp goes through the bridge's :class:`.safety.StateWatch`
+first (per-topic freshness against the estimated robot clock): a refused one
+(stamp backwards, or far ahead of the estimate) is counted there and dropped.
+A ``state.robot_state`` sample (franka_ros2's ``FrankaRobotState``) sets the
+watch's robot fault (:mod:`.franka_msgs`).
 
 :meth:`RosSide.send` turns a :class:`~.safety.Output` into the profile's
 messages and publishes them, or, in dry-run mode, writes them as JSON lines
-(topic, type, key and the message as a readable dict) instead.
+(topic, type, key and the message as a readable dict) instead. An output
+without a pose sends nothing at all (never a stiffness alone). rmw_zenoh
+attachments number each publisher's samples 1, 2, 3, ... as rmw_zenoh does.
 """
 
 from __future__ import annotations
@@ -25,14 +32,14 @@ from typing import Any, Callable, TextIO
 import numpy as np
 import zenoh
 
-from . import cdr
+from . import cdr, franka_msgs
 from .profiles import Profile, stiffness_slots
 from .rosnames import rmw_attachment
-from .safety import Output
+from .safety import Output, SafetyLimits, StateWatch
 
 log = logging.getLogger("ilosa.ros2_bridge")
 
-STATE_ROLES = ("state.joint_states", "state.pose", "state.wrench")
+STATE_ROLES = ("state.joint_states", "state.pose", "state.wrench", "state.robot_state")
 COMMAND_ROLES = ("command.equilibrium_pose", "command.stiffness", "command.nullspace")
 
 
@@ -43,6 +50,7 @@ class RobotSample:
     pos (3,) [m], quat (4,) (w, x, y, z), twist (6,) [m/s, rad/s] (finite difference of successive poses,
     base frame), q, dq (7,) [rad, rad/s], force (3,) [N] (zeros without a wrench topic),
     t_pose, t_joint: receipt times on the monotonic clock [s]; count: pose samples received so far.
+    (Freshness is the :class:`.safety.StateWatch`'s, from the header stamps; these are for the record.)
     """
 
     pos: np.ndarray
@@ -88,8 +96,10 @@ class RosSide:
     """Subscribers on the profile's state keys and publishers on its command keys (none in dry-run)."""
 
     def __init__(self, session: zenoh.Session, profile: Profile, dry_run: bool = False,
-                 out: TextIO | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+                 out: TextIO | None = None, clock: Callable[[], float] = time.monotonic,
+                 watch: StateWatch | None = None) -> None:
         self.profile = profile
+        self.watch = watch or StateWatch(profile, SafetyLimits(), STATE_ROLES)
         self.dry_run = dry_run
         self.out = out or sys.stdout
         self.clock = clock
@@ -104,8 +114,10 @@ class RosSide:
         self._seq: collections.Counter = collections.Counter()   # per publisher, as in rmw_zenoh
         self._gid = {role: os.urandom(16) for role in COMMAND_ROLES}  # one GID per publisher
         self._entities: list[Any] = []
+        self._robot_samples = 0
+        self._robot_broken = ""
         handlers = {"state.joint_states": self._on_joint, "state.pose": self._on_pose,
-                    "state.wrench": self._on_wrench}
+                    "state.wrench": self._on_wrench, "state.robot_state": self._on_robot_state}
         for role in STATE_ROLES:
             key = profile.key(role)
             if key is not None:
@@ -122,11 +134,13 @@ class RosSide:
     # -- receiving ---------------------------------------------------------------------------
     def _guard(self, role: str, handler: Callable[[Any, float], None]) -> Callable[[zenoh.Sample], None]:
         typename = self.profile.topics[role].type
+        decode = (lambda payload: payload) if role == "state.robot_state" else \
+            (lambda payload: cdr.decode(payload, typename))
 
         def on_sample(sample: zenoh.Sample) -> None:
             t_rx = self.clock()
             try:
-                handler(cdr.decode(sample.payload.to_bytes(), typename), t_rx)
+                handler(decode(sample.payload.to_bytes()), t_rx)
             except cdr.CdrError as exc:
                 with self._lock:
                     self.errors[role] += 1
@@ -136,9 +150,15 @@ class RosSide:
 
         return on_sample
 
+    def _accepted(self, role: str, t_rx: float, stamp: float) -> bool:
+        with self._lock:
+            return self.watch.accept(role, t_rx, stamp)
+
     def _on_pose(self, message: Any, t_rx: float) -> None:
         pos, quat = cdr.parse_pose(message)
         t_stamp = _stamp_s(message)
+        if not self._accepted("state.pose", t_rx, t_stamp):
+            return
         with self._lock:
             if self._pose is not None:
                 p0, q0, rx0, st0 = self._pose
@@ -149,13 +169,38 @@ class RosSide:
 
     def _on_joint(self, message: Any, t_rx: float) -> None:
         q, dq = cdr.parse_joint_state(message, self.profile.joint_names)
+        if not self._accepted("state.joint_states", t_rx, _stamp_s(message)):
+            return
         with self._lock:
             self._joint = (q, dq, t_rx)
 
     def _on_wrench(self, message: Any, t_rx: float) -> None:
         force = self.profile.f_ext_sign * cdr.parse_wrench(message)
+        if not self._accepted("state.wrench", t_rx, _stamp_s(message)):
+            return
         with self._lock:
             self._force = force
+
+    def _on_robot_state(self, payload: bytes, t_rx: float) -> None:
+        """Robot mode and errors from fixed places (:func:`.franka_msgs.peek`), checked against a full decode
+        on the first sample and every ``FULL_CHECK_EVERY``-th. A disagreement means the robot's franka_msgs
+        is not the one read here: the fault stays for good (the bridge holds until restarted)."""
+        stamp, mode, errors = franka_msgs.peek(payload)
+        n, self._robot_samples = self._robot_samples, self._robot_samples + 1
+        if not self._robot_broken and n % franka_msgs.FULL_CHECK_EVERY == 0:
+            full = franka_msgs.fields_of(franka_msgs.decode(payload))
+            if full != (stamp, mode, errors):
+                self._robot_broken = (f"robot_state fields differ between a full decode {full} and their fixed "
+                                      f"places {(stamp, mode, errors)}: is the robot's franka_msgs another version?")
+                log.error("%s", self._robot_broken)
+        if self._robot_broken:
+            with self._lock:
+                self.watch.set_fault(self._robot_broken)
+            return
+        if not self._accepted("state.robot_state", t_rx, stamp):
+            return
+        with self._lock:
+            self.watch.set_fault(franka_msgs.fault_text(mode, errors))
 
     def snapshot(self) -> RobotSample | None:
         """The latest robot state, or None until both a pose and a joint state have arrived."""
@@ -167,17 +212,23 @@ class RosSide:
             return RobotSample(pos.copy(), quat.copy(), self._twist.copy(), q.copy(), dq.copy(),
                                self._force.copy(), t_pose, t_joint, self._count)
 
+    def judge(self, now: float) -> tuple[str, str]:
+        """(why a state topic is stale, why the robot cannot be commanded) at ``now``; "" each when all is well."""
+        with self._lock:
+            return self.watch.stale(now), self.watch.fault
+
     # -- sending -----------------------------------------------------------------------------
     def messages(self, output: Output, t_ns: int) -> list[tuple[str, Any]]:
         """The (role, message) pairs that carry ``output`` under this profile."""
         prof = self.profile
         out: list[tuple[str, Any]] = []
-        if output.pose is not None:
-            pos, quat = output.pose
-            out.append(("command.equilibrium_pose", cdr.pose_stamped(pos, quat, prof.frame_id, t_ns)))
+        if output.pose is None:  # nothing measured: nothing sent, never a stiffness alone
+            return out
+        pos, quat = output.pose
+        out.append(("command.equilibrium_pose", cdr.pose_stamped(pos, quat, prof.frame_id, t_ns)))
         spec = prof.spec("command.stiffness")
         if spec is not None:
-            slot = stiffness_slots(output, prof.rotational_stiffness)
+            slot = stiffness_slots(output)
             out.append(("command.stiffness", cdr.multi_array([slot[s] for s in spec.layout], spec.type)))
         spec = prof.spec("command.nullspace")
         if spec is not None and output.nullspace_q is not None:
@@ -195,6 +246,7 @@ class RosSide:
         pairs = self.messages(output, t_ns)
         for role, message in pairs:
             spec = self.profile.topics[role]
+            self._seq[role] += 1  # rmw_zenoh numbers a publisher's samples from 1
             if self.dry_run:
                 line = {"topic": spec.topic, "type": spec.type, "key": self.profile.key(role),
                         "message": cdr.to_plain(message)}
@@ -206,14 +258,14 @@ class RosSide:
                     self._pubs[role].put(payload, attachment=attachment)
                 else:
                     self._pubs[role].put(payload)
-            self._seq[role] += 1
             self.sent[role] += 1
         return len(pairs)
 
     def counters(self) -> dict[str, int]:
         with self._lock:
             bad = {f"bad_{r.split('.', 1)[1]}": int(n) for r, n in self.errors.items()}
-        return {**bad, **{f"sent_{r.split('.', 1)[1]}": int(n) for r, n in self.sent.items()}}
+            refused = self.watch.counters()
+        return {**bad, **refused, **{f"sent_{r.split('.', 1)[1]}": int(n) for r, n in self.sent.items()}}
 
     def close(self) -> None:
         for ent in reversed(self._entities):

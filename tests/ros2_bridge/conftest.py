@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.ros2_bridge import cdr
+from services.ros2_bridge import cdr, franka_msgs
 from services.ros2_bridge.profiles import Profile
 from services.session import SessionOptions, open_session
 from tests.polling import wait_for  # noqa: F401  (the tests of this folder import it from here)
@@ -64,6 +64,8 @@ class FakeRos:
         self.pubs = {r: self.session.declare_publisher(profile.key(r)) for r in profile.topics
                      if r.startswith("state.")}
         self.pos = POS.copy()
+        self.robot_mode = franka_msgs.MODE_MOVE   # what a state.robot_state topic reports
+        self.robot_errors: set[str] = set()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
@@ -87,6 +89,11 @@ class FakeRos:
                 if "state.wrench" in self.pubs:
                     w = cdr.wrench_stamped([1.0, 2.0, 3.0], [0.0, 0.0, 0.0], "panda_link0", t_ns)
                     self.pubs["state.wrench"].put(cdr.encode(w, "geometry_msgs/msg/WrenchStamped"))
+                if "state.robot_state" in self.pubs:
+                    rs = franka_msgs.new_state(robot_mode=self.robot_mode, current_errors=set(self.robot_errors),
+                                               stamp_ns=t_ns)
+                    self.pubs["state.robot_state"].put(bytes(franka_msgs.TYPESTORE.serialize_cdr(
+                        rs, franka_msgs.TYPENAME)))
             self._stop.wait(1.0 / self.rate_hz)
 
     def messages(self, role: str, since: float = -np.inf) -> list[Any]:

@@ -114,8 +114,11 @@ def test_state_flows_up_and_commands_arrive_as_controller_messages(ports):
         assert st["scene"] == "real" and st["clock"] == "realtime" and st["task"] == {}
         # before a resume: a compliant hold at the measured pose, and the status says why
         wait_for(lambda: pol.reason_seen("not_resumed"), 5.0, "a not_resumed status")
-        hold = wait_for(lambda: fake.messages("command.stiffness"), 5.0, "a hold stiffness")[-1]
-        np.testing.assert_allclose(hold.data, [50, 50, 50, 30, 30, 30, 0])
+        # the hold ramps up from nothing (the rate limits) to the hold stiffness and the profile's rotational
+        wait_for(lambda: any(np.allclose(m.data, [50, 50, 50, 30, 30, 30, 0]) for m in fake.messages(
+            "command.stiffness")), 5.0, "the hold stiffness")
+        first = fake.messages("command.stiffness")[0]
+        assert np.all(first.data[:3] <= 40.0 + 1e-6) and np.all(first.data[3:6] <= 1.0 + 1e-6)
         np.testing.assert_allclose(pose_of(fake.messages("command.equilibrium_pose")[-1]), POS)
 
         pol.start(impedance)
@@ -183,9 +186,10 @@ def test_stale_or_missing_state_forwards_no_command(ports):
         assert s["safe_hold"]
         t0 = time.monotonic()
         time.sleep(0.3)
-        assert fake.messages("command.equilibrium_pose", t0) == []   # no pose at all from a stale state
-        k = fake.messages("command.stiffness", t0)
-        assert k and all(np.allclose(m.data[:3], 50.0) for m in k)  # only the stiffness drops
+        poses = fake.messages("command.equilibrium_pose", t0)        # the last measured pose ...
+        k = fake.messages("command.stiffness", t0)                    # ... with the hold stiffness, together
+        assert poses and all(np.allclose(pose_of(m), POS) for m in poses)
+        assert k and all(np.allclose(m.data[:3], 50.0) for m in k) and abs(len(k) - len(poses)) <= 1
         n_states = len(pol.states)
         time.sleep(0.1)
         assert len(pol.states) == n_states                           # no state is published from stale data
@@ -196,8 +200,9 @@ def test_missing_state_from_the_start(ports):
         pol.start(impedance)
         s = wait_for(lambda: pol.reason_seen("no_state"), 15.0, "a no_state status")
         assert s["safe_hold"]
-        wait_for(lambda: fake.messages("command.stiffness"), 5.0, "the hold stiffness")
-        assert fake.messages("command.equilibrium_pose") == []      # no pose without a measured pose
+        wait_for(lambda: len([m for m in pol.status if m["hold_reason"].startswith("no_state")]) >= 3, 5.0,
+                 "three no_state statuses (0.2 s of ticks)")
+        assert fake.count() == 0                     # nothing at all: never a stiffness without a pose
         assert pol.states == []
 
 
@@ -285,8 +290,8 @@ def test_rmw_zenoh_keys_and_attachment(ports, tmp_path):
             ts = int.from_bytes(att[8:16], "little", signed=True)
             assert abs(ts / 1e9 - time.time()) < 5.0
         assert set(seqs) == {"command.equilibrium_pose", "command.stiffness", "command.nullspace"}
-        for role, s in seqs.items():                                  # per publisher: increasing by one
-            assert all(b > a for a, b in zip(s, s[1:])) and s[-1] - s[0] < 2 * len(s), (role, s)
+        for role, s in seqs.items():                                  # per publisher: 1, 2, 3, ...
+            assert s[0] == 1 and all(b > a for a, b in zip(s, s[1:])) and s[-1] - s[0] < 2 * len(s), (role, s)
         assert all(len(g) == 1 for g in gids.values())                # one GID per publisher ...
         assert len(set.union(*gids.values())) == 3                    # ... and a different one for each
 
@@ -332,3 +337,43 @@ def test_the_real_policy_server_executing_reaches_the_controller(ports, tmp_path
         finally:
             rc = server.stop()
             assert rc in (0, -15), "\n".join(server.err[-20:])
+
+
+def test_a_robot_error_enters_hold_with_the_reason_until_it_is_gone_and_resumed(ports, tmp_path):
+    """franka_ros2's robot_state reports a reflex: plant_fault: robot_error with the error's name in
+    plant/status and events/plant, a hold at the measured pose; after the error, a resume moves it again."""
+    raw = json.loads((ROOT / "services/ros2_bridge/profiles/human_friendly.json").read_text())
+    raw["name"] = "hf_with_robot_state"
+    raw["state"]["robot_state"] = {"topic": "/franka_robot_state_broadcaster/robot_state",
+                                   "type": "franka_msgs/msg/FrankaRobotState"}
+    path = tmp_path / "hf_rs.json"
+    path.write_text(json.dumps(raw))
+    with rig(ports, profile=str(path)) as (fake, bridge, pol):
+        events: list[dict] = []
+        pol.node.subscribe(pol.keys.events("plant"), "event", lambda k, m: events.append(m))
+        wait_for(lambda: pol.states, 15.0, "a state")
+        pol.start(impedance)
+        wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose")),
+                 5.0, "forwarding while the robot is in mode move")
+        n = len(pol.status)
+        fake.robot_errors = {"cartesian_reflex"}
+        fake.robot_mode = 4                                            # ROBOT_MODE_REFLEX
+        s = wait_for(lambda: pol.reason_seen("plant_fault", n), 5.0, "a plant_fault status")
+        assert s["safe_hold"] and "robot_error: robot_mode reflex; current_errors: cartesian_reflex" in \
+            s["hold_reason"]
+        ev = wait_for(lambda: next((e for e in events if e["name"] == "safe_hold_entered"
+                                    and "cartesian_reflex" in e["detail"]["reason"]), None), 5.0, "the event")
+        assert ev["detail"]["reason"].startswith("plant_fault: robot_error")
+        t0 = time.monotonic()
+        time.sleep(0.2)
+        poses = fake.messages("command.equilibrium_pose", t0)
+        assert poses and all(np.allclose(pose_of(m), POS) for m in poses)   # held at the measured pose
+        fake.robot_errors, fake.robot_mode = set(), 2                   # the error is gone ...
+        time.sleep(0.3)
+        assert pol.status[-1]["hold_reason"].startswith("plant_fault")  # ... still held: it was latched
+        reply = pol.node.request(pol.keys.plant_ctl("resume"), timeout=10.0)
+        assert reply.get("ok"), reply
+        t1 = time.monotonic()
+        wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose",
+                                                                                       t1)),
+                 5.0, "forwarding again after the resume")

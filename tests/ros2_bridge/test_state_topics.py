@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from services.ros2_bridge import profiles
@@ -33,3 +34,180 @@ def test_a_bad_rate_names_the_field(group, role, value):
     raw[group][role]["rate_hz"] = value
     with pytest.raises(ProfileError, match="rate_hz"):
         parse_profile(raw)
+
+
+# -- per-topic freshness ---------------------------------------------------------------------------
+from services.plant.freshness import TopicClock, age_limit  # noqa: E402
+from services.plant.hold import HoldConfig, HoldPolicy, HoldReason  # noqa: E402
+from services.ros2_bridge.safety import SafetyLimits, StateWatch  # noqa: E402
+
+ROBOT_CLOCK = 1.7e9  # the robot stamps in epoch seconds, we receive on a monotonic clock near 0
+EPS = 1e-6           # float64 resolves epoch seconds to ~0.2 us
+
+
+def test_age_limit_is_the_topics_own_periods_or_max_state_age():
+    assert age_limit(0.05, 30.0, 3.0) == pytest.approx(0.1)
+    assert age_limit(0.05, 1000.0, 3.0) == 0.05
+    assert age_limit(0.05, 0.0, 3.0) == 0.05
+
+
+def joint_30hz_and_pose_1khz(seconds: float, seed: int = 0):
+    """Samples (t_rx, role, stamp) of a 30 Hz joint topic with a jittery link and a 1 kHz pose topic,
+    in order of receipt; the robot's clock is ROBOT_CLOCK ahead of ours."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(int(seconds * 30)):
+        t = i / 30.0
+        late = 0.002 + (rng.uniform(0.02, 0.035) if rng.random() < 0.15 else rng.uniform(0.0, 0.01))
+        out.append((t + late, "state.joint_states", ROBOT_CLOCK + t))
+    for i in range(int(seconds * 1000)):
+        t = i / 1000.0
+        out.append((t + 0.001 + rng.uniform(0.0, 0.002), "state.pose", ROBOT_CLOCK + t))
+    return sorted(out)
+
+
+def run_ticks(samples, watch, rate_hz=100.0, until=None):
+    """Bridge ticks at ``rate_hz`` over the samples; returns (stale verdicts, stale flaps by the old receipt rule)."""
+    stale = flaps_old = 0
+    last_rx = {}
+    i, n = 0, len(samples)
+    end = samples[-1][0] if until is None else until
+    was_old = False
+    for tick in range(1, int(end * rate_hz) + 1):
+        now = tick / rate_hz
+        while i < n and samples[i][0] <= now:
+            t_rx, role, stamp = samples[i]
+            watch.accept(role, t_rx, stamp)
+            last_rx[role] = t_rx
+            i += 1
+        if len(last_rx) < 2:
+            continue
+        stale += bool(watch.stale(now))
+        old = now - min(last_rx.values()) > 0.05     # the rule before: receipt age of the oldest topic
+        flaps_old += old and not was_old
+        was_old = old
+    return stale, flaps_old
+
+
+def watch_for(rate_joint: float) -> StateWatch:
+    raw = raw_human_friendly()
+    if rate_joint:
+        raw["state"]["joint_states"]["rate_hz"] = rate_joint
+    raw["state"]["pose"]["rate_hz"] = 1000
+    del raw["state"]["wrench"]
+    return StateWatch(parse_profile(raw), SafetyLimits(max_state_age=0.05), ("state.joint_states", "state.pose"))
+
+
+def test_a_30hz_joint_topic_does_not_flap_into_state_stale_at_max_state_age_50ms():
+    samples = joint_30hz_and_pose_1khz(8.0)
+    stale, flaps_old = run_ticks(samples, watch_for(30.0))
+    assert flaps_old >= 5          # the same stream flapped under the receipt-age rule (issue #14: 11 in 8 s)
+    assert stale == 0              # judged against its own period: never stale
+
+
+def test_without_its_rate_the_same_topic_is_judged_by_max_state_age_and_goes_stale():
+    stale, _ = run_ticks(joint_30hz_and_pose_1khz(8.0), watch_for(0.0))
+    assert stale > 0
+
+
+def test_a_silent_30hz_topic_is_stale_after_three_of_its_periods():
+    samples = [s for s in joint_30hz_and_pose_1khz(4.0) if not (s[1] == "state.joint_states" and s[2] > ROBOT_CLOCK + 2.0)]
+    watch = watch_for(30.0)
+    run_ticks(samples, watch, until=2.05)
+    last_joint = max(s[2] for s in samples if s[1] == "state.joint_states") - ROBOT_CLOCK
+    offset = watch.clocks["state.joint_states"].offset
+    # stale exactly when now - (stamp + offset) > 0.1 s (closed form from the last stamp and the estimate)
+    t_stale = last_joint + ROBOT_CLOCK + offset + 0.1
+    later = [s for s in samples if s[0] > 2.05]
+    for now in np.arange(2.05, 3.0, 0.001):
+        while later and later[0][0] <= now:
+            t_rx, role, stamp = later.pop(0)
+            watch.accept(role, t_rx, stamp)
+        if abs(now - t_stale) > EPS:
+            assert bool(watch.stale(now)) == (now > t_stale), now
+
+
+def test_the_offset_is_the_fastest_delivery_and_a_late_sample_is_as_old_as_its_stamp():
+    c = TopicClock("pose", limit=0.05)
+    for i in range(50):                                  # 1 kHz, 3 ms latency, once 1 ms
+        t = i / 1000.0
+        assert c.accept(t + (0.001 if i == 20 else 0.003), ROBOT_CLOCK + t)
+    assert c.offset == pytest.approx(0.001 - ROBOT_CLOCK, abs=EPS)
+    # a sample measured at 0.1 s but delivered 80 ms late: fresh by its receipt time, 0.079 s old by its stamp
+    assert c.accept(0.18, ROBOT_CLOCK + 0.1)
+    assert c.age(0.18) == pytest.approx(0.079, abs=EPS)
+    assert c.stale(0.18).startswith("pose 79 ms old > 50 ms")
+
+
+def test_a_stamp_going_backwards_is_refused_and_does_not_refresh():
+    c = TopicClock("pose", limit=0.05)
+    for i in range(20):
+        assert c.accept(i / 1000.0 + 0.002, ROBOT_CLOCK + i / 1000.0)
+    age = c.age(0.1)
+    assert not c.accept(0.1, ROBOT_CLOCK + 0.005)       # an old sample replayed
+    assert c.refused["stamp_backwards"] == 1 and c.age(0.1) == age
+
+
+def test_a_stamp_far_ahead_of_the_estimate_is_refused_until_the_clock_is_seen_to_have_stepped():
+    c = TopicClock("pose", limit=0.05, max_clock_step=0.05, resync_after=20)
+    for i in range(20):
+        assert c.accept(i / 1000.0 + 0.002, ROBOT_CLOCK + i / 1000.0)
+    results = [c.accept(0.02 + i / 1000.0 + 0.002, ROBOT_CLOCK + 1.0 + i / 1000.0) for i in range(25)]
+    assert results[:20] == [False] * 20 and c.refused["stamp_ahead"] == 20 and c.resyncs == 1
+    assert all(results[20:])                             # the new clock, estimated afresh
+    assert c.offset == pytest.approx(0.002 - ROBOT_CLOCK - 0.98, abs=EPS)
+    assert not c.stale(0.045)
+
+
+def test_an_unstamped_topic_falls_back_to_receipt_time():
+    c = TopicClock("pose", limit=0.05)
+    assert c.accept(1.0, 0.0)
+    assert c.age(1.03) == pytest.approx(0.03, abs=EPS) and c.stale(1.06)
+
+
+def test_a_stale_topic_holds_through_the_shared_policy():
+    gate = HoldPolicy(HoldConfig(command_timeout_s=0.25, max_state_age_s=None, start_latched=False))
+    v = gate.check(now=1.0, index=1, received_at=1.0, state_age=0.0, stale="joint_states 120 ms old > 100 ms")
+    assert v.reason is HoldReason.STATE_STALE and v.text == "state_stale: joint_states 120 ms old > 100 ms"
+    assert gate.check(now=1.0, index=1, received_at=1.0, state_age=0.0).reason is None
+
+
+# -- franka_ros2's robot state ---------------------------------------------------------------------
+from services.ros2_bridge import franka_msgs  # noqa: E402
+from services.ros2_bridge.cdr import CdrError  # noqa: E402
+
+
+def payload(mode: int, errors=(), stamp_ns: int = 1_765_000_000_250_000_000, pad: int = 0) -> bytes:
+    b = bytes(franka_msgs.TYPESTORE.serialize_cdr(franka_msgs.new_state(robot_mode=mode, current_errors=set(errors),
+                                                                        stamp_ns=stamp_ns), franka_msgs.TYPENAME))
+    return b[:3] + bytes([b[3] | pad]) + b[4:] + bytes(pad) if pad else b
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("pad", [0, 3])
+def test_the_fixed_place_fields_equal_rosbags_full_decode(seed, pad):
+    rng = np.random.default_rng(seed)
+    errors = tuple(n for n in franka_msgs.ERRORS if rng.random() < 0.2)
+    mode = int(rng.integers(0, 7))
+    b = payload(mode, errors, stamp_ns=int(rng.integers(1, 2**31 * 10**9)), pad=pad)
+    full = franka_msgs.decode(b)                                   # the oracle: rosbags' CDR deserialiser
+    assert franka_msgs.peek(b) == franka_msgs.fields_of(full)
+    assert franka_msgs.peek(b)[1:] == (mode, errors)
+
+
+def test_the_fault_names_the_mode_and_the_errors():
+    assert franka_msgs.robot_fault(franka_msgs.decode(payload(2))) == ""
+    assert franka_msgs.fault_text(5, ()) == "robot_mode user_stopped"
+    assert franka_msgs.fault_text(2, ("joint_reflex", "power_limit_violation")) == \
+        "current_errors: joint_reflex, power_limit_violation"
+    assert franka_msgs.robot_fault(franka_msgs.decode(payload(4, ("cartesian_reflex",)))) == \
+        "robot_mode reflex; current_errors: cartesian_reflex"
+
+
+def test_a_bad_robot_state_payload_is_a_cdr_error():
+    with pytest.raises(CdrError):
+        franka_msgs.peek(b"\x00\x01\x00\x00" + bytes(20))
+    with pytest.raises(CdrError):
+        franka_msgs.decode(payload(2)[:200])
+    with pytest.raises(CdrError, match="unknown Franka errors"):
+        franka_msgs.new_state(current_errors={"no_such_error"})
