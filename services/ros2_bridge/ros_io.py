@@ -34,12 +34,15 @@ import zenoh
 
 from . import cdr, franka_msgs
 from .profiles import Profile, stiffness_slots
+from . import rosnames
 from .rosnames import rmw_attachment
 from .safety import Output, SafetyLimits, StateWatch
 
 log = logging.getLogger("ilosa.ros2_bridge")
 
 STATE_ROLES = ("state.joint_states", "state.pose", "state.wrench", "state.robot_state")
+#: the bridge's node name on the ROS graph (rmw_zenoh profiles)
+NODE_NAME = "ilosa_plant"
 COMMAND_ROLES = ("command.equilibrium_pose", "command.stiffness", "command.nullspace")
 
 
@@ -112,7 +115,7 @@ class RosSide:
         self._force = np.zeros(3)
         self._count = 0
         self._seq: collections.Counter = collections.Counter()   # per publisher, as in rmw_zenoh
-        self._gid = {role: os.urandom(16) for role in COMMAND_ROLES}  # one GID per publisher
+        self._gid = {role: os.urandom(16) for role in COMMAND_ROLES}  # one GID per publisher (rmw_zenoh: its token's)
         self._entities: list[Any] = []
         self._robot_samples = 0
         self._robot_broken = ""
@@ -130,6 +133,27 @@ class RosSide:
                     pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
                     self._pubs[role] = pub
                     self._entities.append(pub)
+        self.tokens: list[str] = []
+        if profile.key_format == "rmw_zenoh":
+            self._declare_graph(session)
+
+    def _declare_graph(self, session: zenoh.Session) -> None:
+        """rmw_zenoh's graph tokens (:func:`.rosnames.liveliness_token`): the node :data:`NODE_NAME`, one
+        subscription per state topic, one publisher per command topic (none in dry-run); the publishers'
+        attachment GIDs become their tokens' hashes, as in rmw_zenoh."""
+        zid, domain = str(session.info.zid()), self.profile.domain_id
+        self.tokens.append(rosnames.liveliness_token(domain, zid, 0, 0, "node", NODE_NAME))
+        entities = [("subscription", r) for r in STATE_ROLES if self.profile.spec(r) is not None]
+        entities += [("publisher", r) for r in COMMAND_ROLES if r in self._pubs]
+        for entity_id, (kind, role) in enumerate(entities, start=1):
+            spec = self.profile.topics[role]
+            token = rosnames.liveliness_token(domain, zid, 0, entity_id, kind, NODE_NAME, topic=spec.topic,
+                                              typename=spec.type, type_hash=spec.type_hash)
+            self.tokens.append(token)
+            if kind == "publisher":
+                self._gid[role] = rosnames.entity_gid(token)
+        for token in self.tokens:
+            self._entities.append(session.liveliness().declare_token(token))
 
     # -- receiving ---------------------------------------------------------------------------
     def _guard(self, role: str, handler: Callable[[Any, float], None]) -> Callable[[zenoh.Sample], None]:

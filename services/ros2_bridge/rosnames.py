@@ -10,12 +10,25 @@ behind an optional key prefix (``prefix/equilibrium_pose``). Payload: CDR.
 must equal the one the ROS side computed (``ros2 topic info -v`` prints it;
 Humble's rmw_zenoh uses the literal ``TypeHashNotSupported``), so it is taken
 from the profile, never guessed. Publishers attach :func:`rmw_attachment`.
+
+rmw_zenoh's ROS graph is made of Zenoh liveliness tokens (:func:`liveliness_token`): one per
+node (``NN``), publisher (``MP``), subscription (``MS``), service (``SS``) and client (``SC``),
+``@ros2_lv/<domain>/<zid>/<node id>/<entity id>/<kind>/<enclave>/<namespace>/<node name>``, and
+for a topic entity ``/<topic>/<DDS type>/<type hash>/<qos>``, every name with its slashes turned
+into ``%``. ``ros2 node list`` / ``ros2 topic list`` are answers to a liveliness query on these.
+A publisher's GID (the attachment's) is the XXH3-128 hash of its token (:func:`entity_gid`).
+Source: rmw_zenoh_cpp ``src/detail/liveliness_utils.cpp`` (``Entity::Entity``, ``qos_to_keyexpr``,
+``mangle_name``), ``qos.cpp`` (the defaults a QoS string omits) and ``rmw_publisher_data.cpp``
+(``sequence_number_(1)``, post-incremented per sample) at the Jazzy release 0.2.10
+(ros2-gbp/rmw_zenoh-release tag ``release/jazzy/rmw_zenoh_cpp/0.2.10-1``, commit d38ea19).
 """
 
 from __future__ import annotations
 
 import re
 import struct
+
+import xxhash
 
 from ilosa.errors import ConfigError
 
@@ -87,3 +100,56 @@ def rmw_attachment(sequence_number: int, source_timestamp_ns: int, gid: bytes) -
     if len(gid) != 16:
         raise ConfigError(f"publisher GID must be 16 bytes, got {len(gid)}")
     return struct.pack("<qqB", int(sequence_number), int(source_timestamp_ns), 16) + bytes(gid)
+
+
+#: the admin space of rmw_zenoh's graph tokens
+ADMIN_SPACE = "@ros2_lv"
+#: entity kinds of a token
+ENTITY_KINDS = {"node": "NN", "publisher": "MP", "subscription": "MS", "service": "SS", "client": "SC"}
+#: rclcpp's default QoS (reliable, volatile, keep last 10, no deadline / lifespan, automatic
+#: liveliness) as rmw_zenoh writes it: a field equal to rmw_zenoh's own default (reliable, volatile,
+#: keep last 42, infinite durations, automatic) is left empty, so only the depth 10 remains
+QOS_RCLCPP_DEFAULT = "::,10:,:,:,,"
+_NODE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def mangle(name: str) -> str:
+    """A ROS name as one key chunk: every ``/`` becomes ``%`` (``/`` -> ``%``, ``/a/b`` -> ``%a%b``)."""
+    return name.replace("/", "%")
+
+
+def liveliness_token(domain_id: int, zid: str, node_id: int, entity_id: int, kind: str, node_name: str,
+                     namespace: str = "/", enclave: str = "/", topic: str | None = None,
+                     typename: str | None = None, type_hash: str | None = None,
+                     qos: str = QOS_RCLCPP_DEFAULT) -> str:
+    """The rmw_zenoh liveliness token of one graph entity (see the module docstring).
+
+    kind: a key of :data:`ENTITY_KINDS`; a node's ``entity_id`` equals its ``node_id``. topic (absolute or
+    relative to the root namespace), typename (``pkg/msg/Name``) and type_hash for every kind but a node.
+    """
+    if kind not in ENTITY_KINDS:
+        raise ConfigError(f"entity kind {kind!r} unknown; valid: {', '.join(ENTITY_KINDS)}")
+    if not _NODE_NAME.match(node_name or ""):
+        raise ConfigError(f"node name {node_name!r} must be letters, digits and underscores, not starting "
+                          "with a digit")
+    if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not 0 <= domain_id <= 232:
+        raise ConfigError(f"ROS domain id {domain_id!r} must be an int in [0, 232]")
+    if not re.match(r"^[0-9a-f]+$", zid or ""):
+        raise ConfigError(f"Zenoh id {zid!r} must be lowercase hex digits")
+    parts = [ADMIN_SPACE, str(domain_id), zid, str(int(node_id)), str(int(entity_id)), ENTITY_KINDS[kind],
+             mangle(enclave), mangle(namespace), node_name]
+    if kind == "node":
+        if topic is not None:
+            raise ConfigError("a node's token has no topic")
+        return "/".join(parts)
+    if topic is None or typename is None or type_hash is None:
+        raise ConfigError(f"a {kind} token needs a topic, a message type and its type hash")
+    name = "/" + topic_chunks(topic)
+    return "/".join([*parts, mangle(name), dds_type_name(typename), check_type_hash(type_hash), qos])
+
+
+def entity_gid(token: str) -> bytes:
+    """The 16-byte GID rmw_zenoh gives the entity of ``token``: XXH3-128 of the token's bytes, its low 64 bits
+    then its high 64 bits, each little-endian (``memcpy`` of ``low64``, ``high64`` on a little-endian host)."""
+    h = xxhash.xxh3_128_intdigest(token.encode())
+    return (h & 0xFFFFFFFFFFFFFFFF).to_bytes(8, "little") + (h >> 64).to_bytes(8, "little")
