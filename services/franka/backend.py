@@ -168,6 +168,9 @@ class FrankaBackend:
         if verdict.hold or snap is None:
             if snap is not None or self.loop.error:
                 target = Target(None, verdict.text)
+                g = self.cfg.gains  # what the loop's hold installs: the shaping's rate limits ramp up from it
+                self._last = Stiffness(np.full(3, g.hold_stiffness), np.full(3, g.rotational_stiffness),
+                                       g.nullspace_stiffness)
         else:
             # the real arm's command shaping (services.plant.shaping.decide): stiffness ceiling and rate,
             # attractor distance, null-space clip; its holds are reported through the shared gate
