@@ -135,6 +135,9 @@ class Bridge:
         if self.params is not None and self.params.unresolved:
             raise ConfigError(f"not resumed: the controller's stiffness is not set ({self.params.unresolved}); "
                               "the bridge holds until a set_parameters call succeeds")
+        robot_fault = self._fault
+        if robot_fault:
+            raise ConfigError(f"not resumed: the robot reports {robot_fault}; resume once it is gone")
         with self._lock:
             self._resume_at = self._n_commands
         log.info("resume requested: commands after #%d may move the arm", self._resume_at)
@@ -160,6 +163,7 @@ class Bridge:
         command, index, received_at, alive, resume = self._command_now(now)
         if robot_fault:  # latched again every tick while the robot reports it; resume + fresh command after it
             self.hold.latch(HoldReason.PLANT_FAULT, f"robot_error: {robot_fault}")
+            resume = None  # a resume while the robot reports an error is void (see _on_resume)
             if robot_fault != self._fault:
                 log.error("the robot reports %s: holding until it is gone, a resume and a fresh command",
                           robot_fault)

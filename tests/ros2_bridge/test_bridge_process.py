@@ -368,6 +368,10 @@ def test_a_robot_error_enters_hold_with_the_reason_until_it_is_gone_and_resumed(
         time.sleep(0.2)
         poses = fake.messages("command.equilibrium_pose", t0)
         assert poses and all(np.allclose(pose_of(m), POS) for m in poses)   # held at the measured pose
+        refused = pol.node.request(pol.keys.plant_ctl("resume"), timeout=10.0)  # a resume during the error ...
+        assert not refused.get("ok") and "cartesian_reflex" in json.dumps(refused), refused
+        time.sleep(0.2)
+        assert all(np.allclose(pose_of(m), POS) for m in fake.messages("command.equilibrium_pose", t0))  # ... is void
         fake.robot_errors, fake.robot_mode = set(), 2                   # the error is gone ...
         time.sleep(0.3)
         assert pol.status[-1]["hold_reason"].startswith("plant_fault")  # ... still held: it was latched
