@@ -43,7 +43,6 @@ from typing import Any, Mapping
 import numpy as np
 
 from ilosa.errors import ConfigError, SchemaError
-from sim_bridge.kinematics import quat_error
 
 from .. import schemas
 from .hold import FORWARD, HoldReason, Verdict
@@ -205,8 +204,18 @@ def rate_limit(target: Any, last: Any, max_rate: float, dt: float) -> np.ndarray
 
 
 def orientation_offset(quat: np.ndarray, measured_quat: np.ndarray) -> float:
-    """Angle [rad] in [0, π] of the rotation taking ``measured_quat`` to ``quat`` (both (4,) wxyz, unit)."""
-    return float(np.linalg.norm(quat_error(np.asarray(quat, dtype=float), np.asarray(measured_quat, dtype=float))))
+    """Angle [rad] in [0, π] of the rotation taking ``measured_quat`` to ``quat`` (both (4,) wxyz, unit).
+
+    With e = q ⊗ q_m⁻¹ (Hamilton product), θ = 2·atan2(‖e_xyz‖, |e_w|): the short way round, either sign of q.
+    """
+    w1, x1, y1, z1 = np.asarray(quat, dtype=float)
+    w0, x0, y0, z0 = np.asarray(measured_quat, dtype=float)
+    # e = q ⊗ conj(q_m)
+    ew = w1 * w0 + x1 * x0 + y1 * y0 + z1 * z0
+    ex = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
+    ey = -w1 * y0 + x1 * z0 + y1 * w0 - z1 * x0
+    ez = -w1 * z0 - x1 * y0 + y1 * x0 + z1 * w0
+    return float(2.0 * math.atan2(math.sqrt(ex * ex + ey * ey + ez * ez), abs(ew)))
 
 
 class _Shaper:

@@ -237,3 +237,15 @@ def test_limits_validate():
         SafetyLimits(max_attractor_offset=float("nan"))
     with pytest.raises(ValueError, match="stale_periods"):
         SafetyLimits(stale_periods=0.5)
+
+
+def test_orientation_offset_is_scipys_rotation_angle():
+    from services.plant.shaping import orientation_offset
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        a, b = Rotation.random(random_state=rng), Rotation.random(random_state=rng)
+        qa, qb = np.roll(a.as_quat(), 1), np.roll(b.as_quat(), 1)      # scipy is xyzw, ours wxyz
+        expected = (a * b.inv()).magnitude()
+        assert orientation_offset(qa, qb) == pytest.approx(expected, abs=1e-9)
+        assert orientation_offset(-qa, qb) == pytest.approx(expected, abs=1e-9)   # either sign of q
