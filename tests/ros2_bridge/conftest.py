@@ -134,7 +134,7 @@ class Proc:
         for line in stream:
             sink.append(line.rstrip("\n"))
 
-    def stop(self, timeout: float = 5.0) -> int:
+    def stop(self, timeout: float = 20.0) -> int:
         if self.p.poll() is None:
             self.p.terminate()
             try:

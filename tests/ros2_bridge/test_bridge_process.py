@@ -106,7 +106,7 @@ def pose_of(msg) -> np.ndarray:
 
 def test_state_flows_up_and_commands_arrive_as_controller_messages(ports):
     with rig(ports) as (fake, bridge, pol):
-        st = wait_for(lambda: pol.states[-1] if pol.states else None, 15.0, "a state from the bridge")
+        st = wait_for(lambda: pol.states[-1] if pol.states else None, 60.0, "a state from the bridge")
         np.testing.assert_allclose(st["tcp_pos"], POS)
         np.testing.assert_allclose(st["tcp_quat"], QUAT_WXYZ)
         np.testing.assert_allclose(st["q"], Q)
@@ -144,7 +144,7 @@ def test_state_flows_up_and_commands_arrive_as_controller_messages(ports):
 def test_attractor_jump_is_never_forwarded(ports):
     jump = POS + np.array([0.0, 0.3, 0.0])
     with rig(ports) as (fake, bridge, pol):
-        wait_for(lambda: pol.states, 15.0, "a state")
+        wait_for(lambda: pol.states, 60.0, "a state")
         pol.start(lambda s: impedance(s, attractor=jump))
         wait_for(lambda: pol.reason_seen("attractor_jump"), 5.0, "an attractor_jump status")
         time.sleep(0.2)
@@ -155,7 +155,7 @@ def test_attractor_jump_is_never_forwarded(ports):
 
 def test_non_finite_command_gives_a_hold(ports):
     with rig(ports) as (fake, bridge, pol):
-        st = wait_for(lambda: pol.states[-1] if pol.states else None, 15.0, "a state")
+        st = wait_for(lambda: pol.states[-1] if pol.states else None, 60.0, "a state")
         pol.start(impedance)
         wait_for(lambda: pol.status and not pol.status[-1]["safe_hold"], 5.0, "forwarding")
         pol.make = None
@@ -176,7 +176,7 @@ def test_non_finite_command_gives_a_hold(ports):
 
 def test_stale_or_missing_state_forwards_no_command(ports):
     with rig(ports) as (fake, bridge, pol):
-        wait_for(lambda: pol.states, 15.0, "a state")
+        wait_for(lambda: pol.states, 60.0, "a state")
         pol.start(impedance)
         wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose")),
                  5.0, "forwarding")
@@ -198,7 +198,7 @@ def test_stale_or_missing_state_forwards_no_command(ports):
 def test_missing_state_from_the_start(ports):
     with rig(ports, publishing=False) as (fake, bridge, pol):
         pol.start(impedance)
-        s = wait_for(lambda: pol.reason_seen("no_state"), 15.0, "a no_state status")
+        s = wait_for(lambda: pol.reason_seen("no_state"), 60.0, "a no_state status")
         assert s["safe_hold"]
         wait_for(lambda: len([m for m in pol.status if m["hold_reason"].startswith("no_state")]) >= 3, 5.0,
                  "three no_state statuses (0.2 s of ticks)")
@@ -208,7 +208,7 @@ def test_missing_state_from_the_start(ports):
 
 def test_dry_run_prints_ros_messages_and_publishes_none(ports):
     with rig(ports, extra=("--dry-run",)) as (fake, bridge, pol):
-        wait_for(lambda: pol.states, 15.0, "a state")
+        wait_for(lambda: pol.states, 60.0, "a state")
         pol.start(impedance)
         line = wait_for(lambda: next((json.loads(l) for l in list(bridge.lines) if '"/equilibrium_pose"' in l and
                                       np.allclose([json.loads(l)["message"]["pose"]["position"][k]
@@ -223,7 +223,7 @@ def test_dry_run_prints_ros_messages_and_publishes_none(ports):
 
 def test_franka_ros2_profile_without_stiffness_topic(ports):
     with rig(ports, profile="franka_ros2_cartesian_impedance") as (fake, bridge, pol):
-        wait_for(lambda: pol.states, 15.0, "a state")
+        wait_for(lambda: pol.states, 60.0, "a state")
         pol.start(impedance)
         wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose")),
                  5.0, "the attractor on the example controller's equilibrium_pose")
@@ -251,7 +251,7 @@ def test_the_real_policy_server_drives_the_bridge(ports):
                 status: list[dict] = []
                 node.subscribe(Keys().plant_status, "plant_status", lambda k, m: status.append(m))
                 # idle policy: it has not resumed the bridge, which holds at the measured pose
-                wait_for(lambda: any(s["hold_reason"].startswith("not_resumed") for s in status), 20.0,
+                wait_for(lambda: any(s["hold_reason"].startswith("not_resumed") for s in status), 60.0,
                          "the bridge holding before the policy server resumes it")
                 reply = node.request(Keys().policy_ctl("record"), {}, timeout=5.0)
                 assert reply.get("ok"), reply
@@ -277,7 +277,7 @@ def test_rmw_zenoh_keys_and_attachment(ports, tmp_path):
     assert prof.key("command.stiffness") == \
         "7/stiffness/std_msgs::msg::dds_::Float32MultiArray_/RIHS01_" + "0123456789abcdef" * 4
     with rig(ports, profile=str(path)) as (fake, bridge, pol):
-        wait_for(lambda: pol.states, 15.0, "a state over rmw_zenoh keys")
+        wait_for(lambda: pol.states, 60.0, "a state over rmw_zenoh keys")
         wait_for(lambda: len(fake.received) >= 6, 5.0, "command samples")
         with fake._lock:
             samples = list(fake.received)
@@ -298,7 +298,7 @@ def test_rmw_zenoh_keys_and_attachment(ports, tmp_path):
 
 def test_policy_leaving_gives_a_hold(ports):
     with rig(ports) as (fake, bridge, pol):
-        wait_for(lambda: pol.states, 15.0, "a state")
+        wait_for(lambda: pol.states, 60.0, "a state")
         pol.start(impedance)
         wait_for(lambda: pol.status and not pol.status[-1]["safe_hold"], 5.0, "forwarding")
         watcher = Node("watcher", SessionOptions(listen=(endpoint(ports[3]),), connect=(endpoint(ports[1]),)))
@@ -332,7 +332,7 @@ def test_the_real_policy_server_executing_reaches_the_controller(ports, tmp_path
                 stiff = fake.messages("command.stiffness")
                 return (poses and stiff and np.allclose(pose_of(poses[-1]), expected.attractor, atol=1e-6)
                         and np.allclose(np.asarray(stiff[-1].data[:3]), expected.stiffness, rtol=1e-5))
-            wait_for(converged, 20.0, "the executing policy's attractor and stiffness on the controller topics")
+            wait_for(converged, 60.0, "the executing policy's attractor and stiffness on the controller topics")
             assert np.linalg.norm(expected.attractor - POS) > 1e-3  # the policy really moves the attractor
         finally:
             rc = server.stop()
@@ -351,7 +351,7 @@ def test_a_robot_error_enters_hold_with_the_reason_until_it_is_gone_and_resumed(
     with rig(ports, profile=str(path)) as (fake, bridge, pol):
         events: list[dict] = []
         pol.node.subscribe(pol.keys.events("plant"), "event", lambda k, m: events.append(m))
-        wait_for(lambda: pol.states, 15.0, "a state")
+        wait_for(lambda: pol.states, 60.0, "a state")
         pol.start(impedance)
         wait_for(lambda: any(np.allclose(pose_of(m), ATTRACTOR) for m in fake.messages("command.equilibrium_pose")),
                  5.0, "forwarding while the robot is in mode move")

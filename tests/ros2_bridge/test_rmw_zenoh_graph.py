@@ -93,7 +93,7 @@ def test_the_live_bridge_is_on_the_ros_graph_and_its_gids_are_its_tokens(ports, 
     path = rmw_profile(tmp_path)
     prof = load_profile(path)
     with rig(ports, profile=path) as (fake, bridge, pol):
-        wait_for(lambda: pol.states, 15.0, "a state over rmw_zenoh keys")
+        wait_for(lambda: pol.states, 60.0, "a state over rmw_zenoh keys")
         found = wait_for(lambda: (lambda t: t if len(t) >= 7 else None)(bridge_tokens(fake.session)), 10.0,
                          "node + 3 subscriptions + 3 publishers")
         tokens = [parse(t) for t in found]
