@@ -19,6 +19,7 @@ def raw_human_friendly() -> dict:
 def test_a_state_topic_may_give_its_rate_and_a_robot_state_topic():
     raw = raw_human_friendly()
     raw["state"]["joint_states"]["rate_hz"] = 30
+    raw["state"]["pose"].pop("rate_hz", None)
     raw["state"]["robot_state"] = {"topic": "/franka_robot_state_broadcaster/robot_state",
                                    "type": "franka_msgs/msg/FrankaRobotState", "rate_hz": 1000.0}
     p = parse_profile(raw)
@@ -91,6 +92,7 @@ def run_ticks(samples, watch, rate_hz=100.0, until=None):
 
 def watch_for(rate_joint: float) -> StateWatch:
     raw = raw_human_friendly()
+    raw["state"]["joint_states"].pop("rate_hz", None)     # the shipped profile gives 30 Hz
     if rate_joint:
         raw["state"]["joint_states"]["rate_hz"] = rate_joint
     raw["state"]["pose"]["rate_hz"] = 1000
