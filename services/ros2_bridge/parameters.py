@@ -155,8 +155,8 @@ class ParameterSetter:
 
     ``step(slots, now)`` every tick with the stiffness slot values (see
     :func:`.profiles.stiffness_slots`): it offers them (:meth:`offer`) and collects the faults
-    found since the last tick (:meth:`poll`). ``now`` is the bridge's monotonic clock [s]. In dry-run mode the request is
-    written as a JSON line to ``out`` instead and counts as applied.
+    found since the last tick (:meth:`poll`). ``now`` is the bridge's monotonic clock [s]. In
+    dry-run mode the request is written as a JSON line to ``out`` instead and counts as applied.
     """
 
     def __init__(self, session: zenoh.Session | None, profile: Profile, dry_run: bool = False,
