@@ -277,7 +277,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The bridge's own options (the session options come from ``services.session``; ``--backend`` and
     ``--log-level`` from :mod:`services.plant.registry`, or :func:`main`)."""
     g = parser.add_argument_group("ros2 bridge")
-    g.add_argument("--profile", default="human_friendly",
+    g.add_argument("--profile", default="crisp",
                    help=f"shipped profile name ({', '.join(shipped_profiles())}) or a .json path "
                         "(default: %(default)s)")
     g.add_argument("--list-profiles", action="store_true", help="print the shipped profiles and exit")
