@@ -30,5 +30,10 @@ def test_viewer_refuses_without_display(monkeypatch):
 def test_bench_prints_a_table(capsys):
     rows = bench.main(seconds=0.05, runs=1, scenes=("free", "box"))
     assert [r["scene"] for r in rows] == ["free", "box"]
-    assert all(r["rtf"] > 0 for r in rows)
-    assert "RTF" in capsys.readouterr().out
+    for r in rows:
+        assert r["rtf"] > 0 and r["bare_rtf"] > 0 and r["rtf_cpu"] > 0
+        # the columns are one measurement seen two ways: RTF is the timestep over the time of a step
+        assert r["rtf"] == pytest.approx(1e-3 / (r["us_per_step"] * 1e-6))
+        assert r["ctrl_us"] == pytest.approx(r["us_per_step"] - r["bare_us"])
+    out = capsys.readouterr().out
+    assert "RTF" in out and "bare us" in out and out.count("load average") == 2
