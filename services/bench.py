@@ -6,14 +6,16 @@
    encode the command) at database sizes n, for our policy and, in the same run, for the style of the
    authors' released code (an explicit (K+σ²I)⁻¹ and O(n²) work per tick for the mean, the variance and
    its gradient), with the ratio.
-2. The real policy-server process at ``--rate`` 1000 Hz against a 1 kHz state stream on loopback: the
-   achieved command rate, the share of overrun ticks, and the state→command latency percentiles.
+2. The real policy-server process (realtime clock, ``--rate`` 1000 Hz) against a 1 kHz state stream on
+   loopback for ``--seconds``: the share of states answered, the state→command latency percentiles and the
+   overrun ticks, beside the same run's transport floor (a process that answers each state with a fixed
+   command on Zenoh's thread), with the load average before and after.
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
+import os
 import subprocess
 import sys
 import tempfile
@@ -106,57 +108,102 @@ def table_inprocess(sizes: list[int], reps: int) -> None:
         print(f"{n:>6} | {o50:>9.1f} {o99:>9.1f} | {b50:>17.1f} {b99:>9.1f} | {b50 / o50:>8.1f}×")
 
 
+def _quantiles(lat: list[float]) -> dict[str, float]:
+    """p50, p99, p99.9 and max of latencies [s], in ms."""
+    lat = sorted(lat)
+    q = lambda f: lat[min(len(lat) - 1, int(f * len(lat)))] * 1e3  # noqa: E731
+    return {"p50": q(0.5), "p99": q(0.99), "p99.9": q(0.999), "max": lat[-1] * 1e3}
+
+
+def echo(argv: list[str]) -> int:
+    """The transport floor: answer every ``state`` with a fixed ``impedance`` command, decoding and encoding
+    both (the schemas' validation included) on Zenoh's thread, as cheap as a Python answer can be."""
+    from .session import add_session_arguments, session_options_from_args
+
+    ap = argparse.ArgumentParser(prog="python -m services.bench --echo")
+    add_session_arguments(ap)
+    ap.add_argument("--seconds", type=float, required=True)
+    args = ap.parse_args(argv)
+    with Node("echo", session_options_from_args(args)) as node:
+        port = node.sender(node.keys.cmd_impedance, "impedance", express=True, real_time=True)
+
+        def answer(_k, st):
+            port.send({"t": st["t"], "state_seq": st["seq"], "mode": "hold", "attractor": st["tcp_pos"],
+                       "attractor_quat": None, "stiffness": [0.0] * 3, "nullspace_q": None,
+                       "nullspace_stiffness": 0.0})
+
+        node.subscribe(node.keys.state, "state", answer)
+        time.sleep(args.seconds)
+    return 0
+
+
+def drive(argv: list[str], x: np.ndarray, rate: float, seconds: float) -> dict:
+    """Start the answering process ``argv`` (given its session words), send it states at ``rate`` Hz for
+    ``seconds`` on loopback, and measure when each answer (``state_seq``) comes back."""
+    ports = free_ports(2)
+    eps = [f"tcp/127.0.0.1:{q}" for q in ports]
+    opts = [SessionOptions(listen=(eps[i],), connect=(eps[1 - i],)) for i in range(2)]
+    proc = subprocess.Popen([*argv, *session_argv(opts[0])])
+    sent: dict[int, float] = {}
+    lat: list[float] = []
+    lock = threading.Lock()
+    statuses: list[dict] = []
+    seq = 0
+    try:
+        with Node("bench", opts[1]) as node:
+            def on_cmd(_k, m):
+                now = time.perf_counter()
+                with lock:
+                    t0 = sent.pop(m["state_seq"], None)
+                    if t0 is not None:
+                        lat.append(now - t0)
+            node.subscribe(node.keys.cmd_impedance, "impedance", on_cmd)
+            node.subscribe(node.keys.policy_status, "policy_status", lambda _k, m: statuses.append(m))
+            node.serve(node.keys.plant_ctl("resume"), lambda _req: {"hold_reason": ""})  # as a plant would
+            port = node.sender(node.keys.state, "state", express=True, real_time=True)  # as the plant's
+            time.sleep(3.0)  # the process loads (a policy: and starts executing)
+            period = 1.0 / rate
+            t_end = time.perf_counter() + seconds
+            nxt = time.perf_counter()
+            msg = schemas.decode("state", state_payload(x, 0))
+            while time.perf_counter() < t_end:
+                msg["t"] = seq * period
+                with lock:
+                    sent[seq] = time.perf_counter()
+                seq = port.send(msg) + 1
+                nxt += period
+                time.sleep(max(0.0, nxt - time.perf_counter()))
+            time.sleep(0.3)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+    last = statuses[-1] if statuses else {}
+    return {"sent": seq, "answered": len(lat), "q": _quantiles(lat) if lat else {},
+            "ticks": last.get("counters", {}).get("ticks"), "overruns": last.get("overruns")}
+
+
 def table_process(n: int, rate: float, seconds: float) -> None:
+    """Table 2: state→command latency of the policy process, beside the transport floor of the same run."""
     p = make_policy(n)
+    x = p.gp.X[len(p.gp.X) // 2]
+    load0 = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         model = Path(tmp) / "model.npz"
         p.save(model)
-        ports = free_ports(2)
-        eps = [f"tcp/127.0.0.1:{q}" for q in ports]
-        opts = [SessionOptions(listen=(eps[i],), connect=(eps[1 - i],)) for i in range(2)]
-        proc = subprocess.Popen([sys.executable, "-m", "services.policy_server", "--clock", "realtime", "--rate",
-                                 str(rate), "--load", str(model), "--execute", "--log-level", "WARNING",
-                                 *session_argv(opts[0])])
-        sent: dict[int, float] = {}
-        lat: list[float] = []
-        lock = threading.Lock()
-        statuses: list[dict] = []
-        try:
-            with Node("bench", opts[1]) as node:
-                def on_cmd(_k, m):
-                    now = time.perf_counter()
-                    with lock:
-                        t0 = sent.pop(m["state_seq"], None)
-                        if t0 is not None:
-                            lat.append(now - t0)
-                node.subscribe(node.keys.cmd_impedance, "impedance", on_cmd)
-                node.subscribe(node.keys.policy_status, "policy_status", lambda _k, m: statuses.append(m))
-                time.sleep(3.0)  # the server loads and starts executing
-                x = p.gp.X[len(p.gp.X) // 2]
-                period, seq = 1.0 / rate, 0
-                t_end = time.perf_counter() + seconds
-                nxt = time.perf_counter()
-                while time.perf_counter() < t_end:
-                    with lock:
-                        sent[seq] = time.perf_counter()
-                    node.session.put(node.keys.state, state_payload(x, seq))
-                    seq += 1
-                    nxt += period
-                    time.sleep(max(0.0, nxt - time.perf_counter()))
-                time.sleep(0.3)
-        finally:
-            proc.terminate()
-            proc.wait(timeout=20)
-    last = statuses[-1] if statuses else {}
-    ticks = last.get("counters", {}).get("ticks", 0)
-    print(f"\nPolicy-server process at {rate:.0f} Hz, n = {n}, {seconds:.0f} s of 1 kHz states on loopback")
-    print(f"  states sent {seq}, commands answering them {len(lat)} ({100 * len(lat) / max(seq, 1):.1f} %)")
-    print(f"  achieved tick rate {last.get('rate_hz', 0):.0f} Hz, overruns {last.get('overruns', 0)} of {ticks} ticks")
-    if lat:
-        lat.sort()
-        q = lambda f: lat[min(len(lat) - 1, int(f * len(lat)))] * 1e3  # noqa: E731
-        print(f"  state→command latency p50 {q(0.5):.2f} ms, p90 {q(0.9):.2f} ms, p99 {q(0.99):.2f} ms, "
-              f"median of all {statistics.median(lat) * 1e3:.2f} ms")
+        policy = drive([sys.executable, "-m", "services.policy_server", "--clock", "realtime", "--rate", str(rate),
+                        "--load", str(model), "--execute", "--no-journal", "--log-level", "WARNING"], x, rate, seconds)
+    floor = drive([sys.executable, "-m", "services.bench", "--echo", "--seconds", str(seconds + 4)], x, rate, seconds)
+    load1 = os.getloadavg()
+    print(f"\nState→command on loopback, {rate:.0f} Hz states for {seconds:.0f} s each, realtime clock, n = {n}; "
+          f"load average {load0[0]:.2f} before, {load1[0]:.2f} after (1 min)")
+    print(f"{'answering process':<26} | {'answered':>8} | {'p50 ms':>7} {'p99 ms':>7} {'p99.9 ms':>8} {'max ms':>7} "
+          f"| {'overruns':>16}")
+    for name, r in (("policy server (ours)", policy), ("echo (transport floor)", floor)):
+        q = r["q"] or dict.fromkeys(("p50", "p99", "p99.9", "max"), float("nan"))
+        over = (f"{r['overruns']} of {r['ticks']} ({100 * r['overruns'] / max(r['ticks'], 1):.2f} %)"
+                if r["ticks"] else "—")
+        print(f"{name:<26} | {100 * r['answered'] / max(r['sent'], 1):>7.1f}% | {q['p50']:>7.2f} {q['p99']:>7.2f} "
+              f"{q['p99.9']:>8.2f} {q['max']:>7.1f} | {over:>16}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -166,8 +213,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--process-n", type=int, default=1000)
     ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--only", choices=("inprocess", "process"), default=None, help="print one table only")
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv[:1] == ["--echo"]:  # the transport floor's process (table 2)
+        return echo(argv[1:])
     args = ap.parse_args(argv)
-    table_inprocess(args.sizes, args.reps)
+    if args.only != "process":
+        table_inprocess(args.sizes, args.reps)
+    if args.only == "inprocess":
+        return 0
     table_process(args.process_n, args.rate, args.seconds)
     return 0
 

@@ -138,7 +138,8 @@ class PlantService:
                          "actions_refused": 0}
         self._rtf = 0.0
         self.info = getattr(plant, "info", {})
-        self.state_port = node.sender(self.keys.state, "state", block=lockstep)
+        # the control loop's key: sent at once; under realtime in Zenoh's real-time queue (services.session)
+        self.state_port = node.sender(self.keys.state, "state", block=lockstep, express=True, real_time=not lockstep)
         self.status_port = node.sender(self.keys.plant_status, "plant_status")
         self.events = node.sender(self.keys.events("plant"), "event", block=True)
         node.subscribe(self.keys.cmd_impedance, "impedance", self._on_cmd)

@@ -14,8 +14,13 @@ trained     ``hold``
 executing   ``impedance`` from :meth:`ilosa.Policy.query` at the measured TCP position
 ==========  =========================================================================
 
-Clocks (``--clock``): under ``realtime`` a wall-clock timer ticks at ``--rate``
-with the newest state; under ``lockstep`` every state ``k`` is answered by
+Clocks (``--clock``): under ``realtime`` the server answers each state when it
+arrives (the control thread wakes on it; the command is published at once, express
+and at Zenoh's real-time priority), at most ``--rate`` states a second in the long
+run (:class:`services.runtime.RateLimit`: a faster stream is thinned, the newest
+state answered); a state older than ``state_timeout_s`` when the thread gets to it
+is not answered. A tick whose command leaves more than one period after its state
+arrived is an overrun. Under ``lockstep`` every state ``k`` is answered by
 exactly one command with ``state_seq = k``, after the teacher's feedback for
 ``k`` (when a teacher takes part) has been applied, so that a seed fixes every
 number. All learning happens in :class:`ilosa.Policy`; this module only decodes,
@@ -60,7 +65,7 @@ from .journal import Journal, JournalCorrupt, JournalError, file_digest, quarant
 from .teaching import TeachingSession, policy_or_error
 from .keys import POLICY_VERBS
 from .roster import PARTICIPANT_WAIT_S, Roster
-from .runtime import Pacer, Plan, paced, service_main
+from .runtime import Plan, RateLimit, service_main
 from .session import Node, Reply
 
 log = logging.getLogger("ilosa.policy")
@@ -68,6 +73,7 @@ log = logging.getLogger("ilosa.policy")
 CLOCKS = ("realtime", "lockstep")
 #: realtime: feedback increments applied per tick (more are summed into the last one), button events
 #: applied per tick (more are counted and dropped), inbox items handled per tick
+#: (a tick is one answered state; with no state arriving the loop still wakes once a period)
 MAX_FEEDBACK_PER_TICK = 8
 MAX_BUTTONS_PER_TICK = 8
 MAX_INBOX_PER_TICK = 64
@@ -132,6 +138,7 @@ class PolicyServer:
         self.session = TeachingSession(policy_config, policy, record_hz=cfg.record_hz, seed=cfg.seed,
                                        journal=journal, on_trained=self._after_training)
         self._inbox: queue.Queue = queue.Queue()
+        self._wake = threading.Event()  # realtime: a state or an inbox item is waiting for the control thread
         self._feedback: dict[int, dict] = {}
         self._buttons: list[dict] = []
         self._last_buttons_seq: dict[str, int] = {}
@@ -145,7 +152,9 @@ class PolicyServer:
         self.states_stale = 0
         self._resume_retry_at = -math.inf
         self.feedback_dropped = 0  # corrections that arrived while the robot state was stale (not applied)
-        self.cmd = node.sender(self.keys.cmd_impedance, "impedance", block=cfg.clock == "lockstep")
+        realtime = cfg.clock == "realtime"  # the command leaves at once; realtime: in a queue of its own
+        self.cmd = node.sender(self.keys.cmd_impedance, "impedance", block=not realtime, express=True,
+                               real_time=realtime)
         self.status = node.sender(self.keys.policy_status, "policy_status")
         self.events = node.sender(self.keys.events("policy"), "event", block=True)
         self.feedback_coalesced = 0  # realtime: feedback messages merged into another one of the same tick
@@ -159,6 +168,7 @@ class PolicyServer:
         else:  # bounded slots: the newest state, the sum of the tick's feedback, a few buttons
             self._slot = threading.Lock()
             self._rt_state: tuple[dict, float] | None = None
+            self._rt_arrived = 0  # states arrived so far (the newest is answered once)
             self._rt_feedback: list[np.ndarray] = []
             self._rt_buttons: list[dict] = []
             node.subscribe(self.keys.state, "state", self._on_state_rt)
@@ -166,7 +176,7 @@ class PolicyServer:
             node.subscribe(self.keys.teleop_buttons, "buttons", self._on_buttons_rt)
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy-background")
             self.session.background = lambda fit, done: self._in_background(fit, done, self.session.training_failed)
-        self.roster = Roster(node, lambda _role, _alive: self._inbox.put(("wake", None)))
+        self.roster = Roster(node, lambda _role, _alive: self._post("wake", None))
         for verb in POLICY_VERBS:
             node.serve(self.keys.policy_ctl(verb), self._ctl_handler(verb))
 
@@ -179,9 +189,16 @@ class PolicyServer:
         return self.session.mode
 
     # -- zenoh-thread entry points (they only enqueue or fill a slot) --------------------------
+    def _post(self, kind: str, value: Any) -> None:
+        """Hand an item to the control thread (any thread) and wake it."""
+        self._inbox.put((kind, value))
+        self._wake.set()
+
     def _on_state_rt(self, _key: str, msg: dict) -> None:
         with self._slot:
             self._rt_state = (msg, time.monotonic())
+            self._rt_arrived += 1
+        self._wake.set()
 
     def _on_feedback_rt(self, _key: str, msg: dict) -> None:
         """Rate limit: a tick applies at most MAX_FEEDBACK_PER_TICK increments; a burst beyond is summed
@@ -202,20 +219,25 @@ class PolicyServer:
             else:
                 self.buttons_dropped += 1
 
-    def _take_rt(self) -> tuple[dict | None, float, list[dict], list[dict]]:
-        """The newest state, when it came, this tick's feedback and buttons (bounded in number)."""
+    def _newest_rt(self) -> tuple[dict | None, float, int]:
+        """The newest state, when it came (monotonic [s]) and how many states have arrived so far."""
         with self._slot:
             state, at = self._rt_state if self._rt_state is not None else (None, -math.inf)
+            return state, at, self._rt_arrived
+
+    def _take_inputs_rt(self) -> tuple[list[dict], list[dict]]:
+        """This tick's feedback and buttons (bounded in number), taken out of their slots."""
+        with self._slot:
             feedback = [{"translation": np.clip(inc, -1.0, 1.0)} for inc in self._rt_feedback]
             self._rt_feedback = []
             buttons, self._rt_buttons = self._rt_buttons, []
-        return state, at, feedback, buttons
+        return feedback, buttons
 
     def _in_background(self, job: Callable[[], Any], done: Callable[[Any], None],
                        failed: Callable[[BaseException], None]) -> None:
         """Run ``job()`` on the background thread; then ``done(result)`` or ``failed(error)`` on this one."""
         future = self._worker.submit(job)
-        future.add_done_callback(lambda f: self._inbox.put(("done", (f, done, failed))))
+        future.add_done_callback(lambda f: self._post("done", (f, done, failed)))
 
     def close(self) -> None:
         if self._worker is not None:  # a file being written is finished first (a fit is left behind)
@@ -226,7 +248,7 @@ class PolicyServer:
     def _ctl_handler(self, verb: str):
         def handle(request: dict[str, Any]) -> Mapping[str, Any]:
             reply = Reply()
-            self._inbox.put(("ctl", (verb, request, reply)))
+            self._post("ctl", (verb, request, reply))
             # training runs on the server's thread and takes minutes on a busy machine
             return reply.wait(f"policy control {verb!r}", timeout=600.0 if verb == "train" else 30.0)
         return handle
@@ -590,24 +612,49 @@ class PolicyServer:
             pending = None
 
     def _run_realtime(self, stop: threading.Event) -> None:
+        """Answer each state as it arrives (at most ``rate_hz`` a second); wake at least once a period
+        for control requests, finished background jobs and the stale-state bookkeeping."""
         period = 1.0 / self.cfg.rate_hz
-        pacer = Pacer(period, resync_after_s=10 * period)  # far behind (e.g. after training): resynchronise
+        limit = RateLimit(self.cfg.rate_hz, burst=2.0)
         latest: dict | None = None
-        for _tick in paced(pacer, stop):
+        answered = 0  # the arrival count of the newest state answered (or found stale)
+        timeout = period
+        while not stop.is_set():
+            woke = self._wake.wait(timeout)
+            self._wake.clear()  # before reading the slots: an arrival after this sets it again
+            timeout = period
             for _ in range(MAX_INBOX_PER_TICK):  # control requests and finished background jobs
                 try:
                     kind, value = self._inbox.get_nowait()
                 except queue.Empty:
                     break
-                self._dispatch(kind, value, latest)
-            latest, latest_at, feedback, buttons = self._take_rt()
-            if latest is not None and time.monotonic() - latest_at <= self.cfg.state_timeout_s:
-                self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
-                self.tick(latest, feedback, buttons)
-            elif latest is not None:
-                self.states_stale += 1
-                self.feedback_dropped += sum(1 for f in feedback if any(v != 0.0 for v in f["translation"]))
-            self.overruns = pacer.overruns
+                else:
+                    self._dispatch(kind, value, latest)
+            else:
+                self._wake.set()  # more are waiting: handled on the next pass, after this one's state
+            state, at, arrived = self._newest_rt()
+            if state is None:
+                continue
+            latest = state
+            age = time.monotonic() - at
+            if age > self.cfg.state_timeout_s:  # nothing fresh to answer: no command, corrections dropped
+                if arrived != answered or not woke:  # once per stale state, then once a period
+                    answered = arrived
+                    self.states_stale += 1
+                    feedback, _buttons = self._take_inputs_rt()
+                    self.feedback_dropped += sum(1 for f in feedback if any(v != 0.0 for v in f["translation"]))
+                continue
+            if arrived == answered:
+                continue
+            if not limit.take():  # faster than --rate: the newest state is answered when a token is there
+                timeout = limit.wait_s()
+                continue
+            answered = arrived
+            feedback, buttons = self._take_inputs_rt()
+            self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
+            self.tick(state, feedback, buttons)
+            if time.monotonic() - at > period:
+                self.overruns += 1
 
 
 class _Recording:

@@ -21,7 +21,8 @@ the template owns the rest, so that these rules hold for every service alike:
   the work failed, 2 for bad input, 130 when a command that has an end of its own
   (a demo, an experiment) is cut short by Ctrl-C.
 
-:class:`Pacer` and :func:`paced` are the one fixed-rate loop; :class:`ControlQueue`
+:class:`Pacer` and :func:`paced` are the one fixed-rate loop, :class:`RateLimit` bounds the rate of a
+loop driven by arrivals; :class:`ControlQueue`
 hands control requests from Zenoh threads to the service's own thread.
 """
 
@@ -326,6 +327,46 @@ class Pacer:
         delay = self.advance()
         if delay > 0:
             stop.wait(delay)
+
+
+class RateLimit:
+    """At most ``rate_hz`` events per second in the long run, with bursts of up to ``burst`` (a token bucket).
+
+    The bucket holds up to ``burst`` tokens and gains ``rate_hz`` of them per second; :meth:`take` spends
+    one if there is one. Over any window of T seconds at most ``burst + rate_hz * T`` events pass, so a
+    stream of events at ``rate_hz`` with jitter passes whole, and a faster one is thinned to ``rate_hz``.
+
+    rate_hz: [1/s], > 0. burst: tokens, >= 1 (the bucket starts full).
+    """
+
+    def __init__(self, rate_hz: float, burst: float = 2.0, clock: Callable[[], float] = time.monotonic) -> None:
+        if not rate_hz > 0:
+            raise ConfigError(f"rate_hz={rate_hz} must be > 0")
+        if not burst >= 1:
+            raise ConfigError(f"burst={burst} must be >= 1")
+        self.rate_hz, self.burst = float(rate_hz), float(burst)
+        self._clock = clock
+        self._tokens = self.burst
+        self._at = clock()
+
+    def _refill(self) -> float:
+        now = self._clock()
+        self._tokens = min(self.burst, self._tokens + (now - self._at) * self.rate_hz)
+        self._at = now
+        return now
+
+    def take(self) -> bool:
+        """Spend a token if one is there; whether it was."""
+        self._refill()
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        return False
+
+    def wait_s(self) -> float:
+        """Seconds until a token is there (0: now)."""
+        self._refill()
+        return max(0.0, (1.0 - self._tokens) / self.rate_hz)
 
 
 def paced(pacer: Pacer | float, stop: threading.Event) -> Iterator[int]:

@@ -262,10 +262,21 @@ class Node:
             self._entities.append(self._token)
 
     # -- declaring ---------------------------------------------------------------------------
-    def sender(self, key: str, kind: str, block: bool = False) -> SendPort:
-        """A publisher for ``kind`` on ``key``; ``block`` for messages that must arrive."""
+    def sender(self, key: str, kind: str, block: bool = False, express: bool = False,
+               real_time: bool = False) -> SendPort:
+        """A publisher for ``kind`` on ``key``; ``block`` for messages that must arrive.
+
+        ``express``: every message leaves at once instead of waiting to be batched with others (Zenoh's
+        express policy: lower latency, lower throughput), for the control loop's keys. ``real_time``: send
+        at ``Priority.REAL_TIME``, a queue of its own in every Zenoh transport, so that a blocked or busy
+        lower-priority queue (events, status) cannot hold the message back; messages of different
+        priorities are no longer ordered with respect to each other.
+        """
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-        pub = self.session.declare_publisher(key, congestion_control=cc)
+        options: dict[str, Any] = {"express": True} if express else {}
+        if real_time:
+            options["priority"] = zenoh.Priority.REAL_TIME
+        pub = self.session.declare_publisher(key, congestion_control=cc, **options)
         port = SendPort(pub, kind)
         self._entities.append(pub)
         return port

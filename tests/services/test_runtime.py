@@ -1,4 +1,5 @@
-"""The service template's pieces with a fake clock: the pacer's schedule, overruns and resync; the control queue."""
+"""The service template's pieces with a fake clock: the pacer's schedule, overruns and resync; the rate limit;
+the control queue."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import threading
 import pytest
 
 from ilosa.errors import ConfigError, IlosaError
-from services.runtime import ControlQueue, Pacer, paced, resolve_argv
+from services.runtime import ControlQueue, Pacer, RateLimit, paced, resolve_argv
 
 
 class FakeClock:
@@ -124,3 +125,28 @@ def test_argv_none_means_sys_argv(monkeypatch):
     monkeypatch.setattr("sys.argv", ["prog", "--backend", "ros2"])
     assert resolve_argv(None) == ["--backend", "ros2"]
     assert resolve_argv([]) == []
+
+
+def test_the_rate_limit_passes_a_jittery_stream_at_its_rate_whole_and_thins_a_faster_one():
+    clock = FakeClock()
+    limit = RateLimit(1000.0, burst=2.0, clock=clock)
+    passed = 0
+    for k in range(1000):  # 1 kHz arrivals, alternately 0.4 ms early and 0.4 ms late
+        clock.now = 100.0 + 0.001 * k + (0.0004 if k % 2 else -0.0004)
+        passed += limit.take()
+    assert passed == 1000
+    clock.now += 1.0
+    passed = 0
+    for k in range(3000):  # 3 kHz arrivals for 1 s: at most burst + rate * T pass
+        clock.now += 1 / 3000
+        passed += limit.take()
+    assert 999 <= passed <= 1002
+    assert not limit.take() and 0 < limit.wait_s() <= 0.001
+    clock.now += limit.wait_s()
+    assert limit.take()
+
+
+@pytest.mark.parametrize("rate, burst", [(0.0, 2.0), (-1.0, 2.0), (10.0, 0.5)])
+def test_a_rate_limit_refuses_a_bad_rate_or_burst(rate, burst):
+    with pytest.raises(ConfigError, match="must be"):
+        RateLimit(rate, burst)
