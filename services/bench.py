@@ -1,6 +1,6 @@
 """Control-loop benchmark: can the policy server keep the arm's 1 kHz interface?
 
-``python -m services.bench`` prints two tables.
+``python -m services.bench`` prints three tables (``--only`` one of them).
 
 1. One control tick in-process (decode the state message, apply nothing, query the policy, build and
    encode the command) at database sizes n, for our policy and, in the same run, for the style of the
@@ -10,6 +10,10 @@
    loopback for ``--seconds``: the share of states answered, the state→command latency percentiles and the
    overrun ticks, beside the same run's transport floor (a process that answers each state with a fixed
    command on Zenoh's thread), with the load average before and after.
+3. The lockstep tick of a real teaching session (logger, plant, policy server, scripted teacher, as the
+   experiments run them) for ``--robot-seconds``: wall time per tick and from a state to the last answer
+   the plant waits for, with the policy answering in parallel with the teacher (provisional commands)
+   beside the serial path (``--lockstep-answer serial``), alternating in the same run.
 """
 
 from __future__ import annotations
@@ -206,24 +210,95 @@ def table_process(n: int, rate: float, seconds: float) -> None:
               f"{q['p99.9']:>8.2f} {q['max']:>7.1f} | {over:>16}")
 
 
+def lockstep_session(mode: str, robot_s: float, out: Path) -> dict:
+    """One lockstep teaching session (logger, plant, policy, scripted unplug teacher, as the experiments run
+    them) for ``robot_s`` of robot time with the policy's ``--lockstep-answer mode``, watched from the
+    launcher's session: per state ``k``, when it came, and when the last answer the plant waits for came."""
+    from .demo import demo_specs
+    from .launcher import Launcher
+
+    specs = demo_specs(out, 0, "lockstep", 100.0, plant_args=["--max-time", str(robot_s)],
+                       policy_args=["--lockstep-answer", mode, "--no-journal"])
+    arrived: dict[str, dict[int, float]] = {"state": {}, "answer": {}}
+    plant_status: list[dict] = []
+    lock = threading.Lock()
+
+    def stamp(kind):
+        def on(_k, m):
+            now = time.perf_counter()
+            with lock:
+                if kind == "state":
+                    arrived["state"][m["seq"]] = now
+                elif m["state_seq"] >= 0:
+                    arrived["answer"][m["state_seq"]] = now  # the last of cmd, hand and feedback to k
+        return on
+
+    launcher = Launcher(specs, log_dir=out / "logs")
+    try:
+        launcher.start()
+        node = launcher.node
+        node.subscribe(node.keys.state, "state", stamp("state"))
+        for key, kind in ((node.keys.cmd_impedance, "impedance"), (node.keys.sim_hand, "hand"),
+                          (node.keys.teleop_feedback, "feedback")):
+            node.subscribe(key, kind, stamp(kind))
+        node.subscribe(node.keys.plant_status, "plant_status", lambda _k, m: plant_status.append(m))
+        launcher.wait_alive([sp.name for sp in specs], timeout=120.0)
+        code = launcher.wait_exit("plant", timeout=600.0)
+        if code is None:
+            raise RuntimeError(f"the plant did not finish {robot_s} s of robot time: {launcher.tail('plant')}")
+    finally:
+        launcher.stop()
+    seqs = sorted(arrived["state"])[5:]  # past the start
+    ticks = np.diff([arrived["state"][k] for k in seqs]) * 1e3
+    waits = np.array([arrived["answer"][k] - arrived["state"][k] for k in seqs if k in arrived["answer"]]) * 1e3
+    rtf = np.median([m["rtf"] for m in plant_status[len(plant_status) // 2:]]) if plant_status else float("nan")
+    return {"ticks": ticks, "waits": waits, "physics_ms": 1e3 * 0.01 / rtf if rtf > 0 else float("nan")}
+
+
+def table_lockstep(robot_s: float, repeats: int) -> None:
+    """Table 3: the lockstep tick, the policy answering in parallel with the teacher beside the serial path."""
+    load0 = os.getloadavg()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):
+            for mode in ("serial", "parallel"):
+                rows.append((mode, lockstep_session(mode, robot_s, Path(tmp) / f"{mode}{i}")))
+    load1 = os.getloadavg()
+    print(f"\nLockstep tick, 100 Hz, the unplug session's first {robot_s:.0f} s of robot time (logger, plant, policy, "
+          f"teacher); load average {load0[0]:.2f} before, {load1[0]:.2f} after (1 min)")
+    print(f"{'policy answers':<16} | {'ticks':>5} | {'tick p50 ms':>11} {'p90':>6} | {'state→answers p50 ms':>20} "
+          f"{'p99':>6} | {'physics ms':>10}")
+    for mode, r in rows:
+        t, w = r["ticks"], r["waits"]
+        print(f"{mode:<16} | {len(t):>5} | {np.percentile(t, 50):>11.2f} {np.percentile(t, 90):>6.2f} | "
+              f"{np.percentile(w, 50):>20.2f} {np.percentile(w, 99):>6.2f} | {r['physics_ms']:>10.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m services.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[250, 1000, 5000])
     ap.add_argument("--reps", type=int, default=400)
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--process-n", type=int, default=1000)
-    ap.add_argument("--seconds", type=float, default=5.0)
-    ap.add_argument("--only", choices=("inprocess", "process"), default=None, help="print one table only")
+    ap.add_argument("--seconds", type=float, default=60.0, help="table 2: seconds of states to each process")
+    ap.add_argument("--only", choices=("inprocess", "process", "lockstep"), default=None, help="print one table only")
+    ap.add_argument("--robot-seconds", type=float, default=5.0, help="table 3: robot time of each session [s]")
+    ap.add_argument("--repeats", type=int, default=2, help="table 3: sessions of each kind, alternating")
     if argv is None:
         argv = sys.argv[1:]
     if argv[:1] == ["--echo"]:  # the transport floor's process (table 2)
         return echo(argv[1:])
     args = ap.parse_args(argv)
+    if args.only == "lockstep":
+        table_lockstep(args.robot_seconds, args.repeats)
+        return 0
     if args.only != "process":
         table_inprocess(args.sizes, args.reps)
     if args.only == "inprocess":
         return 0
     table_process(args.process_n, args.rate, args.seconds)
+    if args.only is None:
+        table_lockstep(args.robot_seconds, args.repeats)
     return 0
 
 

@@ -17,7 +17,10 @@ force) is caught: the plant holds (``send_failed``) and keeps running.
 Clocks: ``realtime`` paces physics to the wall clock (``1 / --rate`` per tick, in steps of
 ``SimConfig.timestep``). ``lockstep`` makes the plant the clock: it publishes state ``k``, waits for
 the command (policy) and hand (teacher) answering ``k`` from every participant holding a
-``lockstep/<role>`` token, then steps one policy period. Before all the expected participants have
+``lockstep/<role>`` token, then steps one policy period. A *provisional* command (``if_quiet`` set: the
+policy answered while the teacher was still answering) counts as the policy's answer once the teacher's
+``feedback`` to ``k`` is zero with that ``buttons_seq``; otherwise the plant waits for the command that
+stands (:mod:`services.roster`). Before all the expected participants have
 joined, simulated time does not move (a ``logger`` participant only joins, so that the recording
 holds every message from t = 0).
 """
@@ -127,6 +130,8 @@ class PlantService:
         self._latest_cmd_at = -math.inf
         self._n_cmds = 0  # commands received so far; the index of the latest
         self._hands: dict[int, dict] = {}
+        self._provisional: dict[int, tuple[dict, int]] = {}  # lockstep: commands valid if the teacher is quiet
+        self._teacher_fb: dict[int, dict] = {}  # lockstep: the teacher's feedback by the state it answers
         self._ctl: queue.Queue = queue.Queue()
         self._wake = threading.Condition(self._lock)
         self.policy_alive = False
@@ -145,6 +150,8 @@ class PlantService:
         node.subscribe(self.keys.cmd_impedance, "impedance", self._on_cmd)
         if hasattr(plant, "hand"):
             node.subscribe(self.keys.sim_hand, "hand", self._on_hand)
+        if lockstep:
+            node.subscribe(self.keys.teleop_feedback, "feedback", self._on_feedback)
         node.watch_liveliness(self.keys.alive("policy"), self._on_policy_alive)
         self.roster = Roster(node, self._on_participant)
         node.serve(self.keys.plant_ctl("resume"), self._ctl_handler("resume"))
@@ -160,8 +167,23 @@ class PlantService:
             self._n_cmds += 1
             self._latest_cmd, self._latest_cmd_at = msg, time.monotonic()
             if self.cfg.clock == "lockstep":
-                self._cmds[msg["state_seq"]] = (msg, self._n_cmds)
+                (self._cmds if msg.get("if_quiet") is None else self._provisional)[msg["state_seq"]] = (msg, self._n_cmds)
             self._wake.notify_all()
+
+    def _on_feedback(self, _key: str, msg: dict) -> None:
+        if msg["state_seq"] < 0:  # a device's: it answers no state
+            return
+        with self._wake:
+            self._teacher_fb[msg["state_seq"]] = msg
+            self._wake.notify_all()
+
+    def _quiet_answer(self, k: int) -> tuple[dict, int] | None:
+        """Lockstep: the provisional command for state ``k`` if the teacher's feedback to ``k`` is in and quiet
+        (zero, with the ``buttons_seq`` the command assumed), else None. Call with the lock held."""
+        prov, fb = self._provisional.get(k), self._teacher_fb.get(k)
+        if prov is None or fb is None or fb["buttons_seq"] != prov[0]["if_quiet"]:
+            return None
+        return prov if not any(v != 0.0 for v in fb["translation"]) else None
 
     def _on_hand(self, _key: str, msg: dict) -> None:
         if msg["action"] != "none" and msg["action"] not in self.plant.actions():
@@ -439,12 +461,15 @@ class PlantService:
                 self._run_ctl()
                 with self._wake:
                     now_present = set(self.roster.present())
-                    need_cmd = "policy" in now_present and k not in self._cmds
+                    quiet = self._quiet_answer(k) if "teacher" in now_present and k not in self._cmds else None
+                    need_cmd = "policy" in now_present and k not in self._cmds and quiet is None
                     need_hand = "teacher" in now_present and k not in self._hands
                     if not (need_cmd or need_hand):
-                        cmd, hand = self._cmds.pop(k, None), self._hands.pop(k, None)
+                        cmd, hand = self._cmds.pop(k, None) or quiet, self._hands.pop(k, None)
                         self._cmds = {s: c for s, c in self._cmds.items() if s > k}
                         self._hands = {s: h for s, h in self._hands.items() if s > k}
+                        self._provisional = {s: c for s, c in self._provisional.items() if s > k}
+                        self._teacher_fb = {s: f for s, f in self._teacher_fb.items() if s > k}
                         newest = self._n_cmds
                         break
                     if now_present - present:  # somebody (re)joined: give them a state to answer

@@ -23,7 +23,12 @@ is not answered. A tick whose command leaves more than one period after its stat
 arrived is an overrun. Under ``lockstep`` every state ``k`` is answered by
 exactly one command with ``state_seq = k``, after the teacher's feedback for
 ``k`` (when a teacher takes part) has been applied, so that a seed fixes every
-number. All learning happens in :class:`ilosa.Policy`; this module only decodes,
+number. With a teacher, ``--lockstep-answer parallel`` (the default) answers state
+``k`` at once with a *provisional* command (``if_quiet``: what the command is if the
+teacher's answer to ``k`` is zero feedback and no button), computed while the teacher
+thinks; the plant applies it if that answer is quiet, so the teacher and the policy
+answer in parallel, and the policy sends a command that stands only when the teacher
+did something (see :mod:`services.roster`). ``serial`` waits for the teacher first. All learning happens in :class:`ilosa.Policy`; this module only decodes,
 calls it, encodes and publishes.
 
 Persistence: the model is saved (atomically: written beside, then renamed) on ``save``, after
@@ -71,6 +76,7 @@ from .session import Node, Reply
 log = logging.getLogger("ilosa.policy")
 
 CLOCKS = ("realtime", "lockstep")
+LOCKSTEP_ANSWERS = ("parallel", "serial")
 #: realtime: feedback increments applied per tick (more are summed into the last one), button events
 #: applied per tick (more are counted and dropped), inbox items handled per tick
 #: (a tick is one answered state; with no state arriving the loop still wakes once a period)
@@ -99,6 +105,8 @@ class ServerConfig:
     expect_teacher: lockstep only; wait for a teacher's answer to every state from the very first
       one, before its liveliness token has been seen (the plant starts time only when it has
       joined), until that token is seen to go.
+    lockstep_answer: lockstep with a teacher: ``parallel`` (a provisional command while the teacher
+      answers) or ``serial`` (the command only after the teacher's answer); the same numbers either way.
     """
 
     rate_hz: float = 100.0
@@ -112,8 +120,11 @@ class ServerConfig:
     journal_path: str | None = None
     journal_fsync: bool = False
     data_dir: str = DEFAULT_DATA_DIR
+    lockstep_answer: str = "parallel"
 
     def __post_init__(self) -> None:
+        if self.lockstep_answer not in LOCKSTEP_ANSWERS:
+            raise ConfigError(f"lockstep_answer {self.lockstep_answer!r} unknown; valid: {', '.join(LOCKSTEP_ANSWERS)}")
         if not 1.0 <= self.rate_hz <= 1000.0:
             raise ConfigError(f"rate_hz={self.rate_hz} outside [1, 1000] Hz")
         if not 0.5 <= self.record_hz <= self.rate_hz:
@@ -142,6 +153,8 @@ class PolicyServer:
         self._feedback: dict[int, dict] = {}
         self._buttons: list[dict] = []
         self._last_buttons_seq: dict[str, int] = {}
+        self._teacher_source = "scripted"  # lockstep: the source of the teacher's feedback (the last one seen)
+        self.provisional_sent = self.provisional_taken = 0  # lockstep parallel: provisional commands, and quiet answers
         self._last_status_t = -math.inf
         self._tick_times: list[float] = []
         self.overruns = 0
@@ -479,14 +492,16 @@ class PolicyServer:
             self.events.send({"t": self.session.now, "source": "policy", "name": name, "detail": detail})
 
     # -- one control tick ----------------------------------------------------------------------------
-    def tick(self, state: dict, feedback: list[dict], buttons: list[dict]) -> None:
-        """Apply buttons and feedback received for ``state``, then answer with one command."""
+    def tick(self, state: dict, feedback: list[dict], buttons: list[dict], send: bool = True) -> None:
+        """Apply buttons and feedback received for ``state``, then answer with one command (``send`` False:
+        the provisional command already sent is this tick's, see :meth:`_send_provisional`)."""
         cmd = self.session.tick(state, [b["event"] for b in buttons if b["event"] != "none"],
                                 [f["translation"] for f in feedback])
         self._publish_events()
         if self.session.resume_wanted:
             self._resume_plant()
-        self.cmd.send(cmd)
+        if send:
+            self.cmd.send(cmd)
         if state["t"] - self._last_status_t >= 1.0 / self.cfg.status_hz - 1e-9:
             self._last_status_t = state["t"]
             self.status.send(self._status_fields())
@@ -519,6 +534,8 @@ class PolicyServer:
         return {"t": self.session.now, **self.session.status(), "rate_hz": float(rate), "overruns": self.overruns,
                 "counters": {**self.session.counters, "states_stale": self.states_stale,
                              "feedback_dropped_stale": self.feedback_dropped,
+                             **({"provisional_sent": self.provisional_sent, "provisional_taken": self.provisional_taken}
+                                if self.cfg.clock == "lockstep" else {}),
                              **({"feedback_coalesced": self.feedback_coalesced, "buttons_dropped": self.buttons_dropped,
                                  "saves_started": self.saves_started, "saves_failed": self.saves_failed}
                                 if self._worker is not None else {}),
@@ -579,6 +596,7 @@ class PolicyServer:
         pending: dict | None = None
         latest: dict | None = None
         seen_by = 0.0
+        provisional: tuple[int, int] | None = None  # (state seq, buttons_seq assumed) of the provisional sent
         while not stop.is_set():
             try:
                 kind, value = self._inbox.get(timeout=0.05)
@@ -602,14 +620,36 @@ class PolicyServer:
             teacher = "teacher" in present or (self.cfg.expect_teacher and not self.roster.has_left("teacher"))
             fb = self._feedback.get(k)
             if teacher:
+                if fb is None and (provisional is None or provisional[0] != k):
+                    provisional = self._send_provisional(pending)
                 if fb is None or self._last_buttons_seq.get(fb["source"], -1) < fb["buttons_seq"]:
                     continue  # wait for the teacher's answer to state k and its button presses
-            unmatched = self._feedback.pop(-1, [])  # a device answers no state: applied at this tick
-            self._feedback = {s: f for s, f in self._feedback.items() if s > k}
-            buttons, self._buttons = self._buttons, []
+                self._teacher_source = fb["source"]
+            self._feedback = {s: f for s, f in self._feedback.items() if s > k or s == -1}
             self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
-            self.tick(pending, ([fb] if fb else []) + unmatched, buttons)
-            pending = None
+            if (teacher and provisional is not None and provisional[0] == k and fb["buttons_seq"] == provisional[1]
+                    and not any(v != 0.0 for v in fb["translation"])):
+                # the plant applies the provisional command; this tick is the one it assumed (buttons and
+                # corrections from other sources that came meanwhile wait for the next tick)
+                self.provisional_taken += 1
+                self.tick(pending, [], [], send=False)
+            else:
+                unmatched = self._feedback.pop(-1, [])  # a device answers no state: applied at this tick
+                buttons, self._buttons = self._buttons, []
+                self.tick(pending, ([fb] if fb else []) + unmatched, buttons)
+            pending = provisional = None
+
+    def _send_provisional(self, state: dict) -> tuple[int, int] | None:
+        """Lockstep ``parallel``: send the command for ``state`` as if the teacher's answer were quiet (no button
+        after the last one applied, zero feedback), unless something else is waiting to be applied; returns
+        (state seq, the buttons_seq assumed), or None when none was sent."""
+        if (self.cfg.lockstep_answer != "parallel" or self._buttons or self._feedback.get(-1)
+                or self.session.resume_wanted):
+            return None
+        assumed = self._last_buttons_seq.get(self._teacher_source, -1)
+        self.cmd.send({**self.session.preview(state), "if_quiet": assumed})
+        self.provisional_sent += 1
+        return int(state["seq"]), assumed
 
     def _run_realtime(self, stop: threading.Event) -> None:
         """Answer each state as it arrives (at most ``rate_hz`` a second); wake at least once a period
@@ -762,6 +802,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="the only folder remote save/load requests may name files in (default: %(default)s)")
     g.add_argument("--expect-teacher", action="store_true",
                    help="lockstep: wait for the teacher's answer to every state from the first one")
+    g.add_argument("--lockstep-answer", choices=LOCKSTEP_ANSWERS, default="parallel",
+                   help="lockstep with a teacher: parallel sends a provisional command while the teacher answers "
+                        "(the plant applies it if the answer is quiet); serial waits for the teacher first; the "
+                        "numbers are the same (default: %(default)s)")
 
 
 def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
@@ -769,7 +813,8 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
     cfg = ServerConfig(rate_hz=args.rate, record_hz=args.record_rate, clock=args.clock,
                        model_path=args.model, seed=args.seed,
                        expect_teacher=args.expect_teacher, journal_path=journal_path,
-                       journal_fsync=args.journal_fsync, data_dir=args.data_dir)
+                       journal_fsync=args.journal_fsync, data_dir=args.data_dir,
+                       lockstep_answer=args.lockstep_answer)
     overrides = load_json_config(args.policy_config) if args.policy_config else {}
     policy = policy_or_error(args.load) if args.load else None
     if policy is not None:  # a learned policy keeps its data; only execution settings may change

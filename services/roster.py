@@ -13,6 +13,18 @@ So under lockstep the plant lists in every state the participants it counts (``p
 separated), and a service answering a state acts on it only once it has seen each listed token
 itself (:meth:`Roster.missing`), waiting at most a bounded time. No Zenoh here beyond the Node's
 liveliness watch.
+
+Who answers whom. The teacher answers state ``k`` with its buttons, a ``hand`` and a ``feedback`` (which
+carries ``buttons_seq``, the seq of its last buttons message); the policy's command for ``k`` depends on
+them. So that the two answer in parallel, not one after the other, the policy sends at once (before the
+teacher's answer is in) the command it would send if that answer were *quiet*: zero feedback and
+``buttons_seq`` equal to the last one it has applied (``if_quiet``), and only if nothing else waits to be
+applied. The plant hears the teacher's feedback too and applies that provisional command when the
+feedback to ``k`` is quiet; the policy then makes the very tick it assumed (buttons and corrections from
+anyone else that came meanwhile wait for the next tick) and sends nothing more. Otherwise the policy
+applies the feedback and buttons and sends the command that stands, which the plant waits for. Both
+sides decide with the same two fields of the same message, so they cannot disagree, and every number
+is the serial path's.
 """
 
 from __future__ import annotations

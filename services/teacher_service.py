@@ -5,7 +5,8 @@ person gives none), a ``buttons`` message when a button is pressed, and in
 simulation a ``hand`` message (the virtual hand of the kinesthetic
 demonstration, and the scene reset between rounds). Under the lockstep clock it
 holds a ``lockstep/teacher`` token, so the plant and the policy wait for its
-answer to each state. It exits with status 0 when the session is finished
+answer to each state (the policy's provisional command goes out meanwhile, see
+:mod:`services.roster`). It exits with status 0 when the session is finished
 (``session_finished`` event), 1 when the task was not learned within the rounds.
 """
 
@@ -37,9 +38,10 @@ class TeacherService:
         self.node, self.teacher, self.clock = node, teacher, clock
         k = node.keys
         block = clock == "lockstep"
-        self.buttons = node.sender(k.teleop_buttons, "buttons", block=True)
-        self.feedback = node.sender(k.teleop_feedback, "feedback", block=block)
-        self.hand = node.sender(k.sim_hand, "hand", block=block)
+        # the answer to a state leaves at once (express: not held back to be batched)
+        self.buttons = node.sender(k.teleop_buttons, "buttons", block=True, express=True)
+        self.feedback = node.sender(k.teleop_feedback, "feedback", block=block, express=True)
+        self.hand = node.sender(k.sim_hand, "hand", block=block, express=True)
         self.events = node.sender(k.events("teacher"), "event", block=True)
         self._states: queue.Queue = queue.Queue()
         self.last_buttons_seq = -1

@@ -312,6 +312,22 @@ class TeachingSession:
         self.counters["ticks"] += 1
         return self.command(state, x)
 
+    def preview(self, state: dict) -> dict[str, Any]:
+        """The command :meth:`tick` would return for ``state`` with no buttons and no feedback, changing nothing.
+
+        (A tick with no buttons and zero feedback only moves the clock, records and counts before it asks
+        :meth:`command`, none of which the command reads but its ``t``.)
+        """
+        kept = self.last_variance, dict(self.counters)
+        try:
+            msg = self.command(state, np.asarray(state["tcp_pos"], dtype=float))
+        finally:
+            self.last_variance = kept[0]
+            self.counters.clear()
+            self.counters.update(kept[1])
+        msg["t"] = float(state["t"])
+        return msg
+
     def command(self, state: dict, x: np.ndarray) -> dict[str, Any]:
         """The impedance command for the current mode at position ``x`` (3,) [m]."""
         msg = {"t": self.now, "state_seq": int(state.get("seq", -1)), "mode": "hold", "attractor": x,
