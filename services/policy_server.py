@@ -28,8 +28,9 @@ number. With a teacher, ``--lockstep-answer parallel`` (the default) answers sta
 teacher's answer to ``k`` is zero feedback and no button), computed while the teacher
 thinks; the plant applies it if that answer is quiet, so the teacher and the policy
 answer in parallel, and the policy sends a command that stands only when the teacher
-did something (see :mod:`services.roster`). ``serial`` waits for the teacher first. All learning happens in :class:`ilosa.Policy`; this module only decodes,
-calls it, encodes and publishes.
+did something (see :mod:`services.roster`). ``serial`` waits for the teacher first.
+All learning happens in :class:`ilosa.Policy`; this module only decodes, calls it,
+encodes and publishes.
 
 Persistence: the model is saved (atomically: written beside, then renamed) on ``save``, after
 training when ``--model`` is given, and at shutdown. Every correction and goal mark is written to an
