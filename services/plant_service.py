@@ -53,7 +53,8 @@ from .session import Node, Reply
 
 log = logging.getLogger("ilosa.plant")
 
-#: lockstep: a state still unanswered after this much wall time is published again [s]
+#: lockstep: a state still unanswered after this much wall time is published again [s], the same message (the
+#: same seq): a service that has answered it answers again with the same answer, without acting twice
 RESEND_S = 5.0
 #: renders waiting for the render thread at most; more are refused
 RENDERS_QUEUED = 4
@@ -483,7 +484,7 @@ class PlantService:
                 if time.monotonic() - resent_at > RESEND_S:  # an answer may have been lost on a dropped link
                     resent_at = time.monotonic()
                     self.counters["states_resent"] = self.counters.get("states_resent", 0) + 1
-                    k = self.publish_state()
+                    self.state_port.repeat()
                 if time.monotonic() - waited_from > self.cfg.lockstep_timeout_s and need_cmd:
                     self._enter_hold(self.hold_policy.hold(
                         HoldReason.COMMAND_TIMEOUT, f"no command for state {k} within "

@@ -598,12 +598,18 @@ class PolicyServer:
         latest: dict | None = None
         seen_by = 0.0
         provisional: tuple[int, int] | None = None  # (state seq, buttons_seq assumed) of the provisional sent
+        answered = -1  # the seq of the last state answered
         while not stop.is_set():
             try:
                 kind, value = self._inbox.get(timeout=0.05)
             except queue.Empty:
                 kind = value = None
             new = self._dispatch(kind, value, latest) if kind is not None else None
+            if new is not None and new["seq"] == answered:  # the plant published it again: the same answer
+                self.cmd.repeat()  # (the last command sent is that state's, provisional or standing)
+                new = None
+            elif new is not None and pending is not None and new["seq"] == pending["seq"]:
+                new = None  # published again before this server answered it: still answering
             if new is not None:
                 pending = latest = new
                 seen_by = time.monotonic() + PARTICIPANT_WAIT_S
@@ -638,6 +644,7 @@ class PolicyServer:
                 unmatched = self._feedback.pop(-1, [])  # a device answers no state: applied at this tick
                 buttons, self._buttons = self._buttons, []
                 self.tick(pending, ([fb] if fb else []) + unmatched, buttons)
+            answered = k
             pending = provisional = None
 
     def _send_provisional(self, state: dict) -> tuple[int, int] | None:

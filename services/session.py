@@ -199,6 +199,7 @@ class SendPort:
         self.kind = kind
         self.seq = 0
         self._lock = threading.Lock()
+        self._last: tuple[int, bytes] | None = None
 
     def send(self, message: Mapping[str, Any]) -> int:
         """Validate, pack and publish; returns the ``seq`` used. Raises SchemaError on a bad message."""
@@ -206,8 +207,17 @@ class SendPort:
             seq = self.seq
             payload = schemas.encode(self.kind, {**message, "seq": seq})
             self._pub.put(payload)
+            self._last = seq, payload
             self.seq = (seq + 1) % (schemas.SEQ_MAX + 1)  # a uint32 on the wire: wraps after 2**32 messages
             return seq
+
+    def repeat(self) -> int | None:
+        """Publish the last message sent again, the same bytes (the same ``seq``); returns that seq (None: none yet)."""
+        with self._lock:
+            if self._last is None:
+                return None
+            self._pub.put(self._last[1])
+            return self._last[0]
 
     def undeclare(self) -> None:
         self._pub.undeclare()

@@ -45,11 +45,18 @@ class TeacherService:
         self.events = node.sender(k.events("teacher"), "event", block=True)
         self._states: queue.Queue = queue.Queue()
         self.last_buttons_seq = -1
+        self._answered: tuple[int, dict, dict] | None = None  # lockstep: (state seq, hand, feedback) of the last answer
         node.subscribe(k.state, "state", lambda _k, m: self._states.put(m))
         self.roster = Roster(node)
         self._warned_unseen = False
 
     def answer(self, state: dict) -> None:
+        if self.clock == "lockstep" and self._answered is not None and self._answered[0] == state["seq"]:
+            # the plant published this state again (an answer may have been lost): the same answer, and the
+            # person does not act twice on one moment
+            self.hand.send(self._answered[1])
+            self.feedback.send(self._answered[2])
+            return
         action = self.teacher.step(state)
         k = int(state["seq"]) if self.clock == "lockstep" else -1
         t = float(state["t"])
@@ -60,10 +67,14 @@ class TeacherService:
             self.last_buttons_seq = self.buttons.send(
                 {"t": t, "state_seq": k, "buttons": 0, "event": action.event, "source": "scripted"})
         h = action.hand
-        self.hand.send({"t": t, "state_seq": k, "active": h.active, "target": list(h.target),
-                        "stiffness": h.stiffness, "damping": h.damping, "action": h.action})
-        self.feedback.send({"t": t, "state_seq": k, "translation": list(action.feedback),
-                            "rotation": [0.0, 0.0, 0.0], "source": "scripted", "buttons_seq": self.last_buttons_seq})
+        hand = {"t": t, "state_seq": k, "active": h.active, "target": list(h.target),
+                "stiffness": h.stiffness, "damping": h.damping, "action": h.action}
+        feedback = {"t": t, "state_seq": k, "translation": list(action.feedback),
+                    "rotation": [0.0, 0.0, 0.0], "source": "scripted", "buttons_seq": self.last_buttons_seq}
+        self.hand.send(hand)
+        self.feedback.send(feedback)
+        if self.clock == "lockstep":  # the plant applies one hand per state, so a repeat cannot act twice
+            self._answered = (k, hand, feedback)
 
     def barrier(self, timeout_s: float = 30.0) -> None:
         """Return once a logger, if one listens, has recorded everything this teacher sent.

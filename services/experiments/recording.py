@@ -51,10 +51,14 @@ def from_mcap(path: str | Path, robot: str = "panda") -> Recording:
 
     t, pos, tw, q, task, events = [], [], [], [], [], []
     state_topic, events_prefix = f"ilosa/{robot}/state", f"ilosa/{robot}/events/"
+    seen: set[int] = set()
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
             if channel.topic == state_topic:
                 m = json.loads(message.data)
+                if m["seq"] in seen:  # the lockstep plant published it again (its answer was late): one state
+                    continue
+                seen.add(m["seq"])
                 t.append(m["t"])
                 pos.append(m["tcp_pos"])
                 tw.append(m["twist"])

@@ -7,7 +7,8 @@ command while the teacher answers, which the plant applies only if the answer is
 button); otherwise the policy's command that stands. The oracle is the serial path (the policy answers after
 the teacher) run on the same seeds: every state the plant publishes, every command it applies and the
 model the policy saves must be equal, and the parallel run must have taken the quiet path on most ticks
-and the other one on the ticks with a correction or a button.
+and the other one on the ticks with a correction or a button. One answer comes later than the plant's
+RESEND_S: the plant publishes that state again as the same message (the same seq), which changes nothing.
 """
 
 from __future__ import annotations
@@ -19,9 +20,12 @@ import numpy as np
 
 from ilosa import Policy
 
+from services.plant_service import RESEND_S
+
 from .procs import Inbox, Mesh, wait_alive
 
 TICKS = 60  # 0.6 s of robot time at 100 Hz
+LATE = 30  # the teacher answers this state after the plant's RESEND_S: the plant publishes it again, the same seq
 
 
 def corrected(k: int) -> bool:
@@ -46,8 +50,18 @@ def run(mode: str, model_file, tmp_path) -> tuple[list[dict], list[dict], dict, 
             last_buttons = [-1]
             lock = threading.Lock()
 
+            answered: set[int] = set()
+
             def teach(key, m):  # the teacher: buttons, then hand, then feedback, as services.teacher_service
                 states(key, m)
+                if m["seq"] == LATE and LATE not in answered:
+                    answered.add(LATE)
+                    threading.Timer(RESEND_S + 1.0, answer, (m,)).start()
+                elif m["seq"] not in answered:
+                    answered.add(m["seq"])
+                    answer(m)
+
+            def answer(m):
                 k, t = m["seq"], m["t"]
                 with lock:
                     if k == 25:  # a goal mark: a button, and no feedback
@@ -76,6 +90,13 @@ def run(mode: str, model_file, tmp_path) -> tuple[list[dict], list[dict], dict, 
 def test_parallel_answers_equal_the_serial_path(model_file, tmp_path):
     s_states, s_cmds, s_status, s_policy = run("serial", model_file, tmp_path)
     p_states, p_cmds, p_status, p_policy = run("parallel", model_file, tmp_path)
+    for states in (s_states, p_states):  # the late state was published again, the same message
+        again = [m for m in states if m["seq"] == LATE]
+        assert len(again) >= 2 and all(m["t"] == again[0]["t"] for m in again), [m["t"] for m in again]
+        seqs = [m["seq"] for m in states if m["seq"] != LATE]
+        assert seqs == sorted(set(seqs))
+    s_states = [m for i, m in enumerate(s_states) if m["seq"] != LATE or i == 0 or s_states[i - 1]["seq"] != LATE]
+    p_states = [m for i, m in enumerate(p_states) if m["seq"] != LATE or i == 0 or p_states[i - 1]["seq"] != LATE]
     n = min(len(s_states), len(p_states))
     assert n >= TICKS - 1
     for a, b in zip(s_states[:n], p_states[:n]):
