@@ -610,6 +610,13 @@ class PolicyServer:
                 new = None
             elif new is not None and pending is not None and new["seq"] == pending["seq"]:
                 new = None  # published again before this server answered it: still answering
+            if (new is not None and pending is not None and provisional is not None
+                    and provisional[0] == pending["seq"] and new["t"] > pending["t"]):
+                # the plant stepped on: it applied the provisional command, so the teacher's answer to the
+                # pending state was quiet (and its feedback is still on the way here): make that tick now
+                self._quiet_tick(pending)
+                answered = pending["seq"]
+                provisional = None
             if new is not None:
                 pending = latest = new
                 seen_by = time.monotonic() + PARTICIPANT_WAIT_S
@@ -636,16 +643,19 @@ class PolicyServer:
             self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
             if (teacher and provisional is not None and provisional[0] == k and fb["buttons_seq"] == provisional[1]
                     and not any(v != 0.0 for v in fb["translation"])):
-                # the plant applies the provisional command; this tick is the one it assumed (buttons and
-                # corrections from other sources that came meanwhile wait for the next tick)
-                self.provisional_taken += 1
-                self.tick(pending, [], [], send=False)
+                self._quiet_tick(pending)  # the plant applies the provisional command
             else:
                 unmatched = self._feedback.pop(-1, [])  # a device answers no state: applied at this tick
                 buttons, self._buttons = self._buttons, []
                 self.tick(pending, ([fb] if fb else []) + unmatched, buttons)
             answered = k
             pending = provisional = None
+
+    def _quiet_tick(self, state: dict) -> None:
+        """The tick the provisional command for ``state`` assumed: no buttons, no feedback (buttons and
+        corrections from other sources that came meanwhile wait for the next tick); nothing more is sent."""
+        self.provisional_taken += 1
+        self.tick(state, [], [], send=False)
 
     def _send_provisional(self, state: dict) -> tuple[int, int] | None:
         """Lockstep ``parallel``: send the command for ``state`` as if the teacher's answer were quiet (no button

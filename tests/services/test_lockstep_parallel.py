@@ -118,6 +118,7 @@ def test_parallel_answers_equal_the_serial_path(model_file, tmp_path):
     assert np.array_equal(p_policy.gp.X, s_policy.gp.X) and np.array_equal(p_policy.gp.Y, s_policy.gp.Y)
     c, cs = p_status["counters"], s_status["counters"]
     assert cs["provisional_sent"] == 0
+    assert c["ticks"] == cs["ticks"], (c, cs)  # one tick per state, none skipped (a recording keeps every one)
     # quiet ticks took the provisional command (all of them unless the teacher's answer reached the policy
     # before the state did, which a loaded machine allows); a correction or a button never did
     assert 0 < c["provisional_taken"] <= c["ticks"] - c["feedback_applied"] - c["goal_marks"], c
