@@ -312,7 +312,22 @@ def validate(kind: str, message: Mapping[str, Any], to_wire: bool = False) -> di
 
     With ``to_wire`` vectors stay lists (for packing); otherwise they become arrays.
     Unknown fields are refused so that typos surface at the sender.
+
+    The common case (a plain dict of Python floats, ints, lists or float64 arrays) goes through a
+    check compiled per schema (:func:`_fast_validate`); anything it does not accept outright, valid
+    or not, is decided by :func:`validate_reference`, which gives every error message. The fast
+    check accepts a subset of what the reference accepts and returns the same values.
     """
+    fast = _FAST.get((kind, bool(to_wire)))
+    if fast is not None:
+        out = fast(message)
+        if out is not None:
+            return out
+    return validate_reference(kind, message, to_wire)
+
+
+def validate_reference(kind: str, message: Mapping[str, Any], to_wire: bool = False) -> dict[str, Any]:
+    """:func:`validate` field by field, the rules as written (the contract the fast check keeps)."""
     schema = SCHEMAS.get(kind)
     if schema is None:
         raise SchemaError(f"unknown message kind {kind!r}; known: {', '.join(sorted(SCHEMAS))}")
@@ -329,6 +344,131 @@ def validate(kind: str, message: Mapping[str, Any], to_wire: bool = False) -> di
     for field in schema.fields:
         out[field.name] = _check_field(field, message.get(field.name), to_wire)
     return out
+
+
+_BAD = object()  # what a fast check returns for a value it leaves to the reference
+_FLOAT = frozenset({float})
+_FLOAT_INT = frozenset({float, int})
+
+
+def _fast_checker(field: Field, to_wire: bool):
+    """A check of one field for the compiled validator: value -> clean value, or ``_BAD``.
+
+    It accepts only exact Python types (float, int, bool, str, dict; list or float64 ndarray for
+    vectors), so every value it accepts, the reference accepts too and maps to the same result.
+    """
+    kind, lo, hi = field.kind, field.lo, field.hi
+    if kind == "float":
+        finite_bounds = math.isfinite(lo) and math.isfinite(hi)
+
+        def check(value):
+            t = type(value)
+            if t is float or t is int or t is np.float64:
+                value = float(value)
+                if lo <= value <= hi and (finite_bounds or math.isfinite(value)):
+                    return value
+            return _BAD
+    elif kind == "int":
+        def check(value):
+            return value if type(value) is int and lo <= value <= hi else _BAD
+    elif kind == "bool":
+        def check(value):
+            return value if value is True or value is False else _BAD
+    elif kind == "str":
+        def check(value):
+            return value if type(value) is str and len(value) <= MAX_STR else _BAD
+    elif kind == "enum":
+        choices = field.choices
+
+        def check(value):
+            return value if type(value) is str and value in choices else _BAD
+    elif kind == "vec":
+        n, unit = field.length, field.unit
+        los, his = _per_entry(lo, n), _per_entry(hi, n)
+        uniform = len(set(los)) == 1 and len(set(his)) == 1
+        lo0, hi0 = los[0], his[0]
+        inner_lo, inner_hi = max(los), min(his)  # inside these every entry is within its own bounds
+
+        def check(value):
+            t = type(value)
+            if t is np.ndarray:
+                if value.dtype != np.float64 or value.shape != (n,):
+                    return _BAD
+                vals = value.tolist()
+            elif t is list and len(value) == n:
+                types = set(map(type, value))
+                if types == _FLOAT:
+                    vals = value.copy()
+                elif types <= _FLOAT_INT:  # ints are made floats, as the reference does
+                    vals = [float(v) for v in value]
+                else:
+                    return _BAD
+            else:
+                return _BAD
+            total = sum(vals)
+            if total - total != 0.0:  # a NaN or an infinity (or a sum that overflows: the reference decides)
+                return _BAD
+            low, high = min(vals), max(vals)
+            if uniform:
+                if not (lo0 <= low and high <= hi0):
+                    return _BAD
+            elif not (inner_lo <= low and high <= inner_hi):
+                for v, a, b in zip(vals, los, his):
+                    if not a <= v <= b:
+                        return _BAD
+            if unit:
+                norm = math.sqrt(math.fsum([v * v for v in vals]))
+                if not 1.0 - QUAT_TOL <= norm <= 1.0 + QUAT_TOL:
+                    return _BAD
+            return vals if to_wire else np.array(vals, dtype=np.float64)
+    elif kind == "map":
+        name = field.name
+
+        def check(value):
+            if type(value) is not dict:
+                return _BAD
+            return _check_plain(name, value) if value else {}
+    else:  # pragma: no cover
+        raise SchemaError(f"schema error: unknown field kind {kind!r}")
+    return check
+
+
+def _compile(schema: Schema, to_wire: bool):
+    """The fast check of one schema: message -> clean copy, or None to let the reference decide."""
+    allowed = frozenset(f.name for f in schema.fields) | {"v"}
+    version = schema.version
+    default_version = version if to_wire else None
+    fields = tuple((f.name, f.optional, _fast_checker(f, to_wire)) for f in schema.fields)
+
+    def fast(message):
+        if type(message) is not dict or not message.keys() <= allowed:
+            return None
+        v = message.get("v", default_version)
+        if type(v) is not int or v != version:
+            return None
+        out = {"v": version}
+        get = message.get
+        for name, optional, check in fields:
+            value = get(name)
+            if value is None:
+                if not optional:
+                    return None
+                out[name] = None
+                continue
+            value = check(value)
+            if value is _BAD:
+                return None
+            out[name] = value
+        return out
+    return fast
+
+
+def _fast_validate(kind: str, message: Mapping[str, Any], to_wire: bool = False) -> dict[str, Any] | None:
+    """The compiled check alone (None where it defers to :func:`validate_reference`); for tests."""
+    return _FAST[kind, to_wire](message)
+
+
+_FAST = {(kind, to_wire): _compile(schema, to_wire) for kind, schema in SCHEMAS.items() for to_wire in (False, True)}
 
 
 def encode(kind: str, message: Mapping[str, Any]) -> bytes:
