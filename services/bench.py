@@ -84,8 +84,17 @@ def time_ticks(fn, reps: int) -> tuple[float, float]:
 
 
 def table_inprocess(sizes: list[int], reps: int) -> None:
-    print("\nOne control tick in-process [µs] (decode state, query, encode command)")
-    print(f"{'n':>6} | {'ours p50':>9} {'ours p99':>9} | {'authors-style p50':>17} {'p99':>9} | {'ratio p50':>9}")
+    """Table 1: the whole tick, and its parts timed apart on the same inputs (p50 each) [µs].
+
+    unpack: msgpack to a dict; validate: the state's schema check (services.schemas); policy: the
+    teaching session's tick (ours: mode logic and Policy.query) or the authors' style prediction; encode:
+    the command's check and packing. The authors' style decodes and encodes through the same schemas.
+    """
+    import msgpack
+    print(f"\nOne control tick in-process [µs] (decode state, query, encode command); load average "
+          f"{' '.join(f'{v:.1f}' for v in os.getloadavg())}")
+    print(f"{'n':>6} | {'unpack':>6} {'validate':>8} {'policy':>7} {'encode':>6} | {'ours p50':>8} {'p99':>7} | "
+          f"{'authors policy':>14} {'authors p50':>11} {'p99':>7} | {'ratio p50':>9} {'policy ratio':>12}")
     rng = np.random.default_rng(1)
     for n in sizes:
         p = make_policy(n)
@@ -94,6 +103,14 @@ def table_inprocess(sizes: list[int], reps: int) -> None:
         base = AuthorsStyle(p)
         xs = p.gp.X[rng.integers(0, n, reps)] + 0.01 * rng.standard_normal((reps, 3))
         payloads = [state_payload(x, i) for i, x in enumerate(xs)]
+        raw = [msgpack.unpackb(b) for b in payloads]
+        states = [schemas.decode("state", b) for b in payloads]
+
+        def theirs_cmd(i, st):
+            mean, var, grad = base.tick(st["tcp_pos"])
+            return {"seq": i, "t": st["t"], "state_seq": i, "mode": "impedance", "attractor": st["tcp_pos"] + mean[:3],
+                    "attractor_quat": None, "stiffness": np.clip(600 + mean[3:6], 0, 2000), "nullspace_q": None,
+                    "nullspace_stiffness": 0.0}
 
         def ours(i):
             st = schemas.decode("state", payloads[i])
@@ -101,15 +118,18 @@ def table_inprocess(sizes: list[int], reps: int) -> None:
 
         def theirs(i):
             st = schemas.decode("state", payloads[i])
-            mean, var, grad = base.tick(st["tcp_pos"])
-            schemas.encode("impedance", {"seq": i, "t": st["t"], "state_seq": i, "mode": "impedance",
-                                         "attractor": st["tcp_pos"] + mean[:3], "attractor_quat": None,
-                                         "stiffness": np.clip(600 + mean[3:6], 0, 2000), "nullspace_q": None,
-                                         "nullspace_stiffness": 0.0})
+            schemas.encode("impedance", theirs_cmd(i, st))
 
+        cmds = [{**session.tick(states[i], [], []), "seq": i} for i in range(reps)]
         o50, o99 = time_ticks(ours, reps)
         b50, b99 = time_ticks(theirs, reps)
-        print(f"{n:>6} | {o50:>9.1f} {o99:>9.1f} | {b50:>17.1f} {b99:>9.1f} | {b50 / o50:>8.1f}×")
+        unpack = time_ticks(lambda i: msgpack.unpackb(payloads[i], raw=False, strict_map_key=True), reps)[0]
+        check = time_ticks(lambda i: schemas.validate("state", raw[i]), reps)[0]
+        policy = time_ticks(lambda i: session.tick(states[i], [], []), reps)[0]
+        their_policy = time_ticks(lambda i: theirs_cmd(i, states[i]), reps)[0]
+        encode = time_ticks(lambda i: schemas.encode("impedance", cmds[i]), reps)[0]
+        print(f"{n:>6} | {unpack:>6.1f} {check:>8.1f} {policy:>7.1f} {encode:>6.1f} | {o50:>8.1f} {o99:>7.1f} | "
+              f"{their_policy:>14.1f} {b50:>11.1f} {b99:>7.1f} | {b50 / o50:>8.1f}× {their_policy / policy:>11.1f}×")
 
 
 def _quantiles(lat: list[float]) -> dict[str, float]:
