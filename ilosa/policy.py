@@ -7,7 +7,8 @@ prior mean q̄ = mean demonstrated joint angles; present only when joints are gi
 
 Cost: ``query`` is O(n) for the means plus O(r²) for the variance and its gradient
 (``LowRankVariance``, r pivots, independent of n once the workspace is covered);
-``correct`` and ``mark_goal`` are O(n²) (triangular solves with the exact factor).
+``correct`` and ``mark_goal`` are O(n²): triangular passes over the exact factor (a correction decides with
+one, appends with one more, spreads with three more).
 """
 
 from __future__ import annotations
@@ -245,17 +246,18 @@ class Policy:
         g, c = self._gp, self._config
         k = covariance_row(x, g.X, g.inv_l2, g.signal_variance)
         mean = k @ g.alpha
-        s = g.solved(k)  # Aᵀ = (K+σ²I)⁻¹ k*, (n,): the exact variance, and both rules' weights
-        variance = min(max(1.0 - float(k @ s.Wv) / g.signal_variance, 0.0), 1.0)
+        l = g.whiten(k)  # L⁻¹k*: one pass; |l|² = k*ᵀ(K+σ²I)⁻¹k*, the exact variance
+        variance = min(max(1.0 - float(l @ l) / g.signal_variance, 0.0), 1.0)
         K_gp = np.clip(c.k_mean + mean[STIFFNESS], c.k_min, c.k_max)
         dx_inc, k_inc = interpret_feedback(eps, mean[ATTRACTOR], K_gp, c)
         appended = variance > c.append_threshold
-        if appended:
+        if appended:  # the block update reuses l: two passes in all
             y = mean.copy()
             y[ATTRACTOR] += dx_inc
             y[STIFFNESS] = K_gp + k_inc - c.k_mean
-            self._append(x, y, k)
+            self._append(x, y, k, l)
         else:
+            s = g.solved(k, whitened=l)  # Aᵀ = (K+σ²I)⁻¹ k* = L⁻ᵀl, one more pass: both rules' weights
             e = np.zeros(g.alpha.shape[1])
             e[ATTRACTOR], e[STIFFNESS] = dx_inc, k_inc
             if c.correction_rule == "pseudoinverse":
@@ -296,8 +298,8 @@ class Policy:
         ww = float(w @ w)
         g.shift_targets(g.solved(w), e, ww)
 
-    def _append(self, x: np.ndarray, y: np.ndarray, k: np.ndarray) -> None:
-        schur = self._gp.append(x, y)
+    def _append(self, x: np.ndarray, y: np.ndarray, k: np.ndarray, whitened: np.ndarray | None = None) -> None:
+        schur = self._gp.append(x, y, whitened)
         self._lr.append(self._gp, k, schur)
         xs = (x - self._origin) / self._gp.lengthscales
         self._Xs = np.vstack([self._Xs, xs])
