@@ -184,9 +184,12 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         tc_old = _time(old.correct, spread_in)
         ta_old = _time(old.correct, append_in)
         del old
-        n0 = policy.n_appended
+        n0, s0 = policy.n_appended, policy._n_lowrank_spreads
         tc = _time(policy.correct, spread_in)
         ta = _time(policy.correct, append_in)
+        # the floor of an exact O(n²) step: one triangular pass over the n²/2 factor (dtrtrs), same run
+        kx = covariance_row(X[0] + 0.01, policy.gp.X, policy.gp.inv_l2, policy.gp.signal_variance)
+        tp = _time(policy.gp.whiten, [(kx,)] * n_correct)
         path = os.path.join(tmp.name, f"policy-{n}.npz")
         policy.save(path)
         t0 = time.perf_counter()
@@ -194,7 +197,8 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         t_load = time.perf_counter() - t0
         rows.append({"n": n, "rank": policy._lr.rank, "fit_s": t_fit, "sk_fit_s": t_skfit, "query": tq,
                      "sklearn": ts, "spread": tc, "spread_old": tc_old, "append": ta, "append_old": ta_old,
-                     "appended": policy.n_appended - n0, "file_bytes": os.path.getsize(path),
+                     "appended": policy.n_appended - n0, "lowrank_spreads": policy._n_lowrank_spreads - s0,
+                     "n_correct": n_correct, "one_pass": tp, "file_bytes": os.path.getsize(path),
                      "v1_bytes": _version1_bytes(policy), "load_s": t_load})
         del policy
         if memory and n == max(sizes):
@@ -212,16 +216,18 @@ def format_tables(rows: list[dict], mem: dict | None) -> str:
     for r in rows:
         L.append(f"| {r['n']:5d} | {r['rank']:6d} | {r['query'][0]:6.1f} / {r['query'][1]:6.1f} | "
                  f"{r['sklearn'][0]:11.1f} / {r['sklearn'][1]:11.1f} | {r['sklearn'][0] / r['query'][0]:13.1f}x |")
-    L += ["", "Correction p50 [ms] (previous copy-on-append method, same inputs, same run)",
-          "|     n | spread ours | spread previous | previous / ours | append ours | append previous | "
-          "previous / ours | fit [s] (sklearn) |",
-          "|------:|------------:|----------------:|----------------:|------------:|----------------:|"
-          "----------------:|------------------:|"]
+    L += ["", "Correction p50 [ms] (previous copy-on-append method, same inputs, same run; low-rank: spreads "
+          "that took the low-rank path of n >= lowrank_spread_from; one pass: one triangular solve with the factor)",
+          "|     n | spread ours | spread previous | previous / ours | low-rank | append ours | append previous | "
+          "previous / ours | one pass | fit [s] (sklearn) |",
+          "|------:|------------:|----------------:|----------------:|---------:|------------:|----------------:|"
+          "----------------:|---------:|------------------:|"]
     for r in rows:
         L.append(f"| {r['n']:5d} | {r['spread'][0] / 1e3:11.2f} | {r['spread_old'][0] / 1e3:15.2f} | "
-                 f"{r['spread_old'][0] / r['spread'][0]:14.1f}x | {r['append'][0] / 1e3:11.2f} | "
+                 f"{r['spread_old'][0] / r['spread'][0]:14.1f}x | {r['lowrank_spreads']:3d} of {r['n_correct']:2d} | "
+                 f"{r['append'][0] / 1e3:11.2f} | "
                  f"{r['append_old'][0] / 1e3:15.2f} | {r['append_old'][0] / r['append'][0]:14.1f}x | "
-                 f"{r['fit_s']:6.2f} ({r['sk_fit_s']:5.2f}) |")
+                 f"{r['one_pass'][0] / 1e3:8.2f} | {r['fit_s']:6.2f} ({r['sk_fit_s']:5.2f}) |")
     L += ["", "Model file",
           "|     n | file [MB] | version-1 layout [MB] | v1 / ours | load [s] |",
           "|------:|----------:|----------------------:|----------:|---------:|"]
@@ -246,7 +252,8 @@ def main(argv=None) -> int:
         return _rss_child(args.rss_child)
     rows, mem = run(tuple(args.sizes), seed=args.seed, config=PolicyConfig(lowrank_tolerance=args.lowrank_tolerance),
                     memory=not args.no_memory)
-    sys.stdout.write(format_tables(rows, mem) + "\n")
+    load = " ".join(f"{v:.1f}" for v in os.getloadavg())
+    sys.stdout.write(format_tables(rows, mem) + f"\n\nload average at the end: {load}\n")
     return 0
 
 

@@ -52,6 +52,10 @@ class PolicyConfig:
       noise_variance 2.5e-4 in [1e-4, 5e-4]; n_restarts 20; jitter 1e-10 (added to the diagonal).
       lowrank_tolerance: relative residual of the low-rank variance cache (1e-8; see ilosa.lowrank
         for the accuracy/speed trade-off).
+      lowrank_spread_from: database size n from which a pseudoinverse correction decides between
+        append and spread from exact bounds on the variance, and spreads along the low-rank cache's
+        direction (ilosa.lowrank, O(n r) instead of passes over the n²/2 factor); μ(x*) still moves
+        by exactly the requested increment (2000, where four passes cost ~5 ms here).
     Null space:
       nullspace_stiffness: joint-space stiffness at zero variance (5), scaled by (1 − variance).
     Orientation of the attractor (applied by the caller; the GPs are position-only):
@@ -84,6 +88,7 @@ class PolicyConfig:
     n_restarts: int = 20
     jitter: float = 1e-10
     lowrank_tolerance: float = 1e-8
+    lowrank_spread_from: int = 2000
     nullspace_stiffness: float = 5.0
     orientation: str = "hold"
     orientation_step: float = 0.1
@@ -128,6 +133,9 @@ class PolicyConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "lookahead" else 0):
                 raise ConfigError(f"{name} must be an integer >= {1 if name == 'lookahead' else 0}, got {v!r}")
+        v = self.lowrank_spread_from
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError(f"lowrank_spread_from must be an integer >= 1 (a database size), got {v!r}")
         if not isinstance(self.use_stabilisation, bool):
             raise ConfigError(f"use_stabilisation must be true or false, got {self.use_stabilisation!r}")
         if self.correction_rule not in CORRECTION_RULES:

@@ -39,14 +39,26 @@ the block inverse, plus a new pivot (new column of Φ, new row/column of M) when
 point's residual exceeds the tolerance. Old points' residuals can only shrink, so the
 pivoted-Cholesky guarantee R_jj ≤ tol·s² holds for the whole database after every append.
 Replacing targets does not change M.
+
+For corrections at large n the cache also keeps G = (K+σ²I)⁻¹Φ (n, r) and S = ΦᵀΦ (r, r), both
+updated exactly on append (G ← [G; 0] + [b; −1] uᵀ/c with the same u, plus the column (K+σ²I)⁻¹φ_new
+of a new pivot). With them, for any query, k* = Φψ + δ (δ computed, O(nr)) bounds the exact
+q = k*ᵀ(K+σ²I)⁻¹k* from both sides without touching the factor:
+
+    (k* + δ)ᵀ G ψ  ≤  q  ≤  (k* + δ)ᵀ G ψ + |δ|²/(σ² + jitter)                 (δᵀWδ ∈ [0, |δ|²/λ_min])
+
+and a spread can move the targets along v = Φa, whose dual weights (K+σ²I)⁻¹v = G a are exact,
+with a = (σ²I + S)⁻¹ψ: v = (ΦΦᵀ + σ²I)⁻¹Φψ, the direction of eq. 3 computed with the low-rank
+kernel ΦΦᵀ in place of K (Woodbury's push-through identity). See ``Policy.correct``.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import solve_triangular
+from scipy.linalg import cho_factor, cho_solve, solve_triangular
 
-from .gp import GaussianProcess, Schur
+from .errors import IlosaError
+from .gp import GaussianProcess, Schur, Solved
 from .kernel import covariance_row
 
 
@@ -74,7 +86,16 @@ class LowRankVariance:
         self.T = np.asfortranarray(T, dtype=float)
         self.Z = gp.X[self.pivots]
         self.LZ = np.asfortranarray(self.phi[self.pivots])
+        self._spread_state(gp, gp.solve(self.phi))
         return self
+
+    def _spread_state(self, gp: GaussianProcess, G: np.ndarray) -> None:
+        """Keep G = (K+σ²I)⁻¹Φ and S = ΦᵀΦ for :meth:`variance_bounds` and :meth:`spread_in_span`."""
+        self.G = G
+        self.S = self.phi.T @ self.phi
+        self._noise = gp.noise_variance + gp.jitter
+        self._spread_factor = None  # Cholesky of σ²I + S, made when a spread needs it
+        self._version = gp._version
 
     @property
     def rank(self) -> int:
@@ -103,9 +124,11 @@ class LowRankVariance:
         self.phi = np.ascontiguousarray(F[:, : len(pivots)])
         self.LZ = np.asfortranarray(self.phi[self.pivots])
         self.Z = X[self.pivots]
-        M = self.phi.T @ gp.solve(self.phi)
+        G = gp.solve(self.phi)
+        M = self.phi.T @ G
         self.M = 0.5 * (M + M.T)
         self.T = np.asfortranarray(solve_triangular(self.LZ, np.eye(len(pivots)), lower=True, check_finite=False))
+        self._spread_state(gp, G)
 
     def append(self, gp: GaussianProcess, k_new: np.ndarray, schur: Schur) -> None:
         """Update after ``schur = gp.append(x, y)``; k_new = k(X_old, x) (n_old,).
@@ -118,6 +141,10 @@ class LowRankVariance:
         phi_p = solve_triangular(self.LZ, kz, lower=True, check_finite=False)
         u = self.phi.T @ schur.b - phi_p
         self.M = self.M + np.outer(u, u) / schur.c
+        uc = u / schur.c
+        G = np.vstack([self.G, -uc])  # (K+σ²I)⁻¹ of the grown system times the grown Φ, block inverse
+        G[:-1] += np.outer(schur.b, uc)
+        self.G, self.S, self._spread_factor, self._version = G, self.S + np.outer(phi_p, phi_p), None, gp._version
         self.phi = np.vstack([self.phi, phi_p])
         rho2 = self.s2 - float(phi_p @ phi_p)
         if rho2 < -self._tol_abs:
@@ -144,9 +171,42 @@ class LowRankVariance:
         T[r, :r] = -(phi_p @ self.T) / rho
         T[r, r] = 1.0 / rho
         self.M, self.LZ, self.T = M, LZ, T
+        S = np.empty((r + 1, r + 1))
+        S[:r, :r] = self.S
+        S[:r, r] = S[r, :r] = self.phi.T @ col
+        S[r, r] = float(col @ col)
+        self.S, self.G = S, np.hstack([self.G, w[:, None]])
         self.phi = np.hstack([self.phi, col[:, None]])
         self.pivots = np.append(self.pivots, x_idx)
         self.Z = gp.X[self.pivots]
+
+    def variance_bounds(self, gp: GaussianProcess, k: np.ndarray) -> tuple[float, float, np.ndarray]:
+        """Bounds q_lo ≤ k*ᵀ(K+σ²I)⁻¹k* ≤ q_hi for k = k(X, x*) (n,), and ψ = L_Z⁻¹ k_Z (r,); O(n r).
+
+        Exact bounds (module docstring), up to the rounding of G's updates; no pass over the factor.
+        """
+        self._check_current(gp)
+        psi = self.T @ k[self.pivots]
+        delta = k - self.phi @ psi
+        q_lo = float((k + delta) @ (self.G @ psi))
+        return q_lo, q_lo + float(delta @ delta) / self._noise, psi
+
+    def spread_in_span(self, gp: GaussianProcess, psi: np.ndarray) -> Solved:
+        """v = Φa with a = (σ²I + S)⁻¹ψ, and (K+σ²I)⁻¹v = G a, for ``gp.shift_targets``; O(n r + r²).
+
+        The factor of σ²I + S (r³/3) is made at the first spread after an append and kept.
+        """
+        self._check_current(gp)
+        if self._spread_factor is None:
+            A = self.S.copy()
+            A[np.diag_indices_from(A)] += self._noise
+            self._spread_factor = cho_factor(A, lower=True, check_finite=False)
+        a = cho_solve(self._spread_factor, psi, check_finite=False)
+        return Solved(self.phi @ a, self.G @ a, gp, gp._version)
+
+    def _check_current(self, gp: GaussianProcess) -> None:
+        if gp._version != self._version or gp.n != self.phi.shape[0]:
+            raise IlosaError("the low-rank cache is not up to date with its GaussianProcess (append through Policy)")
 
     def quadratic(self, kz: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
         """q(x) = k*ᵀ(K+σ²I)⁻¹k* and ∇Σ(x) (3,) for one query x (3,) given kz = k(Z, x) (r,)."""

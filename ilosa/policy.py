@@ -26,6 +26,9 @@ from .lowrank import LowRankVariance
 from .modulation import modulate, modulate_one, stabilising_force, stabilising_force_one
 from .training import train as train_gp
 
+#: half-width of the band of normalised variance around append_threshold inside which a large-n
+#: correction computes the exact variance instead of trusting its bounds (rounding of G's updates)
+_DECISION_MARGIN = 1e-6
 _GRAD_OFFSETS = np.array([-2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0])
 
 # the GP's output columns (module docstring): attractor distance, stiffness offset, joint-angle offset
@@ -54,6 +57,7 @@ class Policy:
         self._gain = self._stabilising_gain() if alpha_stable is None else float(alpha_stable)
         self._n_corrections = int(n_corrections)
         self._n_appended = int(n_appended)
+        self._n_lowrank_spreads = 0  # spreads along the low-rank direction in this process (for tests, benchmarks)
         # scaled coordinates about X[0] for the O(n) kernel row of query(): |a−b|² = |a|² + |b|² − 2a·b
         self._origin = gp.X[0].copy()
         self._Xs = (gp.X - self._origin) / gp.lengthscales
@@ -237,6 +241,11 @@ class Policy:
         interpreted per axis (ilosa.feedback), then appended as a new point where the exact
         normalised variance exceeds config.append_threshold, else spread over the targets
         (paper eq. 3 or the kernel rule); hyperparameters stay fixed.
+
+        From n = config.lowrank_spread_from on (pseudoinverse rule), the decision comes from exact
+        bounds on the variance (ilosa.lowrank) and a spread moves the targets along the low-rank
+        cache's approximation of eq. 3's direction, normalised so that μ(x*) moves by exactly the
+        increment; no pass over the factor. Below it, every step is exact eq. 3.
         """
         x = _point(x)
         eps = _point(feedback, "feedback")
@@ -246,24 +255,41 @@ class Policy:
         g, c = self._gp, self._config
         k = covariance_row(x, g.X, g.inv_l2, g.signal_variance)
         mean = k @ g.alpha
-        l = g.whiten(k)  # L⁻¹k*: one pass; |l|² = k*ᵀ(K+σ²I)⁻¹k*, the exact variance
-        variance = min(max(1.0 - float(l @ l) / g.signal_variance, 0.0), 1.0)
         K_gp = np.clip(c.k_mean + mean[STIFFNESS], c.k_min, c.k_max)
         dx_inc, k_inc = interpret_feedback(eps, mean[ATTRACTOR], K_gp, c)
-        appended = variance > c.append_threshold
-        if appended:  # the block update reuses l: two passes in all
+        l = psi = None
+        if c.correction_rule == "pseudoinverse" and g.n >= c.lowrank_spread_from:
+            # exact bounds on the variance, O(n r): the decision is the exact one unless it is within
+            # _DECISION_MARGIN of the threshold, where the exact variance is computed
+            q_lo, q_hi, psi = self._lr.variance_bounds(g, k)
+            v_lo, v_hi = 1.0 - q_hi / g.signal_variance, 1.0 - q_lo / g.signal_variance
+            if v_lo > c.append_threshold + _DECISION_MARGIN:
+                appended = True
+            elif v_hi <= c.append_threshold - _DECISION_MARGIN:
+                appended = False
+            else:
+                psi = None
+        if l is None and psi is None:
+            l = g.whiten(k)  # L⁻¹k*: one pass; |l|² = k*ᵀ(K+σ²I)⁻¹k*, the exact variance
+            appended = min(max(1.0 - float(l @ l) / g.signal_variance, 0.0), 1.0) > c.append_threshold
+        if appended:  # the block update reuses l when there is one: two passes in all
             y = mean.copy()
             y[ATTRACTOR] += dx_inc
             y[STIFFNESS] = K_gp + k_inc - c.k_mean
             self._append(x, y, k, l)
         else:
-            s = g.solved(k, whitened=l)  # Aᵀ = (K+σ²I)⁻¹ k* = L⁻ᵀl, one more pass: both rules' weights
             e = np.zeros(g.alpha.shape[1])
             e[ATTRACTOR], e[STIFFNESS] = dx_inc, k_inc
-            if c.correction_rule == "pseudoinverse":
-                self._spread(s, e)
-            else:  # kernel rule: y ← y + k* eᵀ/Σ_max
-                g.shift_targets(s, e, g.max_variance)
+            if psi is not None:  # low-rank direction v = Φa, exact dual weights G a: μ(x*) moves by e
+                s = self._lr.spread_in_span(g, psi)
+                g.shift_targets(s, e, float(k @ s.Wv))
+                self._n_lowrank_spreads += 1
+            else:
+                s = g.solved(k, whitened=l)  # Aᵀ = (K+σ²I)⁻¹ k* = L⁻ᵀl, one more pass: both rules' weights
+                if c.correction_rule == "pseudoinverse":
+                    self._spread(s, e)
+                else:  # kernel rule: y ← y + k* eᵀ/Σ_max
+                    g.shift_targets(s, e, g.max_variance)
         self._n_corrections += 1
         self._n_appended += int(appended)
         return CorrectionResult(bool(appended), dx_inc, k_inc)
