@@ -69,6 +69,7 @@ class LowRankVariance:
         self.tolerance = float(tolerance)
         self.s2 = gp.signal_variance
         self.inv_l2 = gp.inv_l2
+        self._inv_l2_floats = tuple(gp.inv_l2.tolist())
         self._tol_abs = self.tolerance * self.s2
         self._build(gp)
 
@@ -79,6 +80,7 @@ class LowRankVariance:
         self.tolerance = float(tolerance)
         self.s2 = gp.signal_variance
         self.inv_l2 = gp.inv_l2
+        self._inv_l2_floats = tuple(gp.inv_l2.tolist())
         self._tol_abs = self.tolerance * self.s2
         self.pivots = np.asarray(pivots, dtype=np.int64)
         self.phi = np.asarray(phi, dtype=float)
@@ -210,12 +212,22 @@ class LowRankVariance:
 
     def quadratic(self, kz: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
         """q(x) = k*ᵀ(K+σ²I)⁻¹k* and ∇Σ(x) (3,) for one query x (3,) given kz = k(Z, x) (r,)."""
+        q, grad = self.quadratic_floats(kz, x.tolist())
+        return q, np.array(grad)
+
+    def quadratic_floats(self, kz: np.ndarray, x: list) -> tuple[float, tuple[float, float, float]]:
+        """:meth:`quadratic` with x and ∇Σ as three Python floats (the 1 kHz path: no small-array operations).
+
+        The three-vector arithmetic is done per entry in the order the array form does it, so the
+        results are the same bits.
+        """
         psi = self.T @ kz
         Mpsi = self.M @ psi
         q = float(psi @ Mpsi)
         w = kz * (Mpsi @ self.T)
-        grad = 2.0 * (w.sum() * x - w @ self.Z) * self.inv_l2
-        return q, grad
+        ws = float(w.sum())
+        (zx, zy, zz), (lx, ly, lz) = (w @ self.Z).tolist(), self._inv_l2_floats
+        return q, (2.0 * (ws * x[0] - zx) * lx, 2.0 * (ws * x[1] - zy) * ly, 2.0 * (ws * x[2] - zz) * lz)
 
     def quadratic_batch(self, Kz: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """q (m,) and ∇Σ (m, 3) for queries X (m, 3) given Kz = k(X, Z) (m, r)."""

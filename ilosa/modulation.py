@@ -52,13 +52,21 @@ def modulate(delta_x: np.ndarray, stiffness: np.ndarray, f_stable: np.ndarray,
 def modulate_one(delta_x, stiffness, f_stable, variance_ratio: float,
                  config: PolicyConfig) -> tuple[np.ndarray, np.ndarray]:
     """:func:`modulate` for one point, (3,) arrays and a float, in plain floats (the 1 kHz path)."""
+    dx, k = modulate_floats(delta_x.tolist(), stiffness.tolist(), f_stable.tolist(), variance_ratio, config)
+    return np.array(dx), np.array(k)
+
+
+def modulate_floats(delta_x, stiffness, f_stable, variance_ratio: float,
+                    config: PolicyConfig) -> tuple[list[float], list[float]]:
+    """:func:`modulate_one` on three Python floats per argument; returns two lists of three floats."""
     k_min, k_max, lim = config.k_min, config.k_max, config.delta_lim
     r = min(max(float(variance_ratio), 0.0), 1.0)
     factor = (1.0 - r) / (1.0 - config.theta) if r > config.theta else 1.0
+    attractor_only, k_mean = config.feedback_mode == "attractor_only", config.k_mean
     dx_out, k_out = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
-    for i, (d, k, fs) in enumerate(zip(delta_x.tolist(), stiffness.tolist(), f_stable.tolist())):
-        if config.feedback_mode == "attractor_only":
-            k = config.k_mean
+    for i, (d, k, fs) in enumerate(zip(delta_x, stiffness, f_stable)):
+        if attractor_only:
+            k = k_mean
             d = d + fs / k if k > 0 else d
         else:
             k = min(max(k, k_min), k_max)
@@ -69,15 +77,20 @@ def modulate_one(delta_x, stiffness, f_stable, variance_ratio: float,
                 d = math.copysign(lim, f) if f != 0 else 0.0
                 k = min(abs(f) / lim, k_max)
         dx_out[i], k_out[i] = d, k * factor
-    return np.array(dx_out), np.array(k_out)
+    return dx_out, k_out
 
 
 def stabilising_force_one(variance_gradient: np.ndarray, alpha: float, max_force: float) -> np.ndarray:
     """:func:`stabilising_force` for one (3,) gradient."""
-    gx, gy, gz = variance_gradient.tolist()
+    return np.array(stabilising_force_floats(variance_gradient.tolist(), alpha, max_force))
+
+
+def stabilising_force_floats(variance_gradient, alpha: float, max_force: float) -> tuple[float, float, float]:
+    """:func:`stabilising_force_one` on three Python floats [variance unit per m] → three floats [N]."""
+    gx, gy, gz = variance_gradient
     fx, fy, fz = -alpha * gx, -alpha * gy, -alpha * gz
     norm = math.sqrt(fx * fx + fy * fy + fz * fz)
     if norm > max_force:
         s = max_force / norm
         fx, fy, fz = fx * s, fy * s, fz * s
-    return np.array([fx, fy, fz])
+    return fx, fy, fz

@@ -23,7 +23,7 @@ from .feedback import interpret_feedback
 from .gp import GaussianProcess
 from .kernel import covariance_row, cross_covariance
 from .lowrank import LowRankVariance
-from .modulation import modulate, modulate_one, stabilising_force, stabilising_force_one
+from .modulation import modulate, modulate_floats, stabilising_force, stabilising_force_floats
 from .training import train as train_gp
 
 #: half-width of the band of normalised variance around append_threshold inside which a large-n
@@ -38,6 +38,10 @@ NULLSPACE = slice(6, 13)
 
 
 def _point(x, name: str = "x") -> np.ndarray:
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (3,):  # the 1 kHz path: no array temporaries
+        a, b, c = x.tolist()
+        if a - a == 0.0 and b - b == 0.0 and c - c == 0.0:  # finite
+            return x
     a = np.asarray(x, dtype=float)
     if a.shape != (3,) or not np.isfinite(a).all():
         raise InputError(f"{name} must be a finite (3,) vector [m], got {np.asarray(x).shape} {x!r}")
@@ -197,20 +201,24 @@ class Policy:
     def query(self, x) -> PolicyCommand:
         """The command at end-effector position x (3,) [m] (paper Alg. 1, ll. 21-25)."""
         x = _point(x)
-        g, c = self._gp, self._config
+        g, c, lr = self._gp, self._config, self._lr
         k = self._kernel_row(x)
-        mean = k @ g.alpha
-        q, grad = self._lr.quadratic(k[self._lr.pivots], x)
+        mean = k @ g._alpha
+        m, xl = mean.tolist(), x.tolist()
+        q, grad = lr.quadratic_floats(k[lr.pivots], xl)
         s2 = g.signal_variance
         variance = min(max(1.0 - q / s2, 0.0), 1.0)
         ratio = (g.max_variance - q) / g.max_variance
+        # three-vector arithmetic in Python floats, entry by entry as the array forms do it (same bits)
         if c.use_stabilisation:
-            f_stable = stabilising_force_one(grad, self._gain, c.max_stabilising_force)
+            f_stable = stabilising_force_floats(grad, self._gain, c.max_stabilising_force)
         else:
-            f_stable = np.zeros(3)
-        dx, K = modulate_one(mean[ATTRACTOR], c.k_mean + mean[STIFFNESS], f_stable, ratio, c)
+            f_stable = (0.0, 0.0, 0.0)
+        k_mean = c.k_mean
+        dx, K = modulate_floats(m[0:3], [k_mean + m[3], k_mean + m[4], k_mean + m[5]], f_stable, ratio, c)
         ns_q = None if self._q_mean is None else self._q_mean + mean[NULLSPACE]
-        return PolicyCommand(x + dx, dx, K, variance, f_stable, ns_q, c.nullspace_stiffness * (1.0 - variance))
+        return PolicyCommand(np.array([xl[0] + dx[0], xl[1] + dx[1], xl[2] + dx[2]]), np.array(dx), np.array(K),
+                             variance, np.array(f_stable), ns_q, c.nullspace_stiffness * (1.0 - variance))
 
     def query_batch(self, X, chunk: int = 2048) -> PolicyCommandBatch:
         """Vectorised :meth:`query` for X (m, 3) [m]; fields have a leading dimension m."""
