@@ -92,7 +92,7 @@ class LowRankVariance:
         return self
 
     def _spread_state(self, gp: GaussianProcess, G: np.ndarray) -> None:
-        """Keep G = (K+σ²I)⁻¹Φ and S = ΦᵀΦ for :meth:`variance_bounds` and :meth:`spread_in_span`."""
+        """Keep G = (K+σ²I)⁻¹Φ and S = ΦᵀΦ for :meth:`variance_bounds`."""
         self.G = G
         self.S = self.phi.T @ self.phi
         self._noise = gp.noise_variance + gp.jitter
@@ -182,33 +182,29 @@ class LowRankVariance:
         self.pivots = np.append(self.pivots, x_idx)
         self.Z = gp.X[self.pivots]
 
-    def variance_bounds(self, gp: GaussianProcess, k: np.ndarray) -> tuple[float, float, np.ndarray]:
-        """Bounds q_lo ≤ k*ᵀ(K+σ²I)⁻¹k* ≤ q_hi for k = k(X, x*) (n,), and ψ = L_Z⁻¹ k_Z (r,); O(n r).
+    def variance_bounds(self, gp: GaussianProcess, k: np.ndarray) -> tuple[float, float, Solved]:
+        """Bounds q_lo ≤ k*ᵀ(K+σ²I)⁻¹k* ≤ q_hi for k = k(X, x*) (n,), and the spread direction; O(n r).
 
-        Exact bounds (module docstring), up to the rounding of G's updates; no pass over the factor.
+        The direction (for ``gp.shift_targets``) is v = Φa with a = (σ²I + S)⁻¹ψ, ψ = L_Z⁻¹ k_Z, and
+        (K+σ²I)⁻¹v = G a; ψ and a go through Φ and G together, one read of each (n, r) array. The
+        bounds are exact (module docstring) up to the rounding of G's updates; no pass over the factor.
+        The factor of σ²I + S (r³/3) is made at the first call after an append and kept.
         """
-        self._check_current(gp)
-        psi = self.T @ k[self.pivots]
-        delta = k - self.phi @ psi
-        q_lo = float((k + delta) @ (self.G @ psi))
-        return q_lo, q_lo + float(delta @ delta) / self._noise, psi
-
-    def spread_in_span(self, gp: GaussianProcess, psi: np.ndarray) -> Solved:
-        """v = Φa with a = (σ²I + S)⁻¹ψ, and (K+σ²I)⁻¹v = G a, for ``gp.shift_targets``; O(n r + r²).
-
-        The factor of σ²I + S (r³/3) is made at the first spread after an append and kept.
-        """
-        self._check_current(gp)
+        if gp._version != self._version or gp.n != self.phi.shape[0]:
+            raise IlosaError("the low-rank cache is not up to date with its GaussianProcess (append through Policy)")
         if self._spread_factor is None:
             A = self.S.copy()
             A[np.diag_indices_from(A)] += self._noise
             self._spread_factor = cho_factor(A, lower=True, check_finite=False)
-        a = cho_solve(self._spread_factor, psi, check_finite=False)
-        return Solved(self.phi @ a, self.G @ a, gp, gp._version)
-
-    def _check_current(self, gp: GaussianProcess) -> None:
-        if gp._version != self._version or gp.n != self.phi.shape[0]:
-            raise IlosaError("the low-rank cache is not up to date with its GaussianProcess (append through Policy)")
+        psi = self.T @ k[self.pivots]
+        P = np.empty((psi.shape[0], 2))
+        P[:, 0] = psi
+        P[:, 1] = cho_solve(self._spread_factor, psi, check_finite=False)
+        FP, GP = self.phi @ P, self.G @ P  # (n, 2) each
+        delta = k - FP[:, 0]
+        q_lo = float((k + delta) @ GP[:, 0])
+        return q_lo, q_lo + float(delta @ delta) / self._noise, Solved(FP[:, 1].copy(), GP[:, 1].copy(), gp,
+                                                                       gp._version)
 
     def quadratic(self, kz: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
         """q(x) = k*ᵀ(K+σ²I)⁻¹k* and ∇Σ(x) (3,) for one query x (3,) given kz = k(Z, x) (r,)."""

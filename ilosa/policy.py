@@ -265,19 +265,19 @@ class Policy:
         mean = k @ g.alpha
         K_gp = np.clip(c.k_mean + mean[STIFFNESS], c.k_min, c.k_max)
         dx_inc, k_inc = interpret_feedback(eps, mean[ATTRACTOR], K_gp, c)
-        l = psi = None
+        l = lowrank = None
         if c.correction_rule == "pseudoinverse" and g.n >= c.lowrank_spread_from:
             # exact bounds on the variance, O(n r): the decision is the exact one unless it is within
             # _DECISION_MARGIN of the threshold, where the exact variance is computed
-            q_lo, q_hi, psi = self._lr.variance_bounds(g, k)
+            q_lo, q_hi, lowrank = self._lr.variance_bounds(g, k)
             v_lo, v_hi = 1.0 - q_hi / g.signal_variance, 1.0 - q_lo / g.signal_variance
             if v_lo > c.append_threshold + _DECISION_MARGIN:
                 appended = True
             elif v_hi <= c.append_threshold - _DECISION_MARGIN:
                 appended = False
             else:
-                psi = None
-        if l is None and psi is None:
+                lowrank = None
+        if lowrank is None:
             l = g.whiten(k)  # L⁻¹k*: one pass; |l|² = k*ᵀ(K+σ²I)⁻¹k*, the exact variance
             appended = min(max(1.0 - float(l @ l) / g.signal_variance, 0.0), 1.0) > c.append_threshold
         if appended:  # the block update reuses l when there is one: two passes in all
@@ -288,9 +288,8 @@ class Policy:
         else:
             e = np.zeros(g.alpha.shape[1])
             e[ATTRACTOR], e[STIFFNESS] = dx_inc, k_inc
-            if psi is not None:  # low-rank direction v = Φa, exact dual weights G a: μ(x*) moves by e
-                s = self._lr.spread_in_span(g, psi)
-                g.shift_targets(s, e, float(k @ s.Wv))
+            if lowrank is not None:  # low-rank direction v = Φa, exact dual weights G a: μ(x*) moves by e
+                g.shift_targets(lowrank, e, float(k @ lowrank.Wv))
                 self._n_lowrank_spreads += 1
             else:
                 s = g.solved(k, whitened=l)  # Aᵀ = (K+σ²I)⁻¹ k* = L⁻ᵀl, one more pass: both rules' weights
