@@ -35,6 +35,7 @@ from scipy.linalg import cho_solve, solve_triangular
 from .config import PolicyConfig
 from .feedback import interpret_feedback
 from .kernel import covariance_row
+from .lapack import solve_lower_trtrs
 from .policy import ATTRACTOR, STIFFNESS, Policy
 
 SIZES = (250, 500, 1000, 5000, 10000)
@@ -187,9 +188,12 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         n0, s0 = policy.n_appended, policy._n_lowrank_spreads
         tc = _time(policy.correct, spread_in)
         ta = _time(policy.correct, append_in)
-        # the floor of an exact O(n²) step: one triangular pass over the n²/2 factor (dtrtrs), same run
+        # the floor of an exact O(n²) step: one triangular pass over the n²/2 factor, same run
         kx = covariance_row(X[0] + 0.01, policy.gp.X, policy.gp.inv_l2, policy.gp.signal_variance)
-        tp = _time(policy.gp.whiten, [(kx,)] * n_correct)
+        n_correct_n = policy.size
+        buf = policy.gp._Lbuf
+        tp = _time(lambda v: solve_lower_trtrs(buf, n_correct_n, v.copy()), [(kx,)] * n_correct)
+        tp_m = _time(policy.gp.forward, [(kx,)] * n_correct)
         path = os.path.join(tmp.name, f"policy-{n}.npz")
         policy.save(path)
         t0 = time.perf_counter()
@@ -198,7 +202,7 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         rows.append({"n": n, "rank": policy._lr.rank, "fit_s": t_fit, "sk_fit_s": t_skfit, "query": tq,
                      "sklearn": ts, "spread": tc, "spread_old": tc_old, "append": ta, "append_old": ta_old,
                      "appended": policy.n_appended - n0, "lowrank_spreads": policy._n_lowrank_spreads - s0,
-                     "n_correct": n_correct, "one_pass": tp, "file_bytes": os.path.getsize(path),
+                     "n_correct": n_correct, "one_pass": tp, "one_pass_dtrsm": tp_m, "file_bytes": os.path.getsize(path),
                      "v1_bytes": _version1_bytes(policy), "load_s": t_load})
         del policy
         if memory and n == max(sizes):
@@ -217,17 +221,19 @@ def format_tables(rows: list[dict], mem: dict | None) -> str:
         L.append(f"| {r['n']:5d} | {r['rank']:6d} | {r['query'][0]:6.1f} / {r['query'][1]:6.1f} | "
                  f"{r['sklearn'][0]:11.1f} / {r['sklearn'][1]:11.1f} | {r['sklearn'][0] / r['query'][0]:13.1f}x |")
     L += ["", "Correction p50 [ms] (previous copy-on-append method, same inputs, same run; low-rank: spreads "
-          "that took the low-rank path of n >= lowrank_spread_from; one pass: one triangular solve with the factor)",
+          "that took the low-rank path of n >= lowrank_spread_from; one pass: one triangular solve with the factor, "
+          "dtrtrs (appends) / dtrsm (exact spreads))",
           "|     n | spread ours | spread previous | previous / ours | low-rank | append ours | append previous | "
-          "previous / ours | one pass | fit [s] (sklearn) |",
+          "previous / ours | one pass dtrtrs / dtrsm | fit [s] (sklearn) |",
           "|------:|------------:|----------------:|----------------:|---------:|------------:|----------------:|"
-          "----------------:|---------:|------------------:|"]
+          "----------------:|-----------------------:|------------------:|"]
     for r in rows:
         L.append(f"| {r['n']:5d} | {r['spread'][0] / 1e3:11.2f} | {r['spread_old'][0] / 1e3:15.2f} | "
                  f"{r['spread_old'][0] / r['spread'][0]:14.1f}x | {r['lowrank_spreads']:3d} of {r['n_correct']:2d} | "
                  f"{r['append'][0] / 1e3:11.2f} | "
                  f"{r['append_old'][0] / 1e3:15.2f} | {r['append_old'][0] / r['append'][0]:14.1f}x | "
-                 f"{r['one_pass'][0] / 1e3:8.2f} | {r['fit_s']:6.2f} ({r['sk_fit_s']:5.2f}) |")
+                 f"{r['one_pass'][0] / 1e3:10.2f} / {r['one_pass_dtrsm'][0] / 1e3:10.2f} | "
+                 f"{r['fit_s']:6.2f} ({r['sk_fit_s']:5.2f}) |")
     L += ["", "Model file",
           "|     n | file [MB] | version-1 layout [MB] | v1 / ours | load [s] |",
           "|------:|----------:|----------------------:|----------:|---------:|"]

@@ -224,31 +224,29 @@ class GaussianProcess:
         self._check_fitted()
         return self._cho_solve(V)
 
-    def whiten(self, v: np.ndarray) -> np.ndarray:
-        """L⁻¹ v (n,) for v (n,): one forward pass over the factor (dtrtrs); |L⁻¹k*|² = k*ᵀ(K+σ²I)⁻¹k*.
+    def forward(self, v: np.ndarray) -> np.ndarray:
+        """L⁻¹ v (n,) by dtrsm, the first half of :meth:`solve` (same bits as its intermediate); one pass."""
+        return solve_lower(self._Lbuf, self.n, self._vector(v).copy())
 
-        Bit for bit ``solve_triangular(L, v, lower=True)``, the first half of :meth:`append`'s update.
-        """
+    def _vector(self, v) -> np.ndarray:
         self._check_fitted()
         v = np.asarray(v, dtype=float)
         if v.shape != (self.n,):
             raise ConfigError(f"v must have shape ({self.n},), got {v.shape}")
-        return solve_lower_trtrs(self._Lbuf, self.n, v.copy())
+        return v
 
-    def solved(self, v: np.ndarray, whitened: np.ndarray | None = None) -> Solved:
-        """v (n,) together with (K+σ²I)⁻¹ v = L⁻ᵀ(L⁻¹ v), for :meth:`shift_targets`; O(n²).
+    def solved(self, v: np.ndarray, forward: np.ndarray | None = None) -> Solved:
+        """v (n,) together with (K+σ²I)⁻¹ v, for :meth:`shift_targets`; O(n²), two passes over the factor.
 
-        Two triangular passes over the factor by dtrtrs (for one right-hand side OpenBLAS's dtrsv
-        kernel, measured twice as fast here as the dtrsm that :meth:`solve` uses), or one when
-        ``whitened`` = :meth:`whiten` (v) is given.
+        forward: :meth:`forward` (v) if the caller has it; then one pass, and the same bits as without.
         """
-        v = np.asarray(v, dtype=float)
-        if v.shape != (self.n,):
-            raise ConfigError(f"v must have shape ({self.n},), got {v.shape}")
-        l = self.whiten(v) if whitened is None else np.array(whitened, dtype=float)
-        if l.shape != (self.n,):
-            raise ConfigError(f"whitened must have shape ({self.n},), got {l.shape}")
-        return Solved(v, solve_lower_trtrs(self._Lbuf, self.n, l, transpose=True), self, self._version)
+        v = self._vector(v)
+        if forward is None:
+            return Solved(v, self.solve(v), self, self._version)
+        f = np.array(forward, dtype=float)
+        if f.shape != (self.n,):
+            raise ConfigError(f"forward must have shape ({self.n},), got {f.shape}")
+        return Solved(v, solve_lower(self._Lbuf, self.n, f, transpose=True), self, self._version)
 
     def _grow(self) -> None:
         """Double the factor's buffer, copying the lower triangle of the used block by column blocks."""
@@ -259,13 +257,12 @@ class GaussianProcess:
             buf[a:n, a:b] = self._Lbuf[a:n, a:b]
         self._Lbuf = buf
 
-    def append(self, x, y, whitened: np.ndarray | None = None) -> Schur:
+    def append(self, x, y) -> Schur:
         """Add one point x (3,) with target y (d,) by a block Cholesky update, O(n²), in place.
 
             L_new = [[L, 0], [lᵀ, √c]],  l = L \\ k(X, x),  c = k(x,x) + σ² − |l|²
             α_new = [α − b r/c ; r/c],   r = y − μ(x),  b = Lᵀ \\ l
 
-        whitened: l = :meth:`whiten` (k(X, x)) if the caller has it (saves one pass over the factor).
         """
         self._check_fitted()
         x = np.asarray(x, dtype=float).reshape(3)
@@ -274,12 +271,7 @@ class GaussianProcess:
             raise ConfigError("appended point and target must be finite")
         n = self.n
         k = covariance_row(x, self._X, self.inv_l2, self.signal_variance)
-        if whitened is None:
-            l = solve_lower_trtrs(self._Lbuf, n, k.copy())  # bit for bit solve_triangular(L, k, lower=True)
-        else:
-            l = np.array(whitened, dtype=float)
-            if l.shape != (n,) or not np.all(np.isfinite(l)):
-                raise ConfigError(f"whitened must be finite with shape ({n},), got {l.shape}")
+        l = solve_lower_trtrs(self._Lbuf, n, k.copy())  # bit for bit solve_triangular(L, k, lower=True)
         c = self.signal_variance + self.noise_variance + self.jitter - float(l @ l)
         if not c > 0.0:
             raise NumericalError(f"block Cholesky update lost positive definiteness (c = {c:.3g})")

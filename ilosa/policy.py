@@ -7,8 +7,9 @@ prior mean q̄ = mean demonstrated joint angles; present only when joints are gi
 
 Cost: ``query`` is O(n) for the means plus O(r²) for the variance and its gradient
 (``LowRankVariance``, r pivots, independent of n once the workspace is covered);
-``correct`` and ``mark_goal`` are O(n²): triangular passes over the exact factor (a correction decides with
-one, appends with one more, spreads with three more).
+``correct`` and ``mark_goal`` are O(n²) below ``config.lowrank_spread_from`` points: triangular passes over the
+exact factor (a correction decides with one, appends with two more, spreads with three more); from there on
+a spread is O(n r) (``LowRankVariance.variance_bounds``) and only an append reads the factor.
 """
 
 from __future__ import annotations
@@ -278,13 +279,15 @@ class Policy:
             else:
                 lowrank = None
         if lowrank is None:
-            l = g.whiten(k)  # L⁻¹k*: one pass; |l|² = k*ᵀ(K+σ²I)⁻¹k*, the exact variance
+            # L⁻¹k* by the first half of the solve a spread needs (dtrsm, so a spread keeps the bits of
+            # eq. 3 as it always was): one pass; |L⁻¹k*|² = k*ᵀ(K+σ²I)⁻¹k*, the exact variance
+            l = g.forward(k)
             appended = min(max(1.0 - float(l @ l) / g.signal_variance, 0.0), 1.0) > c.append_threshold
-        if appended:  # the block update reuses l when there is one: two passes in all
+        if appended:  # the block update solves by dtrtrs itself, two more passes
             y = mean.copy()
             y[ATTRACTOR] += dx_inc
             y[STIFFNESS] = K_gp + k_inc - c.k_mean
-            self._append(x, y, k, l)
+            self._append(x, y, k)
         else:
             e = np.zeros(g.alpha.shape[1])
             e[ATTRACTOR], e[STIFFNESS] = dx_inc, k_inc
@@ -292,7 +295,7 @@ class Policy:
                 g.shift_targets(lowrank, e, float(k @ lowrank.Wv))
                 self._n_lowrank_spreads += 1
             else:
-                s = g.solved(k, whitened=l)  # Aᵀ = (K+σ²I)⁻¹ k* = L⁻ᵀl, one more pass: both rules' weights
+                s = g.solved(k, forward=l)  # Aᵀ = (K+σ²I)⁻¹ k* = L⁻ᵀl, one more pass: both rules' weights
                 if c.correction_rule == "pseudoinverse":
                     self._spread(s, e)
                 else:  # kernel rule: y ← y + k* eᵀ/Σ_max
@@ -331,8 +334,8 @@ class Policy:
         ww = float(w @ w)
         g.shift_targets(g.solved(w), e, ww)
 
-    def _append(self, x: np.ndarray, y: np.ndarray, k: np.ndarray, whitened: np.ndarray | None = None) -> None:
-        schur = self._gp.append(x, y, whitened)
+    def _append(self, x: np.ndarray, y: np.ndarray, k: np.ndarray) -> None:
+        schur = self._gp.append(x, y)
         self._lr.append(self._gp, k, schur)
         xs = (x - self._origin) / self._gp.lengthscales
         self._Xs = np.vstack([self._Xs, xs])

@@ -5,12 +5,9 @@ import numpy as np
 from ilosa import bench
 
 
-def test_in_place_correction_matches_the_copy_on_append_method(rng):
-    """Spreads and appends (past the factor buffer's first doubling) against the previous method, re-implemented
-    in ilosa.bench as the benchmark's baseline: the same append decisions, data and factor bit for bit (the
-    block update is the same arithmetic); targets and dual weights to 1e-11 of each column's largest value
-    (spreads now solve by dtrtrs, one right-hand side, where the previous method used dpotrs/dtrsm: the same
-    exact solve summed in another order)."""
+def test_in_place_correction_equals_the_copy_on_append_method_bit_for_bit(rng):
+    """Spreads and appends (past the factor buffer's first doubling): targets, dual weights and factor equal
+    the previous method's, re-implemented in ilosa.bench as the benchmark's baseline."""
     p = bench.bench_policy(40)
     old = bench.CopyOnAppend(p)
     X = p.gp.X.copy()
@@ -20,10 +17,9 @@ def test_in_place_correction_matches_the_copy_on_append_method(rng):
         assert p.correct(x, eps).appended == old.correct(x, eps)
     assert p.size > 80 and p.gp.capacity > 80  # the buffer was reallocated at least once
     np.testing.assert_array_equal(p.gp.X, old.X)
+    np.testing.assert_array_equal(p.gp.Y, old.Y)
+    np.testing.assert_array_equal(p.gp.alpha, old.alpha)
     np.testing.assert_array_equal(p.gp.L, np.tril(old.L))
-    for ours, theirs in ((p.gp.Y, old.Y), (p.gp.alpha, old.alpha)):
-        scale = np.abs(theirs).max(0)
-        assert np.all(np.abs(ours - theirs) <= 1e-11 * scale)
 
 
 def test_tables_print_ours_beside_the_baselines():

@@ -148,23 +148,16 @@ def test_fitted_state_is_read_only_and_rank_one_shifts_need_the_gps_own_solve(rn
         gp.shift_targets(gp.solved(np.ones(31)), e, 0.0)
 
 
-def test_whitened_solves_and_appends_match_the_plain_ones(rng):
-    """whiten(v) = L⁻¹v: |L⁻¹k|² is kᵀ(K+σ²I)⁻¹k (dense numpy solve as the oracle); solved(v, whitened) and
-    append(x, y, whitened) give the bits of solved(v) and append(x, y)."""
+def test_forward_half_solves_match_the_plain_ones(rng):
+    """forward(v) = L⁻¹v: |L⁻¹k|² is kᵀ(K+σ²I)⁻¹k (dense numpy solve as the oracle); solved(v, forward) gives
+    the bits of solved(v)."""
     X = rng.uniform(0, 0.3, size=(60, 3))
-    Y = rng.normal(size=(60, 2))
-    a = GaussianProcess([0.1, 0.12, 0.08], 0.01, 2.5e-4).fit(X, Y)
-    b = GaussianProcess([0.1, 0.12, 0.08], 0.01, 2.5e-4).fit(X, Y)
-    x = np.array([0.1, 0.2, 0.15])
-    k = covariance_row(x, X, a.inv_l2, a.signal_variance)
-    A = cross_covariance(X, X, a.lengthscales, a.signal_variance) + (a.noise_variance + a.jitter) * np.eye(60)
-    l = a.whiten(k)
-    assert float(l @ l) == pytest.approx(float(k @ np.linalg.solve(A, k)), rel=1e-10)
-    np.testing.assert_allclose(a.solved(k).Wv, np.linalg.solve(A, k), rtol=1e-8, atol=0)
-    np.testing.assert_array_equal(a.solved(k, whitened=l).Wv, a.solved(k).Wv)
-    a.append(x, [0.3, -0.2], whitened=l)
-    b.append(x, [0.3, -0.2])
-    np.testing.assert_array_equal(a.L, b.L)
-    np.testing.assert_array_equal(a.alpha, b.alpha)
-    with pytest.raises(ConfigError, match="whitened"):
-        a.append(x + 0.01, [0.0, 0.0], whitened=np.zeros(3))
+    gp = GaussianProcess([0.1, 0.12, 0.08], 0.01, 2.5e-4).fit(X, rng.normal(size=(60, 2)))
+    k = covariance_row(np.array([0.1, 0.2, 0.15]), X, gp.inv_l2, gp.signal_variance)
+    A = cross_covariance(X, X, gp.lengthscales, gp.signal_variance) + (gp.noise_variance + gp.jitter) * np.eye(60)
+    f = gp.forward(k)
+    assert float(f @ f) == pytest.approx(float(k @ np.linalg.solve(A, k)), rel=1e-10)
+    np.testing.assert_allclose(gp.solved(k).Wv, np.linalg.solve(A, k), rtol=1e-8, atol=0)
+    np.testing.assert_array_equal(gp.solved(k, forward=f).Wv, gp.solved(k).Wv)
+    with pytest.raises(ConfigError, match="forward"):
+        gp.solved(k, forward=np.zeros(3))
