@@ -104,3 +104,21 @@ def test_a_restart_from_file_gives_the_same_cache_and_spreads_bit_for_bit(policy
         assert policy.correct(x, eps).appended == back.correct(x, eps).appended
         np.testing.assert_array_equal(back.gp.alpha, policy.gp.alpha)
         np.testing.assert_array_equal(back.gp.Y, policy.gp.Y)
+
+
+def test_a_variance_at_the_threshold_is_decided_by_the_exact_pass(make_curve):
+    """A variance at append_threshold (the bounds straddle it) is decided by the exact pass, and a spread there
+    is eq. 3's (the same bits as a policy that never takes the low-rank path)."""
+    demos = [make_curve(80, seed=s) for s in range(3)]
+    probe = Policy.from_demonstrations(demos, config=CFG, train=False)
+    x = probe.gp.X[40] + np.array([0.0, 0.0, 0.06])
+    _, v = probe.gp.predict(x[None])
+    threshold = float((v[0] - probe.gp.noise_variance) / probe.gp.signal_variance)
+    ours = Policy.from_demonstrations(demos, config=CFG.replace(append_threshold=threshold), train=False)
+    exact = Policy.from_demonstrations(demos, config=CFG.replace(append_threshold=threshold,
+                                                                 lowrank_spread_from=10**6), train=False)
+    eps = np.array([0.001, 0.002, -0.001])
+    assert ours.correct(x, eps).appended == exact.correct(x, eps).appended
+    assert ours._n_lowrank_spreads == 0
+    np.testing.assert_array_equal(ours.gp.Y, exact.gp.Y)
+    np.testing.assert_array_equal(ours.gp.alpha, exact.gp.alpha)
