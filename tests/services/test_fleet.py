@@ -13,12 +13,14 @@ import time
 import types
 from pathlib import Path
 
+import msgpack
 import numpy as np
 
 from ilosa import Policy
 from services.fleet import (ROUTER_CONFIGS, Fleet, FleetConfig, Monitor, fleet_layout, make_models, robot_ids,
                             summarise)
 from services.launcher import free_ports
+from services.schemas import MAX_PAYLOAD
 from services.session import Node, SessionOptions
 
 from .procs import Inbox
@@ -193,3 +195,17 @@ def test_up_robots_with_options_it_cannot_honour_is_one_line(tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1, (extra, proc.stderr)
     assert not (tmp_path / "logs").exists()  # nothing was started
+
+
+def test_the_monitor_counts_and_drops_what_it_cannot_read():
+    monitor = Monitor(_NoSession(), ["r00"])
+    monitor.start_window()
+    on_state = monitor._callback("state")
+    bad = [b"\xc1", msgpack.packb([1, 2]), msgpack.packb({"no_seq": 1}), b"\x80" * (MAX_PAYLOAD + 1)]
+    for payload in [*bad, msgpack.packb({"seq": 7})]:
+        on_state(types.SimpleNamespace(key_expr="ilosa/r00/state",
+                                       payload=types.SimpleNamespace(to_bytes=lambda p=payload: p)))
+    on_state(types.SimpleNamespace(key_expr="ilosa/other/state",  # a robot outside the fleet: ignored
+                                   payload=types.SimpleNamespace(to_bytes=lambda: msgpack.packb({"seq": 8}))))
+    assert monitor.malformed == len(bad)
+    assert list(monitor.tally["r00"].states) == [7] and set(monitor.tally) == {"r00"}
