@@ -114,8 +114,9 @@ def demonstration(start: np.ndarray, index: int, count: int, points: int = 40) -
 
 def make_models(folder: Path, count: int, scene: str = "free") -> list[Path]:
     """One model file per robot in ``folder`` (``r00.npz`` ...), each from its own synthetic demonstration
-    at the plant's start pose, with the configuration's kernel (no training: it answers real queries the
-    same, and the fleet starts in seconds)."""
+    at the plant's start pose. The GPs keep the configuration's kernel values (``train=False``): the policy is
+    exact for them and answers every query as a trained one would for its own kernel; training would only
+    add start-up time."""
     from sim_bridge import PandaSim
 
     start = PandaSim(scene, seed=0).state().tcp_pos
