@@ -209,3 +209,12 @@ def test_the_monitor_counts_and_drops_what_it_cannot_read():
                                    payload=types.SimpleNamespace(to_bytes=lambda: msgpack.packb({"seq": 8}))))
     assert monitor.malformed == len(bad)
     assert list(monitor.tally["r00"].states) == [7] and set(monitor.tally) == {"r00"}
+
+
+def test_the_fleet_script_refuses_bad_input_in_one_line(tmp_path):
+    for args in (["--robots", "2,x"], ["--rate", "300"], ["--seconds", "0"]):
+        proc = subprocess.run([sys.executable, "-m", "services.fleet", *args, "--out", str(tmp_path / "out")],
+                              capture_output=True, text=True, timeout=60)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1 and not proc.stdout, (args, proc.stderr)
+    assert not (tmp_path / "out").exists()
