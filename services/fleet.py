@@ -293,7 +293,9 @@ class Monitor:
             self.recording = False
 
     def close(self) -> None:
-        for sub in self._subs:
+        """Undeclare the subscribers (again: nothing)."""
+        subs, self._subs = self._subs, []
+        for sub in subs:
             try:
                 sub.undeclare()
             except Exception:  # already gone with a closed session

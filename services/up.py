@@ -180,6 +180,7 @@ def run_fleet(args: argparse.Namespace, stop) -> int:
         monitor = Monitor(fleet.node.session, robot_ids(cfg.robots))
         try:
             wait_ready(fleet, monitor, 600.0, stop)
+            monitor.close()  # it was for the start-up only: reading every message would cost a share of a core
             if stop.is_set():
                 return EXIT_OK
             routers = [" ".join(o.listen) for o in sessions if o.mode == "router"]
