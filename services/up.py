@@ -132,13 +132,7 @@ def main(argv: list[str] | None = None) -> int:
                 lines.append(f"  model      {out / 'model.npz'} (saved on request and at shutdown)")
             log.info("up (robot %s); Ctrl-C stops everything:\n%s\n  connect another program with --connect %s",
                      args.robot, "\n".join(lines), launcher.endpoint_of(specs[0].name))
-            while not stop.is_set():
-                failed = launcher.poll_failures()
-                if failed:
-                    log.error("%s exited; stopping everything. %s", failed[0], launcher.tail(failed[0]))
-                    return EXIT_FAILED
-                stop.wait(0.2)
-            return EXIT_OK
+            return supervise(launcher, stop)
         except RuntimeError as exc:
             log.error("%s", exc)
             return EXIT_FAILED
@@ -146,6 +140,17 @@ def main(argv: list[str] | None = None) -> int:
             launcher.stop()
 
     return guarded(log, body)
+
+
+def supervise(launcher: Launcher, stop) -> int:
+    """Until ``stop`` (exit 0) or until a long-running service exits (1, the tail of its log logged)."""
+    while not stop.is_set():
+        failed = launcher.poll_failures()
+        if failed:
+            log.error("%s exited; stopping everything. %s", failed[0], launcher.tail(failed[0]))
+            return EXIT_FAILED
+        stop.wait(0.2)
+    return EXIT_OK
 
 
 def run_fleet(args: argparse.Namespace, stop) -> int:
@@ -188,13 +193,7 @@ def run_fleet(args: argparse.Namespace, stop) -> int:
                      "  connect another program with --mode client --connect %s --robot r00",
                      cfg.robots, ", ".join(robot_ids(cfg.robots)), " linked to ".join(reversed(routers)),
                      out / "logs", routers[0])
-            while not stop.is_set():
-                failed = fleet.poll_failures()
-                if failed:
-                    log.error("%s exited; stopping everything. %s", failed[0], fleet.tail(failed[0]))
-                    return EXIT_FAILED
-                stop.wait(0.2)
-            return EXIT_OK
+            return supervise(fleet, stop)
         except RuntimeError as exc:
             log.error("%s", exc)
             return EXIT_FAILED
