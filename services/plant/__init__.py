@@ -8,6 +8,12 @@ and closes. What is *not* the backend's business is shared:
 - :mod:`services.plant.hold` -- the one safe-hold policy and its :class:`HoldReason` vocabulary
   (``not_resumed``, ``policy_lost``, ``command_timeout``, ...). A plant starts in hold and moves
   only after an explicit resume followed by a fresh command.
+- :mod:`services.plant.shaping` -- what a *real* arm's controller may receive (the ROS 2 and Franka
+  backends): position and orientation bounds of the attractor, every stiffness increase rate-limited
+  (translational, rotational, null-space), the hold at the measured pose, and nothing without one.
+  The simulator does not shape (its lockstep experiments stay as they are).
+- :mod:`services.plant.freshness` -- a real arm's state freshness judged per topic: its own rate,
+  and its header stamps against an estimated robot clock offset.
 - :mod:`services.plant.registry` -- the list of backends (``ilosa plant --backend NAME``); each
   backend module brings its own ``add_arguments(parser)`` and ``run(args) -> int``.
 
