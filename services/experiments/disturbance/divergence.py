@@ -2,7 +2,8 @@
 
 ``python -m services.experiments.disturbance.divergence --seed 18 --out DIR`` runs the disturbance experiment's
 session for one seed in one process (teach as in ``unplug``, then execute the taught policy under the random
-pushes, :mod:`services.experiments.inprocess`, equal to the real processes to 1e-9), re-queries the unchanged
+pushes, :mod:`services.experiments.inprocess`; it repeats the real processes where the arm stays near the data,
+but a limp, wandering run can part from them: seed 6 without the prior), re-queries the unchanged
 policy at every tick of the disturbed execution and writes ``divergence_seed<S>.png`` and one JSON line:
 
 - the disturbance F (3,) [N] the plant applied (the same seeded draws, N(10, 5) N per axis with a random sign,
@@ -121,8 +122,9 @@ def execute(taught, seed: int, variant: str):
 
 
 def scan(seeds: list[int]) -> list[dict]:
-    """For each seed, the experiment's goal errors with and without the prior, in one process (the same
-    numbers as ``ilosa experiment disturbance``: the analysis of :mod:`.analysis` on the in-process trace)."""
+    """For each seed, the experiment's goal errors with and without the prior, in one process (the analysis
+    of :mod:`.analysis` on the in-process trace; on seeds 0–19 the numbers of ``ilosa experiment disturbance``
+    but for seed 6 without the prior, a limp run that parts from the processes: 0.25 m here, 0.91 m there)."""
     from ..recording import from_trace
     from .analysis import disturbed_goal_error
 
