@@ -219,13 +219,7 @@ def _topic(role: str, raw: Any, key_format: str, origin: str) -> TopicSpec:
     valid = ROLE_TYPES[role]
     if typename not in valid:
         raise ProfileError(f"{where}.type {typename!r} is not valid here; valid: {', '.join(valid)}")
-    try:
-        topic = rosnames.check_topic(raw.get("topic"))
-        type_hash = raw.get("type_hash", "")
-        if key_format == "rmw_zenoh":
-            rosnames.check_type_hash(type_hash)
-    except ConfigError as exc:
-        raise ProfileError(f"{where}: {exc}") from None
+    topic, type_hash = _name_and_hash(raw, "topic", key_format, where)
     layout: tuple[str, ...] = ()
     if role == "command.stiffness":
         layout = tuple(raw.get("layout", ()))
@@ -241,6 +235,18 @@ def _topic(role: str, raw: Any, key_format: str, origin: str) -> TopicSpec:
     return TopicSpec(role, topic, typename, type_hash, layout, float(rate_hz))
 
 
+def _name_and_hash(raw: Mapping, field: str, key_format: str, where: str) -> tuple[str, str]:
+    """A topic's or service's ROS name (``raw[field]``) and its ``type_hash``, which rmw_zenoh keys need."""
+    try:
+        name = rosnames.check_topic(raw.get(field))
+        type_hash = raw.get("type_hash", "")
+        if key_format == "rmw_zenoh":
+            rosnames.check_type_hash(type_hash)
+    except ConfigError as exc:
+        raise ProfileError(f"{where}: {exc}") from None
+    return name, type_hash
+
+
 def _parameters(raw: Any, key_format: str, origin: str) -> ParameterSpec:
     where = f"profile {origin}: parameters"
     if not isinstance(raw, Mapping):
@@ -248,13 +254,7 @@ def _parameters(raw: Any, key_format: str, origin: str) -> ParameterSpec:
     extra = set(raw) - _PARAM_FIELDS
     if extra:
         raise ProfileError(f"{where} has unknown fields {sorted(extra)}; valid: {sorted(_PARAM_FIELDS)}")
-    try:
-        service = rosnames.check_topic(raw.get("service"))
-        type_hash = raw.get("type_hash", "")
-        if key_format == "rmw_zenoh":
-            rosnames.check_type_hash(type_hash)
-    except ConfigError as exc:
-        raise ProfileError(f"{where}: {exc}") from None
+    service, type_hash = _name_and_hash(raw, "service", key_format, where)
     names = raw.get("names")
     if not isinstance(names, Mapping) or not names:
         raise ProfileError(f"{where}.names must map stiffness slots ({', '.join(STIFFNESS_SLOTS)}) to "
