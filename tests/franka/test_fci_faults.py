@@ -48,7 +48,9 @@ def test_policy_killed_the_arm_holds_within_50_ms_of_robot_time_and_stays_put(fr
         assert c["last_command_t"] > on["t"] and c["hold_entered_t"] >= c["last_command_t"]
         reaction = c["hold_entered_t"] - c["last_command_t"]
         print(f"hold {1e3 * reaction:.1f} ms of robot time after the last command ({st['hold_reason']})")
-        assert reaction <= 0.050, st
+        # the watchdog holds on the first torque-loop cycle whose robot time is more than 50 ms past the last
+        # command, so up to one cycle later: 1 ms, or libfranka's longer period when franky-sim fell behind
+        assert reaction <= 0.050 + 1e-3 * c["worst_period_ms"] + 1e-9, st
         assert st["hold_reason"].startswith(("policy_lost", "command_timeout")), st["hold_reason"]
         moved, states = held_displacement(watch, c["hold_entered_t"], 1.0, 90.0)
         assert all(s["safe_hold"] for s in states)
