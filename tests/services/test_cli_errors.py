@@ -181,9 +181,12 @@ def _alive(pid: int) -> bool:
 
 
 def test_ctrl_c_on_experiment_stops_the_children_and_exits_130(tmp_path):
+    # Ctrl-C as a terminal gives it: a shell without job control starts background jobs with SIGINT ignored,
+    # which Python (and so this command) then keeps; a CI runner may have started us that way
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "experiment", "unplug", "--runs", "1",
                              "--out", str(tmp_path)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 60
         children: list[int] = []
