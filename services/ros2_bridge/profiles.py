@@ -208,13 +208,18 @@ def _number(raw: Mapping[str, Any], name: str, default: float, origin: str) -> f
     return float(value)
 
 
+def _check_map(raw: Any, valid: Any, where: str, needs: str) -> None:
+    """A profile section must be a map whose keys are among ``valid``; ``needs`` names its required fields."""
+    if not isinstance(raw, Mapping):
+        raise ProfileError(f"{where} must be a map with {needs}, got {raw!r}")
+    extra = set(raw) - valid
+    if extra:
+        raise ProfileError(f"{where} has unknown fields {sorted(extra)}; valid: {sorted(valid)}")
+
+
 def _topic(role: str, raw: Any, key_format: str, origin: str) -> TopicSpec:
     where = f"profile {origin}: {role}"
-    if not isinstance(raw, Mapping):
-        raise ProfileError(f"{where} must be a map with 'topic' and 'type', got {raw!r}")
-    extra = set(raw) - _TOPIC_FIELDS
-    if extra:
-        raise ProfileError(f"{where} has unknown fields {sorted(extra)}; valid: {sorted(_TOPIC_FIELDS)}")
+    _check_map(raw, _TOPIC_FIELDS, where, "'topic' and 'type'")
     typename = raw.get("type")
     valid = ROLE_TYPES[role]
     if typename not in valid:
@@ -249,11 +254,7 @@ def _name_and_hash(raw: Mapping, field: str, key_format: str, where: str) -> tup
 
 def _parameters(raw: Any, key_format: str, origin: str) -> ParameterSpec:
     where = f"profile {origin}: parameters"
-    if not isinstance(raw, Mapping):
-        raise ProfileError(f"{where} must be a map with 'service' and 'names', got {raw!r}")
-    extra = set(raw) - _PARAM_FIELDS
-    if extra:
-        raise ProfileError(f"{where} has unknown fields {sorted(extra)}; valid: {sorted(_PARAM_FIELDS)}")
+    _check_map(raw, _PARAM_FIELDS, where, "'service' and 'names'")
     service, type_hash = _name_and_hash(raw, "service", key_format, where)
     names = raw.get("names")
     if not isinstance(names, Mapping) or not names:
