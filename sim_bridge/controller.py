@@ -39,6 +39,8 @@ from scipy.linalg import lapack
 
 from ilosa.errors import NumericalError
 
+_dpotrf, _dtrtri, _dsyev = lapack.dpotrf, lapack.dtrtri, lapack.dsyev
+
 
 class CartesianImpedance:
     """Impedance law with preallocated buffers (call :meth:`torque` every step).
@@ -60,6 +62,8 @@ class CartesianImpedance:
         self._pv, self._pxtau0 = self._a
         self._wrench = np.empty(6)
         self._pg = np.empty(6)
+        self._buffers = (self._lam_inv, self._ctk, self._s, self._p, self._rhs, self._twist, self._xtau0, self._a,
+                         self._pv, self._pxtau0, self._wrench, self._pg)
 
     @property
     def twist_buffer(self) -> np.ndarray:
@@ -115,27 +119,28 @@ class CartesianImpedance:
         ``F = K e - P (2 zeta W^1/2 P^T v + P^T J M^-1 tau0) - D_extra v``.
         The result is a buffer of this object, overwritten by the next call.
         """
-        lam_inv = np.dot(x, jac.T, out=self._lam_inv)
-        c, info = lapack.dpotrf(lam_inv, lower=1, clean=1)
+        lam_inv_buf, ctk, s_buf, p_buf, rhs, twist_buf, xtau0, a, pv, pxtau0, wrench_buf, pg = self._buffers
+        lam_inv = np.dot(x, jac.T, out=lam_inv_buf)
+        c, info = _dpotrf(lam_inv, lower=1, clean=1)
         if info != 0:
             raise NumericalError(
                 f"J M^-1 J^T is not positive definite (dpotrf info {info}): the arm is at a singularity")
-        cinv, _ = lapack.dtrtri(c, lower=1)
-        w2, vecs, info = lapack.dsyev(np.dot(np.multiply(c.T, k6, out=self._ctk), c, out=self._s))
+        cinv, _ = _dtrtri(c, lower=1)
+        w2, vecs, info = _dsyev(np.dot(np.multiply(c.T, k6, out=ctk), c, out=s_buf))
         if info != 0:
             raise NumericalError(f"eigendecomposition of C^T K C failed (dsyev info {info})")
-        p = np.dot(cinv.T, vecs, out=self._p)
-        if twist is not self._twist:
-            self._twist[:] = twist
-        np.dot(x, tau0, out=self._xtau0)
-        np.dot(self._rhs, p, out=self._a)  # rows: P^T v, P^T J M^-1 tau0
+        p = np.dot(cinv.T, vecs, out=p_buf)
+        if twist is not twist_buf:
+            twist_buf[:] = twist
+        np.dot(x, tau0, out=xtau0)
+        np.dot(rhs, p, out=a)  # rows: P^T v, P^T J M^-1 tau0
         np.abs(w2, out=w2)  # eigenvalues of a PSD matrix; clears -0 and round-off
         np.sqrt(w2, out=w2)
         w2 *= self.zeta2
-        w2 *= self._pv
-        w2 += self._pxtau0
-        wrench = np.multiply(k6, err, out=self._wrench)
-        wrench -= np.dot(p, w2, out=self._pg)
+        w2 *= pv
+        w2 += pxtau0
+        wrench = np.multiply(k6, err, out=wrench_buf)
+        wrench -= np.dot(p, w2, out=pg)
         if d_extra is not None:
             wrench -= d_extra * twist
         return wrench

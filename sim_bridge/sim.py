@@ -17,6 +17,7 @@ from typing import Any, Callable
 
 import mujoco
 import numpy as np
+from mujoco import mj_jacSite, mj_solveM, mju_mat2Quat, mju_norm3, mju_rotVecQuat, mju_subQuat
 
 from ilosa.errors import ConfigError
 
@@ -107,6 +108,13 @@ class PandaSim:
         else:
             self._q_arm, self._dq_arm = d.qpos[self._qs], d.qvel[self._dofs]
             self._tau0_arm = self._tau0[self._dofs]
+        arm = (self._ctrl_arm, self._bias_arm) if self._arm_slices else (None, None)
+        self._loop = (self.model, d, h.site, self._jacp, self._jacr, self._x, self._jac, self._qvel,
+                      self._ctrl.twist_buffer, self._xpos, self._xmat, self._quat, self._err_p, self._dquat,
+                      self._err_r, self._err, self._max_dist, self._gather, self._qs, self._dofs, self._q_arm,
+                      self._dq_arm, self._tau0_arm, self._vel_arm, self._tau0, self._ctrl.wrench, self._jac_t,
+                      self._jtf, self._arm_slices, self._jtf_arm if self._arm_slices else None, *arm, self._bias,
+                      self._acts)
 
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | None = None) -> PlantState:
@@ -154,6 +162,7 @@ class PandaSim:
         self._k6 = k6
         self._kn = cmd.nullspace_stiffness
         self._dn = max(2.0 * math.sqrt(cmd.nullspace_stiffness), self.config.nullspace_damping_min)
+        self._gains = (cmd.attractor, cmd.attractor_quat, cmd.nullspace_q, k6, self._d_extra, self._kn, self._dn)
 
     # --------------------------------------------------------------- commands
     def command(
@@ -286,41 +295,43 @@ class PandaSim:
             raise SimulationError(f"physics diverged at t = {d.time:.3f} s; reset the plant")
 
     def _control(self) -> None:
-        m, d = self.model, self.data
-        cmd = self._cmd
-        jac = self._jac
-        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._h.site)
-        mujoco.mj_solveM(m, d, self._x, jac)
-        twist = np.dot(jac, self._qvel, out=self._ctrl.twist_buffer)
-        pos, quat = self._xpos, self._quat
-        mujoco.mju_mat2Quat(quat, self._xmat)
-        err_p = np.subtract(cmd.attractor, pos, out=self._err_p)
-        dist = mujoco.mju_norm3(err_p)
-        if dist > self._max_dist:
-            err_p *= self._max_dist / dist
-        mujoco.mju_subQuat(self._dquat, cmd.attractor_quat, quat)
-        mujoco.mju_rotVecQuat(self._err_r, self._dquat, quat)
+        # every fixed buffer and view in one tuple (made by _bind_views), the command's gains in another (made by
+        # _set_command): one attribute read each instead of ~40, the same operations in the same order
+        (m, d, site, jacp, jacr, x, jac, qvel, twist_buf, pos, xmat, quat, err_p, dquat, err_r, err, max_dist,
+         gather, qs, dofs, q_arm, dq_arm, tau0_arm, vel_arm, tau0, wrench_of, jac_t, jtf, arm_slices, jtf_arm,
+         ctrl_arm, bias_arm, bias, acts) = self._loop
+        attractor, attractor_quat, nullspace_q, k6, d_extra, kn, dn = self._gains
+        mj_jacSite(m, d, jacp, jacr, site)
+        mj_solveM(m, d, x, jac)
+        twist = np.dot(jac, qvel, out=twist_buf)
+        mju_mat2Quat(quat, xmat)
+        err_p = np.subtract(attractor, pos, out=err_p)
+        dist = mju_norm3(err_p)
+        if dist > max_dist:
+            err_p *= max_dist / dist
+        mju_subQuat(dquat, attractor_quat, quat)
+        mju_rotVecQuat(err_r, dquat, quat)
         # posture torque tau0 = K_n (q_n - q) - D_n dq on the arm joints
-        if self._gather:
-            np.take(d.qpos, self._qs, out=self._q_arm)
-            np.take(d.qvel, self._dofs, out=self._dq_arm)
-        t0 = np.subtract(cmd.nullspace_q, self._q_arm, out=self._tau0_arm)
-        t0 *= self._kn
-        t0 -= np.multiply(self._dq_arm, self._dn, out=self._vel_arm)
-        if self._gather:
-            self._tau0[self._dofs] = t0
-        wrench = self._ctrl.wrench(jac, self._x, self._err, twist, self._k6, self._d_extra, self._tau0)
+        if gather:
+            np.take(d.qpos, qs, out=q_arm)
+            np.take(d.qvel, dofs, out=dq_arm)
+        t0 = np.subtract(nullspace_q, q_arm, out=tau0_arm)
+        t0 *= kn
+        t0 -= np.multiply(dq_arm, dn, out=vel_arm)
+        if gather:
+            tau0[dofs] = t0
+        wrench = wrench_of(jac, x, err, twist, k6, d_extra, tau0)
         # tau = J^T F + tau0 + bias, written straight into the arm's ctrl (the motors' control range
         # enforces the torque limits)
-        jtf = np.dot(self._jac_t, wrench, out=self._jtf)
-        if self._arm_slices:
-            tau = np.add(self._jtf_arm, self._tau0_arm, out=self._ctrl_arm)
-            self._tau = np.add(tau, self._bias_arm, out=tau)
+        jtf = np.dot(jac_t, wrench, out=jtf)
+        if arm_slices:
+            tau = np.add(jtf_arm, tau0_arm, out=ctrl_arm)
+            self._tau = np.add(tau, bias_arm, out=tau)
         else:
-            jtf += self._tau0
-            jtf += self._bias
-            self._tau = tau_arm = jtf[self._dofs]
-            d.ctrl[self._acts] = tau_arm
+            jtf += tau0
+            jtf += bias
+            self._tau = tau_arm = jtf[dofs]
+            d.ctrl[acts] = tau_arm
         if self._has_force:  # external wrench at the TCP: disturbance plus the virtual hand
             f = self._force
             if self._hand is not None:
