@@ -61,6 +61,9 @@ from .errors import IlosaError
 from .gp import GaussianProcess, Schur, Solved
 from .kernel import covariance_row
 
+#: rows per block of an in-place rank-one update of G (a block's temporary stays in cache)
+_ROWS = 512
+
 
 class LowRankVariance:
     """Variance cache for a fitted GaussianProcess: ``LowRankVariance(gp, tolerance=1e-8)`` (the default)."""
@@ -132,20 +135,31 @@ class LowRankVariance:
         self.T = np.asfortranarray(solve_triangular(self.LZ, np.eye(len(pivots)), lower=True, check_finite=False))
         self._spread_state(gp, G)
 
-    def append(self, gp: GaussianProcess, k_new: np.ndarray, schur: Schur) -> None:
+    def append(self, gp: GaussianProcess, k_new: np.ndarray, schur: Schur, solve_pivot: bool = True) -> None:
         """Update after ``schur = gp.append(x, y)``; k_new = k(X_old, x) (n_old,).
 
         Block inverse: M ← M + u uᵀ / c with u = Φᵀ b − φ_p. A new pivot adds the column
-        φ_new = (k(X, p) − Φ φ_p)/ρ, ρ² = s² − |φ_p|², to Φ and the row/column Φᵀ W φ_new to M.
+        φ_new = (k(X, p) − Φ φ_p)/ρ, ρ² = s² − |φ_p|², to Φ and the row/column Φᵀ W φ_new to M,
+        with W φ_new = (K'+σ²I)⁻¹ φ_new of the grown system. ``solve_pivot``: by two triangular passes
+        over the factor, O(n²); else from the block inverse of the grown system, O(n r):
+
+            (K'+σ²I)⁻¹ [f; ρ] = [W f + b (bᵀf − ρ)/c ; (ρ − bᵀf)/c],   W f = (b − G φ_p)/ρ
+
+        (f = φ_new[:n]; W k_new = b and W Φ = G before this append), which equals the solve up to the
+        rounding of f at the pivots (zero exactly, 1e-16·s² computed) times |W| ≤ 1/σ².
         """
         x_idx = gp.n - 1
         kz = k_new[self.pivots]
         phi_p = solve_triangular(self.LZ, kz, lower=True, check_finite=False)
+        g_phi = None if solve_pivot or not self.s2 - float(phi_p @ phi_p) > self._tol_abs else self.G @ phi_p
         u = self.phi.T @ schur.b - phi_p
         self.M = self.M + np.outer(u, u) / schur.c
         uc = u / schur.c
         G = np.vstack([self.G, -uc])  # (K+σ²I)⁻¹ of the grown system times the grown Φ, block inverse
-        G[:-1] += np.outer(schur.b, uc)
+        b, n = schur.b, schur.b.shape[0]
+        for a in range(0, n, _ROWS):  # G[:-1] += b ucᵀ by row blocks: the same bits, no (n, r) temporary
+            e = min(a + _ROWS, n)
+            G[a:e] += np.outer(b[a:e], uc)
         self.G, self.S, self._spread_factor, self._version = G, self.S + np.outer(phi_p, phi_p), None, gp._version
         self.phi = np.vstack([self.phi, phi_p])
         rho2 = self.s2 - float(phi_p @ phi_p)
@@ -158,7 +172,13 @@ class LowRankVariance:
         col = (np.append(k_new, self.s2) - self.phi @ phi_p) / rho
         col[self.pivots] = 0.0  # exactly: kz = LZ φ_p, so that Φ[pivots] is LZ bit for bit (as a loaded cache)
         col[x_idx] = rho
-        w = gp.solve(col)
+        if g_phi is None:
+            w = gp.solve(col)
+        else:
+            bf = float(b @ col[:-1])
+            w = np.empty(col.shape[0])
+            w[:-1] = (b - g_phi) / rho + b * ((bf - rho) / schur.c)
+            w[-1] = (rho - bf) / schur.c
         r = self.rank
         M = np.empty((r + 1, r + 1))
         M[:r, :r] = self.M

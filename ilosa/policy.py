@@ -335,8 +335,10 @@ class Policy:
         g.shift_targets(g.solved(w), e, ww)
 
     def _append(self, x: np.ndarray, y: np.ndarray, k: np.ndarray) -> None:
+        n = self._gp.n
         schur = self._gp.append(x, y)
-        self._lr.append(self._gp, k, schur)
+        # from lowrank_spread_from on a new pivot's dual weights come from the block inverse, O(n r), not two passes
+        self._lr.append(self._gp, k, schur, solve_pivot=n < self._config.lowrank_spread_from)
         xs = (x - self._origin) / self._gp.lengthscales
         self._Xs = np.vstack([self._Xs, xs])
         self._Xs_h = np.append(self._Xs_h, -0.5 * (xs @ xs))

@@ -34,11 +34,15 @@ def _mixed_corrections(p, rng, count=40):
 
 
 def test_the_cache_keeps_exact_dual_weights_of_its_features_through_appends(policy, rng):
+    rank0 = policy._lr.rank
     _mixed_corrections(policy, rng)
     gp, lr = policy.gp, policy._lr
     assert policy.n_appended > 3 and policy._n_lowrank_spreads > 10
+    assert lr.rank > rank0  # far appends added pivots, whose dual weights come from the block inverse
     A = _dense(gp)
     np.testing.assert_allclose(lr.G, np.linalg.solve(A, lr.phi), rtol=0, atol=1e-8 * np.abs(lr.G).max())
+    M = lr.phi.T @ np.linalg.solve(A, lr.phi)
+    np.testing.assert_allclose(lr.M, M, rtol=0, atol=1e-8 * np.abs(M).max())
     np.testing.assert_allclose(lr.S, lr.phi.T @ lr.phi, rtol=1e-12, atol=1e-14)
     # α stays (K+σ²I)⁻¹Y, so the mean is the GP's of the current targets
     np.testing.assert_allclose(gp.alpha, np.linalg.solve(A, gp.Y), rtol=0, atol=1e-8 * np.abs(gp.alpha).max())
