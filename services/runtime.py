@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import faulthandler
+import gc
 import logging
 import os
 import queue
@@ -245,6 +246,7 @@ def run_service(args: argparse.Namespace, *, name: str, prog: str,
     try:
         with (contextlib.nullcontext() if plan.own_node else Node(name, opts, log, alive=False)) as node:
             service = plan.build(opts if plan.own_node else node)
+            settle_heap()
             if node is not None:  # alive once its handlers exist: a request right after the token finds them
                 node.declare_alive()
             if plan.lockstep_role:
@@ -266,6 +268,21 @@ def run_service(args: argparse.Namespace, *, name: str, prog: str,
     except KeyboardInterrupt:  # a second Ctrl-C while stopping
         return EXIT_INTERRUPTED
     return EXIT_OK if code is None else int(code)
+
+
+def settle_heap() -> None:
+    """Collect once, then move every object alive now into the collector's permanent generation (``gc.freeze``).
+
+    A service holds tens of thousands of objects from its imports and its build (about 50 000 after a policy
+    server's imports); a full collection scans them all (measured 18-57 ms at load 5 on this 2-core machine,
+    more than a 10 ms control period, and more than a 1 ms one at any load) and Python starts one whenever the
+    objects that survived younger collections add up. Frozen, they are never scanned again, so a full
+    collection while the service runs only looks at what it made since (< 0.01 ms right after). Objects stay
+    reference-counted: what is released is freed as before. Called by the template after ``build``, before
+    the service is alive.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def guarded(log: logging.Logger, body: Callable[[], int], stop: threading.Event | None = None) -> int:

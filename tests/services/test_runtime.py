@@ -1,14 +1,19 @@
 """The service template's pieces with a fake clock: the pacer's schedule, overruns and resync; the rate limit;
-the control queue."""
+the control queue; the frozen heap."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
 import pytest
 
 from ilosa.errors import ConfigError, IlosaError
 from services.runtime import ControlQueue, Pacer, RateLimit, paced, resolve_argv
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 class FakeClock:
@@ -150,3 +155,20 @@ def test_the_rate_limit_passes_a_jittery_stream_at_its_rate_whole_and_thins_a_fa
 def test_a_rate_limit_refuses_a_bad_rate_or_burst(rate, burst):
     with pytest.raises(ConfigError, match="must be"):
         RateLimit(rate, burst)
+
+
+def test_settle_heap_leaves_a_full_collection_only_what_the_service_makes_afterwards():
+    # in a fresh interpreter with a service's imports: the collector's generations hold tens of thousands of
+    # objects before, and only the ones made after settle_heap once it ran (the rest are frozen, still counted)
+    code = ("import gc, services.policy_server\n"
+            "from services.runtime import settle_heap\n"
+            "before = len(gc.get_objects())\n"
+            "settle_heap()\n"
+            "after = len(gc.get_objects())\n"
+            "junk = [[i] for i in range(100)]\n"
+            "print(before, after, len(gc.get_objects()) - after, gc.get_freeze_count())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    before, after, made, frozen = map(int, out.stdout.split())
+    assert before > 20_000 and frozen >= 0.9 * before
+    assert after < 100 and made >= 100  # what it makes afterwards is tracked (and collected) as before
