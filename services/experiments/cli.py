@@ -4,6 +4,7 @@
 0..4), each as four processes (plant, policy server, scripted teacher, logger), and writes
 ``<out>/<name>/metrics.json`` and ``report.md`` (our table beside the paper's, seeds, configuration,
 figures). ``ilosa experiment all`` runs every experiment and writes an index ``<out>/report.md``.
+``--jobs J`` runs J sessions side by side (default: one per CPU); the metrics do not depend on it.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import math
 import os
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +23,7 @@ from ilosa.errors import ConfigError
 
 from ..runtime import EXIT_INTERRUPTED, add_log_argument, make_parser
 from ..session import setup_logging
+from . import runner
 from .registry import Experiment, experiment, experiments
 
 log = logging.getLogger("ilosa.experiment")
@@ -31,22 +34,81 @@ SHOWN = ("success", "goal_error_m", "data_efficiency", "feedback_time_s", "round
 
 def run_experiment(name: str, runs: int | None, seed: int, out: Path, rate: float = 100.0) -> dict[str, Any]:
     """Every run of experiment ``name`` (seeds seed..seed+runs-1) into ``out/<name>``: metrics.json, report.md."""
-    exp: Experiment = experiment(name)
-    spec = exp.spec
-    n = runs or spec.runs
-    folder = out / name
-    folder.mkdir(parents=True, exist_ok=True)
-    started = time.monotonic()
-    results, recs = [], []
-    for i in range(n):
+    return run_experiments([name], runs, seed, out, rate)[0]
+
+
+def run_experiments(names: list[str], runs: int | None, seed: int, out: Path, rate: float = 100.0,
+                    jobs: int = 1) -> list[dict[str, Any]]:
+    """Every run of every experiment in ``names``, ``jobs`` sessions at a time; one summary each, in order.
+
+    A run is one seed of one experiment (``Experiment.run``: one or more sessions one after the other).
+    With ``jobs`` > 1 the runs of all the experiments share ``jobs`` worker threads, the experiments with
+    the fewest runs first (their runs are the longest), and an experiment's report is written as soon as
+    its last run is in. The metrics are the same as one at a time: a lockstep session is a function of its
+    seed (tested). An experiment's ``wall_s`` is from its first run's start to its last run's end.
+    """
+    exps: dict[str, Experiment] = {name: experiment(name) for name in names}
+    counts = {name: runs or exp.spec.runs for name, exp in exps.items()}
+    for name in names:
+        (out / name).mkdir(parents=True, exist_ok=True)
+    done: dict[str, dict[int, tuple[dict, Any]]] = {name: {} for name in names}
+    span: dict[str, list[float]] = {}  # first run's start, last run's end [s, monotonic]
+    summaries: dict[str, dict[str, Any]] = {}
+
+    def one(name: str, i: int) -> str:
         t0 = time.monotonic()
-        m, rec = exp.run(seed + i, folder / f"run{i + 1}", rate)
-        results.append(m)
-        recs.append(rec)
+        span.setdefault(name, [t0, t0])
+        m, rec = exps[name].run(seed + i, out / name / f"run{i + 1}", rate)
+        t1 = time.monotonic()
+        span[name][1] = max(span[name][1], t1)
+        done[name][i] = (m, rec)
         shown = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in m.items() if k in SHOWN}
-        log.info("[%s %d/%d] seed %d: %s (%.1f s)", name, i + 1, n, seed + i, json.dumps(shown), time.monotonic() - t0)
+        log.info("[%s %d/%d] seed %d: %s (%.1f s)", name, i + 1, counts[name], seed + i, json.dumps(shown), t1 - t0)
+        return name
+
+    def finish(name: str) -> None:
+        if name not in summaries and len(done[name]) == counts[name]:
+            results = [done[name][i] for i in range(counts[name])]
+            summaries[name] = _write_experiment(exps[name], [m for m, _ in results], [r for _, r in results], seed,
+                                                out / name, span[name][1] - span[name][0])
+
+    units = [(name, i) for name in names for i in range(counts[name])]
+    jobs = max(1, min(int(jobs), len(units)))
+    if jobs == 1:
+        for name, i in units:
+            finish(one(name, i))
+    else:
+        _run_parallel(sorted(units, key=lambda u: counts[u[0]]), one, finish, jobs)  # stable: fewest runs first
+    return [summaries[name] for name in names]
+
+
+def _run_parallel(units: list[tuple[str, int]], one, finish, jobs: int) -> None:
+    """``one(*unit)`` for every unit on ``jobs`` threads; ``finish(name)`` in this thread as runs end.
+
+    Ctrl-C (KeyboardInterrupt here) or a failed run sets :data:`runner.CANCEL`: every running session's
+    processes are stopped, the queued runs are dropped, and the interrupt or the first failure is raised.
+    """
+    runner.CANCEL.clear()
+    pool = ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="experiment")
+    pending = {pool.submit(one, *u) for u in units}
+    try:
+        while pending:
+            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                finish(fut.result())  # a failed run raises here
+    except BaseException:
+        runner.CANCEL.set()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        runner.CANCEL.clear()
+
+
+def _write_experiment(exp: Experiment, results: list[dict], recs: list[Any], seed: int, folder: Path,
+                      wall: float) -> dict[str, Any]:
+    """Summarise the runs of ``exp`` and write ``folder``/metrics.json and report.md; its index entry."""
+    name, spec, n = exp.name, exp.spec, len(results)
     summary = exp.summarise(results)
-    wall = time.monotonic() - started
     section = exp.report(summary, results, folder, recs)
     cfg = spec.to_dict()
     (folder / "metrics.json").write_text(json.dumps({"experiment": name, "runs": results, "summary": summary,
@@ -95,10 +157,16 @@ def _main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the first run (default: %(default)s)")
     parser.add_argument("--out", default="out/experiments", help="output folder (default: %(default)s)")
     parser.add_argument("--rate", type=float, default=100.0, help="control rate [Hz] (default: %(default)s)")
+    parser.add_argument("--jobs", type=int, default=None,
+                        help="sessions run side by side, >= 1 (default: the CPU count, %s here); the metrics "
+                             "are the same for any value" % (os.cpu_count() or 1))
     add_log_argument(parser)
     args = parser.parse_args(argv)
     if args.runs is not None and args.runs < 1:
         print(f"ilosa experiment: --runs must be >= 1, got {args.runs}", file=sys.stderr)
+        return 2
+    if args.jobs is not None and args.jobs < 1:
+        print(f"ilosa experiment: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
         return 2
     try:
         known = experiments()
@@ -117,10 +185,9 @@ def _main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     names = list(known) if args.name == "all" else [args.name]
     started = time.monotonic()
-    done = []
-    for name in names:
-        log.info("experiment %s ...", name)
-        done.append(run_experiment(name, args.runs, args.seed, out, args.rate))
+    jobs = args.jobs or os.cpu_count() or 1
+    log.info("experiment%s %s, %d session(s) at a time ...", "s" if len(names) > 1 else "", ", ".join(names), jobs)
+    done = run_experiments(names, args.runs, args.seed, out, args.rate, jobs)
     if args.name == "all":
         total = time.monotonic() - started
         lines = ["# ILoSA experiments in simulation", "", f"All experiments took {total:.0f} s of wall time.", "",

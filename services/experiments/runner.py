@@ -5,12 +5,19 @@ loopback peers (see :func:`services.demo.demo_specs`), until the teacher is done
 more phases (the disturbance experiment teaches first, then executes the saved model with and
 without the prior). Each phase leaves its folder with ``session.mcap``, ``model.npz``, the config
 files it was given and one log per process.
+
+Phases may run side by side in threads (``ilosa experiment --jobs``): each session has its own free
+loopback ports and connects only to its own processes, and a lockstep session is a function of its seed
+alone, whatever runs beside it. Picking ports and starting the processes is serialised (:data:`_STARTING`)
+so that two sessions never pick the same free port before either has bound it; :data:`CANCEL` stops every
+running phase (Ctrl-C), each raising :class:`Cancelled` after its processes are stopped.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +33,17 @@ if TYPE_CHECKING:
     from .registry import Experiment
 
 log = logging.getLogger("ilosa.experiment")
+
+#: set to stop every running phase (their processes are stopped; each raises :class:`Cancelled`)
+CANCEL = threading.Event()
+#: held from picking a session's free ports until its processes listen on them
+_STARTING = threading.Lock()
+#: SIGINT grace of a finished session's processes: the logger closes its recording within it
+STOP_GRACE_S = 30.0
+
+
+class Cancelled(RuntimeError):
+    """A phase stopped because :data:`CANCEL` was set."""
 
 #: session metrics (from the logger and the policy's counters) every run reports
 SESSION_KEYS = ("demo_time_s", "feedback_time_s", "data_efficiency", "goal_error_m", "success", "plug_out",
@@ -73,11 +91,17 @@ def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: di
     specs = demo_specs(folder, seed, "lockstep", rate, scene=scene, task=task, plant_args=plant_args,
                        policy_args=policy_args, teacher_args=teacher_args)
     started = time.monotonic()
-    launcher = Launcher(specs, log_dir=folder / "logs")
+    launcher = None
     try:
-        launcher.start()
-        launcher.wait_alive([s.name for s in specs], timeout=60.0)
-        code = launcher.wait_exit("teacher", timeout)
+        with _STARTING:
+            if CANCEL.is_set():
+                raise Cancelled(f"session in {folder} not started: cancelled")
+            launcher = Launcher(specs, log_dir=folder / "logs")
+            launcher.start()
+            launcher.wait_alive([s.name for s in specs], timeout=60.0, stop=CANCEL)
+        code = launcher.wait_exit("teacher", timeout, stop=CANCEL)
+        if CANCEL.is_set():
+            raise Cancelled(f"session in {folder} cancelled")
         plant = launcher.running["plant"].proc
         if code is None and not (max_time_s and plant.poll() == 0):
             raise RuntimeError(f"session in {folder} did not finish: {launcher.tail('teacher')}")
@@ -88,7 +112,8 @@ def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: di
         if status.get("n_points", 0) > 0:
             node.request(node.keys.policy_ctl("save"), {"path": "model.npz"}, timeout=10.0)
     finally:
-        launcher.stop()
+        if launcher is not None:
+            launcher.stop(grace_s=STOP_GRACE_S)
     n_in, n_app = status["n_corrections"], status["n_appended"]
     session.update(n_points=status["n_points"], feedback_inputs=n_in, appended=n_app,
                    data_efficiency=data_efficiency(n_in, n_app))

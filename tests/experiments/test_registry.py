@@ -161,11 +161,12 @@ def test_list_prints_one_line_per_experiment_with_its_description():
         assert line.endswith(exp.spec.description)
 
 
+@pytest.mark.parametrize("option", ["--runs", "--jobs"])
 @pytest.mark.parametrize("runs", ["-1", "0"])
-def test_runs_below_one_is_one_line_and_exit_2(runs, tmp_path):
-    proc = _cli("unplug", "--runs", runs, "--out", str(tmp_path))
+def test_runs_or_jobs_below_one_is_one_line_and_exit_2(option, runs, tmp_path):
+    proc = _cli("unplug", option, runs, "--out", str(tmp_path))
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [f"ilosa experiment: --runs must be >= 1, got {runs}"]
+    assert proc.stderr.strip().splitlines() == [f"ilosa experiment: {option} must be >= 1, got {runs}"]
     assert not any(tmp_path.iterdir())  # nothing ran, nothing written
 
 

@@ -8,14 +8,16 @@ import pytest
 
 from services.experiments.inprocess import run_session
 from services.experiments.unplug.teacher import UnplugTeacherConfig, UnplugTeacher
+from services.experiments.compare_metrics import differences
 from tests.experiments.same import assert_same
 
 pytestmark = pytest.mark.slow
 
 
-def experiment(name, out, runs=1, seed=0):
+def experiment(name, out, runs=1, seed=0, jobs=1):
     proc = subprocess.run([sys.executable, "-m", "services.cli", "experiment", name, "--runs", str(runs),
-                           "--seed", str(seed), "--out", str(out)], capture_output=True, text=True, timeout=900)
+                           "--seed", str(seed), "--out", str(out), "--jobs", str(jobs)],
+                          capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads((out / name / "metrics.json").read_text())
 
@@ -26,9 +28,14 @@ def test_unplug_comes_out_and_reaches_the_goal_and_repeats(tmp_path):
     assert run["plug_out"] and run["success"] and run["goal_error_m"] <= 0.03
     assert run["feedback_time_s"] > 0 and 0 < run["data_efficiency"] <= 1
     assert (tmp_path / "a" / "unplug" / "report.md").read_text().count("paper") >= 1
-    again = experiment("unplug", tmp_path / "b")["runs"][0]
-    for key in ("goal_error_m", "data_efficiency", "feedback_time_s", "demo_time_s", "n_points"):
-        assert again[key] == run[key], key
+    # seeds 0 and 1 side by side (--jobs 2) give what each gives alone: a lockstep session is a function of its seed
+    both = experiment("unplug", tmp_path / "b", runs=2, jobs=2)["runs"]
+    alone = [run, experiment("unplug", tmp_path / "c", seed=1)["runs"][0]]
+    for i in (0, 1):
+        assert list(differences(alone[i], both[i], 0.0)) == [], i
+    # and they did run side by side: seed 1's session started before seed 0's recording was closed
+    folder = tmp_path / "b" / "unplug"
+    assert (folder / "run2" / "sim.json").stat().st_mtime < (folder / "run1" / "session.mcap").stat().st_mtime
 
 
 def test_three_demonstrations_at_different_heights(tmp_path):

@@ -180,20 +180,22 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-def test_ctrl_c_on_experiment_stops_the_children_and_exits_130(tmp_path):
+@pytest.mark.parametrize("runs", [["--runs", "1"], ["--runs", "2", "--jobs", "2"]], ids=["one", "two-side-by-side"])
+def test_ctrl_c_on_experiment_stops_the_children_and_exits_130(runs, tmp_path):
     # Ctrl-C as a terminal gives it: a shell without job control starts background jobs with SIGINT ignored,
     # which Python (and so this command) then keeps; a CI runner may have started us that way
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "experiment", "unplug", "--runs", "1",
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "experiment", "unplug", *runs,
                              "--out", str(tmp_path)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    sessions = int(runs[1])
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 60 * sessions
         children: list[int] = []
-        while time.monotonic() < deadline and len(children) < 4:  # logger, plant, policy, teacher
+        while time.monotonic() < deadline and len(children) < 4 * sessions:  # logger, plant, policy, teacher
             children = _children(proc.pid)
             time.sleep(0.1)
-        assert len(children) >= 4, children
+        assert len(children) >= 4 * sessions, children
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
