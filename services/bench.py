@@ -9,7 +9,8 @@
 2. The real policy-server process (realtime clock, ``--rate`` 1000 Hz) against a 1 kHz state stream on
    loopback for ``--seconds``: the share of states answered, the state→command latency percentiles and the
    overrun ticks, beside the same run's transport floor (a process that answers each state with a fixed
-   command on Zenoh's thread), with the load average before and after.
+   command on Zenoh's thread) and the two floors beneath it (``services.transport_floor``: the same ping-pong
+   through bare zenoh-python, and through a plain TCP socket), with the load average before and after.
 3. The lockstep tick of a real teaching session (logger, plant, policy server, scripted teacher, as the
    experiments run them) for ``--robot-seconds``: wall time per tick and from a state to the last answer
    the plant waits for, with the policy answering in parallel with the teacher (provisional commands)
@@ -35,6 +36,7 @@ from . import schemas
 from .launcher import free_ports
 from .session import Node, SessionOptions, session_argv
 from .teaching import TeachingSession
+from .transport_floor import KINDS, ping_pong
 
 
 def make_policy(n: int, seed: int = 0) -> Policy:
@@ -217,15 +219,17 @@ def table_process(n: int, rate: float, seconds: float) -> None:
         policy = drive([sys.executable, "-m", "services.policy_server", "--clock", "realtime", "--rate", str(rate),
                         "--load", str(model), "--execute", "--no-journal", "--log-level", "WARNING"], x, rate, seconds)
     floor = drive([sys.executable, "-m", "services.bench", "--echo", "--seconds", str(seconds + 4)], x, rate, seconds)
+    bare = {kind: ping_pong(kind, rate, seconds) for kind in KINDS}
     load1 = os.getloadavg()
     print(f"\nState→command on loopback, {rate:.0f} Hz states for {seconds:.0f} s each, realtime clock, n = {n}; "
           f"load average {load0[0]:.2f} before, {load1[0]:.2f} after (1 min)")
     print(f"{'answering process':<26} | {'answered':>8} | {'p50 ms':>7} {'p99 ms':>7} {'p99.9 ms':>8} {'max ms':>7} "
           f"| {'overruns':>16}")
-    for name, r in (("policy server (ours)", policy), ("echo (transport floor)", floor)):
+    for name, r in (("policy server (ours)", policy), ("echo (transport floor)", floor),
+                    ("bare zenoh-python echo", bare["zenoh"]), ("bare TCP echo (no Zenoh)", bare["tcp"])):
         q = r["q"] or dict.fromkeys(("p50", "p99", "p99.9", "max"), float("nan"))
         over = (f"{r['overruns']} of {r['ticks']} ({100 * r['overruns'] / max(r['ticks'], 1):.2f} %)"
-                if r["ticks"] else "—")
+                if r.get("ticks") else "—")
         print(f"{name:<26} | {100 * r['answered'] / max(r['sent'], 1):>7.1f}% | {q['p50']:>7.2f} {q['p99']:>7.2f} "
               f"{q['p99.9']:>8.2f} {q['max']:>7.1f} | {over:>16}")
 

@@ -1,0 +1,149 @@
+"""The floors beneath the control loop's latency: a 1 kHz ping-pong between two Python processes on loopback.
+
+``ping_pong(kind, rate_hz, seconds)`` starts a second process that sends back every message it gets, sends
+one message of ``SIZE`` bytes (a state is 418) every 1/``rate_hz`` s for ``seconds``, and times each echo
+from just before its send to its arrival:
+
+- ``"zenoh"``: bare zenoh-python, peers on 127.0.0.1 with multicast scouting off, *express* publishers at
+  ``Priority.REAL_TIME`` as our control keys use, the echo sent from the subscriber's callback; no msgpack,
+  no schema, no Node. What the Zenoh binding itself costs on this machine.
+- ``"tcp"``: one TCP connection (``TCP_NODELAY``), the echo sent from a blocking ``recv`` loop. What the
+  operating system and Python cost without Zenoh.
+
+``services.bench`` table 2 prints both beside the policy server and the echo process (which add our
+messages and schemas), so each layer's share of the latency is read off one run. Returns
+``{"sent", "answered", "q"}`` with latency quantiles in ms (``services.bench._quantiles``).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+#: bytes per message: about a state's size on the wire
+SIZE = 418
+KINDS = ("zenoh", "tcp")
+
+
+def _zenoh_session(listen: str, connect: str | None):
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps([listen]))
+    if connect:
+        c.insert_json5("connect/endpoints", json.dumps([connect]))
+    return zenoh.open(c)
+
+
+def _pong(kind: str, ports: list[int], seconds: float) -> int:
+    """The echoing side, for ``seconds`` at most."""
+    if kind == "zenoh":
+        import zenoh
+
+        s = _zenoh_session(f"tcp/127.0.0.1:{ports[1]}", f"tcp/127.0.0.1:{ports[0]}")
+        pub = s.declare_publisher("floor/pong", express=True, priority=zenoh.Priority.REAL_TIME)
+        s.declare_subscriber("floor/ping", lambda sample: pub.put(sample.payload.to_bytes()))
+        time.sleep(seconds)
+        s.close()
+        return 0
+    c = socket.create_connection(("127.0.0.1", ports[0]), timeout=seconds)
+    c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    buf, deadline = b"", time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        data = c.recv(65536)
+        if not data:
+            break
+        buf += data
+        whole = len(buf) - len(buf) % SIZE
+        if whole:
+            c.sendall(buf[:whole])
+            buf = buf[whole:]
+    c.close()
+    return 0
+
+
+def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict[str, Any]:
+    """Echo latencies of ``kind`` ("zenoh" or "tcp") at ``rate_hz`` for ``seconds`` (see the module)."""
+    from .bench import _quantiles
+    from .launcher import free_ports
+
+    if kind not in KINDS:
+        raise ValueError(f"kind {kind!r} is not one of {', '.join(KINDS)}")
+    sent: dict[int, float] = {}
+    lat: list[float] = []
+    lock = threading.Lock()
+
+    def arrived(msg: bytes) -> None:
+        now = time.perf_counter()
+        with lock:
+            t0 = sent.pop(int.from_bytes(msg[:8], "little"), None)
+        if t0 is not None:
+            lat.append(now - t0)
+
+    ports = free_ports(2)
+    argv = [sys.executable, "-m", "services.transport_floor", kind, str(ports[0]), str(ports[1]), str(seconds + 10)]
+    send: Callable[[bytes], None]
+    if kind == "zenoh":
+        import zenoh
+
+        session = _zenoh_session(f"tcp/127.0.0.1:{ports[0]}", None)
+        session.declare_subscriber("floor/pong", lambda sample: arrived(sample.payload.to_bytes()))
+        pub = session.declare_publisher("floor/ping", express=True, priority=zenoh.Priority.REAL_TIME)
+        proc = subprocess.Popen(argv)
+        send, close = pub.put, session.close
+        time.sleep(3.0)  # the echo process starts and connects
+    else:
+        server = socket.create_server(("127.0.0.1", ports[0]))
+        server.settimeout(30.0)
+        proc = subprocess.Popen(argv)
+        conn, _ = server.accept()
+        server.close()
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.settimeout(1.0)
+
+        def receive() -> None:
+            buf = b""
+            while True:
+                try:
+                    data = conn.recv(65536)
+                except (socket.timeout, OSError):
+                    return
+                if not data:
+                    return
+                buf += data
+                while len(buf) >= SIZE:
+                    arrived(buf[:SIZE])
+                    buf = buf[SIZE:]
+
+        reader = threading.Thread(target=receive, daemon=True)
+        reader.start()
+        send, close = conn.sendall, conn.close
+    seq = 0
+    try:
+        period, pad = 1.0 / rate_hz, bytes(SIZE - 8)
+        nxt = time.perf_counter()
+        end = nxt + seconds
+        while time.perf_counter() < end:
+            with lock:
+                sent[seq] = time.perf_counter()
+            send(seq.to_bytes(8, "little") + pad)
+            seq += 1
+            nxt += period
+            time.sleep(max(0.0, nxt - time.perf_counter()))
+        time.sleep(0.3)
+    finally:
+        close()
+        proc.terminate()
+        proc.wait(timeout=20)
+    return {"sent": seq, "answered": len(lat), "q": _quantiles(lat) if lat else {}}
+
+
+if __name__ == "__main__":  # the echoing process: KIND PORT_PING PORT_PONG SECONDS
+    raise SystemExit(_pong(sys.argv[1], [int(sys.argv[2]), int(sys.argv[3])], float(sys.argv[4])))

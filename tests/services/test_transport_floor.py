@@ -1,0 +1,20 @@
+"""The floors of services.bench table 2, as real processes on 127.0.0.1: every message comes back, timed."""
+
+import pytest
+
+from services.transport_floor import KINDS, ping_pong
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_message_is_echoed_and_timed(kind):
+    r = ping_pong(kind, rate_hz=200.0, seconds=1.0)
+    assert 150 <= r["sent"] <= 210  # 1 s at 200 Hz, paced
+    # TCP is reliable and ordered; Zenoh's default congestion control may drop under load
+    assert r["answered"] == r["sent"] if kind == "tcp" else r["answered"] >= 0.9 * r["sent"]
+    q = r["q"]
+    assert 0.0 < q["p50"] <= q["p99"] <= q["p99.9"] <= q["max"] < 5000.0
+
+
+def test_an_unknown_kind_is_refused():
+    with pytest.raises(ValueError, match="not one of zenoh, tcp"):
+        ping_pong("udp", 100.0, 0.1)
