@@ -4,7 +4,7 @@
 0..4), each as four processes (plant, policy server, scripted teacher, logger), and writes
 ``<out>/<name>/metrics.json`` and ``report.md`` (our table beside the paper's, seeds, configuration,
 figures). ``ilosa experiment all`` runs every experiment and writes an index ``<out>/report.md``.
-``--jobs J`` runs J sessions side by side (default: one per CPU); the metrics do not depend on it.
+``--jobs J`` runs J sessions side by side (default: one per CPU, at most 8); the metrics do not depend on it.
 """
 
 from __future__ import annotations
@@ -27,6 +27,9 @@ from . import runner
 from .registry import Experiment, experiment, experiments
 
 log = logging.getLogger("ilosa.experiment")
+
+#: the default --jobs: one session per CPU, at most this many (each session is four processes of 50-100 MB resident)
+MAX_DEFAULT_JOBS = 8
 
 #: the per-run metrics the progress log shows
 SHOWN = ("success", "goal_error_m", "data_efficiency", "feedback_time_s", "rounds_of_correction")
@@ -121,6 +124,11 @@ def _write_experiment(exp: Experiment, results: list[dict], recs: list[Any], see
     return {"name": name, "summary": summary, "wall_s": wall, "runs": n}
 
 
+def default_jobs() -> int:
+    """One session per CPU, at most :data:`MAX_DEFAULT_JOBS`."""
+    return max(1, min(os.cpu_count() or 1, MAX_DEFAULT_JOBS))
+
+
 def list_table() -> str:
     """One line per registered experiment: name, scene, default runs, description."""
     exps = experiments()
@@ -158,8 +166,8 @@ def _main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="out/experiments", help="output folder (default: %(default)s)")
     parser.add_argument("--rate", type=float, default=100.0, help="control rate [Hz] (default: %(default)s)")
     parser.add_argument("--jobs", type=int, default=None,
-                        help="sessions run side by side, >= 1 (default: the CPU count, %s here); the metrics "
-                             "are the same for any value" % (os.cpu_count() or 1))
+                        help="sessions run side by side, >= 1 (default: one per CPU, at most %d: %d here); the "
+                             "metrics are the same for any value" % (MAX_DEFAULT_JOBS, default_jobs()))
     add_log_argument(parser)
     args = parser.parse_args(argv)
     if args.runs is not None and args.runs < 1:
@@ -185,7 +193,7 @@ def _main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     names = list(known) if args.name == "all" else [args.name]
     started = time.monotonic()
-    jobs = args.jobs or os.cpu_count() or 1
+    jobs = args.jobs or default_jobs()
     log.info("experiment%s %s, %d session(s) at a time ...", "s" if len(names) > 1 else "", ", ".join(names), jobs)
     done = run_experiments(names, args.runs, args.seed, out, args.rate, jobs)
     if args.name == "all":
