@@ -151,7 +151,8 @@ class LowRankVariance:
         x_idx = gp.n - 1
         kz = k_new[self.pivots]
         phi_p = solve_triangular(self.LZ, kz, lower=True, check_finite=False)
-        g_phi = None if solve_pivot or not self.s2 - float(phi_p @ phi_p) > self._tol_abs else self.G @ phi_p
+        rho2 = self.s2 - float(phi_p @ phi_p)
+        g_phi = None if solve_pivot or not rho2 > self._tol_abs else self.G @ phi_p  # G before this append
         u = self.phi.T @ schur.b - phi_p
         self.M = self.M + np.outer(u, u) / schur.c
         uc = u / schur.c
@@ -162,7 +163,6 @@ class LowRankVariance:
             G[a:e] += np.outer(b[a:e], uc)
         self.G, self.S, self._spread_factor, self._version = G, self.S + np.outer(phi_p, phi_p), None, gp._version
         self.phi = np.vstack([self.phi, phi_p])
-        rho2 = self.s2 - float(phi_p @ phi_p)
         if rho2 < -self._tol_abs:
             self._build(gp)
             return

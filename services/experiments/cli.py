@@ -35,14 +35,10 @@ MAX_DEFAULT_JOBS = 8
 SHOWN = ("success", "goal_error_m", "data_efficiency", "feedback_time_s", "rounds_of_correction")
 
 
-def run_experiment(name: str, runs: int | None, seed: int, out: Path, rate: float = 100.0) -> dict[str, Any]:
-    """Every run of experiment ``name`` (seeds seed..seed+runs-1) into ``out/<name>``: metrics.json, report.md."""
-    return run_experiments([name], runs, seed, out, rate)[0]
-
-
 def run_experiments(names: list[str], runs: int | None, seed: int, out: Path, rate: float = 100.0,
                     jobs: int = 1) -> list[dict[str, Any]]:
-    """Every run of every experiment in ``names``, ``jobs`` sessions at a time; one summary each, in order.
+    """Every run of every experiment in ``names`` (seeds seed..seed+runs-1) into ``out/<name>`` (metrics.json,
+    report.md), ``jobs`` sessions at a time; one index entry each, in order.
 
     A run is one seed of one experiment (``Experiment.run``: one or more sessions one after the other).
     With ``jobs`` > 1 the runs of all the experiments share ``jobs`` worker threads, the experiments with
