@@ -76,13 +76,25 @@ def state_payload(x: np.ndarray, seq: int) -> bytes:
 
 
 def time_ticks(fn, reps: int) -> tuple[float, float]:
-    times = []
-    for i in range(reps):
-        t0 = time.perf_counter()
-        fn(i)
-        times.append(time.perf_counter() - t0)
-    times.sort()
-    return times[len(times) // 2] * 1e6, times[int(0.99 * len(times))] * 1e6
+    """p50 and p99 [µs] of ``fn(i)`` for i in range(reps)."""
+    return time_alternating([fn], reps)[0]
+
+
+def time_alternating(fns: list, reps: int, warmup: int = 100) -> list[tuple[float, float]]:
+    """p50 and p99 [µs] of each ``fn(i)``, the functions called in turn for every i (after ``warmup`` rounds
+    not counted), so that a machine warming up or slowing down weighs on each alike."""
+    times: list[list[float]] = [[] for _ in fns]
+    for i in range(-min(warmup, reps), reps):
+        for fn, out in zip(fns, times):
+            t0 = time.perf_counter()
+            fn(abs(i))
+            if i >= 0:
+                out.append(time.perf_counter() - t0)
+    res = []
+    for t in times:
+        t.sort()
+        res.append((t[len(t) // 2] * 1e6, t[int(0.99 * len(t))] * 1e6))
+    return res
 
 
 def table_inprocess(sizes: list[int], reps: int) -> None:
@@ -123,12 +135,11 @@ def table_inprocess(sizes: list[int], reps: int) -> None:
             schemas.encode("impedance", theirs_cmd(i, st))
 
         cmds = [{**session.tick(states[i], [], []), "seq": i} for i in range(reps)]
-        o50, o99 = time_ticks(ours, reps)
-        b50, b99 = time_ticks(theirs, reps)
+        (o50, o99), (b50, b99) = time_alternating([ours, theirs], reps)  # the whole ticks side by side
         unpack = time_ticks(lambda i: msgpack.unpackb(payloads[i], raw=False, strict_map_key=True), reps)[0]
         check = time_ticks(lambda i: schemas.validate("state", raw[i]), reps)[0]
-        policy = time_ticks(lambda i: session.tick(states[i], [], []), reps)[0]
-        their_policy = time_ticks(lambda i: theirs_cmd(i, states[i]), reps)[0]
+        (policy, _), (their_policy, _) = time_alternating(
+            [lambda i: session.tick(states[i], [], []), lambda i: theirs_cmd(i, states[i])], reps)
         encode = time_ticks(lambda i: schemas.encode("impedance", cmds[i]), reps)[0]
         print(f"{n:>6} | {unpack:>6.1f} {check:>8.1f} {policy:>7.1f} {encode:>6.1f} | {o50:>8.1f} {o99:>7.1f} | "
               f"{their_policy:>14.1f} {b50:>11.1f} {b99:>7.1f} | {b50 / o50:>8.1f}× {their_policy / policy:>11.1f}×")

@@ -42,7 +42,7 @@ def run_experiments(names: list[str], runs: int | None, seed: int, out: Path, ra
 
     A run is one seed of one experiment (``Experiment.run``: one or more sessions one after the other).
     With ``jobs`` > 1 the runs of all the experiments share ``jobs`` worker threads, the experiments with
-    the fewest runs first (their runs are the longest), and an experiment's report is written as soon as
+    the fewest default runs first (theirs are the longest runs), and an experiment's report is written as soon as
     its last run is in. The metrics are the same as one at a time: a lockstep session is a function of its
     seed (tested). An experiment's ``wall_s`` is from its first run's start to its last run's end.
     """
@@ -77,7 +77,8 @@ def run_experiments(names: list[str], runs: int | None, seed: int, out: Path, ra
         for name, i in units:
             finish(one(name, i))
     else:
-        _run_parallel(sorted(units, key=lambda u: counts[u[0]]), one, finish, jobs)  # stable: fewest runs first
+        # longest runs first: the experiments with the fewest default runs have the longest ones (stable sort)
+        _run_parallel(sorted(units, key=lambda u: exps[u[0]].spec.runs), one, finish, jobs)
     return [summaries[name] for name in names]
 
 
