@@ -80,15 +80,20 @@ def time_ticks(fn, reps: int) -> tuple[float, float]:
     return time_alternating([fn], reps)[0]
 
 
-def time_alternating(fns: list, reps: int, warmup: int = 100) -> list[tuple[float, float]]:
-    """p50 and p99 [µs] of each ``fn(i)``, the functions called in turn for every i (after ``warmup`` rounds
-    not counted), so that a machine warming up or slowing down weighs on each alike."""
+def time_alternating(fns: list, reps: int, warmup: int = 100, block: int = 50) -> list[tuple[float, float]]:
+    """p50 and p99 [µs] of each ``fn(i)`` for i in range(reps), the functions taking turns by blocks of
+    ``block`` calls (after ``warmup`` calls of each not counted): a machine warming up or slowing down weighs
+    on each alike, and within a block each runs with its own data in the caches, as it would alone (one call
+    in turn would let the authors' O(n²) tick evict ours at large n)."""
     times: list[list[float]] = [[] for _ in fns]
-    for i in range(-min(warmup, reps), reps):
+    for fn in fns:
+        for i in range(min(warmup, reps)):
+            fn(i)
+    for a in range(0, reps, block):
         for fn, out in zip(fns, times):
-            t0 = time.perf_counter()
-            fn(abs(i))
-            if i >= 0:
+            for i in range(a, min(a + block, reps)):
+                t0 = time.perf_counter()
+                fn(i)
                 out.append(time.perf_counter() - t0)
     res = []
     for t in times:
