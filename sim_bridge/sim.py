@@ -333,13 +333,20 @@ class PandaSim:
             self._tau = tau_arm = jtf[dofs]
             d.ctrl[acts] = tau_arm
         if self._has_force:  # external wrench at the TCP: disturbance plus the virtual hand
+            # on Python floats, entry by entry in the order the array forms (f + kh (target - pos) - ch v and
+            # np.cross, which multiplies then subtracts) take: the same bits, without ~20 µs of small-array calls
             f = self._force
+            fx, fy, fz = f.tolist()
+            px, py, pz = pos.tolist()
             if self._hand is not None:
                 target, kh, ch = self._hand
-                f = f + kh * (target - pos) - ch * twist[:3]
+                (tx, ty, tz), (vx, vy, vz) = target.tolist(), twist[:3].tolist()
+                fx, fy, fz = fx + kh * (tx - px) - ch * vx, fy + kh * (ty - py) - ch * vy, fz + kh * (tz - pz) - ch * vz
+                f = np.array((fx, fy, fz))
             body = self._h.body
-            d.xfrc_applied[body, :3] = f
-            d.xfrc_applied[body, 3:] = np.cross(pos - d.xipos[body], f)
+            ix, iy, iz = d.xipos[body].tolist()
+            rx, ry, rz = px - ix, py - iy, pz - iz
+            d.xfrc_applied[body] = (fx, fy, fz, ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
             self._f_applied = f
             self._xfrc_on = True
         elif self._xfrc_on:
