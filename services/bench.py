@@ -36,7 +36,7 @@ from . import schemas
 from .launcher import free_ports
 from .session import Node, SessionOptions, session_argv
 from .teaching import TeachingSession
-from .transport_floor import KINDS, ping_pong
+from .transport_floor import KINDS, ping_pong, quantiles
 
 
 def make_policy(n: int, seed: int = 0) -> Policy:
@@ -150,13 +150,6 @@ def table_inprocess(sizes: list[int], reps: int) -> None:
               f"{their_policy:>14.1f} {b50:>11.1f} {b99:>7.1f} | {b50 / o50:>8.1f}× {their_policy / policy:>11.1f}×")
 
 
-def _quantiles(lat: list[float]) -> dict[str, float]:
-    """p50, p99, p99.9 and max of latencies [s], in ms."""
-    lat = sorted(lat)
-    q = lambda f: lat[min(len(lat) - 1, int(f * len(lat)))] * 1e3  # noqa: E731
-    return {"p50": q(0.5), "p99": q(0.99), "p99.9": q(0.999), "max": lat[-1] * 1e3}
-
-
 def echo(argv: list[str]) -> int:
     """The transport floor: answer every ``state`` with a fixed ``impedance`` command, decoding and encoding
     both (the schemas' validation included) on Zenoh's thread, as cheap as a Python answer can be."""
@@ -220,7 +213,7 @@ def drive(argv: list[str], x: np.ndarray, rate: float, seconds: float) -> dict:
         proc.terminate()
         proc.wait(timeout=20)
     last = statuses[-1] if statuses else {}
-    return {"sent": seq, "answered": len(lat), "q": _quantiles(lat) if lat else {},
+    return {"sent": seq, "answered": len(lat), "q": quantiles(lat) if lat else {},
             "ticks": last.get("counters", {}).get("ticks"), "overruns": last.get("overruns")}
 
 

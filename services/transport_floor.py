@@ -12,7 +12,7 @@ from just before its send to its arrival:
 
 ``services.bench`` table 2 prints both beside the policy server and the echo process (which add our
 messages and schemas), so each layer's share of the latency is read off one run. Returns
-``{"sent", "answered", "q"}`` with latency quantiles in ms (``services.bench._quantiles``).
+``{"sent", "answered", "q"}`` with latency quantiles in ms (:func:`quantiles`, which table 2 uses for every row).
 """
 
 from __future__ import annotations
@@ -28,6 +28,13 @@ from typing import Any, Callable
 #: bytes per message: about a state's size on the wire
 SIZE = 418
 KINDS = ("zenoh", "tcp")
+
+
+def quantiles(lat: list[float]) -> dict[str, float]:
+    """p50, p99, p99.9 and max of latencies [s], in ms."""
+    lat = sorted(lat)
+    q = lambda f: lat[min(len(lat) - 1, int(f * len(lat)))] * 1e3  # noqa: E731
+    return {"p50": q(0.5), "p99": q(0.99), "p99.9": q(0.999), "max": lat[-1] * 1e3}
 
 
 def _zenoh_session(listen: str, connect: str | None):
@@ -71,7 +78,6 @@ def _pong(kind: str, ports: list[int], seconds: float) -> int:
 
 def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict[str, Any]:
     """Echo latencies of ``kind`` ("zenoh" or "tcp") at ``rate_hz`` for ``seconds`` (see the module)."""
-    from .bench import _quantiles
     from .launcher import free_ports
 
     if kind not in KINDS:
@@ -142,7 +148,7 @@ def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict
         close()
         proc.terminate()
         proc.wait(timeout=20)
-    return {"sent": seq, "answered": len(lat), "q": _quantiles(lat) if lat else {}}
+    return {"sent": seq, "answered": len(lat), "q": quantiles(lat) if lat else {}}
 
 
 if __name__ == "__main__":  # the echoing process: KIND PORT_PING PORT_PONG SECONDS
