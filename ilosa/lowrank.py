@@ -54,6 +54,8 @@ kernel ΦΦᵀ in place of K (Woodbury's push-through identity). See ``Policy.co
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 
@@ -63,6 +65,44 @@ from .kernel import covariance_row
 
 #: rows per block of an in-place rank-one update of G (a block's temporary stays in cache)
 _ROWS = 512
+#: spare pivot columns Φ's and G's buffers keep beyond r (at least this many, else r/4): spare columns
+#: are resident memory (rows are contiguous), spare rows are not (np.zeros pages untouched until used)
+_SPARE_COLUMNS = 16
+
+
+def _cholesky_add_outer(L: np.ndarray, x: np.ndarray) -> None:
+    """L ← the lower Cholesky factor of L Lᵀ + x xᵀ in place: L (r, r) Fortran-ordered, x (r,) overwritten.
+
+    A rank-one update by rotations (Golub & Van Loan, *Matrix Computations*, 4th ed., §6.5.4), O(r²), on
+    numpy's element-wise operations only; adding a PSD term is stable (no cancellation in ρ). For k = 0..r−1:
+
+        ρ = √(L_kk² + x_k²),   c = ρ / L_kk,   s = x_k / L_kk,   L_kk ← ρ,
+        L_{k+1:,k} ← (L_{k+1:,k} + s x_{k+1:}) / c,   x_{k+1:} ← c x_{k+1:} − s L_{k+1:,k}.
+
+    Why not refactorise: OpenBLAS runs dpotrf on two threads from r ≈ 100 on, and on this 2-core machine
+    that call stalled up to 0.1 s and slowed the passes over the factor after it (measured at n = 5000:
+    append p50 56 ms with it, 30 ms with the same dpotrf on one thread).
+    """
+    r = x.shape[0]
+    for k in range(r):
+        lkk = L[k, k]
+        rho = math.hypot(lkk, x[k])
+        c, s = rho / lkk, x[k] / lkk
+        L[k, k] = rho
+        if k + 1 < r:
+            col, rest = L[k + 1:, k], x[k + 1:]
+            col += s * rest
+            col /= c
+            rest *= c
+            rest -= s * col
+
+
+def _buffer(rows: int, cols: int, used: np.ndarray | None = None) -> np.ndarray:
+    """A zeroed C-ordered (rows, cols) buffer holding ``used`` (n, r) in its top-left corner."""
+    buf = np.zeros((rows, cols))
+    if used is not None:
+        buf[: used.shape[0], : used.shape[1]] = used
+    return buf
 
 
 class LowRankVariance:
@@ -95,12 +135,38 @@ class LowRankVariance:
         return self
 
     def _spread_state(self, gp: GaussianProcess, G: np.ndarray) -> None:
-        """Keep G = (K+σ²I)⁻¹Φ and S = ΦᵀΦ for :meth:`variance_bounds`."""
-        self.G = G
+        """Keep G = (K+σ²I)⁻¹Φ and S = ΦᵀΦ for :meth:`variance_bounds`; Φ and G go into buffers."""
+        n, r = self.phi.shape
+        rows, cols = max(2 * n, 16), r + max(_SPARE_COLUMNS, r // 4)
+        self._phi_buf, self._G_buf = _buffer(rows, cols, self.phi), _buffer(rows, cols, G)
+        self._views(n, r)
         self.S = self.phi.T @ self.phi
         self._noise = gp.noise_variance + gp.jitter
-        self._spread_factor = None  # Cholesky of σ²I + S, made when a spread needs it
+        self._spread_factor = None  # (C, True), C Cᵀ = σ²I + S: made when a spread needs it, then updated
         self._version = gp._version
+
+    def _views(self, n: int, r: int) -> None:
+        """Φ (n, r) and G (n, r) as views of their buffers (BLAS reads a view with its row stride: same bits)."""
+        self.phi, self.G = self._phi_buf[:n, :r], self._G_buf[:n, :r]
+
+    def _reserve(self, n: int, r: int) -> None:
+        """Make room for n rows and r columns in Φ's and G's buffers: rows double, columns grow by a quarter."""
+        rows, cols = self._phi_buf.shape
+        if n <= rows and r <= cols:
+            return
+        rows = max(rows, 2 * n) if n > rows else rows
+        cols = max(cols, r + max(_SPARE_COLUMNS, r // 4)) if r > cols else cols
+        self._phi_buf, self._G_buf = _buffer(rows, cols, self.phi), _buffer(rows, cols, self.G)
+        self._views(*self.phi.shape)
+
+    def restart_spread_factor(self) -> None:
+        """Drop the factor of σ²I + S; the next spread remakes it from S (dpotrf), as a fresh cache does.
+
+        A snapshot for a model file calls this, so that the writer goes on exactly as a reader of the
+        file (whose cache has no factor yet): a factor updated by appends and one made afresh differ in
+        their last bits, and so would the spreads.
+        """
+        self._spread_factor = None
 
     @property
     def rank(self) -> int:
@@ -156,13 +222,20 @@ class LowRankVariance:
         u = self.phi.T @ schur.b - phi_p
         self.M = self.M + np.outer(u, u) / schur.c
         uc = u / schur.c
-        G = np.vstack([self.G, -uc])  # (K+σ²I)⁻¹ of the grown system times the grown Φ, block inverse
-        b, n = schur.b, schur.b.shape[0]
-        for a in range(0, n, _ROWS):  # G[:-1] += b ucᵀ by row blocks: the same bits, no (n, r) temporary
+        b, n, r = schur.b, schur.b.shape[0], self.rank
+        # in place in the buffers, no (n, r) copy: G ← [G + b ucᵀ; −ucᵀ] ((K+σ²I)⁻¹ of the grown system times
+        # the grown Φ, block inverse), by row blocks (no (n, r) temporary), and Φ ← [Φ; φ_pᵀ]
+        self._reserve(n + 1, r)
+        G, phi = self._G_buf, self._phi_buf
+        G[n, :r] = -uc
+        for a in range(0, n, _ROWS):
             e = min(a + _ROWS, n)
-            G[a:e] += np.outer(b[a:e], uc)
-        self.G, self.S, self._spread_factor, self._version = G, self.S + np.outer(phi_p, phi_p), None, gp._version
-        self.phi = np.vstack([self.phi, phi_p])
+            G[a:e, :r] += np.outer(b[a:e], uc)
+        phi[n, :r] = phi_p
+        self._views(n + 1, r)
+        self.S, self._version = self.S + np.outer(phi_p, phi_p), gp._version
+        if self._spread_factor is not None:  # σ²I + S gained φ_p φ_pᵀ
+            _cholesky_add_outer(self._spread_factor[0], phi_p.copy())
         if rho2 < -self._tol_abs:
             self._build(gp)
             return
@@ -179,7 +252,6 @@ class LowRankVariance:
             w = np.empty(col.shape[0])
             w[:-1] = (b - g_phi) / rho + b * ((bf - rho) / schur.c)
             w[-1] = (rho - bf) / schur.c
-        r = self.rank
         M = np.empty((r + 1, r + 1))
         M[:r, :r] = self.M
         M[:r, r] = M[r, :r] = self.phi.T @ w
@@ -197,8 +269,23 @@ class LowRankVariance:
         S[:r, :r] = self.S
         S[:r, r] = S[r, :r] = self.phi.T @ col
         S[r, r] = float(col @ col)
-        self.S, self.G = S, np.hstack([self.G, w[:, None]])
-        self.phi = np.hstack([self.phi, col[:, None]])
+        self.S = S
+        if self._spread_factor is not None:  # bordered: [[C, 0], [lᵀ, d]] with C l = S[:r, r], d² = S_rr + σ² − |l|²
+            C = self._spread_factor[0]
+            l = solve_triangular(C, S[:r, r], lower=True, check_finite=False)
+            d2 = S[r, r] + self._noise - float(l @ l)
+            if d2 > 0.0:
+                C2 = np.zeros((r + 1, r + 1), order="F")
+                C2[:r, :r] = C
+                C2[r, :r] = l
+                C2[r, r] = np.sqrt(d2)
+                self._spread_factor = (C2, True)
+            else:  # lost digits: refactorise at the next spread
+                self._spread_factor = None
+        self._reserve(n + 1, r + 1)
+        self._G_buf[: n + 1, r] = w
+        self._phi_buf[: n + 1, r] = col
+        self._views(n + 1, r + 1)
         self.pivots = np.append(self.pivots, x_idx)
         self.Z = gp.X[self.pivots]
 
@@ -208,14 +295,16 @@ class LowRankVariance:
         The direction (for ``gp.shift_targets``) is v = Φa with a = (σ²I + S)⁻¹ψ, ψ = L_Z⁻¹ k_Z, and
         (K+σ²I)⁻¹v = G a; ψ and a go through Φ and G together, one read of each (n, r) array. The
         bounds are exact (module docstring) up to the rounding of G's updates; no pass over the factor.
-        The factor of σ²I + S (r³/3) is made at the first call after an append and kept.
+        The factor of σ²I + S (r³/3) is made at the first call and then kept up to date by every append
+        (a rank-one update, O(r²), and a bordering row for a new pivot).
         """
         if gp._version != self._version or gp.n != self.phi.shape[0]:
             raise IlosaError("the low-rank cache is not up to date with its GaussianProcess (append through Policy)")
         if self._spread_factor is None:
             A = self.S.copy()
             A[np.diag_indices_from(A)] += self._noise
-            self._spread_factor = cho_factor(A, lower=True, check_finite=False)
+            C, _ = cho_factor(A, lower=True, check_finite=False)
+            self._spread_factor = (np.asfortranarray(np.tril(C)), True)  # updated in place by appends
         psi = self.T @ k[self.pivots]
         P = np.empty((psi.shape[0], 2))
         P[:, 0] = psi

@@ -81,9 +81,12 @@ def snapshot_policy(policy) -> tuple[dict, dict[str, np.ndarray]]:
     """What :func:`save_policy` writes, copied now: ``(header, arrays)``, O(n) (the arrays are copies).
 
     So that a caller may write the file later or elsewhere (:func:`write_snapshot`) while the policy
-    goes on changing (corrections update Y and α in place).
+    goes on changing (corrections update Y and α in place). The policy's low-rank cache drops its spread
+    factor (``LowRankVariance.restart_spread_factor``), so that from here on the policy and a reader of
+    the file (plus the journal) answer bit for bit alike.
     """
     g = policy.gp
+    policy._lr.restart_spread_factor()
     arrays = {
         "X": np.array(g.X), "Y": np.array(g.Y), "alpha": np.array(g.alpha),
         "kernel": np.r_[g.signal_variance, g.lengthscales, g.noise_variance],

@@ -126,3 +126,49 @@ def test_a_variance_at_the_threshold_is_decided_by_the_exact_pass(make_curve):
     assert ours._n_lowrank_spreads == 0
     np.testing.assert_array_equal(ours.gp.Y, exact.gp.Y)
     np.testing.assert_array_equal(ours.gp.alpha, exact.gp.alpha)
+
+
+def test_the_spread_factor_is_updated_by_appends_not_remade(policy, rng, monkeypatch):
+    """After the first spread makes the factor of σ²I + S, appends (rank-one terms and new pivots) update it:
+    it stays a Cholesky factor of the current σ²I + S, and dpotrf is not called again."""
+    import ilosa.lowrank as lowrank
+
+    calls = []
+    real = lowrank.cho_factor
+    monkeypatch.setattr(lowrank, "cho_factor", lambda *a, **k: calls.append(1) or real(*a, **k))
+    rank0, n0 = policy._lr.rank, policy.size
+    _mixed_corrections(policy, rng, 60)
+    lr = policy._lr
+    assert policy.size > n0 + 5 and lr.rank > rank0 + 3 and len(calls) == 1
+    C = lr._spread_factor[0]
+    A = lr.S + lr._noise * np.eye(lr.rank)
+    np.testing.assert_array_equal(C, np.tril(C))
+    np.testing.assert_allclose(C @ C.T, A, rtol=0, atol=1e-12 * np.abs(A).max())
+    np.testing.assert_allclose(C, np.linalg.cholesky(A), rtol=0, atol=1e-9 * np.abs(C).max())
+    # a snapshot drops it, so the writer goes on as a reader of the file
+    from ilosa.model_file import snapshot_policy
+    snapshot_policy(policy)
+    assert lr._spread_factor is None
+
+
+def test_features_and_dual_weights_survive_their_buffers_growing(make_curve, rng):
+    """Φ and G live in buffers with spare rows and columns; far appends outgrow both, and the views keep
+    exact values (dense solve as oracle) and the pivots' rows of Φ equal L_Z bit for bit."""
+    p = Policy.from_demonstrations([make_curve(12, seed=1)], config=CFG, train=False)
+    lr = p._lr
+    rows0, cols0 = lr._phi_buf.shape
+    for i in range(2 * rows0):
+        x = rng.uniform(-1.5, 1.5, size=3)
+        p.correct(x, np.array([0.002, -0.001, 0.001]))
+    gp = p.gp
+    assert lr._phi_buf.shape[0] > rows0 and lr._phi_buf.shape[1] > cols0
+    assert lr.phi.base is lr._phi_buf and lr.G.base is lr._G_buf and lr.phi.shape == lr.G.shape == (gp.n, lr.rank)
+    np.testing.assert_array_equal(lr.phi[lr.pivots], lr.LZ)
+    A = _dense(gp)
+    np.testing.assert_allclose(lr.G, np.linalg.solve(A, lr.phi), rtol=0, atol=1e-8 * np.abs(lr.G).max())
+    np.testing.assert_allclose(lr.S, lr.phi.T @ lr.phi, rtol=1e-12, atol=1e-14)
+    Q = gp.X[rng.integers(0, gp.n, 20)] + rng.normal(scale=0.02, size=(20, 3))
+    _, var = gp.predict(Q)
+    ours = p.query_batch(Q).variance
+    exact = (var - gp.noise_variance) / gp.signal_variance
+    np.testing.assert_allclose(ours, np.clip(exact, 0, 1), rtol=0, atol=1e-4)
