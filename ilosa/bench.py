@@ -7,8 +7,8 @@ Every table puts a baseline measured in the same run beside ours, with the ratio
 1. Query: median and p99 of one full ``Policy.query`` (6 means + null space, variance, variance
    gradient, stabilisation, modulation) against scikit-learn's ``predict(return_std=True)`` for
    one point on the same data and kernel.
-2. Correction: one ``Policy.correct`` that spreads (at a data point, paper eq. 3) and one that
-   appends (far from the data), against the previous method re-implemented here
+2. Correction: 30 ``Policy.correct`` calls that spread (at a data point, paper eq. 3), after 5 untimed
+   ones, and 30 that append (far from the data), against the previous method re-implemented here
    (:class:`CopyOnAppend`: the GP part of the old ``correct``, which solved (K+σ²I)⁻¹k* three times
    to spread and copied the whole factor to append; its low-rank-cache update is left out, so the
    baseline is flattered).
@@ -114,6 +114,10 @@ class CopyOnAppend:
         return False
 
 
+#: untimed spreads before the timed corrections of each method
+WARM_SPREADS = 5
+
+
 def _stats(samples: list[float]) -> tuple[float, float]:
     a = np.asarray(samples) * 1e6
     return float(np.median(a)), float(np.percentile(a, 99))
@@ -175,18 +179,26 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         tq = _time(policy.query, [(Q[i % 256],) for i in range(n_query)])
         ts = _time(lambda q: sk.predict(q[None], return_std=True), [(Q[i % 256],) for i in range(n_sklearn)])
         del sk
-        # corrections: the same inputs for ours and for the previous method on its own copy of the state
-        n_correct = 30 if n <= 1000 else 10
+        # corrections: the same inputs for ours and for the previous method on its own copy of the state;
+        # WARM_SPREADS untimed spreads first, as a teleoperated stream runs them back to back (the first few
+        # after a pause ran 3-6x slower on this machine, for either method)
+        n_correct = 30
         old = CopyOnAppend(policy)
         eps = np.array([0.002, -0.001, 0.0])
+        warm_in = [(X[i], eps) for i in rng.integers(0, n, WARM_SPREADS)]
         spread_in = [(X[i], eps) for i in rng.integers(0, n, n_correct)]
         far = X[rng.integers(0, n, n_correct)] + rng.choice([-1.0, 1.0], size=(n_correct, 3)) * 0.4
         append_in = [(x, eps) for x in far]
+        for a in warm_in:
+            old.correct(*a)
         tc_old = _time(old.correct, spread_in)
         ta_old = _time(old.correct, append_in)
         del old
+        for a in warm_in:
+            policy.correct(*a)
         n0, s0 = policy.n_appended, policy._n_lowrank_spreads
         tc = _time(policy.correct, spread_in)
+        lowrank_spreads = policy._n_lowrank_spreads - s0
         ta = _time(policy.correct, append_in)
         # the floor of an exact O(n²) step: one triangular pass over the n²/2 factor, same run
         kx = covariance_row(X[0] + 0.01, policy.gp.X, policy.gp.inv_l2, policy.gp.signal_variance)
@@ -201,7 +213,7 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         t_load = time.perf_counter() - t0
         rows.append({"n": n, "rank": policy._lr.rank, "fit_s": t_fit, "sk_fit_s": t_skfit, "query": tq,
                      "sklearn": ts, "spread": tc, "spread_old": tc_old, "append": ta, "append_old": ta_old,
-                     "appended": policy.n_appended - n0, "lowrank_spreads": policy._n_lowrank_spreads - s0,
+                     "appended": policy.n_appended - n0, "lowrank_spreads": lowrank_spreads,
                      "n_correct": n_correct, "one_pass": tp, "one_pass_dtrsm": tp_m, "file_bytes": os.path.getsize(path),
                      "v1_bytes": _version1_bytes(policy), "load_s": t_load})
         del policy
