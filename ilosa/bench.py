@@ -8,7 +8,8 @@ Every table puts a baseline measured in the same run beside ours, with the ratio
    gradient, stabilisation, modulation) against scikit-learn's ``predict(return_std=True)`` for
    one point on the same data and kernel.
 2. Correction: 30 ``Policy.correct`` calls that spread (at a data point, paper eq. 3), after 5 untimed
-   ones, and 30 that append (far from the data), against the previous method re-implemented here
+   ones; 30 more spreads, each after 50 untimed queries ("between queries", as in a running session);
+   and 30 that append (far from the data), against the previous method re-implemented here
    (:class:`CopyOnAppend`: the GP part of the old ``correct``, which solved (K+σ²I)⁻¹k* three times
    to spread and copied the whole factor to append; its low-rank-cache update is left out, so the
    baseline is flattered).
@@ -116,6 +117,8 @@ class CopyOnAppend:
 
 #: untimed spreads before the timed corrections of each method
 WARM_SPREADS = 5
+#: queries before each spread of the "between queries" column (50 ms of a 1 kHz loop)
+QUERIES_BETWEEN = 50
 
 
 def _stats(samples: list[float]) -> tuple[float, float]:
@@ -126,6 +129,17 @@ def _stats(samples: list[float]) -> tuple[float, float]:
 def _time(fn, args_list) -> tuple[float, float]:
     out = []
     for a in args_list:
+        t0 = time.perf_counter()
+        fn(*a)
+        out.append(time.perf_counter() - t0)
+    return _stats(out)
+
+
+def _time_between(fn, args_list, between) -> tuple[float, float]:
+    """:func:`_time` with ``between()`` run, untimed, before each call."""
+    out = []
+    for a in args_list:
+        between()
         t0 = time.perf_counter()
         fn(*a)
         out.append(time.perf_counter() - t0)
@@ -189,9 +203,18 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         spread_in = [(X[i], eps) for i in rng.integers(0, n, n_correct)]
         far = X[rng.integers(0, n, n_correct)] + rng.choice([-1.0, 1.0], size=(n_correct, 3)) * 0.4
         append_in = [(x, eps) for x in far]
+        # and the same spreads again, each after QUERIES_BETWEEN queries of ours (a session's loop between two
+        # SpaceNavigator inputs), which leave the caches and the core as a running session does
+        between_in = [(X[i], eps) for i in rng.integers(0, n, n_correct)]
+
+        def queries():
+            for q in Q[:QUERIES_BETWEEN]:
+                policy.query(q)
+
         for a in warm_in:
             old.correct(*a)
         tc_old = _time(old.correct, spread_in)
+        tb_old = _time_between(old.correct, between_in, queries)
         ta_old = _time(old.correct, append_in)
         del old
         for a in warm_in:
@@ -199,6 +222,7 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         n0, s0 = policy.n_appended, policy._n_lowrank_spreads
         tc = _time(policy.correct, spread_in)
         lowrank_spreads = policy._n_lowrank_spreads - s0
+        tb = _time_between(policy.correct, between_in, queries)
         ta = _time(policy.correct, append_in)
         # the floor of an exact O(n²) step: one triangular pass over the n²/2 factor, same run
         kx = covariance_row(X[0] + 0.01, policy.gp.X, policy.gp.inv_l2, policy.gp.signal_variance)
@@ -212,7 +236,7 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         Policy.load(path)
         t_load = time.perf_counter() - t0
         rows.append({"n": n, "rank": policy._lr.rank, "fit_s": t_fit, "sk_fit_s": t_skfit, "query": tq,
-                     "sklearn": ts, "spread": tc, "spread_old": tc_old, "append": ta, "append_old": ta_old,
+                     "sklearn": ts, "spread": tc, "spread_old": tc_old, "between": tb, "between_old": tb_old, "append": ta, "append_old": ta_old,
                      "appended": policy.n_appended - n0, "lowrank_spreads": lowrank_spreads,
                      "n_correct": n_correct, "one_pass": tp, "one_pass_dtrsm": tp_m, "file_bytes": os.path.getsize(path),
                      "v1_bytes": _version1_bytes(policy), "load_s": t_load})
@@ -235,13 +259,15 @@ def format_tables(rows: list[dict], mem: dict | None) -> str:
     L += ["", "Correction p50 [ms] (previous copy-on-append method, same inputs, same run; low-rank: spreads "
           "that took the low-rank path of n >= lowrank_spread_from; one pass: one triangular solve with the factor, "
           "dtrtrs (appends) / dtrsm (exact spreads))",
-          "|     n | spread ours | spread previous | previous / ours | low-rank | append ours | append previous | "
-          "previous / ours | one pass dtrtrs / dtrsm | fit [s] (sklearn) |",
-          "|------:|------------:|----------------:|----------------:|---------:|------------:|----------------:|"
-          "----------------:|-----------------------:|------------------:|"]
+          "|     n | spread ours | spread previous | previous / ours | between queries: ours / previous | "
+          "low-rank | append ours | append previous | previous / ours | one pass dtrtrs / dtrsm | fit [s] (sklearn) |",
+          "|------:|------------:|----------------:|----------------:|---------------------------------:|"
+          "---------:|------------:|----------------:|----------------:|-----------------------:|------------------:|"]
     for r in rows:
         L.append(f"| {r['n']:5d} | {r['spread'][0] / 1e3:11.2f} | {r['spread_old'][0] / 1e3:15.2f} | "
-                 f"{r['spread_old'][0] / r['spread'][0]:14.1f}x | {r['lowrank_spreads']:3d} of {r['n_correct']:2d} | "
+                 f"{r['spread_old'][0] / r['spread'][0]:14.1f}x | "
+                 f"{r['between'][0] / 1e3:14.2f} / {r['between_old'][0] / 1e3:15.2f} | "
+                 f"{r['lowrank_spreads']:3d} of {r['n_correct']:2d} | "
                  f"{r['append'][0] / 1e3:11.2f} | "
                  f"{r['append_old'][0] / 1e3:15.2f} | {r['append_old'][0] / r['append'][0]:14.1f}x | "
                  f"{r['one_pass'][0] / 1e3:10.2f} / {r['one_pass_dtrsm'][0] / 1e3:10.2f} | "
