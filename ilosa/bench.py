@@ -126,20 +126,12 @@ def _stats(samples: list[float]) -> tuple[float, float]:
     return float(np.median(a)), float(np.percentile(a, 99))
 
 
-def _time(fn, args_list) -> tuple[float, float]:
+def _time(fn, args_list, between=None) -> tuple[float, float]:
+    """p50 and p99 [µs] of ``fn(*a)`` for each ``a``; ``between()``, if given, runs untimed before each call."""
     out = []
     for a in args_list:
-        t0 = time.perf_counter()
-        fn(*a)
-        out.append(time.perf_counter() - t0)
-    return _stats(out)
-
-
-def _time_between(fn, args_list, between) -> tuple[float, float]:
-    """:func:`_time` with ``between()`` run, untimed, before each call."""
-    out = []
-    for a in args_list:
-        between()
+        if between is not None:
+            between()
         t0 = time.perf_counter()
         fn(*a)
         out.append(time.perf_counter() - t0)
@@ -214,7 +206,7 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         for a in warm_in:
             old.correct(*a)
         tc_old = _time(old.correct, spread_in)
-        tb_old = _time_between(old.correct, between_in, queries)
+        tb_old = _time(old.correct, between_in, queries)
         ta_old = _time(old.correct, append_in)
         del old
         for a in warm_in:
@@ -222,7 +214,7 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         n0, s0 = policy.n_appended, policy._n_lowrank_spreads
         tc = _time(policy.correct, spread_in)
         lowrank_spreads = policy._n_lowrank_spreads - s0
-        tb = _time_between(policy.correct, between_in, queries)
+        tb = _time(policy.correct, between_in, queries)
         ta = _time(policy.correct, append_in)
         # the floor of an exact O(n²) step: one triangular pass over the n²/2 factor, same run
         kx = covariance_row(X[0] + 0.01, policy.gp.X, policy.gp.inv_l2, policy.gp.signal_variance)
