@@ -11,7 +11,6 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-from scipy.optimize import minimize
 
 from .errors import ConfigError, NumericalError
 from .gp import GaussianProcess
@@ -26,6 +25,10 @@ def train(X, Y, theta0, bounds, n_restarts: int = 20, seed: int = 0,
     theta0: starting log-hyperparameters (5,); bounds: (5, 2) bounds in *linear*
     units [[s² lo, hi], [l1 lo, hi] ... [σn² lo, hi]].
     """
+    # imported here, not at the top: scipy.optimize costs ~0.14 s of every process's start, and the plant, the
+    # teacher and the logger import ilosa without ever training
+    from scipy.optimize import minimize
+
     b = np.log(np.asarray(bounds, dtype=float))
     if b.shape != (5, 2) or np.any(b[:, 0] >= b[:, 1]):
         raise ConfigError(f"bounds must be (5, 2) with lower < upper, got {np.asarray(bounds)!r}")
