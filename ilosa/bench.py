@@ -228,7 +228,8 @@ def run(sizes=SIZES, n_query: int = 2000, n_sklearn: int = 200, seed: int = 0,
         Policy.load(path)
         t_load = time.perf_counter() - t0
         rows.append({"n": n, "rank": policy._lr.rank, "fit_s": t_fit, "sk_fit_s": t_skfit, "query": tq,
-                     "sklearn": ts, "spread": tc, "spread_old": tc_old, "between": tb, "between_old": tb_old, "append": ta, "append_old": ta_old,
+                     "sklearn": ts, "spread": tc, "spread_old": tc_old, "between": tb, "between_old": tb_old,
+                     "append": ta, "append_old": ta_old,
                      "appended": policy.n_appended - n0, "lowrank_spreads": lowrank_spreads,
                      "n_correct": n_correct, "one_pass": tp, "one_pass_dtrsm": tp_m, "file_bytes": os.path.getsize(path),
                      "v1_bytes": _version1_bytes(policy), "load_s": t_load})

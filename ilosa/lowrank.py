@@ -97,6 +97,11 @@ def _cholesky_add_outer(L: np.ndarray, x: np.ndarray) -> None:
             rest -= s * col
 
 
+def _capacity(n: int, r: int) -> tuple[int, int]:
+    """Rows and columns of Φ's and G's buffers for n points and r pivots: 2n rows, r + r/4 (≥ 16 more) columns."""
+    return max(2 * n, 16), r + max(_SPARE_COLUMNS, r // 4)
+
+
 def _buffer(rows: int, cols: int, used: np.ndarray | None = None) -> np.ndarray:
     """A zeroed C-ordered (rows, cols) buffer holding ``used`` (n, r) in its top-left corner."""
     buf = np.zeros((rows, cols))
@@ -137,7 +142,7 @@ class LowRankVariance:
     def _spread_state(self, gp: GaussianProcess, G: np.ndarray) -> None:
         """Keep G = (K+σ²I)⁻¹Φ and S = ΦᵀΦ for :meth:`variance_bounds`; Φ and G go into buffers."""
         n, r = self.phi.shape
-        rows, cols = max(2 * n, 16), r + max(_SPARE_COLUMNS, r // 4)
+        rows, cols = _capacity(n, r)
         self._phi_buf, self._G_buf = _buffer(rows, cols, self.phi), _buffer(rows, cols, G)
         self._views(n, r)
         self.S = self.phi.T @ self.phi
@@ -154,8 +159,8 @@ class LowRankVariance:
         rows, cols = self._phi_buf.shape
         if n <= rows and r <= cols:
             return
-        rows = max(rows, 2 * n) if n > rows else rows
-        cols = max(cols, r + max(_SPARE_COLUMNS, r // 4)) if r > cols else cols
+        want_rows, want_cols = _capacity(n, r)
+        rows, cols = (want_rows if n > rows else rows), (want_cols if r > cols else cols)
         self._phi_buf, self._G_buf = _buffer(rows, cols, self.phi), _buffer(rows, cols, self.G)
         self._views(*self.phi.shape)
 
@@ -223,8 +228,8 @@ class LowRankVariance:
         self.M = self.M + np.outer(u, u) / schur.c
         uc = u / schur.c
         b, n, r = schur.b, schur.b.shape[0], self.rank
-        # in place in the buffers, no (n, r) copy: G ← [G + b ucᵀ; −ucᵀ] ((K+σ²I)⁻¹ of the grown system times
-        # the grown Φ, block inverse), by row blocks (no (n, r) temporary), and Φ ← [Φ; φ_pᵀ]
+        # in place in the buffers, no (n, r) copy: G ← [G + b ucᵀ; −ucᵀ] ((K+σ²I)⁻¹ of the grown system
+        # times the grown Φ, block inverse), by row blocks (no (n, r) temporary), and Φ ← [Φ; φ_pᵀ]
         self._reserve(n + 1, r)
         G, phi = self._G_buf, self._phi_buf
         G[n, :r] = -uc
@@ -270,7 +275,8 @@ class LowRankVariance:
         S[:r, r] = S[r, :r] = self.phi.T @ col
         S[r, r] = float(col @ col)
         self.S = S
-        if self._spread_factor is not None:  # bordered: [[C, 0], [lᵀ, d]] with C l = S[:r, r], d² = S_rr + σ² − |l|²
+        if self._spread_factor is not None:
+            # bordered: [[C, 0], [lᵀ, d]] with C l = S[:r, r] and d² = S_rr + σ² − |l|²
             C = self._spread_factor[0]
             l = solve_triangular(C, S[:r, r], lower=True, check_finite=False)
             d2 = S[r, r] + self._noise - float(l @ l)
