@@ -28,6 +28,8 @@ identity       may publish / declare (every identity may subscribe and watch liv
 ``logger``     ``metrics``, ``events/logger``; tokens ``alive/logger``, ``lockstep/logger``; serves ``logger/ctl/*``
 ``operator``   asks ``policy/ctl/*``, ``sim/ctl/*``, ``plant/ctl/*``, ``logger/ctl/*`` (the launcher of ``ilosa demo``/``up``);
                token ``alive/launcher``
+``viz``        ``teleop/feedback`` (the Teleop panel); token ``alive/viz``; asks ``policy/ctl/`` ``record``, ``train``,
+               ``execute``, ``stop``, ``goal``, ``save``, ``configure`` and ``sim/ctl/reset`` (its Foxglove services)
 ``viewer``     nothing: it reads only
 ``router``     relays everything (its clients hear the others through it; it filters by the sender)
 =============  ==================================================================================
@@ -52,10 +54,10 @@ from ilosa.errors import ConfigError
 
 log = logging.getLogger("ilosa.keys")
 
-IDENTITIES = ("router", "plant", "policy", "teleop", "logger", "operator", "viewer")
+IDENTITIES = ("router", "plant", "policy", "teleop", "logger", "operator", "viz", "viewer")
 #: the identity each service name of the launcher joins as
 SERVICE_IDENTITY = {"plant": "plant", "policy": "policy", "logger": "logger", "teacher": "teleop", "teleop": "teleop",
-                    "launcher": "operator"}
+                    "launcher": "operator", "viz": "viz"}
 _K = "ilosa/*/"
 #: ingress rights per identity: message kind -> key expressions (relative to ilosa/<robot>/)
 RIGHTS: dict[str, dict[str, tuple[str, ...]]] = {
@@ -71,6 +73,11 @@ RIGHTS: dict[str, dict[str, tuple[str, ...]]] = {
     "logger": {"put": ("metrics", "events/logger"), "liveliness_token": ("alive/logger", "lockstep/logger"),
                "declare_queryable": ("logger/ctl/*",), "reply": ("logger/ctl/*",)},
     "operator": {"query": ("policy/ctl/*", "sim/ctl/*", "plant/ctl/*", "logger/ctl/*"), "liveliness_token": ("alive/launcher",)},
+    # ilosa viz: what its Foxglove services and Teleop panel need (services/viz.py SERVICES), no load, reset or
+    # plant/ctl: a web client of it can never name a file or resume the arm
+    "viz": {"put": ("teleop/feedback",), "liveliness_token": ("alive/viz",),
+            "query": tuple(f"policy/ctl/{v}" for v in ("record", "train", "execute", "stop", "goal", "save",
+                                                        "configure")) + ("sim/ctl/reset",)},
     "viewer": {},
 }
 _READ = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")

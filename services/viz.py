@@ -49,7 +49,9 @@ from ilosa.errors import IlosaError
 from teleop.mapping import MappingConfig, dead_band
 
 from .logger import JsonChannels, _plain
+from .runtime import EXIT_OK, EXIT_USAGE, add_log_argument, make_parser, resolve_argv
 from .session import Node, add_session_arguments, session_options_from_args, setup_logging, stop_on_signals
+from .viz_gate import Gate, GateConfig, inner_tls
 from .viz_scene import SceneBuilder, load_policy
 
 log = logging.getLogger("ilosa.viz")
@@ -94,7 +96,7 @@ class VizServer:
     """The live server; its state is touched from the worker thread, the SDK's threads and Zenoh's (locked)."""
 
     def __init__(self, node: Node, host: str = "127.0.0.1", port: int = 8765,
-                 mapping: MappingConfig | None = None) -> None:
+                 mapping: MappingConfig | None = None, gate: GateConfig | None = None) -> None:
         self.node, self.keys = node, node.keys
         self.mapping = mapping or MappingConfig()
         self.context = foxglove.Context()
@@ -120,11 +122,19 @@ class VizServer:
                                     name=f"ilosa.ctl.{verb}.response", encoding="jsonschema",
                                     data=_RESPONSE_SCHEMA))))
                     for verb in SERVICES]
+        cert, key, trust = inner_tls()
         self.server = foxglove.start_server(
-            name=f"ilosa {self.keys.robot}", host=host, port=port, context=self.context,
+            name=f"ilosa {self.keys.robot}", host="127.0.0.1", port=0, context=self.context,
             capabilities=[Capability.ClientPublish, Capability.Services, Capability.Parameters],
-            supported_encodings=["json"], services=services, server_listener=self)
-        self.port = self.server.port
+            supported_encodings=["json"], services=services, server_listener=self, tls_cert=cert, tls_key=key)
+        try:
+            self.gate = Gate(gate or GateConfig(served_host=host), host, port, self.server.port, trust)
+        except BaseException:
+            self.server.stop()
+            raise
+        self.port = self.gate.port
+        log.info("the SDK's server listens on 127.0.0.1:%d behind TLS that only this process trusts; "
+                 "clients come in through the gate on port %d", self.server.port, self.port)
 
     # -- from Zenoh ------------------------------------------------------------------------------------
     def _on_message(self, key: str, msg: Any) -> None:
@@ -137,12 +147,28 @@ class VizServer:
             with self._lock:
                 self.counters["backlog_dropped"] += 1
 
+    def _queue_call(self, job) -> None:
+        """Run ``job(ns)`` on the worker thread, the one that owns the scene."""
+        try:
+            self._queue.put_nowait((None, "job", job, time.time_ns()))
+        except queue.Full:
+            with self._lock:
+                self.counters["backlog_dropped"] += 1
+
     def run(self, stop: threading.Event) -> None:
         """Feed the channels from the queue until ``stop``."""
         while not stop.is_set():
             try:
                 key, kind, msg, ns = self._queue.get(timeout=0.1)
             except queue.Empty:
+                continue
+            if key is None:  # a job for this thread (see _queue_call)
+                try:
+                    msg(ns)
+                except Exception as exc:
+                    with self._lock:
+                        self.counters["scene_errors"] += 1
+                    log.debug("not shown: %s", exc)
                 continue
             if kind == "state":
                 self._last_t = float(msg["t"])
@@ -179,6 +205,8 @@ class VizServer:
         with self._lock:
             status, counters = dict(self._status), dict(self.counters)
         values: dict[str, Any] = {f"viz.{k}": int(v) for k, v in counters.items()}
+        with self.gate.lock:
+            values.update({f"viz.handshakes_{k}": int(v) for k, v in self.gate.counters.items()})
         for k in ("mode", "n_points", "n_corrections", "n_appended", "rate_hz", "overruns", "variance"):
             if k in status:
                 values[f"policy.{k}"] = status[k]
@@ -230,6 +258,15 @@ class VizServer:
         names = {p.name for p in parameters}
         return [p for p in self.parameters() if p.name in names]
 
+    # -- subscriptions -----------------------------------------------------------------------------------
+    def on_subscribe(self, client: Client, channel) -> None:
+        """A client that subscribes to the demonstrations gets them now, not at the next recording."""
+        if channel.topic == self.scene.demos.topic():
+            self._queue_call(self.scene.republish_demos)
+
+    def on_unsubscribe(self, client: Client, channel) -> None:
+        return None
+
     # -- client publish (Teleop panel) ---------------------------------------------------------------
     def on_client_advertise(self, client: Client, channel: ClientChannel) -> None:
         if channel.schema_name in TWIST_SCHEMAS and channel.encoding == "json":
@@ -266,6 +303,7 @@ class VizServer:
                 log.warning("dropped a client message (logged once): %s", exc)
 
     def close(self) -> None:
+        self.gate.close()
         self.server.stop()
 
 
@@ -273,14 +311,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_session_arguments(parser)
     g = parser.add_argument_group("viz")
     g.add_argument("--host", default="127.0.0.1", help="address to serve on (default: %(default)s, loopback)")
-    g.add_argument("--port", type=int, default=8765, help="WebSocket port; 0 lets the system choose")
-    g.add_argument("--log-level", default="INFO")
+    g.add_argument("--port", type=int, default=8765, help="WebSocket port; 0 lets the system choose "
+                                                          "(default: %(default)s)")
+    g.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                   help="also accept web pages of ORIGIN, e.g. https://app.foxglove.dev for Foxglove in a "
+                        "browser (repeatable; default: programs, file:// and loopback pages only)")
+    g.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="also accept the Host name NAME (repeatable; default: loopback names and --host)")
+    add_log_argument(parser)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa viz", description=__doc__.split("\n\n")[0])
+    parser = make_parser("ilosa viz", __doc__)
     add_arguments(parser)
-    args = parser.parse_args(argv)
+    args = parser.parse_args(resolve_argv(argv))
     setup_logging(args.log_level)
     stop = threading.Event()
     stop_on_signals(stop)
@@ -288,23 +332,32 @@ def main(argv: list[str] | None = None) -> int:
         opts = session_options_from_args(args)
         if not 0 <= args.port <= 65535:
             raise IlosaError(f"--port {args.port} outside [0, 65535]")
+        gate = GateConfig(served_host=args.host, allow_origins=tuple(args.allow_origin),
+                          allow_hosts=tuple(args.allow_host))
     except IlosaError as exc:
         log.error("%s", exc)
-        return 2
-    with Node(NODE_NAME, opts, log) as node:
-        try:
-            viz = VizServer(node, args.host, args.port)
-        except RuntimeError as exc:  # the port is taken, say
-            log.error("cannot serve on %s:%s: %s", args.host, args.port, exc)
-            return 1
-        print(f"viz: ws://{args.host}:{viz.port}", flush=True)
-        log.info("viz up on ws://%s:%d (open it in Foxglove: Open connection > Foxglove WebSocket)",
-                 args.host, viz.port)
-        try:
-            viz.run(stop)
-        finally:
-            viz.close()
-    return 0
+        return EXIT_USAGE
+    try:
+        with Node(NODE_NAME, opts, log) as node:
+            try:
+                viz = VizServer(node, args.host, args.port, gate=gate)
+            except OSError as exc:  # the port is taken, say
+                log.error("cannot serve on %s:%s: %s; choose another --port", args.host, args.port,
+                          exc.strerror or exc)
+                return EXIT_USAGE
+            print(f"viz: ws://{args.host}:{viz.port}", flush=True)
+            log.info("viz up on ws://%s:%d (open it in Foxglove: Open connection > Foxglove WebSocket); "
+                     "web pages of other sites are refused (--allow-origin)", args.host, viz.port)
+            try:
+                viz.run(stop)
+            finally:
+                viz.close()
+    except IlosaError as exc:  # the session cannot open (a config, an endpoint)
+        log.error("%s", exc)
+        return EXIT_USAGE
+    except KeyboardInterrupt:  # a second Ctrl-C while stopping
+        return EXIT_OK
+    return EXIT_OK
 
 
 if __name__ == "__main__":

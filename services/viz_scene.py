@@ -474,6 +474,11 @@ class SceneBuilder:
         except Exception as exc:  # the file may be mid-replace or gone: keep what we have
             log.debug("model %s not loaded: %s", self.model_path, exc)
 
+    def republish_demos(self, ns: int) -> None:
+        """Publish the demonstrations again (for a client that subscribed after the last change)."""
+        if self.s.demos:
+            self._publish_demos(ns)
+
     def _publish_demos(self, ns: int) -> None:
         demos = [np.asarray(d) for d in self.s.demos]
         self._log(self.demos, to_scene_update([("demos", WORLD, demo_primitives(demos), False)], ns), ns)

@@ -31,8 +31,9 @@ def require_node() -> str:
 class FoxgloveClient:
     """One ``node client.js URL`` process: :meth:`send` a command, :meth:`wait` for an event (bounded)."""
 
-    def __init__(self, url: str) -> None:
-        self.proc = subprocess.Popen([require_node(), str(NODE_DIR / "client.js"), url], stdin=subprocess.PIPE,
+    def __init__(self, url: str, *options: str) -> None:
+        self.proc = subprocess.Popen([require_node(), str(NODE_DIR / "client.js"), url, *options],
+                                     stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
         self.events: queue.Queue = queue.Queue()
         self.seen: list[dict] = []

@@ -4,11 +4,14 @@
 // FoxgloveClient.ts at foxglove/ws-protocol 0cfdee7e, package 0.8.0), over the `ws` package, and decodes
 // protobuf channels with protobufjs from the FileDescriptorSet the server advertises, as the Foxglove app does.
 //
-// The SDK's server (foxglove-sdk rust/foxglove/src/websocket/handshake.rs, ca8a1ced) accepts only the
-// subprotocol "foxglove.sdk.v1", the same protocol as "foxglove.websocket.v1" under a new name; FoxgloveClient
-// leaves the choice of subprotocol to the WebSocket it is given (ws-protocol PR #916, in 0.7.5 and later).
+// The WebSocket is made as the package's own documentation shows it (typescript/ws-protocol/README.md and
+// the ws-protocol-examples' simple-client): new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL]), that is
+// "foxglove.websocket.v1". ilosa viz's gate (services/viz_gate.py) accepts it; the SDK's own server behind the
+// gate takes only "foxglove.sdk.v1", which the gate offers it in the client's place.
 //
-// usage: node client.js ws://127.0.0.1:PORT
+// usage: node client.js ws://127.0.0.1:PORT [--origin ORIGIN] [--host HOST] [--subprotocol NAME]
+//   --origin / --host: the Origin and Host headers a browser page would send (tests of the gate);
+//   --subprotocol: offer NAME instead of the default.
 // stdin: one JSON command a line:
 //   {"op": "subscribe", "topics": [...], "max": N}     decoded messages of those topics, at most N each
 //   {"op": "call", "service": NAME, "request": {...}}  a service call (json encoding)
@@ -28,8 +31,19 @@ const readline = require("readline");
 
 const url = process.argv[2];
 const emit = (obj) => process.stdout.write(JSON.stringify(obj) + "\n");
+const option = (name) => {
+  const i = process.argv.indexOf(name);
+  return i > 2 && i + 1 < process.argv.length ? process.argv[i + 1] : undefined;
+};
+const wsOptions = {};
+if (option("--origin") !== undefined) wsOptions.origin = option("--origin");
+if (option("--host") !== undefined) wsOptions.headers = { Host: option("--host") };
 
-const ws = new WebSocket(url, ["foxglove.sdk.v1", FoxgloveClient.SUPPORTED_SUBPROTOCOL]);
+const ws = new WebSocket(url, [option("--subprotocol") || FoxgloveClient.SUPPORTED_SUBPROTOCOL], wsOptions);
+ws.on("unexpected-response", (_req, res) => {
+  emit({ ev: "refused", status: res.statusCode });
+  process.exit(0);
+});
 const client = new FoxgloveClient({ ws });
 const channels = new Map(); // id -> channel
 const byTopic = new Map(); // topic -> channel
