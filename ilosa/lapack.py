@@ -6,8 +6,12 @@ leading (n, n) block is used. scipy's f2py wrappers (``cho_solve``, ``solve_tria
 call, O(n²) each time. The functions here call the very routines those wrappers call
 (``dpotrf``; ``dtrsm``, which ``dtrtrs`` and ``dpotrs`` use for the solves) through the function
 pointers scipy exports in ``scipy.linalg.cython_lapack`` / ``cython_blas``, passing the buffer's
-leading dimension ``lda = cap``. OpenBLAS packs A into its own panels, so the results are the
-same bits as scipy's wrappers give on a contiguous copy (tested in tests/ilosa/test_lapack.py).
+leading dimension ``lda = cap``. For ``cap = n`` these are scipy's own calls, so the bits are
+scipy's. For ``cap > n`` the results agree with scipy's to round-off, and on some OpenBLAS kernels
+(Haswell, SkylakeX) bit for bit, since they pack A into their own panels; others (Sandybridge) change the
+last bits with the leading dimension (tests/ilosa/test_lapack.py). Nothing here relies on it: a model
+file's reader repeats its writer's buffer history (one fit, then the appends in order), so the same
+calls see the same leading dimensions.
 
 OpenBLAS's threaded dpotrf sums in an order that depends on its thread count (measured: the factor of
 250 points differs in its last bits between 1 and 2 threads), so :func:`blas_threads` and

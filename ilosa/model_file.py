@@ -17,8 +17,10 @@ What is not stored, and why a restart is still bit-identical. The Cholesky facto
 low-rank variance cache depend on X and the kernel only, never on the targets. The writer built
 them by one ``fit`` of X[:n_fit] (LAPACK dpotrf) followed by one block update per appended point
 X[n_fit:], in order; the reader does exactly the same computations on the same inputs, so it gets
-the same bits. OpenBLAS is deterministic for a given input and thread count, and its dpotrf/dtrsm
-pack their operands, so the buffer's leading dimension does not matter; but its threaded dpotrf
+the same bits. OpenBLAS is deterministic for a given kernel, input, leading dimension and thread
+count; the buffer grows by the same doublings in the reader (``fit`` sizes it from n_fit), so every call
+sees the leading dimension the writer's did (some kernels, e.g. Sandybridge, change the last bits with
+it). Across machines (another kernel) only rounding-level agreement holds. OpenBLAS's threaded dpotrf
 sums in a thread-count-dependent order, so the header records the writer's OpenBLAS thread counts
 (``blas_threads``, :func:`ilosa.lapack.blas_threads`) and the reader rebuilds under the same ones
 (tested with a writer on 1 thread and a reader on the default). A factorisation of

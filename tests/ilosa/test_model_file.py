@@ -279,11 +279,20 @@ np.savez({out!r}, Q=Q, attractor=b.attractor, stiffness=b.stiffness, variance=b.
 
 def test_a_file_written_with_other_blas_threads_reads_back_bit_identical(tmp_path):
     """The writer runs OpenBLAS on one thread, this process on its default: the rebuild repeats the writer's
-    thread count, so the loaded policy answers bit for bit what the writer's did."""
+    thread count, so the loaded policy answers bit for bit what the writer's did, when it answers on the
+    writer's thread count too.
+
+    Bit-identity is asserted only where it is guaranteed: the same kernel running the same calls on the same
+    thread count. A batch query on this process's default thread count may split its products differently
+    (measured: 4 of 195 attractor elements differ by 1 ulp under OpenBLAS's Haswell kernel on 2 threads), so
+    that one is held to round-off, not to the bit.
+    """
     import os
     import subprocess
     import sys
     from pathlib import Path
+
+    from ilosa.lapack import blas_threads, using_blas_threads
 
     root = str(Path(__file__).resolve().parents[2])
     path, out = tmp_path / "w.npz", tmp_path / "answers.npz"
@@ -292,6 +301,10 @@ def test_a_file_written_with_other_blas_threads_reads_back_bit_identical(tmp_pat
                    check=True, timeout=300)
     q = Policy.load(path)
     with np.load(out) as ref:
-        b = q.query_batch(ref["Q"])
+        with using_blas_threads({name: 1 for name in blas_threads()}):
+            same = q.query_batch(ref["Q"])
+        default = q.query_batch(ref["Q"])
         for name in ("attractor", "stiffness", "variance"):
-            np.testing.assert_array_equal(getattr(b, name), ref[name], err_msg=name)
+            np.testing.assert_array_equal(getattr(same, name), ref[name], err_msg=name)
+            scale = np.abs(ref[name]).max()
+            np.testing.assert_allclose(getattr(default, name), ref[name], rtol=0, atol=1e-12 * scale, err_msg=name)
