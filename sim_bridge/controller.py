@@ -30,6 +30,18 @@ stiffness (kinesthetic mode) gives ``w^2 = 0`` computed as round-off (~1e-13 of
 bit of every input, so a rearranged but equivalent formula (e.g. one ``dsygv``
 for the whole generalised problem, 2x faster) moves recorded trajectories by
 ~1e-8 and the experiments' metrics beyond 1e-9. Speed-ups here keep the bits.
+
+A singular or near-singular task inertia is refused by a conditioning test this module owns, not by
+LAPACK's luck: for an exactly singular ``J M^-1 J^T`` dpotrf may fail or may succeed on a pivot that
+rounding left positive, depending on the BLAS kernel. After the factorisation, with ``c_ii`` the diagonal
+of ``C``, the law requires
+
+    min_i c_ii >= MIN_PIVOT_RATIO * max_i c_ii,     MIN_PIVOT_RATIO = 1e-6,
+
+i.e. it refuses any ``Lambda^-1`` whose condition number is at least ``(1 / MIN_PIVOT_RATIO)^2 = 1e12``
+(``cond(A) >= (max c_ii / min c_ii)^2`` for a Cholesky factor). An exactly singular matrix leaves a pivot of
+round-off size, a ratio of about ``sqrt(n eps) ~ 4e-8``, well under the bound on any kernel; the Panda in
+every task scene stays at 0.09-0.14 (measured over the unplug, box, whiteboard and insert sessions).
 """
 
 from __future__ import annotations
@@ -40,6 +52,10 @@ from scipy.linalg import lapack
 from ilosa.errors import NumericalError
 
 _dpotrf, _dtrtri, _dsyev = lapack.dpotrf, lapack.dtrtri, lapack.dsyev
+
+MIN_PIVOT_RATIO = 1e-6
+"""Smallest accepted ratio of the smallest to the largest diagonal entry of the Cholesky factor of
+``J M^-1 J^T`` (module docstring): below it the task inertia is refused as singular."""
 
 
 class CartesianImpedance:
@@ -125,6 +141,12 @@ class CartesianImpedance:
         if info != 0:
             raise NumericalError(
                 f"J M^-1 J^T is not positive definite (dpotrf info {info}): the arm is at a singularity")
+        pivots = c.diagonal()
+        lo, hi = pivots.min(), pivots.max()
+        if not lo >= MIN_PIVOT_RATIO * hi:
+            raise NumericalError(
+                f"J M^-1 J^T is ill-conditioned: Cholesky pivot ratio {lo / hi:.3g} is under {MIN_PIVOT_RATIO:g} "
+                f"(condition number over 1e12): the arm is at a singularity")
         cinv, _ = _dtrtri(c, lower=1)
         w2, vecs, info = _dsyev(np.dot(np.multiply(c.T, k6, out=ctk), c, out=s_buf))
         if info != 0:
