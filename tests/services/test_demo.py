@@ -1,6 +1,9 @@
 """``ilosa demo`` in lockstep, as CI runs it: four processes, the plug out, the goal within 3 cm, repeatable."""
 
 import json
+import math
+import os
+import platform
 import subprocess
 import sys
 
@@ -13,9 +16,9 @@ DETERMINISTIC = ("goal_error_m", "data_efficiency", "feedback_time_s", "demo_tim
                  "rounds", "feedback_inputs", "appended", "feedback_messages", "round_details")
 
 
-def run_demo(out, seed=0):
+def run_demo(out, seed=0, env=None):
     proc = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--out", str(out), "--seed", str(seed)],
-                          capture_output=True, text=True, timeout=900)
+                          capture_output=True, text=True, timeout=900, env=env)
     assert (out / "metrics.json").exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
     return proc, json.loads((out / "metrics.json").read_text()), out
 
@@ -55,3 +58,46 @@ def test_same_seed_same_metrics(first, tmp_path):
     _, m2, _ = run_demo(tmp_path / "demo2")
     for key in DETERMINISTIC:
         assert m1[key] == m2[key], key
+
+
+def _close(a, b, rtol, path="metrics"):
+    """Assert two metric values equal: numbers within ``rtol`` (relative) or one unit of their sixth significant
+    digit, whichever is larger; the rest exactly."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _close(a[k], b[k], rtol, f"{path}.{k}")
+    elif isinstance(a, list) and isinstance(b, list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _close(x, y, rtol, f"{path}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        # metrics.json keeps six significant digits, so a difference of 1e-8 can flip the last one
+        big = max(abs(a), abs(b))
+        last_digit = 10.0 ** (math.floor(math.log10(big)) - 5) if big > 0 else 0.0
+        assert abs(a - b) <= max(rtol * big, 1.000001 * last_digit, 1e-12), f"{path}: {a!r} != {b!r}"
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+def _openblas_kernel():
+    from threadpoolctl import threadpool_info
+
+    return next((i.get("architecture") or "" for i in threadpool_info() if i["internal_api"] == "openblas"), "")
+
+
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="OpenBLAS x86-64 kernel names")
+def test_another_blas_kernel_gives_the_same_metrics(first, tmp_path):
+    """The README's promise across machines: another BLAS kernel (another CPU) gives the demo's metrics to 1e-6.
+
+    The demo runs once more with OpenBLAS forced to another of its x86-64 kernels (Haswell, or Sandybridge where
+    this process already runs Haswell). Counts and verdicts are equal; real numbers agree to 1e-6 relative, or to
+    the last of the six digits metrics.json keeps (measured: goal_error_seen 0.00506234 against 0.00506233).
+    Bit-identity is promised only on one machine (same kernel, same calls), so it is not asserted here.
+    """
+    _, m1, _ = first
+    other = "Sandybridge" if _openblas_kernel() == "Haswell" else "Haswell"
+    proc, m2, _ = run_demo(tmp_path / "demo_other_kernel", env=dict(os.environ, OPENBLAS_CORETYPE=other))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for key in DETERMINISTIC:
+        _close(m1[key], m2[key], 1e-6, key)
