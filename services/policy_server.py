@@ -19,8 +19,10 @@ arrives (the control thread wakes on it; the command is published at once, expre
 and at Zenoh's real-time priority), at most ``--rate`` states a second in the long
 run (:class:`services.runtime.RateLimit`: a faster stream is thinned, the newest
 state answered); a state older than ``state_timeout_s`` when the thread gets to it
-is not answered. A tick whose command leaves more than one period after its state
-arrived is an overrun. Under ``lockstep`` every state ``k`` is answered by
+is not answered: its feedback is dropped (counted, ``feedback_dropped_stale``), its
+buttons wait for the next fresh state and are applied then (when more than
+``MAX_BUTTONS_PER_TICK`` wait, one more is counted, ``buttons_dropped``, and logged).
+A tick whose command leaves more than one period after its state arrived is an overrun. Under ``lockstep`` every state ``k`` is answered by
 exactly one command with ``state_seq = k``, after the teacher's feedback for
 ``k`` (when a teacher takes part) has been applied, so that a seed fixes every
 number. With a teacher, ``--lockstep-answer parallel`` (the default) answers state
@@ -230,8 +232,12 @@ class PolicyServer:
                 return
             if len(self._rt_buttons) < MAX_BUTTONS_PER_TICK:
                 self._rt_buttons.append(msg)
-            else:
-                self.buttons_dropped += 1
+                return
+            self.buttons_dropped += 1
+            n = self.buttons_dropped
+        if n <= 10 or n % 100 == 0:  # never silent; a flood does not flood the log
+            log.warning("button %r from %s dropped: %d already wait for the next fresh state (buttons_dropped %d)",
+                        msg["event"], msg["source"], MAX_BUTTONS_PER_TICK, n)
 
     def _newest_rt(self) -> tuple[dict | None, float, int]:
         """The newest state, when it came (monotonic [s]) and how many states have arrived so far."""
@@ -239,13 +245,16 @@ class PolicyServer:
             state, at = self._rt_state if self._rt_state is not None else (None, -math.inf)
             return state, at, self._rt_arrived
 
-    def _take_inputs_rt(self) -> tuple[list[dict], list[dict]]:
-        """This tick's feedback and buttons (bounded in number), taken out of their slots."""
+    def _take_inputs_rt(self, buttons: bool = True) -> tuple[list[dict], list[dict]]:
+        """This tick's feedback and (unless ``buttons`` is False: they wait for a fresh state) buttons,
+        bounded in number, taken out of their slots."""
         with self._slot:
             feedback = [{"translation": np.clip(inc, -1.0, 1.0)} for inc in self._rt_feedback]
             self._rt_feedback = []
-            buttons, self._rt_buttons = self._rt_buttons, []
-        return feedback, buttons
+            taken: list[dict] = []
+            if buttons:
+                taken, self._rt_buttons = self._rt_buttons, []
+        return feedback, taken
 
     def _in_background(self, job: Callable[[], Any], done: Callable[[Any], None],
                        failed: Callable[[BaseException], None]) -> None:
@@ -695,11 +704,11 @@ class PolicyServer:
                 continue
             latest = state
             age = time.monotonic() - at
-            if age > self.cfg.state_timeout_s:  # nothing fresh to answer: no command, corrections dropped
-                if arrived != answered or not woke:  # once per stale state, then once a period
+            if age > self.cfg.state_timeout_s:  # nothing fresh to answer: no command, corrections dropped;
+                if arrived != answered or not woke:  # buttons wait for the next fresh state (a goal is never lost)
                     answered = arrived
                     self.states_stale += 1
-                    feedback, _buttons = self._take_inputs_rt()
+                    feedback, _ = self._take_inputs_rt(buttons=False)
                     self.feedback_dropped += sum(1 for f in feedback if any(v != 0.0 for v in f["translation"]))
                 continue
             if arrived == answered:
