@@ -6,7 +6,8 @@ them running until Ctrl-C, or until one of them dies (then all are stopped).
 It prints which service listens where: connect a SpaceNavigator with
 ``ilosa teleop --device hidraw --connect <an endpoint>`` on the same machine.
 ``--port-base 7447`` puts the services on fixed ports 7447, 7448, ... in the
-order of ``--services`` (the supervisor's own session last).
+order of ``--services`` (the supervisor's own session last), and viz's Foxglove
+WebSocket on the port after that (without it: 8765).
 
 ``ilosa up --robots N [--routers 2]`` runs a fleet instead: N simulated plants, each with its own policy
 server executing (``--load`` for every robot, else a synthetic demonstration each), under ``ilosa/r00/``,
@@ -43,7 +44,18 @@ def _plant_args(args: argparse.Namespace) -> list[str]:
         (["--viewer"] if getattr(args, "viewer", False) else [])
 
 
+#: the Foxglove WebSocket port of ``viz`` without --port-base (with it: the port after the supervisor's)
+VIZ_PORT = 8765
+
+
+def viz_port(names: list[str], args: argparse.Namespace) -> int:
+    """The WebSocket port of ``viz``: :data:`VIZ_PORT`, or with ``--port-base`` the next after the supervisor's."""
+    return VIZ_PORT if args.port_base is None else args.port_base + len(names) + 1
+
+
 def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
+    if not names:
+        raise ConfigError(f"--services {args.services!r} names no service; give some of {', '.join(KNOWN)}")
     out = Path(args.out)
     table = {
         "plant": ServiceSpec("plant", "services.plant_service", _plant_args(args)),
@@ -53,7 +65,7 @@ def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
         "logger": ServiceSpec("logger", "services.logger", ["--out", str(out / "session.mcap")]),
         "teacher": ServiceSpec("teacher", "services.teacher_service",
                                ["--task", args.task, "--clock", args.clock], oneshot=True),
-        "viz": ServiceSpec("viz", "services.viz", ["--port", "8765"]),  # Foxglove: ws://127.0.0.1:8765
+        "viz": ServiceSpec("viz", "services.viz", ["--port", str(viz_port(names, args))]),  # Foxglove
     }
     bad = [n for n in names if n not in table]
     if bad:
@@ -104,9 +116,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = make_parser("ilosa up", __doc__)
-    add_arguments(parser)
-    args = parser.parse_args(resolve_argv(argv))
+    try:
+        parser = make_parser("ilosa up", __doc__)
+        add_arguments(parser)  # imports MuJoCo: a Ctrl-C here is not a traceback
+        args = parser.parse_args(resolve_argv(argv))
+    except KeyboardInterrupt:
+        log.error("interrupted")
+        return EXIT_OK
     setup_logging(args.log_level)
     stop = stop_on_signals()
 
@@ -115,6 +131,9 @@ def main(argv: list[str] | None = None) -> int:
             return run_fleet(args, stop)
         specs = specs_for([n for n in args.services.split(",") if n], args)
         check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
+        if any(s.name == "viz" for s in specs):
+            check_port_free(args.host if args.host not in ("0.0.0.0", "::") else "127.0.0.1",
+                            viz_port([s.name for s in specs], args), "viz's Foxglove WebSocket")
         out = output_folder(args.out)
         launcher = Launcher(specs, robot=args.robot, log_dir=out / "logs", host=args.host,
                             port_base=args.port_base, config_file=args.zenoh_config)
@@ -130,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
                 lines.append(f"  recording  {out / 'session.mcap'}")
             if "policy" in args.services.split(","):
                 lines.append(f"  model      {out / 'model.npz'} (saved on request and at shutdown)")
+            if "viz" in args.services.split(","):
+                lines.append(f"  foxglove   ws://127.0.0.1:{viz_port([s.name for s in specs], args)} "
+                             "(in Foxglove: Open connection > Foxglove WebSocket)")
             log.info("up (robot %s); Ctrl-C stops everything:\n%s\n  connect another program with --connect %s",
                      args.robot, "\n".join(lines), launcher.endpoint_of(specs[0].name))
             return supervise(launcher, stop)
@@ -140,6 +162,20 @@ def main(argv: list[str] | None = None) -> int:
             launcher.stop()
 
     return guarded(log, body)
+
+
+def check_port_free(host: str, port: int, what: str) -> None:
+    """ConfigError unless ``port`` can be bound on ``host`` now (checked before anything starts)."""
+    import socket
+
+    if not 1 <= port <= 65535:
+        raise ConfigError(f"{what} port {port} outside [1, 65535]; choose another --port-base")
+    with socket.socket() as probe:
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise ConfigError(f"{what} port {port} on {host} is not free ({exc.strerror}); "
+                              "choose another --port-base") from None
 
 
 def supervise(launcher: Launcher, stop) -> int:

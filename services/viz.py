@@ -8,7 +8,8 @@ no lockstep clock and its queue drops, and counts, what it cannot keep up with) 
 - every key as a JSON channel (the Plot and Raw Messages panels), and the 3D scene of
   :mod:`services.viz_scene` (the same channels the logger records);
 - **services** ``record``, ``train``, ``execute``, ``stop``, ``goal``, ``save``, forwarded to
-  ``policy/ctl/<verb>`` (``save`` writes the policy's own ``--model`` file: a client names no path). Request
+  ``policy/ctl/<verb>`` (``save`` writes the policy's own ``--model`` file: a client names no path), and
+  ``reset_scene``, forwarded to the simulated plant's ``sim/ctl/reset`` (arm and scene back at the start). Request
   and response are JSON; the response is the policy's reply map;
 - **parameters**: the policy's status (``policy.mode``, ``policy.n_points``, ...), its hyperparameters and
   the configuration stored in the model it saved (``policy.config.*``), and this server's counters
@@ -57,7 +58,8 @@ from .viz_scene import SceneBuilder, load_policy
 log = logging.getLogger("ilosa.viz")
 
 NODE_NAME = "viz"
-SERVICES = ("record", "train", "execute", "stop", "goal", "save")  # each is ``policy/ctl/<verb>``
+SERVICES = ("record", "train", "execute", "stop", "goal", "save", "reset_scene")  # policy/ctl/<verb>, but:
+SIM_SERVICES = {"reset_scene": "reset"}  # service -> sim/ctl/<verb> (the simulated plant's scene)
 TWIST_SCHEMAS = ("geometry_msgs/Twist", "geometry_msgs/msg/Twist")
 QUEUE_MAX = 20_000
 EXECUTION_FIELDS = Policy.EXECUTION_FIELDS  # the settings a learned policy can change without retraining
@@ -198,7 +200,8 @@ class VizServer:
 
     def call(self, verb: str) -> dict[str, Any]:
         """Do what service ``verb`` does; returns the reply map."""
-        return self.node.request(self.keys.policy_ctl(verb), {}, timeout=CTL_TIMEOUT_S)
+        key = self.keys.sim_ctl(SIM_SERVICES[verb]) if verb in SIM_SERVICES else self.keys.policy_ctl(verb)
+        return self.node.request(key, {}, timeout=CTL_TIMEOUT_S)
 
     # -- parameters --------------------------------------------------------------------------------------
     def parameters(self) -> list[Parameter]:

@@ -2,8 +2,8 @@
 
 A 3D panel (the scene of :mod:`services.viz_scene`, seen from the front-left, following ``world``), plots of the
 normalised variance, the commanded stiffness and the feedback, the event log, the Service Call panels for a
-teaching session and a Teleop panel publishing ``geometry_msgs/Twist`` on ``/cmd_vel`` (``ilosa viz`` maps it
-to ``teleop/feedback``). ``python -m services.viz_layout [--robot R] > deploy/foxglove-layout.json`` writes it
+teaching session and two Teleop panels publishing ``geometry_msgs/Twist`` on ``/cmd_vel`` (``ilosa viz`` maps it
+to ``teleop/feedback``): up/down is ±x in the first and ±z in the second, left/right ±y in both. ``python -m services.viz_layout [--robot R] > deploy/foxglove-layout.json`` writes it
 (``foxglove-sdk`` 0.30.3, ``python/foxglove-sdk/python/foxglove/layouts/__init__.py`` at
 foxglove/foxglove-sdk ca8a1ced); a test keeps the shipped file equal to this.
 """
@@ -45,12 +45,18 @@ def layout(robot: str = "panda") -> fl.Layout:
     services = fl.SplitContainer(direction="column", items=[
         fl.SplitItem(content=fl.ServiceCallPanel(title=verb, config=fl.ServiceCallConfig(
             service_name=verb, request_payload="{}", button_text=verb))) for verb in SERVICES])
-    teleop = fl.TeleopPanel(title="teleop", config=fl.TeleopConfig(
-        topic="/cmd_vel", publish_rate=20.0,
-        up_button=fl.TeleopButton(field="linear-x", value=1.0),
-        down_button=fl.TeleopButton(field="linear-x", value=-1.0),
-        left_button=fl.TeleopButton(field="linear-y", value=1.0),
-        right_button=fl.TeleopButton(field="linear-y", value=-1.0)))
+    def teleop_panel(title: str, up_down: str) -> fl.TeleopPanel:
+        return fl.TeleopPanel(title=title, config=fl.TeleopConfig(
+            topic="/cmd_vel", publish_rate=20.0,
+            up_button=fl.TeleopButton(field=up_down, value=1.0),
+            down_button=fl.TeleopButton(field=up_down, value=-1.0),
+            left_button=fl.TeleopButton(field="linear-y", value=1.0),
+            right_button=fl.TeleopButton(field="linear-y", value=-1.0)))
+
+    # the panel has four arrows: one panel for x (up/down) and y, one for z (the unplug task's pull) and y
+    teleop = fl.SplitContainer(direction="column", items=[
+        fl.SplitItem(content=teleop_panel("teleop x / y", "linear-x")),
+        fl.SplitItem(content=teleop_panel("teleop z / y", "linear-z"))])
     log = fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render="/viz/log"))
     return fl.Layout(content=fl.SplitContainer(direction="row", items=[
         fl.SplitItem(proportion=3, content=fl.SplitContainer(direction="column", items=[

@@ -459,6 +459,8 @@ class SceneBuilder:
             if isinstance(path, str) and path:
                 self.model_path = path
                 self._journal_applied = 0
+                if name == "model_loaded":  # its demonstrations are in the file beside it, not in this session
+                    self._load_demos(path, ns)
             s.field_dirty = True
             self._refresh_policy()
             if s.policy is not None and s.tcp is not None:
@@ -473,6 +475,20 @@ class SceneBuilder:
             self.s.policy, self._journal_applied = self.loader(self.model_path, self.s.policy, self._journal_applied)
         except Exception as exc:  # the file may be mid-replace or gone: keep what we have
             log.debug("model %s not loaded: %s", self.model_path, exc)
+
+    def _load_demos(self, model_path: str, ns: int) -> None:
+        """Show the demonstrations kept beside a loaded model (``<model>.demos.npz``), when there are any."""
+        from .demos import demos_path_for, load_demos
+
+        path = demos_path_for(model_path)
+        if not path.is_file():
+            return
+        try:
+            self.s.demos = [list(np.asarray(d.x, float)) for d in load_demos(path).demos]
+        except Exception as exc:  # a file we cannot read must not stop the scene
+            log.debug("demonstrations %s not shown: %s", path, exc)
+            return
+        self._publish_demos(ns)
 
     def republish_demos(self, ns: int) -> None:
         """Publish the demonstrations again (for a client that subscribed after the last change)."""

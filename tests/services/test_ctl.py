@@ -136,6 +136,25 @@ def test_a_whole_session_by_ctl_then_offline_training(up, tmp_path):
         assert "explode" in r.stderr and "record" in r.stderr
         r = ilosa("ctl", "record", "--bogus")
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+        # configure sets an execution-only setting; what would need retraining is refused by the server
+        code, reply, _ = ctl(ep, "configure", "theta=0.5")
+        assert code == 0 and reply["ok"] and reply["config"]["theta"] == 0.5, reply
+        code, reply, _ = ctl(ep, "configure")
+        assert code == 0 and reply["config"]["theta"] == 0.5
+        code, reply, _ = ctl(ep, "configure", "k_max=1")
+        assert code == 1 and reply["ok"] is False and "k_max" in reply["error"]
+        for bad in (["configure", "theta"], ["configure", "theta=fast"], ["configure", "theta=nan"],
+                    ["reset", "--scene", "x"], ["goal", "--scene"], ["execute", "--timeout", "0.001"]):
+            r = ilosa("ctl", *bad, "--connect", ep)
+            assert r.returncode == 2 and r.stdout == "" and len(r.stderr.strip().splitlines()) == 1, (bad, r.stderr)
+        assert node.request(node.keys.policy_ctl("status"))["mode"] == "trained"  # --timeout 0.001 sent nothing
+
+        # the scene back to its start: the arm where the first state had it
+        code, reply, _ = ctl(ep, "reset", "--scene")
+        assert code == 0 and reply == {"ok": True}, reply
+        _, back = states.wait_for(lambda k, m: np.linalg.norm(np.asarray(m["tcp_pos"]) - x0) < 0.005,
+                                  timeout=30, start=len(states.snapshot()))
         reply = node.request(node.keys.policy_ctl("status"))
         assert reply["mode"] == "trained" and reply["n_points"] > 0
         all_states = states.snapshot()

@@ -85,3 +85,41 @@ def test_up_on_a_port_in_use_is_one_line(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
     assert f"port {port}" in lines[0] and "--port-base" in lines[0]
+
+
+def test_up_prints_the_foxglove_address_on_the_port_after_the_base(tmp_path):
+    """With ``--port-base`` viz's WebSocket is the port after the supervisor's; the official client connects there."""
+    from .foxglove_client import connect, require_node
+
+    require_node()
+    base = _port_run(4)  # logger, viz (Zenoh), the supervisor, viz's WebSocket
+    err = tmp_path / "up.err"
+    with open(err, "w") as stream:
+        proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--services", "logger,viz",
+                                 "--port-base", str(base), "--out", str(tmp_path / "up")], cwd=ROOT, env=ENV,
+                                stdout=subprocess.DEVNULL, stderr=stream, start_new_session=True)
+    client = None
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and "connect another program" not in err.read_text():
+            assert proc.poll() is None, err.read_text()
+            time.sleep(0.1)
+        assert f"foxglove   ws://127.0.0.1:{base + 3} " in err.read_text(), err.read_text()
+        client = connect(f"ws://127.0.0.1:{base + 3}")
+        assert client.wait(lambda e: e["ev"] == "serverInfo")["name"] == "ilosa panda"
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if client is not None:
+            client.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+
+
+def test_up_with_no_service_is_one_line(tmp_path):
+    for services in ("", ","):
+        r = subprocess.run([sys.executable, "-m", "services.cli", "up", "--services", services, "--out",
+                            str(tmp_path)], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and "names no service" in lines[0], r.stderr

@@ -53,7 +53,7 @@ def test_services_drive_a_session_and_teleop_reaches_the_policy(tmp_path):
             wait_alive(node, ["plant", "policy", "viz"], timeout=120)
             client = FoxgloveClient(f"ws://127.0.0.1:{port}")
             services = client.wait(lambda e: e["ev"] == "services")["services"]
-            assert {"record", "train", "execute", "stop", "goal", "save"} <= set(services)
+            assert {"record", "train", "execute", "stop", "goal", "save", "reset_scene"} <= set(services)
 
             _, s0 = states.wait_for(lambda k, m: True, timeout=30)
             start = np.asarray(s0["tcp_pos"])
@@ -65,7 +65,17 @@ def test_services_drive_a_session_and_teleop_reaches_the_policy(tmp_path):
             if not reply["ok"]:  # on a loaded machine training can outlast the policy's 30 s reply window
                 assert "not handled within" in reply["error"], reply
                 status.wait_for(lambda k, m: m["mode"] == "trained", timeout=300, start=0)
-            assert node.request(node.keys.sim_ctl("reset"), timeout=30)["ok"]
+            # a client that connects now (after the recording) gets the demonstration when it subscribes
+            late = FoxgloveClient(f"ws://127.0.0.1:{port}")
+            try:
+                late.wait(lambda e: e["ev"] == "advertise", timeout=60)
+                late.send(op="subscribe", topics=["/viz/demos"], max=1)
+                demos = late.collect("/viz/demos", 1, timeout=60)[0]
+            finally:
+                late.close()
+            points = demos["entities"][0]["lines"][0]["points"]
+            assert len(points) > 5 and abs(points[0]["x"] - start[0]) < 0.01
+            assert client.call("reset_scene")["ok"]  # the plant's sim/ctl/reset, from Foxglove
             n = len(states.snapshot())
             _, back = states.wait_for(lambda k, m: np.linalg.norm(np.asarray(m["tcp_pos"]) - start) < 0.01,
                                       timeout=30, start=n)

@@ -8,6 +8,7 @@ FileDescriptorSet embedded in the file) for what the Foxglove channels carry.
 from __future__ import annotations
 
 import json
+import re
 
 import mujoco
 import numpy as np
@@ -164,6 +165,8 @@ def test_shipped_layout_is_the_generated_one():
     text = json.dumps(doc)
     for topic in ("/viz/robot", "/viz/command", "/viz/demos", "/viz/field", "/viz/log"):
         assert topic in text
+    fields = set(re.findall(r'"field": "(linear-[xyz])"', text))
+    assert fields == {"linear-x", "linear-y", "linear-z"}  # z is the unplug task's axis
 
 
 def test_arrow_and_capsule_orientations_are_rotations_onto_the_vector():
@@ -180,3 +183,27 @@ def test_arrow_and_capsule_orientations_are_rotations_onto_the_vector():
             assert (p1, c1) == (p2, c2)
             np.testing.assert_allclose(tr, pose[:3, 3], atol=1e-12)
             np.testing.assert_allclose(quat_to_mat(quat), pose[:3, :3], atol=1e-12)
+
+
+def test_a_loaded_model_shows_the_demonstrations_kept_beside_it(tmp_path):
+    """``model_loaded``: the demonstrations come from ``<model>.demos.npz`` (a live client gets them on subscribe)."""
+    import foxglove
+
+    from ilosa import PolicyConfig
+    from services.demos import Demonstration, demos_path_for, save_demos
+    from services.viz_scene import SceneBuilder
+
+    x = np.linspace([0.4, 0.0, 0.3], [0.5, 0.1, 0.3], 12)
+    save_demos(demos_path_for(tmp_path / "m.npz"), [Demonstration(t=np.arange(12) * 0.1, x=x, q=np.zeros((12, 7)))],
+               PolicyConfig(), 0)
+    builder = SceneBuilder(foxglove.Context(), None)
+    published = builder.published
+    builder.feed("ilosa/panda/events/policy", "event",
+                 {"t": 0.0, "source": "policy", "name": "model_loaded", "detail": {"path": str(tmp_path / "m.npz")}},
+                 1)
+    assert len(builder.s.demos) == 1
+    np.testing.assert_array_equal(np.asarray(builder.s.demos[0]), x)
+    assert builder.published > published
+    before = builder.published
+    builder.republish_demos(2)
+    assert builder.published == before + 1
