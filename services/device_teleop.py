@@ -35,7 +35,7 @@ import numpy as np
 from ilosa.errors import ConfigError, IlosaError
 from teleop.backend import Buttons, Connected, Event, Lost, Motion
 from teleop.device import DEFAULT_RETRY_S, Device, make_backend, parse_device_spec
-from teleop.keyboard import DEFAULT_HOLD_S
+from teleop.keyboard import DEFAULT_HOLD_S, KEYBOARD_SCALE, check_terminal
 from teleop.mapping import (MappingConfig, Mapped, button_events, format_axis_map, map_axes, parse_axis_map,
                             parse_button_role)
 
@@ -206,8 +206,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="raw device count of a full deflection (default: %(default)s)")
     g.add_argument("--dead-band", type=float, default=d.dead_band, metavar="FRACTION",
                    help="dead band on the axis normalised to [-1, 1] (default: %(default)s)")
-    g.add_argument("--scale", type=float, default=d.translation_scale, metavar="M",
-                   help="attractor increment at full deflection [m] (default: %(default)s)")
+    g.add_argument("--scale", type=float, default=None, metavar="M",
+                   help=f"attractor increment at full deflection [m], that is per feedback message (default: "
+                        f"{d.translation_scale:g}; {KEYBOARD_SCALE:g} for the keyboard, which has no half deflection)")
     g.add_argument("--rotation-scale", type=float, default=d.rotation_scale, metavar="RAD",
                    help="rotation at full deflection [rad] (default: %(default)s)")
     g.add_argument("--axis-map", default=format_axis_map(d.axis_map, d.axis_signs), metavar="SPEC",
@@ -227,8 +228,12 @@ def mapping_from_args(args: argparse.Namespace) -> MappingConfig:
     """The MappingConfig the command line asks for (ConfigError on a bad value)."""
     axis_map, axis_signs = parse_axis_map(args.axis_map)
     roles = tuple(parse_button_role(b) for b in args.button) if args.button else MappingConfig().button_roles
+    scale = args.scale
+    if scale is None:
+        scale = KEYBOARD_SCALE if str(getattr(args, "device", "")).startswith("keyboard") \
+            else MappingConfig().translation_scale
     return MappingConfig(axis_map=axis_map, axis_signs=axis_signs, full_scale=args.full_scale,
-                         dead_band=args.dead_band, translation_scale=args.scale,
+                         dead_band=args.dead_band, translation_scale=scale,
                          rotation_scale=args.rotation_scale, button_roles=roles, rate_hz=args.rate)
 
 
@@ -238,7 +243,10 @@ def prepare(args: argparse.Namespace, stop: threading.Event) -> Plan | int:
         raise ConfigError(f"--status-period={args.status_period} must be > 0")
     if args.count < 0:
         raise ConfigError(f"--count={args.count} must be >= 0")
-    backend = make_backend(parse_device_spec(args.device), args.sysfs_root, args.dev_root, cfg, args.key_hold)
+    spec = parse_device_spec(args.device)
+    if spec.kind == "keyboard":
+        check_terminal(spec.path)
+    backend = make_backend(spec, args.sysfs_root, args.dev_root, cfg, args.key_hold)
     device = Device(backend, retry_s=args.retry, wait=stop.wait)
     if args.echo:
         try:

@@ -8,11 +8,15 @@ Keys, in the robot base frame (standing behind the robot, looking along its +x):
     space              button 0  (goal, by the default roles)
     Enter              button 1  (toggle: record -> train -> execute -> stop)
 
-A key press is a full deflection of that axis, so with the default mapping each feedback message
-carries the configured increment (``MappingConfig.translation_scale``, 0.04 m) on it. A terminal
-reports presses, not releases: the deflection lasts until no press of that key has come for
-``hold_s`` seconds (a held key repeats at the terminal's autorepeat rate, so it stays deflected
-after the first autorepeat delay). A button key is a press and a release at once.
+A key press is a full deflection of that axis, so each feedback message carries the configured
+increment (``MappingConfig.translation_scale``) on it. A keyboard has no half deflection, so
+``ilosa teleop --device keyboard`` defaults to :data:`KEYBOARD_SCALE` (2 mm a message) where a
+SpaceNavigator defaults to 0.04 m: held, a key moves the attractor ``scale * rate`` (2 mm × 20 Hz =
+4 cm/s); a tap, shorter than the hold time, is ``hold_s * rate`` messages (2 at 0.1 s and 20 Hz: 4 mm; at
+most one more when the tap straddles a message). ``--scale`` changes the step, the printed key map says
+it (:func:`key_map`). A terminal reports presses, not releases: the deflection lasts until no press of that
+key has come for ``hold_s`` seconds (a held key repeats at the terminal's autorepeat rate, so it stays
+deflected after the first autorepeat delay). A button key is a press and a release at once.
 
 The events are those of :mod:`teleop.backend`, in the **HID frame** and in raw counts, as a
 SpaceNavigator's would be: the robot-frame deflection ``r`` goes back through the mapping's
@@ -49,6 +53,17 @@ KEY_MAP = """keyboard teleop keys (robot base frame, standing behind the robot):
   Ctrl-C      quit"""
 #: default time a key press deflects its axis without another press of it [s]
 DEFAULT_HOLD_S = 0.1
+#: the keyboard's default attractor increment per feedback message [m] (a SpaceNavigator's is 0.04 m at full
+#: deflection, which a keyboard always gives: 8 cm for a tap)
+KEYBOARD_SCALE = 0.002
+
+
+def key_map(cfg: MappingConfig, hold_s: float = DEFAULT_HOLD_S) -> str:
+    """The key map with the step a key makes under ``cfg`` (printed when the keyboard opens)."""
+    step_mm, taps = 1000.0 * cfg.translation_scale, max(1, round(hold_s * cfg.rate_hz))
+    return (f"{KEY_MAP}\n  a held key moves the attractor {step_mm:g} mm a message at {cfg.rate_hz:g} Hz "
+            f"({100.0 * cfg.translation_scale * cfg.rate_hz:g} cm/s); a tap is {taps} message(s), "
+            f"{taps * step_mm:g} mm (--scale M sets the step)")
 
 #: terminal input sequences (xterm, VT100 and the Linux console) -> key name
 SEQUENCES = {
@@ -135,6 +150,25 @@ class KeyState:
         self._pressed.clear()
 
 
+def check_terminal(path: str | None) -> None:
+    """DeviceError unless ``path`` (None: stdin) is a terminal now: a keyboard is not hot-plugged, so a missing
+    one is an error at start, not a device to wait for."""
+    try:
+        if path:
+            fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+            try:
+                ok = os.isatty(fd)
+            finally:
+                os.close(fd)
+        else:
+            ok = os.isatty(sys.stdin.fileno())
+    except (OSError, ValueError) as exc:
+        raise DeviceError(f"cannot open terminal {path or 'stdin'}: {getattr(exc, 'strerror', None) or exc}") from None
+    if not ok:
+        raise DeviceError(f"{path or 'stdin'} is not a terminal: the keyboard device reads one "
+                          "(run 'ilosa teleop --device keyboard' in a terminal)")
+
+
 class KeyboardBackend(Backend):
     """A terminal as a device: ``path`` a tty (e.g. ``/dev/pts/3``), or None for this process's stdin."""
 
@@ -173,9 +207,9 @@ class KeyboardBackend(Backend):
         self._decoder = TerminalDecoder()
         self.keys.clear()
         if self._announce:
-            text = (KEY_MAP + "\n").encode()
+            text = key_map(self.keys.cfg, self.keys.hold_s) + "\n"
             try:
-                os.write(fd, text) if owned else (sys.stderr.write(KEY_MAP + "\n"), sys.stderr.flush())
+                os.write(fd, text.encode()) if owned else (sys.stderr.write(text), sys.stderr.flush())
             except OSError:
                 pass
         return f"keyboard on {self.path or 'stdin'} (hold {self.keys.hold_s:g} s per key press)"

@@ -209,3 +209,13 @@ def test_ctrl_c_on_experiment_stops_the_children_and_exits_130(runs, tmp_path):
     while time.monotonic() < deadline and any(_alive(c) for c in children):
         time.sleep(0.1)
     assert not [c for c in children if _alive(c)]
+
+
+@pytest.mark.parametrize("device", ["keyboard", "keyboard:/dev/pts/999", "keyboard:/dev/null"])
+def test_keyboard_without_a_terminal_exits_2_at_once(device):
+    """A keyboard is not hot-plugged: no terminal is bad input (one line, 2), not a device to wait for."""
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "teleop", "--device", device, "--connect",
+                           "tcp/127.0.0.1:9"], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60,
+                          stdin=subprocess.DEVNULL)
+    assert proc.returncode == 2
+    assert "terminal" in one_line(proc)

@@ -56,7 +56,7 @@ def test_keyboard_publishes_what_a_spacenavigator_does(tmp_path, mesh):  # noqa:
 
     # the keyboard on a pseudo-terminal
     master, slave = os.openpty()
-    proc = start_service(f"keyboard:{os.ttyname(slave)}", endpoints, "--key-hold", "0.25")
+    proc = start_service(f"keyboard:{os.ttyname(slave)}", endpoints, "--key-hold", "0.25", "--scale", "0.04")
     try:
         t0 = wait_for(lambda: connected_status(rec, 0, True), timeout=30)
         results["keyboard"] = session(rec, t0, lambda keys, _a: os.write(master, keys), lambda: None,
