@@ -11,8 +11,11 @@ A demonstration is what the policy server sampled while recording, at the record
 File (``<model>.demos.npz`` beside ``<model>``, written beside then renamed): an ``.npz`` without
 pickles holding ``format`` = ``"ilosa-demos"``, ``version`` (1), ``seed`` (of the training restarts),
 ``policy_config`` (JSON of the :class:`ilosa.PolicyConfig` trained with) and per demonstration ``i``
-the arrays ``t_i``, ``x_i``, ``q_i`` and ``o_i`` (orientations). ``ilosa train`` (:mod:`services.train`) trains from it
-offline, to the same numbers as the server.
+the arrays ``t_i``, ``x_i``, ``q_i`` and ``o_i`` (orientations), and the **edits** made to the trained policy
+since, in the order they were applied: ``edit_kind`` (E,) (0 a correction, 1 a goal mark), ``edit_x`` (E, 3)
+the TCP position [m] and ``edit_feedback`` (E, 3) the attractor increment [m] (zero for a goal mark); a file
+without them has none. ``ilosa train`` (:mod:`services.train`) trains from it offline and applies the edits
+(:func:`services.journal.replay`, what the server's journal replay does), to the same numbers as the server.
 
 A demonstration is refused (not trained) when it has fewer than :data:`MIN_SAMPLES` samples or its
 path, the summed length of its steps ``sum_k |x_{k+1} - x_k|``, is under :data:`MIN_PATH_M`: such a
@@ -25,11 +28,14 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
 from ilosa import PolicyConfig
 from ilosa.errors import IlosaError
+
+from .journal import Record
 
 FORMAT = "ilosa-demos"
 VERSION = 1
@@ -37,6 +43,8 @@ VERSION = 1
 MIN_SAMPLES = 5
 #: shortest path of a demonstration that is trained [m]
 MIN_PATH_M = 0.01
+#: edit kinds by their code in the file (the journal's record kinds)
+EDIT_KINDS = ("correct", "goal")
 
 
 class DemoFileError(IlosaError):
@@ -91,8 +99,10 @@ def demos_path_for(model_path: str | os.PathLike) -> Path:
     return Path(f"{model_path}.demos.npz")
 
 
-def save_demos(path: str | os.PathLike, demos: list[Demonstration], config: PolicyConfig, seed: int) -> Path:
-    """Write ``demos`` (with the config and seed they were trained with) to ``path``, atomically."""
+def save_demos(path: str | os.PathLike, demos: list[Demonstration], config: PolicyConfig, seed: int,
+               edits: Sequence[Record] = ()) -> Path:
+    """Write ``demos`` (with the config and seed they were trained with, and the ``edits`` applied to the policy
+    trained on them, as :class:`services.journal.Record`) to ``path``, atomically."""
     path = Path(path)
     arrays: dict[str, np.ndarray] = {
         "format": np.array(FORMAT), "version": np.array(VERSION, dtype=np.int64),
@@ -101,6 +111,7 @@ def save_demos(path: str | os.PathLike, demos: list[Demonstration], config: Poli
     }
     for i, d in enumerate(demos):
         arrays[f"t_{i}"], arrays[f"x_{i}"], arrays[f"q_{i}"], arrays[f"o_{i}"] = d.t, d.x, d.q, d.quat
+    arrays.update(_edit_arrays(edits))
     tmp = path.with_name(path.name + ".tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -112,18 +123,43 @@ def save_demos(path: str | os.PathLike, demos: list[Demonstration], config: Poli
     return path
 
 
+def _edit_arrays(edits: Sequence[Record]) -> dict[str, np.ndarray]:
+    kinds = np.array([EDIT_KINDS.index(e.kind) for e in edits], dtype=np.int64)
+    xs = np.array([np.asarray(e.x, dtype=np.float64) for e in edits]).reshape(len(edits), 3)
+    fbs = np.array([np.zeros(3) if e.feedback is None else np.asarray(e.feedback, dtype=np.float64)
+                    for e in edits]).reshape(len(edits), 3)
+    return {"edit_kind": kinds, "edit_x": xs, "edit_feedback": fbs}
+
+
+def _edits_from(z) -> tuple[Record, ...]:
+    if "edit_kind" not in z:
+        return ()
+    kinds, xs, fbs = z["edit_kind"], z["edit_x"], z["edit_feedback"]
+    n = len(kinds)
+    if kinds.shape != (n,) or xs.shape != (n, 3) or fbs.shape != (n, 3) or not np.all(np.isin(kinds, (0, 1))) \
+            or not (np.all(np.isfinite(xs)) and np.all(np.isfinite(fbs))):
+        raise DemoFileError(f"edits of shapes {kinds.shape}, {xs.shape}, {fbs.shape} (need (E,), (E, 3), (E, 3)) "
+                            "or with a kind not 0 or 1, or not finite")
+    return tuple(Record(i, EDIT_KINDS[int(k)], xs[i].copy(), fbs[i].copy() if k == 0 else None)
+                 for i, k in enumerate(kinds))
+
+
 @dataclass(frozen=True)
 class DemoFile:
-    """What a demonstrations file holds."""
+    """What a demonstrations file holds; ``edits`` the corrections and goal marks applied after training."""
 
     demos: list[Demonstration]
     config: PolicyConfig
     seed: int
+    edits: tuple[Record, ...] = ()
 
 
 def load_demos(path: str | os.PathLike) -> DemoFile:
     """Read a file written by :func:`save_demos`; DemoFileError naming the file and what is wrong."""
     try:
+        with open(path, "rb") as f:  # numpy reads anything else as a pickle, and says so (misleading here)
+            if f.read(4) != b"PK\x03\x04":
+                raise DemoFileError(f"{path} is not a demonstrations file (not an .npz archive)")
         with np.load(path, allow_pickle=False) as z:
             fmt = str(z["format"]) if "format" in z else "?"
             if fmt != FORMAT:
@@ -136,10 +172,11 @@ def load_demos(path: str | os.PathLike) -> DemoFile:
                      for i in range(n)]
             config = PolicyConfig.from_dict(json.loads(str(z["policy_config"])))
             seed = int(z["seed"])
+            edits = _edits_from(z)
     except DemoFileError as exc:
         raise DemoFileError(f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from None
     except IlosaError as exc:
         raise DemoFileError(f"{path}: {exc}") from None
     except (OSError, KeyError, ValueError) as exc:
         raise DemoFileError(f"cannot read demonstrations {path}: {exc}") from None
-    return DemoFile(demos, config, seed)
+    return DemoFile(demos, config, seed, edits)

@@ -351,7 +351,7 @@ class PolicyServer:
         """Save the policy to ``path`` (default ``--model``) on this thread and journal against it; returns the path."""
         path = self._save_path(path)
         tmp, digest = self._write_beside(snapshot_policy(self.policy), list(self.session.trained_demos),
-                                         self.policy.config, path)
+                                         self.policy.config, path, list(self.session.edits))
         self._saved(path, tmp, digest, self.policy, [])
         return path
 
@@ -363,7 +363,8 @@ class PolicyServer:
             raise IlosaError("nothing to save: no trained policy yet")
         return str(path)
 
-    def _write_beside(self, snapshot, demos: list, config: PolicyConfig, path: str) -> tuple[str, str]:
+    def _write_beside(self, snapshot, demos: list, config: PolicyConfig, path: str,
+                      edits: list = ()) -> tuple[str, str]:
         """Write the model next to ``path`` (``<path>.tmp``) and the demonstrations beside it; any thread.
 
         Returns the temporary file and its SHA-256. The rename onto ``path`` is :meth:`_saved`'s, on the
@@ -377,7 +378,7 @@ class PolicyServer:
             raise IlosaError(f"save refused: {Path(tmp).name} beside the model is not a regular file")
         if demos:  # the raw data beside the model, for `ilosa train` (services.demos)
             try:
-                save_demos(demos_path_for(path), demos, config, self.cfg.seed)
+                save_demos(demos_path_for(path), demos, config, self.cfg.seed, edits)
             except DemoFileError as exc:
                 log.error("%s", exc)
         return tmp, file_digest(tmp)
@@ -417,7 +418,7 @@ class PolicyServer:
             self.session.journal = _Recording(self.session.journal, since)
         self._saving = path
         self.saves_started += 1
-        snapshot, demos = snapshot_policy(policy), list(self.session.trained_demos)
+        snapshot, demos, edits = snapshot_policy(policy), list(self.session.trained_demos), list(self.session.edits)
 
         def done(result: tuple[str, str]) -> None:
             self._end_recording()
@@ -438,7 +439,7 @@ class PolicyServer:
                 reply.fail(exc if isinstance(exc, IlosaError) else IlosaError(f"save failed: {exc}"))
             self._save_queued()
 
-        self._in_background(lambda: self._write_beside(snapshot, demos, policy.config, path), done, failed)
+        self._in_background(lambda: self._write_beside(snapshot, demos, policy.config, path, edits), done, failed)
 
     def _end_recording(self) -> None:
         self._saving = None
@@ -463,8 +464,8 @@ class PolicyServer:
         except DemoFileError as exc:
             log.warning("demonstrations not loaded: %s", exc)
             return
-        self.session.set_demonstrations(kept.demos)
-        log.info("%d demonstration(s) loaded from %s", len(kept.demos), path)
+        self.session.set_demonstrations(kept.demos, kept.edits)
+        log.info("%d demonstration(s) and %d edit(s) loaded from %s", len(kept.demos), len(kept.edits), path)
 
     def _start_journal(self, base_path: str, digest: str | None = None, since: list = ()) -> None:
         """A fresh journal against ``base_path``, the file the current policy was just saved to or loaded from
@@ -746,6 +747,19 @@ class _Recording:
         self.journal.close()
 
 
+def replayed_records(path: str | None, load: str | None) -> list:
+    """The records :func:`open_journal` replayed onto the model ``load`` (read again; [] when none or unreadable)."""
+    if not path or not load or not Path(path).is_file():
+        return []
+    try:
+        contents = read_journal(path)
+    except JournalError as exc:  # recovered from a corrupt one: its intact records
+        contents = getattr(exc, "contents", None)
+        if contents is None:
+            return []
+    return list(contents.records) if contents.base_sha256 == file_digest(load) else []
+
+
 def open_journal(path: str | None, load: str | None, policy: Policy | None,
                  fsync: bool, recover: bool = False) -> tuple[Journal | None, bool]:
     """The journal at start-up: replay it onto ``policy`` if its base is the file ``load``.
@@ -850,6 +864,7 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
     else:
         pcfg = PolicyConfig.from_dict(overrides)
     journal, usable = open_journal(journal_path, args.load, policy, cfg.journal_fsync, args.journal_recover)
+    replayed = replayed_records(journal_path, args.load) if journal is not None else []
     if not usable:
         cfg = dataclasses.replace(cfg, journal_path=None)
 
@@ -857,6 +872,7 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
         server = PolicyServer(node, cfg, pcfg, policy, journal)
         if args.load:
             server.load_demonstrations(args.load)
+            server.session.edits += replayed  # the journal's corrections, replayed onto the loaded file
         if policy is not None and args.execute:
             server.session.handle("execute", None)
         log.info("policy server up (%s clock, %.0f Hz, mode %s)", cfg.clock, cfg.rate_hz, server.mode)

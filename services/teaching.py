@@ -26,7 +26,7 @@ from ilosa import Policy, PolicyConfig
 from ilosa.errors import IlosaError
 
 from .demos import Demonstration, demonstration_problem
-from .journal import Journal, JournalError
+from .journal import Journal, JournalError, Record
 
 log = logging.getLogger("ilosa.policy")
 
@@ -66,6 +66,9 @@ class TeachingSession:
         self._ori_Q: np.ndarray | None = None
         #: the demonstrations the current policy was trained on (what :mod:`services.demos` files keep)
         self.trained_demos: list[Demonstration] = []
+        #: the corrections and goal marks applied to the policy since it was trained, in order (kept beside
+        #: the demonstrations, so that ``ilosa train`` gives back this policy)
+        self.edits: list[Record] = []
         self.events: list[tuple[str, dict[str, Any]]] = []
         self.counters = {"ticks": 0, "feedback_applied": 0, "goal_marks": 0, "commands_refused": 0,
                          "journal_errors": 0, "feedback_refused": 0, "events_refused": 0, "demos_refused": 0}
@@ -151,6 +154,7 @@ class TeachingSession:
             x = np.asarray(state["tcp_pos"], dtype=float)
             if self._journaled("goal", x):
                 self.policy.mark_goal(x)
+                self.edits.append(Record(len(self.edits), "goal", x.copy()))
                 self.counters["goal_marks"] += 1
                 self._event("goal_marked", position=[float(v) for v in state["tcp_pos"]],
                             n_points=self.policy.size)
@@ -217,6 +221,7 @@ class TeachingSession:
             return
         self.policy = policy
         self._set_trained(data)
+        self.edits = []
         self.detach_journal()
         took = time.perf_counter() - t0
         log.info("trained on %d demonstration(s): %d points in %.2f s", len(data), self.policy.size, took)
@@ -235,12 +240,14 @@ class TeachingSession:
 
     def load(self, policy: Policy, source: str) -> None:
         self.detach_journal()
-        self.policy = policy
+        self.policy, self.edits = policy, []
         self.mode = "trained"
         self._event("model_loaded", path=source, n_points=policy.size)
 
-    def set_demonstrations(self, demos: list[Demonstration]) -> None:
-        """Take ``demos`` (those a loaded policy was trained on) as the recorded ones."""
+    def set_demonstrations(self, demos: list[Demonstration], edits=()) -> None:
+        """Take ``demos`` (those a loaded policy was trained on) as the recorded ones, and ``edits`` (the
+        corrections and goal marks made to it after training) as its edits so far."""
+        self.edits = list(edits)
         self.demos = [list(d.x) for d in demos]
         self.demo_joints = [list(d.q) for d in demos]
         self.demo_times = [list(d.t) for d in demos]
@@ -255,6 +262,7 @@ class TeachingSession:
 
     def reset(self) -> None:
         self.detach_journal()
+        self.edits = []
         self.policy, self.demos, self.demo_joints, self.demo_times, self.mode = None, [], [], [], "idle"
         self.demo_quats = []
         self._set_trained([])
@@ -302,6 +310,7 @@ class TeachingSession:
                         self.counters["feedback_refused"] += 1  # the policy holds at its next query if hurt
                         log.error("correction at %s not applied: %s", x.tolist(), exc)
                         continue
+                    self.edits.append(Record(len(self.edits), "correct", x.copy(), inc.copy()))
                     self.counters["feedback_applied"] += 1
         if self.mode == "recording" and self.now - self._last_record_t >= 1.0 / self.record_hz - 1e-9:
             self.demos[-1].append(x.copy())

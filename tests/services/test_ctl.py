@@ -115,16 +115,39 @@ def test_a_whole_session_by_ctl_then_offline_training(up, tmp_path):
 
         code, reply, _ = ctl(ep, "execute")
         assert code == 0 and reply["mode"] == "executing"
+        # corrections from a device, then the goal: edits of the trained policy that the saved files keep
+        feedback = node.sender(node.keys.teleop_feedback, "feedback")
+        for i in range(6):
+            feedback.send({"t": 0.0, "state_seq": -1, "translation": [0.004, -0.002 * (i % 2), 0.001],
+                           "rotation": [0.0, 0.0, 0.0], "source": "device", "buttons_seq": -1})
+            time.sleep(0.05)
+        deadline = time.monotonic() + 60
+        while node.request(node.keys.policy_ctl("status"))["n_corrections"] < 6 and time.monotonic() < deadline:
+            time.sleep(0.1)
         code, reply, _ = ctl(ep, "goal")
         assert code == 0 and reply["ok"]
         reply = node.request(node.keys.policy_ctl("status"))
         assert reply["mode"] == "executing" and reply["counters"]["goal_marks"] == 1
+        assert reply["n_corrections"] == 7  # the goal mark counts as one
         assert node.request(node.keys.policy_ctl("stop"))["mode"] == "trained"
 
         # save and load name files in the policy server's data directory (its default: out/ where it runs)
         saved = out / "out" / "taught.npz"
         code, reply, _ = ctl(ep, "save", "taught.npz")
         assert code == 0 and reply == {"ok": True, "path": "taught.npz"} and saved.exists()
+        # README: `ilosa train out/taught.npz.demos.npz --out again.npz` retrains to the same numbers, the
+        # corrections and the goal mark included (they are kept beside the demonstrations)
+        again = tmp_path / "again.npz"
+        r = ilosa("train", str(demos_path_for(saved)), "--out", str(again), timeout=900.0)
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout.strip())["edits"] == 7
+        taught, retrained = Policy.load(saved), Policy.load(again)
+        assert retrained.size == taught.size and retrained.n_corrections == taught.n_corrections == 7
+        X = np.vstack([x0 + np.array([0.0, 0.06 * s, 0.0]) + np.array([0.003, -0.002, 0.001]) for s in
+                       np.linspace(0.0, 1.0, 25)] + [x0 + np.array([0.05, 0.05, 0.02])])
+        a, b = retrained.query_batch(X), taught.query_batch(X)
+        for name in ("attractor", "stiffness", "variance", "f_stable"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-9, err_msg=name)
 
         # the error paths: each one line, non-zero, nothing changed
         code, reply, _ = ctl(ep, "load", "missing.npz")
@@ -207,4 +230,4 @@ def test_train_refuses_a_motionless_demonstration(tmp_path):
     assert r.returncode == 1 and not (tmp_path / "m.npz").exists()
     assert "stood still" in r.stderr and "nothing trained" in r.stderr
     r = ilosa("train", str(tmp_path / "nope.npz"), "--out", str(tmp_path / "m.npz"))
-    assert r.returncode == 1 and "nope.npz" in r.stderr
+    assert r.returncode == 2 and "nope.npz" in r.stderr  # a bad file is bad input (README: exit 2)
