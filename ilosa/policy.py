@@ -71,11 +71,12 @@ class Policy:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_demonstrations(cls, demos, joints=None, config: PolicyConfig = PolicyConfig(),
-                            seed: int = 0, train: bool = True) -> "Policy":
+                            seed: int = 0, train: bool = True, progress=None) -> "Policy":
         """Policy from demonstrations: list of (T_i, 3) positions [m], optional (T_i, 7) joints [rad].
 
         train=True maximises the likelihood on the attractor data (L-BFGS-B, config.n_restarts
-        seeded restarts from ``seed``); train=False keeps the config's kernel values.
+        seeded restarts from ``seed``); train=False keeps the config's kernel values. ``progress``: see
+        :func:`ilosa.training.train`.
         """
         demos, joints = check_demonstrations(demos, joints)
         X = np.vstack(demos)
@@ -84,7 +85,7 @@ class Policy:
         if train:
             bounds = [c.signal_variance_bounds] + [c.lengthscale_bounds] * 3 + [c.noise_variance_bounds]
             theta0 = np.log(np.r_[c.signal_variance, c.lengthscale, c.noise_variance])
-            hyper = train_gp(X, D, theta0, bounds, c.n_restarts, seed, c.jitter)
+            hyper = train_gp(X, D, theta0, bounds, c.n_restarts, seed, c.jitter, progress)
             gp = GaussianProcess(hyper.lengthscales, hyper.signal_variance, hyper.noise_variance, c.jitter)
         else:
             gp = GaussianProcess(c.lengthscale, c.signal_variance, c.noise_variance, c.jitter)

@@ -9,6 +9,7 @@ also warns about runs that did not converge).
 from __future__ import annotations
 
 import logging
+from typing import Callable
 
 import numpy as np
 
@@ -19,11 +20,13 @@ log = logging.getLogger("ilosa.training")
 
 
 def train(X, Y, theta0, bounds, n_restarts: int = 20, seed: int = 0,
-          jitter: float = 1e-10) -> GaussianProcess:
+          jitter: float = 1e-10, progress: Callable[[int, int, float], None] | None = None) -> GaussianProcess:
     """Return a GP fitted to X (n, 3), Y (n, d) with trained hyperparameters.
 
     theta0: starting log-hyperparameters (5,); bounds: (5, 2) bounds in *linear*
     units [[s² lo, hi], [l1 lo, hi] ... [σn² lo, hi]].
+    progress: called after each optimiser run with (runs done, runs in all = n_restarts + 1, best log
+    marginal likelihood so far, -inf while none is finite); it sees the numbers, it changes none.
     """
     # imported here, not at the top: scipy.optimize costs ~0.14 s of every process's start, and the plant, the
     # teacher and the logger import ilosa without ever training
@@ -49,14 +52,15 @@ def train(X, Y, theta0, bounds, n_restarts: int = 20, seed: int = 0,
     # lower negative likelihood wins. A run that stopped without converging (iteration limit, a failed
     # line search) counts only when no start converged, and then with a warning.
     best_theta, best_key, best_message = None, (False, np.inf), ""
-    for start in starts:
+    for i, start in enumerate(starts):
         res = minimize(objective, start, jac=True, method="L-BFGS-B", bounds=b)
         value = float(res.fun)
-        if not np.isfinite(value):
-            continue
-        key = (bool(res.success), value)
-        if best_theta is None or (key[0] and not best_key[0]) or (key[0] == best_key[0] and value < best_key[1]):
-            best_theta, best_key, best_message = res.x, key, str(res.message)
+        if np.isfinite(value):
+            key = (bool(res.success), value)
+            if best_theta is None or (key[0] and not best_key[0]) or (key[0] == best_key[0] and value < best_key[1]):
+                best_theta, best_key, best_message = res.x, key, str(res.message)
+        if progress is not None:
+            progress(i + 1, len(starts), -best_key[1])
     if best_theta is None:
         raise NumericalError("training failed: the likelihood was not finite from any start")
     if not best_key[0]:

@@ -11,8 +11,8 @@
 ``keys``        ``keys init``: a CA, per-service certificates and Zenoh configs with ACLs
 ``ctl``         one control verb to the policy server (record, train, execute, ...)
 ``train``       train a model offline from saved demonstrations
-==============  ===========================================================
-=======
+``report``      the report and figures of a recorded session
+
 Each command is one :func:`command` line below (name, module, one line of help); a new
 program adds its line and nothing else. ``ilosa --help`` prints the list, ``ilosa <command>
 --help`` the command's options.
@@ -60,6 +60,7 @@ command("router", "services.router", "a Zenoh router for deployments across mach
 command("keys", "services.identity", "'keys init': a CA, per-service certificates and Zenoh configs with ACLs")
 command("ctl", "services.ctl", "one control verb to the policy server (record, train, execute, ...)")
 command("train", "services.train", "train a model offline from saved demonstrations")
+command("report", "services.report", "the report and figures of a recorded session (ilosa demo's, from an MCAP)")
 
 
 def version() -> str:

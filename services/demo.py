@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from ilosa.errors import ConfigError
+
 from .experiments.metrics import data_efficiency
 from .keys import DEFAULT_ROBOT
 from .launcher import Launcher, ServiceSpec
@@ -185,16 +187,28 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
+        from .policy_server import ServerConfig
+        record_hz = ServerConfig.record_hz
+        if not record_hz <= args.rate <= 1000.0:  # checked here, before any process starts
+            raise ConfigError(f"--rate {args.rate:g} Hz outside [{record_hz:g}, 1000]: the policy records "
+                              f"demonstrations at {record_hz:g} Hz and answers each state")
+        if args.live is not None:
+            from .up import check_port_free
+            check_port_free("127.0.0.1", args.live, "--live", "give another PORT")
         out = output_folder(args.out)
         try:
             m = run_demo(out, args.seed, args.clock, args.rate, args.timeout, robot=args.robot,
                          zenoh_config=args.zenoh_config, stop=stop, live_port=args.live)
         except Interrupted as exc:
-            log.error("%s: services stopped, nothing written", exc)
+            log.error("%s: services stopped; no report written (what the services saved, the recording and "
+                      "the model, is in %s)", exc, out)
             return EXIT_INTERRUPTED
         except (RuntimeError, ConnectionError) as exc:
             log.error("demo failed: %s", exc)
             return EXIT_FAILED
+        if stop.is_set():  # Ctrl-C while the report was written: it may be incomplete
+            log.error("interrupted while writing the report: it may be incomplete")
+            return EXIT_INTERRUPTED
         log.info("%s: goal error %.4f m, data efficiency %.1f %%, feedback %.2f s, %d points, %.0f s",
                  "SUCCESS" if m["success"] else "FAILURE", m["goal_error_m"], 100 * m["data_efficiency"],
                  m["feedback_time_s"], m["n_points"], m["wall_time_s"])

@@ -243,8 +243,10 @@ def init(out: Path, days: int = 365, sans: tuple[str, ...] = (), force: bool = F
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ilosa keys", description=__doc__.split("\n\n")[0])
-    sub = parser.add_subparsers(dest="action", required=True)
+    from .runtime import Parser  # a usage error is one line (exit 2), not the usage block
+
+    parser = Parser(prog="ilosa keys", description=__doc__.split("\n\n")[0].replace("``", ""))
+    sub = parser.add_subparsers(dest="action", required=True, metavar="init")
     p = sub.add_parser("init", help="create a CA, a certificate and key per service, and Zenoh configs")
     p.add_argument("--out", default="keys", help="folder for keys and configs (default %(default)s; keep it private)")
     p.add_argument("--days", type=int, default=365, help="validity of every certificate (default %(default)s)")

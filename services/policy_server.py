@@ -85,6 +85,8 @@ LOCKSTEP_ANSWERS = ("parallel", "serial")
 #: (a tick is one answered state; with no state arriving the loop still wakes once a period)
 MAX_FEEDBACK_PER_TICK = 8
 MAX_BUTTONS_PER_TICK = 8
+#: realtime: longest time between two log lines of a training's progress [s]
+TRAINING_LOG_S = 2.0
 MAX_INBOX_PER_TICK = 64
 #: the plant's resume: wait this long for its answer [s]; realtime retries after RESUME_RETRY_S [s] of wall
 #: time, lockstep (time frozen while it waits) up to RESUME_TRIES times before sending its command anyway
@@ -192,9 +194,22 @@ class PolicyServer:
             node.subscribe(self.keys.teleop_buttons, "buttons", self._on_buttons_rt)
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy-background")
             self.session.background = lambda fit, done: self._in_background(fit, done, self.session.training_failed)
+        self.training_runs = (0, 0)  # (optimiser runs done, runs in all) of the latest training
+        self.training_lml = 0.0  # its best log marginal likelihood so far
+        self._progress_logged_at = -math.inf
+        self.session.training_progress = self._on_training_progress
         self.roster = Roster(node, lambda _role, _alive: self._post("wake", None))
         for verb in POLICY_VERBS:
             node.serve(self.keys.policy_ctl(verb), self._ctl_handler(verb))
+
+    def _on_training_progress(self, done: int, runs: int, best_lml: float) -> None:
+        """After each optimiser run of a training (the training thread): kept for the status, logged at most
+        every TRAINING_LOG_S s (and the last run)."""
+        self.training_runs, self.training_lml = (done, runs), float(best_lml) if math.isfinite(best_lml) else 0.0
+        now = time.monotonic()
+        if done == runs or done == 1 or now - self._progress_logged_at >= TRAINING_LOG_S:
+            self._progress_logged_at = now
+            log.info("training: %d of %d optimiser runs done, best log-likelihood %.6g", done, runs, best_lml)
 
     @property
     def policy(self) -> Policy | None:
@@ -544,11 +559,16 @@ class PolicyServer:
             rate = (len(self._tick_times) - 1) / span if span > 0 else 0.0
         return {"t": self.session.now, **self.session.status(), "rate_hz": float(rate), "overruns": self.overruns,
                 "counters": {**self.session.counters, "states_stale": self.states_stale,
+                             # samples of the demonstrations recorded (growing while recording; what a viewer
+                             # shows then: n_points is the trained policy's)
+                             "samples_recorded": sum(len(d) for d in self.session.demos),
                              "feedback_dropped_stale": self.feedback_dropped,
                              **({"provisional_sent": self.provisional_sent, "provisional_taken": self.provisional_taken}
                                 if self.cfg.clock == "lockstep" else {}),
                              **({"feedback_coalesced": self.feedback_coalesced, "buttons_dropped": self.buttons_dropped,
-                                 "saves_started": self.saves_started, "saves_failed": self.saves_failed}
+                                 "saves_started": self.saves_started, "saves_failed": self.saves_failed,
+                                 "training_runs_done": self.training_runs[0], "training_runs": self.training_runs[1],
+                                 "training_log_likelihood": self.training_lml}
                                 if self._worker is not None else {}),
                              **self.node.dropped.snapshot()}}
 

@@ -55,6 +55,8 @@ class TeachingSession:
                  on_trained: Callable[[], None] | None = None) -> None:
         self.policy_config, self.policy, self.record_hz, self.seed = policy_config, policy, record_hz, seed
         self.journal, self.on_trained = journal, on_trained
+        #: told ``(runs done, runs, best log-likelihood)`` after each optimiser run of a training (any thread)
+        self.training_progress: Callable[[int, int, float], None] | None = None
         #: runs a training fit off the caller's thread (see :meth:`train`); None: fit in place
         self.background: Callable[[Callable[[], Policy], Callable[[Policy], None]], None] | None = None
         self.mode = "trained" if policy is not None else "idle"
@@ -204,10 +206,10 @@ class TeachingSession:
         data = [self.demonstration(i) for i in range(len(self.demos))]
         self.mode = "training"
         t0 = time.perf_counter()
-        config, seed = self.policy_config, self.seed
+        config, seed, progress = self.policy_config, self.seed, self.training_progress
 
         def fit() -> Policy:
-            return train_policy(data, config, seed)
+            return train_policy(data, config, seed, progress)
 
         if self.background is not None:
             self.background(fit, lambda policy: self.finish_training(policy, t0, data))
@@ -396,10 +398,12 @@ def slerp_limited(q0: np.ndarray, q1: np.ndarray, max_angle: float) -> np.ndarra
     return out / np.linalg.norm(out)
 
 
-def train_policy(demos: list[Demonstration], config: PolicyConfig, seed: int) -> Policy:
-    """The policy the server trains from ``demos`` (``ilosa train`` calls this too: the same numbers)."""
+def train_policy(demos: list[Demonstration], config: PolicyConfig, seed: int, progress=None) -> Policy:
+    """The policy the server trains from ``demos`` (``ilosa train`` calls this too: the same numbers).
+    ``progress(runs done, runs, best log-likelihood)`` after each optimiser run (see :func:`ilosa.training.train`)."""
     joints = [d.q for d in demos]
-    return Policy.from_demonstrations([d.x for d in demos], joints=joints, config=config, seed=seed)
+    return Policy.from_demonstrations([d.x for d in demos], joints=joints, config=config, seed=seed,
+                                      progress=progress)
 
 
 def policy_or_error(path: str) -> Policy:

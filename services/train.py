@@ -32,6 +32,10 @@ from .teaching import train_policy
 log = logging.getLogger("ilosa.train")
 
 
+def _log_progress(done: int, runs: int, best_lml: float) -> None:
+    log.info("training: %d of %d optimiser runs done, best log-likelihood %.6g", done, runs, best_lml)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = make_parser("ilosa train", __doc__)
     parser.add_argument("demos", metavar="DEMOS", help="demonstrations file (<model>.demos.npz)")
@@ -76,7 +80,7 @@ def _train(args: argparse.Namespace) -> int:
                     len(kept.demos) - len(demos))
     log.info("training on %d demonstration(s), %d samples", len(demos), sum(len(d.x) for d in demos))
     try:
-        policy = train_policy(demos, config, seed)
+        policy = train_policy(demos, config, seed, progress=_log_progress)
         replay(policy, edits)  # the corrections and goal marks the server applied after training, in order
         tmp = f"{args.out}.tmp"
         policy.save(tmp)

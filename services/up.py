@@ -164,18 +164,17 @@ def main(argv: list[str] | None = None) -> int:
     return guarded(log, body)
 
 
-def check_port_free(host: str, port: int, what: str) -> None:
+def check_port_free(host: str, port: int, what: str, hint: str = "choose another --port-base") -> None:
     """ConfigError unless ``port`` can be bound on ``host`` now (checked before anything starts)."""
     import socket
 
     if not 1 <= port <= 65535:
-        raise ConfigError(f"{what} port {port} outside [1, 65535]; choose another --port-base")
+        raise ConfigError(f"{what} port {port} outside [1, 65535]; {hint}")
     with socket.socket() as probe:
         try:
             probe.bind((host, port))
         except OSError as exc:
-            raise ConfigError(f"{what} port {port} on {host} is not free ({exc.strerror}); "
-                              "choose another --port-base") from None
+            raise ConfigError(f"{what} port {port} on {host} is not free ({exc.strerror}); {hint}") from None
 
 
 def supervise(launcher: Launcher, stop) -> int:

@@ -213,6 +213,9 @@ class VizServer:
         for k in ("mode", "n_points", "n_corrections", "n_appended", "rate_hz", "overruns", "variance"):
             if k in status:
                 values[f"policy.{k}"] = status[k]
+        for k in ("training_runs_done", "training_runs", "training_log_likelihood"):
+            if k in (status.get("counters") or {}):
+                values[f"policy.{k}"] = status["counters"][k]
         for k, v in (status.get("hyperparameters") or {}).items():
             values[f"policy.hyperparameters.{k}"] = float(v)
         policy = self.scene.s.policy
@@ -337,6 +340,9 @@ def main(argv: list[str] | None = None) -> int:
             raise IlosaError(f"--port {args.port} outside [0, 65535]")
         gate = GateConfig(served_host=args.host, allow_origins=tuple(args.allow_origin),
                           allow_hosts=tuple(args.allow_host))
+        if args.port:  # before the session and the SDK's server start
+            from .up import check_port_free
+            check_port_free(args.host, args.port, "--port", "choose another --port")
     except IlosaError as exc:
         log.error("%s", exc)
         return EXIT_USAGE

@@ -31,3 +31,16 @@ def test_training_is_seeded(demo):
     a = train(X, Y, theta0, BOUNDS, n_restarts=2, seed=5).theta
     b = train(X, Y, theta0, BOUNDS, n_restarts=2, seed=5).theta
     np.testing.assert_array_equal(a, b)
+
+
+def test_progress_reports_each_run_and_the_best_likelihood_and_changes_nothing(demo):
+    X, Y = demo[:-2], demo[2:] - demo[:-2]
+    theta0 = np.log([0.01, 0.1, 0.1, 0.1, 2.5e-4])
+    calls = []
+    gp = train(X, Y, theta0, BOUNDS, n_restarts=3, seed=5, progress=lambda *a: calls.append(a))
+    quiet = train(X, Y, theta0, BOUNDS, n_restarts=3, seed=5)
+    np.testing.assert_array_equal(gp.theta, quiet.theta)
+    assert [c[:2] for c in calls] == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    best = [c[2] for c in calls]
+    assert best == sorted(best)  # the best so far never gets worse
+    assert abs(best[-1] - gp.log_marginal_likelihood()) <= 1e-9 * abs(best[-1])  # oracle: the GP's own value

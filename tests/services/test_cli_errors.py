@@ -219,3 +219,33 @@ def test_keyboard_without_a_terminal_exits_2_at_once(device):
                           stdin=subprocess.DEVNULL)
     assert proc.returncode == 2
     assert "terminal" in one_line(proc)
+
+
+def test_demo_checks_rate_and_live_port_before_starting_anything(tmp_path):
+    proc = ilosa("demo", "--rate", "7", "--out", str(tmp_path / "a"))
+    assert proc.returncode == 2 and "--rate 7" in one_line(proc)
+    assert not (tmp_path / "a" / "logs").exists()  # nothing was started
+    import socket
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = ilosa("demo", "--live", str(port), "--out", str(tmp_path / "b"))
+    assert proc.returncode == 2 and f"--live port {port}" in one_line(proc)
+    assert not (tmp_path / "b" / "logs").exists()
+
+
+def test_viz_on_a_busy_port_and_bad_arguments_are_one_line_and_2():
+    import socket
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        zport, = free_ports(1)
+        proc = ilosa("viz", "--port", str(port), "--listen", f"tcp/127.0.0.1:{zport}")
+    assert proc.returncode == 2 and f"{port}" in one_line(proc)
+    for argv in (["viz", "--port", "abc"], ["viz", "--version"], ["train"], ["keys"],
+                 ["viz", "--allow-origin", "evil.com"]):
+        proc = ilosa(*argv)
+        assert proc.returncode == 2, (argv, proc.stderr)
+        one_line(proc)

@@ -107,6 +107,11 @@ def test_a_whole_session_by_ctl_then_offline_training(up, tmp_path):
         recorded = [m for _k, m in states.snapshot()[start:] if m["mode"] == "kinesthetic"]
         code, reply, _ = ctl(ep, "train")
         assert code == 0 and reply["ok"] and reply["mode"] == "trained", reply
+        counters = node.request(node.keys.policy_ctl("status"))["counters"]  # the training's progress
+        from ilosa import PolicyConfig
+        assert counters["training_runs_done"] == counters["training_runs"] == PolicyConfig().n_restarts + 1
+        assert np.isfinite(counters["training_log_likelihood"]) and counters["training_log_likelihood"] != 0.0
+        assert "optimiser runs done, best log-likelihood" in (out / "logs" / "policy.log").read_text()
         server_model = Policy.load(out / "model.npz")  # saved by the server after training (--model)
         hand.send({"t": 0.0, "state_seq": -1, "active": False, "target": x0, "stiffness": 0.0,
                    "damping": 0.0, "action": "none"})
@@ -180,6 +185,7 @@ def test_a_whole_session_by_ctl_then_offline_training(up, tmp_path):
                                   timeout=30, start=len(states.snapshot()))
         reply = node.request(node.keys.policy_ctl("status"))
         assert reply["mode"] == "trained" and reply["n_points"] > 0
+        samples_recorded = reply["counters"]["samples_recorded"]
         all_states = states.snapshot()
 
     # the demonstrations kept beside the model are the recorded motion, at the recording rate
@@ -191,6 +197,7 @@ def test_a_whole_session_by_ctl_then_offline_training(up, tmp_path):
     steps = np.diff(d.t)
     assert np.all(steps >= 0.1 - 1e-9) and np.median(steps) <= 0.11
     assert d.q.shape == (len(d.t), 7)
+    assert samples_recorded == len(d.t)  # the status counts the samples recorded
     by_t = {round(m["t"], 6): m for _k, m in all_states}
     hits = [i for i, t in enumerate(d.t) if round(float(t), 6) in by_t]
     assert len(hits) >= len(d.t) - 2
