@@ -21,6 +21,7 @@ program adds its line and nothing else. ``ilosa --help`` prints the list, ``ilos
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
 from dataclasses import dataclass
 from typing import Callable
@@ -52,7 +53,7 @@ command("demo", "services.demo", "the whole teaching session headless, as separa
 command("experiment", "services.experiments.cli", "the paper's experiments in simulation ('list' shows them)")
 command("up", "services.up", "start a chosen set of services and supervise them")
 command("policy", "services.policy_server", "the policy server (learning and execution)")
-command("plant", "services.plant_service", "the plant: --backend sim (MuJoCo Panda) or ros2 (a real arm)")
+command("plant", "services.plant_service", "the plant: --backend sim (MuJoCo Panda), franka (FCI) or ros2 (a real arm)")
 command("teleop", "services.teleop_cli", "the teacher's input: a SpaceNavigator (--device) or the scripted teacher (--task)")
 command("logger", "services.logger", "MCAP recorder and session metrics")
 command("viz", "services.viz", "the 3D scene live in Foxglove (a WebSocket server)")
@@ -92,7 +93,18 @@ def main(argv: list[str] | None = None) -> int:
     if entry is None:
         print(f"ilosa: unknown command {cmd!r}; commands: {', '.join(COMMANDS)} (ilosa --help)", file=sys.stderr)
         return 2
-    return entry.load()(rest)
+    # Ctrl-C while the command's modules import (MuJoCo, Zenoh: native code that turns an interrupt into an
+    # ImportError) is held back and answered once they are in: one line, exit 130
+    interrupted = []
+    previous = signal.signal(signal.SIGINT, lambda *_: interrupted.append(1))
+    try:
+        run = entry.load()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if interrupted:
+        print(f"ilosa {cmd}: interrupted", file=sys.stderr)
+        return 130
+    return run(rest)
 
 
 if __name__ == "__main__":

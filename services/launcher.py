@@ -4,7 +4,7 @@ Every process is a Zenoh peer that listens on its own ``tcp/127.0.0.1:<port>``
 and connects to every other one, with multicast scouting off, so nothing leaves
 the machine. :class:`Launcher` waits for each service's liveliness token before
 it reports the system up. On Ctrl-C, or when a process that should keep running
-dies, it sends SIGINT to all, waits, and kills what is left.
+dies, it sends SIGTERM to all, waits, and kills what is left.
 """
 
 from __future__ import annotations
@@ -180,11 +180,15 @@ class Launcher:
         return None
 
     def stop(self, grace_s: float = 10.0) -> dict[str, int | None]:
-        """SIGINT every process, wait up to ``grace_s``, then SIGKILL; returns the exit codes."""
+        """SIGTERM every process, wait up to ``grace_s``, then SIGKILL; returns the exit codes.
+
+        A service handles SIGTERM as it does SIGINT (:func:`services.runtime.stop_on_signals`); one that is still
+        importing has no handler yet, and SIGTERM ends it quietly where SIGINT would leave a KeyboardInterrupt
+        traceback in its log."""
         for r in self.running.values():
             if r.proc.poll() is None:
                 try:
-                    r.proc.send_signal(signal.SIGINT)
+                    r.proc.send_signal(signal.SIGTERM)
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + grace_s

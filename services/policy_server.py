@@ -73,7 +73,7 @@ from .journal import Journal, JournalCorrupt, JournalError, file_digest, quarant
 from .teaching import TeachingSession, policy_or_error
 from .keys import POLICY_VERBS
 from .roster import PARTICIPANT_WAIT_S, Roster
-from .runtime import Plan, RateLimit, service_main
+from .runtime import Plan, RateLimit, output_file, service_main
 from .session import Node, Reply
 
 log = logging.getLogger("ilosa.policy")
@@ -870,6 +870,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
+    if args.model:  # a folder (or a place that cannot be written) is bad input now, not a failed save at the end
+        output_file(args.model, "--model file")
     journal_path = None if args.no_journal else args.journal or (f"{args.model}.journal" if args.model else None)
     cfg = ServerConfig(rate_hz=args.rate, record_hz=args.record_rate, clock=args.clock,
                        model_path=args.model, seed=args.seed,

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 from pathlib import Path
 
 from ilosa.errors import ConfigError
@@ -116,21 +117,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        parser = make_parser("ilosa up", __doc__)
-        add_arguments(parser)  # imports MuJoCo: a Ctrl-C here is not a traceback
-        args = parser.parse_args(resolve_argv(argv))
-    except KeyboardInterrupt:
-        log.error("interrupted")
-        return EXIT_OK
+    stop = stop_on_signals()  # first: add_arguments imports MuJoCo, which a KeyboardInterrupt would break
+    parser = make_parser("ilosa up", __doc__)
+    add_arguments(parser)
+    args = parser.parse_args(resolve_argv(argv))
     setup_logging(args.log_level)
-    stop = stop_on_signals()
+    if stop.is_set():
+        log.info("interrupted before anything started")
+        return EXIT_OK
 
     def body() -> int:
         if args.robots is not None:
             return run_fleet(args, stop)
         specs = specs_for([n for n in args.services.split(",") if n], args)
         check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
+        check_before_start(args)
         if any(s.name == "viz" for s in specs):
             check_port_free(args.host if args.host not in ("0.0.0.0", "::") else "127.0.0.1",
                             viz_port([s.name for s in specs], args), "viz's Foxglove WebSocket")
@@ -162,6 +163,16 @@ def main(argv: list[str] | None = None) -> int:
             launcher.stop()
 
     return guarded(log, body)
+
+
+def check_before_start(args: argparse.Namespace) -> None:
+    """ConfigError for what a service would fail on once started: an unreadable --load, --viewer with no display."""
+    if args.load:
+        from .teaching import policy_or_error
+        policy_or_error(args.load)
+    if getattr(args, "viewer", False) and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ConfigError("--viewer needs a display and DISPLAY is not set: run it on a desktop, or under "
+                          "xvfb-run (MUJOCO_GL=glfw)")
 
 
 def check_port_free(host: str, port: int, what: str, hint: str = "choose another --port-base") -> None:

@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from services.launcher import free_ports
@@ -249,3 +250,94 @@ def test_viz_on_a_busy_port_and_bad_arguments_are_one_line_and_2():
         proc = ilosa(*argv)
         assert proc.returncode == 2, (argv, proc.stderr)
         one_line(proc)
+
+
+def _interrupt(argv: list[str], when, tmp_path, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    """Run ``ilosa argv``, send SIGINT (what Ctrl-C in a terminal sends) once ``when(stderr so far)`` holds or the
+    bounded wait ends, and return what it did."""
+    err = tmp_path / "stderr.txt"
+    with open(err, "w") as stream:
+        proc = subprocess.Popen([sys.executable, "-m", "services.cli", *argv], cwd=ROOT, env=ENV,
+                                stdout=subprocess.PIPE, stderr=stream, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        try:
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline and proc.poll() is None and not when(err.read_text(), proc.pid):
+                time.sleep(0.05)
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+            out, _ = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=5)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err.read_text())
+
+
+def test_ctrl_c_while_training_is_one_line_and_130(tmp_path):
+    from ilosa import PolicyConfig
+    from services.demos import Demonstration, save_demos
+
+    x = np.linspace([0.4, 0.0, 0.3], [0.5, 0.1, 0.3], 60)
+    path = save_demos(tmp_path / "d.demos.npz", [Demonstration(t=np.arange(60) * 0.1, x=x, q=np.zeros((60, 7)))],
+                      PolicyConfig(n_restarts=200), 0)  # long enough to be caught in the middle
+    r = _interrupt(["train", str(path), "--out", str(tmp_path / "m.npz")],
+                   lambda text, _pid: "optimiser runs done" in text, tmp_path)
+    assert r.returncode == 130 and "Traceback" not in r.stderr, r.stderr
+    assert "interrupted" in r.stderr and not (tmp_path / "m.npz").exists()
+
+
+def test_ctrl_c_while_ctl_waits_is_one_line_and_130(tmp_path):
+    port, = free_ports(1)
+    r = _interrupt(["ctl", "status", "--connect", f"tcp/127.0.0.1:{port}", "--wait", "60"],
+                   lambda text, _pid: False, tmp_path, timeout=3.0)
+    assert r.returncode == 130 and "Traceback" not in r.stderr, r.stderr
+    assert one_line(r) == "ilosa ctl: interrupted"
+
+
+def _loaded(library: str):
+    """A ``when`` that holds once the process has mapped a shared library whose path contains ``library``."""
+    def when(_text: str, pid: int) -> bool:
+        try:
+            return library in Path(f"/proc/{pid}/maps").read_text()
+        except OSError:
+            return False
+    return when
+
+
+@pytest.mark.parametrize("phase", ["zenoh", "mujoco", "started"])
+def test_ctrl_c_in_the_first_second_of_up_is_no_traceback(phase, tmp_path):
+    """Ctrl-C while up imports Zenoh (the command's modules), while it imports MuJoCo (its options), or just
+    after it started the services: no traceback on the console or in a service log."""
+    when = (lambda text, _pid: "started policy" in text) if phase == "started" else _loaded(phase)
+    r = _interrupt(["up", "--services", "plant,policy", "--scene", "free", "--out", str(tmp_path / "up")],
+                   when, tmp_path, timeout=120)
+    assert "Traceback" not in r.stderr and r.returncode in (0, 130), r.stderr
+    for log in (tmp_path / "up" / "logs").glob("*.log") if (tmp_path / "up" / "logs").exists() else ():
+        assert "Traceback" not in log.read_text(), (log.name, log.read_text()[-2000:])
+
+
+def test_ctrl_c_during_the_demos_start_leaves_no_traceback_in_the_service_logs(tmp_path):
+    out = tmp_path / "demo"
+    r = _interrupt(["demo", "--out", str(out)], lambda text, _pid: "started teacher" in text, tmp_path)
+    assert r.returncode == 130 and "Traceback" not in r.stderr, r.stderr
+    logs = list((out / "logs").glob("*.log"))
+    assert len(logs) == 4
+    for log in logs:
+        assert "Traceback" not in log.read_text(), (log.name, log.read_text()[-2000:])
+
+
+def test_up_and_policy_check_their_files_and_display_before_starting(tmp_path):
+    corrupt = tmp_path / "corrupt.npz"
+    corrupt.write_bytes(np.random.default_rng(2).bytes(3000))
+    proc = ilosa("up", "--load", str(corrupt), "--out", str(tmp_path / "a"))
+    assert proc.returncode == 2 and "corrupt.npz" in one_line(proc)
+    assert not (tmp_path / "a" / "logs").exists()  # nothing was started
+    env = {k: v for k, v in ENV.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "up", "--viewer", "--out", str(tmp_path / "b")],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "DISPLAY" in one_line(proc)
+    (tmp_path / "adir").mkdir()
+    port, = free_ports(1)
+    proc = ilosa("policy", "--model", str(tmp_path / "adir"), "--listen", f"tcp/127.0.0.1:{port}")
+    assert proc.returncode == 2 and "is a folder" in one_line(proc)
