@@ -29,7 +29,7 @@ identity       may publish / declare (every identity may subscribe and watch liv
 ``operator``   asks ``policy/ctl/*``, ``sim/ctl/*``, ``plant/ctl/*``, ``logger/ctl/*`` (the launcher of ``ilosa demo``/``up``);
                token ``alive/launcher``
 ``viz``        ``teleop/feedback`` (the Teleop panel); token ``alive/viz``; asks ``policy/ctl/`` ``record``, ``train``,
-               ``execute``, ``stop``, ``goal``, ``save``, ``configure`` and ``sim/ctl/reset`` (its Foxglove services)
+               ``execute``, ``stop``, ``goal``, ``save``, ``configure``, ``status`` and ``sim/ctl/reset`` (its services)
 ``viewer``     nothing: it reads only
 ``router``     relays everything (its clients hear the others through it; it filters by the sender)
 =============  ==================================================================================
@@ -77,7 +77,7 @@ RIGHTS: dict[str, dict[str, tuple[str, ...]]] = {
     # plant/ctl: a web client of it can never name a file or resume the arm
     "viz": {"put": ("teleop/feedback",), "liveliness_token": ("alive/viz",),
             "query": tuple(f"policy/ctl/{v}" for v in ("record", "train", "execute", "stop", "goal", "save",
-                                                        "configure")) + ("sim/ctl/reset",)},
+                                                        "configure", "status")) + ("sim/ctl/reset",)},
     "viewer": {},
 }
 _READ = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")

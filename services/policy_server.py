@@ -194,6 +194,7 @@ class PolicyServer:
             node.subscribe(self.keys.teleop_buttons, "buttons", self._on_buttons_rt)
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy-background")
             self.session.background = lambda fit, done: self._in_background(fit, done, self.session.training_failed)
+        self.model_file: str | None = None  # the file the current policy was loaded from or last saved to
         self.training_runs = (0, 0)  # (optimiser runs done, runs in all) of the latest training
         self.training_lml = 0.0  # its best log marginal likelihood so far
         self._progress_logged_at = -math.inf
@@ -303,9 +304,10 @@ class PolicyServer:
             name, path = self._load_path(request)
             self._install(self._read_model(path, name), path)
             return {"n_points": self.policy.size}
-        if verb == "status":
-            return self._status_fields()
+        if verb == "status":  # and the file the policy was loaded from or last saved to ("" none): what a
+            return {**self._status_fields(), "model": self.model_file or ""}  # late viewer reads
         if verb == "reset":
+            self.model_file = None
             self.session.reset()
             return {}
         if verb == "configure":  # execution-only settings (Policy.EXECUTION_FIELDS); saved with the next save
@@ -358,6 +360,7 @@ class PolicyServer:
     def _install(self, policy: Policy, path: str) -> None:
         """Make the policy loaded from ``path`` the current one, journaled against that file."""
         self.session.load(policy, str(path))
+        self.model_file = str(path)
         self.load_demonstrations(str(path))
         self._start_journal(str(path))
         self._publish_events()
@@ -408,6 +411,7 @@ class PolicyServer:
         # the file reads back bit-identical to this policy (ilosa.model_file), so a replay onto it rebuilds
         # what the corrections journaled from here on make of this one
         self._start_journal(path, digest, since)
+        self.model_file = str(path)
         self.session.events.append(("model_saved", {"path": str(path), "n_points": policy.size}))
         self._publish_events()  # after "trained" when training asked for this save
 
@@ -892,6 +896,7 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
 
     def build(node: Node) -> PolicyServer:
         server = PolicyServer(node, cfg, pcfg, policy, journal)
+        server.model_file = args.load
         if args.load:
             server.load_demonstrations(args.load)
             server.session.edits += replayed  # the journal's corrections, replayed onto the loaded file

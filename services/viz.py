@@ -115,6 +115,8 @@ class VizServer:
         self._last_t = 0.0
         self.feedback = node.sender(self.keys.teleop_feedback, "feedback")
         node.subscribe(self.keys.all, None, self._on_message)
+        # a policy that loaded or saved its model before this server listened: ask it which file (once it is there)
+        node.watch_liveliness(self.keys.alive("policy"), self._on_policy_alive)
         services = [Service(name=verb, handler=self._service(verb),
                             schema=ServiceSchema(
                                 name=f"ilosa.ctl.{verb}",
@@ -148,6 +150,21 @@ class VizServer:
         except queue.Full:
             with self._lock:
                 self.counters["backlog_dropped"] += 1
+
+    def _on_policy_alive(self, _key: str, alive: bool) -> None:
+        if alive:
+            threading.Thread(target=self._ask_model, name="viz-model", daemon=True).start()
+
+    def _ask_model(self) -> None:
+        """The policy's current model file (``policy/ctl/status``), adopted by the scene on the worker thread."""
+        try:
+            reply = self.node.request(self.keys.policy_ctl("status"), {}, timeout=10.0)
+        except (ConnectionError, IlosaError) as exc:
+            log.debug("no model from the policy: %s", exc)
+            return
+        path = reply.get("model")
+        if isinstance(path, str) and path:
+            self._queue_call(lambda ns: self.scene.adopt_model(path, ns))
 
     def _queue_call(self, job) -> None:
         """Run ``job(ns)`` on the worker thread, the one that owns the scene."""

@@ -476,6 +476,17 @@ class SceneBuilder:
         except Exception as exc:  # the file may be mid-replace or gone: keep what we have
             log.debug("model %s not loaded: %s", self.model_path, exc)
 
+    def adopt_model(self, path: str, ns: int) -> None:
+        """The policy's model file, learned late (a viewer started after the policy loaded it): the field and the
+        demonstrations kept beside it, unless an event has told of a model already."""
+        if self.model_path:
+            return
+        self.model_path, self._journal_applied = path, 0
+        self.s.field_dirty = True
+        self._refresh_policy()
+        if not self.s.demos:
+            self._load_demos(path, ns)
+
     def _load_demos(self, model_path: str, ns: int) -> None:
         """Show the demonstrations kept beside a loaded model (``<model>.demos.npz``), when there are any."""
         from .demos import demos_path_for, load_demos

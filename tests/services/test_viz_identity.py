@@ -31,7 +31,7 @@ def test_viz_acl_is_its_services_and_its_teleop_only(tmp_path):
     rules = {r["id"]: r for r in acl["rules"]}
     mine = [rules[rid] for pol in acl["policies"] if pol["subjects"] == ["viz"] for rid in pol["rules"]]
     granted = {(m, k) for r in mine for m in r["messages"] for k in r["key_exprs"]}
-    verbs = ("record", "train", "execute", "stop", "goal", "save", "configure")
+    verbs = ("record", "train", "execute", "stop", "goal", "save", "configure", "status")
     assert granted == {("put", "ilosa/*/teleop/feedback"), ("liveliness_token", "ilosa/*/alive/viz"),
                        ("query", "ilosa/*/sim/ctl/reset")} | {("query", f"ilosa/*/policy/ctl/{v}") for v in verbs}
     assert identity.identity_of("viz") == "viz"
@@ -75,10 +75,10 @@ def test_viz_drives_the_policy_under_its_own_certificate(tmp_path):
         assert client.call("stop")["ok"]
         with _session(keys / "viz.mtls.json5", endpoint) as s:
             answered = {}
-            for verb in ("stop", "load", "reset", "status"):
+            for verb in ("stop", "load", "reset", "discard"):
                 answered[verb] = [r for r in s.get(K.policy_ctl(verb), payload=b"", timeout=5.0)]
         assert answered["stop"], "positive control: viz's identity may ask policy/ctl/stop"
-        assert answered["load"] == [] and answered["reset"] == [] and answered["status"] == []
+        assert answered["load"] == [] and answered["reset"] == [] and answered["discard"] == []
     finally:
         if client is not None:
             client.close()

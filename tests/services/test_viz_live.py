@@ -178,3 +178,44 @@ def test_node_client_sees_the_3d_scene_of_a_lockstep_demo(tmp_path):
     assert all(c["entities"][0]["id"] == "command" for c in command)
     assert all(m["message"] and m["level"] in ("INFO", "WARNING") for m in logs)
     assert demo.returncode == 0
+
+
+def test_a_viz_started_after_the_policy_loaded_its_model_shows_its_demonstrations(model_file, tmp_path):
+    """``ilosa up --load``: the policy loads before viz listens; viz asks it which file and shows the demonstrations
+    kept beside it to a client that subscribes later."""
+    import shutil
+
+    from ilosa import PolicyConfig
+    from services.demos import Demonstration, demos_path_for, save_demos
+
+    require_node()
+    model = tmp_path / "m.npz"
+    shutil.copyfile(model_file, model)
+    x = np.linspace([0.45, -0.1, 0.25], [0.5, 0.1, 0.35], 20)
+    save_demos(demos_path_for(model), [Demonstration(t=np.arange(20) * 0.1, x=x, q=np.zeros((20, 7)))],
+               PolicyConfig(), 0)
+    port = free_ports(1)[0]
+    mesh = Mesh(2)
+    client = None
+    try:
+        mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model), "--no-journal",
+                   log=tmp_path / "policy.log")
+        with mesh.node() as node:
+            wait_alive(node, ["policy"], timeout=120)
+            mesh.start(1, "services.viz", "--port", str(port), log=tmp_path / "viz.log")
+            client = connect(f"ws://127.0.0.1:{port}")
+            client.send(op="subscribe", topics=["/viz/demos"], max=1)
+            demos = None
+            for _ in range(20):  # until viz has heard from the policy (bounded)
+                try:
+                    demos = client.collect("/viz/demos", 1, timeout=5)[0]
+                    break
+                except AssertionError:
+                    client.send(op="subscribe", topics=["/viz/demos"], max=1)
+            assert demos is not None, (tmp_path / "viz.log").read_text()[-2000:]
+            points = demos["entities"][0]["lines"][0]["points"]
+            np.testing.assert_allclose([[p["x"], p["y"], p["z"]] for p in points], x)
+    finally:
+        if client is not None:
+            client.close()
+        mesh.stop()
