@@ -43,7 +43,7 @@ from typing import Any
 import foxglove
 import numpy as np
 from foxglove.websocket import (Capability, Client, ClientChannel, MessageSchema, Parameter, Service,
-                                ServiceRequest, ServiceSchema)
+                                ServiceRequest, ServiceSchema, StatusLevel)
 
 from ilosa import Policy
 from ilosa.errors import IlosaError
@@ -212,8 +212,18 @@ class VizServer:
             except (IlosaError, ConnectionError) as exc:
                 reply = {"ok": False, "error": str(exc)}
             log.info("service %s from client %s: %s", verb, request.client_id, reply)
+            if not reply.get("ok", True):
+                self.tell(f"{verb}: {reply.get('error')}")
             return json.dumps(_plain(reply), allow_nan=False).encode()
         return handle
+
+    def tell(self, text: str) -> None:
+        """A warning for the operator: in this log and, as a status message, in every connected Foxglove client."""
+        log.warning("%s", text)
+        try:
+            self.server.publish_status(text[:1000], StatusLevel.Warning)
+        except Exception as exc:  # a client that cannot be told must not break the call
+            log.debug("status not sent: %s", exc)
 
     def call(self, verb: str) -> dict[str, Any]:
         """Do what service ``verb`` does; returns the reply map."""
@@ -265,7 +275,8 @@ class VizServer:
             else:
                 with self._lock:
                     self.counters["parameter_sets_refused"] += 1
-                log.warning("parameter %s is read-only (a change would need retraining, or it is a reading)", p.name)
+                self.tell(f"parameter {p.name} is read-only (a change would need retraining, or it is a reading); "
+                          f"settable: {', '.join('policy.config.' + f for f in EXECUTION_FIELDS)}")
         if changes:
             try:
                 reply = self.node.request(self.keys.policy_ctl("configure"), changes, timeout=CTL_TIMEOUT_S)
@@ -277,7 +288,7 @@ class VizServer:
             else:
                 with self._lock:
                     self.counters["parameter_sets_refused"] += 1
-                log.warning("policy refused %s: %s", changes, reply.get("error"))
+                self.tell(f"the policy refused {changes}: {reply.get('error')}")
         names = {p.name for p in parameters}
         return [p for p in self.parameters() if p.name in names]
 

@@ -127,6 +127,8 @@ def test_services_drive_a_session_and_teleop_reaches_the_policy(tmp_path):
             # what would need retraining is read-only; an execution-only setting reaches the policy
             client.send(op="setParameters", parameters=[{"name": "policy.config.k_max", "value": 1.0}])
             assert client.parameters(["policy.config.k_max"])["policy.config.k_max"] == params["policy.config.k_max"]
+            told = client.wait(lambda e: e["ev"] == "status", timeout=30)  # said to the client, not only logged
+            assert "policy.config.k_max is read-only" in told["message"] and told["level"] == 1  # warning
             events = Inbox()
             node.subscribe(node.keys.events("policy"), "event", events)
             time.sleep(0.5)

@@ -20,7 +20,7 @@
 //   {"op": "getParameters", "names": [...]}  |  {"op": "setParameters", "parameters": [...]}
 //   {"op": "quit"}
 // stdout: one JSON event a line: open, serverInfo, advertise, services, message, response, failure,
-// parameters, advertised, error, close.
+// parameters, status, advertised, refused, error, close.
 "use strict";
 
 const { FoxgloveClient } = require("@foxglove/ws-protocol");
@@ -120,6 +120,7 @@ client.on("serviceCallResponse", (resp) => {
 });
 client.on("serviceCallFailure", (f) => emit({ ev: "failure", service: calls.get(f.callId), message: f.message }));
 client.on("parameterValues", (p) => emit({ ev: "parameters", id: p.id, parameters: p.parameters }));
+client.on("status", (s) => emit({ ev: "status", level: s.level, message: s.message }));
 
 const rl = readline.createInterface({ input: process.stdin });
 rl.on("line", (line) => {
