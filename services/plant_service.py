@@ -58,6 +58,9 @@ log = logging.getLogger("ilosa.plant")
 RESEND_S = 5.0
 #: renders waiting for the render thread at most; more are refused
 RENDERS_QUEUED = 4
+#: realtime simulator: the longest its clock stands still waiting for a late command [s of wall time]; then
+#: time goes on and the hold policy holds (``command_timeout``)
+STALL_MAX_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -129,6 +132,10 @@ class PlantService:
         self._cmds: dict[int, dict] = {}
         self._latest_cmd: dict | None = None
         self._latest_cmd_at = -math.inf
+        self._latest_cmd_robot_at = -math.inf  # robot time when the latest command arrived
+        self._robot_now = -math.inf  # robot time, as the plant thread last left it
+        # a simulator owns its clock: under realtime it stands still for a late command instead of holding
+        self.stalls = bool(getattr(plant, "owns_its_clock", False)) and cfg.clock == "realtime"
         self._n_cmds = 0  # commands received so far; the index of the latest
         self._hands: dict[int, dict] = {}
         self._provisional: dict[int, tuple[dict, int]] = {}  # lockstep: commands valid if the teacher is quiet
@@ -141,7 +148,8 @@ class PlantService:
         self.safe_hold = True
         self.hold_reason = self.hold_policy.current.text
         self.counters = {"commands": 0, "commands_refused": 0, "safe_holds": 0, "ticks": 0, "send_errors": 0,
-                         "actions_refused": 0}
+                         "actions_refused": 0, **({"stalled_ticks": 0} if self.stalls else {})}
+        self._stalled_since: float | None = None  # wall time the clock began to stand still
         self._rtf = 0.0
         self.info = getattr(plant, "info", {})
         # the control loop's key: sent at once; under realtime in Zenoh's real-time queue (services.session)
@@ -167,6 +175,7 @@ class PlantService:
         with self._wake:
             self._n_cmds += 1
             self._latest_cmd, self._latest_cmd_at = msg, time.monotonic()
+            self._latest_cmd_robot_at = self._robot_now
             if self.cfg.clock == "lockstep":
                 (self._cmds if msg.get("if_quiet") is None else self._provisional)[msg["state_seq"]] = (msg, self._n_cmds)
             self._wake.notify_all()
@@ -205,6 +214,10 @@ class PlantService:
     def _on_participant(self, _role: str, _alive: bool) -> None:
         with self._wake:
             self._wake.notify_all()
+
+    def request_reset(self) -> None:
+        """Queue a scene reset (what ``sim/ctl/reset`` does) for the plant thread; nobody waits for its reply."""
+        self._ctl.put(("reset", {}, Reply()))
 
     def _ctl_handler(self, verb: str):
         def handle(request: dict[str, Any]) -> Mapping[str, Any]:
@@ -385,6 +398,8 @@ class PlantService:
             "scene": self.cfg.scene, "clock": self.cfg.clock, "rtf": float(self._rtf),
             "counters": {**self.counters, "sim_refused": int(getattr(getattr(self.plant, "sim", None),
                                                                       "refused_commands", 0)),
+                         **{name: int(getattr(self.plant.sim, name)) for name in ("hands_refused", "hand_force_capped")
+                            if hasattr(getattr(self.plant, "sim", None), name)},
                          **self.node.dropped.snapshot()},
         }, "plant_status")
 
@@ -400,6 +415,8 @@ class PlantService:
         if took > 0:
             self._rtf = 0.9 * self._rtf + 0.1 * (self.period / took)
         self.counters["ticks"] += 1
+        with self._lock:
+            self._robot_now = self.robot_time
         if self.viewer is not None:
             self.viewer.after_step(self.robot_time, self.cfg.clock == "realtime")
 
@@ -409,17 +426,41 @@ class PlantService:
     def run(self, stop: threading.Event) -> None:
         (self._run_lockstep if self.cfg.clock == "lockstep" else self._run_realtime)(stop)
 
-    def _gate(self, index: int, cmd: dict | None, received_at: float, alive: bool) -> None:
-        """Ask the hold policy about the latest command and apply the verdict."""
-        verdict = self.hold_policy.check(now=time.monotonic(), index=index, received_at=received_at,
-                                         policy_alive=alive)
+    def _gate(self, index: int, cmd: dict | None, received_at: float, alive: bool, now: float | None = None) -> None:
+        """Ask the hold policy about the latest command and apply the verdict (times: wall clock, unless ``now``
+        and ``received_at`` are given in robot time)."""
+        verdict = self.hold_policy.check(now=time.monotonic() if now is None else now, index=index,
+                                         received_at=received_at, policy_alive=alive)
         if verdict.hold:
             self._enter_hold(verdict)
         elif cmd is not None:
             self._apply_cmd(cmd)
 
+    def _stall(self, robot_at: float, alive: bool) -> bool:
+        """Realtime simulator: True if this tick's period must not be stepped because the policy is late.
+
+        The command age is measured in robot time: stepping one more period would make the latest command
+        (received at robot time ``robot_at``) older than ``--cmd-timeout``, the policy is alive and commands
+        pass (no safe hold). The clock then stands still (the state is published again, with the same ``t``)
+        until a command comes, at most :data:`STALL_MAX_S` of wall time; after that time goes on and the
+        hold policy holds (``command_timeout``).
+        """
+        late = self.robot_time + self.period - robot_at > self.cfg.cmd_timeout_s + 1e-9
+        if not (late and alive and not self.safe_hold):
+            self._stalled_since = None
+            return False
+        now = time.monotonic()
+        if self._stalled_since is None:
+            self._stalled_since = now
+        if now - self._stalled_since > STALL_MAX_S:
+            return False
+        self.counters["stalled_ticks"] += 1
+        return True
+
     def _run_realtime(self, stop: threading.Event) -> None:
         seen = 0
+        with self._lock:
+            self._robot_now = self.robot_time
         status_every = max(1, int(self.cfg.rate_hz / 10))
         for _ in paced(Pacer(self.period, resync_after_s=0.5), stop):
             if self._done():
@@ -427,10 +468,19 @@ class PlantService:
             self._run_ctl()
             with self._lock:
                 cmd, at, index, alive = self._latest_cmd, self._latest_cmd_at, self._n_cmds, self.policy_alive
+                robot_at = self._latest_cmd_robot_at
                 hands, self._hands = self._hands, {}
             for seq in sorted(hands):
                 self._apply_hand(hands[seq])
-            self._gate(index, cmd if index != seen else None, at, alive)
+            if self.stalls and self._stall(robot_at, alive):  # the simulator's clock waits for the policy
+                if self.viewer is not None:
+                    self.viewer.after_step(self.robot_time, True, stalled=True)
+                self.publish_state()
+                continue
+            if self.stalls:  # the command's age in robot time, which a standing clock does not age
+                self._gate(index, cmd if index != seen else None, robot_at, alive, now=self.robot_time)
+            else:
+                self._gate(index, cmd if index != seen else None, at, alive)
             seen = index
             self._step()
             self.publish_state()
@@ -517,7 +567,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                    help="state / policy rate [Hz], a divisor of the 1000 Hz physics (default: %(default)s)")
     g.add_argument("--cmd-timeout", type=float, default=0.05, metavar="S",
-                   help="realtime: safe hold after this long without commands [s] (default: %(default)s)")
+                   help="realtime: safe hold after this long without commands [s of robot time: the simulator's "
+                        "clock first stands still up to 1 s for a late command] (default: %(default)s)")
     g.add_argument("--lockstep-timeout", type=float, default=60.0, metavar="S",
                    help="lockstep: safe hold after this much wall time without an answer [s] (default: %(default)s)")
     g.add_argument("--participants", default="policy", metavar="ROLES",
@@ -531,6 +582,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="the only folder remote render requests may write in (default: %(default)s)")
     g.add_argument("--viewer", action="store_true",
                    help="open MuJoCo's viewer on the plant (needs a display; see services/plant_viewer.py)")
+    g.add_argument("--viewer-demos", default=None, metavar="FILE",
+                   help="with --viewer: draw the demonstrations of this file (a model's <model>.demos.npz; "
+                        "ilosa up --load passes it) (default: none)")
 
 
 def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
@@ -544,13 +598,19 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
     plant = SimPlant(scene=args.scene, config=scfg, seed=args.seed,
                      disturbance=(cfg.disturbance_mean, cfg.disturbance_std, cfg.disturbance_period_s))
     plant.substeps(cfg.period_s)  # a rate that is not a whole number of physics steps: one line, exit 2
+    demos = []
+    if args.viewer and getattr(args, "viewer_demos", None):
+        from .demos import load_demos
+
+        demos = [d.x for d in load_demos(args.viewer_demos).demos]  # DemoFileError: one line, exit 2
 
     def build(node: Node) -> PlantService:
         service = PlantService(node, plant, cfg)
         if args.viewer:
             from .plant_viewer import ViewerHook
 
-            service.viewer = ViewerHook(node, plant.sim, k_max=scfg.max_stiffness)  # IlosaError: one line, exit 2
+            service.viewer = ViewerHook(node, plant.sim, k_max=scfg.max_stiffness, demos=demos,
+                                        on_reset=service.request_reset)  # IlosaError: one line, exit 2
         return service
 
     def finish(service: PlantService) -> None:

@@ -6,12 +6,20 @@ realtime loop is behind the wall clock (then the window is not synced), and buil
 policy's mode and variance from ``policy/status``, the TCP positions while the plant is in
 ``kinesthetic`` mode, i.e. the demonstration being recorded, at most every 0.1 s of robot time) and
 hands it to :class:`sim_bridge.viewer.PlantViewer`, which syncs the window at most 30 times a
-second and never when the loop is behind.
+second and never when the loop is behind (a simulator whose clock stands still for a late policy is
+not behind: it has time to spare).
+
+The demonstration line is never wiped: a safe hold or training leaves it as it is; when the policy starts
+the next recording (``policy/status`` mode becoming ``recording``) or the scene is reset (simulated time
+starts again), it joins the earlier demonstrations of the session, which stay drawn, paler (the last :data:`MAX_DEMOS`), as do those of a model given
+with ``--viewer-demos`` (a demonstrations file, :mod:`services.demos`; ``ilosa up --load`` passes the one
+beside the model).
 
 The window's keys are a correction device (:mod:`teleop.keyboard`): arrows, PageUp/PageDown, space and
 Enter publish ``teleop/feedback`` and ``teleop/buttons`` exactly as ``ilosa teleop --device
 keyboard`` does (``source: device``; feedback at the mapping's rate while a key is held, and one zero
-message when it is released).
+message when it is released). Backspace resets the scene (arm and scene back at the start, as
+``sim/ctl/reset`` does), through ``on_reset``.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -33,21 +41,29 @@ log = logging.getLogger("ilosa.plant.viewer")
 
 #: spacing of the drawn demonstration points [s of robot time]
 TRAIL_PERIOD_S = 0.1
+#: earlier demonstrations drawn at most (besides the one being recorded)
+MAX_DEMOS = 20
 
 
 class ViewerHook:
     """The viewer of one plant process (see the module docstring)."""
 
     def __init__(self, node: Node, sim: Any, k_max: float, mapping: MappingConfig = MappingConfig(),
-                 viewer: Any = None) -> None:
+                 viewer: Any = None, on_reset: Callable[[], None] | None = None,
+                 demos: Sequence[np.ndarray] = ()) -> None:
         from sim_bridge.viewer import PlantViewer
 
         self.node, self.sim, self.k_max, self.mapping = node, sim, float(k_max), mapping
+        self.on_reset = on_reset
         self._lock = threading.Lock()
         self._policy: dict[str, Any] = {}
-        self.trail: list[np.ndarray] = []
+        self.trail: list[np.ndarray] = []  # the demonstration being (or last) recorded
+        self.demos: list[np.ndarray] = [np.asarray(d, dtype=float) for d in demos][-MAX_DEMOS:]  # earlier ones
+        self._recording = False  # the policy's mode, as policy/status last said
+        self._new_recording = False
         self._last_trail_t = -np.inf
-        self._was_kinesthetic = False
+        self._sim_t = float(sim.data.time)
+        self.resets = 0
         self.keys = KeyState(mapping)
         self._pending: list[str] = []
         self._mask = 0
@@ -61,44 +77,53 @@ class ViewerHook:
         node.subscribe(k.policy_status, "policy_status", self._on_status)
         self.viewer = viewer or PlantViewer(sim, key_callback=self._on_key)
         log.info("viewer open: double-click a link and Ctrl + right-drag to move it; keys: arrows, "
-                 "PageUp/PageDown, space = goal, Enter = toggle")
+                 "PageUp/PageDown, space = goal, Enter = toggle, Backspace = reset the scene")
 
     def _on_status(self, _key: str, msg: dict) -> None:
         with self._lock:
             self._policy = {"mode": msg["mode"], "variance": float(msg["variance"]), "n_points": msg["n_points"]}
+            recording = msg["mode"] == "recording"
+            if recording and not self._recording:
+                self._new_recording = True
+            self._recording = recording
 
     def _on_key(self, name: str) -> None:  # the window's thread
         with self._lock:
             self._pending.append(name)
 
     # -- the plant's loop ---------------------------------------------------------------------
-    def after_step(self, robot_t: float, realtime: bool) -> None:
-        """Called by the plant after every command period at robot time ``robot_t`` [s]."""
+    def after_step(self, robot_t: float, realtime: bool, stalled: bool = False) -> None:
+        """Called by the plant after every command period at robot time ``robot_t`` [s]; ``stalled``: the
+        simulator's clock stood still this period, waiting for the policy (so the loop is not behind)."""
         self._keys_to_wire(robot_t)
         now = time.monotonic()
-        if self._anchor is None or now - self._anchor[0] - (robot_t - self._anchor[1]) > 0.5:
-            self._anchor = (now, robot_t)  # (re)anchored at the start and after the plant resynchronised
-        behind = realtime and now - self._anchor[0] > robot_t - self._anchor[1] + 0.02
+        if stalled or self._anchor is None or now - self._anchor[0] - (robot_t - self._anchor[1]) > 0.5:
+            self._anchor = (now, robot_t)  # (re)anchored at the start, after a resync and while the clock waits
+        behind = realtime and not stalled and now - self._anchor[0] > robot_t - self._anchor[1] + 0.02
         cmd = self.sim.current_command
-        kinesthetic = cmd.mode == "kinesthetic"
-        if kinesthetic and not self._was_kinesthetic:
-            self.trail = []
-        if kinesthetic and robot_t - self._last_trail_t >= TRAIL_PERIOD_S - 1e-9:
-            self.trail.append(self.sim.data.site_xpos[self.sim._h.site].copy())
-            self._last_trail_t = robot_t
-        self._was_kinesthetic = kinesthetic
         with self._lock:
             pol = dict(self._policy)
+            new_recording, self._new_recording = self._new_recording, False
+        sim_t = float(self.sim.data.time)
+        reset, self._sim_t = sim_t < self._sim_t, sim_t  # the scene was reset (simulated time starts again)
+        if new_recording or reset:  # another demonstration, or a jump back to the start: the line so far is kept
+            if len(self.trail) > 1:  # with the earlier ones
+                self.demos = (self.demos + [np.asarray(self.trail)])[-MAX_DEMOS:]
+            self.trail, self._last_trail_t = [], -np.inf
+        if cmd.mode == "kinesthetic" and robot_t - self._last_trail_t >= TRAIL_PERIOD_S - 1e-9:
+            self.trail.append(self.sim.data.site_xpos[self.sim._h.site].copy())
+            self._last_trail_t = robot_t
         from sim_bridge.viewer import Overlay
 
         impedance = cmd.mode == "impedance"
         text = [("policy", f"{pol.get('mode', '?')}  ({pol.get('n_points', 0)} points)"), ("plant", cmd.mode)]
         if self.viewer.perturbed_body:
             text.append(("mouse", f"{np.linalg.norm(self.viewer.wrench[:3]):.1f} N"))
+        self.viewer.hold_mouse = cmd.mode == "hold"  # a holding arm is not pulled, and leaving the hold does not jump
         self.viewer.update(Overlay(attractor=cmd.attractor if impedance else None,
                                    stiffness=cmd.stiffness if impedance else None,
                                    variance=pol.get("variance") if pol.get("mode") == "executing" else None,
-                                   k_max=self.k_max, trail=self.trail, text=text), behind=behind)
+                                   k_max=self.k_max, trail=self.trail, demos=self.demos, text=text), behind=behind)
 
     def _keys_to_wire(self, t: float) -> None:
         with self._lock:
@@ -106,6 +131,12 @@ class ViewerHook:
         now = time.monotonic()
         events = []
         for name in pending:
+            if name == "reset":
+                self.resets += 1
+                log.info("Backspace in the viewer: resetting the scene")
+                if self.on_reset is not None:
+                    self.on_reset()
+                continue
             events += self.keys.press(name, now)
         events += self.keys.expire(now)
         for ev in events:

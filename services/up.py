@@ -40,9 +40,24 @@ def _plant_args(args: argparse.Namespace) -> list[str]:
         if not args.robot_ip:
             raise ConfigError("--backend franka needs --robot-ip (the robot's FCI address)")
         return ["--backend", "franka", "--robot-ip", args.robot_ip, "--rate", str(args.rate)] + \
-            (["--no-realtime"] if args.no_realtime else [])
+            (["--no-realtime"] if args.no_realtime else []) + _cmd_timeout(args)
     return ["--scene", args.scene, "--clock", args.clock, "--rate", str(args.rate)] + \
-        (["--viewer"] if getattr(args, "viewer", False) else [])
+        (["--viewer"] if getattr(args, "viewer", False) else []) + _cmd_timeout(args) + _viewer_demos(args)
+
+
+def _viewer_demos(args: argparse.Namespace) -> list[str]:
+    """With --viewer and --load: the demonstrations beside the model, for the viewer to draw (if there are any)."""
+    from .demos import demos_path_for
+
+    if not (getattr(args, "viewer", False) and getattr(args, "load", None)):
+        return []
+    path = demos_path_for(args.load)
+    return ["--viewer-demos", str(path)] if path.is_file() else []
+
+
+def _cmd_timeout(args: argparse.Namespace) -> list[str]:
+    value = getattr(args, "cmd_timeout", None)
+    return [] if value is None else ["--cmd-timeout", str(value)]
 
 
 #: the Foxglove WebSocket port of ``viz`` without --port-base (with it: the port after the supervisor's)
@@ -97,6 +112,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/up", metavar="DIR",
                         help="folder for the logs, the model and the recording (default: %(default)s)")
     parser.add_argument("--viewer", action="store_true", help="open MuJoCo's viewer on the plant (needs a display)")
+    parser.add_argument("--cmd-timeout", type=float, default=None, metavar="S",
+                        help="the plant's safe hold after this long without a command [s]; robot time (the "
+                             "simulator slows its clock for a late policy first, README Clocks) (default: the "
+                             "plant's, 0.05)")
     parser.add_argument("--port-base", type=int, default=None, metavar="PORT",
                         help="fixed ports PORT, PORT+1, ... for the services in --services order, the supervisor "
                              "last (default: free ports)")

@@ -45,6 +45,11 @@ class SimConfig:
     torque_limits: per-joint torque limits [N m], enforced on every command.
     hand_stiffness, hand_damping: default spring [N/m] and damper [N s/m] of the
         virtual hand used for kinesthetic guidance.
+    max_hand_force: the virtual hand's force is scaled back onto this norm [N] (a spring
+        stretched far, e.g. to a target inside an obstacle, pushes no harder).
+    hand_damping_ratio_min: a hand with stiffness k must have damping
+        c >= 2 * ratio * sqrt(k * 1 kg) (the ratio of critical damping of a 1 kg mass,
+        the order of the Panda's apparent mass at the TCP); a less damped hand is refused.
 
     Scenes
     ------
@@ -85,6 +90,8 @@ class SimConfig:
     torque_limits: tuple[float, ...] = tuple(float(x) for x in TORQUE_LIMITS)
     hand_stiffness: float = 1000.0
     hand_damping: float = 100.0
+    max_hand_force: float = 150.0
+    hand_damping_ratio_min: float = 0.5
 
     scene_jitter: float = 0.0
     unplug_socket: Vec3 = (0.45, -0.15, 0.08)
@@ -232,6 +239,8 @@ _RULES = {
     "torque_limits": _vec(7, positive=True),
     "hand_stiffness": _nonneg,
     "hand_damping": _nonneg,
+    "max_hand_force": _positive,
+    "hand_damping_ratio_min": _nonneg,
     "scene_jitter": _nonneg,
     "unplug_socket": _vec(3),
     "unplug_release_force": _positive,

@@ -42,6 +42,9 @@ class SimPlant:
     """A :class:`PandaSim` in ``scene`` with a seeded disturbance ``(mean [N], std [N], period [s])``."""
 
     clocks = ("realtime", "lockstep")
+    #: robot time is the simulator's own: under the realtime clock the plant service lets it stand still for a
+    #: late command instead of holding (services.plant_service, README "Clocks"); a real arm's time passes by itself
+    owns_its_clock = True
 
     def __init__(self, scene: str = "unplug", config: SimConfig | None = None, seed: int = 0,
                  disturbance: tuple[float, float, float] = (10.0, 5.0, 0.2)) -> None:

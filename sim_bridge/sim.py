@@ -81,6 +81,11 @@ class PandaSim:
         self._has_force = False
         self._force = np.zeros(3)
         self._hand: tuple[np.ndarray, float, float] | None = None
+        self._hand_cap2 = float(config.max_hand_force) ** 2
+        self.hand_force_capped = 0  # physics steps in which the hand's force was scaled back to max_hand_force
+        self.hands_refused = 0
+        self._pert_body = 0  # a person's push (the viewer's mouse): body id, 0 = none
+        self._pert_wrench = np.zeros(6)
         self._ik_cache: dict[tuple, np.ndarray] = {}
         self._seed = seed
         self.refused_commands = 0
@@ -139,6 +144,8 @@ class PandaSim:
         self._hand = None
         self._has_force = False
         self._xfrc_on = False
+        self._pert_body = 0
+        self._pert_wrench = np.zeros(6)
         self._f_applied = np.zeros(3)
         self._tau = np.zeros(7)
         self._jac[:] = 0
@@ -231,7 +238,11 @@ class PandaSim:
         """A virtual hand: spring [N/m] and damper [N s/m] pulling the TCP toward ``target`` (3,) [m].
 
         ``target=None`` lets go. Defaults from ``SimConfig.hand_stiffness`` / ``hand_damping``.
-        Returns False if the values are malformed (the hand is then unchanged).
+        Returns False if the values are malformed, or the damping is below
+        ``2 * SimConfig.hand_damping_ratio_min * sqrt(stiffness * 1 kg)`` (an undamped spring pumps energy
+        into the arm; the hand is then unchanged, and the refusal counted and logged). The hand's force
+        ``k (target - x) - c v`` is scaled back onto ``SimConfig.max_hand_force`` [N] when larger (counted
+        in ``hand_force_capped``, physics steps).
         """
         if target is None:
             self._hand = None
@@ -246,6 +257,15 @@ class PandaSim:
             return False
         if t.shape != (3,) or not np.all(np.isfinite(t)) or not (np.isfinite(k) and np.isfinite(c)) \
                 or k < 0 or c < 0:
+            return False
+        c_min = 2.0 * self.config.hand_damping_ratio_min * math.sqrt(k * 1.0)
+        if c < c_min:
+            self.hands_refused += 1
+            n = self.hands_refused
+            if n == 1 or n % 1000 == 0:
+                log.error("hand refused (#%d): damping %.3g N s/m is below %.3g N s/m, the least for a stiffness "
+                          "of %.6g N/m (SimConfig.hand_damping_ratio_min = %g)", n, c, c_min, k,
+                          self.config.hand_damping_ratio_min)
             return False
         self._hand = (t.copy(), k, c)
         self._has_force = True
@@ -262,6 +282,39 @@ class PandaSim:
         self._force[:] = f
         self._has_force = self._hand is not None or bool(f.any())
         return True
+
+    def set_perturbation(self, body: int, wrench: Any) -> bool:
+        """A person's push: ``wrench`` (6,) [N, N m] at the centre of mass of ``body``, base frame, until changed.
+
+        What MuJoCo's viewer does with the mouse (``xfrc_applied`` of the link), owned here so that it adds
+        to the virtual hand's wrench on the same link instead of being overwritten, and so that
+        :meth:`state` counts it in ``f_ext``. ``body`` 0 (or :meth:`clear_perturbation`) lets go.
+        False (nothing changed) if malformed.
+        """
+        try:
+            b, w = int(body), np.asarray(wrench, dtype=float)
+        except (TypeError, ValueError):
+            return False
+        if not 0 <= b < self.model.nbody or w.shape != (6,) or not np.all(np.isfinite(w)):
+            return False
+        if self._pert_body and self._pert_body != b:
+            self.clear_perturbation()
+        if b == 0:
+            return True
+        self._pert_body, self._pert_wrench = b, w.copy()
+        self.data.xfrc_applied[b] = w
+        return True
+
+    def clear_perturbation(self) -> None:
+        """Let go of the pushed link, if any."""
+        if self._pert_body:
+            self.data.xfrc_applied[self._pert_body] = 0.0
+            self._pert_body, self._pert_wrench = 0, np.zeros(6)
+
+    @property
+    def perturbation(self) -> tuple[int, np.ndarray]:
+        """The pushed link's body id (0: none) and its wrench (6,) [N, N m]."""
+        return self._pert_body, self._pert_wrench.copy()
 
     def scene_actions(self) -> tuple[str, ...]:
         """Names of the actions the scene declares (``Scene.actions``), e.g. ``("remove_box",)`` in ``box``."""
@@ -341,7 +394,15 @@ class PandaSim:
             if self._hand is not None:
                 target, kh, ch = self._hand
                 (tx, ty, tz), (vx, vy, vz) = target.tolist(), twist[:3].tolist()
-                fx, fy, fz = fx + kh * (tx - px) - ch * vx, fy + kh * (ty - py) - ch * vy, fz + kh * (tz - pz) - ch * vz
+                hx, hy, hz = kh * (tx - px) - ch * vx, kh * (ty - py) - ch * vy, kh * (tz - pz) - ch * vz
+                h2 = hx * hx + hy * hy + hz * hz
+                if h2 > self._hand_cap2:  # scaled back onto max_hand_force (hypot: no overflow of the square)
+                    s = math.sqrt(self._hand_cap2) / math.hypot(hx, hy, hz)
+                    fx, fy, fz = fx + s * hx, fy + s * hy, fz + s * hz
+                    self.hand_force_capped += 1
+                else:  # the expression as it always was, so that the bits of every run below the bound stay
+                    fx, fy, fz = (fx + kh * (tx - px) - ch * vx, fy + kh * (ty - py) - ch * vy,
+                                  fz + kh * (tz - pz) - ch * vz)
                 f = np.array((fx, fy, fz))
             body = self._h.body
             ix, iy, iz = d.xipos[body].tolist()
@@ -353,6 +414,12 @@ class PandaSim:
             d.xfrc_applied[self._h.body] = 0.0
             self._f_applied = np.zeros(3)
             self._xfrc_on = False
+        pb = self._pert_body
+        if pb:  # a person's push, on top of the hand's wrench when on the same link
+            if pb == self._h.body and self._xfrc_on:
+                d.xfrc_applied[pb] += self._pert_wrench
+            else:
+                d.xfrc_applied[pb] = self._pert_wrench
 
     # ------------------------------------------------------------- readouts
     def _tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -374,12 +441,30 @@ class PandaSim:
         f_c = np.zeros(3)
         if d.qfrc_constraint.any() and jl.any():
             f_c = np.linalg.solve(jl @ jl.T, jl @ d.qfrc_constraint)[:3]
+        if self._pert_body:  # a person's push on any link, as the TCP wrench that makes the same joint torques
+            f_c = f_c + self._tcp_force_of(jac, self._pert_body, self._pert_wrench)
         return PlantState(
             t=float(d.time), tcp_pos=pos, tcp_quat=quat, twist=jac @ d.qvel,
             q=d.qpos[self._qs].copy(), dq=d.qvel[self._dofs].copy(),
             f_ext=np.asarray(self._f_applied, dtype=float) + f_c, tau=clip_torque(self._tau, self._limits),
             mode=self._cmd.mode, task=self._scene.task(m, d),
         )
+
+    def _tcp_force_of(self, jac: np.ndarray, body: int, wrench: np.ndarray) -> np.ndarray:
+        """The force part (3,) [N] of the TCP wrench equivalent to ``wrench`` (6,) at the centre of mass of ``body``.
+
+        The joint torques of the push are ``tau = J_b^T w`` (``J_b`` the body's 6 x nv Jacobian at its centre
+        of mass, where MuJoCo applies ``xfrc_applied``); the TCP wrench ``F`` with ``J^T F = tau`` in the
+        least-squares sense is ``F = (J J^T)^-1 J tau`` (``J`` the TCP's 6 x nv Jacobian ``jac``): exact when
+        the push is on the arm's chain and the arm is not singular, zero for a body the arm does not carry.
+        """
+        m, d = self.model, self.data
+        jb = np.zeros((6, m.nv))
+        mujoco.mj_jacBodyCom(m, d, jb[:3], jb[3:], body)
+        tau = jb.T @ wrench
+        if not tau.any():
+            return np.zeros(3)
+        return np.linalg.solve(jac @ jac.T, jac @ tau)[:3]
 
     def scene_info(self) -> dict[str, Any]:
         """JSON-able description of the scene as a person sees it (goal, start pose, axes, ...)."""

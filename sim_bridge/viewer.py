@@ -9,22 +9,32 @@ time; a plant that cannot keep real time even without it still gets one sync per
 
 Overlay (:class:`Overlay`), in the base frame:
 
-- the attractor: a sphere, and a line from the TCP to it;
-- the stiffness: three arrows from the TCP along x, y, z, of length ``0.15 m * K_i / k_max``;
+- the attractor: a sphere of radius :data:`SPHERE_M`, and a bar from the TCP to it;
+- the stiffness: three arrows from the TCP along x, y, z, of length ``ARROW_M * K_i / k_max``
+  (:data:`ARROW_M` = 0.15 m);
 - the variance: the colour of the attractor and arrows, green (0, where the policy has data) to red (1);
-- the demonstration so far: a polyline through its recorded points (the last :data:`MAX_TRAIL`);
+- the demonstration so far: a blue polyline through its recorded points (the last :data:`MAX_TRAIL`),
+  and earlier demonstrations (``demos``) in a paler blue;
 - the modes as text in the top-left corner.
+
+So that the overlay is not hidden inside the hand and the tool (the TCP is between the fingers), the
+window draws its own copy of the model in which the hand and every link it carries are translucent
+(alpha :data:`HAND_ALPHA`); the plant's model is not changed.
 
 The mouse is the teacher's hand: MuJoCo's perturbation (double-click a link to select it, then
 Ctrl + right-drag to pull it) gives a spring force toward the mouse point
-(``mujoco.mjv_applyPerturbForce``, computed on the mirror), which is written into the plant's
-``xfrc_applied`` of that link, where MuJoCo's own viewer puts it, and held until the next sync. In
-kinesthetic mode the arm follows it; in impedance mode the controller resists it. (The scripted
-hand and the disturbance force of :class:`sim_bridge.PandaSim` use the hand link's ``xfrc_applied``
-too: while they act, a drag of the hand link is overwritten by them.)
+(``mujoco.mjv_applyPerturbForce``, computed on the mirror), scaled back onto
+:data:`MAX_MOUSE_FORCE_N` when larger (the torque with it), and handed to
+:meth:`sim_bridge.PandaSim.set_perturbation`, which adds it to the link (with the scripted hand's wrench
+when on the same link) and counts it in ``f_ext``; it holds until the next sync. In kinesthetic mode the
+arm follows it; in impedance mode the controller resists it. While ``hold_mouse`` is set (the plant
+holds), the spring is re-anchored at the link every sync, so it pulls with no force and cannot build up
+while the arm holds; a drag continues from where the arm is when the hold ends (MuJoCo moves the
+perturbation's reference by the mouse's motion), so leaving a hold does not jump.
 
 Keys: ``key_callback`` is called on the window's thread with a key name (``up``, ``down``, ``left``,
-``right``, ``pageup``, ``pagedown``, ``space``, ``enter``) for the GLFW key codes of those keys.
+``right``, ``pageup``, ``pagedown``, ``space``, ``enter``, ``reset`` for Backspace) for the GLFW key
+codes of those keys.
 Needs a display and GLFW (``MUJOCO_GL=glfw``; under Xvfb with Mesa's llvmpipe on a headless machine).
 """
 
@@ -47,13 +57,32 @@ log = logging.getLogger(__name__)
 
 #: GLFW key codes -> key names (glfw.KEY_UP, ...)
 GLFW_KEYS = {265: "up", 264: "down", 263: "left", 262: "right", 266: "pageup", 267: "pagedown",
-             32: "space", 257: "enter", 335: "enter"}
+             32: "space", 257: "enter", 335: "enter", 259: "reset"}
 #: most demonstration points drawn
 MAX_TRAIL = 400
 #: a plant that is always behind still gets a window sync this often [s of wall time]
 MAX_SKIP_S = 1.0
 #: length of a stiffness arrow at k_max [m]
 ARROW_M = 0.15
+#: MuJoCo draws an ``mjGEOM_ARROW`` this fraction as long as ``mjv_connector`` makes its ``size[2]`` (the distance
+#: asked for): measured 0.50 with mujoco 4.2.0 for lengths 0.1-0.3 m; tests/sim_bridge/test_viewer_overlay.py
+#: checks the drawn length on the screen
+ARROW_DRAWN = 0.5
+#: shaft radius of a stiffness arrow [m]
+ARROW_WIDTH_M = 0.008
+#: radius of the attractor sphere [m]
+SPHERE_M = 0.02
+#: radius of the bar from the TCP to the attractor, and of the demonstration polyline [m]
+BAR_M = 0.004
+#: for this long after opening [s of wall time] the window is put back on its start camera at every sync
+CAMERA_HOLD_S = 5.0
+#: the mouse's force is scaled back onto this norm [N]
+MAX_MOUSE_FORCE_N = 30.0
+#: opacity of the hand and the links it carries in the window
+HAND_ALPHA = 0.3
+#: colours of the demonstration being recorded and of earlier ones
+TRAIL_RGBA = (0.1, 0.4, 1.0, 1.0)
+DEMO_RGBA = (0.45, 0.65, 1.0, 0.8)
 
 
 @dataclass
@@ -61,7 +90,8 @@ class Overlay:
     """What to draw over the arm. Positions [m] in the base frame; None: not drawn.
 
     attractor (3,), stiffness (3,) [N/m], variance in [0, 1], k_max [N/m] scales the arrows,
-    trail (N, 3) the demonstration so far, text lines for the top-left corner.
+    trail (N, 3) the demonstration so far, demos earlier demonstrations (each (N_i, 3)), text lines for
+    the top-left corner.
     """
 
     attractor: np.ndarray | None = None
@@ -69,6 +99,7 @@ class Overlay:
     variance: float | None = None
     k_max: float = 2000.0
     trail: Sequence[np.ndarray] = field(default_factory=list)
+    demos: Sequence[Sequence[np.ndarray]] = field(default_factory=list)
     text: Sequence[tuple[str, str]] = field(default_factory=list)
 
 
@@ -96,23 +127,73 @@ def _connector(scn: mujoco.MjvScene, kind: int, width: float, a, b, rgba) -> Non
         mujoco.mjv_connector(g, kind, width, np.asarray(a, dtype=float), np.asarray(b, dtype=float))
 
 
+def _polyline(scn: mujoco.MjvScene, points: Sequence[np.ndarray], rgba) -> None:
+    for a, b in zip(points[:-1], points[1:]):
+        if np.linalg.norm(np.subtract(b, a)) > 1e-9:
+            _connector(scn, mujoco.mjtGeom.mjGEOM_CAPSULE, BAR_M, a, b, rgba)
+
+
 def draw_overlay(scn: mujoco.MjvScene, tcp: np.ndarray, overlay: Overlay) -> None:
-    """Replace the user geoms of ``scn`` with ``overlay`` drawn at the TCP position ``tcp`` (3,) [m]."""
+    """Replace the user geoms of ``scn`` with ``overlay`` drawn at the TCP position ``tcp`` (3,) [m].
+
+    The attractor and the arrows come first, so that a full scene drops demonstration segments, never them.
+    """
     scn.ngeom = 0
     rgba = variance_rgba(overlay.variance)
-    trail = list(overlay.trail)[-MAX_TRAIL:]
-    for a, b in zip(trail[:-1], trail[1:]):
-        _connector(scn, mujoco.mjtGeom.mjGEOM_LINE, 3.0, a, b, (0.2, 0.5, 1.0, 1.0))
     if overlay.attractor is not None:
-        _add(scn, mujoco.mjtGeom.mjGEOM_SPHERE, (0.012, 0, 0), overlay.attractor, np.eye(3), rgba)
-        _connector(scn, mujoco.mjtGeom.mjGEOM_LINE, 2.0, tcp, overlay.attractor, rgba)
+        _add(scn, mujoco.mjtGeom.mjGEOM_SPHERE, (SPHERE_M, 0, 0), overlay.attractor, np.eye(3), rgba)
+        if np.linalg.norm(np.subtract(overlay.attractor, tcp)) > 1e-9:
+            _connector(scn, mujoco.mjtGeom.mjGEOM_CAPSULE, BAR_M, tcp, overlay.attractor, rgba)
     if overlay.stiffness is not None:
         k = np.clip(np.asarray(overlay.stiffness, dtype=float), 0.0, None) / max(overlay.k_max, 1e-9)
         for i in range(3):
             if k[i] > 1e-3:
                 tip = np.array(tcp, dtype=float)
-                tip[i] += ARROW_M * k[i]
-                _connector(scn, mujoco.mjtGeom.mjGEOM_ARROW, 0.006, tcp, tip, rgba)
+                tip[i] += ARROW_M * min(k[i], 1.0) / ARROW_DRAWN  # so that the arrow drawn ends ARROW_M k_i in
+                _connector(scn, mujoco.mjtGeom.mjGEOM_ARROW, ARROW_WIDTH_M, tcp, tip, rgba)
+    _polyline(scn, list(overlay.trail)[-MAX_TRAIL:], TRAIL_RGBA)
+    for demo in overlay.demos:
+        _polyline(scn, list(demo)[-MAX_TRAIL:], DEMO_RGBA)
+
+
+def viewer_model(model: mujoco.MjModel, hand_body: int,
+                 camera: tuple[np.ndarray, float, float, float] | None = None) -> mujoco.MjModel:
+    """A copy of ``model`` in which the geoms of ``hand_body`` and of every body it carries are translucent, and
+    whose default free camera (``mjv_defaultFreeCamera``: lookat ``stat.center``, distance ``1.5 stat.extent``,
+    ``vis.global`` azimuth and elevation) is ``camera`` (see :func:`start_camera`), so that the window starts
+    there whenever it sets up its camera."""
+    import copy
+
+    out = copy.copy(model)
+    if camera is not None:
+        lookat, distance, azimuth, elevation = camera
+        out.stat.center[:] = lookat
+        out.stat.extent = distance / 1.5
+        out.vis.global_.azimuth, out.vis.global_.elevation = azimuth, elevation
+    carried = {hand_body}
+    for b in range(hand_body + 1, model.nbody):  # MuJoCo numbers a child after its parent
+        if int(model.body_parentid[b]) in carried:
+            carried.add(b)
+    for g in range(model.ngeom):
+        if int(model.geom_bodyid[g]) in carried:
+            mat = int(model.geom_matid[g])
+            if mat >= 0:  # a material's colour wins over the geom's: take it over, without the shared material
+                out.geom_rgba[g] = model.mat_rgba[mat]
+                out.geom_matid[g] = -1
+            out.geom_rgba[g, 3] = min(float(out.geom_rgba[g, 3]), HAND_ALPHA)
+    return out
+
+
+def start_camera(sim: "PandaSim") -> tuple[np.ndarray, float, float, float]:
+    """The window's first view: ``(lookat (3,) [m], distance [m], azimuth [deg], elevation [deg])``, looking at
+    the hand (the middle of the window is the hand, where teaching happens)."""
+    return sim.data.xpos[sim._h.body].copy(), 1.1, 150.0, -25.0
+
+
+def capped_wrench(wrench: np.ndarray, max_force: float = MAX_MOUSE_FORCE_N) -> np.ndarray:
+    """``wrench`` (6,) [N, N m] scaled (force and torque alike) so that its force is at most ``max_force`` [N]."""
+    f = float(np.linalg.norm(wrench[:3]))
+    return wrench * (max_force / f) if f > max_force else wrench
 
 
 class PlantViewer:
@@ -130,11 +211,14 @@ class PlantViewer:
         if launch is None:
             if not has_display():
                 raise RenderError("no display for the viewer: set DISPLAY (or run under Xvfb), or leave out --viewer")
-            import mujoco.viewer
+            from mujoco import viewer as mujoco_viewer
 
-            launch = mujoco.viewer.launch_passive
+            launch = mujoco_viewer.launch_passive
         self.sim, self.period, self._clock = sim, 1.0 / rate_hz, clock
-        self.mirror = mujoco.MjData(sim.model)
+        self._camera = start_camera(sim)
+        self.model = viewer_model(sim.model, sim._h.body, self._camera)
+        self.mirror = mujoco.MjData(self.model)
+        self.hold_mouse = False  # set by the caller while the plant holds (see the module docstring)
         self._copy_state()
         self._keys = key_callback
 
@@ -147,20 +231,24 @@ class PlantViewer:
                     log.exception("viewer key handler failed")
 
         try:
-            self.handle = launch(sim.model, self.mirror, key_callback=on_key, show_left_ui=False,
+            self.handle = launch(self.model, self.mirror, key_callback=on_key, show_left_ui=False,
                                  show_right_ui=False)
         except Exception as exc:
             raise RenderError(f"cannot open the viewer window ({exc}); it needs a display and GLFW "
                               "(MUJOCO_GL=glfw)") from exc
-        cam = self.handle.cam
-        cam.lookat[:] = (0.4, 0.0, 0.3)
-        cam.distance, cam.azimuth, cam.elevation = 1.7, 150.0, -25.0
+        self._set_camera()
         self._next = clock()
         self._last_sync_wall = -float("inf")
         self.syncs = 0
+        self._camera_until = time.monotonic() + CAMERA_HOLD_S
         self.skipped = 0
         self.wrench = np.zeros(6)  # the last perturbation applied [N, N m]
         self.perturbed_body = 0
+
+    def _set_camera(self) -> None:
+        cam = self.handle.cam
+        lookat, cam.distance, cam.azimuth, cam.elevation = self._camera
+        cam.lookat[:] = lookat
 
     def _copy_state(self) -> None:
         src, dst = self.sim.data, self.mirror
@@ -172,7 +260,7 @@ class PlantViewer:
         if src.mocap_pos.size:
             dst.mocap_pos[:] = src.mocap_pos
             dst.mocap_quat[:] = src.mocap_quat
-        mujoco.mj_forward(self.sim.model, dst)
+        mujoco.mj_forward(self.model, dst)
 
     @property
     def running(self) -> bool:
@@ -191,6 +279,8 @@ class PlantViewer:
             self.release()
             return False
         with self.handle.lock():
+            if self.syncs < 10 or time.monotonic() < self._camera_until:  # the window sets its default camera
+                self._set_camera()  # once it has loaded the model, which a busy machine does late: ours again
             self._copy_state()
             scn = self.handle.user_scn
             if scn is not None:
@@ -204,29 +294,48 @@ class PlantViewer:
         self._last_sync_wall = time.monotonic()
         return True
 
+    def reanchor(self) -> None:
+        """Put the perturbation's reference at the selected link as it is now: the mouse spring is unstretched.
+
+        MuJoCo's spring pulls the selection point (``xpos + xmat @ localpos`` of the link) toward
+        ``refselpos``, and a drag moves ``refpos`` and ``refselpos`` by the mouse's motion; so after this the
+        drag goes on from where the link is.
+        """
+        pert, d = self.handle.perturb, self.mirror
+        body = int(pert.select)
+        if not 0 < body < self.model.nbody:
+            return
+        with self.handle.lock():
+            sel = d.xpos[body] + d.xmat[body].reshape(3, 3) @ np.asarray(pert.localpos)
+            pert.refselpos[:] = sel
+            pert.refpos[:] = d.xipos[body]
+            pert.refquat[:] = d.xquat[body]
+
     def apply_perturbation(self) -> None:
         """The window's perturbation as a wrench on the plant (see the module docstring), or none."""
         pert = self.handle.perturb
         body = int(pert.select)
         active = pert.active & int(mujoco.mjtPertBit.mjPERT_TRANSLATE | mujoco.mjtPertBit.mjPERT_ROTATE)
         if self.perturbed_body and (not active or body != self.perturbed_body):
-            self.sim.data.xfrc_applied[self.perturbed_body] = 0.0
-            self.perturbed_body, self.wrench = 0, np.zeros(6)
-        if not active or not 0 < body < self.sim.model.nbody:
+            self.release()
+        if not active or not 0 < body < self.model.nbody:
             return
+        if self.hold_mouse:
+            self.reanchor()
         self.mirror.xfrc_applied[:] = 0.0
-        mujoco.mjv_applyPerturbForce(self.sim.model, self.mirror, pert)
-        wrench = self.mirror.xfrc_applied[body].copy()
+        mujoco.mjv_applyPerturbForce(self.model, self.mirror, pert)
+        wrench = capped_wrench(self.mirror.xfrc_applied[body].copy())
         self.mirror.xfrc_applied[:] = 0.0
-        if np.all(np.isfinite(wrench)):
-            # MuJoCo keeps xfrc_applied from step to step: the wrench holds until the next sync
-            self.sim.data.xfrc_applied[body] = wrench
+        if self.hold_mouse:
+            wrench[:] = 0.0  # only the damping of the link's own motion is left: nothing pulls a holding arm
+        if np.all(np.isfinite(wrench)) and self.sim.set_perturbation(body, wrench):
+            # held by the plant from step to step until the next sync
             self.perturbed_body, self.wrench = body, wrench
 
     def release(self) -> None:
         """Let go of the perturbed link, if any."""
         if self.perturbed_body:
-            self.sim.data.xfrc_applied[self.perturbed_body] = 0.0
+            self.sim.clear_perturbation()
             self.perturbed_body, self.wrench = 0, np.zeros(6)
 
     def close(self) -> None:

@@ -113,14 +113,16 @@ def test_a_state_that_cannot_be_sent_holds_and_the_plant_keeps_running():
         node.close()
 
 
-def test_a_hand_target_of_1e305_m_neither_kills_the_plant_nor_sends_time_back():
-    """The force is infinite, MuJoCo resets the unstable simulation: the plant resets its scene, holds, runs on."""
+def test_a_force_of_1e305_n_neither_kills_the_plant_nor_sends_time_back():
+    """The force is infinite, MuJoCo resets the unstable simulation: the plant resets its scene, holds, runs on.
+
+    (A hand target 1e305 m away no longer does this: the hand's force is bounded, tests/sim_bridge/test_hand.py.)"""
     from sim_bridge import SimPlant
 
     plant = SimPlant("free")
     node, watcher, service = _served(plant, 0.3)
     try:
-        plant.hand([1e305, 0.0, 0.0])
+        plant.sim.apply_force([1e305, 0.0, 0.0])
         service.run(threading.Event())
         assert service.counters["ticks"] == 30 and abs(plant.time - 0.3) < 1e-9  # robot time never went back
         assert service.safe_hold and reason_code(service.hold_reason) == "plant_fault", service.hold_reason

@@ -82,7 +82,7 @@ def test_viewer_shows_the_arm_and_the_mouse_teaches_it(xvfb, tmp_path):
 
 def test_overlay_geoms_without_a_display():
     from sim_bridge import PandaSim
-    from sim_bridge.viewer import MAX_TRAIL, Overlay, draw_overlay, variance_rgba
+    from sim_bridge.viewer import ARROW_DRAWN, MAX_TRAIL, Overlay, draw_overlay, variance_rgba
 
     sim = PandaSim("free", seed=0)
     scn = mujoco.MjvScene(sim.model, 1000)
@@ -94,7 +94,9 @@ def test_overlay_geoms_without_a_display():
     assert scn.ngeom == MAX_TRAIL - 1 + 2 + 2
     arrows = [scn.geoms[i] for i in range(scn.ngeom) if scn.geoms[i].type == mujoco.mjtGeom.mjGEOM_ARROW]
     lengths = sorted(float(g.size[2]) for g in arrows)
-    np.testing.assert_allclose(lengths, [0.075, 0.15], rtol=1e-6)  # 0.15 m at k_max, K/k_max of it
+    # drawn 0.15 m long at k_max, K/k_max of it (MuJoCo draws an arrow ARROW_DRAWN of its size[2]; the screen
+    # test, test_viewer_overlay.py, measures the drawn length)
+    np.testing.assert_allclose(np.array(lengths) * ARROW_DRAWN, [0.075, 0.15], rtol=1e-6)
     np.testing.assert_allclose(variance_rgba(0.25)[:3], [0.25, 0.75, 0.1], rtol=1e-6)
     draw_overlay(scn, tcp, Overlay())
     assert scn.ngeom == 0

@@ -1,0 +1,164 @@
+"""A person teaches the simulated arm with the mouse on a busy machine: no safe hold, and the whole drag drawn.
+
+Issue #26 item 1. Real processes on 127.0.0.1 (the plant with ``--viewer`` under Xvfb, realtime clock, and
+the policy server), two busy loops beside them (bounded: each ends after ``BUSY_S`` and is ended by its
+handle), and real X events from xdotool, as the findings did: a double-click on the hand in the middle of
+the window, then Ctrl + right-drag. Before the fix the plant entered ``command_timeout`` holds many times a
+minute under such load, and each hold wiped the demonstration line.
+
+Oracles: the plant's own state stream (``safe_hold`` in every state and the ``safe_hold_entered`` events
+after recording started), and the screen: every point of the demonstration (the TCP positions the plant
+published while kinesthetic, every 0.1 s of robot time), projected with MuJoCo's camera, must be drawn in
+the trail's blue.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from tests.services.procs import Inbox, Mesh, wait_alive
+
+import sim_bridge.viewer as sim_viewer
+
+from .xscreen import project, screenshot, start_xvfb, stop, viewer_window, xdo
+
+BUSY_S = 240.0  # each busy loop ends by itself after this long [s]
+BUSY = f"import time\nt = time.monotonic()\nwhile time.monotonic() - t < {BUSY_S}:\n    pass\n"
+
+
+def bluish(img: np.ndarray) -> np.ndarray:
+    """Pixels of the trail's blue (0.1, 0.4, 1.0), lit or shaded: blue well above red and above green."""
+    r, g, b = (img[..., i].astype(int) for i in range(3))
+    return (b > 110) & (b > r + 60) & (b > g + 25)
+
+
+def drawn(img: np.ndarray, px: np.ndarray) -> list[bool]:
+    """For each pixel (column, row) of ``px``: is the trail's blue within 4 pixels of it?"""
+    blue = bluish(img)
+    out = []
+    for cu, cv in px:
+        r0, c0 = int(round(cv)), int(round(cu))
+        out.append(bool(blue[max(r0 - 4, 0):r0 + 5, max(c0 - 4, 0):c0 + 5].any()))
+    return out
+
+
+@pytest.mark.slow
+def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp_path, monkeypatch):
+    if shutil.which("xdotool") is None:
+        pytest.skip("no xdotool: install Debian's xdotool (.ci/run does)")
+    x = start_xvfb()
+    if x is None:
+        pytest.skip("no X server to start: install Debian's xvfb (.ci/run does)")
+    xvfb, display = x
+    monkeypatch.setenv("DISPLAY", display)
+    monkeypatch.setenv("MUJOCO_GL", "glfw")
+    mesh = Mesh(2)
+    busy: list[subprocess.Popen] = []
+    try:
+        mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime", "--viewer",
+                   log=tmp_path / "plant.log")
+        mesh.start(1, "services.policy_server", "--clock", "realtime", "--model", str(tmp_path / "m.npz"),
+                   "--data-dir", str(tmp_path), log=tmp_path / "policy.log")
+        with mesh.node() as node:
+            states, events, status = Inbox(), Inbox(), Inbox()
+            node.subscribe(node.keys.state, "state", states)
+            node.subscribe(node.keys.events("plant"), "event", events)
+            node.subscribe(node.keys.plant_status, "plant_status", status)
+            wait_alive(node, ["plant", "policy"], timeout=120)
+            win, wx, wy, ww, wh = viewer_window(display)
+            time.sleep(sim_viewer.CAMERA_HOLD_S + 1.0)  # the window is on its start camera (looking at the hand)
+            busy = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(2)]
+
+            assert node.request(node.keys.policy_ctl("record"), timeout=30)["ok"]
+            _, first = states.wait_for(lambda k, m: m["mode"] == "kinesthetic" and not m["safe_hold"], timeout=60)
+            n_rec, n_ev = len(states.snapshot()), len(events.snapshot())
+
+            # the hand is in the middle of the window (the viewer's start camera looks at it)
+            from sim_bridge import PandaSim
+            from sim_bridge.viewer import start_camera
+
+            sim = PandaSim("free", seed=0)
+            cam = start_camera(sim)
+            u, v = project(sim.model, *cam, ww, wh, [cam[0]])[0]
+            assert abs(u - ww / 2) < 1 and abs(v - wh / 2) < 1
+            xdo(display, "mousemove", "--window", win, str(int(u)), str(int(v)))
+            from PIL import Image
+
+            Image.fromarray(screenshot(display)).save(tmp_path / "before_click.png")
+            xdo(display, "click", "--repeat", "2", "--delay", "80", "1")  # double-click: select the hand
+            time.sleep(1.5)
+            Image.fromarray(screenshot(display)).save(tmp_path / "after_click.png")
+            xdo(display, "keydown", "ctrl")
+            xdo(display, "mousedown", "3")
+            for i in range(1, 41):  # 160 px to the right and 60 px up, in 40 steps of about 50 ms
+                xdo(display, "mousemove", "--window", win, str(int(u) + 4 * i), str(int(v) - int(1.5 * i)))
+                time.sleep(0.05)
+            xdo(display, "mouseup", "3")
+            xdo(display, "keyup", "ctrl")
+            t_up = states.snapshot()[-1][1]["t"]
+            states.wait_for(lambda k, m: m["t"] > t_up + 1.0, timeout=120, start=n_rec)  # 1 s of robot time on
+            rec = [m for _, m in states.snapshot()[n_rec:]]
+            statuses = [m for _, m in status.snapshot()]
+            kin = [m for m in rec if m["mode"] == "kinesthetic"]
+            samples, last = [], -np.inf  # the points the viewer keeps, every 0.1 s of robot time
+            for m in kin:
+                if m["t"] - last >= 0.1 - 1e-9:
+                    samples.append(m["tcp_pos"])
+                    last = m["t"]
+            px = project(sim.model, *cam, ww, wh, np.array(samples)) + [wx, wy]
+            # a plant behind the wall clock syncs its window once a second (sim_bridge.viewer.MAX_SKIP_S): look
+            # again, at most 30 times, until the window shows the arm where it came to rest
+            for _ in range(30):
+                img = screenshot(display)
+                if np.mean(drawn(img, px)) >= 0.9:
+                    break
+                time.sleep(1.0)
+
+            # Backspace in the window: the scene is reset (item 6), the demonstration line stays
+            n_reset = len(events.snapshot())
+            try:
+                xdo(display, "windowfocus", win)
+            except RuntimeError:  # no window manager: the pointer is in the window, which has the focus
+                pass
+            xdo(display, "key", "BackSpace")
+            events.wait_for(lambda k, m: m["name"] == "scene_reset", timeout=60, start=n_reset)
+            n_after = len(states.snapshot())
+            _, back = states.wait_for(lambda k, m: True, timeout=60, start=n_after)
+            for _ in range(30):  # as above: until the window has synced the reset (the arm moved back)
+                time.sleep(1.0)
+                img_after = screenshot(display)
+                if np.mean(drawn(img_after, px)) >= 0.7 and np.abs(img_after.astype(int) - img).sum() > 0:
+                    break
+        from PIL import Image
+
+        Image.fromarray(img).save(tmp_path / "viewer.png")
+
+        # no hold while the person taught, although the machine was busy
+        assert not any(m["safe_hold"] for m in rec), [m["hold_reason"] for m in rec if m["safe_hold"]][:3]
+        assert not [m for _, m in events.snapshot()[n_ev:] if m["name"] == "safe_hold_entered"]
+        path = np.array([m["tcp_pos"] for m in kin])
+        moved = float(np.linalg.norm(path[-1] - path[0]))
+        assert moved > 0.05, f"the drag moved the hand {moved:.3f} m"
+
+        # the trail: every demonstration point the viewer keeps (every 0.1 s of robot time) is drawn in blue
+        hits = drawn(img, px)
+        assert np.mean(hits) >= 0.9, (np.mean(hits), len(hits), moved, [i for i, h in enumerate(hits) if not h])
+        # after the reset the arm is back at the start and the line is still there
+        assert np.linalg.norm(np.asarray(back["tcp_pos"]) - np.asarray(first["tcp_pos"])) < 0.01
+        after = drawn(img_after, px)
+        assert np.mean(after) >= 0.7, after  # (the hand, back at the start, covers its first points)
+        counters = statuses[-1]["counters"] if statuses else {}
+        print(f"drag {moved:.3f} m, {len(samples)} trail points, {np.mean(hits):.2f} drawn, "
+              f"stalled ticks {counters.get('stalled_ticks')}, ticks {counters.get('ticks')}")
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait(timeout=10)
+        mesh.stop()
+        stop(xvfb)

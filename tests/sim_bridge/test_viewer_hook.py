@@ -1,0 +1,118 @@
+"""The plant's viewer hook keeps the demonstration line, draws loaded ones, and resets the scene on Backspace.
+
+Issue #26 items 1, 3 and 6: every safe hold wiped the blue line (the trail was cleared whenever the mode became
+kinesthetic again), a loaded model's demonstrations were never drawn, and no viewer key reset the scene. The
+hook runs here on a real :class:`sim_bridge.PandaSim` with a stand-in for the window (what it is given to draw
+is the oracle) and a stand-in for the Zenoh node.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from services.keys import Keys
+from services.plant_service import PlantConfig, PlantService
+from services.plant_viewer import ViewerHook
+from sim_bridge import SimPlant
+
+
+class _Window:
+    def __init__(self):
+        self.overlays, self.perturbed_body, self.wrench, self.hold_mouse, self.running = [], 0, np.zeros(6), False, True
+
+    def update(self, overlay, behind=False):
+        self.overlays.append(overlay)
+
+    def close(self):
+        pass
+
+
+class _Node:
+    keys = Keys()
+
+    def __init__(self):
+        self.handlers = {}
+
+    def sender(self, *_a, **_k):
+        class _S:
+            def send(self, _msg):
+                return 0
+        return _S()
+
+    def subscribe(self, key, _kind, handler):
+        self.handlers[key] = handler
+
+
+def _status(node, mode):
+    node.handlers[node.keys.policy_status](None, {"mode": mode, "variance": 0.0, "n_points": 0})
+
+
+def test_a_hold_keeps_the_line_and_the_next_recording_starts_a_new_one():
+    plant = SimPlant("free")
+    sim, node, win = plant.sim, _Node(), _Window()
+    hook = ViewerHook(node, sim, k_max=4000.0, viewer=win)
+    _status(node, "recording")
+    t = 0.0
+    for mode, n in (("kinesthetic", 10), ("hold", 5), ("kinesthetic", 10)):  # a safe hold in the middle
+        sim.command(None, None, mode=mode)
+        for _ in range(n):
+            sim.apply_force([0.0, 5.0, 0.0])
+            plant.advance(0.1)
+            t += 0.1
+            hook.after_step(t, realtime=True)
+            assert win.hold_mouse == (mode == "hold")
+    assert len(hook.trail) == 20  # every kinesthetic 0.1 s, none lost to the hold
+    assert len(win.overlays[-1].trail) == 20
+    first = [p.copy() for p in hook.trail]
+    _status(node, "training")
+    _status(node, "recording")  # another demonstration: the first joins the earlier ones, drawn paler
+    hook.after_step(t + 0.1, realtime=True)
+    assert len(hook.demos) == 1 and np.array_equal(hook.demos[0], np.asarray(first))
+    assert len(win.overlays[-1].demos) == 1 and len(hook.trail) <= 1
+
+
+def test_a_loaded_models_demonstrations_are_drawn():
+    plant = SimPlant("free")
+    demo = np.linspace([0.4, 0.0, 0.3], [0.4, 0.2, 0.3], 30)
+    win = _Window()
+    hook = ViewerHook(_Node(), plant.sim, k_max=4000.0, viewer=win, demos=[demo])
+    hook.after_step(0.0, realtime=True)
+    np.testing.assert_array_equal(win.overlays[-1].demos[0], demo)
+
+
+def test_backspace_calls_the_reset():
+    plant = SimPlant("free")
+    resets = []
+    hook = ViewerHook(_Node(), plant.sim, k_max=4000.0, viewer=_Window(), on_reset=lambda: resets.append(1))
+    hook._on_key("reset")  # what the window's thread does for Backspace (sim_bridge.viewer.GLFW_KEYS)
+    hook.after_step(0.5, realtime=True)
+    assert resets == [1] and hook.resets == 1
+
+    from sim_bridge.viewer import GLFW_KEYS
+
+    assert GLFW_KEYS[259] == "reset"  # GLFW_KEY_BACKSPACE
+
+
+def test_the_plant_service_runs_a_requested_reset_on_its_thread():
+    from tests.services.procs import Mesh
+
+    plant = SimPlant("free")
+    start = plant.reading()["tcp_pos"].copy()
+    plant.sim.command(None, None, mode="kinesthetic")
+    plant.sim.apply_force([0.0, 20.0, 0.0])
+    plant.advance(0.5)
+    moved = plant.reading()["tcp_pos"].copy()
+    assert np.linalg.norm(moved - start) > 0.05
+    from services.session import Node
+
+    mesh = Mesh(1)
+    node = Node("plant", mesh.options(0))
+    try:
+        service = PlantService(node, plant, PlantConfig(scene="free", max_time_s=plant.time + 0.05))
+        service.request_reset()  # what the viewer's Backspace calls (on_reset)
+        service.run(threading.Event())
+    finally:
+        node.close()
+    assert np.linalg.norm(plant.reading()["tcp_pos"] - start) < 1e-3  # back at the start
