@@ -74,8 +74,9 @@ ARROW_WIDTH_M = 0.008
 SPHERE_M = 0.02
 #: radius of the bar from the TCP to the attractor, and of the demonstration polyline [m]
 BAR_M = 0.004
-#: for this long after opening [s of wall time] the window is put back on its start camera at every sync
-CAMERA_HOLD_S = 5.0
+#: the window is put back on its start camera at every sync until it has set up its own (its default, once it
+#: has loaded the model, which a busy machine does late), at most this long after opening [s of wall time]
+CAMERA_HOLD_S = 60.0
 #: the mouse's force is scaled back onto this norm [N]
 MAX_MOUSE_FORCE_N = 30.0
 #: opacity of the hand and the links it carries in the window
@@ -156,20 +157,11 @@ def draw_overlay(scn: mujoco.MjvScene, tcp: np.ndarray, overlay: Overlay) -> Non
         _polyline(scn, list(demo)[-MAX_TRAIL:], DEMO_RGBA)
 
 
-def viewer_model(model: mujoco.MjModel, hand_body: int,
-                 camera: tuple[np.ndarray, float, float, float] | None = None) -> mujoco.MjModel:
-    """A copy of ``model`` in which the geoms of ``hand_body`` and of every body it carries are translucent, and
-    whose default free camera (``mjv_defaultFreeCamera``: lookat ``stat.center``, distance ``1.5 stat.extent``,
-    ``vis.global`` azimuth and elevation) is ``camera`` (see :func:`start_camera`), so that the window starts
-    there whenever it sets up its camera."""
+def viewer_model(model: mujoco.MjModel, hand_body: int) -> mujoco.MjModel:
+    """A copy of ``model`` in which the geoms of ``hand_body`` and of every body it carries are translucent."""
     import copy
 
     out = copy.copy(model)
-    if camera is not None:
-        lookat, distance, azimuth, elevation = camera
-        out.stat.center[:] = lookat
-        out.stat.extent = distance / 1.5
-        out.vis.global_.azimuth, out.vis.global_.elevation = azimuth, elevation
     carried = {hand_body}
     for b in range(hand_body + 1, model.nbody):  # MuJoCo numbers a child after its parent
         if int(model.body_parentid[b]) in carried:
@@ -216,7 +208,7 @@ class PlantViewer:
             launch = mujoco_viewer.launch_passive
         self.sim, self.period, self._clock = sim, 1.0 / rate_hz, clock
         self._camera = start_camera(sim)
-        self.model = viewer_model(sim.model, sim._h.body, self._camera)
+        self.model = viewer_model(sim.model, sim._h.body)
         self.mirror = mujoco.MjData(self.model)
         self.hold_mouse = False  # set by the caller while the plant holds (see the module docstring)
         self._copy_state()
@@ -241,6 +233,8 @@ class PlantViewer:
         self._last_sync_wall = -float("inf")
         self.syncs = 0
         self._camera_until = time.monotonic() + CAMERA_HOLD_S
+        self._camera_seen_moved = False  # the window has set up its own camera (then ours once more, and done)
+        self._camera_settled = False
         self.skipped = 0
         self.wrench = np.zeros(6)  # the last perturbation applied [N, N m]
         self.perturbed_body = 0
@@ -249,6 +243,18 @@ class PlantViewer:
         cam = self.handle.cam
         lookat, cam.distance, cam.azimuth, cam.elevation = self._camera
         cam.lookat[:] = lookat
+
+    def _settle_camera(self) -> None:
+        """Until the window has set up its own camera (it does once it has loaded the model), put ours back."""
+        cam, (lookat, distance, azimuth, elevation) = self.handle.cam, self._camera
+        moved = (not np.allclose(cam.lookat, lookat) or cam.distance != distance or cam.azimuth != azimuth
+                 or cam.elevation != elevation)
+        self._set_camera()
+        if self._camera_seen_moved or time.monotonic() > self._camera_until:
+            self._camera_settled = True
+            log.info("viewer camera: lookat %s distance %.6g azimuth %.6g elevation %.6g",
+                     ",".join(f"{v:.6g}" for v in lookat), distance, azimuth, elevation)
+        self._camera_seen_moved = self._camera_seen_moved or moved
 
     def _copy_state(self) -> None:
         src, dst = self.sim.data, self.mirror
@@ -279,8 +285,8 @@ class PlantViewer:
             self.release()
             return False
         with self.handle.lock():
-            if self.syncs < 10 or time.monotonic() < self._camera_until:  # the window sets its default camera
-                self._set_camera()  # once it has loaded the model, which a busy machine does late: ours again
+            if not self._camera_settled:
+                self._settle_camera()
             self._copy_state()
             scn = self.handle.user_scn
             if scn is not None:

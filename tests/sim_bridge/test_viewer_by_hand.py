@@ -24,8 +24,6 @@ import pytest
 
 from tests.services.procs import Inbox, Mesh, wait_alive
 
-import sim_bridge.viewer as sim_viewer
-
 from .xscreen import project, screenshot, start_xvfb, stop, viewer_window, xdo
 
 BUSY_S = 240.0  # each busy loop ends by itself after this long [s]
@@ -36,6 +34,22 @@ def bluish(img: np.ndarray) -> np.ndarray:
     """Pixels of the trail's blue (0.1, 0.4, 1.0), lit or shaded: blue well above red and above green."""
     r, g, b = (img[..., i].astype(int) for i in range(3))
     return (b > 110) & (b > r + 60) & (b > g + 25)
+
+
+def window_camera(log_path, timeout: float = 120.0):
+    """The viewer's camera, from the plant's log line ``viewer camera: lookat x,y,z distance d azimuth a
+    elevation e`` (written once the window is settled on its start camera)."""
+    import re
+
+    deadline = time.monotonic() + timeout
+    pattern = re.compile(r"viewer camera: lookat (\S+) distance (\S+) azimuth (\S+) elevation (\S+)")
+    while time.monotonic() < deadline:
+        found = pattern.search(log_path.read_text()) if log_path.exists() else None
+        if found:
+            lookat = [float(v) for v in found.group(1).split(",")]
+            return lookat, float(found.group(2)), float(found.group(3)), float(found.group(4))
+        time.sleep(0.5)
+    raise RuntimeError("the plant did not log the viewer's camera")
 
 
 def drawn(img: np.ndarray, px: np.ndarray) -> list[bool]:
@@ -72,21 +86,19 @@ def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp
             node.subscribe(node.keys.plant_status, "plant_status", status)
             wait_alive(node, ["plant", "policy"], timeout=120)
             win, wx, wy, ww, wh = viewer_window(display)
-            time.sleep(sim_viewer.CAMERA_HOLD_S + 1.0)  # the window is on its start camera (looking at the hand)
+            cam = window_camera(tmp_path / "plant.log")  # the camera the window shows (the plant logs it)
             busy = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(2)]
 
             assert node.request(node.keys.policy_ctl("record"), timeout=30)["ok"]
             _, first = states.wait_for(lambda k, m: m["mode"] == "kinesthetic" and not m["safe_hold"], timeout=60)
             n_rec, n_ev = len(states.snapshot()), len(events.snapshot())
 
-            # the hand is in the middle of the window (the viewer's start camera looks at it)
+            # the hand (its body's origin, inside the hand's box) where the window shows it
             from sim_bridge import PandaSim
-            from sim_bridge.viewer import start_camera
 
             sim = PandaSim("free", seed=0)
-            cam = start_camera(sim)
-            u, v = project(sim.model, *cam, ww, wh, [cam[0]])[0]
-            assert abs(u - ww / 2) < 1 and abs(v - wh / 2) < 1
+            u, v = project(sim.model, *cam, ww, wh, [sim.data.xpos[sim._h.body]])[0]
+            assert 0 < u < ww and 0 < v < wh
             xdo(display, "mousemove", "--window", win, str(int(u)), str(int(v)))
             from PIL import Image
 
