@@ -9,13 +9,16 @@ it through :mod:`services.plant.registry`.
 Safety: one :class:`services.plant.hold.HoldPolicy` decides when commands pass. The plant starts in
 hold (``not_resumed``) and moves only after ``plant/ctl/resume`` (the policy server sends it when it
 starts recording or executing) followed by a fresh command, so a restarted plant never resumes
-motion by itself. If no valid command arrives within ``--cmd-timeout`` (wall clock) or the policy's
-liveliness token disappears, the plant holds compliantly at its current pose, says so in its state
+motion by itself. If no valid command arrives within ``--cmd-timeout`` (wall clock; robot time for the
+simulator, see Clocks) or the policy's liveliness token disappears, the plant holds compliantly at its current pose, says so in its state
 and status, and resumes when commands return. A state it cannot send (for example a non-finite
 force) is caught: the plant holds (``send_failed``) and keeps running.
 
 Clocks: ``realtime`` paces physics to the wall clock (``1 / --rate`` per tick, in steps of
-``SimConfig.timestep``). ``lockstep`` makes the plant the clock: it publishes state ``k``, waits for
+``SimConfig.timestep``). A plant that owns its clock (the simulator: ``owns_its_clock``) paces itself to
+its policy too: a tick whose step would make the newest command older than ``--cmd-timeout`` of robot time
+is not stepped (the same state is published again; ``stalled_ticks``), for at most :data:`STALL_MAX_S` of
+wall time, so a late policy slows robot time instead of causing holds. ``lockstep`` makes the plant the clock: it publishes state ``k``, waits for
 the command (policy) and hand (teacher) answering ``k`` from every participant holding a
 ``lockstep/<role>`` token, then steps one policy period. A *provisional* command (``if_quiet`` set: the
 policy answered while the teacher was still answering) counts as the policy's answer once the teacher's

@@ -235,6 +235,8 @@ class PlantViewer:
         self._camera_until = time.monotonic() + CAMERA_HOLD_S
         self._camera_seen_moved = False  # the window has set up its own camera (then ours once more, and done)
         self._camera_settled = False
+        self._camera_logged: tuple | None = None
+        self._camera_log_at = -float("inf")
         self.skipped = 0
         self.wrench = np.zeros(6)  # the last perturbation applied [N, N m]
         self.perturbed_body = 0
@@ -252,9 +254,20 @@ class PlantViewer:
         self._set_camera()
         if self._camera_seen_moved or time.monotonic() > self._camera_until:
             self._camera_settled = True
-            log.info("viewer camera: lookat %s distance %.6g azimuth %.6g elevation %.6g",
-                     ",".join(f"{v:.6g}" for v in lookat), distance, azimuth, elevation)
+            self._log_camera()
         self._camera_seen_moved = self._camera_seen_moved or moved
+
+    def _log_camera(self) -> None:
+        """Log the window's camera when it has changed (at most once a second), so that what is on the screen
+        can be told from the log (tests/sim_bridge/test_viewer_by_hand.py projects with it)."""
+        cam = self.handle.cam
+        now = (tuple(round(float(v), 6) for v in cam.lookat), round(float(cam.distance), 6),
+               round(float(cam.azimuth), 6), round(float(cam.elevation), 6))
+        if now == self._camera_logged or time.monotonic() < self._camera_log_at:
+            return
+        self._camera_logged, self._camera_log_at = now, time.monotonic() + 1.0
+        log.info("viewer camera: lookat %s distance %.6g azimuth %.6g elevation %.6g",
+                 ",".join(f"{v:.6g}" for v in now[0]), *now[1:])
 
     def _copy_state(self) -> None:
         src, dst = self.sim.data, self.mirror
@@ -287,6 +300,8 @@ class PlantViewer:
         with self.handle.lock():
             if not self._camera_settled:
                 self._settle_camera()
+            else:
+                self._log_camera()
             self._copy_state()
             scn = self.handle.user_scn
             if scn is not None:

@@ -44,10 +44,10 @@ def window_camera(log_path, timeout: float = 120.0):
     deadline = time.monotonic() + timeout
     pattern = re.compile(r"viewer camera: lookat (\S+) distance (\S+) azimuth (\S+) elevation (\S+)")
     while time.monotonic() < deadline:
-        found = pattern.search(log_path.read_text()) if log_path.exists() else None
-        if found:
-            lookat = [float(v) for v in found.group(1).split(",")]
-            return lookat, float(found.group(2)), float(found.group(3)), float(found.group(4))
+        found = pattern.findall(log_path.read_text()) if log_path.exists() else []
+        if found:  # the latest
+            lookat, distance, azimuth, elevation = found[-1]
+            return [float(v) for v in lookat.split(",")], float(distance), float(azimuth), float(elevation)
         time.sleep(0.5)
     raise RuntimeError("the plant did not log the viewer's camera")
 
@@ -123,11 +123,13 @@ def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp
                 if m["t"] - last >= 0.1 - 1e-9:
                     samples.append(m["tcp_pos"])
                     last = m["t"]
-            px = project(sim.model, *cam, ww, wh, np.array(samples)) + [wx, wy]
             # a plant behind the wall clock syncs its window once a second (sim_bridge.viewer.MAX_SKIP_S): look
-            # again, at most 30 times, until the window shows the arm where it came to rest
+            # again, at most 30 times, until the window shows the arm where it came to rest (with the camera the
+            # window has now: the plant logs it when it changes)
             for _ in range(30):
+                cam = window_camera(tmp_path / "plant.log")
                 img = screenshot(display)
+                px = project(sim.model, *cam, ww, wh, np.array(samples)) + [wx, wy]
                 if np.mean(drawn(img, px)) >= 0.9:
                     break
                 time.sleep(1.0)
