@@ -219,6 +219,7 @@ class LoggerService:
         self._queue: queue.Queue = queue.Queue()
         self.recorder = McapRecorder(out, backlog=self._queue.qsize) if out else None
         self._lock = threading.Lock()
+        self._stopped = threading.Event()  # run() has written everything and closed the file
         node.subscribe(node.keys.all, None, self._on_message)
         node.serve(node.keys.logger_ctl("metrics"), lambda _r: self.snapshot())
         node.serve(node.keys.logger_ctl("flush"), lambda _r: self._flush())
@@ -230,10 +231,17 @@ class LoggerService:
             self._queue.put((key, kind, msg, time.time_ns()))
 
     def _flush(self) -> dict[str, Any]:
-        """Wait until everything received before this call is recorded and counted (at most FLUSH_WAIT_S)."""
+        """Wait until everything received before this call is recorded and counted (at most FLUSH_WAIT_S, and not
+        after the writer has stopped: a flush asked while the logger shuts down must not keep the process alive)."""
+        deadline = time.monotonic() + FLUSH_WAIT_S
         done = threading.Event()
+        if self._stopped.is_set():  # the writer has finished: everything it got is written; nobody would answer
+            return {}
         self._queue.put(("", "__flush__", done, 0))
-        if not done.wait(FLUSH_WAIT_S):
+        while not done.wait(0.1):  # bounded: FLUSH_WAIT_S, or the writer finishing (which answers every flush)
+            if self._stopped.is_set() or time.monotonic() > deadline:
+                break
+        if not done.is_set() and not self._stopped.is_set():
             log.warning("flush: %d messages still queued after %.0f s", self._queue.qsize(), FLUSH_WAIT_S)
         return {}
 
@@ -286,6 +294,7 @@ class LoggerService:
         if self.recorder:
             self.recorder.close()
             log.info("wrote %d messages to %s", self.recorder.count, self.recorder.path)
+        self._stopped.set()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

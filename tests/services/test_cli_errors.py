@@ -341,3 +341,15 @@ def test_up_and_policy_check_their_files_and_display_before_starting(tmp_path):
     port, = free_ports(1)
     proc = ilosa("policy", "--model", str(tmp_path / "adir"), "--listen", f"tcp/127.0.0.1:{port}")
     assert proc.returncode == 2 and "is a folder" in one_line(proc)
+
+
+def test_ctrl_c_mid_demo_stops_every_service_within_its_grace_and_says_what_was_kept(tmp_path):
+    """Ctrl-C after training: every service ends by itself (none is killed after the launcher's grace: the logger
+    used to wait on a flush nobody would answer), exit 130, and the message does not claim nothing was written."""
+    out = tmp_path / "demo"
+    r = _interrupt(["demo", "--out", str(out)], lambda text, _pid: " trained " in text, tmp_path, timeout=300)
+    assert r.returncode == 130 and "Traceback" not in r.stderr, r.stderr
+    assert "did not stop in time" not in r.stderr, r.stderr
+    assert "nothing written" not in r.stderr and str(out) in r.stderr.splitlines()[-1]
+    for log in (out / "logs").glob("*.log"):
+        assert "Traceback" not in log.read_text(), (log.name, log.read_text()[-2000:])
