@@ -353,3 +353,12 @@ def test_ctrl_c_mid_demo_stops_every_service_within_its_grace_and_says_what_was_
     assert "nothing written" not in r.stderr and str(out) in r.stderr.splitlines()[-1]
     for log in (out / "logs").glob("*.log"):
         assert "Traceback" not in log.read_text(), (log.name, log.read_text()[-2000:])
+
+
+def test_ctrl_c_while_the_demo_writes_its_report_is_130(tmp_path):
+    """README: Ctrl-C on a demo is 130, also once the session is over and the report is being drawn."""
+    out = tmp_path / "demo"
+    r = _interrupt(["demo", "--out", str(out)], lambda text, _pid: "drawing the learned attractor field" in text,
+                   tmp_path, timeout=300)
+    assert r.returncode == 130 and "Traceback" not in r.stderr, r.stderr
+    assert "SUCCESS" not in r.stderr
