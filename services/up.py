@@ -81,7 +81,8 @@ def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
         "logger": ServiceSpec("logger", "services.logger", ["--out", str(out / "session.mcap")]),
         "teacher": ServiceSpec("teacher", "services.teacher_service",
                                ["--task", args.task, "--clock", args.clock], oneshot=True),
-        "viz": ServiceSpec("viz", "services.viz", ["--port", str(viz_port(names, args))]),  # Foxglove
+        "viz": ServiceSpec("viz", "services.viz", ["--port", str(viz_port(names, args))]  # Foxglove
+                           + [w for o in getattr(args, "allow_origin", None) or [] for w in ("--allow-origin", o)]),
     }
     bad = [n for n in names if n not in table]
     if bad:
@@ -112,6 +113,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/up", metavar="DIR",
                         help="folder for the logs, the model and the recording (default: %(default)s)")
     parser.add_argument("--viewer", action="store_true", help="open MuJoCo's viewer on the plant (needs a display)")
+    parser.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                        help="with viz: also accept web pages of ORIGIN, e.g. https://app.foxglove.dev for Foxglove "
+                             "in a browser (repeatable; default: none, see ilosa viz --help)")
     parser.add_argument("--cmd-timeout", type=float, default=None, metavar="S",
                         help="the plant's safe hold after this long without a command [s]; robot time (the "
                              "simulator slows its clock for a late policy first, README Clocks) (default: the "
@@ -151,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
         specs = specs_for([n for n in args.services.split(",") if n], args)
         check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
         check_before_start(args)
+        if args.allow_origin:
+            from .viz_gate import GateConfig
+            GateConfig(allow_origins=tuple(args.allow_origin))  # a malformed origin is one line now
         if any(s.name == "viz" for s in specs):
             check_port_free(args.host if args.host not in ("0.0.0.0", "::") else "127.0.0.1",
                             viz_port([s.name for s in specs], args), "viz's Foxglove WebSocket")

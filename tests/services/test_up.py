@@ -96,7 +96,8 @@ def test_up_prints_the_foxglove_address_on_the_port_after_the_base(tmp_path):
     err = tmp_path / "up.err"
     with open(err, "w") as stream:
         proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--services", "logger,viz",
-                                 "--port-base", str(base), "--out", str(tmp_path / "up")], cwd=ROOT, env=ENV,
+                                 "--port-base", str(base), "--out", str(tmp_path / "up"),
+                                 "--allow-origin", "https://app.foxglove.dev"], cwd=ROOT, env=ENV,
                                 stdout=subprocess.DEVNULL, stderr=stream, start_new_session=True)
     client = None
     try:
@@ -107,6 +108,13 @@ def test_up_prints_the_foxglove_address_on_the_port_after_the_base(tmp_path):
         assert f"foxglove   ws://127.0.0.1:{base + 3} " in err.read_text(), err.read_text()
         client = connect(f"ws://127.0.0.1:{base + 3}")
         assert client.wait(lambda e: e["ev"] == "serverInfo")["name"] == "ilosa panda"
+        from .foxglove_client import FoxgloveClient
+        for origin, expected in (("https://app.foxglove.dev", "serverInfo"), ("https://evil.example.com", "refused")):
+            page = FoxgloveClient(f"ws://127.0.0.1:{base + 3}", "--origin", origin)  # --allow-origin reached viz
+            try:
+                assert page.wait(lambda e: e["ev"] in ("serverInfo", "refused", "close"), timeout=60)["ev"] == expected
+            finally:
+                page.close()
         os.killpg(proc.pid, signal.SIGINT)
         assert proc.wait(timeout=30) == 0
     finally:
