@@ -1,9 +1,9 @@
-"""The policy file format, version 2 (no pickle), O(n) in size.
+"""The policy file format, version 3 (no pickle), O(n) in size.
 
 A NumPy ``.npz`` archive (a zip of ``.npy`` members) holding plain float64 arrays and one uint8
 array ``header``, the UTF-8 JSON text
 
-    {"format": "ilosa-policy", "version": 2,
+    {"format": "ilosa-policy", "version": 3,
      "config": {...PolicyConfig.to_dict()...},
      "hyperparameters": {...}, "alpha_stable": float, "counters": {"n_corrections", "n_appended"},
      "n_fit": int, "blas_threads": {library: int}, "arrays": {name: [dtype, shape]}, "sha256": hex digest}
@@ -11,7 +11,11 @@ array ``header``, the UTF-8 JSON text
 Arrays: X (n, 3) inputs [m] in the order they entered the GP; Y (n, d) targets (Δx [m],
 K − K_mean [N/m], q − q̄ [rad]); alpha (n, d) = (K+σ²I)⁻¹Y as the writing process held it;
 kernel (5,) = [s², l_x, l_y, l_z, σn²]; nullspace_mean (7,) or (0,) without null space.
-The SHA-256 runs over, for each array name in sorted order, the name, dtype, shape and raw bytes.
+The SHA-256 (version 3) runs over the header's own JSON text without its ``sha256`` entry (keys sorted,
+``json.dumps(..., sort_keys=True)``), then, for each array name in sorted order, the name, dtype, shape
+and raw bytes: a changed config, counter or array table is refused like a changed array. Version 2
+differs only there: its SHA-256 covered the arrays alone, so its header is not checked (such files
+are still read; saving writes version 3).
 
 What is not stored, and why a restart is still bit-identical. The Cholesky factor and the
 low-rank variance cache depend on X and the kernel only, never on the targets. The writer built
@@ -30,9 +34,13 @@ by rank-one terms whose rounding a recomputation would not repeat. The file is t
 (3 + 2d)·8·n bytes plus the zip overhead (≈ 1.1 MB at n = 5000, d = 13), where version 1 stored
 the factor (≈ 100 MB at n = 5000). A load costs one fit of n_fit points plus O(n²) per appended point.
 
+Writing: :func:`write_snapshot` writes to an open binary file, or to a path through a new file under a
+random name beside it, created with ``O_CREAT | O_EXCL | O_NOFOLLOW | O_NONBLOCK`` (no existing name,
+link or FIFO is ever opened) and renamed onto the path when complete.
+
 Version 1 files (the factor and the cache stored, O(n²)) are still read: their factor is recomputed
 from their X in one fit (n_fit = n), so the loaded policy predicts what its writer did to rounding
-(≈ 1e-15 relative), not bit for bit; saving it writes version 2. A version-1 journal replays onto it.
+(≈ 1e-15 relative), not bit for bit; saving it writes the current version. A version-1 journal replays onto it.
 
 Limits, checked before any array is allocated: at most :data:`MAX_POINTS` points and
 :data:`MAX_OUTPUTS` outputs; members stored uncompressed, as ``np.savez`` writes them (so no member
@@ -46,6 +54,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import secrets
+import stat
 import zipfile
 from pathlib import Path
 
@@ -58,8 +68,8 @@ from .kernel import covariance_row
 from .lapack import blas_threads, using_blas_threads
 
 FORMAT = "ilosa-policy"
-VERSION = 2
-READS = (1, 2)
+VERSION = 3
+READS = (1, 2, 3)
 #: largest database a file may hold: the factor rebuilt on load is n²/2 doubles (1.6 GB at 20 000)
 MAX_POINTS = 20_000
 MAX_OUTPUTS = 13
@@ -68,8 +78,11 @@ _NPY_HEADER_MAX = 4096  # bytes of a .npy member before its data (numpy writes 1
 _ALLOWED_DTYPES = {"float64": np.float64, "int64": np.int64, "uint8": np.uint8}
 
 
-def _digest(arrays: dict[str, np.ndarray]) -> str:
+def _digest(arrays: dict[str, np.ndarray], header: dict | None = None) -> str:
+    """SHA-256 of ``header`` (version 3: its JSON without ``sha256``; None: version 2, arrays only) and the arrays."""
     h = hashlib.sha256()
+    if header is not None:
+        h.update(json.dumps({k: v for k, v in header.items() if k != "sha256"}, sort_keys=True).encode())
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name])
         h.update(name.encode())
@@ -104,12 +117,44 @@ def snapshot_policy(policy) -> tuple[dict, dict[str, np.ndarray]]:
     return header, arrays
 
 
-def write_snapshot(snapshot: tuple[dict, dict[str, np.ndarray]], path) -> None:
-    """Write a :func:`snapshot_policy` to ``path`` (a .npz file; the suffix is not added)."""
+#: a new file only, never through a link, never waiting on a FIFO
+_NEW_FILE = os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+
+
+def write_snapshot(snapshot: tuple[dict, dict[str, np.ndarray]], target) -> None:
+    """Write a :func:`snapshot_policy` to ``target``: an open binary file (written from its position), or a
+    path (a .npz file; the suffix is not added), replaced atomically through a fresh random name beside it."""
     header, arrays = snapshot
-    text = json.dumps({**header, "sha256": _digest(arrays)}, sort_keys=True).encode()
-    with open(Path(path), "wb") as fh:
-        np.savez(fh, header=np.frombuffer(text, dtype=np.uint8), **arrays)
+    text = json.dumps({**header, "sha256": _digest(arrays, header)}, sort_keys=True).encode()
+    if hasattr(target, "write"):
+        np.savez(target, header=np.frombuffer(text, dtype=np.uint8), **arrays)
+        return
+    path = Path(target)
+    for _ in range(8):  # 64 random bits a name: a clash is a planted file, and the next name is tried
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(8)}.tmp")
+        try:
+            fd = os.open(tmp, _NEW_FILE, 0o666)
+        except FileExistsError:
+            continue
+        break
+    else:
+        raise OSError(f"no free temporary name beside {path}")
+    try:
+        os.set_blocking(fd, True)
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(f"{tmp} is not a regular file")
+        with os.fdopen(fd, "wb") as fh:
+            fd = -1
+            np.savez(fh, header=np.frombuffer(text, dtype=np.uint8), **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if fd >= 0:
+            os.close(fd)
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
 
 
 def save_policy(policy, path) -> None:
@@ -238,8 +283,8 @@ def load_policy(path):
     expected = header.get("arrays", {})
     if set(expected) != set(data):
         raise ModelFileError(f"{path}: arrays {sorted(data)} do not match the header's {sorted(expected)}")
-    if _digest(data) != header.get("sha256"):
-        raise ModelFileError(f"{path}: SHA-256 mismatch, the file is corrupt")
+    if _digest(data, header if header["version"] >= 3 else None) != header.get("sha256"):
+        raise ModelFileError(f"{path}: SHA-256 mismatch (header or arrays changed), the file is corrupt")
     try:
         config = PolicyConfig.from_dict(header["config"])
         s2, lx, ly, lz, sn2 = (float(v) for v in data["kernel"])

@@ -16,6 +16,12 @@ The rule, for a name ``p`` and the directory's real path ``R``:
 - the file, if it exists, is a regular file: a FIFO, socket, device or directory is refused, so
   opening it never blocks. A source must exist.
 
+Temporary files (:func:`create_temp`, :func:`replacing`): every file the services write and then rename
+into place is first created under a fresh random name beside its target, with
+``O_CREAT | O_EXCL | O_NOFOLLOW | O_NONBLOCK``: an existing name (a symbolic link, a FIFO, a file
+someone planted) is never opened, so a write can be neither redirected out of the directory nor
+blocked; the name is then ``os.replace``-d onto the target (a link there is replaced, not followed).
+
 Paths given on a service's own command line (``--model``, ``--load``, ``--out``) are the local
 user's choice and are not confined.
 """
@@ -24,8 +30,11 @@ from __future__ import annotations
 
 import os
 import re
+import secrets
 import stat
+from contextlib import contextmanager
 from pathlib import Path
+from typing import BinaryIO, Iterator
 
 from ilosa.errors import ConfigError
 
@@ -34,6 +43,10 @@ DEFAULT = "out"
 _PART = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]*$")
 MAX_NAME = 255
 MAX_PARTS = 8
+#: how a temporary file is opened: a new file only, never through a link, never waiting on a FIFO
+TEMP_FLAGS = os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+#: random names tried before giving up (each is 64 random bits: a clash is a planted file, not chance)
+TEMP_TRIES = 8
 
 
 class DataPathError(ConfigError):
@@ -109,8 +122,58 @@ class DataDir:
             raise self._refuse(name, "not a regular file inside the data directory")
         return path
 
-    @staticmethod
-    def tmp_beside(path: Path) -> Path:
-        """A temporary name beside ``path`` (same suffix, so writers that pick a format by it still do)."""
-        return path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
 
+
+def temp_name(beside: Path) -> Path:
+    """A fresh random hidden name in ``beside``'s folder: ``.<name>.<16 hex>.tmp<suffix>`` (the suffix kept,
+    so that writers that pick a format by it still do)."""
+    return beside.with_name(f".{beside.name}.{secrets.token_hex(8)}.tmp{beside.suffix}")
+
+
+def create_temp(beside: str | os.PathLike, mode: int = 0o666) -> tuple[BinaryIO, Path]:
+    """A new, empty regular file under a random name beside ``beside``, open for writing and reading: (file, path).
+
+    Opened with :data:`TEMP_FLAGS`, so no existing name is ever opened; a name that exists already is
+    skipped (at most :data:`TEMP_TRIES` tried). ``mode`` is masked by the umask, as for ``open``. The
+    caller writes, closes and ``os.replace``-s it onto ``beside``, or unlinks it (:func:`discard`).
+    OSError if the folder is not writable or every name tried exists.
+    """
+    beside = Path(beside)
+    for _ in range(TEMP_TRIES):
+        tmp = temp_name(beside)
+        try:
+            fd = os.open(tmp, TEMP_FLAGS, mode)
+        except FileExistsError:
+            continue
+        try:
+            os.set_blocking(fd, True)  # a regular file: writes never wait anyway; the flag only guarded the open
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise OSError(f"{tmp.name} is not a regular file")
+            return os.fdopen(fd, "w+b"), tmp
+        except BaseException:
+            os.close(fd)
+            raise
+    raise OSError(f"no free temporary name beside {beside.name} in {TEMP_TRIES} tries")
+
+
+def discard(tmp: Path | None) -> None:
+    """Remove a temporary file of :func:`create_temp` if it is still there (never follows a link)."""
+    if tmp is not None:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+
+
+@contextmanager
+def replacing(path: str | os.PathLike, mode: int = 0o666) -> Iterator[BinaryIO]:
+    """Write ``path`` atomically: yields a file on a fresh temporary name beside it (:func:`create_temp`);
+    when the block ends without error the file is closed and renamed onto ``path``, else removed."""
+    fh, tmp = create_temp(path, mode)
+    try:
+        with fh:
+            yield fh
+        os.replace(tmp, path)
+        tmp = None
+    finally:
+        discard(tmp)

@@ -35,6 +35,7 @@ import numpy as np
 from ilosa import PolicyConfig
 from ilosa.errors import IlosaError
 
+from .datadir import replacing
 from .journal import Record
 
 FORMAT = "ilosa-demos"
@@ -112,12 +113,10 @@ def save_demos(path: str | os.PathLike, demos: list[Demonstration], config: Poli
     for i, d in enumerate(demos):
         arrays[f"t_{i}"], arrays[f"x_{i}"], arrays[f"q_{i}"], arrays[f"o_{i}"] = d.t, d.x, d.q, d.quat
     arrays.update(_edit_arrays(edits))
-    tmp = path.with_name(path.name + ".tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "wb") as f:
+        with replacing(path) as f:  # a fresh random name beside it, never a planted link or FIFO
             np.savez(f, **arrays)
-        os.replace(tmp, path)
     except OSError as exc:
         raise DemoFileError(f"cannot write demonstrations {path}: {exc}") from None
     return path

@@ -49,6 +49,8 @@ import numpy as np
 
 from ilosa.errors import IlosaError
 
+from .datadir import replacing
+
 log = logging.getLogger("ilosa.journal")
 
 MAGIC = b"ILOSAJL1"
@@ -106,10 +108,16 @@ class JournalContents:
     torn_bytes: int
 
 
-def file_digest(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of the bytes of the file at ``path`` (a model file: the journal's base)."""
+def file_digest(path) -> str:
+    """Hex SHA-256 of the bytes of the file at ``path`` (a model file: the journal's base), or of an open
+    binary file read from its start."""
     h = hashlib.sha256()
     try:
+        if hasattr(path, "read"):
+            path.seek(0)
+            for block in iter(lambda: path.read(1 << 20), b""):
+                h.update(block)
+            return h.hexdigest()
         with open(path, "rb") as fh:
             for block in iter(lambda: fh.read(1 << 20), b""):
                 h.update(block)
@@ -243,9 +251,8 @@ def quarantine(path: str | os.PathLike) -> Path:
         data = path.read_bytes()
         copy = path.with_name(f"{path.name}.corrupt-{hashlib.sha256(data).hexdigest()[:12]}")
         if not copy.exists():
-            tmp = copy.with_name(copy.name + ".tmp")
-            tmp.write_bytes(data)
-            os.replace(tmp, copy)
+            with replacing(copy) as fh:  # a fresh random name: nothing planted is opened
+                fh.write(data)
     except OSError as exc:
         raise JournalError(f"cannot copy the corrupt journal {path} aside: {exc}") from exc
     return copy
@@ -268,19 +275,17 @@ class Journal:
         base_digest: the file's SHA-256 when the caller has it already (None: read the file)."""
         path = Path(path)
         digest = base_digest or file_digest(base_path)
-        tmp = path.with_name(path.name + ".tmp")
         header = _frame({"format": FORMAT, "version": VERSION, "base_sha256": digest, "base_path": str(base_path)})
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            with open(tmp, "wb") as fh:
+            with replacing(path) as fh:  # a fresh random name beside it (services.datadir)
                 fh.write(MAGIC + header)
                 fh.flush()
                 if fsync:
                     os.fsync(fh.fileno())
-            os.replace(tmp, path)
             if fsync:
                 _fsync_dir(path.parent)
-            fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_NOFOLLOW | os.O_NONBLOCK)
         except OSError as exc:
             raise JournalError(f"cannot create journal {path}: {exc}") from exc
         return cls(path, fd, digest, 0, fsync)
@@ -290,7 +295,7 @@ class Journal:
         """Reopen a journal read with :func:`read_journal` for appending, cutting off its torn tail."""
         path = Path(path)
         try:
-            fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_NONBLOCK)
             if contents.torn_bytes:
                 os.ftruncate(fd, contents.valid_bytes)
                 log.warning("journal %s: dropped a torn last record (%d bytes)", path, contents.torn_bytes)

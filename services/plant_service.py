@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import os
 import queue
 import threading
 import time
@@ -45,7 +44,7 @@ from typing import Any, Callable, Mapping
 from ilosa.errors import ConfigError, IlosaError
 
 from .config_files import load_json_config
-from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir
+from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir, replacing
 from .keys import LOCKSTEP_ROLES
 from .plant import registry
 from .plant.hold import HoldConfig, HoldPolicy, HoldReason, Verdict
@@ -276,13 +275,8 @@ class PlantService:
 
     @staticmethod
     def _write_png(draw: Callable[..., str], path: Path, size: list[int]) -> None:
-        tmp = DataDir.tmp_beside(path)
-        try:
-            draw(str(tmp), *size)
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        with replacing(path) as fh:  # drawn into a fresh random name beside it (services.datadir)
+            draw(fh, *size)
 
     def _render(self, request: dict[str, Any]) -> dict[str, Any]:
         """A PNG of the scene at ``path`` inside the data directory, drawn on this thread (a plant without

@@ -52,10 +52,8 @@ import logging
 import math
 import os
 import queue
-import stat
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -63,11 +61,12 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from ilosa import Policy, PolicyConfig
-from ilosa.errors import ConfigError, IlosaError
+from ilosa.errors import ConfigError, IlosaError, SchemaError
 from ilosa.model_file import snapshot_policy, write_snapshot
 
 from .config_files import load_json_config
-from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir
+from .background import Jobs
+from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir, create_temp, discard
 from .demos import DemoFileError, demos_path_for, load_demos, save_demos
 from .journal import Journal, JournalCorrupt, JournalError, file_digest, quarantine, read_journal, replay
 from .teaching import TeachingSession, policy_or_error
@@ -112,6 +111,9 @@ class ServerConfig:
       joined), until that token is seen to go.
     lockstep_answer: lockstep with a teacher: ``parallel`` (a provisional command while the teacher
       answers) or ``serial`` (the command only after the teacher's answer); the same numbers either way.
+    job_timeout_s: realtime; a background save or load still running after this is abandoned
+      (:mod:`services.background`), and shutdown waits at most this for a save being written [s].
+    train_timeout_s: realtime; the same for a training fit [s].
     """
 
     rate_hz: float = 100.0
@@ -126,8 +128,13 @@ class ServerConfig:
     journal_fsync: bool = False
     data_dir: str = DEFAULT_DATA_DIR
     lockstep_answer: str = "parallel"
+    job_timeout_s: float = 60.0
+    train_timeout_s: float = 1800.0
 
     def __post_init__(self) -> None:
+        if not (0.0 < self.job_timeout_s <= 3600.0 and 0.0 < self.train_timeout_s <= 86400.0):
+            raise ConfigError(f"job_timeout_s={self.job_timeout_s} must be in (0, 3600] and "
+                              f"train_timeout_s={self.train_timeout_s} in (0, 86400]")
         if self.lockstep_answer not in LOCKSTEP_ANSWERS:
             raise ConfigError(f"lockstep_answer {self.lockstep_answer!r} unknown; valid: {', '.join(LOCKSTEP_ANSWERS)}")
         if not 1.0 <= self.rate_hz <= 1000.0:
@@ -170,6 +177,7 @@ class PolicyServer:
         self.states_stale = 0
         self._resume_retry_at = -math.inf
         self.feedback_dropped = 0  # corrections that arrived while the robot state was stale (not applied)
+        self.commands_unsendable = 0  # commands the schema refused, replaced by a hold at the measured pose
         realtime = cfg.clock == "realtime"  # the command leaves at once; realtime: in a queue of its own
         self.cmd = node.sender(self.keys.cmd_impedance, "impedance", block=not realtime, express=True,
                                real_time=realtime)
@@ -177,7 +185,7 @@ class PolicyServer:
         self.events = node.sender(self.keys.events("policy"), "event", block=True)
         self.feedback_coalesced = 0  # realtime: feedback messages merged into another one of the same tick
         self.buttons_dropped = 0  # realtime: button events beyond MAX_BUTTONS_PER_TICK in one tick
-        self._worker: ThreadPoolExecutor | None = None
+        self._worker: Jobs | None = None
         self._training_replies: list[Reply] = []  # realtime: 'train' requests answered once training is done
         if cfg.clock == "lockstep":  # every message in order through the inbox: a seed fixes every number
             node.subscribe(self.keys.state, "state", lambda _k, m: self._inbox.put(("state", m)))
@@ -192,8 +200,9 @@ class PolicyServer:
             node.subscribe(self.keys.state, "state", self._on_state_rt)
             node.subscribe(self.keys.teleop_feedback, "feedback", self._on_feedback_rt)
             node.subscribe(self.keys.teleop_buttons, "buttons", self._on_buttons_rt)
-            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy-background")
-            self.session.background = lambda fit, done: self._in_background(fit, done, self.session.training_failed)
+            self._worker = Jobs(lambda job: self._post("done", job), name="policy-background")
+            self.session.background = lambda fit, done: self._in_background(fit, done, self.session.training_failed,
+                                                                            "training", cfg.train_timeout_s)
         self.model_file: str | None = None  # the file the current policy was loaded from or last saved to
         self.training_runs = (0, 0)  # (optimiser runs done, runs in all) of the latest training
         self.training_lml = 0.0  # its best log marginal likelihood so far
@@ -273,14 +282,17 @@ class PolicyServer:
         return feedback, taken
 
     def _in_background(self, job: Callable[[], Any], done: Callable[[Any], None],
-                       failed: Callable[[BaseException], None]) -> None:
-        """Run ``job()`` on the background thread; then ``done(result)`` or ``failed(error)`` on this one."""
-        future = self._worker.submit(job)
-        future.add_done_callback(lambda f: self._post("done", (f, done, failed)))
+                       failed: Callable[[BaseException], None], what: str, timeout_s: float | None = None) -> None:
+        """Run ``job()`` on a background thread; then ``done(result)`` or ``failed(error)`` on this one; a job
+        still running after ``timeout_s`` (default ``job_timeout_s``) is abandoned and fails."""
+        self._worker.submit(job, done, failed, self.cfg.job_timeout_s if timeout_s is None else timeout_s, what)
 
     def close(self) -> None:
-        if self._worker is not None:  # a file being written is finished first (a fit is left behind)
-            self._worker.shutdown(wait=self._saving is not None, cancel_futures=True)
+        """Stop the background jobs: a file being written is waited for (at most ``job_timeout_s``), a fit is
+        left behind; never blocks for longer, so that a stuck job cannot stop the shutdown and its save."""
+        if self._worker is not None:
+            if not self._worker.close(self.cfg.job_timeout_s if self._saving is not None else 0.0):
+                log.warning("a background %s is still running at shutdown: left behind", self._worker.running.what)
             if self._saving is not None:
                 self._end_recording()
 
@@ -345,7 +357,7 @@ class PolicyServer:
             self._install(policy, path)
             reply.answer(lambda: {"n_points": policy.size})
 
-        self._in_background(lambda: self._read_model(path, name), done, lambda exc: reply.fail(exc))
+        self._in_background(lambda: self._read_model(path, name), done, lambda exc: reply.fail(exc), "load")
 
     @staticmethod
     def _read_model(path: str, name: object = None) -> Policy:
@@ -390,21 +402,30 @@ class PolicyServer:
         save on one thread would have kept.
         """
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        tmp = f"{path}.tmp"
-        write_snapshot(snapshot, tmp)  # may block (a hung network file system; a FIFO someone left there)
-        if not stat.S_ISREG(os.lstat(tmp).st_mode):
-            raise IlosaError(f"save refused: {Path(tmp).name} beside the model is not a regular file")
+        fh, tmp = create_temp(path)  # a fresh random name: a link or FIFO planted beside is never opened
+        try:
+            with fh:
+                write_snapshot(snapshot, fh)
+                fh.flush()
+                digest = file_digest(fh)  # of the bytes written, read back through the same descriptor
+        except BaseException:
+            discard(tmp)
+            raise
         if demos:  # the raw data beside the model, for `ilosa train` (services.demos)
             try:
                 save_demos(demos_path_for(path), demos, config, self.cfg.seed, edits)
             except DemoFileError as exc:
                 log.error("%s", exc)
-        return tmp, file_digest(tmp)
+        return str(tmp), digest
 
     def _saved(self, path: str, tmp: str, digest: str, policy: Policy, since: list) -> None:
         """Control thread: put the written file in place and journal against it, then the corrections
         ``since`` the snapshot was taken (they are in the old journal, not in the file)."""
-        os.replace(tmp, path)  # a crash mid-save leaves the previous file (and its journal) whole
+        try:
+            os.replace(tmp, path)  # a crash mid-save leaves the previous file (and its journal) whole
+        except OSError:
+            discard(Path(tmp))
+            raise
         if policy is not self.policy:  # trained anew meanwhile: that policy is saved on its own
             log.info("model saved to %s (a policy trained since then is not in it)", path)
             return
@@ -458,7 +479,8 @@ class PolicyServer:
                 reply.fail(exc if isinstance(exc, IlosaError) else IlosaError(f"save failed: {exc}"))
             self._save_queued()
 
-        self._in_background(lambda: self._write_beside(snapshot, demos, policy.config, path, edits), done, failed)
+        self._in_background(lambda: self._write_beside(snapshot, demos, policy.config, path, edits), done, failed,
+                            "save")
 
     def _end_recording(self) -> None:
         self._saving = None
@@ -531,10 +553,26 @@ class PolicyServer:
         if self.session.resume_wanted:
             self._resume_plant()
         if send:
-            self.cmd.send(cmd)
+            self._send_command(cmd, state)
         if state["t"] - self._last_status_t >= 1.0 / self.cfg.status_hz - 1e-9:
             self._last_status_t = state["t"]
             self.status.send(self._status_fields())
+
+    def _send_command(self, cmd: dict, state: dict) -> None:
+        """Publish ``cmd``; one the schema refuses (a stiffness beyond the contract's, say) becomes a hold at the
+        measured pose of ``state``, counted as ``commands_unsendable``: the server never ends on its own message."""
+        try:
+            self.cmd.send(cmd)
+            return
+        except SchemaError as exc:
+            self.commands_unsendable += 1
+            if self.commands_unsendable == 1 or self.commands_unsendable % 1000 == 0:
+                log.error("command not sendable (%s): holding at the measured pose (%d so far)", exc,
+                          self.commands_unsendable)
+        try:
+            self.cmd.send({**self.session.hold(state), **({"if_quiet": cmd["if_quiet"]} if "if_quiet" in cmd else {})})
+        except SchemaError as exc:  # not reached: the state passed the same schema
+            log.error("hold not sendable either (%s)", exc)
 
     def _resume_plant(self) -> None:
         """Ask the plant to leave its start-up hold before the first command of a recording or execution."""
@@ -566,6 +604,7 @@ class PolicyServer:
                              # samples of the demonstrations recorded (growing while recording; what a viewer
                              # shows then: n_points is the trained policy's)
                              "samples_recorded": sum(len(d) for d in self.session.demos),
+                             **({"commands_unsendable": self.commands_unsendable} if self.commands_unsendable else {}),
                              "feedback_dropped_stale": self.feedback_dropped,
                              **({"provisional_sent": self.provisional_sent, "provisional_taken": self.provisional_taken}
                                 if self.cfg.clock == "lockstep" else {}),
@@ -614,15 +653,25 @@ class PolicyServer:
             else:
                 reply.answer(lambda: self._do_ctl(verb, request, state))
         elif kind == "done":  # a background job finished: apply its result here, on the control thread
-            future, done, failed = value
-            exc = future.exception() if not future.cancelled() else IlosaError("cancelled at shutdown")
-            (failed(exc) if exc is not None else done(future.result()))
-            self._publish_events()
-            if self.mode != "training" and self._saving is None:  # trained, and saved (the journal's base)
-                for waiting in self._training_replies:
-                    waiting.answer(lambda: {"mode": self.mode})
-                self._training_replies = []
+            self._worker.finish(value)
+            self._after_job()
         return None
+
+    def _after_job(self) -> None:
+        """A background job ended (or was abandoned): publish, and answer ``train`` once trained and saved."""
+        self._publish_events()
+        if self.mode != "training" and self._saving is None:  # trained, and saved (the journal's base)
+            for waiting in self._training_replies:
+                waiting.answer(lambda: {"mode": self.mode})
+            self._training_replies = []
+
+    def _poll_jobs(self) -> None:
+        """Abandon a background job past its deadline (realtime, once a pass)."""
+        before = self._worker.abandoned
+        self._worker.poll()
+        if self._worker.abandoned != before:
+            log.error("background job abandoned at its deadline; training, saving and loading go on")
+            self._after_job()
 
     def run(self, stop: threading.Event) -> None:
         (self._run_lockstep if self.cfg.clock == "lockstep" else self._run_realtime)(stop)
@@ -699,7 +748,7 @@ class PolicyServer:
                 or self.session.resume_wanted):
             return None
         assumed = self._last_buttons_seq.get(self._teacher_source, -1)
-        self.cmd.send({**self.session.preview(state), "if_quiet": assumed})
+        self._send_command({**self.session.preview(state), "if_quiet": assumed}, state)
         self.provisional_sent += 1
         return int(state["seq"]), assumed
 
@@ -724,6 +773,7 @@ class PolicyServer:
                     self._dispatch(kind, value, latest)
             else:
                 self._wake.set()  # more are waiting: handled on the next pass, after this one's state
+            self._poll_jobs()
             state, at, arrived = self._newest_rt()
             if state is None:
                 continue
@@ -865,6 +915,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, default=0, help="seed of the training restarts (default: %(default)s)")
     g.add_argument("--data-dir", default=DEFAULT_DATA_DIR, metavar="DIR",
                    help="the only folder remote save/load requests may name files in (default: %(default)s)")
+    g.add_argument("--job-timeout", type=float, default=60.0, metavar="S",
+                   help="realtime: a background save or load still running after S seconds is abandoned, and "
+                        "shutdown waits at most S for a save (default: %(default)s)")
     g.add_argument("--expect-teacher", action="store_true",
                    help="lockstep: wait for the teacher's answer to every state from the first one")
     g.add_argument("--lockstep-answer", choices=LOCKSTEP_ANSWERS, default="parallel",
@@ -881,7 +934,7 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
                        model_path=args.model, seed=args.seed,
                        expect_teacher=args.expect_teacher, journal_path=journal_path,
                        journal_fsync=args.journal_fsync, data_dir=args.data_dir,
-                       lockstep_answer=args.lockstep_answer)
+                       lockstep_answer=args.lockstep_answer, job_timeout_s=args.job_timeout)
     overrides = load_json_config(args.policy_config) if args.policy_config else {}
     policy = policy_or_error(args.load) if args.load else None
     if policy is not None:  # a learned policy keeps its data; only execution settings may change

@@ -27,6 +27,7 @@ from ilosa.errors import IlosaError
 
 from .demos import Demonstration, demonstration_problem
 from .journal import Journal, JournalError, Record
+from .schemas import WORKSPACE_HI, WORKSPACE_LO
 
 log = logging.getLogger("ilosa.policy")
 
@@ -339,10 +340,19 @@ class TeachingSession:
         msg["t"] = float(state["t"])
         return msg
 
+    def hold(self, state: dict) -> dict[str, Any]:
+        """A ``hold`` command at the measured position of ``state`` (a state that passed the schema, so inside it)."""
+        return {"t": self.now, "state_seq": int(state.get("seq", -1)), "mode": "hold",
+                "attractor": np.asarray(state["tcp_pos"], dtype=float), "attractor_quat": None,
+                "stiffness": np.zeros(3), "nullspace_q": None, "nullspace_stiffness": 0.0}
+
     def command(self, state: dict, x: np.ndarray) -> dict[str, Any]:
-        """The impedance command for the current mode at position ``x`` (3,) [m]."""
-        msg = {"t": self.now, "state_seq": int(state.get("seq", -1)), "mode": "hold", "attractor": x,
-               "attractor_quat": None, "stiffness": np.zeros(3), "nullspace_q": None, "nullspace_stiffness": 0.0}
+        """The impedance command for the current mode at position ``x`` (3,) [m].
+
+        Executing, the attractor is clipped into the contract's workspace box
+        (:data:`services.schemas.WORKSPACE_LO` .. ``WORKSPACE_HI``), so that a state at the box's edge plus a
+        correction outward still gives a command the wire accepts (counted as ``attractor_clipped``)."""
+        msg = {**self.hold(state), "attractor": x}
         if self.mode == "recording":
             msg["mode"] = "kinesthetic"
         elif self.mode == "executing":
@@ -354,7 +364,10 @@ class TeachingSession:
                 quat = self._orientation
                 if self.policy.config.orientation == "nearest_demo":
                     quat = self._nearest_orientation(x, state.get("tcp_quat"))
-                msg.update(mode="impedance", attractor=c.attractor, stiffness=c.stiffness,
+                attractor = np.clip(c.attractor, WORKSPACE_LO, WORKSPACE_HI)
+                if np.any(attractor != c.attractor):  # the key appears the first time it happens
+                    self.counters["attractor_clipped"] = self.counters.get("attractor_clipped", 0) + 1
+                msg.update(mode="impedance", attractor=attractor, stiffness=c.stiffness,
                            attractor_quat=quat, nullspace_stiffness=float(c.nullspace_stiffness),
                            nullspace_q=c.nullspace_q)
             else:  # never reached with a sound policy: a hold is sent instead of a bad number

@@ -24,7 +24,7 @@ class RenderError(IlosaError):
 
 def render_png(model: mujoco.MjModel, data: mujoco.MjData, path: str, width: int = 640, height: int = 480,
                camera: str | int = -1) -> str:
-    """Render the current state offscreen and write a PNG to ``path``; returns ``path``.
+    """Render the current state offscreen and write a PNG to ``path`` (or an open binary file); returns ``path``.
 
     camera: a camera name of the model ("front", "side" in the generated model) or -1 for the free camera.
     """
@@ -47,8 +47,9 @@ def render_png(model: mujoco.MjModel, data: mujoco.MjData, path: str, width: int
         pixels = renderer.render()
     finally:
         renderer.close()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    matplotlib.image.imsave(path, np.ascontiguousarray(pixels))
+    if not hasattr(path, "write"):  # a path; else an open binary file, written as PNG from its position
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    matplotlib.image.imsave(path, np.ascontiguousarray(pixels), format="png")
     return path
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ilosa import ModelFileError, Policy, PolicyConfig
+from ilosa.model_file import _digest
 
 
 @pytest.fixture
@@ -61,7 +62,7 @@ def test_truncated_and_corrupt_files(policy, tmp_path):
         Policy.load(tmp_path / "missing.npz")
 
 
-def _rewrite(path, out, header_change=None, array_change=None):
+def _rewrite(path, out, header_change=None, array_change=None, rehash=None):
     with np.load(path, allow_pickle=False) as z:
         data = {k: z[k] for k in z.files}
     header = json.loads(data["header"].tobytes().decode())
@@ -69,6 +70,8 @@ def _rewrite(path, out, header_change=None, array_change=None):
         header_change(header)
     if array_change:
         array_change(data)
+    if rehash:
+        _rehash(header, data, rehash)
     data["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
     with open(out, "wb") as fh:
         np.savez(fh, **data)
@@ -77,8 +80,8 @@ def _rewrite(path, out, header_change=None, array_change=None):
 def test_wrong_version_format_and_checksum(policy, tmp_path):
     path = tmp_path / "p.npz"
     policy.save(path)
-    _rewrite(path, tmp_path / "v.npz", header_change=lambda h: h.update(version=3))
-    with pytest.raises(ModelFileError, match="version 3"):
+    _rewrite(path, tmp_path / "v.npz", header_change=lambda h: h.update(version=4))
+    with pytest.raises(ModelFileError, match="version 4"):
         Policy.load(tmp_path / "v.npz")
     _rewrite(path, tmp_path / "f.npz", header_change=lambda h: h.update(format="other"))
     with pytest.raises(ModelFileError, match="format"):
@@ -90,9 +93,40 @@ def test_wrong_version_format_and_checksum(policy, tmp_path):
     _rewrite(path, tmp_path / "s.npz", array_change=bump)
     with pytest.raises(ModelFileError, match="SHA-256"):
         Policy.load(tmp_path / "s.npz")
-    _rewrite(path, tmp_path / "k.npz", header_change=lambda h: h["config"].update(bogus=1))
+    _rewrite(path, tmp_path / "k.npz", header_change=lambda h: h["config"].update(bogus=1), rehash=3)
     with pytest.raises(ModelFileError, match="unknown config keys"):
         Policy.load(tmp_path / "k.npz")
+
+
+def _rehash(header, data, version):
+    """The digest a writer of ``version`` computes: 3 covers the header, 2 the arrays only (the old format)."""
+    arrays = {k: v for k, v in data.items() if k != "header"}
+    header["sha256"] = _digest(arrays, header if version >= 3 else None)
+
+
+def test_the_digest_covers_the_header_and_config(policy, tmp_path):
+    """An edited config, counter or array table is refused like an edited array (the findings' k_max 1e12); a
+    version-2 file (digest over the arrays only) still loads, and saving it writes version 3."""
+    path = tmp_path / "p.npz"
+    policy.save(path)
+    for i, change in enumerate([lambda h: h["config"].update(k_max=1e12),
+                                lambda h: h["counters"].update(n_corrections=7),
+                                lambda h: h.update(alpha_stable=1e9)]):
+        _rewrite(path, tmp_path / f"h{i}.npz", header_change=change)
+        with pytest.raises(ModelFileError, match="SHA-256"):
+            Policy.load(tmp_path / f"h{i}.npz")
+    # the findings' forgery: k_max edited and the old (arrays-only) digest recomputed
+    _rewrite(path, tmp_path / "forged.npz", header_change=lambda h: h["config"].update(k_max=1e12),
+             array_change=lambda d: None, rehash=2)
+    with pytest.raises(ModelFileError, match="SHA-256"):
+        Policy.load(tmp_path / "forged.npz")
+    _rewrite(path, tmp_path / "v2.npz", header_change=lambda h: h.update(version=2), rehash=2)
+    old = Policy.load(tmp_path / "v2.npz")
+    x = np.array([0.45, 0.02, 0.3])
+    assert np.array_equal(old.query(x).attractor, policy.query(x).attractor)
+    old.save(tmp_path / "v3.npz")
+    with np.load(tmp_path / "v3.npz", allow_pickle=False) as z:
+        assert json.loads(z["header"].tobytes().decode())["version"] == 3
 
 
 def test_a_freshly_trained_policy_and_its_file_stay_bit_identical_through_corrections(demo, tmp_path, rng):

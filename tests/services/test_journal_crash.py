@@ -174,9 +174,9 @@ def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp
 def test_corrections_made_while_a_save_is_written_survive_a_sigkill(model_file, tmp_path):
     """Realtime saves write off the control thread: what is applied meanwhile goes into the next journal too.
 
-    The save is held in its last write (a FIFO where it writes the demonstrations beside the model) while the
-    corrections arrive; then it completes, the server is SIGKILLed and restarted: the file has none of them,
-    its journal all of them.
+    The save is held in its last write (``held_save_policy``: a gate before it writes the demonstrations beside
+    the model) while the corrections arrive; then it completes, the server is SIGKILLed and restarted: the file
+    has none of them, its journal all of them.
     """
     import os
 
@@ -188,12 +188,12 @@ def test_corrections_made_while_a_save_is_written_survive_a_sigkill(model_file, 
     n = 10
     save_demos(demos_path_for(model), [Demonstration(np.linspace(0, 1, n), np.tile(X, (n, 1)), np.zeros((n, 0)))],
                PolicyConfig(), 0)  # loaded with the model: a save writes them again
-    stuck = tmp_path / "model.npz.demos.npz.tmp"
-    os.mkfifo(stuck)
-    args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute",
-            "--model", str(model))
+    gate = tmp_path / "model.npz.gate"
+    os.mkfifo(gate)
+    args = ("--clock", "realtime", "--load", str(model), "--execute", "--model", str(model))
     base = Policy.load(model)
-    with policy_session(*args, log=tmp_path / "policy1.log") as (mesh, server, node, status, cmds):
+    with policy_session("tests.services.held_save_policy", *args, log=tmp_path / "policy1.log") as (
+            mesh, server, node, status, cmds):
         command_after(cmds, status, base.n_corrections)
         replies = []
         asker = threading.Thread(target=lambda: replies.append(
@@ -202,16 +202,15 @@ def test_corrections_made_while_a_save_is_written_survive_a_sigkill(model_file, 
         status.wait_for(lambda k, m: m["counters"].get("saves_started", 0) >= 1, timeout=20)
         n_total = send_corrections(node, status, base.n_corrections)  # applied while the save waits
         assert not replies, "the save ended before its write could"
-        with open(stuck, "rb") as fifo:
-            assert len(fifo.read()) > 0
+        with open(gate, "wb"):  # the save goes on
+            pass
         asker.join(timeout=60)
         assert replies and replies[0]["ok"], replies
-        os.remove(demos_path_for(model))  # the FIFO, renamed into place by the save: not a file to load
         killed_cmd, killed_status = command_after(cmds, status, n_total)
         server.send_signal(signal.SIGKILL)
         server.wait(timeout=10)
         assert Policy.load(model).n_corrections == base.n_corrections  # the file was copied before them
         clear(status, cmds)
-        mesh.start(0, *args, log=tmp_path / "policy2.log")
+        mesh.start(0, "services.policy_server", *args, log=tmp_path / "policy2.log")
         restarted_cmd, restarted_status = command_after(cmds, status, n_total)
     assert_restart_replayed(tmp_path / "policy2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))
