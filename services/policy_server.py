@@ -64,9 +64,12 @@ from ilosa import Policy, PolicyConfig
 from ilosa.errors import ConfigError, IlosaError, SchemaError
 from ilosa.model_file import snapshot_policy, write_snapshot
 
+from teleop.mapping import FULL_DEFLECTION_M
+
 from .config_files import load_json_config
 from .background import Jobs
 from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir, create_temp, discard
+from .feedback_gate import FeedbackGate
 from .demos import DemoFileError, demos_path_for, load_demos, save_demos
 from .journal import Journal, JournalCorrupt, JournalError, file_digest, quarantine, read_journal, replay
 from .teaching import TeachingSession, policy_or_error
@@ -87,6 +90,8 @@ MAX_BUTTONS_PER_TICK = 8
 #: realtime: longest time between two log lines of a training's progress [s]
 TRAINING_LOG_S = 2.0
 MAX_INBOX_PER_TICK = 64
+#: the largest attractor increment of one message, per axis [m]: the device's full deflection (the schema's bound)
+FEEDBACK_MAX_M = FULL_DEFLECTION_M
 #: the plant's resume: wait this long for its answer [s]; realtime retries after RESUME_RETRY_S [s] of wall
 #: time, lockstep (time frozen while it waits) up to RESUME_TRIES times before sending its command anyway
 RESUME_TIMEOUT_S, RESUME_RETRY_S, RESUME_TRIES = 2.0, 1.0, 20
@@ -114,6 +119,9 @@ class ServerConfig:
     job_timeout_s: realtime; a background save or load still running after this is abandoned
       (:mod:`services.background`), and shutdown waits at most this for a save being written [s].
     train_timeout_s: realtime; the same for a training fit [s].
+    journal_checkpoint: realtime with ``model_path``; once the journal holds this many records the model
+      is saved there (in the background), which starts the journal afresh: a restart replays at most about
+      this many records, however long a flood of corrections went on.
     """
 
     rate_hz: float = 100.0
@@ -130,8 +138,11 @@ class ServerConfig:
     lockstep_answer: str = "parallel"
     job_timeout_s: float = 60.0
     train_timeout_s: float = 1800.0
+    journal_checkpoint: int = 2000
 
     def __post_init__(self) -> None:
+        if not 1 <= self.journal_checkpoint <= 10**6:
+            raise ConfigError(f"journal_checkpoint={self.journal_checkpoint} outside [1, 1000000] records")
         if not (0.0 < self.job_timeout_s <= 3600.0 and 0.0 < self.train_timeout_s <= 86400.0):
             raise ConfigError(f"job_timeout_s={self.job_timeout_s} must be in (0, 3600] and "
                               f"train_timeout_s={self.train_timeout_s} in (0, 86400]")
@@ -163,11 +174,13 @@ class PolicyServer:
         self._inbox: queue.Queue = queue.Queue()
         self._wake = threading.Event()  # realtime: a state or an inbox item is waiting for the control thread
         self._feedback: dict[int, dict] = {}
+        self._gate = FeedbackGate()  # a replayed feedback message is dropped (realtime: under self._slot)
         self._buttons: list[dict] = []
         self._last_buttons_seq: dict[str, int] = {}
         self._teacher_source = "scripted"  # lockstep: the source of the teacher's feedback (the last one seen)
         self.provisional_sent = self.provisional_taken = 0  # lockstep parallel: provisional commands, and quiet answers
         self._last_status_t = -math.inf
+        self._last_status_wall = self._last_tick_wall = -math.inf  # realtime: monotonic [s] of the last status, tick
         self._tick_times: list[float] = []
         self.overruns = 0
         self._warned_unseen = False
@@ -178,6 +191,7 @@ class PolicyServer:
         self._resume_retry_at = -math.inf
         self.feedback_dropped = 0  # corrections that arrived while the robot state was stale (not applied)
         self.commands_unsendable = 0  # commands the schema refused, replaced by a hold at the measured pose
+        self.checkpoints = 0  # realtime: saves made because the journal reached journal_checkpoint records
         realtime = cfg.clock == "realtime"  # the command leaves at once; realtime: in a queue of its own
         self.cmd = node.sender(self.keys.cmd_impedance, "impedance", block=not realtime, express=True,
                                real_time=realtime)
@@ -237,14 +251,18 @@ class PolicyServer:
 
     def _on_state_rt(self, _key: str, msg: dict) -> None:
         with self._slot:
+            self._gate.clock(msg["t"])
             self._rt_state = (msg, time.monotonic())
             self._rt_arrived += 1
         self._wake.set()
 
     def _on_feedback_rt(self, _key: str, msg: dict) -> None:
         """Rate limit: a tick applies at most MAX_FEEDBACK_PER_TICK increments; a burst beyond is summed
-        into the last one (applied with each axis clipped to the schema's [-1, 1] m)."""
+        into the last one (applied with each axis clipped to the schema's bound, the device's full scale).
+        A replayed message (:mod:`services.feedback_gate`) is dropped."""
         with self._slot:
+            if not self._gate.fresh(msg):
+                return
             if len(self._rt_feedback) < MAX_FEEDBACK_PER_TICK:
                 self._rt_feedback.append(np.array(msg["translation"], dtype=float))
             else:
@@ -274,7 +292,7 @@ class PolicyServer:
         """This tick's feedback and (unless ``buttons`` is False: they wait for a fresh state) buttons,
         bounded in number, taken out of their slots."""
         with self._slot:
-            feedback = [{"translation": np.clip(inc, -1.0, 1.0)} for inc in self._rt_feedback]
+            feedback = [{"translation": np.clip(inc, -FEEDBACK_MAX_M, FEEDBACK_MAX_M)} for inc in self._rt_feedback]
             self._rt_feedback = []
             taken: list[dict] = []
             if buttons:
@@ -554,9 +572,31 @@ class PolicyServer:
             self._resume_plant()
         if send:
             self._send_command(cmd, state)
+        self._checkpoint()
         if state["t"] - self._last_status_t >= 1.0 / self.cfg.status_hz - 1e-9:
             self._last_status_t = state["t"]
+            self._last_status_wall = time.monotonic()
             self.status.send(self._status_fields())
+
+    def _idle_status(self) -> None:
+        """Realtime: with no state to answer (no plant, or a stale one) the status still goes out, ``status_hz``
+        a second by the wall clock, so that a watcher sees the server and its mode."""
+        now = time.monotonic()
+        period = 1.0 / self.cfg.status_hz
+        if now - self._last_tick_wall >= period and now - self._last_status_wall >= period:
+            self._last_status_wall = now
+            self.status.send(self._status_fields())
+
+    def _checkpoint(self) -> None:
+        """Realtime: a journal of ``journal_checkpoint`` records is folded into the model file (a background save)."""
+        journal = self.session.journal
+        if (self._worker is None or not self.cfg.model_path or self._saving is not None or journal is None
+                or getattr(journal, "next_seq", 0) < self.cfg.journal_checkpoint):
+            return
+        self.checkpoints += 1
+        log.info("journal holds %d records: saving the model to %s to start it afresh", journal.next_seq,
+                 self.cfg.model_path)
+        self._save_in_background(None)
 
     def _send_command(self, cmd: dict, state: dict) -> None:
         """Publish ``cmd``; one the schema refuses (a stiffness beyond the contract's, say) becomes a hold at the
@@ -605,13 +645,14 @@ class PolicyServer:
                              # shows then: n_points is the trained policy's)
                              "samples_recorded": sum(len(d) for d in self.session.demos),
                              **({"commands_unsendable": self.commands_unsendable} if self.commands_unsendable else {}),
+                             **({"feedback_replayed": self._gate.dropped} if self._gate.dropped else {}),
                              "feedback_dropped_stale": self.feedback_dropped,
                              **({"provisional_sent": self.provisional_sent, "provisional_taken": self.provisional_taken}
                                 if self.cfg.clock == "lockstep" else {}),
                              **({"feedback_coalesced": self.feedback_coalesced, "buttons_dropped": self.buttons_dropped,
                                  "saves_started": self.saves_started, "saves_failed": self.saves_failed,
                                  "training_runs_done": self.training_runs[0], "training_runs": self.training_runs[1],
-                                 "training_log_likelihood": self.training_lml}
+                                 "training_log_likelihood": self.training_lml, "checkpoints": self.checkpoints}
                                 if self._worker is not None else {}),
                              **self.node.dropped.snapshot()}}
 
@@ -619,8 +660,11 @@ class PolicyServer:
     def _dispatch(self, kind: str, value: Any, state: dict | None) -> dict | None:
         """Handle one inbox item; returns a new state if the item was one."""
         if kind == "state":
+            self._gate.clock(value["t"])
             return value
         if kind == "feedback":
+            if not self._gate.fresh(value):
+                return None
             if self.cfg.clock == "lockstep" and value["state_seq"] >= 0:
                 self._feedback[value["state_seq"]] = value
             else:
@@ -774,6 +818,7 @@ class PolicyServer:
             else:
                 self._wake.set()  # more are waiting: handled on the next pass, after this one's state
             self._poll_jobs()
+            self._idle_status()
             state, at, arrived = self._newest_rt()
             if state is None:
                 continue
@@ -793,6 +838,7 @@ class PolicyServer:
                 continue
             answered = arrived
             feedback, buttons = self._take_inputs_rt()
+            self._last_tick_wall = time.monotonic()
             self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
             self.tick(state, feedback, buttons)
             if time.monotonic() - at > period:
@@ -915,6 +961,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, default=0, help="seed of the training restarts (default: %(default)s)")
     g.add_argument("--data-dir", default=DEFAULT_DATA_DIR, metavar="DIR",
                    help="the only folder remote save/load requests may name files in (default: %(default)s)")
+    g.add_argument("--journal-checkpoint", type=int, default=2000, metavar="N",
+                   help="realtime with --model: save the model once the journal holds N records, which starts it "
+                        "afresh, so a restart replays at most about N (default: %(default)s)")
     g.add_argument("--job-timeout", type=float, default=60.0, metavar="S",
                    help="realtime: a background save or load still running after S seconds is abandoned, and "
                         "shutdown waits at most S for a save (default: %(default)s)")
@@ -934,7 +983,8 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
                        model_path=args.model, seed=args.seed,
                        expect_teacher=args.expect_teacher, journal_path=journal_path,
                        journal_fsync=args.journal_fsync, data_dir=args.data_dir,
-                       lockstep_answer=args.lockstep_answer, job_timeout_s=args.job_timeout)
+                       lockstep_answer=args.lockstep_answer, job_timeout_s=args.job_timeout,
+                       journal_checkpoint=args.journal_checkpoint)
     overrides = load_json_config(args.policy_config) if args.policy_config else {}
     policy = policy_or_error(args.load) if args.load else None
     if policy is not None:  # a learned policy keeps its data; only execution settings may change

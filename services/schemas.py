@@ -45,6 +45,7 @@ import msgpack
 import numpy as np
 
 from ilosa.errors import SchemaError
+from teleop.mapping import FULL_DEFLECTION_M
 
 #: largest payload any subscriber accepts [bytes]
 MAX_PAYLOAD = 64 * 1024
@@ -150,7 +151,7 @@ _schema(
 _schema(
     "feedback", 1,
     _f("state_seq", "int", **_SEQ_REF),
-    _f("translation", "vec", length=3, lo=-1.0, hi=1.0),
+    _f("translation", "vec", length=3, lo=-FULL_DEFLECTION_M, hi=FULL_DEFLECTION_M),
     _f("rotation", "vec", length=3, lo=-math.pi, hi=math.pi),
     _f("source", "enum", choices=FEEDBACK_SOURCES),
     _f("buttons_seq", "int", **_SEQ_REF),

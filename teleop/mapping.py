@@ -38,6 +38,9 @@ from .backend import N_AXES
 BUTTON_EVENTS = ("goal", "toggle", "record", "train", "execute", "stop")
 AXIS_NAMES = ("x", "y", "z", "rx", "ry", "rz")
 MAX_BUTTONS = 32
+#: a SpaceNavigator's attractor increment at full deflection, per axis [m] (the authors' 0.04 m): the default
+#: ``translation_scale``, its upper bound, and the ``feedback`` message's bound on ``translation`` (the one place)
+FULL_DEFLECTION_M = 0.04
 
 
 def parse_axis_map(text: str) -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -83,7 +86,7 @@ class MappingConfig:
     axis_signs: +1 or -1 per robot axis.
     full_scale: raw count of a full deflection (about 350 for these devices).
     dead_band: normalised deflection below which an axis reads zero, in [0, 1).
-    translation_scale: attractor increment at full deflection [m], in (0, 1].
+    translation_scale: attractor increment at full deflection [m], in (0, :data:`FULL_DEFLECTION_M`].
     rotation_scale: rotation at full deflection [rad], in [0, pi].
     button_roles: (button index, event) pairs; index 0 is the first (left) button.
     rate_hz: feedback publishing rate [Hz].
@@ -93,7 +96,7 @@ class MappingConfig:
     axis_signs: tuple[int, ...] = _DEFAULT_SIGNS
     full_scale: float = 350.0
     dead_band: float = 0.05
-    translation_scale: float = 0.04
+    translation_scale: float = FULL_DEFLECTION_M
     rotation_scale: float = 0.1
     button_roles: tuple[tuple[int, str], ...] = ((0, "goal"), (1, "toggle"))
     rate_hz: float = 20.0
@@ -108,7 +111,7 @@ class MappingConfig:
         _positive("rate_hz", self.rate_hz, hi=1000.0)
         if not (math.isfinite(self.dead_band) and 0.0 <= self.dead_band < 1.0):
             raise ConfigError(f"dead_band={self.dead_band} must be in [0, 1)")
-        _positive("translation_scale", self.translation_scale, hi=1.0)
+        _positive("translation_scale", self.translation_scale, hi=FULL_DEFLECTION_M)
         if not (math.isfinite(self.rotation_scale) and 0.0 <= self.rotation_scale <= math.pi):
             raise ConfigError(f"rotation_scale={self.rotation_scale} rad must be in [0, pi]")
         seen = set()

@@ -1,26 +1,31 @@
-"""The policy server, except that a save waits at a gate before it writes the demonstrations beside the model.
+"""The policy server, except that its first save waits at a gate before it writes the model file.
 
-Used by ``test_journal_crash.py`` to hold a realtime save in the middle of its write (off the control thread)
-while corrections arrive. The gate is a FIFO the test made at ``<--model>.gate``: the save blocks opening it
-for reading until the test opens it for writing and closes it. Everything else is ``services.policy_server``.
+Used to hold a realtime save in the middle of its write (off the control thread), standing for a hung
+network file system: ``test_journal_crash.py`` (corrections arrive meanwhile), ``test_control_on_time.py``
+(commands go on meanwhile) and ``test_temp_files.py`` (the job is abandoned at ``--job-timeout``). The gate
+is a FIFO the test made at ``<model path>.gate``: the save blocks opening it for reading until the test
+opens it for writing and closes it. Later saves pass. Everything else is ``services.policy_server``.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 
 from services import policy_server
 
+_first = threading.Lock()
 
-def _held(save_demos):
-    def held(path, *args, **kwargs):
-        gate = str(path).removesuffix(".demos.npz") + ".gate"
-        with open(gate, "rb") as fh:  # blocks until the test opens the FIFO's other end
-            fh.read()
-        return save_demos(path, *args, **kwargs)
+
+def _held(create_temp):
+    def held(beside, *args, **kwargs):
+        if _first.acquire(blocking=False):  # the first save only; never released
+            with open(f"{beside}.gate", "rb") as fh:  # blocks until the test opens the FIFO's other end
+                fh.read()
+        return create_temp(beside, *args, **kwargs)
     return held
 
 
 if __name__ == "__main__":
-    policy_server.save_demos = _held(policy_server.save_demos)
+    policy_server.create_temp = _held(policy_server.create_temp)
     raise SystemExit(policy_server.main(sys.argv[1:]))

@@ -3,9 +3,9 @@
 - A render does not stop the plant's physics. Counted in robot time: the states the plant publishes while
   its answer to a large ``render`` is outstanding. A plant that drew the picture on its own thread published
   none in that time (physics stopped with it).
-- A save whose write is stuck (a FIFO in place of its temporary file stands for a hung network file
-  system) does not stop the realtime policy's commands, and is refused in one line once it can be checked.
-  A policy that wrote the file on its control thread sent no command until the write ended.
+- A save whose write is stuck (``held_save_policy``'s gate stands for a hung network file system) does not
+  stop the realtime policy's commands, and completes once the write can go on. A policy that wrote the file
+  on its control thread sent no command until the write ended.
 """
 
 from __future__ import annotations
@@ -58,11 +58,11 @@ def test_the_plant_keeps_stepping_while_it_renders(tmp_path):
 def test_a_stuck_save_does_not_stop_the_commands(model_file, tmp_path):
     data = tmp_path / "data"
     data.mkdir()
-    os.mkfifo(data / "stuck.npz.tmp")
+    os.mkfifo(data / "stuck.npz.gate")  # held_save_policy's gate: the save's write waits there
     mesh = Mesh(1)
     stop = threading.Event()
     try:
-        mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model_file), "--execute",
+        mesh.start(0, "tests.services.held_save_policy", "--clock", "realtime", "--load", str(model_file), "--execute",
                    "--data-dir", str(data), "--no-journal", log=tmp_path / "policy.log")
         with mesh.node() as node:
             cmds = Inbox()
@@ -82,17 +82,17 @@ def test_a_stuck_save_does_not_stop_the_commands(model_file, tmp_path):
             node.subscribe(node.keys.policy_status, "policy_status", status)
             asker = threading.Thread(target=ask, daemon=True)
             asker.start()
-            # the policy began the save, whose write now waits for a reader of the FIFO
+            # the policy began the save, whose write now waits at the gate
             status.wait_for(lambda k, m: m["counters"].get("saves_started", 0) >= 1, timeout=60)
             start = len(cmds.snapshot())
             cmds.wait_for(lambda k, m: True, timeout=60, start=start + 50)  # 50 commands meanwhile
             assert not replies, f"the save was answered before its write could end: {replies}"
-            with open(data / "stuck.npz.tmp", "rb") as fifo:  # let the write end
-                written = len(fifo.read())
-            asker.join(timeout=90)
-            assert written > 0 and replies, "the save never ended"
-            assert "not a regular file" in str(replies[0]), replies
             assert not (data / "stuck.npz").exists()
+            with open(data / "stuck.npz.gate", "wb"):  # let the write go on
+                pass
+            asker.join(timeout=90)
+            assert replies and isinstance(replies[0], dict) and replies[0].get("ok"), replies
+            assert (data / "stuck.npz").is_file()
             after = len(cmds.snapshot())
             cmds.wait_for(lambda k, m: True, timeout=60, start=after + 10)  # and it still commands
     finally:

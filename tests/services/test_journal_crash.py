@@ -174,9 +174,9 @@ def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp
 def test_corrections_made_while_a_save_is_written_survive_a_sigkill(model_file, tmp_path):
     """Realtime saves write off the control thread: what is applied meanwhile goes into the next journal too.
 
-    The save is held in its last write (``held_save_policy``: a gate before it writes the demonstrations beside
-    the model) while the corrections arrive; then it completes, the server is SIGKILLed and restarted: the file
-    has none of them, its journal all of them.
+    The save is held in its write (``held_save_policy``: a gate before it writes the model file) while the
+    corrections arrive; then it completes, the server is SIGKILLed and restarted: the file has none of them,
+    its journal all of them.
     """
     import os
 

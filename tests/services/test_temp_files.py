@@ -229,6 +229,35 @@ def test_close_waits_a_bounded_time_and_refuses_new_jobs():
     gate.set()
 
 
+def test_a_stuck_save_is_abandoned_the_next_save_runs_and_sigint_saves_the_model(model_file, tmp_path):
+    """The findings' H5 with a job that never ends (``held_save_policy``: its first save waits at a gate nobody
+    opens, as a hung file system would): at --job-timeout it is abandoned and reported failed, the next save
+    succeeds, and SIGINT stops the server, which saves the model at exit."""
+    data = tmp_path / "data"
+    data.mkdir()
+    model = data / "model.npz"
+    model.write_bytes(model_file.read_bytes())
+    os.mkfifo(data / "stuck.npz.gate")
+    args = ("tests.services.held_save_policy", "--clock", "realtime", "--load", str(model), "--execute", "--model",
+            str(model), "--data-dir", str(data), "--job-timeout", "2")
+    with policy_session(*args, log=tmp_path / "policy.log") as (mesh, server, node, status, cmds):
+        base = Policy.load(model_file)
+        command_after(cmds, status, base.n_corrections)
+        try:
+            reply = node.request(node.keys.policy_ctl("save"), {"path": "stuck.npz"}, timeout=30)
+        except ConnectionError as exc:  # however the refusal travels, it names the abandoned job
+            reply = {"ok": False, "error": str(exc)}
+        assert not reply.get("ok") and "abandoned" in str(reply.get("error")), reply
+        _, st = status.wait_for(lambda k, m: m["counters"]["saves_failed"] == 1, timeout=20)
+        reply = node.request(node.keys.policy_ctl("save"), {"path": "next.npz"}, timeout=30)
+        assert reply.get("ok") and Policy.load(data / "next.npz").size == base.size, reply
+        before = os.stat(model).st_ino
+        server.send_signal(signal.SIGINT)
+        assert server.wait(timeout=60) == 0
+    assert os.stat(model).st_ino != before and "model saved to" in (tmp_path / "policy.log").read_text()
+    assert not (data / "stuck.npz").exists()
+
+
 def test_a_state_at_the_box_corner_with_an_outward_correction_never_kills_the_policy(model_file, tmp_path):
     """The findings' H4: a forged state at the workspace corner (1.5, 1.5, 2.0) plus feedback at the schema's
     bound outward. The command is clipped into the box; the server stays up and keeps answering."""

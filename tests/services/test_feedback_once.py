@@ -1,0 +1,111 @@
+"""Feedback is applied once, bounded, and a flood cannot make a restart slow (issue 32, item 6 of the holes).
+
+A real policy server on 127.0.0.1 executing a saved model with ``--model`` (so a journal). The findings'
+commands: the same feedback bytes (same ``seq``) sent 20 times; one message of more than a SpaceNavigator's full
+deflection; a flood of fresh corrections, then SIGKILL and a restart. The oracles: the server's own status
+counters, the wire schema, and the restarted server's replay (what it rebuilds equals what the killed one did).
+"""
+
+import re
+import signal
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from ilosa import Policy
+from ilosa.errors import SchemaError
+from services import schemas
+from services.feedback_gate import FeedbackGate
+from teleop.mapping import FULL_DEFLECTION_M, MappingConfig
+
+from .test_journal_crash import X, clear, command_after, policy_session
+
+ZERO = [0.0, 0.0, 0.0]
+
+
+def feedback(t, translation, source="device", seq=0):
+    return {"t": t, "seq": seq, "state_seq": -1, "translation": translation, "rotation": ZERO, "source": source,
+            "buttons_seq": -1}
+
+
+def test_the_gate_drops_the_same_name_and_stale_bytes_and_forgets_on_a_clock_restart():
+    gate = FeedbackGate(window=4, max_age_s=1.0)
+    assert gate.fresh(feedback(5.0, ZERO, seq=7))
+    assert not gate.fresh(feedback(5.0, ZERO, seq=7))  # a replay: the very same name
+    assert gate.fresh(feedback(5.0, ZERO, seq=8)) and gate.fresh(feedback(5.0, ZERO, "scripted", seq=7))
+    assert gate.fresh(feedback(5.01, ZERO, seq=0))  # a restarted publisher: seq 0 again, at the robot's time
+    for s in range(9, 14):
+        assert gate.fresh(feedback(6.5, ZERO, seq=s))
+    assert not gate.fresh(feedback(5.0, ZERO, seq=7))  # out of the window, and refused by its own time stamp
+    gate.clock(6.5)
+    gate.clock(0.02)  # the plant restarted: robot time begins again, the memory is forgotten
+    assert gate.fresh(feedback(0.02, ZERO, seq=9))
+    assert gate.dropped == 2
+
+
+def test_one_message_is_bounded_by_the_device_full_scale():
+    """The wire bound is the SpaceNavigator's full deflection, the one constant teleop.mapping defines."""
+    assert FULL_DEFLECTION_M == 0.04 == MappingConfig().translation_scale
+    schemas.encode("feedback", feedback(0.0, [FULL_DEFLECTION_M, -FULL_DEFLECTION_M, 0.0]))
+    with pytest.raises(SchemaError, match="translation"):
+        schemas.encode("feedback", feedback(0.0, [1.0, 0.0, 0.0]))
+    with pytest.raises(SchemaError, match="translation"):
+        schemas.decode("feedback", msgpack.packb({**feedback(0.0, [0.0, 0.0, 0.041]), "v": 1}))
+    with pytest.raises(Exception, match="translation_scale"):
+        MappingConfig(translation_scale=0.1)
+
+
+def test_replayed_feedback_corrects_once_and_oversized_is_dropped(model_file, tmp_path):
+    model = tmp_path / "model.npz"
+    model.write_bytes(model_file.read_bytes())
+    args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute", "--model",
+            str(model))
+    base = Policy.load(model)
+    with policy_session(*args, log=tmp_path / "policy.log") as (mesh, server, node, status, cmds):
+        command_after(cmds, status, base.n_corrections)
+        port = node.sender(node.keys.teleop_feedback, "feedback", block=True)
+        port.send({k: v for k, v in feedback(0.0, [0.0, 0.0, 0.01]).items() if k != "seq"})
+        for _ in range(19):
+            port.repeat()  # the same bytes, the same seq: the findings' 20 corrections
+        oversized = msgpack.packb({**feedback(0.0, [1.0, 1.0, 1.0], seq=999), "v": 1})
+        node.session.put(node.keys.teleop_feedback, oversized, congestion_control=zenoh.CongestionControl.BLOCK)
+        port.send({k: v for k, v in feedback(0.0, [0.0, 0.01, 0.0]).items() if k != "seq"})  # fresh: applied
+        _, st = status.wait_for(lambda k, m: m["n_corrections"] >= base.n_corrections + 2
+                                and m["counters"].get("malformed_feedback", 0) >= 1, timeout=20)
+        _, st = status.wait_for(lambda k, m: m["counters"].get("feedback_replayed", 0) >= 19, timeout=20)
+        assert st["n_corrections"] == base.n_corrections + 2, st
+        assert st["counters"]["feedback_replayed"] == 19 and st["counters"]["malformed_feedback"] == 1
+
+
+def test_a_flood_is_folded_into_the_model_so_a_restart_replays_a_bounded_journal(model_file, tmp_path):
+    """240 fresh corrections as fast as the server takes them (8 at a time), a checkpoint every 40 records: the SIGKILLed server's journal holds far fewer than were applied, and the restarted server rebuilds exactly the policy the killed one had."""
+    model = tmp_path / "model.npz"
+    model.write_bytes(model_file.read_bytes())
+    n_flood, every, chunk = 240, 40, 8
+    args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute", "--model",
+            str(model), "--journal-checkpoint", str(every))
+    base = Policy.load(model)
+    with policy_session(*args, log=tmp_path / "policy1.log") as (mesh, server, node, status, cmds):
+        command_after(cmds, status, base.n_corrections)
+        port = node.sender(node.keys.teleop_feedback, "feedback", block=True)
+        rng = np.random.default_rng(0)
+        for sent in range(chunk, n_flood + 1, chunk):  # as fast as the server takes them
+            for _ in range(chunk):
+                port.send({k: v for k, v in feedback(0.0, rng.uniform(-1e-3, 1e-3, 3).tolist()).items() if k != "seq"})
+            # a tick applies at most 8 increments, a burst beyond is summed into the eighth (feedback_coalesced)
+            _, st = status.wait_for(lambda k, m: m["n_corrections"] - base.n_corrections
+                                    + m["counters"]["feedback_coalesced"] == sent, timeout=30)
+        n_total = st["n_corrections"]
+        assert n_total - base.n_corrections > 3 * every and st["counters"]["saves_failed"] == 0, st
+        killed_cmd, killed_status = command_after(cmds, status, n_total)
+        checkpoints = killed_status["counters"]["checkpoints"]
+        server.send_signal(signal.SIGKILL)
+        server.wait(timeout=10)
+        clear(status, cmds)
+        mesh.start(0, *args, log=tmp_path / "policy2.log")
+        restarted_cmd, _ = command_after(cmds, status, n_total)
+    replayed = int(re.search(r"replayed (\d+) record", (tmp_path / "policy2.log").read_text()).group(1))
+    assert checkpoints >= 2 and replayed < n_total - base.n_corrections - every, (checkpoints, replayed, n_total)
+    assert np.array_equal(killed_cmd["attractor"], restarted_cmd["attractor"])
