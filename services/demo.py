@@ -174,6 +174,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id in every key (default: %(default)s)")
     g.add_argument("--zenoh-config", default=None, metavar="FILE",
                    help="zenoh JSON5 config file every service reads first (default: none)")
+    g.add_argument("--keys", default=None, metavar="DIR",
+                   help="a folder made by 'ilosa keys init': every service joins as its own mTLS identity under "
+                        "the ACL (default: none, plain TCP on loopback)")
     add_log_argument(parser)
 
 
@@ -195,10 +198,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.live is not None:
             from .up import check_port_free
             check_port_free("127.0.0.1", args.live, "--live", "give another PORT")
+        if args.keys and args.zenoh_config:
+            raise ConfigError("--keys and --zenoh-config exclude each other: the keys folder has each service's config")
+        if args.keys and not (Path(args.keys) / "ca.pem").is_file():
+            raise ConfigError(f"--keys {args.keys}: no ca.pem there; make the folder with 'ilosa keys init --out DIR'")
         out = output_folder(args.out)
         try:
             m = run_demo(out, args.seed, args.clock, args.rate, args.timeout, robot=args.robot,
-                         zenoh_config=args.zenoh_config, stop=stop, live_port=args.live)
+                         zenoh_config=args.zenoh_config, stop=stop, live_port=args.live,
+                         keys=Path(args.keys) if args.keys else None)
         except Interrupted as exc:
             log.error("%s: services stopped; no report written (what the services saved, the recording and "
                       "the model, is in %s)", exc, out)

@@ -242,6 +242,13 @@ def run_service(args: argparse.Namespace, *, name: str, prog: str,
         return plan
     if opts is None:
         raise ConfigError(f"{prog}: a Plan needs the session options")
+    if getattr(args, "real_arm", False):  # a real arm's session: authenticated, or loopback only
+        from .exposure import guard_real_arm
+        try:
+            opts = guard_real_arm(opts, args.insecure_loopback, prog)
+        except IlosaError as exc:
+            log.error("%s", error_line(exc))
+            return EXIT_USAGE
     service = None
     try:
         with (contextlib.nullcontext() if plan.own_node else Node(name, opts, log, alive=False)) as node:

@@ -40,7 +40,8 @@ def _plant_args(args: argparse.Namespace) -> list[str]:
         if not args.robot_ip:
             raise ConfigError("--backend franka needs --robot-ip (the robot's FCI address)")
         return ["--backend", "franka", "--robot-ip", args.robot_ip, "--rate", str(args.rate)] + \
-            (["--no-realtime"] if args.no_realtime else []) + _cmd_timeout(args)
+            (["--no-realtime"] if args.no_realtime else []) + _cmd_timeout(args) + \
+            (["--insecure-loopback"] if getattr(args, "insecure_loopback", False) else [])
     return ["--scene", args.scene, "--clock", args.clock, "--rate", str(args.rate)] + \
         (["--viewer"] if getattr(args, "viewer", False) else []) + _cmd_timeout(args) + _viewer_demos(args)
 
@@ -136,7 +137,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id in every key (default: %(default)s)")
     g.add_argument("--zenoh-config", default=None, metavar="FILE",
                    help="zenoh JSON5 config file every service reads first (default: none)")
+    g.add_argument("--keys", default=None, metavar="DIR",
+                   help="a folder made by 'ilosa keys init': every service joins as its own mTLS identity under "
+                        "the ACL (default: none, plain TCP on loopback)")
+    g.add_argument("--insecure-loopback", action="store_true",
+                   help="with --backend franka: run the real arm WITHOUT authentication, on loopback only "
+                        "(any local user can command it); otherwise --keys or --zenoh-config is required")
     add_log_argument(parser)
+
+
+def check_exposure(args: argparse.Namespace) -> None:
+    """A real arm is never unauthenticated by default (:mod:`services.exposure`): ConfigError if it would be."""
+    if args.keys and args.zenoh_config:
+        raise ConfigError("--keys and --zenoh-config exclude each other: the keys folder has each service's config")
+    if args.keys and not (Path(args.keys) / "ca.pem").is_file():
+        raise ConfigError(f"--keys {args.keys}: no ca.pem there; make the folder with 'ilosa keys init --out DIR'")
+    if getattr(args, "backend", "sim") == "sim":
+        return
+    if args.keys or args.zenoh_config:  # the plant checks that its config really authenticates
+        return
+    if not args.insecure_loopback:
+        raise ConfigError(f"--backend {args.backend} refuses to start unauthenticated: give --keys DIR (ilosa keys "
+                          "init) or --zenoh-config, or --insecure-loopback to run on loopback only")
+    from .exposure import LOOPBACK_HOSTS
+    if args.host not in LOOPBACK_HOSTS:
+        raise ConfigError(f"--insecure-loopback listens on loopback only; --host {args.host} is not")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -153,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.robots is not None:
             return run_fleet(args, stop)
         specs = specs_for([n for n in args.services.split(",") if n], args)
+        check_exposure(args)
         check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
         check_before_start(args)
         if args.allow_origin:
@@ -163,7 +189,8 @@ def main(argv: list[str] | None = None) -> int:
                             viz_port([s.name for s in specs], args), "viz's Foxglove WebSocket")
         out = output_folder(args.out)
         launcher = Launcher(specs, robot=args.robot, log_dir=out / "logs", host=args.host,
-                            port_base=args.port_base, config_file=args.zenoh_config)
+                            port_base=args.port_base, config_file=args.zenoh_config,
+                            keys=Path(args.keys) if args.keys else None)
         try:
             launcher.start()
             launcher.wait_alive([s.name for s in specs], timeout=60.0, stop=stop)
@@ -232,9 +259,9 @@ def run_fleet(args: argparse.Namespace, stop) -> int:
     from .fleet import Fleet, FleetConfig, Monitor, fleet_layout, make_models, robot_ids, wait_ready
 
     if args.services != "plant,policy,logger" or args.backend != "sim" or args.clock != "realtime" \
-            or args.robot != DEFAULT_ROBOT or args.zenoh_config:
+            or args.robot != DEFAULT_ROBOT or args.zenoh_config or args.keys:
         raise ConfigError("--robots runs each robot's sim plant and policy in realtime under ilosa/r00/ ...: "
-                          "leave out --services, --backend, --clock, --robot and --zenoh-config")
+                          "leave out --services, --backend, --clock, --robot, --zenoh-config and --keys")
     cfg = FleetConfig(robots=args.robots, routers=args.routers, rate_hz=args.rate, scene=args.scene)
     ports = None
     if args.port_base is not None:  # the routers on PORT (and PORT+1), so that others find them

@@ -46,6 +46,7 @@ from ilosa.errors import ConfigError, IlosaError
 from .. import schemas
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
 from ..plant.shaping import Command, Measured, Stiffness, decide, decode_command
+from ..exposure import guard_real_arm
 from ..session import Node, SessionOptions, session_options_from_args, setup_logging, stop_on_signals
 from .config import FrankaConfig
 from .law import Setpoint
@@ -335,7 +336,7 @@ def run(args: argparse.Namespace) -> int:
             summary = dry_run(cfg, args.dry_run_cycles)
             print(json.dumps(summary))  # the command's product
             return 0 if summary["ok"] else 1
-        opts = session_options_from_args(args)
+        opts = guard_real_arm(session_options_from_args(args), args.insecure_loopback, "ilosa plant --backend franka")
     except IlosaError as exc:
         log.error("%s", exc)
         return 2

@@ -17,6 +17,7 @@ from typing import Sequence
 from ilosa.errors import ConfigError
 
 from ..runtime import add_log_argument, make_parser, resolve_argv
+from .. import exposure
 from ..session import add_session_arguments
 
 
@@ -65,6 +66,8 @@ def parse_args(argv: Sequence[str] | None, prog: str = "ilosa plant",
     parser = make_parser(f"{prog} --backend {chosen.name}", description)
     _backend_arg(parser)
     chosen.load().add_arguments(parser)
+    if chosen.name != DEFAULT:  # a real arm: authenticated, or loopback only (services.exposure)
+        exposure.add_arguments(parser)
     add_session_arguments(parser)
     add_log_argument(parser)
     return chosen, parser.parse_args(argv)

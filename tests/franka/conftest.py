@@ -126,7 +126,7 @@ class Proc:
 def backend_proc(mesh: Mesh, i: int, host: str, log: Path, *extra: str) -> Proc:
     # a loaded 2-core CI machine stalls the simulator for hundreds of ms: the Zenoh side's stale-state rule
     # (a dead loop) gets 2 s of wall time; the loop's own command timeout runs in robot time regardless
-    return Proc(["-m", "services.franka", "--robot-ip", host, "--no-realtime", "--max-state-age", "2.0", *extra,
+    return Proc(["-m", "services.franka", "--insecure-loopback", "--robot-ip", host, "--no-realtime", "--max-state-age", "2.0", *extra,
                  *session_argv(mesh.options(i))], log)
 
 

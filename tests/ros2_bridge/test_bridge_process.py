@@ -83,7 +83,7 @@ def impedance(state: dict, attractor=ATTRACTOR, stiffness=(600.0, 600.0, 600.0),
 def rig(ports, profile="human_friendly", extra=(), policy=True, publishing=True):
     prof = load_profile(profile)
     fake = FakeRos(prof, ports[0], publishing=publishing)
-    bridge = Proc(["-m", "services.ros2_bridge", "--profile", profile, "--listen", endpoint(ports[1]),
+    bridge = Proc(["-m", "services.ros2_bridge", "--insecure-loopback", "--profile", profile, "--listen", endpoint(ports[1]),
                    "--connect", endpoint(ports[0]), "--max-state-age", "0.1", *extra])
     client = None
     try:

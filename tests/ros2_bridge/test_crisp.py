@@ -146,7 +146,7 @@ def crisp_rig(ports, answer="ok", profile="crisp"):
     reaches the policy, so that the policy's subscribers (events included) see what follows."""
     fake = FakeCrisp(ports[0], POS, QUAT_WXYZ, Q, answer=answer, publishing=False)
     # staleness is not what these tests are about: a loaded machine must not turn them into state_stale holds
-    bridge = Proc(["-m", "services.ros2_bridge", "--profile", profile, "--listen", endpoint(ports[1]),
+    bridge = Proc(["-m", "services.ros2_bridge", "--insecure-loopback", "--profile", profile, "--listen", endpoint(ports[1]),
                    "--connect", endpoint(ports[0]), "--max-state-age", "0.5"])
     pol = Policy(SessionOptions(listen=(endpoint(ports[2]),), connect=(endpoint(ports[1]), endpoint(ports[0]))))
     events = Events(pol.node)
@@ -268,7 +268,7 @@ def test_rmw_zenoh_service_call_carries_the_attachment_and_counts_from_one(ports
 
 def test_dry_run_prints_the_set_parameters_request_and_calls_nothing(ports):
     fake = FakeCrisp(ports[0], POS, QUAT_WXYZ, Q)
-    bridge = Proc(["-m", "services.ros2_bridge", "--profile", "crisp", "--dry-run", "--listen", endpoint(ports[1]),
+    bridge = Proc(["-m", "services.ros2_bridge", "--insecure-loopback", "--profile", "crisp", "--dry-run", "--listen", endpoint(ports[1]),
                    "--connect", endpoint(ports[0]), "--max-state-age", "0.1"])
     try:
         line = wait_for(lambda: next((json.loads(ln) for ln in list(bridge.lines) if '"service"' in ln), None), 20.0,
