@@ -7,11 +7,18 @@
 # plant's command there with `--connect tls/<router-host>:7447` and its keys (see README, "Across two
 # machines"). tests/services/test_compose.py runs each command below as a local process on loopback.
 
+# Every container runs as the host user who ran `ilosa keys init` (it makes ./keys mode 700 and each key 600,
+# owned by that user): the containers read the keys, no other user of the host does, and ./out belongs to
+# that user too. Before `docker compose up`: export ILOSA_UID=$$(id -u) ILOSA_GID=$$(id -g)
+x-user: &user "${ILOSA_UID:?set ILOSA_UID and ILOSA_GID to the owner of ./keys (id -u, id -g)}:${ILOSA_GID:?set ILOSA_GID (id -g)}"
+
 x-ilosa: &ilosa
   build: .
   image: ilosa:0.1
+  user: *user
   environment:
     MUJOCO_GL: egl
+    HOME: /tmp  # the host user has no home in the image; matplotlib and friends write their caches there
   volumes:
     - ./out:/out
     - ./keys:/keys:ro
@@ -22,6 +29,7 @@ services:
   router:
     build: .
     image: ilosa:0.1
+    user: *user
     command: ["ilosa", "router", "--listen", "tls/0.0.0.0:7447",
               "--zenoh-config", "/app/deploy/zenoh/router.mtls.json5"]
     volumes:

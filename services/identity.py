@@ -9,10 +9,12 @@ sections ``access_control`` and ``transport.link.tls`` / ``transport.auth.usrpwd
   certificate (``enable_mtls``), and every process filters what it receives by the sender's
   certificate common name (``access_control`` subjects ``cert_common_names``). Works as a peer mesh
   (every process listens and enforces) and as clients of a router (the router enforces).
-- **router + user/password** (``router.usrpwd.json5`` and ``<id>.usrpwd.json5``): the services are
-  clients of one router that checks ``transport.auth.usrpwd`` against a dictionary file and filters by
-  ``usernames``. User/password authenticates only the side that connects, so a peer mesh with it
-  never comes up; use the router.
+- **router + user/password over TLS** (``router.usrpwd.json5`` and ``<id>.usrpwd.json5``): the services
+  are clients of one router that checks ``transport.auth.usrpwd`` against a dictionary file and filters by
+  ``usernames``. Links are TLS only: the router shows its certificate (``router.pem``), each client
+  verifies it against the CA and its name (no client certificate), so the password and every message are
+  encrypted and integrity-protected on the wire. User/password authenticates only the side that connects,
+  so a peer mesh with it never comes up; use the router.
 
 The access-control list (:func:`acl`), per key under ``ilosa/<robot>/``, with default deny:
 
@@ -132,14 +134,25 @@ def mtls_config(ident: str, keys_dir: str, mode: str = "peer") -> dict:
 
 
 def usrpwd_router_config(keys_dir: str) -> dict:
-    return {"mode": "router", "transport": {"link": {"protocols": ["tcp"]},
-                                            "auth": {"usrpwd": {"dictionary_file": f"{keys_dir.rstrip('/')}/passwords.txt"}}},
+    """The user/password router: TLS links with the router's certificate (server side only, no client
+    certificates), the passwords checked against ``passwords.txt``, the ACL by user name."""
+    k = keys_dir.rstrip("/")
+    return {"mode": "router",
+            "transport": {"link": {"protocols": ["tls"],
+                                   "tls": {"listen_private_key": f"{k}/router.key", "listen_certificate": f"{k}/router.pem",
+                                           "enable_mtls": False}},
+                          "auth": {"usrpwd": {"dictionary_file": f"{k}/passwords.txt"}}},
             "access_control": acl("usernames")}
 
 
-def usrpwd_client_config(ident: str, password: str) -> dict:
-    return {"mode": "client", "transport": {"link": {"protocols": ["tcp"]},
-                                            "auth": {"usrpwd": {"user": ident, "password": password}}}}
+def usrpwd_client_config(ident: str, password: str, keys_dir: str) -> dict:
+    """A user/password client: it checks the router's certificate against the CA (and its name), so the
+    password and every message travel encrypted and an on-path proxy can neither read nor alter them."""
+    k = keys_dir.rstrip("/")
+    return {"mode": "client",
+            "transport": {"link": {"protocols": ["tls"],
+                                   "tls": {"root_ca_certificate": f"{k}/ca.pem", "verify_name_on_connect": True}},
+                          "auth": {"usrpwd": {"user": ident, "password": password}}}}
 
 
 def _json5(obj: dict, what: str) -> str:
@@ -161,7 +174,7 @@ def write_configs(out: Path, keys_dir: str, passwords: dict[str, str] | None = N
     written.append(p)
     for ident, pw in (passwords or {}).items():
         p = out / f"{ident}.usrpwd.json5"
-        _write_secret(p, _json5(usrpwd_client_config(ident, pw), f"user/password client {ident!r} (secret)"))
+        _write_secret(p, _json5(usrpwd_client_config(ident, pw, keys_dir), f"user/password client {ident!r} (secret)"))
         written.append(p)
     return written
 

@@ -90,3 +90,27 @@ def test_compose_services_start_and_talk(tmp_path):
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_the_containers_run_as_the_owner_of_the_private_keys(tmp_path):
+    """``ilosa keys init`` keeps keys/ at 700 and every key at 600 (owner only); each container that mounts
+    ./keys runs as the host user named by ILOSA_UID:ILOSA_GID, the owner, so it reads them and nobody else
+    does (before, the image's uid 10001 could not read the host user's 600 keys: issue 26 item 10). The
+    oracle for 'the owner reads them' is this process, which runs as that owner."""
+    import stat
+
+    compose = yaml.safe_load((ROOT / "compose.yaml").read_text())
+    for name, svc in compose["services"].items():
+        if any(str(v).startswith("./keys:") for v in svc.get("volumes", [])):
+            user = svc.get("user", "")
+            assert user.startswith("${ILOSA_UID:?") and ":${ILOSA_GID:?" in user, (name, user)
+    keys = tmp_path / "keys"
+    init(keys)
+    assert stat.S_IMODE(os.stat(keys).st_mode) == 0o700
+    secrets = [p for p in keys.iterdir() if p.suffix == ".key" or p.name == "passwords.txt" or ".usrpwd." in p.name
+               and not p.name.startswith("router.")]
+    assert len(secrets) == 15  # ca + 7 identity keys, passwords.txt, 6 client password configs
+    for p in secrets:
+        st = os.stat(p)
+        assert stat.S_IMODE(st.st_mode) == 0o600 and st.st_uid == os.getuid(), p.name
+        assert p.read_bytes()  # the owner reads it

@@ -144,7 +144,7 @@ def _client_argv(module: str, config: Path, router: str, *args: str) -> list[str
 
 def test_router_with_passwords_refuses_strangers_wrong_passwords_and_viewers(keys, model_file, tmp_path):
     ours = keys / "ours"
-    router = f"tcp/127.0.0.1:{free_ports(1)[0]}"
+    router = f"tls/127.0.0.1:{free_ports(1)[0]}"  # TLS with the router's certificate, then user/password
     argvs = [[sys.executable, "-m", "services.router", "--listen", router, "--zenoh-config",
               str(ours / "router.usrpwd.json5")],
              _client_argv("services.plant_service", ours / "plant.usrpwd.json5", router, "--scene", "free",
@@ -157,9 +157,11 @@ def test_router_with_passwords_refuses_strangers_wrong_passwords_and_viewers(key
             procs.append(subprocess.Popen(argv, stdout=open(tmp_path / f"p{i}.log", "w"), stderr=subprocess.STDOUT))
             if i == 0:
                 time.sleep(1.0)  # the router first; clients retry anyway
-        wrong = zenoh.Config()
+        wrong, anonymous = zenoh.Config(), zenoh.Config()
+        for c in (wrong, anonymous):  # the CA is public: the TLS link comes up, the password is what is missing
+            c.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(ours / "ca.pem")))
         wrong.insert_json5("transport/auth/usrpwd", json.dumps({"user": "policy", "password": "not-it"}))
-        attackers = {"no_credentials": zenoh.Config(), "wrong_password": wrong,
+        attackers = {"no_credentials": anonymous, "wrong_password": wrong,
                      "viewer": zenoh.Config.from_file(str(ours / "viewer.usrpwd.json5"))}
         opts = SessionOptions(mode="client", connect=(router,), config_file=str(ours / "operator.usrpwd.json5"))
         with Node("launcher", opts) as operator:
