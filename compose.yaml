@@ -10,7 +10,7 @@
 # Every container runs as the host user who ran `ilosa keys init` (it makes ./keys mode 700 and each key 600,
 # owned by that user): the containers read the keys, no other user of the host does, and ./out belongs to
 # that user too. Before `docker compose up`: export ILOSA_UID=$$(id -u) ILOSA_GID=$$(id -g)
-x-user: &user "${ILOSA_UID:?set ILOSA_UID and ILOSA_GID to the owner of ./keys (id -u, id -g)}:${ILOSA_GID:?set ILOSA_GID (id -g)}"
+x-user: &user "${ILOSA_UID:?set ILOSA_UID to the owner of ./keys (id -u)}:${ILOSA_GID:?set ILOSA_GID (id -g)}"
 
 x-ilosa: &ilosa
   build: .

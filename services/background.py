@@ -39,6 +39,7 @@ class Job:
     failed: Callable[[BaseException], None]
     timeout_s: float
     what: str
+    late: Callable[[Any], None] | None = None  # given the result of a job that ends after it was abandoned
     number: int = 0
     deadline: float = float("inf")
     abandoned: bool = False
@@ -67,9 +68,10 @@ class Jobs:
         return self._running
 
     def submit(self, run: Callable[[], Any], done: Callable[[Any], None], failed: Callable[[BaseException], None],
-               timeout_s: float, what: str = "job") -> Job:
-        """Queue a job (owner's thread); it starts at once if none is running."""
-        job = Job(run, done, failed, float(timeout_s), what, next(self._numbers))
+               timeout_s: float, what: str = "job", late: Callable[[Any], None] | None = None) -> Job:
+        """Queue a job (owner's thread); it starts at once if none is running. ``late(result)`` tidies up after a
+        job that succeeds once abandoned (a temporary file it wrote, say)."""
+        job = Job(run, done, failed, float(timeout_s), what, late, next(self._numbers))
         if self.closed:
             failed(IlosaError(f"{what} refused: shutting down"))
             return job
@@ -96,6 +98,8 @@ class Jobs:
     def finish(self, job: Job) -> None:
         """Owner's thread: a job's thread posted it; run its callback (nothing if it was abandoned), start the next."""
         if job.abandoned:
+            if job.late is not None and job.outcome is not None and job.outcome[0]:
+                job.late(job.outcome[1])
             return
         if job is self._running:
             self._running = None

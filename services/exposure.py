@@ -49,7 +49,8 @@ def _get(config, key: str):
 
 
 def authentication(opts: SessionOptions) -> str | None:
-    """``"mtls"`` or ``"usrpwd"`` if the session's config authenticates every link and filters by identity, else None."""
+    """``"mtls"`` or ``"usrpwd"`` if the session's config authenticates every link and filters by identity;
+    else None."""
     if not opts.config_file:
         return None
     config = make_config(opts)

@@ -99,7 +99,8 @@ def _valid_extreme(kind: str, rng: random.Random) -> dict[str, Any]:
     elif kind == "impedance":
         m.update(attractor=edge, state_seq=rng.choice([-1, schemas.SEQ_MAX]), nullspace_stiffness=0.0)
     elif kind == "feedback":
-        m.update(translation=[rng.choice([-1.0, 1.0]) for _ in range(3)], rotation=[math.pi] * 3)
+        m.update(translation=[rng.choice([-1.0, 1.0]) * schemas.FULL_DEFLECTION_M for _ in range(3)],
+                 rotation=[math.pi] * 3)
     elif kind == "buttons":
         m.update(buttons=2**32 - 1, event=rng.choice(["none", "stop", "goal"]))
     elif kind == "hand":

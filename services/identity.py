@@ -139,8 +139,8 @@ def usrpwd_router_config(keys_dir: str) -> dict:
     k = keys_dir.rstrip("/")
     return {"mode": "router",
             "transport": {"link": {"protocols": ["tls"],
-                                   "tls": {"listen_private_key": f"{k}/router.key", "listen_certificate": f"{k}/router.pem",
-                                           "enable_mtls": False}},
+                                   "tls": {"listen_private_key": f"{k}/router.key",
+                                           "listen_certificate": f"{k}/router.pem", "enable_mtls": False}},
                           "auth": {"usrpwd": {"dictionary_file": f"{k}/passwords.txt"}}},
             "access_control": acl("usernames")}
 

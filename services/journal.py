@@ -38,6 +38,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import stat
 import struct
 import zlib
 from dataclasses import dataclass
@@ -185,6 +186,16 @@ def _intact_frame_after(data: bytes, start: int) -> bool:
     return False
 
 
+def _read_regular(path: Path) -> bytes:
+    """The bytes of the regular file at ``path``; OSError for anything else (a FIFO is never waited on)."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(f"{path.name} is not a regular file")
+        os.set_blocking(fd, True)
+        return fh.read()
+
+
 def read_journal(path: str | os.PathLike) -> JournalContents:
     """Read and check a journal file; a torn last frame is ignored (and counted in ``torn_bytes``).
 
@@ -193,7 +204,7 @@ def read_journal(path: str | os.PathLike) -> JournalContents:
     """
     path = Path(path)
     try:
-        data = path.read_bytes()
+        data = _read_regular(path)
     except OSError as exc:
         raise JournalError(f"cannot read journal {path}: {exc}") from exc
     if data[:len(MAGIC)] != MAGIC:
@@ -248,7 +259,7 @@ def quarantine(path: str | os.PathLike) -> Path:
     """
     path = Path(path)
     try:
-        data = path.read_bytes()
+        data = _read_regular(path)
         copy = path.with_name(f"{path.name}.corrupt-{hashlib.sha256(data).hexdigest()[:12]}")
         if not copy.exists():
             with replacing(copy) as fh:  # a fresh random name: nothing planted is opened

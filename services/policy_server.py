@@ -300,10 +300,11 @@ class PolicyServer:
         return feedback, taken
 
     def _in_background(self, job: Callable[[], Any], done: Callable[[Any], None],
-                       failed: Callable[[BaseException], None], what: str, timeout_s: float | None = None) -> None:
+                       failed: Callable[[BaseException], None], what: str, timeout_s: float | None = None,
+                       late: Callable[[Any], None] | None = None) -> None:
         """Run ``job()`` on a background thread; then ``done(result)`` or ``failed(error)`` on this one; a job
-        still running after ``timeout_s`` (default ``job_timeout_s``) is abandoned and fails."""
-        self._worker.submit(job, done, failed, self.cfg.job_timeout_s if timeout_s is None else timeout_s, what)
+        still running after ``timeout_s`` (default ``job_timeout_s``) is abandoned and fails (``late``: see Jobs)."""
+        self._worker.submit(job, done, failed, self.cfg.job_timeout_s if timeout_s is None else timeout_s, what, late)
 
     def close(self) -> None:
         """Stop the background jobs: a file being written is waited for (at most ``job_timeout_s``), a fit is
@@ -498,7 +499,7 @@ class PolicyServer:
             self._save_queued()
 
         self._in_background(lambda: self._write_beside(snapshot, demos, policy.config, path, edits), done, failed,
-                            "save")
+                            "save", late=lambda result: discard(Path(result[0])))  # an abandoned save's file
 
     def _end_recording(self) -> None:
         self._saving = None

@@ -191,8 +191,9 @@ def test_a_stuck_job_is_abandoned_at_its_deadline_and_the_next_runs():
     owner = _Owner()
     jobs = Jobs(owner.post, clock=lambda: owner.now)
     gate = threading.Event()
-    results, failures = [], []
-    jobs.submit(lambda: gate.wait(60) and "late", results.append, failures.append, timeout_s=5.0, what="save")
+    results, failures, tidied = [], [], []
+    jobs.submit(lambda: gate.wait(60) and "late", results.append, failures.append, timeout_s=5.0, what="save",
+                late=tidied.append)
     jobs.submit(lambda: "second", results.append, failures.append, timeout_s=5.0, what="load")
     owner.now = 4.9
     jobs.poll()
@@ -213,6 +214,7 @@ def test_a_stuck_job_is_abandoned_at_its_deadline_and_the_next_runs():
         threading.Event().wait(0.05)
     jobs.finish(owner.posted.pop(0))
     assert results == ["second"] and len(failures) == 1 and jobs.abandoned == 1
+    assert tidied == ["late"]  # handed to its tidy-up, not to done
 
 
 def test_close_waits_a_bounded_time_and_refuses_new_jobs():
@@ -286,3 +288,13 @@ def test_a_state_at_the_box_corner_with_an_outward_correction_never_kills_the_po
         assert got and all(np.all(np.asarray(m["attractor"]) <= np.asarray(schemas.WORKSPACE_HI)) for m in got)
         assert all(np.all(np.asarray(m["attractor"]) >= np.asarray(schemas.WORKSPACE_LO)) for m in got)
     assert "Traceback" not in (tmp_path / "policy.log").read_text()
+
+
+def test_a_fifo_at_the_journal_is_an_error_not_a_wait(tmp_path):
+    """The journal is read at start-up (``--load``): a FIFO there is refused at once instead of blocking it."""
+    from services.journal import JournalError, read_journal
+
+    fifo = tmp_path / "m.npz.journal"
+    os.mkfifo(fifo)
+    with pytest.raises(JournalError, match="not a regular file"):
+        read_journal(fifo)

@@ -138,6 +138,8 @@ def test_a_proxy_on_the_policy_link_reads_nothing_and_its_changes_are_refused(ke
             states.wait_for(lambda k, m: True, timeout=20, start=len(states.snapshot()) + 200)
             c2 = len(cmds.snapshot())
             assert c2 == c1, f"{c2 - c1} commands of the policy arrived through a tampering proxy"
+            print(f"proxy carried {len(carried)} bytes, {len(states.snapshot()) - start} states while tampering, "
+                  f"{c2 - c1} commands, {proxy.connections} connections")  # the README's figures (pytest -s)
             assert all(p.poll() is None for p in procs)
     finally:
         proxy.close()
