@@ -109,7 +109,9 @@ def test_the_containers_run_as_the_owner_of_the_private_keys(tmp_path):
     assert stat.S_IMODE(os.stat(keys).st_mode) == 0o700
     secrets = [p for p in keys.iterdir() if p.suffix == ".key" or p.name == "passwords.txt" or ".usrpwd." in p.name
                and not p.name.startswith("router.")]
-    assert len(secrets) == 15  # ca + 7 identity keys, passwords.txt, 6 client password configs
+    from services.identity import IDENTITIES
+    assert len(secrets) == 1 + len(IDENTITIES) + 1 + (len(IDENTITIES) - 1)  # CA and identity keys, passwords.txt,
+    # and a password config per client identity
     for p in secrets:
         st = os.stat(p)
         assert stat.S_IMODE(st.st_mode) == 0o600 and st.st_uid == os.getuid(), p.name
