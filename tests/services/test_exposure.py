@@ -115,3 +115,12 @@ def test_insecure_loopback_bridge_listens_on_127_0_0_1_only(tmp_path):
         proc.terminate()
         proc.wait(timeout=30)
         log.close()
+
+
+@pytest.mark.parametrize("command", ["demo", "up"])
+def test_keys_must_be_a_keys_init_folder_and_exclude_a_zenoh_config(command, keys, tmp_path):
+    proc = ilosa(command, "--keys", str(tmp_path / "none"), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "ilosa keys init" in one_line(proc)
+    proc = ilosa(command, "--keys", str(keys), "--zenoh-config", str(keys / "plant.mtls.json5"), "--out",
+                 str(tmp_path / "o"))
+    assert proc.returncode == 2 and "exclude each other" in one_line(proc)
