@@ -45,6 +45,18 @@ TRAIL_PERIOD_S = 0.1
 MAX_DEMOS = 20
 
 
+def policy_line(pol: dict) -> str:
+    """The overlay's policy line from the newest ``policy/status``: samples while recording, optimiser runs and the
+    best log-likelihood while training, else the trained points."""
+    mode, counters = pol.get("mode", "?"), pol.get("counters") or {}
+    if mode == "recording":
+        return f"recording  ({counters.get('samples_recorded', 0)} samples)"
+    if mode == "training" and counters.get("training_runs"):
+        return (f"training  (run {counters.get('training_runs_done', 0)} of {counters['training_runs']}, "
+                f"log-likelihood {counters.get('training_log_likelihood', 0.0):.4g})")
+    return f"{mode}  ({pol.get('n_points', 0)} points)"
+
+
 class ViewerHook:
     """The viewer of one plant process (see the module docstring)."""
 
@@ -116,7 +128,7 @@ class ViewerHook:
         from sim_bridge.viewer import Overlay
 
         impedance = cmd.mode == "impedance"
-        text = [("policy", f"{pol.get('mode', '?')}  ({pol.get('n_points', 0)} points)"), ("plant", cmd.mode)]
+        text = [("policy", policy_line(pol)), ("plant", cmd.mode)]
         if self.viewer.perturbed_body:
             text.append(("mouse", f"{np.linalg.norm(self.viewer.wrench[:3]):.1f} N"))
         self.viewer.hold_mouse = cmd.mode == "hold"  # a holding arm is not pulled, and leaving the hold does not jump
