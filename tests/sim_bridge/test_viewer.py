@@ -51,6 +51,7 @@ def xvfb():
             proc.wait(timeout=5)
 
 
+@pytest.mark.slow  # 3.5-8 minutes on a loaded 2-core machine (llvmpipe draws every sync)
 def test_viewer_shows_the_arm_and_the_mouse_teaches_it(xvfb, tmp_path):
     env = {**os.environ, "DISPLAY": xvfb, "MUJOCO_GL": "glfw", "PYTHONPATH": str(ROOT)}
     r = subprocess.run([sys.executable, "-m", "tests.sim_bridge.viewer_session", str(tmp_path)], env=env,

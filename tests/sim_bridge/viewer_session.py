@@ -2,7 +2,7 @@
 
 ``python -m tests.sim_bridge.viewer_session OUT_DIR`` needs DISPLAY and MUJOCO_GL=glfw. The plant
 (free scene) and :class:`services.teaching.TeachingSession` step at 100 Hz of robot time; the viewer
-syncs every 1/30 s of robot time (its clock is the robot's, so the run is repeatable). The mouse drag
+syncs every 1/30 s of robot time (its clock is the robot's, 10 ms a tick, so the run is repeatable). The mouse drag
 is injected where the window's mouse handler puts it, in the viewer's ``perturb`` (select a body,
 ``mjv_initPerturb``, then move ``refselpos`` as a Ctrl + right-drag does), and reaches the plant only
 through :class:`sim_bridge.viewer.PlantViewer`. It writes ``OUT_DIR/viewer.png`` (a screenshot of the
@@ -34,10 +34,11 @@ def state_of(sim: PandaSim, k: int) -> dict:
 
 def main(out: str) -> int:
     sim = PandaSim("free", seed=0)
-    viewer = PlantViewer(sim, rate_hz=30.0, clock=lambda: float(sim.data.time))
+    # the viewer's clock: robot time that never goes back (the sim's own clock restarts at sim.reset())
+    k = 0
+    viewer = PlantViewer(sim, rate_hz=30.0, clock=lambda: 0.01 * k)
     session = TeachingSession(PolicyConfig(n_restarts=2), seed=0)
     trail: list[np.ndarray] = []
-    k = 0
     body = sim._h.body
 
     def tick(n: int = 1, drag=None) -> list[np.ndarray]:
