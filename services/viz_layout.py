@@ -3,7 +3,8 @@
 A 3D panel (the scene of :mod:`services.viz_scene`, seen from the front-left, following ``world``), plots of the
 normalised variance, the commanded stiffness and the feedback, the event log, the Service Call panels for a
 teaching session and two Teleop panels publishing ``geometry_msgs/Twist`` on ``/cmd_vel`` (``ilosa viz`` maps it
-to ``teleop/feedback``): up/down is ±x in the first and ±z in the second, left/right ±y in both. ``python -m services.viz_layout [--robot R] > deploy/foxglove-layout.json`` writes it
+to ``teleop/feedback``): up/down is ±x in the first and ±z in the second, left/right ±y in both, each a
+deflection of :data:`TELEOP_DEFLECTION`. ``python -m services.viz_layout [--robot R] > deploy/foxglove-layout.json`` writes it
 (``foxglove-sdk`` 0.30.3, ``python/foxglove-sdk/python/foxglove/layouts/__init__.py`` at
 foxglove/foxglove-sdk ca8a1ced); a test keeps the shipped file equal to this.
 """
@@ -18,6 +19,11 @@ import foxglove.layouts as fl
 from .keys import Keys
 from .viz import SERVICES
 from .viz_scene import WORLD
+
+
+#: the Teleop panel's deflection: a button is all or nothing, like a key, so it publishes a tenth of full scale
+#: (above the 0.05 dead band): 4 mm a message with viz's SpaceNavigator scaling (0.04 m), 8 cm/s while held at 20 Hz
+TELEOP_DEFLECTION = 0.1
 
 
 def layout(robot: str = "panda") -> fl.Layout:
@@ -46,12 +52,13 @@ def layout(robot: str = "panda") -> fl.Layout:
         fl.SplitItem(content=fl.ServiceCallPanel(title=verb, config=fl.ServiceCallConfig(
             service_name=verb, request_payload="{}", button_text=verb))) for verb in SERVICES])
     def teleop_panel(title: str, up_down: str) -> fl.TeleopPanel:
+        v = TELEOP_DEFLECTION
         return fl.TeleopPanel(title=title, config=fl.TeleopConfig(
             topic="/cmd_vel", publish_rate=20.0,
-            up_button=fl.TeleopButton(field=up_down, value=1.0),
-            down_button=fl.TeleopButton(field=up_down, value=-1.0),
-            left_button=fl.TeleopButton(field="linear-y", value=1.0),
-            right_button=fl.TeleopButton(field="linear-y", value=-1.0)))
+            up_button=fl.TeleopButton(field=up_down, value=v),
+            down_button=fl.TeleopButton(field=up_down, value=-v),
+            left_button=fl.TeleopButton(field="linear-y", value=v),
+            right_button=fl.TeleopButton(field="linear-y", value=-v)))
 
     # the panel has four arrows: one panel for x (up/down) and y, one for z (the unplug task's pull) and y
     teleop = fl.SplitContainer(direction="column", items=[

@@ -99,6 +99,14 @@ def test_services_drive_a_session_and_teleop_reaches_the_policy(tmp_path):
                                                                "angular": {"x": 0.0, "y": 0.0, "z": 0.0}})
             _, fb = feedback.wait_for(lambda k, m: m["source"] == "device", timeout=30, start=nf)
             np.testing.assert_allclose(fb["translation"], [0.04, 0.0, 0.0])  # MappingConfig.translation_scale
+            from services.viz_layout import TELEOP_DEFLECTION  # what the shipped layout's buttons send
+            time.sleep(0.2)  # past the 20 messages/s limit
+            nf2 = len(feedback.snapshot())
+            client.send(op="publish", topic="/cmd_vel", json={"linear": {"x": 0.0, "y": 0.0, "z": -TELEOP_DEFLECTION},
+                                                               "angular": {"x": 0.0, "y": 0.0, "z": 0.0}})
+            _, fb2 = feedback.wait_for(lambda k, m: m["source"] == "device" and m["translation"][2] != 0.0,
+                                       timeout=30, start=nf2)
+            np.testing.assert_allclose(fb2["translation"], [0.0, 0.0, -0.004])  # 4 mm a button message
             status.wait_for(lambda k, m: m["n_corrections"] > before, timeout=30, start=len(status.snapshot()))
 
             # malformed client messages are counted and dropped; a burst is rate-limited, never queued
@@ -116,11 +124,11 @@ def test_services_drive_a_session_and_teleop_reaches_the_policy(tmp_path):
             for _ in range(100):  # until the server has seen all of them
                 params = client.parameters()
                 if params["viz.malformed_client"] + params["viz.rate_limited"] + params["viz.teleop_sent"] \
-                        >= len(bad) + burst + 1:
+                        >= len(bad) + burst + 2:
                     break
                 time.sleep(0.05)
             assert params["viz.malformed_client"] == len(bad)
-            assert params["viz.teleop_sent"] + params["viz.rate_limited"] == burst + 1
+            assert params["viz.teleop_sent"] + params["viz.rate_limited"] == burst + 2
             assert params["viz.rate_limited"] > 0
             assert params["policy.mode"] == "executing" and params["policy.n_points"] > 0
             assert "policy.config.k_max" in params

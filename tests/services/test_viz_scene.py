@@ -167,6 +167,8 @@ def test_shipped_layout_is_the_generated_one():
         assert topic in text
     fields = set(re.findall(r'"field": "(linear-[xyz])"', text))
     assert fields == {"linear-x", "linear-y", "linear-z"}  # z is the unplug task's axis
+    values = {abs(float(v)) for v in re.findall(r'"field": "linear-[xyz]",\s*"value": (-?[0-9.]+)', text)}
+    assert values == {0.1}  # a button is a small step (4 mm a message), not the SpaceNavigator's full 4 cm
 
 
 def test_arrow_and_capsule_orientations_are_rotations_onto_the_vector():
