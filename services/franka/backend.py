@@ -44,6 +44,7 @@ import zenoh
 from ilosa.errors import ConfigError, IlosaError
 
 from .. import schemas
+from ..plant.equilibrium import Equilibrium
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
 from ..plant.shaping import Command, Measured, Stiffness, decide, decode_command
 from ..exposure import guard_real_arm
@@ -84,6 +85,8 @@ class FrankaBackend:
         self.counts = {"commands": 0, "commands_invalid": 0, "commands_forwarded": 0, "states": 0, "ticks": 0,
                        "policy_lost": 0}
         self._last = Stiffness.zero()  # what the shaping last let through (its rate limits start from it)
+        env = cfg.envelope
+        self.eq = Equilibrium(env.max_equilibrium_speed, env.max_equilibrium_angular_speed, env.box)
         self._last_reason: str | None = None
         self._last_error = ""
         self._t_status = -math.inf
@@ -165,27 +168,32 @@ class FrankaBackend:
         verdict = gate.check(now=snap.t if snap is not None else -math.inf, index=index, received_at=t_cmd,
                              valid=cmd is None or cmd.valid, detail="" if cmd is None else cmd.detail,
                              policy_alive=alive, state_age=None if snap is None else now - snap.wall)
+        if not verdict.hold and snap is not None:  # the motion envelope (services.plant.envelope)
+            out_of = self.cfg.envelope.check(snap.pos, snap.twist, snap.q, snap.dq)
+            if out_of.hold:
+                verdict = gate.hold(out_of.reason, out_of.detail, index)
         target: Target | None = None
         if verdict.hold or snap is None:
             if snap is not None or self.loop.error:
-                target = Target(None, verdict.text)
-                g = self.cfg.gains  # what the loop's hold installs: the shaping's rate limits ramp up from it
-                self._last = Stiffness(np.full(3, g.hold_stiffness), np.full(3, g.rotational_stiffness),
-                                       g.nullspace_stiffness)
+                target = self._hold(verdict.text, snap)
         else:
             # the real arm's command shaping (services.plant.shaping.decide): stiffness ceiling and rate,
-            # attractor distance, null-space clip; its holds are reported through the shared gate
+            # attractor distance, workspace clip, equilibrium ramp, null-space clip; its holds are reported
+            # through the shared gate
             measured = Measured(snap.pos, snap.quat, snap.q, 0.0)
+            if snap.mode == "hold" and snap.equilibrium is not None:  # the loop holds (its own watchdog, say):
+                self.eq.adopt(snap.equilibrium)                      # the ramp out starts from its pose
             out = decide(measured, dataclasses.replace(cmd, age=0.0), self.cfg.limits, self._last,
-                         1.0 / self.cfg.rate_hz, rotational=self.cfg.gains.rotational_stiffness)
+                         1.0 / self.cfg.rate_hz, rotational=self.cfg.gains.rotational_stiffness, eq=self.eq,
+                         envelope=self.cfg.envelope)
             self._last = out.applied
             code = out.hold_reason.split(":", 1)[0]
-            if code == "commanded_hold":  # the policy asked for hold: forwarded, not a safe hold
-                target = Target(None, "", t_cmd)
+            if out.mode == "hold" and not out.safe_hold:  # the policy asked for hold: forwarded, not a safe hold
+                target = self._hold("", snap, t_cmd)
             elif out.safe_hold:
                 verdict = gate.hold(HoldReason.ATTRACTOR_JUMP if code == "attractor_jump" else
                                     HoldReason.COMMAND_INVALID, out.hold_reason.split(":", 1)[-1].strip(), index)
-                target = Target(None, verdict.text)
+                target = self._hold(verdict.text, snap)
             else:
                 lo, hi = self.cfg.joint_limits
                 start_q = self.loop.start_q if self.loop.start_q is not None else snap.q
@@ -202,6 +210,20 @@ class FrankaBackend:
             self.loop.inbox = target
         self._report(reason, snap)
         return target
+
+    def _hold(self, reason: str, snap: Snapshot | None, t_cmd: float = -math.inf) -> Target:
+        """A hold for the loop, which latches the pose of the cycle the hold begins (the one hold rule,
+        :class:`services.plant.equilibrium.HoldLatch`); this side holds that pose too, so that the equilibrium
+        ramps out of the hold from it."""
+        if snap is not None:
+            if snap.equilibrium is not None and snap.mode == "hold":
+                self.eq.adopt(snap.equilibrium)
+            else:  # the loop latches on its next cycle, a millisecond of robot time later
+                self.eq.hold(snap.pos, snap.quat, snap.q)
+        g = self.cfg.gains  # what the loop's hold installs: the shaping's rate limits ramp up from it
+        self._last = Stiffness(np.full(3, g.hold_stiffness), np.full(3, g.rotational_stiffness),
+                               g.nullspace_stiffness)
+        return Target(None, reason, t_cmd)
 
     def _publish_state(self, snap: Snapshot) -> None:
         self.state_port.send({

@@ -20,17 +20,15 @@ from typing import Any
 import numpy as np
 
 from ilosa.errors import ConfigError
-from sim_bridge.kinematics import JOINT_LOWER, JOINT_UPPER, TORQUE_LIMITS
+from sim_bridge.kinematics import TORQUE_LIMITS
 
+from ..plant.envelope import ENVELOPES, Envelope
 from ..plant.shaping import SafetyLimits
 from .law import Gains
 
-#: joint limits [rad] per robot profile: (lower (7,), upper (7,))
+#: joint limits [rad] per robot profile: (lower (7,), upper (7,)), the robots' envelopes' (sources there)
 PROFILES: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
-    "fr3": ((-2.9007, -1.8361, -2.9007, -3.077, -2.8763, 0.4398, -3.0508),
-            (2.9007, 1.8361, 2.9007, -0.1169, 2.8763, 4.6216, 3.0508)),
-    "panda": (tuple(float(v) for v in JOINT_LOWER), tuple(float(v) for v in JOINT_UPPER)),
-}
+    name: (env.joint_lower, env.joint_upper) for name, env in ENVELOPES.items()}
 #: libfranka's kMaxTorqueRate is 1000 - 1e-3 N m/s (include/franka/rate_limiting.h); we stay 1 % below
 MAX_TORQUE_RATE = 990.0
 
@@ -59,6 +57,7 @@ class FrankaConfig:
     collision_torque (7,) [N m] and collision_force (6,) [N, N m]: lower = upper thresholds sent to the robot.
     late_cycle_s: a cycle whose robot-time period exceeds this is late [s].
     gains: the law's gains (the simulator's defaults); limits: the hold policy's limits.
+    envelope: the motion envelope (:mod:`services.plant.envelope`; None: the profile's robot's default).
     """
 
     robot_ip: str = "172.16.0.2"
@@ -76,12 +75,15 @@ class FrankaConfig:
     late_cycle_s: float = 0.0015
     gains: Gains = field(default_factory=Gains)
     limits: SafetyLimits = field(default_factory=lambda: SafetyLimits(hold_stiffness=Gains().hold_stiffness))
+    envelope: Envelope | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot_ip, str) or not self.robot_ip or len(self.robot_ip) > 253:
             raise ConfigError(f"robot_ip {self.robot_ip!r} must be a host name or address")
         if self.profile not in PROFILES:
             raise ConfigError(f"profile {self.profile!r} unknown; valid: {', '.join(PROFILES)}")
+        if self.envelope is None:
+            object.__setattr__(self, "envelope", ENVELOPES[self.profile])
         if not 1.0 <= self.rate_hz <= 1000.0:
             raise ConfigError(f"rate_hz={self.rate_hz} outside [1, 1000]")
         if not 0.1 <= self.status_hz <= self.rate_hz:
@@ -103,8 +105,9 @@ class FrankaConfig:
 
     def as_dict(self) -> dict[str, Any]:
         """Every field, JSON-able (``--print-config``)."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("gains", "limits")}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("gains", "limits", "envelope")}
         out["gains"] = asdict(self.gains)
         out["limits"] = asdict(self.limits)
+        out["envelope"] = self.envelope.as_dict()
         out["joint_limits"] = {"lower": list(PROFILES[self.profile][0]), "upper": list(PROFILES[self.profile][1])}
         return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}

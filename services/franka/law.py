@@ -51,7 +51,9 @@ class Gains:
     """Per-mode gains of the law, the simulator's defaults (``sim_bridge.SimConfig``).
 
     rotational_stiffness [N m/rad]; damping_ratio (1 = critical); nullspace_damping_min [N m s/rad];
-    kinesthetic_damping [N s/m] on translation in kinesthetic mode; hold_stiffness [N/m];
+    kinesthetic_damping [N s/m] on translation in kinesthetic mode; hold_stiffness [N/m] (600, the authors'
+    K_mean, not the simulator's 200: a real arm's joint friction, about 2.5 N at the TCP on franky-sim, leaves
+    a hold friction/K away from its pose, 13 mm at 200 N/m and 4 mm at 600);
     nullspace_stiffness [N m/rad] of a hold; max_attractor_distance [m].
     """
 
@@ -59,7 +61,7 @@ class Gains:
     damping_ratio: float = 1.0
     nullspace_damping_min: float = 0.5
     kinesthetic_damping: float = 20.0
-    hold_stiffness: float = 200.0
+    hold_stiffness: float = 600.0
     nullspace_stiffness: float = 5.0
     max_attractor_distance: float = 0.2
 

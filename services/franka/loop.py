@@ -40,6 +40,7 @@ import numpy as np
 
 from ilosa.errors import NumericalError
 
+from ..plant.equilibrium import HoldLatch, Pose
 from .config import FrankaConfig
 from .law import FrankaLaw, Setpoint, f_ext_from_franka, limit_torque, pose_from_franka
 
@@ -82,6 +83,7 @@ class Snapshot:
     mode: str
     hold_reason: str
     hold_t: float
+    equilibrium: Pose | None = None  # the pose the law pulls to (in a hold: the latched one)
 
 
 def _connect(cfg: FrankaConfig) -> tuple[Any, Any]:
@@ -181,6 +183,7 @@ class TorqueLoop(threading.Thread):
 
         cfg, law, stats = self.cfg, self.law, self.stats
         hold_k = np.full(3, cfg.gains.hold_stiffness)
+        latch = HoldLatch(cfg.envelope.box)  # the one hold rule (services.plant.equilibrium): the pose at its start
         ctrl = robot.start_torque_control()
         active: Target | None = None
         holding, hold_reason, hold_t = False, "", -math.inf
@@ -214,13 +217,15 @@ class TorqueLoop(threading.Thread):
                     fresh = t - target.t_cmd <= cfg.cmd_timeout_s  # a setpoint already too old never moves the arm
                     if target.setpoint is not None and not cfg.hold_only and fresh:
                         law.install(target.setpoint)
+                        latch.release()
                         holding, hold_reason = False, ""
                         stats["targets_installed"] += 1
                     elif target.setpoint is None and (not holding or hold_reason != target.hold_reason):
                         if not holding:
                             hold_t = t
                             stats["holds_entered"] += 1
-                            law.install(Setpoint("hold", pos.copy(), quat.copy(), hold_k, q.copy(),
+                            held = latch.pose(pos, quat, q)
+                            law.install(Setpoint("hold", held.pos, held.quat, hold_k, held.q,
                                                  cfg.gains.nullspace_stiffness))
                         holding = True
                         hold_reason = target.hold_reason  # "" for a hold the policy itself asked for
@@ -230,8 +235,8 @@ class TorqueLoop(threading.Thread):
                                    f"time (torque loop)")
                     stats["holds_entered"] += 1
                     stats["watchdog_holds"] += 1
-                    law.install(Setpoint("hold", pos.copy(), quat.copy(), hold_k, q.copy(),
-                                         cfg.gains.nullspace_stiffness))
+                    held = latch.pose(pos, quat, q)
+                    law.install(Setpoint("hold", held.pos, held.quat, hold_k, held.q, cfg.gains.nullspace_stiffness))
                 jac = np.asarray(model.zero_jacobian(state), dtype=float).reshape(6, 7, order="F")
                 mass = np.asarray(model.mass(state), dtype=float).reshape(7, 7, order="F")
                 cor = np.asarray(model.coriolis(state), dtype=float).reshape(7)
@@ -255,7 +260,7 @@ class TorqueLoop(threading.Thread):
                 self.snapshot = Snapshot(
                     t, time.monotonic(), q, dq, pos, quat, jac @ dq, f_ext_from_franka(state.O_F_ext_hat_K),
                     tau, sent, "hold" if holding else law.setpoint.mode, hold_reason if holding else "",
-                    hold_t if holding else math.nan)
+                    hold_t if holding else math.nan, latch.held if holding else None)
                 if self.max_cycles is not None and stats["cycles"] >= self.max_cycles:
                     break
             fin = plf.Torques(zeros)

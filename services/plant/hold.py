@@ -23,7 +23,10 @@ Rules, in order (the first that fires is the reason):
    :meth:`HoldPolicy.hold` itself when an answer is late).
 
 A backend may add a reason from the command shaping of a real arm (``attractor_jump``, a
-``command_invalid`` found late); it reports it through :meth:`HoldPolicy.hold`.
+``command_invalid`` found late) or from its motion envelope (:mod:`services.plant.envelope`:
+``workspace``, ``speed_limit``, ``joint_limit``); it reports it through :meth:`HoldPolicy.hold`.
+Whatever the reason, a real arm's hold latches the pose measured when it began
+(:mod:`services.plant.equilibrium`).
 ``hold_only`` is a backend started never to forward commands.
 
 The text a plant publishes in ``state.hold_reason`` and ``plant_status.hold_reason`` is
@@ -57,6 +60,9 @@ class HoldReason(str, enum.Enum):
     COMMAND_TIMEOUT = "command_timeout"
     ATTRACTOR_JUMP = "attractor_jump"
     HOLD_ONLY = "hold_only"
+    WORKSPACE = "workspace"
+    SPEED_LIMIT = "speed_limit"
+    JOINT_LIMIT = "joint_limit"
 
     def __str__(self) -> str:
         return self.value

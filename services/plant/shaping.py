@@ -9,24 +9,31 @@ state, the start-up latch, robot errors, the policy's liveliness and command age
 
 Rules, in order (the first that fires gives the hold reason):
 
-1. the hold policy holds               -> its reason: the compliant hold at the measured pose (for
-                                          ``state_stale``, the last measured pose); with no measured
-                                          state at all, **nothing** is sent (``Output.pose`` None):
-                                          a stiffness is never sent without a pose
-2. a non-finite or malformed command   -> hold at the measured pose, ``command_invalid``
-3. the command asks for ``hold``       -> the compliant hold at the measured pose, forwarded (the
-                                          policy's choice, not a safe hold: no hold reason)
+1. the hold policy holds               -> its reason: the compliant hold (for ``state_stale``, at the
+                                          last measured pose); with no measured state at all,
+                                          **nothing** is sent (``Output.pose`` None): a stiffness is
+                                          never sent without a pose
+2. a non-finite or malformed command   -> hold, ``command_invalid``
+3. the command asks for ``hold``       -> the compliant hold, forwarded (the policy's choice, not a
+                                          safe hold: no hold reason)
 4. ``kinesthetic``                     -> equilibrium at the measured pose, zero stiffness (all of it)
 5. attractor farther than ``max_attractor_offset`` [m] from the measured position, or its
    orientation farther than ``max_orientation_offset`` [rad] from the measured orientation
-                                       -> hold at the measured pose, ``attractor_jump``
-6. ``impedance``                       -> the command, stiffness clipped to ``[0, max_stiffness]``
+                                       -> hold, ``attractor_jump``
+6. ``impedance``                       -> the command, the attractor clipped into the envelope's
+                                          workspace box, the equilibrium moved towards it at most
+                                          v_max·dt (:class:`~services.plant.equilibrium.Equilibrium`),
+                                          stiffness clipped to ``[0, max_stiffness]``
+
+Every hold, whatever its reason (the policy's own ``hold`` included), is at the pose measured on the
+tick the hold began, latched until the hold ends (:mod:`services.plant.equilibrium`): a push is
+resisted by the hold's stiffness, and the first equilibrium after the hold is the hold pose.
 
 The orientation offset is the angle of the rotation taking the measured orientation q_m to the
 commanded one q_c: θ = ‖log(q_c ⊗ q_m⁻¹)‖·2 ∈ [0, π] (the short way round; ``attractor_quat``
 None keeps q_m, θ = 0).
 
-A hold is the measured pose with ``hold_stiffness`` [N/m] on each axis, the profile's rotational
+A hold is its latched pose with ``hold_stiffness`` [N/m] on each axis, the profile's rotational
 stiffness and zero null-space stiffness. Every stiffness *increase* is rate-limited, in every case
 (so leaving a hold or kinesthetic ramps up): translational per axis to ``max_stiffness_rate``
 [N/m/s], rotational per axis to ``max_rotational_stiffness_rate`` [N m/rad/s], null-space to
@@ -45,6 +52,8 @@ import numpy as np
 from ilosa.errors import ConfigError, SchemaError
 
 from .. import schemas
+from .envelope import Envelope
+from .equilibrium import Equilibrium
 from .hold import FORWARD, HoldReason, Verdict
 
 
@@ -222,9 +231,9 @@ class _Shaper:
     """One tick's rate-limited outputs from the last applied stiffness (keeps :func:`decide` readable)."""
 
     def __init__(self, measured: Measured | None, limits: SafetyLimits, last: Stiffness, dt: float,
-                 rotational: float) -> None:
+                 rotational: float, eq: Equilibrium) -> None:
         self.measured, self.limits, self.last, self.dt = measured, limits, last, dt
-        self.rotational = rotational
+        self.rotational, self.eq = rotational, eq
 
     def output(self, mode: str, pose: tuple[np.ndarray, np.ndarray], k: Any, k_rot: float, ns_q: np.ndarray | None,
                ns_k: float, reason: str) -> Output:
@@ -239,18 +248,25 @@ class _Shaper:
             last = self.last
             return Output("hold", None, np.asarray(last.translational, dtype=float).copy(),
                           np.asarray(last.rotational, dtype=float).copy(), None, float(last.nullspace), reason)
-        return self.output("hold", (m.pos.copy(), m.quat.copy()), np.full(3, self.limits.hold_stiffness),
-                           self.rotational, m.q.copy(), 0.0, reason)
+        held = self.eq.hold(m.pos, m.quat, m.q)  # the pose measured when the hold began (latched)
+        return self.output("hold", (held.pos.copy(), held.quat.copy()), np.full(3, self.limits.hold_stiffness),
+                           self.rotational, None if held.q is None else held.q.copy(), 0.0, reason)
 
 
 def decide(measured: Measured | None, command: Command | None, limits: SafetyLimits, last: Stiffness, dt: float,
-           verdict: Verdict = FORWARD, rotational: float = 30.0) -> Output:
+           verdict: Verdict = FORWARD, rotational: float = 30.0, eq: Equilibrium | None = None,
+           envelope: Envelope | None = None) -> Output:
     """The output for one tick of ``dt`` [s]; see the module docstring for the rules.
 
     last: what the controller holds now (the previous tick's ``Output.applied``; :meth:`Stiffness.zero` at
     start). rotational: the rotational stiffness of impedance and hold [N m/rad] (the profile's).
+    eq: the backend's :class:`~services.plant.equilibrium.Equilibrium` (kept from tick to tick: it latches
+    every hold's pose and ramps the equilibrium at the envelope's speed); None: a fresh one without a ramp
+    (one tick on its own). envelope: its workspace box clips the attractor (None: no box).
     """
-    s = _Shaper(measured, limits, last, dt, rotational)
+    if eq is None:
+        eq = Equilibrium(math.inf, math.inf)
+    s = _Shaper(measured, limits, last, dt, rotational, eq)
     if verdict.hold:
         return s.hold(verdict.text)
     if measured is None:  # the hold policy rules on this first; kept so that no pose is ever made up
@@ -264,9 +280,10 @@ def decide(measured: Measured | None, command: Command | None, limits: SafetyLim
         return s.hold("command_invalid: non-finite value in the command")
     if command.mode == "hold":
         return s.hold("")
-    pose_now = (measured.pos.copy(), measured.quat.copy())
     if command.mode == "kinesthetic":
-        return s.output("kinesthetic", pose_now, np.zeros(3), 0.0, measured.q.copy(), 0.0, "")
+        now = eq.follow(measured.pos, measured.quat)
+        return s.output("kinesthetic", (now.pos.copy(), now.quat.copy()), np.zeros(3), 0.0, measured.q.copy(), 0.0,
+                        "")
     offset = float(np.linalg.norm(command.attractor - measured.pos))
     if offset > limits.max_attractor_offset:
         return s.hold(f"attractor_jump: attractor {offset:.3f} m from the measured pose "
@@ -285,5 +302,9 @@ def decide(measured: Measured | None, command: Command | None, limits: SafetyLim
         ns_q = np.clip(command.nullspace_q, measured.q - limits.max_nullspace_offset,
                        measured.q + limits.max_nullspace_offset)
     ns_k = float(np.clip(command.nullspace_stiffness, 0.0, limits.max_nullspace_stiffness))
-    return s.output("impedance", (np.asarray(command.attractor, dtype=float).copy(), quat),
+    attractor = np.asarray(command.attractor, dtype=float)
+    if envelope is not None:
+        attractor = envelope.clip(attractor)
+    target = eq.track(attractor, quat, measured.pos, measured.quat, dt)
+    return s.output("impedance", (target.pos.copy(), target.quat.copy()),
                     np.clip(command.stiffness, 0.0, limits.max_stiffness), rotational, ns_q, ns_k, "")

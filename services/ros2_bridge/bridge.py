@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 import threading
 import time
@@ -49,9 +50,11 @@ from ilosa.errors import ConfigError
 from .. import schemas
 from ..runtime import Pacer, Plan, paced, resolve_argv, run_service
 from ..session import Node, SessionOptions
-from .parameters import ParameterFault, ParameterSetter
+from .parameters import ParameterFault, ParameterSetter, changed
 from .profiles import Profile, load_profile, shipped_profiles, stiffness_slots
 from .ros_io import STATE_ROLES, RosSide
+from ..plant.envelope import Envelope
+from ..plant.equilibrium import Equilibrium
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
 from .safety import Command, Measured, Output, SafetyLimits, StateWatch, Stiffness, decide, decode_command
 
@@ -69,12 +72,24 @@ class BridgeConfig:
     status_hz: float = 10.0
     dry_run: bool = False
     hold_only: bool = False
+    envelope: Envelope | None = None  # None: the profile's robot's (Profile.motion_envelope)
 
     def __post_init__(self) -> None:
+        if self.envelope is None:
+            object.__setattr__(self, "envelope", self.profile.motion_envelope())
         if not 1.0 <= self.rate_hz <= 1000.0:
             raise ConfigError(f"rate_hz={self.rate_hz} outside [1, 1000]")
         if not 0.1 <= self.status_hz <= self.rate_hz:
             raise ConfigError(f"status_hz={self.status_hz} outside [0.1, rate_hz]")
+
+    def as_dict(self) -> dict[str, Any]:
+        """Every setting, JSON-able (``--print-config``): the limits, the envelope, each state topic's rate."""
+        p = self.profile
+        return {"profile": p.name, "robot": p.robot, "rate_hz": self.rate_hz, "status_hz": self.status_hz,
+                "dry_run": self.dry_run, "hold_only": self.hold_only, "rotational_stiffness": p.rotational_stiffness,
+                "limits": dataclasses.asdict(self.limits), "envelope": self.envelope.as_dict(),
+                "state_topics": {r: {"topic": t.topic, "rate_hz": t.rate_hz} for r, t in p.topics.items()
+                                 if r.startswith("state.")}}
 
 
 class Bridge:
@@ -109,6 +124,8 @@ class Bridge:
         self.node.serve(keys.plant_ctl("resume"), self._on_resume)
         self.node.declare_alive()
         self._last = Stiffness.zero()  # what the controller holds (assumed nothing at start)
+        env = config.envelope
+        self.eq = Equilibrium(env.max_equilibrium_speed, env.max_equilibrium_angular_speed, env.box)
         self._fault = ""
         self._last_count = -1
         self._last_reason: str | None = None
@@ -174,8 +191,13 @@ class Bridge:
                                   valid=command is None or command.valid,
                                   detail="" if command is None else command.detail, policy_alive=alive,
                                   state_age=None if measured is None else measured.age, stale=stale)
+        if not verdict.hold and sample is not None:  # the motion envelope (services.plant.envelope)
+            out_of = self.config.envelope.check(sample.pos, sample.twist, sample.q, sample.dq)
+            if out_of.hold:
+                verdict = self.hold.hold(out_of.reason, out_of.detail, index)
         out = decide(measured, command, self.config.limits, self._last, dt, verdict,
-                     rotational=self.config.profile.rotational_stiffness)
+                     rotational=self.config.profile.rotational_stiffness, eq=self.eq,
+                     envelope=self.config.envelope)
         self.ros.send(out)
         if self.params is not None:  # never stiffness alone: without a pose the controller keeps what it has
             fault, first = self.params.step(None if out.pose is None else stiffness_slots(out), now)
@@ -261,7 +283,43 @@ class Bridge:
             with self._lock:
                 self.counts["overruns"] = pacer.overruns
 
+    def last_hold(self, max_s: float = 0.5) -> Output | None:
+        """On the way out (SIGINT, SIGTERM: :meth:`close`), leave the controller in a latched hold.
+
+        Neither upstream controller times a command out (human_friendly ``a41a164``, CRISP ``8093548``: see
+        the README), so what the bridge sends last stays in force. It latches ``not_resumed`` and goes on
+        ticking, at most ``max_s`` [s], until the hold's stiffness is reached (and, for a profile whose
+        stiffness is a parameter, accepted): the last command is the hold at the pose measured when the hold
+        began. Nothing is sent without a measured pose. Returns the last output (None: nothing measured)."""
+        self.hold.latch(HoldReason.NOT_RESUMED, "the bridge stopped; a restarted bridge waits for resume")
+        out = None
+        dt = 1.0 / self.config.rate_hz
+        want = np.full(3, self.config.limits.hold_stiffness)
+        for _ in range(max(3, int(max_s / dt))):
+            out = self.tick()
+            if out.pose is None:
+                return None
+            done = np.array_equal(out.stiffness, want) and \
+                np.array_equal(out.rotational_stiffness, np.full(3, self.config.profile.rotational_stiffness))
+            if done and (self.params is None or self._params_hold(out)):
+                break
+            time.sleep(dt)
+        log.info("left the arm in a latched hold at %s m, stiffness %s N/m", np.round(out.pose[0], 4).tolist(),
+                 out.stiffness.tolist())
+        return out
+
+    def _params_hold(self, out: Output) -> bool:
+        """The controller confirmed the stiffness of ``out`` (within the parameter setter's deadband)."""
+        slots = stiffness_slots(out)
+        spec = self.config.profile.parameters
+        applied = self.params.applied
+        return applied is not None and not changed({p: slots[s] for s, p in spec.names}, applied, spec.deadband)
+
     def close(self) -> None:
+        try:
+            self.last_hold()
+        except Exception as exc:  # the session may already be gone; the exit goes on
+            log.error("could not send the last hold: %s", exc)
         try:
             self._cmd_sub.undeclare()
         except Exception:  # already gone with a closed session
@@ -282,6 +340,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: %(default)s)")
     g.add_argument("--list-profiles", action="store_true", help="print the shipped profiles and exit")
     g.add_argument("--print-keys", action="store_true", help="print the Zenoh key of every profile topic and exit")
+    g.add_argument("--print-config", action="store_true",
+                   help="print the configuration (safety limits, motion envelope, topic rates) as JSON and exit")
     g.add_argument("--dry-run", action="store_true",
                    help="print the ROS messages that would be sent (JSON lines) instead of publishing them")
     g.add_argument("--hold-only", action="store_true",
@@ -319,6 +379,9 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan | int:
             print(name)  # the command's product
         return 0
     config = config_from_args(args)
+    if args.print_config:
+        print(json.dumps(config.as_dict(), indent=1))  # the command's product
+        return 0
     if args.print_keys:
         for role, spec in config.profile.topics.items():
             print(f"{role:28s} {spec.topic:55s} {config.profile.key(role)}")  # the command's product

@@ -41,6 +41,7 @@ from typing import Any, Mapping
 
 from ilosa.errors import ConfigError
 
+from ..plant.envelope import Envelope, envelope_for
 from . import cdr, rosnames
 
 PROFILE_DIR = "profiles"
@@ -59,7 +60,8 @@ REQUIRED_ROLES = ("state.joint_states", "state.pose", "command.equilibrium_pose"
 STIFFNESS_SLOTS = ("kx", "ky", "kz", "krx", "kry", "krz", "k_nullspace")
 
 _TOP_FIELDS = {"name", "description", "key_format", "key_prefix", "domain_id", "frame_id", "joint_names",
-               "state", "command", "rotational_stiffness", "f_ext_sign", "safety", "parameters"}
+               "state", "command", "rotational_stiffness", "f_ext_sign", "safety", "parameters",
+               "robot", "envelope"}
 _TOPIC_FIELDS = {"topic", "type", "type_hash", "layout", "rate_hz"}
 _PARAM_FIELDS = {"service", "type_hash", "names", "rate_hz", "deadband", "timeout_s"}
 #: a ROS 2 parameter name: tokens joined by dots (``task.k_pos_x``)
@@ -114,6 +116,8 @@ class Profile:
     rotational_stiffness: sent in the ``krx/kry/krz`` slots [N m/rad] (our command has none).
     f_ext_sign: multiplies the wrench topic's force to give our ``f_ext`` [N].
     safety: overrides for :class:`services.ros2_bridge.safety.SafetyLimits` fields.
+    robot: ``panda`` or ``fr3``: the default motion envelope (:data:`services.plant.envelope.ENVELOPES`);
+    envelope: overrides of its fields (:class:`services.plant.envelope.Envelope`).
     """
 
     name: str
@@ -128,6 +132,12 @@ class Profile:
     f_ext_sign: float = 1.0
     safety: Mapping[str, float] = field(default_factory=dict)
     parameters: ParameterSpec | None = None
+    robot: str = "panda"
+    envelope: Mapping[str, Any] = field(default_factory=dict)
+
+    def motion_envelope(self) -> Envelope:
+        """The robot's default envelope with this profile's overrides."""
+        return envelope_for(self.robot).replace(self.envelope)
 
     def spec(self, role: str) -> TopicSpec | None:
         return self.topics.get(role)
@@ -327,6 +337,14 @@ def parse_profile(raw: Any, origin: str = "<dict>") -> Profile:
     safety = raw.get("safety", {})
     if not isinstance(safety, Mapping):
         raise ProfileError(f"profile {origin}: safety must be a map of limit overrides")
+    robot = raw.get("robot", "panda")
+    overrides = raw.get("envelope", {})
+    if not isinstance(overrides, Mapping):
+        raise ProfileError(f"profile {origin}: envelope must be a map of envelope field overrides")
+    try:
+        envelope_for(robot).replace(overrides)
+    except ConfigError as exc:
+        raise ProfileError(f"profile {origin}: {exc}") from None
     params = None if raw.get("parameters") is None else _parameters(raw["parameters"], key_format, origin)
     if params is not None and "command.stiffness" in topics:
         raise ProfileError(f"profile {origin}: stiffness goes by the command.stiffness topic or by parameters, "
@@ -335,6 +353,7 @@ def parse_profile(raw: Any, origin: str = "<dict>") -> Profile:
         name=name, description=str(raw.get("description", "")), key_format=key_format, key_prefix=key_prefix,
         domain_id=domain_id, frame_id=str(raw.get("frame_id", "base")), joint_names=tuple(joint_names),
         topics=topics, rotational_stiffness=rot, f_ext_sign=sign, safety=dict(safety), parameters=params,
+        robot=robot, envelope=dict(overrides),
     )
     keys = [profile.key(r) for r in topics] + ([profile.service_key()] if params is not None else [])
     if len(set(keys)) != len(keys):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import time
 import threading
 
 import numpy as np
@@ -176,8 +177,10 @@ def test_crisp_profile_drives_the_controller_pose_and_stiffness(ports, tmp_path)
         wait_for(lambda: fake.held() == HOLD, 30.0, "the hold stiffness at the controller")
         assert near(fake.target_positions()[-1], POS)
         moved = POS + np.array([0.01, 0.0, -0.005])
-        fake.move_to(moved)
-        wait_for(lambda: any(near(p, moved) for p in fake.target_positions()), 5.0, "the target following the arm")
+        t_moved = time.monotonic()
+        fake.move_to(moved)  # the arm pushed away in the hold: the target stays at the hold's pose (latched)
+        wait_for(lambda: len(fake.target_positions(since=t_moved + 0.2)) >= 10, 10.0, "targets after the push")
+        assert all(near(p, POS) for p in fake.target_positions(since=t_moved)), "the hold followed the arm"
 
         pol.start(lambda st: impedance(st, attractor=np.asarray(st["tcp_pos"]) + [0.02, -0.01, 0.0]))
         want = {**HOLD, "task.k_pos_x": 600.0, "task.k_pos_y": 600.0, "task.k_pos_z": 600.0,

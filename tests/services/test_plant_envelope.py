@@ -1,0 +1,161 @@
+"""The motion envelope and the equilibrium rule of services.plant, as pure functions.
+
+Oracles: closed forms (a ramp of v_max·dt per tick reaches a distance d in ceil(d / (v_max·dt)) ticks;
+the slerp angle per tick is ω_max·dt, measured with scipy's Rotation), and the robots' published limits
+copied here from their sources (franky-sim's fr3_clean.urdf, Franka's interface specification).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from ilosa.errors import ConfigError
+from services.plant.envelope import ENVELOPES, Envelope, envelope_for
+from services.plant.equilibrium import Equilibrium, HoldLatch, slerp_towards
+from services.plant.hold import HoldReason
+from services.plant.shaping import Command, Measured, SafetyLimits, Stiffness, decide
+
+FR3 = ENVELOPES["fr3"]
+PANDA = ENVELOPES["panda"]
+POS = np.array([0.4, 0.0, 0.5])
+QUAT = np.array([0.0, 1.0, 0.0, 0.0])
+Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+DT = 0.01
+
+
+def wxyz(r: Rotation) -> np.ndarray:
+    x, y, z, w = r.as_quat()
+    return np.array([w, x, y, z])
+
+
+def test_the_defaults_are_the_robots_published_limits():
+    # franky-sim c24ae82 assets/fr3_clean.urdf <limit velocity=...>, Franka's specification for the Panda
+    assert FR3.joint_speed_limits == (2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26)
+    assert PANDA.joint_speed_limits == (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
+    assert FR3.joint_lower[5] == 0.4398 and FR3.joint_upper[3] == -0.1169
+    assert PANDA.joint_lower[3] == -3.0718 and PANDA.joint_upper[5] == 3.7525
+    assert FR3.max_equilibrium_speed == 0.25   # ISO 10218-1 reduced speed
+    assert FR3.max_tcp_speed < 1.7             # below both robots' Cartesian limits
+    with pytest.raises(ConfigError, match="valid: panda, fr3"):
+        envelope_for("ur5")
+
+
+@pytest.mark.parametrize("field, value", [("max_tcp_speed", 0.0), ("joint_margin", -1.0),
+                                          ("joint_speed_fraction", 1.5), ("max_equilibrium_speed", math.nan),
+                                          ("workspace_lower", (0.0, 0.0)), ("workspace_upper", (-1.0, 0.0, 0.0))])
+def test_a_bad_envelope_is_one_config_error_naming_the_value(field, value):
+    with pytest.raises(ConfigError, match=field):
+        FR3.replace({field: value})
+    with pytest.raises(ConfigError, match="valid: robot"):
+        FR3.replace({"max_speed": 1.0})
+
+
+def test_inside_the_envelope_forwards():
+    assert not FR3.check(POS, np.zeros(6), Q, np.zeros(7)).hold
+
+
+@pytest.mark.parametrize("axis, value", [(0, 0.9), (1, -0.86), (2, 0.04), (2, 1.2)])
+def test_a_tcp_outside_the_box_holds_workspace(axis, value):
+    p = POS.copy()
+    p[axis] = value
+    v = FR3.check(p, np.zeros(6), Q, np.zeros(7))
+    assert v.reason is HoldReason.WORKSPACE and "xyz"[axis] in v.detail
+    np.testing.assert_array_equal(FR3.clip(p)[axis], np.clip(value, FR3.workspace_lower[axis],
+                                                             FR3.workspace_upper[axis]))
+
+
+def test_a_tcp_speed_over_the_limit_holds_speed_limit_and_at_it_does_not():
+    twist = np.zeros(6)
+    twist[:3] = np.array([3.0, 4.0, 0.0]) / 5.0 * FR3.max_tcp_speed
+    assert not FR3.check(POS, twist, Q, np.zeros(7)).hold
+    twist[:3] *= 1.001
+    assert FR3.check(POS, twist, Q, np.zeros(7)).reason is HoldReason.SPEED_LIMIT
+    twist = np.zeros(6)
+    twist[3:] = 10.0  # angular speed alone is not this rule's
+    assert not FR3.check(POS, twist, Q, np.zeros(7)).hold
+
+
+@pytest.mark.parametrize("joint", range(7))
+def test_a_joint_within_the_margin_or_too_fast_holds_joint_limit(joint):
+    q = Q.copy()
+    q[5] = 1.571
+    q[joint] = FR3.joint_upper[joint] - 0.5 * FR3.joint_margin
+    v = FR3.check(POS, np.zeros(6), q, np.zeros(7))
+    assert v.reason is HoldReason.JOINT_LIMIT and f"joint {joint + 1}" in v.detail
+    dq = np.zeros(7)
+    dq[joint] = -FR3.joint_speed_fraction * FR3.joint_speed_limits[joint] * 1.01
+    v = FR3.check(POS, np.zeros(6), Q, dq)
+    assert v.reason is HoldReason.JOINT_LIMIT and f"joint {joint + 1} speed" in v.detail
+    dq[joint] *= 0.98
+    assert not FR3.check(POS, np.zeros(6), Q, dq).hold
+
+
+def test_a_hold_latches_the_pose_it_began_at_until_it_ends():
+    eq = Equilibrium(math.inf, math.inf)
+    first = eq.hold(POS, QUAT, Q)
+    for k in range(1, 50):  # the arm pushed away: the hold does not follow it
+        held = eq.hold(POS + [0.001 * k, 0.0, 0.0], wxyz(Rotation.from_rotvec([0.0, 0.01 * k, 0.0])), Q + 0.01)
+        np.testing.assert_array_equal(held.pos, POS)
+        np.testing.assert_array_equal(held.quat, QUAT)
+        np.testing.assert_array_equal(held.q, Q)
+    assert held is first
+    eq.track(POS, QUAT, POS, QUAT, DT)  # the hold ends
+    np.testing.assert_array_equal(eq.hold(POS + 0.01, QUAT, Q).pos, POS + 0.01)  # the next one latches anew
+
+
+def test_a_hold_outside_the_box_latches_its_projection_into_the_box():
+    latch = HoldLatch(FR3.box)
+    np.testing.assert_array_equal(latch.pose([1.0, 0.0, 0.02], QUAT).pos, [0.855, 0.0, 0.05])
+
+
+def test_the_equilibrium_ramps_at_v_max_out_of_a_hold():
+    eq = Equilibrium(FR3.max_equilibrium_speed, FR3.max_equilibrium_angular_speed)
+    eq.hold(POS, QUAT, Q)
+    target = POS + [0.03, 0.04, 0.0]  # 50 mm away
+    step = FR3.max_equilibrium_speed * DT
+    path = [eq.track(target, QUAT, POS, QUAT, DT).pos for _ in range(30)]
+    d = np.linalg.norm(np.diff([POS, *path], axis=0), axis=1)
+    assert np.all(d <= step + 1e-12)
+    n = math.ceil(0.05 / step)
+    np.testing.assert_allclose(d[:n - 1], step, rtol=1e-12)
+    np.testing.assert_array_equal(path[n - 1], target)
+    np.testing.assert_array_equal(path[-1], target)
+
+
+def test_the_orientation_ramps_at_omega_max_the_short_way():
+    eq = Equilibrium(math.inf, FR3.max_equilibrium_angular_speed)
+    r0 = Rotation.from_quat([1.0, 0.0, 0.0, 0.0])  # x y z w: QUAT
+    target = r0 * Rotation.from_rotvec([0.0, 0.0, 0.25])
+    q_target = -wxyz(target)  # the other sign of the same rotation
+    eq.follow(POS, wxyz(r0))
+    prev = r0
+    for k in range(30):
+        q = eq.track(POS, q_target, POS, QUAT, DT).quat
+        r = Rotation.from_quat([q[1], q[2], q[3], q[0]])
+        step = (prev.inv() * r).magnitude()
+        assert step <= FR3.max_equilibrium_angular_speed * DT + 1e-9
+        prev = r
+    assert (prev.inv() * target).magnitude() < 1e-9
+    np.testing.assert_array_equal(slerp_towards(QUAT, -QUAT, 0.01), -QUAT)  # reached: as sent
+
+
+def test_decide_holds_at_the_latched_pose_then_ramps_out_without_a_step():
+    lim = SafetyLimits(hold_stiffness=50.0)
+    eq = Equilibrium(0.25, 1.0, FR3.box)
+    cmd = Command("hold", POS, None, np.full(3, 600.0), None, 0.0, 0.0)
+    first = decide(Measured(POS, QUAT, Q, 0.0), cmd, lim, Stiffness.zero(), DT, eq=eq, envelope=FR3)
+    pushed = decide(Measured(POS + [0.05, 0, 0], QUAT, Q, 0.0), cmd, lim, first.applied, DT, eq=eq, envelope=FR3)
+    assert pushed.mode == "hold" and not pushed.safe_hold  # the policy's own hold: not a safe hold
+    np.testing.assert_array_equal(pushed.pose[0], POS)      # at the pose of its start, not the pushed one
+    go = Command("impedance", POS + [0.05, 0.0, 0.0], None, np.full(3, 600.0), None, 0.0, 0.0)
+    out = decide(Measured(POS + [0.04, 0, 0], QUAT, Q, 0.0), go, lim, pushed.applied, DT, eq=eq, envelope=FR3)
+    np.testing.assert_allclose(out.pose[0], POS + [0.0025, 0.0, 0.0])  # one v_max·dt from the hold pose
+    far = Command("impedance", [0.9, 0.0, 0.5], None, np.full(3, 600.0), None, 0.0, 0.0)
+    eq2 = Equilibrium(math.inf, math.inf)
+    clipped = decide(Measured(np.array([0.84, 0.0, 0.5]), QUAT, Q, 0.0), far, lim, Stiffness.zero(), DT, eq=eq2,
+                     envelope=FR3)
+    np.testing.assert_array_equal(clipped.pose[0], [0.855, 0.0, 0.5])  # the attractor clipped into the box
