@@ -44,6 +44,7 @@ import zenoh
 from ilosa.errors import ConfigError, IlosaError
 
 from .. import schemas
+from ..plant.envelope import guard
 from ..plant.equilibrium import Equilibrium
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
 from ..plant.shaping import Command, Measured, Stiffness, decide, decode_command
@@ -168,10 +169,9 @@ class FrankaBackend:
         verdict = gate.check(now=snap.t if snap is not None else -math.inf, index=index, received_at=t_cmd,
                              valid=cmd is None or cmd.valid, detail="" if cmd is None else cmd.detail,
                              policy_alive=alive, state_age=None if snap is None else now - snap.wall)
-        if not verdict.hold and snap is not None:  # the motion envelope (services.plant.envelope)
-            out_of = self.cfg.envelope.check(snap.pos, snap.twist, snap.q, snap.dq)
-            if out_of.hold:
-                verdict = gate.hold(out_of.reason, out_of.detail, index)
+        if snap is not None:  # the motion envelope (services.plant.envelope)
+            verdict = guard(self.cfg.envelope, self.eq, gate, verdict, index, snap.pos, snap.quat, snap.q, snap.twist,
+                            snap.dq)
         target: Target | None = None
         if verdict.hold or snap is None:
             if snap is not None or self.loop.error:
@@ -215,15 +215,18 @@ class FrankaBackend:
         """A hold for the loop, which latches the pose of the cycle the hold begins (the one hold rule,
         :class:`services.plant.equilibrium.HoldLatch`); this side holds that pose too, so that the equilibrium
         ramps out of the hold from it."""
+        at = None
         if snap is not None:
-            if snap.equilibrium is not None and snap.mode == "hold":
+            if self.eq.latched_at_inside:  # an envelope hold: the loop latches this side's pose, the last inside
+                at = self.eq.latch.held
+            elif snap.equilibrium is not None and snap.mode == "hold":
                 self.eq.adopt(snap.equilibrium)
             else:  # the loop latches on its next cycle, a millisecond of robot time later
                 self.eq.hold(snap.pos, snap.quat, snap.q)
         g = self.cfg.gains  # what the loop's hold installs: the shaping's rate limits ramp up from it
         self._last = Stiffness(np.full(3, g.hold_stiffness), np.full(3, g.rotational_stiffness),
                                g.nullspace_stiffness)
-        return Target(None, reason, t_cmd)
+        return Target(None, reason, t_cmd, at)
 
     def _publish_state(self, snap: Snapshot) -> None:
         self.state_port.send({
@@ -318,6 +321,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--max-stiffness", type=float, default=None, help="translational stiffness ceiling [N/m]")
     g.add_argument("--max-attractor-offset", type=float, default=None,
                    help="hold when the attractor is farther than this from the measured pose [m]")
+    g.add_argument("--envelope", default=None, metavar="FILE",
+                   help="JSON file of motion envelope overrides (services/plant/envelope.py fields; default: the "
+                        "profile's robot's envelope, see --print-config)")
 
 
 def config_from_args(args: argparse.Namespace) -> FrankaConfig:
@@ -327,9 +333,15 @@ def config_from_args(args: argparse.Namespace) -> FrankaConfig:
     limits = base.limits.replace(command_timeout=args.cmd_timeout, max_state_age=args.max_state_age,
                                  max_stiffness=args.max_stiffness,
                                  max_attractor_offset=args.max_attractor_offset)
+    envelope = None
+    if args.envelope:
+        from ..config_files import load_json_config
+        from ..plant.envelope import envelope_for
+
+        envelope = envelope_for(args.profile).replace(load_json_config(args.envelope))
     return FrankaConfig(robot_ip=args.robot_ip, realtime=not args.no_realtime, rate_hz=args.rate,
                         status_hz=args.status_rate, cmd_timeout_s=args.cmd_timeout, hold_only=args.hold_only,
-                        dry_run=args.dry_run, profile=args.profile, limits=limits)
+                        dry_run=args.dry_run, profile=args.profile, limits=limits, envelope=envelope)
 
 
 def dry_run(cfg: FrankaConfig, cycles: int) -> dict[str, Any]:

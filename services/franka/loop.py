@@ -59,11 +59,13 @@ class Target:
     setpoint: the setpoint to track, or None for a hold at the pose measured when the hold begins.
     hold_reason: "" when a policy command is forwarded, else why the arm holds.
     t_cmd: robot time [s] at which the forwarded command arrived (the loop's own timeout counts from it).
+    hold_at: the pose a hold latches instead of the measured one (an envelope hold: the last pose inside), or None.
     """
 
     setpoint: Setpoint | None
     hold_reason: str
     t_cmd: float = -math.inf
+    hold_at: Pose | None = None
 
 
 @dataclass(frozen=True)
@@ -224,7 +226,7 @@ class TorqueLoop(threading.Thread):
                         if not holding:
                             hold_t = t
                             stats["holds_entered"] += 1
-                            held = latch.pose(pos, quat, q)
+                            held = latch.pose(pos, quat, q) if target.hold_at is None else latch.adopt(target.hold_at)
                             law.install(Setpoint("hold", held.pos, held.quat, hold_k, held.q,
                                                  cfg.gains.nullspace_stiffness))
                         holding = True

@@ -13,9 +13,11 @@ robot name), printed whole by ``--print-config``. Its rules, applied by every re
 4. **joints** -- a joint angle closer than ``joint_margin`` [rad] to a limit, or a joint speed
    |q̇_i| over ``joint_speed_fraction``·``joint_speed_limits``\\ :sub:`i` [rad/s], holds ``joint_limit``.
 
-Rules 2-4 are :meth:`Envelope.check` (the first that fires is the verdict); the backend reports it to
-the shared hold policy (:meth:`services.plant.hold.HoldPolicy.hold`): the hold lasts until a command
-received after it, and a still-violated envelope holds again on that tick.
+Rules 2-4 are :meth:`Envelope.check` (the first that fires is the verdict). Every backend runs them
+through :func:`guard` once per tick: it reports a violation to the shared hold policy
+(:meth:`services.plant.hold.HoldPolicy.hold`: the hold lasts until a command received after it, and a
+still-violated envelope holds again on that tick), and the hold latches the last pose measured inside the
+envelope (:meth:`services.plant.equilibrium.Equilibrium.hold_at_inside`), so it pulls the arm back in.
 
 Defaults and their sources (``panda``, ``fr3``):
 
@@ -27,7 +29,9 @@ Defaults and their sources (``panda``, ``fr3``):
   4.18, 5.26 (``fr3_clean.urdf`` ``<limit velocity>``); a hold at 0.8 of them
   (``joint_speed_fraction``, the project's margin, so that the arm, braking in the hold, stays under
   the limit itself);
-- ``joint_margin`` 0.05 rad: the project's (50 ms at 1 rad/s), inside the robot's own limits;
+- ``joint_margin`` 0.05 rad: the project's (50 ms at 1 rad/s), inside the robot's own limits; an envelope hold
+  ends within half of it, or within ``workspace_release`` 0.01 m outside the box (the project's: franky-sim's
+  joint friction leaves a held arm up to ~5 mm short of its hold pose, which must not keep it held for good);
 - ``max_equilibrium_speed`` 0.25 m/s: the "reduced speed" of collaborative operation in ISO 10218-1:2011
   §5.6 (250 mm/s); ``max_equilibrium_angular_speed`` 1.0 rad/s: the project's, 40 % of both robots'
   Cartesian rotational limit of 2.5 rad/s (the specification above);
@@ -53,7 +57,8 @@ import numpy as np
 from ilosa.errors import ConfigError
 from sim_bridge.kinematics import JOINT_LOWER, JOINT_UPPER
 
-from .hold import FORWARD, HoldReason, Verdict
+from .equilibrium import Equilibrium, Pose
+from .hold import FORWARD, HoldPolicy, HoldReason, Verdict
 
 
 def _vec(name: str, value: Any, n: int) -> tuple[float, ...]:
@@ -84,6 +89,7 @@ class Envelope:
     max_tcp_speed: float = 0.5
     workspace_lower: tuple[float, ...] = (-0.855, -0.855, 0.05)
     workspace_upper: tuple[float, ...] = (0.855, 0.855, 1.19)
+    workspace_release: float = 0.01
 
     def __post_init__(self) -> None:
         for name, n in (("joint_lower", 7), ("joint_upper", 7), ("joint_speed_limits", 7),
@@ -116,13 +122,19 @@ class Envelope:
         """``pos`` (3,) [m] clipped into the workspace box."""
         return np.clip(np.asarray(pos, dtype=float), self.workspace_lower, self.workspace_upper)
 
-    def check(self, pos: Any, twist: Any, q: Any, dq: Any) -> Verdict:
+    def check(self, pos: Any, twist: Any, q: Any, dq: Any, releasing: bool = False) -> Verdict:
         """The envelope's verdict on a measured state: TCP ``pos`` (3,) [m], ``twist`` (6,) [m/s, rad/s]
-        (linear first), ``q``, ``dq`` (7,) [rad, rad/s] (None: not measured); FORWARD when inside."""
+        (linear first), ``q``, ``dq`` (7,) [rad, rad/s] (None: not measured); FORWARD when inside.
+
+        releasing: an envelope hold is in force; it ends inside a wider envelope (the box grown by
+        ``workspace_release`` [m], the joint margin halved), so that joint friction, which leaves the held arm
+        a few millimetres short of its hold pose, cannot keep it in hold for good."""
         p = np.asarray(pos, dtype=float)
+        grow = self.workspace_release if releasing else 0.0
+        margin = self.joint_margin / 2 if releasing else self.joint_margin
         lo, hi = self.workspace_lower, self.workspace_upper
         for i, axis in enumerate("xyz"):
-            if not lo[i] <= p[i] <= hi[i]:
+            if not lo[i] - grow <= p[i] <= hi[i] + grow:
                 return Verdict(HoldReason.WORKSPACE, f"TCP {axis} = {p[i]:.3f} m outside [{lo[i]:.3f}, {hi[i]:.3f}] m")
         if twist is not None:
             v = float(np.linalg.norm(np.asarray(twist, dtype=float)[:3]))
@@ -131,9 +143,9 @@ class Envelope:
         if q is not None:
             qa = np.asarray(q, dtype=float)
             for i in range(7):
-                if not self.joint_lower[i] + self.joint_margin <= qa[i] <= self.joint_upper[i] - self.joint_margin:
+                if not self.joint_lower[i] + margin <= qa[i] <= self.joint_upper[i] - margin:
                     return Verdict(HoldReason.JOINT_LIMIT,
-                                   f"joint {i + 1} at {qa[i]:.3f} rad, within {self.joint_margin:.3f} rad of "
+                                   f"joint {i + 1} at {qa[i]:.3f} rad, within {margin:.3f} rad of "
                                    f"[{self.joint_lower[i]:.3f}, {self.joint_upper[i]:.3f}]")
         if dq is not None:
             da = np.abs(np.asarray(dq, dtype=float))
@@ -172,3 +184,23 @@ def envelope_for(robot: str) -> Envelope:
     if robot not in ENVELOPES:
         raise ConfigError(f"robot {robot!r} has no envelope; valid: {', '.join(ENVELOPES)}")
     return ENVELOPES[robot]
+
+
+def guard(envelope: Envelope, eq: Equilibrium, gate: HoldPolicy, verdict: Verdict, index: int, pos: Any, quat: Any,
+          q: Any, twist: Any, dq: Any) -> Verdict:
+    """One tick of the envelope for a backend: the tick's ``verdict`` from the hold policy, or the envelope's hold.
+
+    Inside the envelope the measured pose becomes :attr:`Equilibrium.inside`. Outside it, unless the arm already
+    holds for another reason, the hold policy holds (transient, until a command after ``index``) and the
+    equilibrium latches the last pose inside. pos (3,) [m], quat (4,) wxyz, q, dq (7,), twist (6,) linear first.
+    """
+    out_of = envelope.check(pos, twist, q, dq)
+    if not out_of.hold:
+        eq.inside = Pose(np.array(pos, dtype=float), np.array(quat, dtype=float), np.array(q, dtype=float))
+        return verdict
+    if eq.latched_at_inside and not envelope.check(pos, twist, q, dq, releasing=True).hold:
+        return verdict  # back near the pose it holds: the hold may end (the pose inside stays the last strict one)
+    if verdict.hold:
+        return verdict
+    eq.hold_at_inside(pos, quat, q)
+    return gate.hold(out_of.reason, out_of.detail, index)

@@ -10,8 +10,11 @@ Pure (numpy only, no clock). One rule for every real-arm backend (the ROS 2 brid
   force is K (p_hold − p), and the arm comes back when the push stops. (Before this rule, the ROS 2
   holds and FCI's policy ``hold`` sent the pose measured *that* tick, so the spring re-centred every
   tick and a 10 N push moved an FR3 246 mm for good.) A pose measured outside the workspace box is
-  latched at its projection into the box (:meth:`services.plant.envelope.Envelope.clip`), so a
-  ``workspace`` hold pulls the arm back inside.
+  latched at its projection into the box (:meth:`services.plant.envelope.Envelope.clip`). A hold for
+  leaving the motion envelope (``workspace``, ``speed_limit``, ``joint_limit``) latches instead the last
+  pose measured inside the envelope, one tick earlier (:meth:`Equilibrium.hold_at`,
+  :attr:`Equilibrium.inside`), so that the hold pulls the arm back in and clears itself; the arm never
+  creeps past a limit hold by hold.
 - **Leaving a hold ramps the equilibrium.** Outside a hold the equilibrium moves from the one sent
   last towards the commanded attractor by at most v_max·dt in position and ω_max·dt in orientation
   per tick of dt [s] (:meth:`Equilibrium.track`: p ← p + min(1, v_max·dt/‖a − p‖)(a − p); q ←
@@ -108,6 +111,18 @@ class Equilibrium:
         self.max_speed, self.max_angular_speed = float(max_speed), float(max_angular_speed)
         self.latch = HoldLatch(box)
         self.last: Pose | None = None  # the equilibrium sent last (None: nothing yet)
+        self.inside: Pose | None = None  # the last pose measured inside the motion envelope (the backend sets it)
+        self.latched_at_inside = False  # the hold in force latched ``inside`` (not the pose of its first tick)
+
+    def hold_at_inside(self, pos, quat, q=None) -> Pose:
+        """A hold for leaving the envelope: latch the last pose measured inside it (``pos``... when none is known);
+        a hold already in force keeps its pose."""
+        if not self.latch.holding:
+            pose = self.inside if self.inside is not None else _copy(pos, quat, q)
+            self.latch.adopt(pose)
+            self.latched_at_inside = True
+        self.last = self.latch.held
+        return self.last
 
     def hold(self, pos, quat, q=None) -> Pose:
         """The equilibrium of a hold this tick: the pose latched when the hold began."""
@@ -119,9 +134,13 @@ class Equilibrium:
         self.last = self.latch.adopt(pose)
         return self.last
 
+    def _release(self) -> None:
+        self.latch.release()
+        self.latched_at_inside = False
+
     def follow(self, pos, quat) -> Pose:
         """Kinesthetic: the equilibrium is the measured pose (no stiffness), and no hold is in force."""
-        self.latch.release()
+        self._release()
         self.last = _copy(pos, quat, None)
         return self.last
 
@@ -131,7 +150,7 @@ class Equilibrium:
         It starts from the equilibrium sent last (the measured pose when nothing was sent yet) and moves
         at most ``max_speed·dt`` [m] and ``max_angular_speed·dt`` [rad]. Ends any hold.
         """
-        self.latch.release()
+        self._release()
         start = self.last if self.last is not None else _copy(measured_pos, measured_quat, None)
         target = np.asarray(pos, dtype=float)
         d = target - start.pos

@@ -53,7 +53,7 @@ from ..session import Node, SessionOptions
 from .parameters import ParameterFault, ParameterSetter, changed
 from .profiles import Profile, load_profile, shipped_profiles, stiffness_slots
 from .ros_io import STATE_ROLES, RosSide
-from ..plant.envelope import Envelope
+from ..plant.envelope import Envelope, guard
 from ..plant.equilibrium import Equilibrium
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
 from .safety import Command, Measured, Output, SafetyLimits, StateWatch, Stiffness, decide, decode_command
@@ -191,10 +191,9 @@ class Bridge:
                                   valid=command is None or command.valid,
                                   detail="" if command is None else command.detail, policy_alive=alive,
                                   state_age=None if measured is None else measured.age, stale=stale)
-        if not verdict.hold and sample is not None:  # the motion envelope (services.plant.envelope)
-            out_of = self.config.envelope.check(sample.pos, sample.twist, sample.q, sample.dq)
-            if out_of.hold:
-                verdict = self.hold.hold(out_of.reason, out_of.detail, index)
+        if sample is not None:  # the motion envelope (services.plant.envelope)
+            verdict = guard(self.config.envelope, self.eq, self.hold, verdict, index, sample.pos, sample.quat,
+                            sample.q, sample.twist, sample.dq)
         out = decide(measured, command, self.config.limits, self._last, dt, verdict,
                      rotational=self.config.profile.rotational_stiffness, eq=self.eq,
                      envelope=self.config.envelope)

@@ -159,3 +159,43 @@ def test_decide_holds_at_the_latched_pose_then_ramps_out_without_a_step():
     clipped = decide(Measured(np.array([0.84, 0.0, 0.5]), QUAT, Q, 0.0), far, lim, Stiffness.zero(), DT, eq=eq2,
                      envelope=FR3)
     np.testing.assert_array_equal(clipped.pose[0], [0.855, 0.0, 0.5])  # the attractor clipped into the box
+
+
+def test_an_envelope_hold_latches_the_last_pose_inside_and_never_creeps():
+    from services.plant.envelope import guard
+    from services.plant.hold import HoldConfig, HoldPolicy
+
+    gate = HoldPolicy(HoldConfig(command_timeout_s=None, start_latched=False))
+    eq = Equilibrium(0.25, 1.0, FR3.box)
+    lim = SafetyLimits(hold_stiffness=50.0)
+    cmd = Command("impedance", POS + [0.07, 0, 0], None, np.full(3, 600.0), None, 0.0, 0.0)
+    limit = FR3.joint_upper[3] - FR3.joint_margin  # where joint 4 starts to hold
+    state = {"applied": Stiffness.zero(), "k": 0}
+
+    def tick(q4: float, x: float):
+        state["k"] += 1
+        k = state["k"]
+        q = Q.copy()
+        q[3] = q4
+        p = POS + [x, 0.0, 0.0]
+        verdict = guard(FR3, eq, gate, gate.check(now=float(k), index=k), k, p, QUAT, q, np.zeros(6), np.zeros(7))
+        out = decide(Measured(p, QUAT, q, 0.0), cmd, lim, state["applied"], DT, verdict, eq=eq, envelope=FR3)
+        state["applied"] = out.applied
+        return verdict, out
+
+    for i in range(4):  # inside, walking out
+        v, out = tick(limit - 0.04 + 0.01 * i, 0.001 * i)
+        assert not v.hold
+    for i in range(3):  # past the margin (and the release band): hold at the last pose inside (x = 3 mm)
+        v, out = tick(limit + 0.03, 0.004 + 0.001 * i)
+        assert v.reason is HoldReason.JOINT_LIMIT and out.safe_hold
+        np.testing.assert_array_equal(out.pose[0], POS + [0.003, 0.0, 0.0])
+        assert out.nullspace_q[3] == pytest.approx(limit - 0.01, abs=1e-12)
+    v, out = tick(limit + 0.01, 0.0035)  # pulled back, friction leaves it short: inside the release band
+    assert not out.safe_hold
+    np.testing.assert_allclose(out.pose[0], POS + [0.003 + 0.0025, 0.0, 0.0])  # ramps from the hold pose
+    v, out = tick(limit + 0.012, 0.004)  # pushed out again: held at the same pose inside, no creep
+    assert v.reason is HoldReason.JOINT_LIMIT
+    np.testing.assert_array_equal(out.pose[0], POS + [0.003, 0.0, 0.0])
+    v, out = tick(limit - 0.01, 0.003)  # inside: forwarding, and that is the new pose inside
+    assert not v.hold and not out.safe_hold
