@@ -86,6 +86,7 @@ class FrankaBackend:
         self.counts = {"commands": 0, "commands_invalid": 0, "commands_forwarded": 0, "states": 0, "ticks": 0,
                        "policy_lost": 0}
         self._last = Stiffness.zero()  # what the shaping last let through (its rate limits start from it)
+        self._t_ramp: float | None = None  # robot time of the previous forwarding tick
         env = cfg.envelope
         self.eq = Equilibrium(env.max_equilibrium_speed, env.max_equilibrium_angular_speed, env.box)
         self._last_reason: str | None = None
@@ -174,6 +175,7 @@ class FrankaBackend:
                             snap.dq)
         target: Target | None = None
         if verdict.hold or snap is None:
+            self._t_ramp = None if snap is None else snap.t  # the ramp out of the hold starts from this tick
             if snap is not None or self.loop.error:
                 target = self._hold(verdict.text, snap)
         else:
@@ -183,9 +185,8 @@ class FrankaBackend:
             measured = Measured(snap.pos, snap.quat, snap.q, 0.0)
             if snap.mode == "hold" and snap.equilibrium is not None:  # the loop holds (its own watchdog, say):
                 self.eq.adopt(snap.equilibrium)                      # the ramp out starts from its pose
-            out = decide(measured, dataclasses.replace(cmd, age=0.0), self.cfg.limits, self._last,
-                         1.0 / self.cfg.rate_hz, rotational=self.cfg.gains.rotational_stiffness, eq=self.eq,
-                         envelope=self.cfg.envelope)
+            out = decide(measured, dataclasses.replace(cmd, age=0.0), self.cfg.limits, self._last, self._robot_dt(snap),
+                         rotational=self.cfg.gains.rotational_stiffness, eq=self.eq, envelope=self.cfg.envelope)
             self._last = out.applied
             code = out.hold_reason.split(":", 1)[0]
             if out.mode == "hold" and not out.safe_hold:  # the policy asked for hold: forwarded, not a safe hold
@@ -210,6 +211,14 @@ class FrankaBackend:
             self.loop.inbox = target
         self._report(reason, snap)
         return target
+
+    def _robot_dt(self, snap: Snapshot) -> float:
+        """Robot time [s] since the previous forwarding tick, at most one period: the ramps (equilibrium speed,
+        stiffness rates) run on the robot's clock, so a simulator slower than the wall clock is not ramped faster,
+        and a late tick never makes a longer step than a punctual one."""
+        prev, self._t_ramp = self._t_ramp, snap.t
+        period = 1.0 / self.cfg.rate_hz
+        return period if prev is None else min(max(snap.t - prev, 0.0), period)
 
     def _hold(self, reason: str, snap: Snapshot | None, t_cmd: float = -math.inf) -> Target:
         """A hold for the loop, which latches the pose of the cycle the hold begins (the one hold rule,

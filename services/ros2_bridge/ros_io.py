@@ -43,6 +43,9 @@ log = logging.getLogger("ilosa.ros2_bridge")
 STATE_ROLES = ("state.joint_states", "state.pose", "state.wrench", "state.robot_state")
 #: the bridge's node name on the ROS graph (rmw_zenoh profiles)
 NODE_NAME = "ilosa_plant"
+#: the TCP twist is the pose's finite difference over at least this span [s] (a few samples of a 1 kHz topic,
+#: one of a 30 Hz one), so that receipt jitter does not trip the envelope's speed limit
+TWIST_SPAN_S = 0.02
 COMMAND_ROLES = ("command.equilibrium_pose", "command.stiffness", "command.nullspace")
 
 
@@ -111,6 +114,7 @@ class RosSide:
         self._lock = threading.Lock()
         self._pose: tuple[np.ndarray, np.ndarray, float, float] | None = None  # pos, quat, t_rx, t_stamp
         self._twist = np.zeros(6)
+        self._pose_hist: collections.deque = collections.deque()  # (pos, quat, t [s]) over TWIST_SPAN_S
         self._joint: tuple[np.ndarray, np.ndarray, float] | None = None
         self._force = np.zeros(3)
         self._count = 0
@@ -184,10 +188,16 @@ class RosSide:
         if not self._accepted("state.pose", t_rx, t_stamp):
             return
         with self._lock:
-            if self._pose is not None:
-                p0, q0, rx0, st0 = self._pose
-                dt = t_stamp - st0 if t_stamp > st0 else t_rx - rx0
-                self._twist = pose_twist(p0, q0, pos, quat, dt)
+            # the twist over at least TWIST_SPAN_S: between two samples a few ms apart, the jitter of their
+            # receipt times (a pose without a stamp) would make up speeds the arm never had
+            t_now = t_stamp if t_stamp > 0.0 else t_rx
+            hist = self._pose_hist
+            while len(hist) > 1 and t_now - hist[1][2] >= TWIST_SPAN_S:
+                hist.popleft()
+            if hist and t_now > hist[0][2]:
+                p0, q0, t0 = hist[0]
+                self._twist = pose_twist(p0, q0, pos, quat, t_now - t0)
+            hist.append((pos, quat, t_now))
             self._pose = (pos, quat, t_rx, t_stamp)
             self._count += 1
 

@@ -12,8 +12,9 @@ The arm is the closed-form model of a Cartesian impedance controller on a point 
     m p̈ = K (p_eq − p) − D ṗ + F_push,    D = 2 √(K m) + d_min
 
 (critical damping, as the controller's ``2 √K`` on a unit-mass Λ), integrated semi-implicitly at 1 ms
-of **robot time**; each loop iteration advances 5 ms of robot time and publishes once, so robot time
-(:attr:`FakeArm.t`) is the arm's own clock, whatever the machine's load. A push is a constant force on
+of **robot time** (:attr:`FakeArm.t`, the arm's own clock); each loop iteration advances the robot time by
+the wall time elapsed since the previous one (whole milliseconds, at most 20: a stalled machine slows the
+arm's clock instead of making it jump), as a real arm's clock runs with the wall clock, and publishes once. A push is a constant force on
 a window of robot time (:meth:`FakeArm.push`). Every step is logged (robot time, position,
 equilibrium in force) for the tests to read.
 """
@@ -30,7 +31,8 @@ from services.session import SessionOptions, open_session
 
 JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
 STEP_S = 0.001
-STEPS_PER_ITERATION = 5
+STEPS_PER_ITERATION = 5  # the loop's period [ms of wall time]
+MAX_STEPS = 20
 
 
 def _stamp() -> Time:
@@ -93,9 +95,13 @@ class FakeArm:
     # -- physics and state -------------------------------------------------------------------------
     def _run(self) -> None:
         deadline = time.monotonic() + 180.0  # bounded even if a test forgets to stop it
+        wall = time.monotonic()
         while not self._stop.is_set() and time.monotonic() < deadline:
+            now = time.monotonic()
+            steps = min(MAX_STEPS, max(1, round((now - wall) / STEP_S)))
+            wall += steps * STEP_S if steps < MAX_STEPS else now - wall
             with self._lock:
-                for _ in range(STEPS_PER_ITERATION):
+                for _ in range(steps):
                     f = np.zeros(3)
                     if self._push is not None and self._push[1] <= self.t < self._push[2]:
                         f = self._push[0]

@@ -87,6 +87,8 @@ def wait_reason(client: Client, code: str, timeout: float = 20.0) -> str:
 
 def push_and_measure(arm: FakeArm) -> tuple[float, float, float]:
     """Push, wait 2 s of robot time; (peak deflection, distance 1.5 s after release, equilibrium motion) [m]."""
+    n = arm.equilibria  # a command sent before the hold may still be on its way: take the hold's own pose
+    wait_for(lambda: arm.equilibria >= n + 3, 10.0, "the hold's equilibrium at the controller")
     t0, _, p_hold, _ = arm.now()
     start = arm.push(PUSH_N, PUSH_S)
     wait_for(lambda: arm.now()[0] >= start + PUSH_S + AFTER_S + 0.01, 60.0, "2 s of robot time")
@@ -146,7 +148,8 @@ def test_a_push_during_hold_only_comes_back(ports):
 
 def test_sigterm_leaves_the_arm_in_a_latched_hold_at_the_measured_pose(ports):
     """The controllers keep the last command for good: on SIGTERM the bridge's last one is a hold, not the
-    attractor 1 cm ahead at 600 N/m; after it exits the arm stays where it was (within 1 mm for 1 s)."""
+    attractor 1 cm ahead at 600 N/m; after it exits the arm comes to rest at the hold (within 2 mm, 1.5-2 s of
+    robot time later: it was moving, so the 50 N/m hold first takes up its momentum)."""
     with arm_rig(ports) as (arm, bridge, watcher):
         wait_reason(watcher, "not_resumed", 60.0)
         pol = Client("policy", SessionOptions(listen=(endpoint(ports[2]),),
@@ -156,14 +159,18 @@ def test_sigterm_leaves_the_arm_in_a_latched_hold_at_the_measured_pose(ports):
         wait_for(lambda: watcher.reason() == "" and arm.now()[3][0] >= 600.0, 30.0, "600 N/m forwarded")
         t_on = arm.now()[0]
         wait_for(lambda: arm.now()[0] >= t_on + 0.3, 30.0, "0.3 s of robot time walking")
-        _, p_before, eq_before, _ = arm.now()
-        assert eq_before[0] - p_before[0] > 0.002, "the attractor was not ahead of the arm"
+        ahead = max(e[2][0] - e[1][0] for e in arm.between(t_on, t_on + 0.3))
+        assert ahead > 0.002, f"the attractor was never ahead of the arm (at most {1e3 * ahead:.1f} mm)"
         assert bridge.stop() == 0, "\n".join(bridge.err[-20:])
         t_stop, p_stop, eq_last, k_last = arm.now()
         pol.node.close()
         np.testing.assert_array_equal(k_last, [50.0, 50.0, 50.0])   # the hold's stiffness, the last one sent
-        assert abs(eq_last[0] - p_stop[0]) < 0.005, (eq_last, p_stop)  # at the measured pose, not 1 cm ahead
-        wait_for(lambda: arm.now()[0] >= t_stop + 1.0, 30.0, "1 s of robot time after the exit")
-        moved = max(float(np.linalg.norm(p - eq_last)) for _, p, _, _ in arm.between(t_stop + 0.5, t_stop + 1.0))
+        # at the measured pose, not 1 cm ahead:
+        # exactly a pose the arm published (the bridge's measured pose, float64 over CDR), not one made up
+        t_last = next(e[0] for e in arm.between(t_on, t_stop) if np.allclose(e[2], eq_last, atol=1e-9))
+        gap = min(float(np.linalg.norm(e[1] - eq_last)) for e in arm.between(t_on, t_last))
+        assert gap < 1e-9, f"the last hold is {1e3 * gap:.3f} mm from every pose the arm had"
+        wait_for(lambda: arm.now()[0] >= t_stop + 2.0, 30.0, "2 s of robot time after the exit")
+        moved = max(float(np.linalg.norm(p - eq_last)) for _, p, _, _ in arm.between(t_stop + 1.5, t_stop + 2.0))
         assert moved < 0.002, f"the arm sits {1e3 * moved:.1f} mm from the last hold"
         assert any("latched hold" in line for line in bridge.err), bridge.err[-5:]
