@@ -34,10 +34,12 @@ def speeds(log: list) -> tuple[np.ndarray, np.ndarray]:
 
 def rig(ports, profile: str, d_min: float):
     arm = FakeArm(ports[0], POS, QUAT_WXYZ, Q, d_min=d_min)
-    bridge = Proc(["-m", "services.ros2_bridge", "--profile", profile, "--listen", endpoint(ports[1]),
+    bridge = Proc(["-m", "services.ros2_bridge", "--insecure-loopback", "--profile", profile,
+                   "--listen", endpoint(ports[1]),
                    "--connect", endpoint(ports[0]), "--max-state-age", "0.2"])
     watcher = Client("watcher", SessionOptions(listen=(endpoint(ports[3]),), connect=(endpoint(ports[1]),)))
-    pol = Client("policy", SessionOptions(listen=(endpoint(ports[2]),), connect=(endpoint(ports[1]), endpoint(ports[0]))))
+    pol = Client("policy", SessionOptions(listen=(endpoint(ports[2]),),
+                                          connect=(endpoint(ports[1]), endpoint(ports[0]))))
     return arm, bridge, watcher, pol
 
 

@@ -68,7 +68,8 @@ def command(state: dict, mode: str = "impedance", k: float = 600.0) -> dict:
 @contextlib.contextmanager
 def arm_rig(ports, *extra: str):
     arm = FakeArm(ports[0], POS, QUAT_WXYZ, Q)
-    bridge = Proc(["-m", "services.ros2_bridge", "--profile", "human_friendly", "--listen", endpoint(ports[1]),
+    bridge = Proc(["-m", "services.ros2_bridge", "--insecure-loopback", "--profile", "human_friendly",
+                   "--listen", endpoint(ports[1]),
                    "--connect", endpoint(ports[0]), "--max-state-age", "0.2", *extra])
     watcher = Client("watcher", SessionOptions(listen=(endpoint(ports[3]),), connect=(endpoint(ports[1]),)))
     try:
