@@ -46,7 +46,7 @@ from ilosa.errors import ConfigError, IlosaError
 from .. import schemas
 from ..plant.envelope import guard
 from ..plant.equilibrium import Equilibrium
-from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
+from ..plant.hold import HoldConfig, HoldPolicy, HoldReason, Verdict
 from ..plant.shaping import Command, Measured, Stiffness, decide, decode_command
 from ..exposure import guard_real_arm
 from ..session import Node, SessionOptions, session_options_from_args, setup_logging, stop_on_signals
@@ -170,6 +170,8 @@ class FrankaBackend:
         verdict = gate.check(now=snap.t if snap is not None else -math.inf, index=index, received_at=t_cmd,
                              valid=cmd is None or cmd.valid, detail="" if cmd is None else cmd.detail,
                              policy_alive=alive, state_age=None if snap is None else now - snap.wall)
+        if snap is None and self.loop.error:  # no state because the robot is gone: say why, not "no state yet"
+            verdict = Verdict(HoldReason.PLANT_FAULT, self.loop.error)
         if snap is not None:  # the motion envelope (services.plant.envelope)
             verdict = guard(self.cfg.envelope, self.eq, gate, verdict, index, snap.pos, snap.quat, snap.q, snap.twist,
                             snap.dq)

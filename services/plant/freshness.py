@@ -19,6 +19,12 @@ Pure (no Zenoh, no clock of its own): the backend passes every time in. Two rule
   A zero stamp (a publisher that does not stamp) falls back to the receipt time.
 
 Every refusal is counted by kind (``stamp_backwards``, ``stamp_ahead``) in :attr:`TopicClock.refused`.
+
+- **the rate it is measured at.** The limit also follows the topic's measured period T̂ (the median of
+  the last ``window_periods`` intervals between accepted samples, once ``warmup`` are in): it is
+  ``max(limit, min(max_limit, stale_periods · T̂))``. So a joint topic published at 30 Hz under a profile
+  that declares 1 kHz (or nothing) gets 100 ms, not 50 ms, while a topic that slows down further is still
+  stale past ``max_limit`` [s]; a 1 kHz topic keeps the declared limit.
 """
 
 from __future__ import annotations
@@ -48,6 +54,11 @@ class TopicClock:
     window: int = 200
     warmup: int = 10
     resync_after: int = 20
+    stale_periods: float = 3.0
+    max_limit: float = 0.0          # 0: the limit does not follow the measured rate
+    window_periods: int = 50
+    _intervals: collections.deque = field(default_factory=collections.deque)  # between accepted samples [s]
+    _t_prev: float | None = None                                             # the previous one's time [s]
     refused: collections.Counter = field(default_factory=collections.Counter)
     resyncs: int = 0
     _d: collections.deque = field(default_factory=collections.deque)       # (index, d), increasing d
@@ -67,6 +78,7 @@ class TopicClock:
             self.refused["stamp_invalid"] += 1
             return False
         if stamp == 0.0:  # not stamped: receipt time only
+            self._interval(t_rx)
             self._t = t_rx
             return True
         d = t_rx - stamp
@@ -91,8 +103,31 @@ class TopicClock:
         while self._d[0][0] <= self._n - self.window:
             self._d.popleft()
         self._last_stamp = stamp
+        self._interval(stamp)
         self._t = stamp + self._d[0][1]
         return True
+
+    def _interval(self, t: float) -> None:
+        """Remember the interval since the previous accepted sample (``t`` on one clock: stamps or receipts)."""
+        prev, self._t_prev = self._t_prev, t
+        if prev is not None and t > prev:
+            self._intervals.append(t - prev)
+            if len(self._intervals) > self.window_periods:
+                self._intervals.popleft()
+
+    @property
+    def measured_period(self) -> float | None:
+        """The median interval [s] between the last accepted samples, None before ``warmup`` of them."""
+        if len(self._intervals) < self.warmup:
+            return None
+        return float(sorted(self._intervals)[len(self._intervals) // 2])
+
+    def limit_now(self) -> float:
+        """The age limit [s] now: the declared one, raised to ``stale_periods`` measured periods up to ``max_limit``."""
+        period = self.measured_period
+        if self.max_limit <= 0 or period is None:
+            return self.limit
+        return max(self.limit, min(self.max_limit, self.stale_periods * period))
 
     def age(self, now: float) -> float | None:
         """Age [s] of the newest accepted sample at ``now`` (our clock), None before one."""
@@ -103,8 +138,9 @@ class TopicClock:
         age = self.age(now)
         if age is None:
             return f"{self.name}: no sample yet"
-        if not age <= self.limit:
-            return f"{self.name} {1e3 * age:.0f} ms old > {1e3 * self.limit:.0f} ms"
+        limit = self.limit_now()
+        if not age <= limit:
+            return f"{self.name} {1e3 * age:.0f} ms old > {1e3 * limit:.0f} ms"
         return ""
 
 

@@ -75,6 +75,8 @@ class SafetyLimits:
     max_nullspace_offset: largest distance of a null-space joint target from the measured joint angle [rad].
     stale_periods: a state topic with a known rate is stale after this many of its periods [-].
     max_clock_step: a header stamp this far [s] ahead of the estimated robot clock is refused.
+    max_stale_age: a topic's age limit follows its measured rate (``stale_periods`` measured periods) up to
+      this [s] (0: it does not follow it; see :mod:`services.plant.freshness`).
     """
 
     max_state_age: float = 0.05
@@ -90,6 +92,7 @@ class SafetyLimits:
     max_nullspace_offset: float = 0.5
     stale_periods: float = 3.0
     max_clock_step: float = 0.05
+    max_stale_age: float = 0.2
 
     def __post_init__(self) -> None:
         for f in fields(self):

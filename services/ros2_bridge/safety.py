@@ -39,7 +39,8 @@ class StateWatch:
             if spec is not None:
                 name = role.split(".", 1)[1]
                 self.clocks[role] = TopicClock(name, age_limit(limits.max_state_age, spec.rate_hz,
-                                                               limits.stale_periods), limits.max_clock_step)
+                                                               limits.stale_periods), limits.max_clock_step,
+                                               stale_periods=limits.stale_periods, max_limit=limits.max_stale_age)
         self._fault = ""
 
     def accept(self, role: str, t_rx: float, stamp: float) -> bool:

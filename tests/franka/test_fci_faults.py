@@ -135,3 +135,33 @@ def test_backend_killed_the_simulator_survives_and_a_new_backend_reconnects_in_h
         rc = backend.stop()
     assert rc == 0, backend.text()[-3000:]
     assert fr3.alive()
+
+
+def test_a_killed_simulator_is_reported_as_the_cause_not_as_no_state_yet(tmp_path):
+    """During an outage the status names the robot error (``plant_fault: robot_error: network: ...``), not
+    ``no_state: no robot state received yet``; the backend stays up and keeps trying to reconnect."""
+    from .conftest import Fr3Sim
+
+    sim = Fr3Sim()
+    mesh = Mesh(2)
+    backend = backend_proc(mesh, 0, sim.host, tmp_path / "backend.log")
+    watch = Watcher(mesh.options(1))
+    try:
+        wait_for(watch.latest, 240.0, "a state from the franka backend")
+        n = len(watch.status)
+        sim.proc.kill()  # the simulator's own handle
+        sim.proc.wait(timeout=10)
+        st = wait_for(lambda: next((s for s in watch.status[n:] if s["hold_reason"].startswith("plant_fault")), None),
+                      60.0, "the outage in plant_status")
+        assert "robot_error" in st["hold_reason"] and st["safe_hold"]
+        wait_for(lambda: len(watch.status) >= n + 30, 60.0, "more statuses during the outage")
+        later = watch.status[n:]
+        first = later.index(st)
+        assert not any(s["hold_reason"].startswith("no_state") for s in later[first:]), \
+            [s["hold_reason"] for s in later[first:]][:5]
+        assert backend.proc.poll() is None
+    finally:
+        watch.close()
+        rc = backend.stop()
+        sim.close()
+    assert rc == 0, backend.text()[-3000:]

@@ -15,8 +15,8 @@ The arm is the closed-form model of a Cartesian impedance controller on a point 
 of **robot time** (:attr:`FakeArm.t`, the arm's own clock); each loop iteration advances the robot time by
 the wall time elapsed since the previous one (whole milliseconds, at most 20: a stalled machine slows the
 arm's clock instead of making it jump), as a real arm's clock runs with the wall clock, and publishes once.
-A push is a constant force on a window of robot time (:meth:`FakeArm.push`). Every step is logged (robot time, position,
-equilibrium in force) for the tests to read.
+A push is a constant force on a window of robot time (:meth:`FakeArm.push`). Every step is logged (robot
+time, position, equilibrium in force) for the tests to read.
 """
 
 # no ``from __future__ import annotations``: pycdr2 reads the field annotations as types at class creation

@@ -90,14 +90,15 @@ def run_ticks(samples, watch, rate_hz=100.0, until=None):
     return stale, flaps_old
 
 
-def watch_for(rate_joint: float) -> StateWatch:
+def watch_for(rate_joint: float, max_stale_age: float = 0.2) -> StateWatch:
     raw = raw_human_friendly()
     raw["state"]["joint_states"].pop("rate_hz", None)     # the shipped profile gives 30 Hz
     if rate_joint:
         raw["state"]["joint_states"]["rate_hz"] = rate_joint
     raw["state"]["pose"]["rate_hz"] = 1000
     del raw["state"]["wrench"]
-    return StateWatch(parse_profile(raw), SafetyLimits(max_state_age=0.05), ("state.joint_states", "state.pose"))
+    return StateWatch(parse_profile(raw), SafetyLimits(max_state_age=0.05, max_stale_age=max_stale_age),
+                      ("state.joint_states", "state.pose"))
 
 
 def test_a_30hz_joint_topic_does_not_flap_into_state_stale_at_max_state_age_50ms():
@@ -107,9 +108,11 @@ def test_a_30hz_joint_topic_does_not_flap_into_state_stale_at_max_state_age_50ms
     assert stale == 0              # judged against its own period: never stale
 
 
-def test_without_its_rate_the_same_topic_is_judged_by_max_state_age_and_goes_stale():
+def test_without_its_rate_the_same_topic_is_judged_by_its_measured_rate():
     stale, _ = run_ticks(joint_30hz_and_pose_1khz(8.0), watch_for(0.0))
-    assert stale > 0
+    assert stale == 0              # 3 measured periods (100 ms), not max_state_age
+    stale, _ = run_ticks(joint_30hz_and_pose_1khz(8.0), watch_for(0.0, max_stale_age=0.0))
+    assert stale > 0               # without the measured rate: max_state_age alone, and it goes stale
 
 
 def test_a_silent_30hz_topic_is_stale_after_three_of_its_periods():
