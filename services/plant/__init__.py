@@ -12,8 +12,12 @@ and closes. What is *not* the backend's business is shared:
   backends): position and orientation bounds of the attractor, every stiffness increase rate-limited
   (translational, rotational, null-space), the hold at the measured pose, and nothing without one.
   The simulator does not shape (its lockstep experiments stay as they are).
-- :mod:`services.plant.freshness` -- a real arm's state freshness judged per topic: its own rate,
-  and its header stamps against an estimated robot clock offset.
+- :mod:`services.plant.equilibrium` -- the one hold rule of a real arm: a hold's equilibrium is the
+  pose measured when it began, latched until it ends; out of a hold the equilibrium ramps at v_max.
+- :mod:`services.plant.envelope` -- the motion envelope per robot (Panda, FR3): equilibrium speed,
+  workspace box, TCP speed, joint positions and speeds (``workspace``, ``speed_limit``, ``joint_limit``).
+- :mod:`services.plant.freshness` -- a real arm's state freshness judged per topic: its own declared and
+  measured rate, and its header stamps against an estimated robot clock offset.
 - :mod:`services.plant.registry` -- the list of backends (``ilosa plant --backend NAME``); each
   backend module brings its own ``add_arguments(parser)`` and ``run(args) -> int``.
 
@@ -24,7 +28,7 @@ API for a new backend (say ``services/franka/``)::
         time: float                        # robot time now [s] (a property)
         def reading(self) -> dict | None   # state-message fields (+ "age" [s]), None before the first sample
         def command(self, cmd) -> bool     # a decoded ``impedance`` message; False: refused
-        def hold(self) -> None             # compliant hold at the measured pose, never refused
+        def hold(self) -> None             # compliant hold at the pose of its start, never refused
         def actions(self) -> tuple[str, ...]
         def act(self, name, request) -> str | None   # the event to publish, or None
         def advance(self, dt) -> None      # real arms: nothing (time passes by itself)

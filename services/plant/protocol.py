@@ -11,7 +11,8 @@ A plant is driven from one thread (the plant service's), once per tick of period
    ``mode``, ``attractor`` (3,) [m], ``attractor_quat`` (4,) or None, ``stiffness`` (3,) [N/m],
    ``nullspace_q`` (7,) [rad] or None, ``nullspace_stiffness`` [N m/rad]) or :meth:`Plant.hold`.
    ``command`` returns False when the backend refuses it (its own limits); the previous command
-   then stays in force. ``hold`` is a compliant hold at the measured pose and is never refused.
+   then stays in force. ``hold`` is a compliant hold at the pose measured when it began (latched
+   while it lasts) and is never refused.
 3. :meth:`Plant.advance` -- a simulator steps ``dt`` of physics; a real arm does nothing.
    :attr:`Plant.time` is robot time [s], the ``t`` of events.
 
