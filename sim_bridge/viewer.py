@@ -240,6 +240,7 @@ class PlantViewer:
         self.skipped = 0
         self.wrench = np.zeros(6)  # the last perturbation applied [N, N m]
         self.perturbed_body = 0
+        self._selected = 0
 
     def _set_camera(self) -> None:
         cam = self.handle.cam
@@ -336,6 +337,11 @@ class PlantViewer:
         """The window's perturbation as a wrench on the plant (see the module docstring), or none."""
         pert = self.handle.perturb
         body = int(pert.select)
+        if body != self._selected:  # a double-click selected a link (or let go of one): say so
+            self._selected = body
+            if 0 < body < self.model.nbody:
+                log.info("viewer: link %s selected; Ctrl + right-drag pulls it",
+                         mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_BODY, body) or body)
         active = pert.active & int(mujoco.mjtPertBit.mjPERT_TRANSLATE | mujoco.mjtPertBit.mjPERT_ROTATE)
         if self.perturbed_body and (not active or body != self.perturbed_body):
             self.release()

@@ -24,7 +24,7 @@ import pytest
 
 from tests.services.procs import Inbox, Mesh, wait_alive
 
-from .xscreen import project, screenshot, start_xvfb, stop, viewer_window, xdo
+from .xscreen import camera_position, hidden, project, screenshot, start_xvfb, stop, viewer_window, xdo
 
 BUSY_S = 240.0  # each busy loop ends by itself after this long [s]
 BUSY = f"import time\nt = time.monotonic()\nwhile time.monotonic() - t < {BUSY_S}:\n    pass\n"
@@ -50,6 +50,36 @@ def window_camera(log_path, timeout: float = 120.0):
             return [float(v) for v in lookat.split(",")], float(distance), float(azimuth), float(elevation)
         time.sleep(0.5)
     raise RuntimeError("the plant did not log the viewer's camera")
+
+
+def hand_pixel(sim, cam, width: int, height: int) -> tuple[float, float]:
+    """A pixel (column, row) of the window at which a double-click selects the hand (``mujoco.mjv_select``)."""
+    import mujoco
+
+    m, d, hand = sim.model, sim.data, sim._h.body
+    geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == hand]
+    box = max(geoms, key=lambda g: float(np.prod(m.geom_size[g])))
+    c = mujoco.MjvCamera()
+    c.lookat[:], (c.distance, c.azimuth, c.elevation) = cam[0], cam[1:]
+    opt, scn = mujoco.MjvOption(), mujoco.MjvScene(m, 2000)
+    mujoco.mjv_updateScene(m, d, opt, None, c, int(mujoco.mjtCatBit.mjCAT_ALL), scn)
+    for dz in (-0.02, -0.01, 0.0):
+        for dy in (0.0, -0.04, 0.04):
+            u, v = project(m, *cam, width, height, [d.geom_xpos[box] + [0.0, dy, dz]])[0]
+            out = [np.zeros(3), np.zeros(1, np.int32), np.zeros(1, np.int32), np.zeros(1, np.int32)]
+            if mujoco.mjv_select(m, d, opt, width / height, u / width, 1 - v / height, scn, *out) == hand:
+                return u, v
+    raise AssertionError("no point of the hand's box is selectable from this camera")
+
+
+def wait_log(log_path, text: str, timeout: float) -> bool:
+    """True once ``text`` is in the log at ``log_path``, False after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if log_path.exists() and text in log_path.read_text():
+            return True
+        time.sleep(0.25)
+    return False
 
 
 def drawn(img: np.ndarray, px: np.ndarray) -> list[bool]:
@@ -93,18 +123,25 @@ def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp
             _, first = states.wait_for(lambda k, m: m["mode"] == "kinesthetic" and not m["safe_hold"], timeout=60)
             n_rec, n_ev = len(states.snapshot()), len(events.snapshot())
 
-            # the hand (its body's origin, inside the hand's box) where the window shows it
+            # a point of the hand's box that MuJoCo's own selection (mjv_select, at this camera and window) gives as
+            # the hand: from this camera link 7 hides the box's middle
             from sim_bridge import PandaSim
 
             sim = PandaSim("free", seed=0)
-            u, v = project(sim.model, *cam, ww, wh, [sim.data.xpos[sim._h.body]])[0]
+            u, v = hand_pixel(sim, cam, ww, wh)
             assert 0 < u < ww and 0 < v < wh
             xdo(display, "mousemove", "--window", win, str(int(u)), str(int(v)))
             from PIL import Image
 
             Image.fromarray(screenshot(display)).save(tmp_path / "before_click.png")
-            xdo(display, "click", "--repeat", "2", "--delay", "80", "1")  # double-click: select the hand
-            time.sleep(1.5)
+            # double-click: select the hand (the plant logs the selection; a window that draws a frame in more than
+            # MuJoCo's double-click time on a busy machine may take two clicks for two single ones: again, at most 5)
+            for _ in range(5):
+                xdo(display, "click", "--repeat", "2", "--delay", "80", "1")
+                if wait_log(tmp_path / "plant.log", "viewer: link hand selected", 10.0):
+                    break
+            else:
+                raise AssertionError("the double-click on the hand did not select it (5 tries)")
             Image.fromarray(screenshot(display)).save(tmp_path / "after_click.png")
             xdo(display, "keydown", "ctrl")
             xdo(display, "mousedown", "3")
@@ -126,10 +163,19 @@ def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp
             # a plant behind the wall clock syncs its window once a second (sim_bridge.viewer.MAX_SKIP_S): look
             # again, at most 30 times, until the window shows the arm where it came to rest (with the camera the
             # window has now: the plant logs it when it changes)
+            # the arm as it is now hides some points (link 7 in front of the hand, from this camera): those need not
+            # be seen (mj_ray from the camera at the arm's pose of the last state; the hand itself is translucent)
+            import mujoco
+
+            pose = mujoco.MjData(sim.model)
+            pose.qpos[sim._qs] = states.snapshot()[-1][1]["q"]
+            mujoco.mj_forward(sim.model, pose)
             for _ in range(30):
                 cam = window_camera(tmp_path / "plant.log")
+                eye = camera_position(sim.model, *cam)
+                visible = [p for p in samples if not hidden(sim.model, pose, eye, p, sim._h.body)]
                 img = screenshot(display)
-                px = project(sim.model, *cam, ww, wh, np.array(samples)) + [wx, wy]
+                px = project(sim.model, *cam, ww, wh, np.array(visible)) + [wx, wy]
                 if np.mean(drawn(img, px)) >= 0.9:
                     break
                 time.sleep(1.0)
@@ -168,7 +214,8 @@ def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp
         after = drawn(img_after, px)
         assert np.mean(after) >= 0.7, after  # (the hand, back at the start, covers its first points)
         counters = statuses[-1]["counters"] if statuses else {}
-        print(f"drag {moved:.3f} m, {len(samples)} trail points, {np.mean(hits):.2f} drawn, "
+        assert len(visible) >= 0.7 * len(samples)  # the arm hides a few at most
+        print(f"drag {moved:.3f} m, {len(samples)} trail points, {len(visible)} in view, {np.mean(hits):.2f} drawn, "
               f"stalled ticks {counters.get('stalled_ticks')}, ticks {counters.get('ticks')}")
     finally:
         for p in busy:

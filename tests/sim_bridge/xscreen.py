@@ -99,6 +99,28 @@ def project(model: mujoco.MjModel, lookat, distance: float, azimuth: float, elev
     return np.stack([u, v], axis=1)
 
 
+def camera_position(model: mujoco.MjModel, lookat, distance: float, azimuth: float, elevation: float) -> np.ndarray:
+    """Where MuJoCo's free camera is (3,) [m] (the mean of its two eyes, as a mono view renders)."""
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:], cam.distance, cam.azimuth, cam.elevation = lookat, distance, azimuth, elevation
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    scn = mujoco.MjvScene(model, 100)
+    mujoco.mjv_updateScene(model, data, mujoco.MjvOption(), None, cam, int(mujoco.mjtCatBit.mjCAT_ALL), scn)
+    return (np.array(scn.camera[0].pos) + np.array(scn.camera[1].pos)) / 2
+
+
+def hidden(model: mujoco.MjModel, data: mujoco.MjData, eye: np.ndarray, point, exclude_body: int) -> bool:
+    """Is ``point`` (3,) hidden from ``eye`` (3,) behind a geom of the arm in ``data``'s pose (``mj_ray``; the
+    geoms of ``exclude_body``, drawn translucent, do not hide)?"""
+    vec = np.asarray(point, dtype=float) - eye
+    dist = float(np.linalg.norm(vec))
+    geomid = np.zeros(1, np.int32)
+    hit = mujoco.mj_ray(model, data, eye, vec / dist, None, 0, exclude_body, geomid)
+    return 0 <= hit < dist - 0.01
+
+
 def screenshot(display: str) -> np.ndarray:
     """The whole X screen, (H, W, 3) uint8."""
     from PIL import ImageGrab
