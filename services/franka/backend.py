@@ -124,7 +124,7 @@ class FrankaBackend:
                 self.counts["policy_lost"] += 1
         if not alive:  # at once, not at the next tick
             self.loop.inbox = Target(None, f"{HoldReason.POLICY_LOST.value}: policy liveliness token lost")
-            log.warning("policy liveliness token gone: holding until commands arrive again")
+            log.warning("policy liveliness token gone: holding until resume and a fresh command")
 
     def _recover(self, _request: dict[str, Any]) -> dict[str, Any]:
         if not self.loop.request_recovery():

@@ -7,7 +7,8 @@ and closes. What is *not* the backend's business is shared:
 
 - :mod:`services.plant.hold` -- the one safe-hold policy and its :class:`HoldReason` vocabulary
   (``not_resumed``, ``policy_lost``, ``command_timeout``, ...). A plant starts in hold and moves
-  only after an explicit resume followed by a fresh command.
+  only after an explicit resume followed by a fresh command; so does a plant whose policy's liveliness
+  token went away (``policy_lost`` latches: a router outage that ends does not restart motion).
 - :mod:`services.plant.shaping` -- what a *real* arm's controller may receive (the ROS 2 and Franka
   backends): position and orientation bounds of the attractor, every stiffness increase rate-limited
   (translational, rotational, null-space), the hold at the measured pose, and nothing without one.

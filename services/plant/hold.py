@@ -14,8 +14,11 @@ Rules, in order (the first that fires is the reason):
    (the plant could not send its own state), ``plant_fault`` (the backend failed), ``hold_only``:
    the arm holds until an explicit :meth:`HoldPolicy.resume` *and* then a command received after
    that resume (a *fresh* one). A command older than the resume never releases it.
-3. ``policy_lost``: the policy's liveliness token went away (transient: it clears with a fresh
-   command once the token is back).
+3. ``policy_lost``: the policy's liveliness token went away while commands were flowing. It
+   **latches**, as the start-up hold does: a token that comes back (a router outage that ends, a
+   restarted policy) never resumes motion by itself; the arm holds until :meth:`HoldPolicy.resume`
+   (``plant/ctl/resume``, which a policy server sends when it starts recording or executing) and then
+   a fresh command.
 4. ``no_command``: resumed (or never latched) but no command received yet.
 5. ``command_invalid``: the latest command failed validation.
 6. ``command_timeout``: the latest command is older than ``command_timeout_s`` (realtime clocks;
@@ -70,7 +73,7 @@ class HoldReason(str, enum.Enum):
 
 #: reasons that only :meth:`HoldPolicy.resume` followed by a fresh command can clear
 LATCHED = frozenset({HoldReason.NOT_RESUMED, HoldReason.SEND_FAILED, HoldReason.PLANT_FAULT,
-                     HoldReason.HOLD_ONLY})
+                     HoldReason.HOLD_ONLY, HoldReason.POLICY_LOST})
 HOLD_REASONS: tuple[str, ...] = tuple(r.value for r in HoldReason)
 
 
@@ -182,8 +185,8 @@ class HoldPolicy:
             return self._set(Verdict(HoldReason.STATE_STALE, stale))
         if self._latched is not None:
             return self._set(self._latched)
-        if not policy_alive and index > 0:
-            return self._set(Verdict(HoldReason.POLICY_LOST, "policy liveliness token lost"))
+        if not policy_alive and index > 0:  # latched: a returning token does not resume by itself
+            return self._set(self.latch(HoldReason.POLICY_LOST, "policy liveliness token lost; waiting for resume"))
         if index <= 0:
             return self._set(Verdict(HoldReason.NO_COMMAND, "no command yet"))
         if self._held is not None:

@@ -21,7 +21,7 @@ It runs as the Node ``plant``, so a policy sees a plant. Commands are decoded
 here rather than by ``Node.subscribe`` so that a malformed one (for example a
 non-finite value) forces a hold instead of silently leaving the previous
 command in force. When the policy's liveliness token goes away the bridge
-holds (``policy_lost``) until a fresh command arrives with the token back. The
+holds (``policy_lost``), latched: it forwards again only after a resume and a fresh command. The
 bridge starts in hold (``not_resumed``) and forwards nothing until a resume on
 ``plant/ctl/resume`` and then a fresh command, so a restarted bridge never moves
 the arm by itself.

@@ -72,11 +72,26 @@ def test_rules_fire_in_the_documented_order():
     # stale state beats a lost policy, a lost policy beats an invalid command, invalid beats old
     assert p.check(now=9.0, index=1, received_at=0.0, valid=False, policy_alive=False,
                    state_age=1.0).reason is HoldReason.STATE_STALE
+    assert p.check(now=9.0, index=0, policy_alive=False).reason is HoldReason.NO_COMMAND  # before any command
+    assert p.check(now=9.0, index=1, received_at=0.0, valid=False).reason is HoldReason.COMMAND_INVALID
     assert p.check(now=9.0, index=1, received_at=0.0, valid=False, policy_alive=False).reason \
         is HoldReason.POLICY_LOST
-    assert p.check(now=9.0, index=1, received_at=0.0, valid=False).reason is HoldReason.COMMAND_INVALID
-    # a lost policy before any command is simply "no command"
-    assert p.check(now=9.0, index=0, policy_alive=False).reason is HoldReason.NO_COMMAND
+
+
+def test_a_lost_policy_latches_until_resume_and_a_fresh_command():
+    """A router outage: the token goes, comes back with commands flowing, and the arm still holds.
+
+    Only a resume followed by a command received after it releases the hold, as at the start."""
+    p = resumed()
+    assert p.check(now=0.0, index=1, received_at=0.0).reason is None
+    assert p.check(now=0.01, index=2, received_at=0.01, policy_alive=False).reason is HoldReason.POLICY_LOST
+    assert p.latched
+    for i in range(3, 8):  # the token is back and fresh commands arrive: still latched
+        assert p.check(now=0.01 * i, index=i, received_at=0.01 * i).reason is HoldReason.POLICY_LOST
+    p.resume(7)
+    assert p.check(now=0.08, index=7, received_at=0.07).reason is HoldReason.POLICY_LOST  # not fresh
+    assert p.check(now=0.09, index=8, received_at=0.09).reason is None
+    assert not p.latched
 
 
 def test_an_imposed_hold_lasts_until_a_later_command():
