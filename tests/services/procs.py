@@ -37,15 +37,20 @@ class Mesh:
         return Node("tester", self.options(len(self.endpoints) - 1))
 
     def stop(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in self.procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
+        stop_all(self.procs)
+
+
+def stop_all(procs: list[subprocess.Popen], timeout: float = 10.0) -> None:
+    """SIGINT every process still running, in the order given, then wait ``timeout`` [s] for each; kill the rest."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5)
 
 
 class Inbox:

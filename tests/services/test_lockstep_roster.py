@@ -10,7 +10,6 @@ session without its demonstration this way, on a loaded machine).
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import threading
@@ -22,6 +21,7 @@ from services.launcher import free_ports
 from services.session import Node, SessionOptions, session_argv
 
 from ..polling import wait_for
+from .procs import stop_all
 
 
 def start(module: str, opts: SessionOptions, *args: str, log) -> subprocess.Popen:
@@ -69,15 +69,7 @@ def test_an_event_sent_at_time_zero_reaches_the_logger_that_joined_last(tmp_path
     finally:
         if node is not None:
             node.close()
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=10)
+        stop_all(procs[::-1], timeout=30)
     with open(tmp_path / "rec.mcap", "rb") as f:
         names = [json.loads(m.data)["name"] for _s, c, m in make_reader(f).iter_messages()
                  if c.topic.endswith("events/policy")]

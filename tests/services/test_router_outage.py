@@ -16,25 +16,13 @@ import numpy as np
 from services.launcher import free_ports
 from services.session import Node, SessionOptions, session_argv
 
-from .procs import Inbox, wait_alive
+from .procs import Inbox, stop_all, wait_alive
 
 
 def _start(module, *args, opts, log):
     argv = [sys.executable, "-m", module, *args, *session_argv(opts)]
     return subprocess.Popen(argv, stdout=open(log, "w"), stderr=subprocess.STDOUT,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-
-def _stop(procs):
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    for p in procs:
-        try:
-            p.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=5)
 
 
 def test_a_router_outage_leaves_the_plant_latched_until_resume(model_file, tmp_path):
@@ -73,4 +61,4 @@ def test_a_router_outage_leaves_the_plant_latched_until_resume(model_file, tmp_p
             assert reply.get("ok"), reply
             states.wait_for(lambda k, m: not m["safe_hold"], timeout=60, start=len(states.snapshot()))
     finally:
-        _stop(procs[::-1])
+        stop_all(procs[::-1], timeout=15)
