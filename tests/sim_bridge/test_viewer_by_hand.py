@@ -31,9 +31,13 @@ BUSY = f"import time\nt = time.monotonic()\nwhile time.monotonic() - t < {BUSY_S
 
 
 def bluish(img: np.ndarray) -> np.ndarray:
-    """Pixels of the trail's blue (0.1, 0.4, 1.0), lit or shaded: blue well above red and above green."""
+    """Pixels of the trail's blue (0.1, 0.4, 1.0), lit or shaded: blue well above red and above green.
+
+    Shaded to a quarter of its light, that blue is about (6, 26, 64): a rising end of the trail, lit from above,
+    was drawn that dark, so the blue channel's own floor is 60, not more. Nothing else in the scene has blue
+    over red by 60 (the floor is brown, the arm grey, the background black)."""
     r, g, b = (img[..., i].astype(int) for i in range(3))
-    return (b > 110) & (b > r + 60) & (b > g + 25)
+    return (b > 60) & (b > r + 50) & (b > g + 25)
 
 
 def window_camera(log_path, timeout: float = 120.0):
