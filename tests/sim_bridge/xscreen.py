@@ -73,10 +73,9 @@ def viewer_window(display: str, timeout: float = 120.0) -> tuple[str, int, int, 
     raise RuntimeError("the viewer window did not appear")
 
 
-def project(model: mujoco.MjModel, lookat, distance: float, azimuth: float, elevation: float,
-            width: int, height: int, points) -> np.ndarray:
-    """Pixels (N, 2) (column, row from the top left) of world points (N, 3) [m] in a window of ``width`` x
-    ``height`` looking through MuJoCo's free camera (lookat, distance, azimuth, elevation)."""
+def _scene(model: mujoco.MjModel, lookat, distance: float, azimuth: float, elevation: float) -> mujoco.MjvScene:
+    """A scene seen through MuJoCo's free camera (lookat, distance, azimuth, elevation); its ``camera`` holds
+    the two eyes (``mjvGLCamera``)."""
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
     cam.lookat[:], cam.distance, cam.azimuth, cam.elevation = lookat, distance, azimuth, elevation
@@ -84,6 +83,14 @@ def project(model: mujoco.MjModel, lookat, distance: float, azimuth: float, elev
     mujoco.mj_forward(model, data)
     scn = mujoco.MjvScene(model, 100)
     mujoco.mjv_updateScene(model, data, mujoco.MjvOption(), None, cam, int(mujoco.mjtCatBit.mjCAT_ALL), scn)
+    return scn
+
+
+def project(model: mujoco.MjModel, lookat, distance: float, azimuth: float, elevation: float,
+            width: int, height: int, points) -> np.ndarray:
+    """Pixels (N, 2) (column, row from the top left) of world points (N, 3) [m] in a window of ``width`` x
+    ``height`` looking through MuJoCo's free camera (lookat, distance, azimuth, elevation)."""
+    scn = _scene(model, lookat, distance, azimuth, elevation)
     c0, c1 = scn.camera[0], scn.camera[1]  # the two eyes; a mono view is their average (mjv_averageCamera)
     pos = (np.array(c0.pos) + np.array(c1.pos)) / 2
     fwd, up = np.array(c0.forward), np.array(c0.up)
@@ -101,13 +108,7 @@ def project(model: mujoco.MjModel, lookat, distance: float, azimuth: float, elev
 
 def camera_position(model: mujoco.MjModel, lookat, distance: float, azimuth: float, elevation: float) -> np.ndarray:
     """Where MuJoCo's free camera is (3,) [m] (the mean of its two eyes, as a mono view renders)."""
-    cam = mujoco.MjvCamera()
-    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    cam.lookat[:], cam.distance, cam.azimuth, cam.elevation = lookat, distance, azimuth, elevation
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    scn = mujoco.MjvScene(model, 100)
-    mujoco.mjv_updateScene(model, data, mujoco.MjvOption(), None, cam, int(mujoco.mjtCatBit.mjCAT_ALL), scn)
+    scn = _scene(model, lookat, distance, azimuth, elevation)
     return (np.array(scn.camera[0].pos) + np.array(scn.camera[1].pos)) / 2
 
 
