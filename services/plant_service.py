@@ -47,9 +47,9 @@ from .config_files import load_json_config
 from .datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir, replacing
 from .keys import LOCKSTEP_ROLES
 from .plant import registry
-from .plant.envelope import Envelope, envelope_for
+from .plant.envelope import ENVELOPES, Envelope, envelope_for
 from .plant.hold import HoldConfig, HoldPolicy, HoldReason, Verdict
-from .plant.simulated import SimRules
+from .plant.simulated import SimRules, scene_envelope
 from .plant.protocol import Plant
 from .roster import Roster
 from .runtime import Pacer, Plan, paced, run_service
@@ -82,8 +82,11 @@ class PlantConfig:
     max_time_s: stop after this much robot time (0 = run until stopped).
     data_dir: the only folder ``render`` requests may write pictures in (:mod:`services.datadir`).
     envelope: the real arms' envelope and equilibrium rules on this arm (:mod:`services.plant.simulated`) with this
-      envelope; None: the simulator's own rules only (the default until the experiments are re-baselined with
-      them: the Panda's workspace floor, 5 cm over the mounting plane, is above the tables of the task scenes).
+      envelope (default: the Panda's, :data:`services.plant.envelope.ENVELOPES`); None: the simulator's own
+      rules only (``--envelope off``, to compare with the numbers before the rules were on by default).
+    scene_floor: the envelope's workspace floor is the scene's (``Scene.workspace_floor``: where its tool
+      touches its table, less 1 cm) when the scene declares one (:func:`services.plant.simulated.scene_envelope`);
+      False: the envelope's own (an ``--envelope`` file that sets ``workspace_lower``).
     """
 
     scene: str = "unplug"
@@ -98,7 +101,8 @@ class PlantConfig:
     lockstep_timeout_s: float = 60.0
     max_time_s: float = 0.0
     data_dir: str = DEFAULT_DATA_DIR
-    envelope: Envelope | None = None
+    envelope: Envelope | None = ENVELOPES["panda"]
+    scene_floor: bool = True
 
     def __post_init__(self) -> None:
         if self.clock not in ("realtime", "lockstep"):
@@ -156,7 +160,10 @@ class PlantService:
         self.safe_hold = True
         self.hold_reason = self.hold_policy.current.text
         # the real arms' envelope and equilibrium rules, on this arm too (services.plant.simulated)
-        self.rules = SimRules(cfg.envelope) if cfg.envelope is not None else None
+        self.envelope = cfg.envelope  # with the scene's workspace floor (services.plant.simulated.scene_envelope)
+        if self.envelope is not None and cfg.scene_floor:
+            self.envelope = scene_envelope(self.envelope, getattr(plant, "workspace_floor", None))
+        self.rules = SimRules(self.envelope) if self.envelope is not None else None
         self._reading: dict | None = None  # the state published last (the arm as the next command finds it)
         self._held_cmd: dict | None = None  # the command in force (re-shaped each tick while its ramp runs)
         self.counters = {"commands": 0, "commands_refused": 0, "safe_holds": 0, "ticks": 0, "send_errors": 0,
@@ -359,7 +366,7 @@ class PlantService:
             return None
 
     def _restart_rules(self) -> None:
-        self.rules = SimRules(self.cfg.envelope) if self.cfg.envelope is not None else None
+        self.rules = SimRules(self.envelope) if self.envelope is not None else None
         self._reading = self._held_cmd = None
 
     def _enter_hold(self, verdict: Verdict) -> None:
@@ -610,10 +617,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="stop after this much robot time [s] (default: 0, never)")
     g.add_argument("--data-dir", default=DEFAULT_DATA_DIR, metavar="DIR",
                    help="the only folder remote render requests may write in (default: %(default)s)")
-    g.add_argument("--envelope", default=None, metavar="SPEC",
-                   help="run the real arms' envelope and equilibrium rules on the simulated arm: 'panda' (the Panda's "
-                        "envelope) or a JSON file of overrides of it (services/plant/envelope.py fields); default: "
-                        "off, the simulator's own rules only (see README 'Safety')")
+    g.add_argument("--envelope", default="panda", metavar="SPEC",
+                   help="the real arms' envelope and equilibrium rules on the simulated arm: 'panda' (the Panda's "
+                        "envelope, its workspace floor the scene's), a JSON file of overrides of it "
+                        "(services/plant/envelope.py fields), or 'off' (the simulator's own rules only, to compare "
+                        "with the numbers before they were on by default); default: %(default)s (see README 'Safety')")
     g.add_argument("--viewer", action="store_true",
                    help="open MuJoCo's viewer on the plant (needs a display; see services/plant_viewer.py)")
     g.add_argument("--viewer-demos", default=None, metavar="FILE",
@@ -630,12 +638,17 @@ VIEWER_LOCKSTEP = ("--viewer with --clock lockstep: every step waits for the win
 def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
     from sim_bridge import SimConfig, SimPlant  # imported here so that --help stays fast
 
+    envelope, scene_floor = None, True
+    if args.envelope == "panda":
+        envelope = envelope_for("panda")
+    elif args.envelope != "off":  # a file of overrides; its own workspace_lower wins over the scene's floor
+        overrides = load_json_config(args.envelope)
+        envelope, scene_floor = envelope_for("panda").replace(overrides), "workspace_lower" not in overrides
     cfg = PlantConfig(scene=args.scene, clock=args.clock, rate_hz=args.rate, cmd_timeout_s=args.cmd_timeout,
                       lockstep_timeout_s=args.lockstep_timeout,
                       participants=tuple(p for p in args.participants.split(",") if p), seed=args.seed,
                       max_time_s=args.max_time, data_dir=args.data_dir,
-                      envelope=None if not args.envelope else envelope_for("panda") if args.envelope == "panda"
-                      else envelope_for("panda").replace(load_json_config(args.envelope)))
+                      envelope=envelope, scene_floor=scene_floor)
     scfg = SimConfig.from_dict(load_json_config(args.sim_config)) if args.sim_config else SimConfig()
     plant = SimPlant(scene=args.scene, config=scfg, seed=args.seed,
                      disturbance=(cfg.disturbance_mean, cfg.disturbance_std, cfg.disturbance_period_s))

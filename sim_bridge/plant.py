@@ -54,6 +54,8 @@ class SimPlant:
         self.force = RandomForce(*disturbance, seed=seed)
         self.t_offset = 0.0
         self.info = self.sim.scene_info()
+        #: the lowest TCP height the scene's task needs [m] (``Scene.workspace_floor``); None: the scene has none
+        self.workspace_floor = self.sim.workspace_floor()
         self.hold()
 
     # -- time ---------------------------------------------------------------------------------------

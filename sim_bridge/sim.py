@@ -454,6 +454,10 @@ class PandaSim:
             return np.zeros(3)
         return np.linalg.solve(jac @ jac.T, jac @ tau)[:3]
 
+    def workspace_floor(self) -> float | None:
+        """The lowest TCP height [m] the scene's task needs (:meth:`sim_bridge.scenes.base.Scene.workspace_floor`)."""
+        return self._scene.workspace_floor()
+
     def scene_info(self) -> dict[str, Any]:
         """JSON-able description of the scene as a person sees it (goal, start pose, axes, ...)."""
         info = self._scene.info()

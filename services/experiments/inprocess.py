@@ -10,14 +10,15 @@ real processes.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
 from ilosa import PolicyConfig
 
 from .unplug.session_metrics import SessionMetrics
-from ..plant.simulated import SimRules
+from ..plant.envelope import ENVELOPES
+from ..plant.simulated import SimRules, scene_envelope
 from ..teaching import TeachingSession
 
 
@@ -52,18 +53,25 @@ class SessionResult:
 def run_session(scene: str, teacher_factory, policy_config: PolicyConfig = PolicyConfig(), sim_config=None,
                 seed: int = 0, rate_hz: float = 100.0, max_time_s: float = 300.0, record_trace: bool = True,
                 disturbance: tuple[float, float, float] = (10.0, 5.0, 0.2), policy=None,
-                envelope=None) -> SessionResult:
+                envelope=ENVELOPES["panda"], scene_floor: bool = True) -> SessionResult:
     """Run ``teacher_factory(scene_info)`` teaching in ``scene`` until it finishes or ``max_time_s``.
 
     policy: an already learned :class:`ilosa.Policy` to start from (mode ``trained``), e.g. a loaded model.
-    envelope: an :class:`services.plant.envelope.Envelope` to run the real arms' rules with, as the plant
-    service's ``--envelope`` does (:class:`services.plant.simulated.SimRules`); None (the default): none.
+    envelope: the :class:`services.plant.envelope.Envelope` to run the real arms' rules with, as the plant
+    service's ``--envelope`` does (:class:`services.plant.simulated.SimRules`; default the Panda's, its floor the
+    scene's unless ``scene_floor`` is False), or a mapping of overrides of the Panda's (an experiment's
+    ``ExperimentSpec.envelope``, as the runner's ``--envelope`` file); None: none (``--envelope off``).
     The plant is the plant service's own :class:`sim_bridge.SimPlant`: hand actions, the hand, then
     the policy's command, then one period ``1 / rate_hz`` of physics, as in the lockstep plant.
     """
     from sim_bridge import SimConfig, SimPlant
 
     plant = SimPlant(scene, config=sim_config or SimConfig(), seed=seed, disturbance=disturbance)
+    if isinstance(envelope, Mapping):  # overrides, as the plant service's --envelope FILE
+        scene_floor = scene_floor and "workspace_lower" not in envelope
+        envelope = ENVELOPES["panda"].replace(envelope)
+    if envelope is not None and scene_floor:  # as the plant service: the scene's workspace floor
+        envelope = scene_envelope(envelope, plant.workspace_floor)
     # the plant service's --envelope: the real arms' rules on this arm (services.plant.simulated); None: off
     rules = SimRules(envelope) if envelope is not None else None
     period = 1.0 / rate_hz

@@ -60,7 +60,10 @@ class ExperimentSpec:
     ``SimConfig`` (the runner adds ``"seed"`` to teacher_config); runs: default number of runs (seeds
     base..base+runs-1); max_time_s: robot-time horizon of a run (0: until the teacher is done);
     phases, disturbed: a run that teaches first and then executes the saved model once per later phase
-    name with the ``disturbed`` :class:`PhaseSpec` (phase "with_prior" switches the prior on).
+    name with the ``disturbed`` :class:`PhaseSpec` (phase "with_prior" switches the prior on);
+    envelope: overrides of the plant's motion envelope (``services/plant/envelope.py`` fields, the plant's
+    ``--envelope`` file; empty: the Panda's defaults with the scene's floor), for an experiment whose variant a
+    default would stop (its report says which and why).
     """
 
     name: str
@@ -74,6 +77,7 @@ class ExperimentSpec:
     max_time_s: float = 0.0
     phases: tuple[str, ...] = ()
     disturbed: PhaseSpec | None = None
+    envelope: Mapping = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("name", "description", "scene", "task"):

@@ -97,13 +97,16 @@ def _wait_teacher(launcher: Launcher, stall_s: float) -> int | None:
 
 def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: dict | None = None,
               policy_config: dict | None = None, sim_config: dict | None = None, load: Path | None = None,
-              rate: float = 100.0, timeout: float = 600.0, max_time_s: float = 0.0) -> PhaseResult:
+              rate: float = 100.0, timeout: float = 600.0, max_time_s: float = 0.0,
+              envelope: Mapping | None = None) -> PhaseResult:
     """One session as four processes; returns its metrics and recording."""
     folder.mkdir(parents=True, exist_ok=True)
     teacher_config = {**(teacher_config or {}), "seed": seed}
     plant_args = ["--sim-config", _write(folder / "sim.json", sim_config or {})]
     if max_time_s:
         plant_args += ["--max-time", str(max_time_s)]  # the horizon: the plant stops, the session ends
+    if envelope:  # the experiment's overrides of the plant's envelope (ExperimentSpec.envelope)
+        plant_args += ["--envelope", _write(folder / "envelope.json", dict(envelope))]
     policy_args = ["--policy-config", _write(folder / "policy.json", policy_config or {})]
     if load is not None:
         policy_args += ["--load", str(load)]
@@ -150,7 +153,7 @@ def run_single(exp: "Experiment", seed: int, folder: Path, rate: float) -> tuple
     spec = exp.spec
     ph = run_phase(folder, scene=spec.scene, task=spec.task, seed=seed, teacher_config=spec.teacher_config,
                    policy_config=spec.policy_config, sim_config=spec.sim_config, rate=rate,
-                   max_time_s=spec.max_time_s)
+                   max_time_s=spec.max_time_s, envelope=spec.envelope)
     metrics = {"seed": seed, **session_part(ph), **exp.analyse(ph.recording, ph.rounds), "wall_s": round(ph.wall_s, 2)}
     if (folder / "model.npz").exists():
         metrics["model"] = str(folder / "model.npz")

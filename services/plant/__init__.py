@@ -12,7 +12,7 @@ and closes. What is *not* the backend's business is shared:
 - :mod:`services.plant.shaping` -- what a *real* arm's controller may receive (the ROS 2 and Franka
   backends): position and orientation bounds of the attractor, every stiffness increase rate-limited
   (translational, rotational, null-space), the hold at the measured pose, and nothing without one.
-  The simulator does not shape (with ``--envelope`` it runs the envelope and equilibrium rules below, :mod:`.simulated`).
+  The simulator does not shape; it runs the envelope and equilibrium rules below by default (:mod:`.simulated`, ``--envelope``).
 - :mod:`services.plant.equilibrium` -- the one hold rule of a real arm: a hold's equilibrium is the
   pose measured when it began, latched until it ends; out of a hold the equilibrium ramps at v_max.
 - :mod:`services.plant.envelope` -- the motion envelope per robot (Panda, FR3): equilibrium speed,

@@ -14,9 +14,12 @@ simulated arm obeys the very rules a real one does, from the same objects:
   every hold (a safe hold, or the policy's own ``hold`` mode) is at the pose measured when it began, and the
   ramp out of it starts there; in ``kinesthetic`` mode the equilibrium is the measured pose.
 
-Off by default (the plant service's ``--envelope``, the harness's ``envelope=``): the Panda's workspace floor,
-5 cm over the mounting plane, is above the tables the task scenes put their objects on, and the ramp changes
-the lockstep experiments; they need a per-scene floor and a new baseline before the rules can be on for them.
+On by default (the plant service's ``--envelope``, default ``panda``; the harness's ``envelope=``), with the
+workspace floor of the scene (:func:`scene_envelope`): the Panda's own floor, 5 cm over the mounting plane, is
+the project's stand-in for a table it does not know, and it is above the tables the task scenes put their
+objects on; a scene knows its table and its tool (``sim_bridge.scenes.base.Scene.workspace_floor``: where the
+tool touches the table, less 1 cm), and its floor replaces the robot's. The rest of the box (the reach, x, y and
+the top) stays the robot's. ``--envelope off`` (``envelope=None``) runs the simulator's own rules only.
 
 What the simulator receives is the shaped command (:meth:`SimRules.shape`); a hold is
 :meth:`SimRules.hold_pose` (``SimPlant.hold(pos, quat)``). The counters (:attr:`SimRules.counts`) say how often
@@ -36,6 +39,18 @@ import numpy as np
 from .envelope import Envelope, envelope_for, guard
 from .equilibrium import Equilibrium, Pose
 from .hold import FORWARD, HoldPolicy, Verdict
+
+
+def scene_envelope(envelope: Envelope, floor: float | None) -> Envelope:
+    """``envelope`` with the workspace floor ``floor`` [m] (a scene's ``workspace_floor``; None: unchanged).
+
+    Only the floor changes: the box's sides and top are the robot's reach (its datasheet). The floor is never
+    below the mounting plane (z = 0), which the arm stands on; ConfigError if it is not below the box's top."""
+    if floor is None:
+        return envelope
+    lower = list(envelope.workspace_lower)
+    lower[2] = max(0.0, float(floor))
+    return envelope.replace({"workspace_lower": tuple(lower)})
 
 
 class _NoPolicy:

@@ -27,6 +27,10 @@ DOWN_QUAT = np.array([0.0, 1.0, 0.0, 0.0])
 WORLD = {"contype": 1, "conaffinity": 3}
 FIXTURE = {"contype": 0, "conaffinity": 2}
 TOOL = {"contype": 2, "conaffinity": 1}
+#: how far below the height at which a scene's tool touches the table its workspace floor lies [m]: room for a tool
+#: pressed onto the table (contact penetration, a few mm at the task forces) and for an attractor set a little
+#: below a surface to press on it, as a teacher does; the project's value (see Scene.workspace_floor)
+CONTACT_ALLOWANCE = 0.01
 
 
 def add_geom(body: mujoco.MjsBody, name: str, gtype: str, size, pos=(0, 0, 0), quat=(1, 0, 0, 0),
@@ -54,6 +58,11 @@ class Scene:
     #: start TCP position [m] (before jitter) and orientation wxyz
     start_pos = np.array([0.45, 0.0, 0.30])
     start_quat = DOWN_QUAT
+    #: height of the table the scene's objects stand on, over the arm's mounting plane [m]
+    table_height = 0.0
+    #: how far the scene's tool (its colliding geoms) reaches below the TCP with the tool pointing down [m];
+    #: None: no tool of this scene touches the table (the free scene: the hand is visual only)
+    tool_reach: float | None = None
 
     def __init__(self, config: SimConfig) -> None:
         self.config = config
@@ -65,6 +74,17 @@ class Scene:
 
     def bind(self, model: mujoco.MjModel) -> None:
         """Look up ids once after compilation."""
+
+    def workspace_floor(self) -> float | None:
+        """The lowest TCP height [m] over the mounting plane that this scene's task needs: the height at which
+        its tool touches the table, ``table_height + tool_reach``, less :data:`CONTACT_ALLOWANCE`; None when
+        the scene has no tool that touches the table (then the robot's own floor applies, 5 cm,
+        :mod:`services.plant.envelope`). The plant service's envelope uses it as its workspace floor
+        (:func:`services.plant.simulated.scene_envelope`): a TCP under it holds ``workspace`` and an attractor
+        under it is lifted onto it, so the arm never drives its tool into the table."""
+        if self.tool_reach is None:
+            return None
+        return self.table_height + self.tool_reach - CONTACT_ALLOWANCE
 
     # --- reset ----------------------------------------------------------------------
     def draw_offset(self, rng: np.random.Generator) -> None:
@@ -94,7 +114,7 @@ class Scene:
         """JSON-able description of what a person can see of the scene."""
         pos, quat = self.start_pose()
         return {"scene": self.name, "start_tcp_pos": pos.tolist(), "start_tcp_quat": quat.tolist(),
-                "goal": None, "table_height": 0.0}
+                "goal": None, "table_height": self.table_height}
 
 
 def tolist(v) -> list[float]:

@@ -41,6 +41,8 @@ class BoxScene(Scene):
     name = "box"
     start_quat = DOWN_QUAT
     actions = {"remove_box": ("remove", "box_removed")}
+    #: the paddle's lowest pads: their centres 22 mm below the TCP, radius 4 mm (PAD_Z, PAD_RADIUS)
+    tool_reach = -min(PAD_Z) + PAD_RADIUS
 
     def __init__(self, config) -> None:
         super().__init__(config)

@@ -43,6 +43,8 @@ class InsertScene(Scene):
 
     name = "insert"
     start_quat = DOWN_QUAT
+    #: the peg's tip, PEG_REACH below the TCP: on the hole's floor (the table) at the goal
+    tool_reach = PEG_REACH
 
     @property
     def hole_half(self) -> float:

@@ -31,6 +31,8 @@ class UnplugScene(Scene):
 
     name = "unplug"
     start_quat = DOWN_QUAT
+    #: the plug body's face, PLUG_HALF_LENGTH below the TCP (the pins collide with nothing)
+    tool_reach = PLUG_HALF_LENGTH
 
     def __init__(self, config) -> None:
         super().__init__(config)

@@ -35,6 +35,8 @@ class WhiteboardScene(Scene):
     """Wiping; task state reports the averaged normal force and the wiped cells."""
 
     name = "whiteboard"
+    #: the wiper, a sphere of TIP_RADIUS on the hand's x axis at the TCP's height (the eraser arm collides with nothing)
+    tool_reach = TIP_RADIUS
 
     def __init__(self, config) -> None:
         super().__init__(config)

@@ -199,7 +199,8 @@ def _session(name: str, seed: int = SEED):
     overrides = {**spec.teacher_config, "seed": seed}
     cfg = PolicyConfig.from_dict({**spec.policy_config, "n_restarts": 5})
     res = run_session(spec.scene, lambda info: make_teacher(spec.task, info, overrides), policy_config=cfg,
-                      sim_config=SimConfig.from_dict(dict(spec.sim_config)), seed=seed, max_time_s=spec.max_time_s)
+                      sim_config=SimConfig.from_dict(dict(spec.sim_config)), seed=seed, max_time_s=spec.max_time_s,
+                      envelope=spec.envelope)  # the plant's envelope with the experiment's overrides, as the runner
     rec = from_trace(res.trace)
     return res, rec, {**exp.analyse(rec, res.teacher.rounds), "seed": seed}
 

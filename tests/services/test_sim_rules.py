@@ -160,3 +160,45 @@ def test_the_simulated_arm_holds_its_pose_and_keeps_in_its_envelope(tmp_path):
         if d is not None:
             d.close()
         mesh.stop()
+
+
+def test_each_scene_declares_the_floor_where_its_tool_touches_its_table():
+    """``Scene.tool_reach`` against the compiled model: the lowest point of the tool's colliding geoms at the
+    start pose (MuJoCo's geom boxes, ``geom_aabb`` turned by ``geom_xmat``) lies ``tool_reach`` below the TCP,
+    so the workspace floor (``table_height + tool_reach - CONTACT_ALLOWANCE``) is 1 cm under the TCP height at
+    which the tool meets the table; a scene without a colliding tool keeps the robot's own 5 cm floor."""
+    import mujoco
+
+    from services.plant.simulated import scene_envelope
+    from sim_bridge import PandaSim
+    from sim_bridge.scenes import SCENES
+    from sim_bridge.scenes.base import CONTACT_ALLOWANCE
+
+    floors = {}
+    for name in SCENES:
+        sim = PandaSim(scene=name)
+        m, d = sim.model, sim.data
+        mujoco.mj_forward(m, d)
+        tool = m.body("tool").id
+        lows = []
+        for g in range(m.ngeom):
+            if m.geom_bodyid[g] != tool or not (m.geom_contype[g] or m.geom_conaffinity[g]):
+                continue
+            rot = d.geom_xmat[g].reshape(3, 3)
+            centre, half = m.geom_aabb[g][:3], m.geom_aabb[g][3:]
+            lows.append(float((d.geom_xpos[g] + rot @ centre)[2] - np.abs(rot[2]) @ half))
+        tcp_z = float(sim.state().tcp_pos[2])
+        scene = sim._scene
+        floor = sim.workspace_floor()
+        env = scene_envelope(PANDA, floor)
+        floors[name] = floor
+        if scene.tool_reach is None:
+            assert not lows and floor is None and env.workspace_lower == PANDA.workspace_lower, name
+            continue
+        assert abs((tcp_z - min(lows)) - scene.tool_reach) < 1e-6, (name, tcp_z - min(lows), scene.tool_reach)
+        assert floor == scene.table_height + scene.tool_reach - CONTACT_ALLOWANCE
+        assert env.workspace_lower[2] == floor and env.workspace_lower[:2] == PANDA.workspace_lower[:2]
+        assert env.workspace_upper == PANDA.workspace_upper  # the reach stays the robot's
+        start = np.asarray(scene.start_pose()[0])
+        assert np.all(env.clip(start) == start), (name, start, env.workspace_lower)  # the task starts inside
+    print("workspace floors [m]:", floors)

@@ -33,6 +33,12 @@ class BoxExperiment(Experiment):
 register_teacher("box", BoxTeacher)
 register(ExperimentSpec(name="box", description="Table III: push a heavy box to a goal; remove it mid-push",
                         policy_config={}, **TEACH), BoxExperiment)
+# The ablation starts every execution with its attractor up to 0.133 m ahead of the paddle at K_mean (80 N at
+# once): a step the equilibrium ramp forbids (services/plant/envelope.py, 0.25 m/s). Under that ramp its
+# executions overshoot the goal 5-8 mm and the person brakes in every round, so it never has a clean round
+# (seeds 0-2, in process). It is an unsafe variant kept to be measured: its ramp is the TCP speed limit,
+# 0.5 m/s, which the speed_limit hold still guards (services/experiments/README.md, "Guards in simulation").
 register(ExperimentSpec(name="box-ablation", description="the box session with feedback moving the attractor "
-                        "only (K = K_mean)", policy_config={"feedback_mode": "attractor_only"}, **TEACH),
+                        "only (K = K_mean)", policy_config={"feedback_mode": "attractor_only"},
+                        envelope={"max_equilibrium_speed": 0.5}, **TEACH),
          BoxExperiment)
