@@ -345,3 +345,39 @@ def test_a_down_person_whose_presses_failed_lines_the_peg_up_first():
         kinds[name] = teacher.round_kinds
     assert kinds["pressed and got in"]["down"] > 0
     assert kinds["pressed and failed"]["down"] == 0 and kinds["pressed and failed"]["align"] > 0
+
+
+@pytest.mark.parametrize("habit", HABITS)
+def test_a_peg_landed_beside_the_hole_is_lifted_and_moved_over_whatever_the_habit(habit):
+    """Seeds 8313, 9702: after presses on the rim the policy pressed early, and the peg came down 3 cm short on
+    the socket's top; presses there only held it by friction. A person lifts it a little and moves it over."""
+    teacher, t = trained(seed=1, habit=habit)
+    beside = np.array([0.47, 0.15, 0.07])  # tip on the socket's top, 30 mm short in x: outside the 16.5 mm mouth
+    pushes = []
+    for _ in range(500):
+        t += 0.01
+        a = teacher.step(obs(t, beside))
+        if np.any(a.feedback):
+            pushes.append(np.asarray(a.feedback))
+    assert pushes and set(teacher.round_kinds) == {"lift"}
+    pushes = np.asarray(pushes)
+    assert np.all(pushes[:, 2] > 0)  # up, never pressed down
+    # toward the hole, not away (the sideways part is capped at the person's nudge, often under the dead band)
+    assert np.all(pushes[:, 0] >= 0)
+
+
+def test_a_press_that_did_not_take_the_peg_deeper_is_not_repeated():
+    """Seeds 8313, 9702: three presses a round on a peg stuck on the rim stiffened the whole descent (ℓ = 0.1 m), and
+    later landings came down 3 cm short. A person presses again only while a press is seen to help."""
+    seed = next(s for s in range(30) if persona(InsertTeacherConfig(seed=s)).habit == "down")
+    rim = np.array([0.485, 0.15, 0.07])  # tip 15 mm short of the hole's centre: on the rim, inside the mouth
+    kinds = {}
+    for name, gain in (("no progress", 0.0), ("each press 2 mm deeper", 0.002)):
+        teacher, t = trained(seed=seed)
+        for _ in range(800):
+            t += 0.01
+            depth = gain * teacher.round_kinds["down"]
+            teacher.step(obs(t, rim - [0, 0, depth], depth=depth))
+        kinds[name] = teacher.round_kinds
+    assert kinds["no progress"]["down"] == 1 and kinds["no progress"]["align"] > 0
+    assert kinds["each press 2 mm deeper"]["down"] == InsertTeacherConfig().stubborn

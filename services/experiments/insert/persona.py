@@ -38,12 +38,16 @@ class InsertTeacherConfig:
       [m]; habit: "down" pushes mostly down and only a little sideways, "align" lines up first and
       then pushes down, "mixed" does both in one push once the peg is within ``mixed_within`` [m] of the
       hole ("random": the habits in turn by seed, so any three consecutive participants have all three).
-      A "down" person presses a stuck peg ``stubborn`` times in a round before lining it up.
+      A "down" person presses a stuck peg at most ``stubborn`` times in a round before lining it up, and
+      presses again only if the last press took it ``press_progress`` deeper [m]; a press that did not help
+      is not repeated.
     seat_margin, presses_home: a careful person labels the goal with the peg pressed home, seen within
       ``seat_margin`` of the hole's floor [m], and presses a peg that is in but stops short down first
       (at most ``stubborn`` times); the others press the goal button as soon as the peg is in (past the
       success depth). ``presses_home`` is the share of careful people among the participants.
     hover: height of the peg tip above the mouth where the demonstrating hand lines it up [m].
+    lift: a peg seen resting beside the hole (its tip outside the mouth) is lifted by this much while it is
+      moved over the hole, whatever the person's habit [m].
     approach: height of the peg tip above the mouth where the carry ends, over the hole [m].
     insert_speed: hand speed pushing the peg down in the demonstration [m/s].
     lateral_tolerance: a peg whose tip is seen within this of the hole's centre counts as lined up [m].
@@ -78,6 +82,7 @@ class InsertTeacherConfig:
     lead_in_trust: tuple = (0.2, 0.7)
     habit: str = "random"
     hover: float = 0.01
+    lift: float = 0.01
     approach: float = 0.03
     insert_speed: float = 0.03
     lateral_tolerance: float = 0.0004
@@ -93,6 +98,7 @@ class InsertTeacherConfig:
     memory_s: float = 0.2
     counter_beyond: float = 0.002
     stubborn: int = 3
+    press_progress: float = 0.001
     seat_margin: float = 0.0015
     presses_home: float = 0.5
     mixed_within: float = 0.004
@@ -111,8 +117,8 @@ class InsertTeacherConfig:
             object.__setattr__(self, name, (lo, hi))
         if not 0 < self.deflection[1] <= 1:
             raise ConfigError(f"InsertTeacherConfig.deflection={self.deflection} must lie in (0, 1]")
-        require_positive(self, ("feedback_hz", "device_scale", "hover", "insert_speed", "lateral_tolerance", "stuck_speed",
-                     "settle_s", "round_timeout_s", "hand_stiffness", "approach"))
+        require_positive(self, ("feedback_hz", "device_scale", "hover", "lift", "insert_speed", "lateral_tolerance",
+                                "stuck_speed", "settle_s", "round_timeout_s", "hand_stiffness", "approach"))
         if self.demo_speed[0] <= 0 or self.patience_s[0] <= 0 or self.gain[0] <= 0:
             raise ConfigError("InsertTeacherConfig: demo_speed, patience_s and gain must be > 0")
         if not 0 <= self.dead_band < 1:

@@ -41,7 +41,7 @@ class InsertRound(RoundRecord):
     inserted: the peg seen past the success depth (also ``success``); depth_seen, max_depth: its depth at
     the end and the deepest this round [m]; feedback_messages, feedback_time_s: the round's device messages
     and the time spent pushing [s]; pushes: how many pushes of each kind (down, align, mixed, press,
-    counter); goal_marked: the goal label was given (in this round or before).
+    counter, lift); goal_marked: the goal label was given (in this round or before).
     """
 
     inserted: bool
@@ -73,6 +73,9 @@ class InsertTeacher(Teacher):
             self.chamfer = float(scene.get("chamfer", 0.0))
             self.hole_depth = float(scene.get("hole_depth", self.success_depth))
             self.clearance = float(scene.get("clearance", 0.0))
+            hole_half = float(scene.get("hole_width", 0.0)) / 2
+            # half the mouth's width at the top: a peg tip beyond it (per axis) is not over the opening at all
+            self.mouth_half = float(scene.get("mouth_width", 2 * (hole_half + self.chamfer))) / 2
         except (KeyError, ValueError, TypeError) as exc:
             raise ConfigError(f"the insert teacher needs the scene's goal and socket_pos: {exc}") from None
         super().__init__(config)
@@ -85,6 +88,7 @@ class InsertTeacher(Teacher):
         self.demo_retries = 0
         self.max_depth = 0.0
         self._down_pushes = 0
+        self._press_depth = -np.inf  # the depth seen when this round's last press on a stuck peg began
         self._home_presses = 0
         # what was seen, kept a little beyond the reaction delay (memory_s) to judge a drift
         self.view = DelayedView(self.person.reaction_s, config.memory_s)
@@ -237,6 +241,7 @@ class InsertTeacher(Teacher):
         self.round_kinds = collections.Counter()
         self.max_depth = 0.0
         self._down_pushes = 0
+        self._press_depth = -np.inf
         self._home_presses = 0
         self._goto("round_reset", t)
         return TeacherAction(hand=HandCommand(action="reset"), note=Note.ROUND_STARTED, note_detail={"round": self.round})
@@ -321,14 +326,25 @@ class InsertTeacher(Teacher):
         """Plan a burst from what was seen: line the peg up over the hole and/or push it down."""
         p, c = self.person, self.cfg
         lateral = np.r_[self.mouth[:2] - tip[:2], 0.0]
-        misaligned = float(np.max(np.abs(lateral))) > self._window()
+        off = float(np.max(np.abs(lateral)))
+        misaligned = off > self._window()
         down = np.array([0.0, 0.0, min(0.0, self.goal[2] - x[2]) - c.push_depth])
-        if misaligned:
+        if off > self.mouth_half:
+            # the peg came down beside the hole (on the socket's top or the table), not over the opening:
+            # pressing cannot put it in, and the robot's own press holds it there by friction. Whatever their
+            # habit, a person lifts it a little and moves it over the hole, as they did in the demonstration
+            # (seeds 8313, 9702: after presses on the rim the policy pressed early and landed 3 cm short)
+            kind, total = "lift", lateral + np.array([0.0, 0.0, c.lift])
+        elif misaligned:
             if p.habit == "align":  # line up first; the robot's own push down holds the peg on the rim
                 kind, total = "align", lateral
-            elif p.habit == "down" and self._down_pushes < c.stubborn and not self._presses_failed:
-                # pressing a stuck peg first
+            elif (p.habit == "down" and self._down_pushes < c.stubborn and not self._presses_failed
+                  and depth > self._press_depth + c.press_progress):
+                # pressing a stuck peg first, again only while a press is seen to take it deeper: a press
+                # that did not help is not repeated (seeds 8313, 9702: three presses on the rim stiffened
+                # the whole descent, ℓ = 0.1 m, and later landings came down 3 cm short)
                 self._down_pushes += 1
+                self._press_depth = depth
                 kind, total = "down", 0.5 * lateral + down
             elif p.habit == "mixed" and float(np.linalg.norm(lateral)) < c.mixed_within:
                 kind, total = "mixed", lateral + 0.3 * down
