@@ -249,7 +249,7 @@ def lockstep_session(mode: str, robot_s: float, out: Path) -> dict:
     """One lockstep teaching session (logger, plant, policy, scripted unplug teacher, as the experiments run
     them) for ``robot_s`` of robot time with the policy's ``--lockstep-answer mode``, watched from the
     launcher's session: per state ``k``, when it came, and when the last answer the plant waits for came."""
-    from .demo import demo_specs
+    from .launcher import session_specs as demo_specs
     from .launcher import Launcher
 
     specs = demo_specs(out, 0, "lockstep", 100.0, plant_args=["--max-time", str(robot_s)],

@@ -54,7 +54,7 @@ def command(name: str, module: str, summary: str, entry: str = "main") -> None:
     COMMANDS[name] = Command(name, module, summary, entry)
 
 
-command("demo", "services.demo", "the whole teaching session headless, as separate processes (the main job)")
+command("demo", "services.experiments.demo", "the whole teaching session headless, as separate processes (the main job)")
 command("experiment", "services.experiments.cli", "the paper's experiments in simulation ('list' shows them)")
 command("up", "services.up", "start a chosen set of services and supervise them")
 command("policy", "services.policy_server", "the policy server (learning and execution)")
@@ -66,7 +66,7 @@ command("router", "services.router", "a Zenoh router for deployments across mach
 command("keys", "services.identity", "'keys init': a CA, per-service certificates and Zenoh configs with ACLs")
 command("ctl", "services.ctl", "one control verb to the policy server (record, train, execute, ...)")
 command("train", "services.train", "train a model offline from saved demonstrations")
-command("report", "services.report", "the report and figures of a recorded session (ilosa demo's, from an MCAP)")
+command("report", "services.experiments.report", "the report and figures of a recorded session (ilosa demo's, from an MCAP)")
 
 
 def version() -> str:

@@ -210,3 +210,33 @@ class Launcher:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def session_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unplug", task: str = "unplug",
+                  max_rounds: int | None = None, plant_args: list[str] | None = None,
+                  policy_args: list[str] | None = None, teacher_args: list[str] | None = None) -> list[ServiceSpec]:
+    """The four processes of a teaching session: logger, plant, policy server, scripted teacher.
+
+    ``out``: the folder of the recording, the model and the data; ``clock`` "lockstep" or "realtime";
+    ``rate`` the policy's rate [Hz]; ``*_args``: more options of that process (``ilosa demo``, the
+    experiments' runner and the benchmarks start their sessions from here).
+    """
+    r, lockstep = str(rate), clock == "lockstep"
+    return [
+        ServiceSpec("logger", "services.logger",
+                    ["--out", str(out / "session.mcap")] + (["--lockstep"] if lockstep else [])),
+        ServiceSpec("plant", "services.plant_service",
+                    ["--scene", scene, "--clock", clock, "--rate", r, "--participants",
+                     "policy,teacher,logger" if lockstep else "policy,teacher",
+                     "--seed", str(seed), "--data-dir", str(out)]
+                    # lockstep freezes simulated time while the plant waits, so a slow answer (training with
+                    # 20 restarts on a loaded 2-core machine took over 60 s) must not count as a hung policy
+                    + (["--lockstep-timeout", "600"] if lockstep else []) + (plant_args or [])),
+        ServiceSpec("policy", "services.policy_server",
+                    ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed),
+                     "--data-dir", str(out)]
+                    + (["--expect-teacher"] if clock == "lockstep" else []) + (policy_args or [])),
+        ServiceSpec("teacher", "services.experiments.teacher_service",
+                    ["--task", task, "--clock", clock] + ([] if max_rounds is None else ["--max-rounds", str(max_rounds)])
+                    + (teacher_args or []), oneshot=True),
+    ]

@@ -9,8 +9,9 @@ reader at any moment and a SIGKILL loses at most that period.
 Messages are written by one writer thread; Zenoh callbacks only enqueue. A message
 the recorder or the metrics cannot take is counted (``refused_<kind>``) and
 skipped; the logger keeps running.
-The metrics (see :mod:`services.experiments.unplug.session_metrics`) are answered on
-``logger/ctl/metrics`` and published on ``metrics`` once a second.
+The metrics, the same for every task (:mod:`services.session_metrics`), are answered on
+``logger/ctl/metrics`` and published on ``metrics`` once a second; whether a round succeeded is each
+experiment's own test, applied to the recording.
 """
 
 from __future__ import annotations
@@ -33,10 +34,10 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from ilosa.errors import IlosaError
 
 from . import schemas
-from .experiments.unplug.session_metrics import SessionMetrics
 from .mcap_sink import CrashSafeFile
 from .runtime import Plan, output_file, service_main
 from .session import Node
+from .session_metrics import SessionMetrics
 from .viz_scene import SceneBuilder, load_policy
 
 log = logging.getLogger("ilosa.logger")

@@ -56,7 +56,7 @@ def soak(minutes: float, every_s: float, folder: Path) -> list[dict]:
              ServiceSpec("policy", "services.policy_server", ["--clock", "realtime", "--model",
                                                                str(folder / "model.npz"), "--data-dir", str(folder)]),
              ServiceSpec("logger", "services.logger", ["--out", str(folder / "soak.mcap")]),
-             ServiceSpec("teacher", "services.teacher_service", ["--task", "unplug", "--clock", "realtime"],
+             ServiceSpec("teacher", "services.experiments.teacher_service", ["--task", "unplug", "--clock", "realtime"],
                          oneshot=True)]
     rows: list[dict] = []
     with Launcher(specs, log_dir=folder / "logs") as launcher:

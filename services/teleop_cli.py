@@ -2,7 +2,7 @@
 
 - ``ilosa teleop --device hidraw`` (or ``spacenavd``, see :mod:`services.device_teleop`): a person with
   a SpaceNavigator / SpaceMouse; ``--echo`` checks the device without Zenoh.
-- ``ilosa teleop --teacher`` or ``--task TASK`` (see :mod:`services.teacher_service`): the scripted
+- ``ilosa teleop --teacher`` or ``--task TASK`` (see :mod:`services.experiments.teacher_service`): the scripted
   teacher, which plays a person for a plant in simulation.
 
 A bare ``ilosa teleop`` names neither, so it stops at once with a one-line hint instead of guessing.
@@ -19,7 +19,7 @@ from .session import add_session_arguments
 
 PROG = "ilosa teleop"
 # imported when chosen: a device needs none of the experiments' teachers, and they take long to import
-DEVICE, TEACHER = "services.device_teleop", "services.teacher_service"
+DEVICE, TEACHER = "services.device_teleop", "services.experiments.teacher_service"
 
 
 def choose() -> str:

@@ -80,7 +80,7 @@ def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
                               ["--clock", args.clock, "--rate", str(args.rate), "--model", str(out / "model.npz")]
                               + (["--load", args.load] if args.load else [])),
         "logger": ServiceSpec("logger", "services.logger", ["--out", str(out / "session.mcap")]),
-        "teacher": ServiceSpec("teacher", "services.teacher_service",
+        "teacher": ServiceSpec("teacher", "services.experiments.teacher_service",
                                ["--task", args.task, "--clock", args.clock], oneshot=True),
         "viz": ServiceSpec("viz", "services.viz", ["--port", str(viz_port(names, args))]  # Foxglove
                            + [w for o in getattr(args, "allow_origin", None) or [] for w in ("--allow-origin", o)]),

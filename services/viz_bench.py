@@ -15,12 +15,12 @@ import json
 import shutil
 import statistics
 import subprocess
+import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-from .demo import run_demo
 from .launcher import free_ports
 
 NODE_CLIENT = Path(__file__).resolve().parents[1] / "tests" / "viz" / "node" / "client.js"
@@ -73,8 +73,15 @@ def one(watched: bool, clock: str, folder: Path) -> dict:
         thread = threading.Thread(target=_client, args=(port, stop, counts), daemon=True)
         thread.start()
     started = time.monotonic()
-    m = run_demo(folder, clock=clock, live_port=port if watched else None)
+    # the demo as a person runs it (``ilosa demo``, with ``--live`` when watched); its metrics.json is the outcome
+    argv = [sys.executable, "-m", "services.experiments.demo", "--out", str(folder), "--clock", clock]
+    subprocess.run(argv + (["--live", str(port)] if watched else []), stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL, check=False)
     wall = time.monotonic() - started
+    try:
+        m = json.loads((folder / "metrics.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise RuntimeError(f"the demo wrote no metrics ({exc}): see {folder / 'logs'}") from None
     stop.set()
     if thread is not None:
         thread.join(timeout=10)

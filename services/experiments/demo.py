@@ -24,39 +24,16 @@ import numpy as np
 
 from ilosa.errors import ConfigError
 
-from .experiments.metrics import data_efficiency
-from .keys import DEFAULT_ROBOT
-from .launcher import Launcher, ServiceSpec
-from .runtime import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, add_log_argument, guarded, make_parser, output_folder,
-                      resolve_argv, setup_logging, stop_on_signals)
-from .session import SessionOptions, check_session_options
+from ..keys import DEFAULT_ROBOT
+from ..launcher import Launcher, ServiceSpec, session_specs
+from ..runtime import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, add_log_argument, guarded, make_parser, output_folder,
+                       resolve_argv, setup_logging, stop_on_signals)
+from ..session import SessionOptions, check_session_options
+from .metrics import data_efficiency, rounded
+from .recording import from_mcap
+from .unplug.outcome import outcome
 
 log = logging.getLogger("ilosa.demo")
-
-
-def demo_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "unplug", task: str = "unplug",
-               max_rounds: int | None = None, plant_args: list[str] | None = None,
-               policy_args: list[str] | None = None, teacher_args: list[str] | None = None) -> list[ServiceSpec]:
-    """The four processes of a teaching session: logger, plant, policy server, scripted teacher."""
-    r, lockstep = str(rate), clock == "lockstep"
-    return [
-        ServiceSpec("logger", "services.logger",
-                    ["--out", str(out / "session.mcap")] + (["--lockstep"] if lockstep else [])),
-        ServiceSpec("plant", "services.plant_service",
-                    ["--scene", scene, "--clock", clock, "--rate", r, "--participants",
-                     "policy,teacher,logger" if lockstep else "policy,teacher",
-                     "--seed", str(seed), "--data-dir", str(out)]
-                    # lockstep freezes simulated time while the plant waits, so a slow answer (training with
-                    # 20 restarts on a loaded 2-core machine took over 60 s) must not count as a hung policy
-                    + (["--lockstep-timeout", "600"] if lockstep else []) + (plant_args or [])),
-        ServiceSpec("policy", "services.policy_server",
-                    ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed),
-                     "--data-dir", str(out)]
-                    + (["--expect-teacher"] if clock == "lockstep" else []) + (policy_args or [])),
-        ServiceSpec("teacher", "services.teacher_service",
-                    ["--task", task, "--clock", clock] + ([] if max_rounds is None else ["--max-rounds", str(max_rounds)])
-                    + (teacher_args or []), oneshot=True),
-    ]
 
 
 class Progress:
@@ -84,7 +61,7 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
     """Run the session and write its files; returns the metrics. ``keys``: run it under mTLS (see Launcher).
     ``stop`` (Ctrl-C) ends it early (:class:`Interrupted`). ``live_port``: also serve it to Foxglove (``ilosa viz``)."""
     out = output_folder(out)
-    specs = demo_specs(out, seed, clock, rate)
+    specs = session_specs(out, seed, clock, rate)
     if live_port is not None:  # ``ilosa viz``: it only listens, so the session is the same with or without it
         specs.append(ServiceSpec("viz", "services.viz", ["--port", str(live_port)]))
         log.info("live view: open ws://127.0.0.1:%d in Foxglove", live_port)
@@ -126,12 +103,13 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
     metrics["teacher_exit_code"] = code
     metrics["wall_time_s"] = round(time.monotonic() - started, 2)
     metrics["seed"], metrics["clock"] = seed, clock
+    metrics.update(outcome(from_mcap(out / "session.mcap", robot)))  # the unplug task's test, on the recording
     figure = None
     log.info("drawing the learned attractor field from %s", out / "session.mcap")
     try:
         from ilosa import Policy
 
-        from .experiments.unplug.report import demos_from_mcap, plot_attractor_field
+        from .unplug.report import demos_from_mcap, plot_attractor_field
         demos = demos_from_mcap(out / "session.mcap")
         figure = Path(plot_attractor_field(Policy.load(out / "model.npz"), demos, out / "attractor_field.png",
                                            goal=np.asarray(info["goal"]) if info.get("goal") is not None else None,
@@ -140,13 +118,12 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
         log.warning("attractor field figure not written: %s", exc)
     scene3d = None
     try:  # what Foxglove's 3D panel shows of the recording, drawn headless
-        from .scene_png import render_recording
+        from ..scene_png import render_recording
         scene3d = Path(render_recording(out / "session.mcap", out / "scene3d.png", out / "model.npz",
                                         goal=np.asarray(info["goal"]) if info.get("goal") is not None else None)).name
     except Exception as exc:
         log.warning("3D scene figure not written: %s", exc)
-    from .experiments.unplug.report import demo_report
-    from .experiments.metrics import rounded
+    from .unplug.report import demo_report
     # six significant digits (the comparison of two demos before and after a change reads these: --tol 1e-6)
     (out / "metrics.json").write_text(json.dumps(rounded(metrics), indent=2, default=float))
     (out / "report.md").write_text(demo_report(metrics, figure, seed, clock, scene3d=scene3d))
@@ -190,13 +167,13 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
-        from .policy_server import ServerConfig
+        from ..policy_server import ServerConfig
         record_hz = ServerConfig.record_hz
         if not record_hz <= args.rate <= 1000.0:  # checked here, before any process starts
             raise ConfigError(f"--rate {args.rate:g} Hz outside [{record_hz:g}, 1000]: the policy records "
                               f"demonstrations at {record_hz:g} Hz and answers each state")
         if args.live is not None:
-            from .up import check_port_free
+            from ..up import check_port_free
             check_port_free("127.0.0.1", args.live, "--live", "give another PORT")
         if args.keys and args.zenoh_config:
             raise ConfigError("--keys and --zenoh-config exclude each other: the keys folder has each service's config")

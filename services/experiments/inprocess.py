@@ -9,6 +9,7 @@ real processes.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -16,10 +17,12 @@ import numpy as np
 
 from ilosa import PolicyConfig
 
-from .unplug.session_metrics import SessionMetrics
 from ..plant.envelope import ENVELOPES
 from ..plant.simulated import SimRules, scene_envelope
+from ..session_metrics import SessionMetrics
 from ..teaching import TeachingSession
+from .contract import Note
+from .unplug.outcome import judge_rounds
 
 
 @dataclass
@@ -80,6 +83,7 @@ def run_session(scene: str, teacher_factory, policy_config: PolicyConfig = Polic
     teacher = teacher_factory(info)
     session = TeachingSession(policy_config, policy=policy, seed=seed)
     metrics = SessionMetrics()
+    at_rounds: dict[float, tuple[np.ndarray, dict]] = {}  # the state of each round's end, for the success test
     trace = Trace()
     k = 0
     while not getattr(teacher, "finished", False):
@@ -91,6 +95,8 @@ def run_session(scene: str, teacher_factory, policy_config: PolicyConfig = Polic
         metrics.feed("state", {"t": t, "tcp_pos": reading["tcp_pos"], "task": task})
         action = teacher.step(state)
         if action.note:
+            if action.note == Note.ROUND_FINISHED:
+                at_rounds[t] = (np.array(reading["tcp_pos"]), copy.deepcopy(task))  # as it is now
             metrics.feed("event", {"t": t, "name": action.note, "detail": action.note_detail})
             trace.events.append((t, "teacher", action.note, action.note_detail))
         fb = np.asarray(action.feedback, dtype=float)
@@ -130,4 +136,5 @@ def run_session(scene: str, teacher_factory, policy_config: PolicyConfig = Polic
         plant.advance(period)
         k += 1
     metrics.feed("policy_status", session.status())
-    return SessionResult(teacher, session, trace, metrics.result())
+    # the unplug task's success test on the states at the rounds' ends, as the experiments' runner applies it
+    return SessionResult(teacher, session, trace, {**metrics.result(), **judge_rounds(metrics.rounds, at_rounds.get)})

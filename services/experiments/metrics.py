@@ -1,10 +1,9 @@
 """The metric helpers every experiment shares: push time, data efficiency, max/mean/min and the paper tables.
 
 - :func:`push_time`: time spent pushing the SpaceNavigator [s] from the robot times of its non-zero
-  messages (the paper's "feedback time");
-- :func:`data_efficiency`: share of feedback inputs that modified existing data instead of appending a
-  point (paper §IV), ``(inputs - appended) / inputs``; NaN when there was no input (nothing to be
-  efficient about), the one convention of every experiment;
+  messages (the paper's "feedback time"), and :func:`data_efficiency`: share of feedback inputs that
+  modified existing data instead of appending a point (paper §IV), NaN when there was no input: the
+  task-neutral live metrics' own (:mod:`services.session_metrics`), the one convention of every experiment;
 - :func:`stats`, :func:`fmt`, :func:`paper_table`: the max/mean/min of a metric over runs and the markdown
   layout of our numbers beside the paper's.
 """
@@ -14,48 +13,16 @@ from __future__ import annotations
 import math
 from typing import Any, Iterable, Sequence
 
-import numpy as np
+from ..session_metrics import DEVICE_PERIOD_S, PUSH_GAP_S, data_efficiency, push_time
 
-#: messages closer than this [s] belong to one continuous push
-PUSH_GAP_S = 0.2
-#: the SpaceNavigator's message period [s] when a push has no inner gap to measure it by
-DEVICE_PERIOD_S = 1.0 / 20.0
-
-
-def push_time(times: Iterable[float], gap_s: float = PUSH_GAP_S, period_s: float | None = None) -> float:
-    """Time spent pushing the device [s] from the sorted times [s] of its non-zero messages.
-
-    Messages closer than ``gap_s`` form one continuous push, which lasts from its first message to its
-    last plus one device period: ``period_s``, or when None the median gap inside pushes
-    (:data:`DEVICE_PERIOD_S` when there is none).
-    """
-    ts = [float(t) for t in times]
-    if not ts:
-        return 0.0
-    if period_s is None:
-        gaps = np.diff(ts)
-        inner = gaps[gaps <= gap_s]
-        period_s = float(np.median(inner)) if inner.size else DEVICE_PERIOD_S
-    total, start = 0.0, ts[0]
-    for prev, cur in zip(ts[:-1], ts[1:]):
-        if cur - prev > gap_s:
-            total += prev - start + period_s
-            start = cur
-    return total + ts[-1] - start + period_s
+__all__ = ["DEVICE_PERIOD_S", "PUSH_GAP_S", "data_efficiency", "push_time", "feedback_time", "rounded", "stats",
+           "fmt", "paper_table", "GOAL_TOLERANCE_M", "spans", "demo_time"]
 
 
 def feedback_time(times: Iterable[float], gap_s: float = PUSH_GAP_S) -> float:
     """The feedback time [s] of device messages at robot times ``times`` in any order (:func:`push_time`
     of the sorted times, the device period measured from the pushes themselves)."""
     return push_time(sorted(float(t) for t in times), gap_s)
-
-
-def data_efficiency(inputs: int, appended: int) -> float:
-    """Share of ``inputs`` feedback inputs that modified existing data: ``(inputs - appended) / inputs``.
-
-    NaN when ``inputs`` is 0 (no input, nothing to rate); :func:`stats` skips it.
-    """
-    return (inputs - appended) / inputs if inputs else math.nan
 
 
 def rounded(value: Any, digits: int = 6) -> Any:

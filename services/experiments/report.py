@@ -2,7 +2,8 @@
 
 For a session taught by hand (``ilosa up``) or any other recording: reads the MCAP (the last ``metrics`` the
 logger published, the last ``policy/status``, the task's goal from the last ``state``, the demonstrations
-between ``recording_started`` and ``recording_stopped``) and the model beside it (``--model``, default
+between ``recording_started`` and ``recording_stopped``, the unplug task's success test applied to the
+rounds it holds, :mod:`.unplug.outcome`) and the model beside it (``--model``, default
 ``model.npz`` in the recording's folder, with its journal's corrections replayed), and writes to ``--out``
 (default: the recording's folder) ``report.md``, ``metrics.json``, ``attractor_field.png`` and
 ``scene3d.png``, the files ``ilosa demo`` writes. Without a model the figures are left out (said in the
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +23,8 @@ import numpy as np
 
 from ilosa.errors import ConfigError
 
-from .keys import DEFAULT_ROBOT, Keys
-from .runtime import (EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, add_log_argument, error_line, make_parser,
+from ..keys import DEFAULT_ROBOT, Keys
+from ..runtime import (EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, add_log_argument, error_line, make_parser,
                       output_folder, resolve_argv, setup_logging)
 
 log = logging.getLogger("ilosa.report")
@@ -60,9 +62,9 @@ def read_session(path: Path, robot: str = DEFAULT_ROBOT) -> dict[str, Any]:
 def session_report(metrics: dict[str, Any], source: Path, model: str | None, figure: str | None,
                    scene3d: str | None) -> str:
     """The markdown report of a recorded session (the sections of the demo's report that apply)."""
-    from .experiments.metrics import fmt
-    from .experiments.paper import TABLE_I_SINGLE
-    from .experiments.unplug.report import LABELS
+    from .metrics import fmt
+    from .paper import TABLE_I_SINGLE
+    from .unplug.report import LABELS
 
     demos = metrics.get("demo_times_s") or []
     lines = ["# ILoSA session report", "", f"From the recording `{source}`"
@@ -106,8 +108,10 @@ def _write_text(path: Path, text: str) -> None:
 
 def write_report(mcap: Path, out: Path, model: Path | None, robot: str = DEFAULT_ROBOT) -> dict[str, Any]:
     """Read ``mcap`` (and ``model``), write the report's files into ``out``; returns the metrics written."""
-    from .experiments.metrics import rounded
-    from .experiments.unplug.report import demos_from_mcap, plot_attractor_field
+    from .metrics import rounded
+    from .recording import from_mcap
+    from .unplug.outcome import outcome
+    from .unplug.report import demos_from_mcap, plot_attractor_field
 
     session = read_session(mcap, robot)
     metrics = dict(session["metrics"])
@@ -116,11 +120,20 @@ def write_report(mcap: Path, out: Path, model: Path | None, robot: str = DEFAULT
         if key not in metrics and field in status:
             metrics[key] = status[field]
     metrics["messages"], metrics["source"] = session["messages"], str(mcap)
+    # the unplug task's success test, on the recording (the logger's live metrics know no task)
+    from mcap.exceptions import McapError
+    try:
+        judged = outcome(from_mcap(mcap, robot))
+    except (McapError, OSError, ValueError, KeyError, TypeError, EOFError) as exc:
+        raise ConfigError(f"{mcap}: its states and events cannot be read ({error_line(exc)})") from None
+    metrics.update({k: judged[k] for k in ("goal_error_m", "plug_out", "success")})
+    if math.isnan(metrics["goal_error_m"]):  # no round was finished (a session taught by hand): no goal error
+        metrics["goal_error_m"] = None
     goal = session["task"].get("goal")
     goal = np.asarray(goal, float) if goal is not None else None
     policy = None
     if model is not None:
-        from .viz_scene import load_policy
+        from ..viz_scene import load_policy
         try:
             policy, replayed = load_policy(str(model))
         except Exception as exc:  # the report still says what the recording holds
@@ -136,7 +149,7 @@ def write_report(mcap: Path, out: Path, model: Path | None, robot: str = DEFAULT
             log.warning("attractor field figure not written: %s", exc)
         log.info("drawing the 3D scene")
         try:
-            from .scene_png import moment, render
+            from ..scene_png import moment, render
             scene3d = Path(render(moment(mcap), policy, out / "scene3d.png", goal)).name
         except Exception as exc:
             log.warning("3D scene figure not written: %s", exc)

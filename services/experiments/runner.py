@@ -1,7 +1,7 @@
 """Runs an experiment's sessions as real processes in lockstep and collects what its analysis needs.
 
 A *phase* is one session: logger, plant, policy server and scripted teacher as four processes on
-loopback peers (see :func:`services.demo.demo_specs`), until the teacher is done. A run is one or
+loopback peers (see :func:`services.launcher.session_specs`), until the teacher is done. A run is one or
 more phases (the disturbance experiment teaches first, then executes the saved model with and
 without the prior). Each phase leaves its folder with ``session.mcap``, ``model.npz``, the config
 files it was given and one log per process.
@@ -23,11 +23,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
-from ..demo import demo_specs
-from ..launcher import Launcher
+from ..launcher import Launcher, session_specs
 from .contract import Note
 from .metrics import data_efficiency
 from .recording import Recording, from_mcap
+from .unplug.outcome import outcome
 
 if TYPE_CHECKING:
     from .registry import Experiment
@@ -45,7 +45,9 @@ STOP_GRACE_S = 30.0
 class Cancelled(RuntimeError):
     """A phase stopped because :data:`CANCEL` was set."""
 
-#: session metrics (from the logger and the policy's counters) every run reports
+#: session metrics every run reports: the logger's (task-neutral), the policy's counters, and the unplug task's
+#: success test applied to the recording (goal error, plug out, success: every experiment has reported them;
+#: an experiment with a test of its own overrides them in its analysis)
 SESSION_KEYS = ("demo_time_s", "feedback_time_s", "data_efficiency", "goal_error_m", "success", "plug_out",
                 "n_points", "feedback_inputs", "appended", "rounds", "rounds_of_correction", "safe_holds")
 
@@ -111,7 +113,7 @@ def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: di
     if load is not None:
         policy_args += ["--load", str(load)]
     teacher_args = ["--teacher-config", _write(folder / "teacher.json", teacher_config)]
-    specs = demo_specs(folder, seed, "lockstep", rate, scene=scene, task=task, plant_args=plant_args,
+    specs = session_specs(folder, seed, "lockstep", rate, scene=scene, task=task, plant_args=plant_args,
                        policy_args=policy_args, teacher_args=teacher_args)
     started = time.monotonic()
     launcher = None
@@ -140,7 +142,9 @@ def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: di
     n_in, n_app = status["n_corrections"], status["n_appended"]
     session.update(n_points=status["n_points"], feedback_inputs=n_in, appended=n_app,
                    data_efficiency=data_efficiency(n_in, n_app))
-    return PhaseResult(folder, session, from_mcap(folder / "session.mcap"), code, time.monotonic() - started)
+    recording = from_mcap(folder / "session.mcap")
+    session.update(outcome(recording))
+    return PhaseResult(folder, session, recording, code, time.monotonic() - started)
 
 
 def session_part(ph: PhaseResult) -> dict[str, Any]:

@@ -22,11 +22,11 @@ from typing import Any
 
 from ilosa.errors import ConfigError, IlosaError
 
-from .config_files import load_json_config
-from .experiments.registry import make_teacher, teachers
-from .roster import PARTICIPANT_WAIT_S, Roster
-from .runtime import Plan, service_main
-from .session import Node
+from ..config_files import load_json_config
+from ..roster import PARTICIPANT_WAIT_S, Roster
+from ..runtime import Plan, service_main
+from ..session import Node
+from .registry import make_teacher, teachers
 
 log = logging.getLogger("ilosa.teacher")
 

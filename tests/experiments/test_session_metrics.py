@@ -1,11 +1,14 @@
-"""Session metrics from a synthetic message stream, against numbers worked out by hand."""
+"""Session metrics from a synthetic message stream, and the unplug task's success test on a synthetic
+recording, against numbers worked out by hand."""
 
 import math
 
 import numpy as np
 import pytest
 
-from services.experiments.unplug.session_metrics import SessionMetrics
+from services.experiments.recording import Recording
+from services.experiments.unplug.outcome import outcome
+from services.session_metrics import SessionMetrics
 
 
 def state(t, pos, seated=False, goal=(0.5, 0.0, 0.3)):
@@ -50,27 +53,45 @@ def test_data_efficiency_from_policy_counters():
     assert r["n_points"] == 90
 
 
-def test_goal_error_is_taken_at_the_state_of_the_round_end():
+def recording(states, events):
+    """A recording of ``states`` (t, tcp_pos, plug seated) in the goal-(0.5, 0, 0.3) scene and teacher ``events``."""
+    n = len(states)
+    return Recording(np.array([s[0] for s in states]), np.array([s[1] for s in states], float).reshape(n, 3),
+                     np.zeros((n, 6)), np.zeros((n, 7)),
+                     [{"plug_seated": s[2], "goal": [0.5, 0.0, 0.3]} for s in states],
+                     [(t, "teacher", "round_finished", d) for t, d in events])
+
+
+def test_the_live_metrics_count_rounds_whatever_the_task():
     m = SessionMetrics()
     m.feed("state", state(1.0, (0.0, 0.0, 0.0), seated=True))
-    m.feed("event", ev(2.0, "round_finished", round=1, feedback=True))  # arrives before its state
-    m.feed("state", state(2.0, (0.5, 0.0, 0.32)))
-    m.feed("state", state(3.0, (0.9, 0.9, 0.9)))
+    m.feed("event", ev(2.0, "round_finished", round=1, feedback=True))
     m.feed("event", ev(3.0, "round_finished", round=2, feedback=False))
+    m.feed("state", state(3.0, (0.9, 0.9, 0.9)))
     r = m.result()
+    assert (r["rounds"], r["rounds_of_correction"]) == (2, 1)
+    assert [d["round"] for d in r["round_details"]] == [1, 2] and r["session_time_s"] == pytest.approx(2.0)
+    assert not {"goal_error_m", "plug_out", "success"} & set(r)  # no task's test in the live metrics
+
+
+def test_goal_error_is_taken_at_the_state_of_the_round_end():
+    rec = recording([(1.0, (0.0, 0.0, 0.0), True), (2.0, (0.5, 0.0, 0.32), False), (3.0, (0.9, 0.9, 0.9), False)],
+                    [(2.0, {"round": 1, "feedback": True}), (3.0, {"round": 2, "feedback": False}),
+                     (3.5, {"round": 3, "feedback": False})])  # round 3 has no state: left out
+    r = outcome(rec)
     assert [d["round"] for d in r["round_details"]] == [1, 2]
     assert r["round_details"][0]["goal_error_m"] == pytest.approx(0.02)
     assert r["round_details"][0]["success"] is True
-    assert r["rounds_of_correction"] == 1
     assert r["goal_error_m"] == pytest.approx(np.linalg.norm([0.4, 0.9, 0.6]))
     assert r["success"] is False  # the last round missed the goal
 
 
 def test_success_needs_the_plug_out_and_a_round_without_feedback():
-    m = SessionMetrics()
-    m.feed("state", state(1.0, (0.5, 0.0, 0.3), seated=True))
-    m.feed("event", ev(1.0, "round_finished", round=1, feedback=False))
-    assert m.result()["success"] is False
-    m.feed("state", state(2.0, (0.5, 0.0, 0.3), seated=False))
-    m.feed("event", ev(2.0, "round_finished", round=2, feedback=False))
-    assert m.result()["success"] is True
+    seated = recording([(1.0, (0.5, 0.0, 0.3), True)], [(1.0, {"round": 1, "feedback": False})])
+    assert outcome(seated)["success"] is False and outcome(seated)["plug_out"] is False
+    out = recording([(1.0, (0.5, 0.0, 0.3), True), (2.0, (0.5, 0.0, 0.3), False)],
+                    [(1.0, {"round": 1, "feedback": False}), (2.0, {"round": 2, "feedback": False})])
+    assert outcome(out)["success"] is True
+    corrected = recording([(2.0, (0.5, 0.0, 0.3), False)], [(2.0, {"round": 1, "feedback": True})])
+    assert outcome(corrected)["success"] is False  # within the goal, but not a clean round
+    assert math.isnan(outcome(recording([(1.0, (0, 0, 0), True)], []))["goal_error_m"])

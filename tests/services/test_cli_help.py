@@ -84,13 +84,13 @@ def test_python_dash_m_reads_sys_argv_like_ilosa():
 def _parsers() -> dict[str, argparse.ArgumentParser]:
     out = {}
     for module in ("services.plant_service", "services.policy_server", "services.logger", "services.device_teleop",
-                   "services.teacher_service", "services.ros2_bridge.bridge"):
+                   "services.experiments.teacher_service", "services.ros2_bridge.bridge"):
         p = make_parser(module, None)
         importlib.import_module(module).add_arguments(p)
         add_session_arguments(p)
         add_log_argument(p)
         out[module] = p
-    for module in ("services.up", "services.demo", "services.router"):
+    for module in ("services.up", "services.experiments.demo", "services.router"):
         p = make_parser(module, None)
         importlib.import_module(module).add_arguments(p)
         out[module] = p
@@ -98,8 +98,8 @@ def _parsers() -> dict[str, argparse.ArgumentParser]:
 
 
 @pytest.mark.parametrize("module", ["services.plant_service", "services.policy_server", "services.logger",
-                                    "services.device_teleop", "services.teacher_service",
-                                    "services.ros2_bridge.bridge", "services.up", "services.demo",
+                                    "services.device_teleop", "services.experiments.teacher_service",
+                                    "services.ros2_bridge.bridge", "services.up", "services.experiments.demo",
                                     "services.router"])
 def test_every_option_has_help_with_its_default(module):
     parser = _parsers()[module]

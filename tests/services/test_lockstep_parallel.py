@@ -2,7 +2,7 @@
 
 Real plant and policy processes on loopback; the test's own session is the teacher (it holds the
 ``lockstep/teacher`` token and answers every state with a hand, a feedback and now and then a button, as
-``services.teacher_service`` does). With ``--lockstep-answer parallel`` the policy sends a provisional
+``services.experiments.teacher_service`` does). With ``--lockstep-answer parallel`` the policy sends a provisional
 command while the teacher answers, which the plant applies only if the answer is quiet (zero feedback, no
 button); otherwise the policy's command that stands. The oracle is the serial path (the policy answers after
 the teacher) run on the same seeds: every state the plant publishes, every command it applies and the
@@ -52,7 +52,7 @@ def run(mode: str, model_file, tmp_path) -> tuple[list[dict], list[dict], dict, 
 
             answered: set[int] = set()
 
-            def teach(key, m):  # the teacher: buttons, then hand, then feedback, as services.teacher_service
+            def teach(key, m):  # the teacher: buttons, then hand, then feedback, as services.experiments.teacher_service
                 states(key, m)
                 if m["seq"] == LATE and LATE not in answered:
                     answered.add(LATE)

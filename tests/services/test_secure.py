@@ -210,7 +210,7 @@ def test_generated_configs_grant_each_key_to_one_identity(keys):
 @pytest.mark.slow
 def test_the_whole_demo_runs_under_mtls_with_the_same_numbers(keys, demo_seed0, tmp_path):
     """Every demo process as its own certified identity under the ACL: the session is the plain one, bit for bit."""
-    from services.demo import run_demo
+    from services.experiments.demo import run_demo
 
     from .test_demo import DETERMINISTIC
 

@@ -1,8 +1,8 @@
 """The unplug task (paper §IV-A, Table I): its teacher, analysis, report and the session metrics.
 
-Experiments ``unplug`` (one demonstration) and ``unplug-multi`` (three at different heights). The logger's
-live session metrics (:mod:`.session_metrics`) and the ``ilosa demo`` report (:mod:`.report`) are this
-task's too: the demo is one unplug session.
+Experiments ``unplug`` (one demonstration) and ``unplug-multi`` (three at different heights). The success
+test every session's recording is judged by (:mod:`.outcome`: plug out, goal within 3 cm, a clean round) and
+the ``ilosa demo`` report (:mod:`.report`) are this task's too: the demo is one unplug session.
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 (``unplug-multi``), corrections until the plug comes out and the goal is reached (3 cm).
 
 Per run: demonstration time, feedback time, data efficiency, goal error and success come from the
-session metrics the logger computes (:class:`.session_metrics.SessionMetrics`); the analysis adds the
+session metrics the logger computes (:class:`services.session_metrics.SessionMetrics`) and the task's
+success test on the recording (:func:`.outcome.outcome`, applied by the runner); the analysis adds the
 number of demonstrations. The summary is Table I's max/mean/min.
 """
 
