@@ -63,9 +63,7 @@ import numpy as np
 
 from .config import PolicyConfig
 from .errors import IlosaError, ModelFileError
-from .gp import GaussianProcess
-from .kernel import covariance_row
-from .lapack import blas_threads, using_blas_threads
+from .snapshot import PolicySnapshot
 
 FORMAT = "ilosa-policy"
 VERSION = 3
@@ -92,26 +90,17 @@ def _digest(arrays: dict[str, np.ndarray], header: dict | None = None) -> str:
     return h.hexdigest()
 
 
-def snapshot_policy(policy) -> tuple[dict, dict[str, np.ndarray]]:
-    """What :func:`save_policy` writes, copied now: ``(header, arrays)``, O(n) (the arrays are copies).
-
-    So that a caller may write the file later or elsewhere (:func:`write_snapshot`) while the policy
-    goes on changing (corrections update Y and α in place). The policy's low-rank cache drops its spread
-    factor (``LowRankVariance.restart_spread_factor``), so that from here on the policy and a reader of
-    the file (plus the journal) answer bit for bit alike.
-    """
-    g = policy.gp
-    policy._lr.restart_spread_factor()
+def _header_and_arrays(snap: PolicySnapshot) -> tuple[dict, dict[str, np.ndarray]]:
+    """The file's header (without its digest) and arrays of a snapshot."""
     arrays = {
-        "X": np.array(g.X), "Y": np.array(g.Y), "alpha": np.array(g.alpha),
-        "kernel": np.r_[g.signal_variance, g.lengthscales, g.noise_variance],
-        "nullspace_mean": np.zeros(0) if policy.nullspace_mean is None else np.array(policy.nullspace_mean),
+        "X": snap.X, "Y": snap.Y, "alpha": snap.alpha, "kernel": snap.kernel,
+        "nullspace_mean": np.zeros(0) if snap.nullspace_mean is None else snap.nullspace_mean,
     }
     header = {
-        "format": FORMAT, "version": VERSION, "config": policy.config.to_dict(),
-        "hyperparameters": dict(policy.hyperparameters), "alpha_stable": policy.stabilising_gain,
-        "counters": {"n_corrections": policy.n_corrections, "n_appended": policy.n_appended},
-        "n_fit": g.n_fit, "blas_threads": blas_threads(),
+        "format": FORMAT, "version": VERSION, "config": snap.config.to_dict(),
+        "hyperparameters": dict(snap.hyperparameters), "alpha_stable": snap.alpha_stable,
+        "counters": {"n_corrections": snap.n_corrections, "n_appended": snap.n_appended},
+        "n_fit": snap.n_fit, "blas_threads": dict(snap.blas_threads),
         "arrays": {k: [str(v.dtype), list(v.shape)] for k, v in arrays.items()},
     }
     return header, arrays
@@ -121,10 +110,11 @@ def snapshot_policy(policy) -> tuple[dict, dict[str, np.ndarray]]:
 _NEW_FILE = os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
 
 
-def write_snapshot(snapshot: tuple[dict, dict[str, np.ndarray]], target) -> None:
-    """Write a :func:`snapshot_policy` to ``target``: an open binary file (written from its position), or a
-    path (a .npz file; the suffix is not added), replaced atomically through a fresh random name beside it."""
-    header, arrays = snapshot
+def write_snapshot(snapshot: PolicySnapshot, target) -> None:
+    """Write a :class:`~ilosa.snapshot.PolicySnapshot` (:meth:`ilosa.Policy.to_snapshot`) to ``target``: an open
+    binary file (written from its position), or a path (a .npz file; the suffix is not added), replaced
+    atomically through a fresh random name beside it."""
+    header, arrays = _header_and_arrays(snapshot)
     text = json.dumps({**header, "sha256": _digest(arrays, header)}, sort_keys=True).encode()
     if hasattr(target, "write"):
         np.savez(target, header=np.frombuffer(text, dtype=np.uint8), **arrays)
@@ -155,11 +145,6 @@ def write_snapshot(snapshot: tuple[dict, dict[str, np.ndarray]], target) -> None
         except FileNotFoundError:
             pass
         raise
-
-
-def save_policy(policy, path) -> None:
-    """Write ``policy`` to ``path`` (a .npz file; the suffix is not added)."""
-    write_snapshot(snapshot_policy(policy), path)
 
 
 # ------------------------------------------------------------------------------------------ reading
@@ -274,10 +259,9 @@ def _read_archive(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
     return header, data
 
 
-def load_policy(path):
-    """Read a policy file; ModelFileError if it is corrupt, truncated, oversized or of another version."""
-    from .policy import Policy
-
+def read_snapshot(path) -> PolicySnapshot:
+    """Read a policy file as a snapshot (:meth:`ilosa.Policy.from_snapshot` rebuilds the policy); ModelFileError
+    if it is corrupt, truncated, oversized or of another version."""
     path = Path(path)
     header, data = _read_archive(path)
     expected = header.get("arrays", {})
@@ -287,8 +271,7 @@ def load_policy(path):
         raise ModelFileError(f"{path}: SHA-256 mismatch (header or arrays changed), the file is corrupt")
     try:
         config = PolicyConfig.from_dict(header["config"])
-        s2, lx, ly, lz, sn2 = (float(v) for v in data["kernel"])
-        X, Y, alpha = data["X"], data["Y"], data["alpha"]
+        X = data["X"]
         n = X.shape[0]
         n_fit = n if header["version"] == 1 else int(header["n_fit"])
         if not 1 <= n_fit <= n:
@@ -296,17 +279,13 @@ def load_policy(path):
         threads = header.get("blas_threads", {})
         if not isinstance(threads, dict) or not all(isinstance(v, int) and 1 <= v <= 4096 for v in threads.values()):
             raise ModelFileError(f"{path}: blas_threads must map library names to 1..4096, got {threads!r}")
-        q_mean = np.array(data["nullspace_mean"]) if data["nullspace_mean"].size else None
         c = header["counters"]
-        with using_blas_threads(threads):  # OpenBLAS's threaded dpotrf sums in a thread-count-dependent order
-            gp = GaussianProcess([lx, ly, lz], s2, sn2, config.jitter).fit(X[:n_fit], Y[:n_fit])
-            policy = Policy(gp, config, q_mean, alpha_stable=header["alpha_stable"],
-                            n_corrections=int(c["n_corrections"]), n_appended=int(c["n_appended"]))
-            for i in range(n_fit, n):  # the writer's appends, in order: the same factor and cache, bit for bit
-                k = covariance_row(X[i], gp.X, gp.inv_l2, gp.signal_variance)
-                policy._append(X[i], Y[i], k)
-        gp.restore_targets(np.array(Y, order="K"), np.array(alpha, order="K"))
-        return policy
+        return PolicySnapshot(config=config, X=X, Y=data["Y"], alpha=data["alpha"], kernel=data["kernel"],
+                              n_fit=n_fit,
+                              nullspace_mean=np.array(data["nullspace_mean"]) if data["nullspace_mean"].size else None,
+                              alpha_stable=header["alpha_stable"], hyperparameters=header.get("hyperparameters", {}),
+                              n_corrections=int(c["n_corrections"]), n_appended=int(c["n_appended"]),
+                              blas_threads=threads)
     except ModelFileError:
         raise
     except (IlosaError, KeyError, TypeError, ValueError, IndexError) as exc:

@@ -19,12 +19,15 @@ import numpy as np
 from .commands import CorrectionResult, PolicyCommand, PolicyCommandBatch
 from .config import PolicyConfig
 from .demonstrations import attractor_targets, check_demonstrations
-from .errors import ConfigError, InputError
+from .errors import ConfigError, IlosaError, InputError, ModelFileError
 from .feedback import interpret_feedback
 from .gp import GaussianProcess
 from .kernel import covariance_row, cross_covariance
+from .lapack import blas_threads, using_blas_threads
 from .lowrank import LowRankVariance
+from .model_file import read_snapshot, write_snapshot
 from .modulation import modulate, modulate_floats, stabilising_force, stabilising_force_floats
+from .snapshot import PolicySnapshot
 from .training import train as train_gp
 
 #: half-width of the band of normalised variance around append_threshold inside which a large-n
@@ -373,14 +376,51 @@ class Policy:
         self._Xs = np.vstack([self._Xs, xs])
         self._Xs_h = np.append(self._Xs_h, -0.5 * (xs @ xs))
 
-    # ------------------------------------------------------------------- model file
+    # ------------------------------------------------------------------- snapshots and model files
+    def to_snapshot(self) -> PolicySnapshot:
+        """The policy now, as plain data (:class:`~ilosa.snapshot.PolicySnapshot`), O(n): the arrays are copies.
+
+        So that a caller may write the file later or elsewhere (:func:`ilosa.model_file.write_snapshot`) while
+        the policy goes on changing (corrections update Y and α in place). The low-rank cache drops its spread
+        factor (``LowRankVariance.restart_spread_factor``), so that from here on this policy and one rebuilt
+        from the snapshot (plus the journal) answer bit for bit alike.
+        """
+        g = self._gp
+        self._lr.restart_spread_factor()
+        return PolicySnapshot(
+            config=self._config, X=np.array(g.X), Y=np.array(g.Y), alpha=np.array(g.alpha),
+            kernel=np.r_[g.signal_variance, g.lengthscales, g.noise_variance], n_fit=g.n_fit,
+            nullspace_mean=self.nullspace_mean, alpha_stable=self._gain, hyperparameters=self.hyperparameters,
+            n_corrections=self._n_corrections, n_appended=self._n_appended, blas_threads=blas_threads())
+
+    @classmethod
+    def from_snapshot(cls, snap: PolicySnapshot) -> "Policy":
+        """The policy of a snapshot, bit for bit: one fit of X[:n_fit], then each later point appended in order
+        (the same factor and cache as the policy it was taken from), under the BLAS thread counts it records
+        (OpenBLAS's threaded dpotrf sums in a thread-count-dependent order); then its Y and α installed."""
+        s2, lx, ly, lz, sn2 = (float(v) for v in snap.kernel)
+        X, Y, n_fit = snap.X, snap.Y, snap.n_fit
+        with using_blas_threads(snap.blas_threads):
+            gp = GaussianProcess([lx, ly, lz], s2, sn2, snap.config.jitter).fit(X[:n_fit], Y[:n_fit])
+            policy = cls(gp, snap.config, snap.nullspace_mean, alpha_stable=snap.alpha_stable,
+                         n_corrections=snap.n_corrections, n_appended=snap.n_appended)
+            for i in range(n_fit, X.shape[0]):
+                k = covariance_row(X[i], gp.X, gp.inv_l2, gp.signal_variance)
+                policy._append(X[i], Y[i], k)
+        gp.restore_targets(np.array(Y, order="K"), np.array(snap.alpha, order="K"))
+        return policy
+
     def save(self, path) -> None:
         """Write the policy to ``path`` (format in ilosa.model_file)."""
-        from .model_file import save_policy
-        save_policy(self, path)
+        write_snapshot(self.to_snapshot(), path)
 
     @classmethod
     def load(cls, path) -> "Policy":
         """Read a policy written by :meth:`save`; raises ModelFileError on a bad file."""
-        from .model_file import load_policy
-        return load_policy(path)
+        snap = read_snapshot(path)
+        try:
+            return cls.from_snapshot(snap)
+        except ModelFileError:
+            raise
+        except (IlosaError, KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ModelFileError(f"{path}: invalid content ({exc})") from exc

@@ -62,7 +62,7 @@ import numpy as np
 
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import ConfigError, IlosaError, SchemaError
-from ilosa.model_file import snapshot_policy, write_snapshot
+from ilosa.model_file import write_snapshot
 
 from teleop.mapping import FULL_DEFLECTION_M
 
@@ -399,7 +399,7 @@ class PolicyServer:
     def save(self, path: str | None = None) -> str:
         """Save the policy to ``path`` (default ``--model``) on this thread and journal against it; returns the path."""
         path = self._save_path(path)
-        tmp, digest = self._write_beside(snapshot_policy(self.policy), list(self.session.trained_demos),
+        tmp, digest = self._write_beside(self.policy.to_snapshot(), list(self.session.trained_demos),
                                          self.policy.config, path, list(self.session.edits))
         self._saved(path, tmp, digest, self.policy, [])
         return path
@@ -477,7 +477,7 @@ class PolicyServer:
             self.session.journal = _Recording(self.session.journal, since)
         self._saving = path
         self.saves_started += 1
-        snapshot, demos, edits = snapshot_policy(policy), list(self.session.trained_demos), list(self.session.edits)
+        snapshot, demos, edits = policy.to_snapshot(), list(self.session.trained_demos), list(self.session.edits)
 
         def done(result: tuple[str, str]) -> None:
             self._end_recording()

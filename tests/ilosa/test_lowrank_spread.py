@@ -146,8 +146,7 @@ def test_the_spread_factor_is_updated_by_appends_not_remade(policy, rng, monkeyp
     np.testing.assert_allclose(C @ C.T, A, rtol=0, atol=1e-12 * np.abs(A).max())
     np.testing.assert_allclose(C, np.linalg.cholesky(A), rtol=0, atol=1e-9 * np.abs(C).max())
     # a snapshot drops it, so the writer goes on as a reader of the file
-    from ilosa.model_file import snapshot_policy
-    snapshot_policy(policy)
+    policy.to_snapshot()
     assert lr._spread_factor is None
 
 
