@@ -5,15 +5,12 @@ from __future__ import annotations
 import logging
 import os
 import time
-from typing import TYPE_CHECKING
+from typing import Callable
 
 import mujoco
 import numpy as np
 
 from ilosa.errors import IlosaError
-
-if TYPE_CHECKING:
-    from .sim import PandaSim
 
 log = logging.getLogger(__name__)
 
@@ -58,15 +55,19 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def open_viewer(sim: "PandaSim") -> None:
-    """Run the plant in real time in MuJoCo's passive viewer until the window closes."""
+def open_viewer(model: mujoco.MjModel, data: mujoco.MjData, step: Callable[[int], None], timestep: float) -> None:
+    """Run a plant in real time in MuJoCo's passive viewer until the window closes.
+
+    ``step(n)`` advances the plant ``n`` physics steps of ``timestep`` [s] each (``PandaSim.step``, whose
+    ``model`` and ``data`` are drawn); ten steps a frame, paced to the wall clock.
+    """
     if not has_display():
         raise RenderError("no display: use PandaSim.render(path) for offscreen PNGs instead")
     import mujoco.viewer
 
-    with mujoco.viewer.launch_passive(sim.model, sim.data) as viewer:
+    with mujoco.viewer.launch_passive(model, data) as viewer:
         while viewer.is_running():
             start = time.perf_counter()
-            sim.step(10)
+            step(10)
             viewer.sync()
-            time.sleep(max(0.0, 10 * sim.config.timestep - (time.perf_counter() - start)))
+            time.sleep(max(0.0, 10 * timestep - (time.perf_counter() - start)))

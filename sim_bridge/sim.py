@@ -488,4 +488,4 @@ class PandaSim:
         """Open MuJoCo's passive viewer (needs a display); blocks until it is closed, stepping in real time."""
         from .render import open_viewer
 
-        open_viewer(self)
+        open_viewer(self.model, self.data, self.step, self.config.timestep)
