@@ -21,16 +21,13 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import Any, Mapping, Protocol
 
 from ..launcher import Launcher, session_specs
 from .contract import Note
 from .metrics import data_efficiency
 from .recording import Recording, from_mcap
 from .unplug.outcome import outcome
-
-if TYPE_CHECKING:
-    from .registry import Experiment
 
 log = logging.getLogger("ilosa.experiment")
 
@@ -152,8 +149,16 @@ def session_part(ph: PhaseResult) -> dict[str, Any]:
     return {k: ph.session.get(k) for k in SESSION_KEYS}
 
 
-def run_single(exp: "Experiment", seed: int, folder: Path, rate: float) -> tuple[dict[str, Any], Recording]:
-    """One run of ``exp`` as one session: (metrics, recording)."""
+class Analysed(Protocol):
+    """What a run needs of an experiment (:class:`.registry.Experiment` is one): its spec and analysis."""
+
+    spec: Any
+
+    def analyse(self, rec: Any, teacher_rounds: list[dict]) -> dict[str, Any]: ...
+
+
+def run_single(exp: Analysed, seed: int, folder: Path, rate: float) -> tuple[dict[str, Any], Recording]:
+    """One run of ``exp`` (an :class:`.registry.Experiment`) as one session: (metrics, recording)."""
     spec = exp.spec
     ph = run_phase(folder, scene=spec.scene, task=spec.task, seed=seed, teacher_config=spec.teacher_config,
                    policy_config=spec.policy_config, sim_config=spec.sim_config, rate=rate,
