@@ -430,17 +430,3 @@ def request(session: zenoh.Session, key: str, payload: Mapping[str, Any] | None 
             return schemas.unpack_plain(reply.ok.payload.to_bytes())
         raise ConnectionError(f"control {key} answered with an error: {reply.err.payload.to_bytes()!r}")
     raise ConnectionError(f"no service answered control {key} within {timeout} s")
-
-
-def stop_on_signals(stop: threading.Event) -> None:
-    """Set ``stop`` on SIGINT or SIGTERM (see :func:`services.runtime.stop_on_signals`)."""
-    from .runtime import stop_on_signals as _stop_on_signals
-
-    _stop_on_signals(stop)
-
-
-def setup_logging(level: str = "INFO") -> None:
-    """The one logging format (see :func:`services.runtime.setup_logging`)."""
-    from .runtime import setup_logging as _setup_logging
-
-    _setup_logging(level)

@@ -49,9 +49,10 @@ from ilosa import Policy
 from ilosa.errors import IlosaError
 from teleop.mapping import MappingConfig, dead_band
 
-from .logger import JsonChannels, _plain
-from .runtime import EXIT_OK, EXIT_USAGE, add_log_argument, make_parser, resolve_argv
-from .session import Node, add_session_arguments, session_options_from_args, setup_logging, stop_on_signals
+from .logger import JsonChannels, json_ready
+from .runtime import (EXIT_OK, EXIT_USAGE, add_log_argument, make_parser, resolve_argv, setup_logging,
+                      stop_on_signals)
+from .session import Node, add_session_arguments, session_options_from_args
 from .viz_gate import Gate, GateConfig, inner_tls
 from .viz_scene import SceneBuilder, load_policy
 
@@ -214,7 +215,7 @@ class VizServer:
             log.info("service %s from client %s: %s", verb, request.client_id, reply)
             if not reply.get("ok", True):
                 self.tell(f"{verb}: {reply.get('error')}")
-            return json.dumps(_plain(reply), allow_nan=False).encode()
+            return json.dumps(json_ready(reply), allow_nan=False).encode()
         return handle
 
     def tell(self, text: str) -> None:

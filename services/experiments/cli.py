@@ -21,8 +21,7 @@ from typing import Any
 
 from ilosa.errors import ConfigError
 
-from ..runtime import EXIT_INTERRUPTED, add_log_argument, make_parser
-from ..session import setup_logging
+from ..runtime import EXIT_INTERRUPTED, add_log_argument, make_parser, setup_logging
 from . import runner
 from .registry import Experiment, experiment, experiments
 

@@ -49,7 +49,8 @@ from ..plant.equilibrium import Equilibrium
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason, Verdict
 from ..plant.shaping import Command, Measured, Stiffness, decide, decode_command
 from ..exposure import guard_real_arm
-from ..session import Node, SessionOptions, session_options_from_args, setup_logging, stop_on_signals
+from ..runtime import setup_logging, stop_on_signals
+from ..session import Node, SessionOptions, session_options_from_args
 from .config import FrankaConfig
 from .law import Setpoint
 from .loop import Snapshot, Target, TorqueLoop

@@ -12,7 +12,8 @@ import json
 import logging
 import threading
 
-from ..session import Node, add_session_arguments, session_options_from_args, setup_logging
+from ..runtime import setup_logging
+from ..session import Node, add_session_arguments, session_options_from_args
 
 log = logging.getLogger("ilosa.franka.ctl")
 VERBS = ("resume", "recover", "info")
