@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from sim_bridge.kinematics import quat_to_mat
+from ilosa.orientation import quat_to_mat
 
+from .keys import Keys
 from .viz_scene import (WORLD, Primitive, command_primitives, demo_primitives, field_primitives, field_slice,
                         link_poses, robot_primitives)
 
@@ -35,15 +36,14 @@ def moment(path: str | Path, robot: str = "panda", at: float | None = None) -> d
     """The session at robot time ``at`` [s] (default: 1 s after the last ``executing_started``, else the end)."""
     from mcap.reader import make_reader
 
-    base = f"ilosa/{robot}/"
+    k = Keys(robot)
     states, commands, events = [], [], []
     with open(path, "rb") as f:
-        for _s, ch, m in make_reader(f).iter_messages(
-                topics=[base + "state", base + "cmd/impedance", base + "events/policy"]):
+        for _s, ch, m in make_reader(f).iter_messages(topics=[k.state, k.cmd_impedance, k.events("policy")]):
             msg = json.loads(m.data)
-            {base + "state": states, base + "cmd/impedance": commands}.get(ch.topic, events).append(msg)
+            {k.state: states, k.cmd_impedance: commands}.get(ch.topic, events).append(msg)
     if not states:
-        raise ValueError(f"{path} has no {base}state messages")
+        raise ValueError(f"{path} has no {k.state} messages")
     if at is None:
         starts = [e["t"] for e in events if e["name"] == "executing_started"]
         at = starts[-1] + 1.0 if starts else states[-1]["t"]

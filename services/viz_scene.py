@@ -40,9 +40,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from sim_bridge.kinematics import DH_TABLE, FLANGE_D, joint_transform, mat_to_quat, trans
-from sim_bridge.panda_mjcf import _RADII, HAND_YAW, TCP_OFFSET, _link_segments
-from sim_bridge.kinematics import rot_z
+from ilosa.orientation import mat_to_quat
+from sim_bridge.kinematics import DH_TABLE, FLANGE_D, joint_transform, rot_z, trans
+from sim_bridge.panda_mjcf import HAND_YAW, LINK_RADII, TCP_OFFSET, link_segments
 
 log = logging.getLogger("ilosa.viz")
 
@@ -171,8 +171,8 @@ def robot_primitives() -> list[Primitive]:
     """The simulator's capsules (cylinder + two end spheres each), in the link frames they belong to."""
     prims = [Primitive("cylinder", LINK_FRAMES[0], (0, 0, 0.05), size=(0.18, 0.18, 0.10), rgba=DARK_RGBA)]
     for i in range(7):
-        r = _RADII[i]
-        segs = _link_segments(i)
+        r = LINK_RADII[i]
+        segs = link_segments(i)
         for k, (p0, p1) in enumerate(segs):
             rgba = DARK_RGBA if k == len(segs) - 1 else ARM_RGBA
             frame = LINK_FRAMES[i + 1]

@@ -10,8 +10,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from ilosa.orientation import quat_error
+
 from .errors import SceneError
-from .kinematics import quat_error
 
 
 def solve_ik(

@@ -29,7 +29,7 @@ EE_SITE = "tcp"
 ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 HAND_BODY = "hand"
 
-_RADII = (0.06, 0.06, 0.06, 0.06, 0.055, 0.05, 0.045)  # capsule radius per link [m]
+LINK_RADII = (0.06, 0.06, 0.06, 0.06, 0.055, 0.05, 0.045)  # capsule radius per link [m]
 _ARM_RGBA = "0.92 0.92 0.94 1"
 _DARK_RGBA = "0.25 0.25 0.28 1"
 
@@ -38,12 +38,12 @@ def _fmt(v) -> str:
     return " ".join(f"{float(x):.12g}" for x in np.atleast_1d(v))
 
 
-def _link_segments(i: int) -> list[tuple[np.ndarray, np.ndarray]]:
+def link_segments(i: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """Capsule end points (from, to) in the frame of link ``i`` (0-based joint index)."""
     a, d, _ = DH_TABLE[i]
     segs = []
     if d > 0:
-        segs.append((np.array([0, 0, -d + _RADII[i]]), np.zeros(3)))
+        segs.append((np.array([0, 0, -d + LINK_RADII[i]]), np.zeros(3)))
     # offset to the next joint along x, or the flange for the last link
     if i + 1 < len(DH_TABLE):
         a_next = DH_TABLE[i + 1][0]
@@ -57,8 +57,8 @@ def _link_segments(i: int) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def _link_geoms(i: int) -> str:
-    r = _RADII[i]
-    segs = _link_segments(i)
+    r = LINK_RADII[i]
+    segs = link_segments(i)
     vols = [np.pi * r * r * np.linalg.norm(b - a) + 4 / 3 * np.pi * r**3 for a, b in segs]
     masses = np.array(vols) / sum(vols) * LINK_MASSES[i]
     lines = []

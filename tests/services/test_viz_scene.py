@@ -18,7 +18,8 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from services.viz_scene import HAND_FRAME, LINK_FRAMES, TCP_FRAME, link_poses, relative_transforms, robot_primitives
 from sim_bridge.config import SimConfig
-from sim_bridge.kinematics import JOINT_LOWER, JOINT_UPPER, quat_to_mat
+from ilosa.orientation import quat_to_mat
+from sim_bridge.kinematics import JOINT_LOWER, JOINT_UPPER
 from sim_bridge.model import build_model
 from sim_bridge.scenes import make_scene
 

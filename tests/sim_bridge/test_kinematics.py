@@ -4,7 +4,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim_bridge.kinematics import JOINT_LOWER, JOINT_UPPER, mat_to_quat, quat_error, quat_to_mat
+from ilosa.orientation import mat_to_quat, quat_error, quat_to_mat
+from sim_bridge.kinematics import JOINT_LOWER, JOINT_UPPER
 from sim_bridge.panda_mjcf import panda_mjcf
 
 # Oracle typed in from the specification (a, d, alpha), independent of sim_bridge.kinematics.
