@@ -349,13 +349,22 @@ class GaussianProcess:
         return 2.0 * (w.sum() * x - w @ self._X) * self.inv_l2
 
     # ------------------------------------------------------------- likelihood
-    def log_marginal_likelihood(self, theta=None, eval_gradient: bool = False):
-        """log p(Y | X, θ) summed over outputs (R&W eq. 2.30), and optionally its gradient in θ (5,).
+    def log_marginal_likelihood(self, theta=None) -> float:
+        """log p(Y | X, θ) summed over outputs (R&W eq. 2.30) at θ = log [s², l_x, l_y, l_z, σn²] (this GP's own
+        when None); -inf where the factorisation fails."""
+        return self._lml(theta, False)[0]
+
+    def log_marginal_likelihood_and_gradient(self, theta=None) -> tuple[float, np.ndarray]:
+        """:meth:`log_marginal_likelihood` and its gradient in θ (5,).
 
         Gradient (R&W eq. 5.9): ∂/∂θ_j = ½ tr((α αᵀ − d W) ∂K/∂θ_j) with
         ∂K/∂log s² = K_se, ∂K/∂log l_i = K_se ∘ (Δ_i / l_i)², ∂K/∂log σn² = σn² I.
-        Returns -inf (and a zero gradient) where the factorisation fails.
+        (-inf, zeros) where the factorisation fails.
         """
+        lml, grad = self._lml(theta, True)
+        return lml, grad
+
+    def _lml(self, theta, eval_gradient: bool) -> tuple[float, np.ndarray | None]:
         self._check_fitted()
         gp = self if theta is None else GaussianProcess.from_theta(theta, self.jitter)
         X, Y = self._X, self._Y
@@ -368,11 +377,11 @@ class GaussianProcess:
         try:
             L = cholesky(K, lower=True, check_finite=False)
         except LinAlgError:
-            return (-np.inf, np.zeros(5)) if eval_gradient else -np.inf
+            return -np.inf, (np.zeros(5) if eval_gradient else None)
         alpha = cho_solve((L, True), Y, check_finite=False)
         lml = -0.5 * float(np.sum(Y * alpha)) - d * float(np.log(np.diag(L)).sum()) - 0.5 * d * n * _LOG_2PI
         if not eval_gradient:
-            return lml
+            return lml, None
         W = cho_solve((L, True), np.eye(n), check_finite=False)
         inner = alpha @ alpha.T - d * W
         grad = np.empty(5)

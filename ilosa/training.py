@@ -41,7 +41,7 @@ def train(X, Y, theta0, bounds, n_restarts: int = 20, seed: int = 0,
     probe = GaussianProcess.from_theta(theta0, jitter).fit(X, Y)
 
     def objective(theta):
-        lml, grad = probe.log_marginal_likelihood(theta, eval_gradient=True)
+        lml, grad = probe.log_marginal_likelihood_and_gradient(theta)
         if not np.isfinite(lml):
             return np.inf, np.zeros_like(theta)
         return -lml, -grad

@@ -78,6 +78,7 @@ class Keys:
         self.policy_status = f"{base}/policy/status"
         self.plant_status = f"{base}/plant/status"
         self.events_all = f"{base}/events/*"
+        self.events_prefix = f"{base}/events/"  # every events/<source> key begins so
         self.metrics = f"{base}/metrics"
         self.alive_all = f"{base}/alive/*"
         self.lockstep_all = f"{base}/lockstep/*"
@@ -130,6 +131,6 @@ class Keys:
         }
         if key in table:
             return table[key]
-        if key.startswith(f"{self.base}/events/"):
+        if key.startswith(self.events_prefix):
             return "event"
         return None

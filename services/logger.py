@@ -69,14 +69,14 @@ def json_schema(kind: str) -> dict[str, Any]:
             "required": [f.name for f in sch.fields if not f.optional]}
 
 
-def _plain(value: Any) -> Any:
+def json_ready(value: Any) -> Any:
     """JSON-ready copy: arrays to lists, non-finite floats to None (JSON has neither)."""
     if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
+        return json_ready(value.tolist())
     if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
+        return {k: json_ready(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [json_ready(v) for v in value]
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
@@ -116,7 +116,7 @@ class JsonChannels:
         try:
             data = json.dumps(msg, allow_nan=False, default=_array_list).encode()
         except ValueError:  # a non-finite float in a map: as null
-            data = json.dumps(_plain(msg), allow_nan=False).encode()
+            data = json.dumps(json_ready(msg), allow_nan=False).encode()
         if kind not in self._schemas:
             self._schemas[kind] = foxglove.Schema(name=f"ilosa.{kind}", encoding="jsonschema",
                                                   data=json.dumps(json_schema(kind)).encode())
@@ -252,7 +252,7 @@ class LoggerService:
             res = self.metrics.result()
         res["messages"] = self.recorder.count if self.recorder else 0
         res["malformed"] = self.node.dropped.snapshot()
-        return _plain(res)
+        return json_ready(res)
 
     def _take(self, key: str, kind: str, msg: Any, ns: int) -> None:
         """Feed the metrics and record one message; whatever either cannot take is counted and skipped."""
@@ -288,7 +288,7 @@ class LoggerService:
                 next_pub += 1.0
                 try:
                     with self._lock:
-                        values = _plain({k: v for k, v in self.metrics.result().items() if k != "round_details"})
+                        values = json_ready({k: v for k, v in self.metrics.result().items() if k != "round_details"})
                     self.metrics_port.send({"t": float(self.metrics.last_t), "values": values})
                 except Exception as exc:  # e.g. a session time outside the schema's range: not published
                     log.debug("metrics not published: %s", exc)

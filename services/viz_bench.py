@@ -21,6 +21,7 @@ import threading
 import time
 from pathlib import Path
 
+from .keys import Keys
 from .launcher import free_ports
 
 NODE_CLIENT = Path(__file__).resolve().parents[1] / "tests" / "viz" / "node" / "client.js"
@@ -56,7 +57,7 @@ def _from_recording(path: Path) -> dict:
 
     overruns, rtf = 0, []
     with open(path, "rb") as f:
-        for _s, ch, m in make_reader(f).iter_messages(topics=["ilosa/panda/policy/status", "ilosa/panda/plant/status"]):
+        for _s, ch, m in make_reader(f).iter_messages(topics=[Keys().policy_status, Keys().plant_status]):
             msg = json.loads(m.data)
             if ch.topic.endswith("policy/status"):
                 overruns = max(overruns, int(msg["overruns"]))

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..keys import Keys
+
 
 @dataclass
 class Recording:
@@ -50,7 +52,8 @@ def from_mcap(path: str | Path, robot: str = "panda") -> Recording:
     from mcap.reader import make_reader
 
     t, pos, tw, q, task, events = [], [], [], [], [], []
-    state_topic, events_prefix = f"ilosa/{robot}/state", f"ilosa/{robot}/events/"
+    k = Keys(robot)
+    state_topic, events_prefix = k.state, k.events_prefix
     seen: set[int] = set()
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages(log_time_order=True):

@@ -79,7 +79,7 @@ def test_variance_gradient_finite_differences(rng):
 def test_lml_and_gradient_match_sklearn_and_finite_differences(rng):
     X, Y = data(40, rng, d=2)
     gp = GaussianProcess(LS, S2, SN2).fit(X, Y)
-    lml, grad = gp.log_marginal_likelihood(eval_gradient=True)
+    lml, grad = gp.log_marginal_likelihood_and_gradient()
     ref = sk(X, Y)
     kernel = ConstantKernel(S2) * RBF(LS) + WhiteKernel(SN2)
     ref_lml, ref_grad = GaussianProcessRegressor(kernel, optimizer=None).fit(X, Y).log_marginal_likelihood(
@@ -87,7 +87,7 @@ def test_lml_and_gradient_match_sklearn_and_finite_differences(rng):
     assert lml == pytest.approx(ref_lml, rel=1e-10)
     np.testing.assert_allclose(grad, ref_grad, rtol=1e-8)
     theta = gp.theta + np.array([0.3, -0.2, 0.1, 0.2, -0.4])
-    _, g = gp.log_marginal_likelihood(theta, eval_gradient=True)
+    _, g = gp.log_marginal_likelihood_and_gradient(theta)
     h = 1e-6
     fd = np.array([(gp.log_marginal_likelihood(theta + h * e) - gp.log_marginal_likelihood(theta - h * e)) / (2 * h)
                    for e in np.eye(5)])

@@ -9,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from ..contract import PolicyEvent
+from ...keys import Keys
+from ..contract import POLICY, PolicyEvent
 from ..metrics import fmt, paper_table
 from ..paper import TABLE_I_MULTI, TABLE_I_SINGLE
 
@@ -207,18 +208,19 @@ def demos_from_mcap(path: str | Path, robot: str = "panda") -> list[np.ndarray]:
 
     demos: list[list[np.ndarray]] = []
     recording = False
-    state_topic = f"ilosa/{robot}/state"
+    k = Keys(robot)
+    state_topic, policy_events = k.state, k.events(POLICY)
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages():
-            if channel.topic != state_topic and not channel.topic.endswith("/events/policy"):
+            if channel.topic not in (state_topic, policy_events):
                 continue  # the Foxglove scene channels are protobuf, and nothing here needs them
             msg = json.loads(message.data)
-            if channel.topic.endswith("/events/policy"):
+            if channel.topic == policy_events:
                 if msg["name"] == "recording_started":
                     recording = True
                     demos.append([])
                 elif msg["name"] == "recording_stopped":
                     recording = False
-            elif recording and channel.topic == f"ilosa/{robot}/state":
+            elif recording:
                 demos[-1].append(np.asarray(msg["tcp_pos"]))
     return [np.asarray(d) for d in demos if len(d) > 1]
