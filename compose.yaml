@@ -62,7 +62,7 @@ services:
 
   # Foxglove live: open ws://localhost:8765 in Foxglove (Open connection > Foxglove WebSocket). Published on the
   # host's loopback only; the container serves on all its addresses so that Docker's port forward reaches it, and
-  # the gate (services/viz_gate.py) still accepts only loopback Host names and local pages (--allow-origin adds one)
+  # the gate (services/foxglove/gate.py) still accepts only loopback Host names and local pages (--allow-origin adds one)
   viz:
     <<: *ilosa
     command: ["ilosa", "viz", "--mode", "client", "--connect", "tls/router:7447",

@@ -75,7 +75,7 @@ RIGHTS: dict[str, dict[str, tuple[str, ...]]] = {
     "logger": {"put": ("metrics", "events/logger"), "liveliness_token": ("alive/logger", "lockstep/logger"),
                "declare_queryable": ("logger/ctl/*",), "reply": ("logger/ctl/*",)},
     "operator": {"query": ("policy/ctl/*", "sim/ctl/*", "plant/ctl/*", "logger/ctl/*"), "liveliness_token": ("alive/launcher",)},
-    # ilosa viz: what its Foxglove services and Teleop panel need (services/viz.py SERVICES), no load, reset or
+    # ilosa viz: what its Foxglove services and Teleop panel need (services/foxglove/live.py SERVICES), no load, reset or
     # plant/ctl: a web client of it can never name a file or resume the arm
     "viz": {"put": ("teleop/feedback",), "liveliness_token": ("alive/viz",),
             "query": tuple(f"policy/ctl/{v}" for v in ("record", "train", "execute", "stop", "goal", "save",

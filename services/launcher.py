@@ -223,7 +223,7 @@ def session_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "u
     """
     r, lockstep = str(rate), clock == "lockstep"
     return [
-        ServiceSpec("logger", "services.logger",
+        ServiceSpec("logger", "services.foxglove.logger",
                     ["--out", str(out / "session.mcap")] + (["--lockstep"] if lockstep else [])),
         ServiceSpec("plant", "services.plant_service",
                     ["--scene", scene, "--clock", clock, "--rate", r, "--participants",

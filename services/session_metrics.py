@@ -1,6 +1,6 @@
 """The live metrics of a teaching session, whatever its task, from its messages (paper §IV). No Zenoh here.
 
-The logger (``services/logger.py``) feeds every decoded message in arrival order (:meth:`SessionMetrics.feed`)
+The logger (``services/foxglove/logger.py``) feeds every decoded message in arrival order (:meth:`SessionMetrics.feed`)
 and publishes :meth:`SessionMetrics.result` on ``metrics``; the in-process harness feeds the same messages.
 Nothing here knows a task: whether a round succeeded is each experiment's own test, applied to the recording
 (the unplug task's is :mod:`services.experiments.unplug.outcome`).

@@ -79,10 +79,10 @@ def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
         "policy": ServiceSpec("policy", "services.policy_server",
                               ["--clock", args.clock, "--rate", str(args.rate), "--model", str(out / "model.npz")]
                               + (["--load", args.load] if args.load else [])),
-        "logger": ServiceSpec("logger", "services.logger", ["--out", str(out / "session.mcap")]),
+        "logger": ServiceSpec("logger", "services.foxglove.logger", ["--out", str(out / "session.mcap")]),
         "teacher": ServiceSpec("teacher", "services.experiments.teacher_service",
                                ["--task", args.task, "--clock", args.clock], oneshot=True),
-        "viz": ServiceSpec("viz", "services.viz", ["--port", str(viz_port(names, args))]  # Foxglove
+        "viz": ServiceSpec("viz", "services.foxglove.live", ["--port", str(viz_port(names, args))]  # Foxglove
                            + [w for o in getattr(args, "allow_origin", None) or [] for w in ("--allow-origin", o)]),
     }
     bad = [n for n in names if n not in table]
@@ -182,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
         check_before_start(args)
         if args.allow_origin:
-            from .viz_gate import GateConfig
+            from .foxglove.gate import GateConfig
             GateConfig(allow_origins=tuple(args.allow_origin))  # a malformed origin is one line now
         if any(s.name == "viz" for s in specs):
             check_port_free(args.host if args.host not in ("0.0.0.0", "::") else "127.0.0.1",

@@ -65,13 +65,16 @@ def arrows(layer: str) -> list[str]:
 
 #: wing of ``services/`` (its sub-package; "." the modules at its top: the wire, the template, the commands)
 #: → the wings it may import. Nothing but ``experiments`` imports ``experiments``: a process never depends
-#: on a task. A new wing needs its row here.
+#: on a task; nothing imports ``tools`` (programs that load or measure a running system). A new wing needs
+#: its row here.
 WINGS = {
-    ".": {"plant"},
+    ".": {"plant", "foxglove"},
     "plant": {"."},
     "franka": {".", "plant"},
     "ros2_bridge": {".", "plant"},
-    "experiments": {".", "plant"},
+    "foxglove": {"."},
+    "experiments": {".", "plant", "foxglove"},
+    "tools": {"."},
 }
 
 
@@ -106,6 +109,7 @@ def wing_arrows(root: Path | None = None, wings: dict | None = None) -> list[str
 def test_the_wings_import_only_downward_and_no_process_imports_an_experiment():
     assert wing_arrows() == []
     assert not [w for w, allowed in WINGS.items() if w != "experiments" and "experiments" in allowed]
+    assert not [w for w, allowed in WINGS.items() if "tools" in allowed]
 
 
 def test_the_wing_walker_catches_an_experiment_imported_by_a_process(tmp_path):

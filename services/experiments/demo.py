@@ -63,7 +63,7 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
     out = output_folder(out)
     specs = session_specs(out, seed, clock, rate)
     if live_port is not None:  # ``ilosa viz``: it only listens, so the session is the same with or without it
-        specs.append(ServiceSpec("viz", "services.viz", ["--port", str(live_port)]))
+        specs.append(ServiceSpec("viz", "services.foxglove.live", ["--port", str(live_port)]))
         log.info("live view: open ws://127.0.0.1:%d in Foxglove", live_port)
     stop = stop or threading.Event()
     started = time.monotonic()
@@ -118,7 +118,7 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
         log.warning("attractor field figure not written: %s", exc)
     scene3d = None
     try:  # what Foxglove's 3D panel shows of the recording, drawn headless
-        from ..scene_png import render_recording
+        from ..foxglove.scene_png import render_recording
         scene3d = Path(render_recording(out / "session.mcap", out / "scene3d.png", out / "model.npz",
                                         goal=np.asarray(info["goal"]) if info.get("goal") is not None else None)).name
     except Exception as exc:

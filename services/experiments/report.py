@@ -133,7 +133,7 @@ def write_report(mcap: Path, out: Path, model: Path | None, robot: str = DEFAULT
     goal = np.asarray(goal, float) if goal is not None else None
     policy = None
     if model is not None:
-        from ..viz_scene import load_policy
+        from ..foxglove.scene import load_policy
         try:
             policy, replayed = load_policy(str(model))
         except Exception as exc:  # the report still says what the recording holds
@@ -149,7 +149,7 @@ def write_report(mcap: Path, out: Path, model: Path | None, robot: str = DEFAULT
             log.warning("attractor field figure not written: %s", exc)
         log.info("drawing the 3D scene")
         try:
-            from ..scene_png import moment, render
+            from ..foxglove.scene_png import moment, render
             scene3d = Path(render(moment(mcap), policy, out / "scene3d.png", goal)).name
         except Exception as exc:
             log.warning("3D scene figure not written: %s", exc)

@@ -1,10 +1,10 @@
 """The Foxglove layout shipped as ``deploy/foxglove-layout.json``, written with ``foxglove.layouts``.
 
-A 3D panel (the scene of :mod:`services.viz_scene`, seen from the front-left, following ``world``), plots of the
+A 3D panel (the scene of :mod:`services.foxglove.scene`, seen from the front-left, following ``world``), plots of the
 normalised variance, the commanded stiffness and the feedback, the event log, the Service Call panels for a
 teaching session and two Teleop panels publishing ``geometry_msgs/Twist`` on ``/cmd_vel`` (``ilosa viz`` maps it
 to ``teleop/feedback``): up/down is ±x in the first and ±z in the second, left/right ±y in both, each a
-deflection of :data:`TELEOP_DEFLECTION`. ``python -m services.viz_layout [--robot R] > deploy/foxglove-layout.json`` writes it
+deflection of :data:`TELEOP_DEFLECTION`. ``python -m services.foxglove.layout [--robot R] > deploy/foxglove-layout.json`` writes it
 (``foxglove-sdk`` 0.30.3, ``python/foxglove-sdk/python/foxglove/layouts/__init__.py`` at
 foxglove/foxglove-sdk ca8a1ced); a test keeps the shipped file equal to this.
 """
@@ -16,9 +16,9 @@ import json
 
 import foxglove.layouts as fl
 
-from .keys import Keys
-from .viz import SERVICES
-from .viz_scene import WORLD
+from ..keys import Keys
+from .live import SERVICES
+from .scene import WORLD
 
 
 #: the Teleop panel's deflection: a button is all or nothing, like a key, so it publishes a tenth of full scale
@@ -80,7 +80,7 @@ def layout_text(robot: str = "panda") -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m services.viz_layout", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m services.foxglove.layout", description=__doc__.split("\n\n")[0])
     ap.add_argument("--robot", default="panda")
     args = ap.parse_args(argv)
     print(layout_text(args.robot), end="")

@@ -6,7 +6,7 @@ no lockstep clock and its queue drops, and counts, what it cannot keep up with) 
 ``websocket.py`` at foxglove/foxglove-sdk ca8a1ced):
 
 - every key as a JSON channel (the Plot and Raw Messages panels), and the 3D scene of
-  :mod:`services.viz_scene` (the same channels the logger records);
+  :mod:`services.foxglove.scene` (the same channels the logger records);
 - **services** ``record``, ``train``, ``execute``, ``stop``, ``goal``, ``save``, forwarded to
   ``policy/ctl/<verb>`` (``save`` writes the policy's own ``--model`` file: a client names no path), and
   ``reset_scene``, forwarded to the simulated plant's ``sim/ctl/reset`` (arm and scene back at the start). Request
@@ -49,12 +49,12 @@ from ilosa import Policy
 from ilosa.errors import IlosaError
 from teleop.mapping import MappingConfig, dead_band
 
-from .logger import JsonChannels, json_ready
-from .runtime import (EXIT_OK, EXIT_USAGE, add_log_argument, make_parser, resolve_argv, setup_logging,
-                      stop_on_signals)
-from .session import Node, add_session_arguments, session_options_from_args
-from .viz_gate import Gate, GateConfig, inner_tls
-from .viz_scene import SceneBuilder, load_policy
+from ..runtime import (EXIT_OK, EXIT_USAGE, add_log_argument, make_parser, resolve_argv, setup_logging,
+                       stop_on_signals)
+from ..session import Node, add_session_arguments, session_options_from_args
+from .channels import JsonChannels, json_ready
+from .gate import Gate, GateConfig, inner_tls
+from .scene import SceneBuilder, load_policy
 
 log = logging.getLogger("ilosa.viz")
 
@@ -370,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
         gate = GateConfig(served_host=args.host, allow_origins=tuple(args.allow_origin),
                           allow_hosts=tuple(args.allow_host))
         if args.port:  # before the session and the SDK's server start
-            from .up import check_port_free
+            from ..up import check_port_free
             check_port_free(args.host, args.port, "--port", "choose another --port")
     except IlosaError as exc:
         log.error("%s", exc)

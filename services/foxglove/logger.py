@@ -1,9 +1,9 @@
 """The metrics logger: records every message under ``ilosa/<robot>/**`` to MCAP and computes the metrics.
 
-The MCAP file has one channel a key with a JSON Schema generated from
+The MCAP file has one channel a key with a JSON Schema generated from (:mod:`.channels`)
 ``services.schemas``, so Foxglove opens it and shows every field, the ``metrics``
 topic included. It is written by Foxglove's own MCAP writer (``foxglove-sdk``)
-into a :class:`services.mcap_sink.CrashSafeFile`: every ``COMMIT_PERIOD_S`` the
+into a :class:`services.foxglove.mcap_sink.CrashSafeFile`: every ``COMMIT_PERIOD_S`` the
 current chunk is finished and committed, so the file opens with the standard
 reader at any moment and a SIGKILL loses at most that period.
 Messages are written by one writer thread; Zenoh callbacks only enqueue. A message
@@ -17,10 +17,7 @@ experiment's own test, applied to the recording.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
 import logging
-import math
 import queue
 import threading
 import time
@@ -28,68 +25,20 @@ from pathlib import Path
 from typing import Any, Callable
 
 import foxglove
-import numpy as np
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from ilosa.errors import IlosaError
-
-from . import schemas
+from ..runtime import Plan, output_file, service_main
+from ..session import Node
+from ..session_metrics import SessionMetrics
+from .channels import JsonChannels, json_ready
 from .mcap_sink import CrashSafeFile
-from .runtime import Plan, output_file, service_main
-from .session import Node
-from .session_metrics import SessionMetrics
-from .viz_scene import SceneBuilder, load_policy
+from .scene import SceneBuilder, load_policy
 
 log = logging.getLogger("ilosa.logger")
 
 #: how long a flush (and so a metrics request) waits for the writer thread to drain its queue [s]: the
 #: session's last events were missing from the metrics when 10 s were not enough on a loaded machine
 FLUSH_WAIT_S = 60.0
-
-_JSON_TYPES = {"float": {"type": "number"}, "int": {"type": "integer"}, "bool": {"type": "boolean"},
-               "str": {"type": "string"}, "map": {"type": "object"}}
-
-
-def json_schema(kind: str) -> dict[str, Any]:
-    """The JSON Schema of a message kind, derived from :data:`services.schemas.SCHEMAS`."""
-    sch = schemas.SCHEMAS[kind]
-    props: dict[str, Any] = {"v": {"type": "integer", "const": sch.version}}
-    for f in sch.fields:
-        if f.kind == "vec":
-            p: dict[str, Any] = {"type": "array", "items": {"type": "number"}, "minItems": f.length,
-                                 "maxItems": f.length}
-        elif f.kind == "enum":
-            p = {"type": "string", "enum": list(f.choices)}
-        else:
-            p = dict(_JSON_TYPES[f.kind])
-        if f.optional:
-            p = {"anyOf": [p, {"type": "null"}]}
-        props[f.name] = p
-    return {"title": f"ilosa.{kind}.v{sch.version}", "type": "object", "properties": props,
-            "required": [f.name for f in sch.fields if not f.optional]}
-
-
-def json_ready(value: Any) -> Any:
-    """JSON-ready copy: arrays to lists, non-finite floats to None (JSON has neither)."""
-    if isinstance(value, np.ndarray):
-        return json_ready(value.tolist())
-    if isinstance(value, dict):
-        return {k: json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_ready(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def _array_list(value: Any) -> Any:
-    """``json.dumps`` default: arrays and numpy scalars as plain numbers."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-
 
 #: scene messages waiting at most; beyond, the scene skips messages (the JSON channels never do)
 SCENE_QUEUE_MAX = 2000
@@ -99,32 +48,6 @@ SCENE_YIELD_BACKLOG = 50
 
 #: how often the writer finishes its chunk and commits it to disk [s]: the most a SIGKILL can lose
 COMMIT_PERIOD_S = 0.25
-
-
-class JsonChannels:
-    """One JSON channel a key (schema from :func:`json_schema`) in a ``foxglove.Context``: the wire, as it is."""
-
-    def __init__(self, context: foxglove.Context, lock: threading.Lock | None = None) -> None:
-        """``lock``: held around every log call when several threads log into ``context`` (see McapRecorder)."""
-        self.context = context
-        self.lock = lock or contextlib.nullcontext()
-        self._schemas: dict[str, foxglove.Schema] = {}
-        self._channels: dict[str, foxglove.Channel] = {}
-
-    def log(self, key: str, kind: str, msg: dict, log_time_ns: int) -> None:
-        """Log one decoded message; raises on a message JSON cannot carry (the caller counts and skips it)."""
-        try:
-            data = json.dumps(msg, allow_nan=False, default=_array_list).encode()
-        except ValueError:  # a non-finite float in a map: as null
-            data = json.dumps(json_ready(msg), allow_nan=False).encode()
-        if kind not in self._schemas:
-            self._schemas[kind] = foxglove.Schema(name=f"ilosa.{kind}", encoding="jsonschema",
-                                                  data=json.dumps(json_schema(kind)).encode())
-        if key not in self._channels:
-            self._channels[key] = foxglove.Channel(key, schema=self._schemas[kind], message_encoding="json",
-                                                   context=self.context)
-        with self.lock:
-            self._channels[key].log(data, log_time=max(0, int(log_time_ns)))
 
 
 class McapRecorder:

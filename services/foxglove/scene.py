@@ -23,7 +23,7 @@ topic                 type                what
 ====================  ==================  =========================================================================
 
 Geometry is computed once, in plain numpy (:class:`Primitive` lists), and converted to Foxglove messages by
-:func:`to_scene_update`; :mod:`services.scene_png` draws the same primitives with matplotlib.
+:func:`to_scene_update`; :mod:`services.foxglove.scene_png` draws the same primitives with matplotlib.
 Scene messages are throttled by robot time (``SCENE_HZ``); the field is refreshed at most once every
 ``FIELD_MIN_PERIOD_S`` of robot time and of wall time (a lockstep session runs faster than real time).
 """
@@ -489,7 +489,7 @@ class SceneBuilder:
 
     def _load_demos(self, model_path: str, ns: int) -> None:
         """Show the demonstrations kept beside a loaded model (``<model>.demos.npz``), when there are any."""
-        from .demos import demos_path_for, load_demos
+        from ..demos import demos_path_for, load_demos
 
         path = demos_path_for(model_path)
         if not path.is_file():
@@ -536,7 +536,7 @@ def load_policy(path: str, current=None, applied: int = 0):
     """
     from ilosa import Policy
 
-    from .journal import file_digest, read_journal, replay
+    from ..journal import file_digest, read_journal, replay
 
     journal = Path(f"{path}.journal")
     records: tuple = ()

@@ -2,7 +2,7 @@
 
 :func:`render_recording` replays the recording's JSON channels (``state``, ``cmd/impedance``, events) to the
 moment asked for (by default one second into the last execution), builds the primitives with
-:mod:`services.viz_scene` (the functions that feed the Foxglove channels), moves them into the world frame
+:mod:`services.foxglove.scene` (the functions that feed the Foxglove channels), moves them into the world frame
 with the same forward kinematics, and draws them: the arm's capsules, the attractor arrow and the stiffness
 ellipsoid, the stabilising force, the demonstrations, the goal and the field slice through the TCP coloured
 by normalised variance.
@@ -18,8 +18,8 @@ import numpy as np
 
 from ilosa.orientation import quat_to_mat
 
-from .keys import Keys
-from .viz_scene import (WORLD, Primitive, command_primitives, demo_primitives, field_primitives, field_slice,
+from ..keys import Keys
+from .scene import (WORLD, Primitive, command_primitives, demo_primitives, field_primitives, field_slice,
                         link_poses, robot_primitives)
 
 

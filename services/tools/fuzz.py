@@ -1,4 +1,4 @@
-"""``python -m services.fuzz --per-key N``: flood every subscribed key of a running system and check it survives.
+"""``python -m services.tools.fuzz --per-key N``: flood every subscribed key of a running system and check it survives.
 
 Starts a plant (sim, ``free`` scene, realtime), a policy server (realtime, a small model loaded, mode
 ``trained``) and a logger as processes on loopback, then publishes on each of the ten keys they
@@ -37,9 +37,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from . import schemas
-from .keys import Keys
-from .launcher import Launcher, ServiceSpec
+from .. import schemas
+from ..keys import Keys
+from ..launcher import Launcher, ServiceSpec
 
 log = logging.getLogger("ilosa.fuzz")
 
@@ -286,7 +286,7 @@ def run(per_key: int, seed: int = 0, folder: Path | None = None) -> FuzzResult:
                                                               "--data-dir", str(folder)]),
              ServiceSpec("policy", "services.policy_server", ["--clock", "realtime", "--load", str(model),
                                                                "--no-journal", "--data-dir", str(folder)]),
-             ServiceSpec("logger", "services.logger", ["--out", str(folder / "fuzz.mcap")])]
+             ServiceSpec("logger", "services.foxglove.logger", ["--out", str(folder / "fuzz.mcap")])]
     payloads = {key: messages(kind, per_key, seed) for key, (kind, _) in TARGETS.items()}
     with Launcher(specs, log_dir=folder / "logs") as launcher:
         launcher.start()
@@ -341,7 +341,7 @@ def report(r: FuzzResult) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.fuzz", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m services.tools.fuzz", description=__doc__.split("\n\n")[0])
     parser.add_argument("--per-key", type=int, default=100_000, help="messages per key (default %(default)s)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=None, help="folder for logs and the recording (default: a temp folder)")

@@ -1,4 +1,4 @@
-"""``python -m services.soak --minutes N``: run the realtime system for N minutes and record how it holds up.
+"""``python -m services.tools.soak --minutes N``: run the realtime system for N minutes and record how it holds up.
 
 Plant (unplug scene), policy server and logger run as processes on loopback, in realtime; the scripted
 teacher teaches one session after another (restarted whenever it finishes, after a ``reset`` of the
@@ -20,8 +20,8 @@ import threading
 import time
 from pathlib import Path
 
-from .launcher import Launcher, ServiceSpec
-from .session import session_argv
+from ..launcher import Launcher, ServiceSpec
+from ..session import session_argv
 
 log = logging.getLogger("ilosa.soak")
 
@@ -55,7 +55,7 @@ def soak(minutes: float, every_s: float, folder: Path) -> list[dict]:
                                                               "--data-dir", str(folder)]),
              ServiceSpec("policy", "services.policy_server", ["--clock", "realtime", "--model",
                                                                str(folder / "model.npz"), "--data-dir", str(folder)]),
-             ServiceSpec("logger", "services.logger", ["--out", str(folder / "soak.mcap")]),
+             ServiceSpec("logger", "services.foxglove.logger", ["--out", str(folder / "soak.mcap")]),
              ServiceSpec("teacher", "services.experiments.teacher_service", ["--task", "unplug", "--clock", "realtime"],
                          oneshot=True)]
     rows: list[dict] = []
@@ -104,7 +104,7 @@ def soak(minutes: float, every_s: float, folder: Path) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.soak", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m services.tools.soak", description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=60.0, help="how long to run (default %(default)s)")
     parser.add_argument("--every", type=float, default=30.0, help="seconds between rows (default %(default)s)")
     parser.add_argument("--out", default=None, help="folder for logs, model and recording (default: a temp folder)")

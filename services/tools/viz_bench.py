@@ -1,6 +1,6 @@
 """Cost of watching: the teaching session with and without ``ilosa viz`` and a connected Foxglove client.
 
-``python -m services.viz_bench [--runs N --clock realtime|lockstep]`` runs ``ilosa demo`` N times each way, in
+``python -m services.tools.viz_bench [--runs N --clock realtime|lockstep]`` runs ``ilosa demo`` N times each way, in
 alternation on the same machine: without the live server, and with ``--live`` plus a Foxglove WebSocket
 client (``tests/viz/node/client.js``, ``@foxglove/ws-protocol``; ``npm ci`` there first) subscribed to every
 channel. From each run's recording it reads the policy's final ``overruns`` (control ticks that missed their
@@ -21,10 +21,10 @@ import threading
 import time
 from pathlib import Path
 
-from .keys import Keys
-from .launcher import free_ports
+from ..keys import Keys
+from ..launcher import free_ports
 
-NODE_CLIENT = Path(__file__).resolve().parents[1] / "tests" / "viz" / "node" / "client.js"
+NODE_CLIENT = Path(__file__).resolve().parents[2] / "tests" / "viz" / "node" / "client.js"
 
 
 def _client(port: int, stop: threading.Event, counts: dict) -> None:
@@ -91,7 +91,7 @@ def one(watched: bool, clock: str, folder: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m services.viz_bench", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m services.tools.viz_bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=2)
     ap.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
     args = ap.parse_args(argv)

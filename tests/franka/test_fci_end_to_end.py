@@ -42,7 +42,7 @@ def test_a_taught_policy_drives_the_fr3_to_the_taught_goal(tmp_path):
     mesh = Mesh(4)
     mcap = tmp_path / "session.mcap"
     backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend.log")
-    logger = Proc(["-m", "services.logger", "--out", str(mcap), *session_argv(mesh.options(1))], tmp_path / "logger.log")
+    logger = Proc(["-m", "services.foxglove.logger", "--out", str(mcap), *session_argv(mesh.options(1))], tmp_path / "logger.log")
     watch = Watcher(mesh.options(3))
     policy = None
     try:

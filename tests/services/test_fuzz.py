@@ -1,5 +1,5 @@
 """The fuzz suite as CI runs it: 10,000 messages on each of the ten subscribed keys against real processes in
-realtime on loopback (``python -m services.fuzz --per-key 100000`` is the long run)."""
+realtime on loopback (``python -m services.tools.fuzz --per-key 100000`` is the long run)."""
 
 from __future__ import annotations
 

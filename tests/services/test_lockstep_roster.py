@@ -58,7 +58,7 @@ def test_an_event_sent_at_time_zero_reaches_the_logger_that_joined_last(tmp_path
         node.subscribe(node.keys.state, "state", lambda _k, m: states.append(m))
         buttons = node.sender(node.keys.teleop_buttons, "buttons", block=True)
         # the logger links to the plant only; the policy reaches it at its next retry
-        procs.append(start("services.logger", opts(logger_ep, plant_ep), "--lockstep", "--out",
+        procs.append(start("services.foxglove.logger", opts(logger_ep, plant_ep), "--lockstep", "--out",
                            str(tmp_path / "rec.mcap"), log=tmp_path / "logger.log"))
         first = wait_for(lambda: states[0] if states else None, 120.0, "state 0 (time started)")
         assert first["participants"] == "logger,policy"

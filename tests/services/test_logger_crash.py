@@ -14,7 +14,7 @@ import msgpack
 from mcap.reader import make_reader
 
 from services import schemas
-from services.mcap_sink import CrashSafeFile
+from services.foxglove.mcap_sink import CrashSafeFile
 
 from .procs import Mesh, wait_alive
 
@@ -36,7 +36,7 @@ def _recorded_ticks(path) -> list[int]:
 def test_logger_survives_hostile_messages_and_sigkill(tmp_path):
     out = tmp_path / "session.mcap"
     mesh = Mesh(1)
-    logger = mesh.start(0, "services.logger", "--out", str(out), log=tmp_path / "logger.log")
+    logger = mesh.start(0, "services.foxglove.logger", "--out", str(out), log=tmp_path / "logger.log")
     try:
         with mesh.node() as node:
             wait_alive(node, ["logger"], timeout=120)
@@ -104,7 +104,7 @@ def _record_burst(path: str, n: int = 1500) -> None:
     """Write n states and commands through a McapRecorder, committing after every message, then close it."""
     import numpy as np
 
-    from services import logger as logger_mod
+    from services.foxglove import logger as logger_mod
     from sim_bridge.kinematics import READY_Q
 
     logger_mod.COMMIT_PERIOD_S = 0.0

@@ -49,7 +49,7 @@ def test_malformed_messages_are_counted_and_dropped(model_file, tmp_path):
                            log=tmp_path / "plant.log")
         policy = mesh.start(1, "services.policy_server", "--clock", "realtime", "--load", str(model_file),
                             "--execute", log=tmp_path / "policy.log")
-        logger = mesh.start(2, "services.logger", log=tmp_path / "logger.log")
+        logger = mesh.start(2, "services.foxglove.logger", log=tmp_path / "logger.log")
         with mesh.node() as node:
             cmds, pstat, plstat = Inbox(), Inbox(), Inbox()
             node.subscribe(node.keys.cmd_impedance, "impedance", cmds)

@@ -1,4 +1,4 @@
-"""``ilosa viz`` refuses other sites' pages (``services/viz_gate.py``): raw handshakes and the official client.
+"""``ilosa viz`` refuses other sites' pages (``services/foxglove/gate.py``): raw handshakes and the official client.
 
 The attack (issue 32, H1): a page in the operator's browser opens the live view, cross-site (its own ``Origin``)
 or by DNS rebinding (its own name in ``Host``). The rules are checked on the pure function first, then on a real
@@ -17,7 +17,7 @@ import pytest
 
 from ilosa.errors import ConfigError
 from services.launcher import free_ports
-from services.viz_gate import GateConfig, Refusal, check_handshake
+from services.foxglove.gate import GateConfig, Refusal, check_handshake
 
 from .foxglove_client import FoxgloveClient, require_node
 from .websocket import raw_handshake
@@ -68,7 +68,7 @@ def test_allow_lists_are_exact_and_validated():
 def viz(tmp_path):
     port, zport = free_ports(2)
     log = tmp_path / "viz.log"
-    proc = subprocess.Popen([sys.executable, "-m", "services.viz", "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "services.foxglove.live", "--port", str(port),
                              "--listen", f"tcp/127.0.0.1:{zport}"], stdout=subprocess.PIPE,
                             stderr=open(log, "w"), text=True)
     try:

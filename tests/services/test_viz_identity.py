@@ -60,7 +60,7 @@ def test_viz_drives_the_policy_under_its_own_certificate(tmp_path):
              str(tmp_path / "model.npz"), "--listen", endpoint, "--zenoh-config", str(keys / "policy.mtls.json5")],
             stdout=subprocess.DEVNULL, stderr=open(tmp_path / "policy.log", "w")))
         procs.append(subprocess.Popen(
-            [sys.executable, "-m", "services.viz", "--port", str(wport), "--connect", endpoint,
+            [sys.executable, "-m", "services.foxglove.live", "--port", str(wport), "--connect", endpoint,
              "--listen", f"tls/127.0.0.1:{vport}",
              "--zenoh-config", str(keys / "viz.mtls.json5")],
             stdout=subprocess.DEVNULL, stderr=open(tmp_path / "viz.log", "w")))

@@ -44,7 +44,7 @@ def test_services_drive_a_session_and_teleop_reaches_the_policy(tmp_path):
         mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime", log=tmp_path / "plant.log")
         mesh.start(1, "services.policy_server", "--clock", "realtime", "--model", str(tmp_path / "model.npz"),
                    log=tmp_path / "policy.log")
-        mesh.start(2, "services.viz", "--port", str(port), log=tmp_path / "viz.log")
+        mesh.start(2, "services.foxglove.live", "--port", str(port), log=tmp_path / "viz.log")
         with mesh.node() as node:
             states, feedback, status = Inbox(), Inbox(), Inbox()
             node.subscribe(node.keys.state, "state", states)
@@ -99,7 +99,7 @@ def test_services_drive_a_session_and_teleop_reaches_the_policy(tmp_path):
                                                                "angular": {"x": 0.0, "y": 0.0, "z": 0.0}})
             _, fb = feedback.wait_for(lambda k, m: m["source"] == "device", timeout=30, start=nf)
             np.testing.assert_allclose(fb["translation"], [0.04, 0.0, 0.0])  # MappingConfig.translation_scale
-            from services.viz_layout import TELEOP_DEFLECTION  # what the shipped layout's buttons send
+            from services.foxglove.layout import TELEOP_DEFLECTION  # what the shipped layout's buttons send
             time.sleep(0.2)  # past the 20 messages/s limit
             nf2 = len(feedback.snapshot())
             client.send(op="publish", topic="/cmd_vel", json={"linear": {"x": 0.0, "y": 0.0, "z": -TELEOP_DEFLECTION},
@@ -212,7 +212,7 @@ def test_a_viz_started_after_the_policy_loaded_its_model_shows_its_demonstration
                    log=tmp_path / "policy.log")
         with mesh.node() as node:
             wait_alive(node, ["policy"], timeout=120)
-            mesh.start(1, "services.viz", "--port", str(port), log=tmp_path / "viz.log")
+            mesh.start(1, "services.foxglove.live", "--port", str(port), log=tmp_path / "viz.log")
             client = connect(f"ws://127.0.0.1:{port}")
             client.send(op="subscribe", topics=["/viz/demos"], max=1)
             demos = None

@@ -16,7 +16,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from services.viz_scene import HAND_FRAME, LINK_FRAMES, TCP_FRAME, link_poses, relative_transforms, robot_primitives
+from services.foxglove.scene import HAND_FRAME, LINK_FRAMES, TCP_FRAME, link_poses, relative_transforms, robot_primitives
 from sim_bridge.config import SimConfig
 from ilosa.orientation import quat_to_mat
 from sim_bridge.kinematics import JOINT_LOWER, JOINT_UPPER
@@ -97,7 +97,7 @@ def test_recorded_scene_draws_the_recorded_commands(model_file, tmp_path):
     import signal
     import threading
 
-    from services.viz_scene import ATTRACTOR_FRAME, K_SCALE
+    from services.foxglove.scene import ATTRACTOR_FRAME, K_SCALE
 
     from .procs import Inbox, Mesh, wait_alive
     from .test_teleop_to_policy import publish_states
@@ -106,7 +106,7 @@ def test_recorded_scene_draws_the_recorded_commands(model_file, tmp_path):
     mesh = Mesh(2)
     stop = threading.Event()
     try:
-        logger = mesh.start(0, "services.logger", "--out", str(out), log=tmp_path / "logger.log")
+        logger = mesh.start(0, "services.foxglove.logger", "--out", str(out), log=tmp_path / "logger.log")
         policy = mesh.start(1, "services.policy_server", "--clock", "realtime", "--load", str(model_file),
                             "--execute", "--model", str(tmp_path / "m.npz"), log=tmp_path / "policy.log")
         with mesh.node() as node:
@@ -155,10 +155,10 @@ def test_recorded_scene_draws_the_recorded_commands(model_file, tmp_path):
 
 
 def test_shipped_layout_is_the_generated_one():
-    """deploy/foxglove-layout.json is what services.viz_layout writes, and names only channels that exist."""
+    """deploy/foxglove-layout.json is what services.foxglove.layout writes, and names only channels that exist."""
     from pathlib import Path
 
-    from services.viz_layout import layout_text
+    from services.foxglove.layout import layout_text
 
     shipped = (Path(__file__).resolve().parents[2] / "deploy" / "foxglove-layout.json").read_text()
     assert shipped == layout_text("panda")
@@ -174,7 +174,7 @@ def test_shipped_layout_is_the_generated_one():
 
 def test_arrow_and_capsule_orientations_are_rotations_onto_the_vector():
     """The closed-form quaternions turn the primitive's axis onto the asked direction (oracle: the matrix)."""
-    from services.viz_scene import _quat_x_to, _quat_z_to, edge_quaternions, relative_transforms
+    from services.foxglove.scene import _quat_x_to, _quat_z_to, edge_quaternions, relative_transforms
 
     rng = np.random.default_rng(3)
     for v in [*rng.normal(size=(50, 3)), np.array([-1.0, 0, 0]), np.array([0, 0, -2.0]), np.array([0, 1e-9, 1.0])]:
@@ -194,7 +194,7 @@ def test_a_loaded_model_shows_the_demonstrations_kept_beside_it(tmp_path):
 
     from ilosa import PolicyConfig
     from services.demos import Demonstration, demos_path_for, save_demos
-    from services.viz_scene import SceneBuilder
+    from services.foxglove.scene import SceneBuilder
 
     x = np.linspace([0.4, 0.0, 0.3], [0.5, 0.1, 0.3], 12)
     save_demos(demos_path_for(tmp_path / "m.npz"), [Demonstration(t=np.arange(12) * 0.1, x=x, q=np.zeros((12, 7)))],
