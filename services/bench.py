@@ -35,7 +35,7 @@ from ilosa import Policy, PolicyConfig
 from . import schemas
 from .launcher import free_ports
 from .session import Node, SessionOptions, session_argv
-from .teaching import TeachingSession
+from .policy.teaching import TeachingSession
 from .transport_floor import KINDS, ping_pong, quantiles
 
 
@@ -226,7 +226,7 @@ def table_process(n: int, rate: float, seconds: float) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         model = Path(tmp) / "model.npz"
         p.save(model)
-        policy = drive([sys.executable, "-m", "services.policy_server", "--clock", "realtime", "--rate", str(rate),
+        policy = drive([sys.executable, "-m", "services.policy.server", "--clock", "realtime", "--rate", str(rate),
                         "--load", str(model), "--execute", "--no-journal", "--log-level", "WARNING"], x, rate, seconds)
     floor = drive([sys.executable, "-m", "services.bench", "--echo", "--seconds", str(seconds + 4)], x, rate, seconds)
     bare = {kind: ping_pong(kind, rate, seconds) for kind in KINDS}

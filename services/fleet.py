@@ -189,7 +189,7 @@ def fleet_layout(cfg: FleetConfig, models: list[Path], folder: Path,
             "--scene", cfg.scene, "--clock", "realtime", "--rate", rate, "--cmd-timeout", f"{cfg.cmd_timeout_s:g}",
             "--data-dir", str(data), "--log-level", "WARNING"]))
         sessions.append(SessionOptions(robot=robot, mode="client", connect=(routers[0],)))
-        specs.append(ServiceSpec(f"{robot}-policy", "services.policy_server", [
+        specs.append(ServiceSpec(f"{robot}-policy", "services.policy.server", [
             "--clock", "realtime", "--rate", rate, "--load", str(model), "--execute", "--no-journal",
             "--data-dir", str(data), "--log-level", "WARNING"]))
         sessions.append(SessionOptions(robot=robot, mode="client", connect=(routers[-1],)))

@@ -42,6 +42,17 @@ def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
     return ports
 
 
+def check_port_free(host: str, port: int, what: str, hint: str = "choose another --port-base") -> None:
+    """ConfigError unless ``port`` can be bound on ``host`` now (checked before anything starts)."""
+    if not 1 <= port <= 65535:
+        raise ConfigError(f"{what} port {port} outside [1, 65535]; {hint}")
+    with socket.socket() as probe:
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise ConfigError(f"{what} port {port} on {host} is not free ({exc.strerror}); {hint}") from None
+
+
 @dataclass
 class ServiceSpec:
     """One process: its liveliness name, the Python module it runs, its own arguments.
@@ -232,7 +243,7 @@ def session_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "u
                     # lockstep freezes simulated time while the plant waits, so a slow answer (training with
                     # 20 restarts on a loaded 2-core machine took over 60 s) must not count as a hung policy
                     + (["--lockstep-timeout", "600"] if lockstep else []) + (plant_args or [])),
-        ServiceSpec("policy", "services.policy_server",
+        ServiceSpec("policy", "services.policy.server",
                     ["--clock", clock, "--rate", r, "--model", str(out / "model.npz"), "--seed", str(seed),
                      "--data-dir", str(out)]
                     + (["--expect-teacher"] if clock == "lockstep" else []) + (policy_args or [])),

@@ -657,7 +657,7 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
         log.warning(VIEWER_LOCKSTEP)
     demos = []
     if args.viewer and getattr(args, "viewer_demos", None):
-        from .demos import load_demos
+        from .policy.demos import load_demos
 
         demos = [d.x for d in load_demos(args.viewer_demos).demos]  # DemoFileError: one line, exit 2
 

@@ -12,7 +12,7 @@ not behind: it has time to spare).
 The demonstration line is never wiped: a safe hold or training leaves it as it is; when the policy starts
 the next recording (``policy/status`` mode becoming ``recording``) or the scene is reset (simulated time
 starts again), it joins the earlier demonstrations of the session, which stay drawn, paler (the last :data:`MAX_DEMOS`), as do those of a model given
-with ``--viewer-demos`` (a demonstrations file, :mod:`services.demos`; ``ilosa up --load`` passes the one
+with ``--viewer-demos`` (a demonstrations file, :mod:`services.policy.demos`; ``ilosa up --load`` passes the one
 beside the model). A model the policy loads later (``ilosa ctl load``: its ``model_loaded`` event names the file)
 replaces them with the demonstrations kept beside it, as it replaces the policy's data.
 
@@ -60,9 +60,9 @@ def policy_line(pol: dict) -> str:
 
 def loaded_demos(model_path: str) -> list[np.ndarray] | None:
     """The demonstrations (each (N_i, 3) [m]) kept beside the model file ``model_path``
-    (``<model>.demos.npz``, :mod:`services.demos`), or None when there is no such regular file or it cannot be
+    (``<model>.demos.npz``, :mod:`services.policy.demos`), or None when there is no such regular file or it cannot be
     read (logged: the viewer goes on drawing what it drew)."""
-    from .demos import DemoFileError, demos_path_for, load_demos
+    from .policy.demos import DemoFileError, demos_path_for, load_demos
 
     path = demos_path_for(model_path)
     if not path.is_file():  # none kept (a model saved without them), or not a regular file (a FIFO would block)

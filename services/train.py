@@ -1,9 +1,9 @@
 """``ilosa train DEMOS --out MODEL``: train a policy offline from saved demonstrations.
 
 DEMOS is a demonstrations file the policy server keeps beside its model (``<model>.demos.npz``,
-:mod:`services.demos`), with the corrections and goal marks made to the trained policy; they are applied
+:mod:`services.policy.demos`), with the corrections and goal marks made to the trained policy; they are applied
 after training, in their order, so the model is the one the server saved. Training is the server's own
-(:func:`services.teaching.train_policy`):
+(:func:`services.policy.teaching.train_policy`):
 with the file's policy configuration and seed, or ``--policy-config FILE`` (JSON of
 :class:`ilosa.PolicyConfig` fields) and ``--seed``, the model predicts what the server's does.
 A demonstration too short to train on (fewer than 5 samples, or under 1 cm of path) is refused
@@ -23,11 +23,11 @@ from ilosa import PolicyConfig
 from ilosa.errors import IlosaError
 
 from .config_files import load_json_config
-from .demos import demonstration_problem, demos_path_for, load_demos, save_demos
-from .journal import replay
+from .policy.demos import demonstration_problem, demos_path_for, load_demos, save_demos
+from .policy.journal import replay
 from .runtime import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, add_log_argument, error_line, make_parser,
                       output_file, resolve_argv, setup_logging)
-from .teaching import train_policy
+from .policy.teaching import train_policy
 
 log = logging.getLogger("ilosa.train")
 

@@ -25,7 +25,7 @@ from pathlib import Path
 from ilosa.errors import ConfigError
 
 from .keys import DEFAULT_ROBOT
-from .launcher import Launcher, ServiceSpec
+from .launcher import Launcher, ServiceSpec, check_port_free
 from .runtime import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, add_log_argument, guarded, make_parser, output_folder,
                       resolve_argv, setup_logging, stop_on_signals)
 from .session import SessionOptions, check_session_options
@@ -48,7 +48,7 @@ def _plant_args(args: argparse.Namespace) -> list[str]:
 
 def _viewer_demos(args: argparse.Namespace) -> list[str]:
     """With --viewer and --load: the demonstrations beside the model, for the viewer to draw (if there are any)."""
-    from .demos import demos_path_for
+    from .policy.demos import demos_path_for
 
     if not (getattr(args, "viewer", False) and getattr(args, "load", None)):
         return []
@@ -76,7 +76,7 @@ def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
     out = Path(args.out)
     table = {
         "plant": ServiceSpec("plant", "services.plant_service", _plant_args(args)),
-        "policy": ServiceSpec("policy", "services.policy_server",
+        "policy": ServiceSpec("policy", "services.policy.server",
                               ["--clock", args.clock, "--rate", str(args.rate), "--model", str(out / "model.npz")]
                               + (["--load", args.load] if args.load else [])),
         "logger": ServiceSpec("logger", "services.foxglove.logger", ["--out", str(out / "session.mcap")]),
@@ -222,24 +222,11 @@ def main(argv: list[str] | None = None) -> int:
 def check_before_start(args: argparse.Namespace) -> None:
     """ConfigError for what a service would fail on once started: an unreadable --load, --viewer with no display."""
     if args.load:
-        from .teaching import policy_or_error
+        from .policy.teaching import policy_or_error
         policy_or_error(args.load)
     if getattr(args, "viewer", False) and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise ConfigError("--viewer needs a display and DISPLAY is not set: run it on a desktop, or under "
                           "xvfb-run (MUJOCO_GL=glfw)")
-
-
-def check_port_free(host: str, port: int, what: str, hint: str = "choose another --port-base") -> None:
-    """ConfigError unless ``port`` can be bound on ``host`` now (checked before anything starts)."""
-    import socket
-
-    if not 1 <= port <= 65535:
-        raise ConfigError(f"{what} port {port} outside [1, 65535]; {hint}")
-    with socket.socket() as probe:
-        try:
-            probe.bind((host, port))
-        except OSError as exc:
-            raise ConfigError(f"{what} port {port} on {host} is not free ({exc.strerror}); {hint}") from None
 
 
 def supervise(launcher: Launcher, stop) -> int:

@@ -68,12 +68,13 @@ def arrows(layer: str) -> list[str]:
 #: on a task; nothing imports ``tools`` (programs that load or measure a running system). A new wing needs
 #: its row here.
 WINGS = {
-    ".": {"plant", "foxglove"},
+    ".": {"plant", "policy", "foxglove"},
     "plant": {"."},
     "franka": {".", "plant"},
     "ros2_bridge": {".", "plant"},
-    "foxglove": {"."},
-    "experiments": {".", "plant", "foxglove"},
+    "policy": {"."},
+    "foxglove": {".", "policy"},
+    "experiments": {".", "plant", "policy", "foxglove"},
     "tools": {"."},
 }
 

@@ -3,7 +3,7 @@
 A scripted teacher's notes reach the analysis as events ``(t, "teacher", name, detail)`` in the recording
 (from the logger's MCAP file or an in-process trace). :class:`Note` names every one of them; the
 analyses look events up by these members, never by string literals. The policy's own events (the
-policy server's, by :class:`PolicyEvent`) come from ``services.teaching``.
+policy server's, by :class:`PolicyEvent`) come from ``services.policy.teaching``.
 
 A finished round is a :class:`RoundRecord` (a task's teacher subclasses it with what it saw): the
 teacher keeps the objects, the note ``round_finished`` carries :meth:`RoundRecord.to_dict`, and the
@@ -43,7 +43,7 @@ class Note(str, Enum):
 
 
 class PolicyEvent(str, Enum):
-    """The policy server's events an analysis reads (emitted by :class:`services.teaching.TeachingSession`)."""
+    """The policy server's events an analysis reads (emitted by :class:`services.policy.teaching.TeachingSession`)."""
 
     RECORDING_STARTED = "recording_started"
     RECORDING_STOPPED = "recording_stopped"

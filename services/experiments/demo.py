@@ -167,13 +167,13 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         check_session_options(SessionOptions(robot=args.robot, config_file=args.zenoh_config))
-        from ..policy_server import ServerConfig
+        from ..policy.config import ServerConfig
         record_hz = ServerConfig.record_hz
         if not record_hz <= args.rate <= 1000.0:  # checked here, before any process starts
             raise ConfigError(f"--rate {args.rate:g} Hz outside [{record_hz:g}, 1000]: the policy records "
                               f"demonstrations at {record_hz:g} Hz and answers each state")
         if args.live is not None:
-            from ..up import check_port_free
+            from ..launcher import check_port_free
             check_port_free("127.0.0.1", args.live, "--live", "give another PORT")
         if args.keys and args.zenoh_config:
             raise ConfigError("--keys and --zenoh-config exclude each other: the keys folder has each service's config")

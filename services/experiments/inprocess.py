@@ -1,7 +1,7 @@
 """One teaching session in one process: plant, policy and teacher stepped in lockstep order, no Zenoh.
 
-The same semantics as the lockstep services (``plant_service``, ``policy_server`` through
-:class:`services.teaching.TeachingSession`, ``teacher_service``) in the same order each tick:
+The same semantics as the lockstep services (``plant_service``, ``policy.server`` through
+:class:`services.policy.teaching.TeachingSession`, ``teacher_service``) in the same order each tick:
 the plant's state k, the teacher's answer (buttons, feedback, hand), the policy's command, then one
 policy period of physics. For developing teachers and for fast tests; ``ilosa experiment`` runs the
 real processes.
@@ -20,7 +20,7 @@ from ilosa import PolicyConfig
 from ..plant.envelope import ENVELOPES
 from ..plant.simulated import SimRules, scene_envelope
 from ..session_metrics import SessionMetrics
-from ..teaching import TeachingSession
+from ..policy.teaching import TeachingSession
 from .contract import Note
 from .unplug.outcome import judge_rounds
 

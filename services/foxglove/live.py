@@ -370,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
         gate = GateConfig(served_host=args.host, allow_origins=tuple(args.allow_origin),
                           allow_hosts=tuple(args.allow_host))
         if args.port:  # before the session and the SDK's server start
-            from ..up import check_port_free
+            from ..launcher import check_port_free
             check_port_free(args.host, args.port, "--port", "choose another --port")
     except IlosaError as exc:
         log.error("%s", exc)

@@ -489,7 +489,7 @@ class SceneBuilder:
 
     def _load_demos(self, model_path: str, ns: int) -> None:
         """Show the demonstrations kept beside a loaded model (``<model>.demos.npz``), when there are any."""
-        from ..demos import demos_path_for, load_demos
+        from ..policy.demos import demos_path_for, load_demos
 
         path = demos_path_for(model_path)
         if not path.is_file():
@@ -536,7 +536,7 @@ def load_policy(path: str, current=None, applied: int = 0):
     """
     from ilosa import Policy
 
-    from ..journal import file_digest, read_journal, replay
+    from ..policy.journal import file_digest, read_journal, replay
 
     journal = Path(f"{path}.journal")
     records: tuple = ()

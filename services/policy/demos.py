@@ -15,7 +15,7 @@ the arrays ``t_i``, ``x_i``, ``q_i`` and ``o_i`` (orientations), and the **edits
 since, in the order they were applied: ``edit_kind`` (E,) (0 a correction, 1 a goal mark), ``edit_x`` (E, 3)
 the TCP position [m] and ``edit_feedback`` (E, 3) the attractor increment [m] (zero for a goal mark); a file
 without them has none. ``ilosa train`` (:mod:`services.train`) trains from it offline and applies the edits
-(:func:`services.journal.replay`, what the server's journal replay does), to the same numbers as the server.
+(:func:`services.policy.journal.replay`, what the server's journal replay does), to the same numbers as the server.
 
 A demonstration is refused (not trained) when it has fewer than :data:`MIN_SAMPLES` samples or its
 path, the summed length of its steps ``sum_k |x_{k+1} - x_k|``, is under :data:`MIN_PATH_M`: such a
@@ -35,7 +35,7 @@ import numpy as np
 from ilosa import PolicyConfig
 from ilosa.errors import IlosaError
 
-from .datadir import replacing
+from ..datadir import replacing
 from .journal import Record
 
 FORMAT = "ilosa-demos"
@@ -103,7 +103,7 @@ def demos_path_for(model_path: str | os.PathLike) -> Path:
 def save_demos(path: str | os.PathLike, demos: list[Demonstration], config: PolicyConfig, seed: int,
                edits: Sequence[Record] = ()) -> Path:
     """Write ``demos`` (with the config and seed they were trained with, and the ``edits`` applied to the policy
-    trained on them, as :class:`services.journal.Record`) to ``path``, atomically."""
+    trained on them, as :class:`services.policy.journal.Record`) to ``path``, atomically."""
     path = Path(path)
     arrays: dict[str, np.ndarray] = {
         "format": np.array(FORMAT), "version": np.array(VERSION, dtype=np.int64),

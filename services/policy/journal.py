@@ -50,7 +50,7 @@ import numpy as np
 
 from ilosa.errors import IlosaError
 
-from .datadir import replacing
+from ..datadir import replacing
 
 log = logging.getLogger("ilosa.journal")
 

@@ -7,7 +7,7 @@ for it, and returns the ``impedance`` command to send (a dict without ``seq``). 
 started, trained, goal marked, ...) are queued on :attr:`TeachingSession.events` for the caller to
 publish. The policy server wraps this class; tests and the in-process harness use it directly.
 
-With a :class:`services.journal.Journal` attached (:attr:`TeachingSession.journal`), every correction
+With a :class:`services.policy.journal.Journal` attached (:attr:`TeachingSession.journal`), every correction
 and goal mark is written to it before it is applied to the policy. Training, loading and resetting
 detach the journal (it belongs to the previous base model); the owner attaches a new one against the
 saved new base, and may be told when training made one through ``on_trained``.
@@ -27,7 +27,7 @@ from ilosa.errors import IlosaError
 
 from .demos import Demonstration, demonstration_problem
 from .journal import Journal, JournalError, Record
-from .schemas import WORKSPACE_HI, WORKSPACE_LO
+from ..schemas import WORKSPACE_HI, WORKSPACE_LO
 
 log = logging.getLogger("ilosa.policy")
 
@@ -67,7 +67,7 @@ class TeachingSession:
         self.demo_quats: list[list[np.ndarray]] = []
         self._ori_X: np.ndarray | None = None  # trained positions (N, 3) and their orientations (N, 4)
         self._ori_Q: np.ndarray | None = None
-        #: the demonstrations the current policy was trained on (what :mod:`services.demos` files keep)
+        #: the demonstrations the current policy was trained on (what :mod:`services.policy.demos` files keep)
         self.trained_demos: list[Demonstration] = []
         #: the corrections and goal marks applied to the policy since it was trained, in order (kept beside
         #: the demonstrations, so that ``ilosa train`` gives back this policy)

@@ -284,7 +284,7 @@ def run(per_key: int, seed: int = 0, folder: Path | None = None) -> FuzzResult:
     model = _model(folder)
     specs = [ServiceSpec("plant", "services.plant_service", ["--scene", "free", "--clock", "realtime",
                                                               "--data-dir", str(folder)]),
-             ServiceSpec("policy", "services.policy_server", ["--clock", "realtime", "--load", str(model),
+             ServiceSpec("policy", "services.policy.server", ["--clock", "realtime", "--load", str(model),
                                                                "--no-journal", "--data-dir", str(folder)]),
              ServiceSpec("logger", "services.foxglove.logger", ["--out", str(folder / "fuzz.mcap")])]
     payloads = {key: messages(kind, per_key, seed) for key, (kind, _) in TARGETS.items()}

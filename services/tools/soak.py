@@ -53,7 +53,7 @@ class Latest:
 def soak(minutes: float, every_s: float, folder: Path) -> list[dict]:
     specs = [ServiceSpec("plant", "services.plant_service", ["--scene", "unplug", "--clock", "realtime",
                                                               "--data-dir", str(folder)]),
-             ServiceSpec("policy", "services.policy_server", ["--clock", "realtime", "--model",
+             ServiceSpec("policy", "services.policy.server", ["--clock", "realtime", "--model",
                                                                str(folder / "model.npz"), "--data-dir", str(folder)]),
              ServiceSpec("logger", "services.foxglove.logger", ["--out", str(folder / "soak.mcap")]),
              ServiceSpec("teacher", "services.experiments.teacher_service", ["--task", "unplug", "--clock", "realtime"],

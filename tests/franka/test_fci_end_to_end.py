@@ -49,7 +49,7 @@ def test_a_taught_policy_drives_the_fr3_to_the_taught_goal(tmp_path):
         first = wait_for(watch.latest, 240.0, "a state from the franka backend")
         assert np.linalg.norm(np.asarray(first["tcp_pos"]) - start) < 1e-3  # the FR3 starts where the demo did
         watch.resume()
-        policy = Proc(["-m", "services.policy_server", "--clock", "realtime", "--rate", "100", "--load",
+        policy = Proc(["-m", "services.policy.server", "--clock", "realtime", "--rate", "100", "--load",
                        str(model), "--execute", "--model", str(tmp_path / "model-exec.npz"),
                        *session_argv(mesh.options(2))], tmp_path / "policy.log")
         on = wait_for(lambda: next((s for s in watch.since(first["t"]) if not s["safe_hold"]), None), 120.0,

@@ -101,7 +101,7 @@ def test_a_reach_taught_against_friction_ends_at_its_goal(fr3, tmp_path):
         teacher.close()
         teacher = None
 
-        policy = Proc(["-m", "services.policy_server", "--clock", "realtime", "--rate", "100", "--load",
+        policy = Proc(["-m", "services.policy.server", "--clock", "realtime", "--rate", "100", "--load",
                        str(tmp_path / "reach.npz"), "--execute", "--model", str(tmp_path / "model-exec.npz"),
                        *session_argv(mesh.options(3))], tmp_path / "policy.log")
         t_wait = watch.latest()["t"]

@@ -231,11 +231,11 @@ def test_franka_ros2_profile_without_stiffness_topic(ports):
 
 
 def _policy_server_runs() -> str:
-    if not (ROOT / "services" / "policy_server.py").exists():
-        return "services/policy_server.py does not exist yet"
-    r = subprocess.run([sys.executable, "-c", "import services.policy_server"], cwd=ROOT, capture_output=True,
+    if not (ROOT / "services" / "policy" / "server.py").exists():
+        return "services/policy/server.py does not exist yet"
+    r = subprocess.run([sys.executable, "-c", "import services.policy.server"], cwd=ROOT, capture_output=True,
                        text=True, timeout=30)
-    return "" if r.returncode == 0 else f"services.policy_server does not import: {r.stderr.strip()[-200:]}"
+    return "" if r.returncode == 0 else f"services.policy.server does not import: {r.stderr.strip()[-200:]}"
 
 
 def test_the_real_policy_server_drives_the_bridge(ports):
@@ -243,7 +243,7 @@ def test_the_real_policy_server_drives_the_bridge(ports):
     if why:
         pytest.skip(why)
     with rig(ports, policy=False) as (fake, bridge, _):
-        server = Proc(["-m", "services.policy_server", "--listen", endpoint(ports[3]),
+        server = Proc(["-m", "services.policy.server", "--listen", endpoint(ports[3]),
                        "--connect", endpoint(ports[1]), "--connect", endpoint(ports[0])])
         try:
             opts = SessionOptions(listen=(endpoint(ports[2]),), connect=(endpoint(ports[1]),))
@@ -324,7 +324,7 @@ def test_the_real_policy_server_executing_reaches_the_controller(ports, tmp_path
     Policy.from_demonstrations([np.vstack([demo, np.repeat(demo[-1:], 5, 0)])], train=False).save(model)
     expected = Policy.load(model).query(POS)
     with rig(ports, policy=False) as (fake, bridge, _):
-        server = Proc(["-m", "services.policy_server", "--load", str(model), "--execute",
+        server = Proc(["-m", "services.policy.server", "--load", str(model), "--execute",
                        "--listen", endpoint(ports[3]), "--connect", endpoint(ports[1]), "--connect", endpoint(ports[0])])
         try:
             def converged():

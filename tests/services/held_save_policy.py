@@ -4,7 +4,7 @@ Used to hold a realtime save in the middle of its write (off the control thread)
 network file system: ``test_journal_crash.py`` (corrections arrive meanwhile), ``test_control_on_time.py``
 (commands go on meanwhile) and ``test_temp_files.py`` (the job is abandoned at ``--job-timeout``). The gate
 is a FIFO the test made at ``<model path>.gate``: the save blocks opening it for reading until the test
-opens it for writing and closes it. Later saves pass. Everything else is ``services.policy_server``.
+opens it for writing and closes it. Later saves pass. Everything else is ``services.policy.server``.
 """
 
 from __future__ import annotations
@@ -12,7 +12,8 @@ from __future__ import annotations
 import sys
 import threading
 
-from services import policy_server
+from services.policy import server as policy_server
+from services.policy import store
 
 _first = threading.Lock()
 
@@ -27,5 +28,5 @@ def _held(create_temp):
 
 
 if __name__ == "__main__":
-    policy_server.create_temp = _held(policy_server.create_temp)
+    store.create_temp = _held(store.create_temp)  # the model store writes the file
     raise SystemExit(policy_server.main(sys.argv[1:]))

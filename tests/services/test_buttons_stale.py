@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from services.policy_server import MAX_BUTTONS_PER_TICK
+from services.policy.ingress import MAX_BUTTONS_PER_TICK
 
 from .messages import VALID
 from .procs import Inbox, Mesh, wait_alive
@@ -25,7 +25,7 @@ def test_buttons_during_stale_states_are_applied_or_counted(model_file, tmp_path
     mesh = Mesh(1)
     log = tmp_path / "policy.log"
     try:
-        policy = mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model_file),
+        policy = mesh.start(0, "services.policy.server", "--clock", "realtime", "--load", str(model_file),
                             "--execute", "--model", str(tmp_path / "m.npz"), log=log)
         with mesh.node() as node:
             status, events = Inbox(), Inbox()

@@ -276,7 +276,7 @@ def _interrupt(argv: list[str], when, tmp_path, timeout: float = 120.0) -> subpr
 
 def test_ctrl_c_while_training_is_one_line_and_130(tmp_path):
     from ilosa import PolicyConfig
-    from services.demos import Demonstration, save_demos
+    from services.policy.demos import Demonstration, save_demos
 
     x = np.linspace([0.4, 0.0, 0.3], [0.5, 0.1, 0.3], 60)
     path = save_demos(tmp_path / "d.demos.npz", [Demonstration(t=np.arange(60) * 0.1, x=x, q=np.zeros((60, 7)))],

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from ilosa import Policy
-from services.demos import demos_path_for, load_demos
+from services.policy.demos import demos_path_for, load_demos
 from services.session import Node, SessionOptions
 
 from .procs import Inbox
@@ -228,7 +228,7 @@ def test_ctl_without_a_server_exits_non_zero_with_one_line():
 
 def test_train_refuses_a_motionless_demonstration(tmp_path):
     from ilosa import PolicyConfig
-    from services.demos import Demonstration, save_demos
+    from services.policy.demos import Demonstration, save_demos
 
     still = Demonstration(t=np.arange(30) * 0.1, x=np.full((30, 3), 0.4) + 1e-5 * np.arange(30)[:, None],
                           q=np.zeros((30, 7)))

@@ -91,7 +91,7 @@ def ilosa_frames(stderr: str) -> list[str]:
 
 def commands(tmp_path: Path) -> dict[str, list[str]]:
     from ilosa import PolicyConfig
-    from services.demos import Demonstration, save_demos
+    from services.policy.demos import Demonstration, save_demos
 
     x = np.linspace([0.4, 0.0, 0.3], [0.5, 0.1, 0.3], 60)
     demos = save_demos(tmp_path / "d.demos.npz", [Demonstration(t=np.arange(60) * 0.1, x=x, q=np.zeros((60, 7)))],

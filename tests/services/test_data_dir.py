@@ -92,7 +92,7 @@ def test_remote_save_load_render_stay_in_the_data_dir(layout):
     before = tree(victim)
     mesh = Mesh(2)
     try:
-        mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(data / "model.npz"),
+        mesh.start(0, "services.policy.server", "--clock", "realtime", "--load", str(data / "model.npz"),
                    "--data-dir", str(data), "--no-journal", log=tmp_path / "policy.log")
         mesh.start(1, "services.plant_service", "--scene", "free", "--clock", "realtime",
                    "--data-dir", str(data), log=tmp_path / "plant.log")

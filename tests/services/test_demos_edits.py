@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ilosa import Policy, PolicyConfig
-from services.demos import DemoFileError, Demonstration, load_demos, save_demos
-from services.journal import Record, replay
+from services.policy.demos import DemoFileError, Demonstration, load_demos, save_demos
+from services.policy.journal import Record, replay
 
 
 def _demo() -> Demonstration:

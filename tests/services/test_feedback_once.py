@@ -60,7 +60,7 @@ def test_one_message_is_bounded_by_the_device_full_scale():
 def test_replayed_feedback_corrects_once_and_oversized_is_dropped(model_file, tmp_path):
     model = tmp_path / "model.npz"
     model.write_bytes(model_file.read_bytes())
-    args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute", "--model",
+    args = ("services.policy.server", "--clock", "realtime", "--load", str(model), "--execute", "--model",
             str(model))
     base = Policy.load(model)
     with policy_session(*args, log=tmp_path / "policy.log") as (mesh, server, node, status, cmds):
@@ -84,7 +84,7 @@ def test_a_flood_is_folded_into_the_model_so_a_restart_replays_a_bounded_journal
     model = tmp_path / "model.npz"
     model.write_bytes(model_file.read_bytes())
     n_flood, every, chunk = 240, 40, 8
-    args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute", "--model",
+    args = ("services.policy.server", "--clock", "realtime", "--load", str(model), "--execute", "--model",
             str(model), "--journal-checkpoint", str(every))
     base = Policy.load(model)
     with policy_session(*args, log=tmp_path / "policy1.log") as (mesh, server, node, status, cmds):

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from services.policy_server import MAX_FEEDBACK_PER_TICK
+from services.policy.ingress import MAX_FEEDBACK_PER_TICK
 
 from .procs import Inbox, Mesh, wait_alive
 
@@ -34,7 +34,7 @@ def test_a_burst_of_20000_feedback_messages_stops_commands_for_at_most_a_tick_pl
     mesh = Mesh(2)
     try:
         mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime", log=tmp_path / "plant.log")
-        mesh.start(1, "services.policy_server", "--clock", "realtime", "--load", str(model_file), "--execute",
+        mesh.start(1, "services.policy.server", "--clock", "realtime", "--load", str(model_file), "--execute",
                    "--no-journal", log=tmp_path / "policy.log")
         with mesh.node() as node:
             wait_alive(node, ["plant", "policy"], timeout=120)

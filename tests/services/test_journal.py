@@ -1,7 +1,7 @@
 """The correction journal: file format, torn tails, refusals, and a teaching session rebuilt from it.
 
-No processes: the journal (services/journal.py), TeachingSession with a journal, and the policy server's
-start-up decision (services.policy_server.open_journal). Oracles: SHA-256 of the model file computed
+No processes: the journal (services/policy/journal.py), TeachingSession with a journal, and the policy server's
+start-up decision (services.policy.store.open_journal). Oracles: SHA-256 of the model file computed
 here, records written here, and corrections applied to a freshly loaded policy by hand.
 """
 
@@ -16,9 +16,9 @@ import pytest
 
 from ilosa import Policy
 from ilosa.errors import IlosaError
-from services.journal import MAGIC, Journal, JournalError, file_digest, read_journal, replay
-from services.policy_server import open_journal
-from services.teaching import TeachingSession
+from services.policy.journal import MAGIC, Journal, JournalError, file_digest, read_journal, replay
+from services.policy.store import open_journal
+from services.policy.teaching import TeachingSession
 
 X0 = np.array([0.45, -0.1, 0.25])  # first point of the conftest model's demonstration
 

@@ -105,7 +105,7 @@ def assert_restart_replayed(log_path, killed, restarted, records=6):
 def test_sigkilled_policy_restarts_with_every_correction(model_file, tmp_path):
     model = tmp_path / "model.npz"
     model.write_bytes(model_file.read_bytes())
-    args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute",
+    args = ("services.policy.server", "--clock", "realtime", "--load", str(model), "--execute",
             "--model", str(model))
     base = Policy.load(model)
     with policy_session(*args, log=tmp_path / "policy1.log") as (mesh, server, node, status, cmds):
@@ -139,7 +139,7 @@ def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp
     model = tmp_path / "taught.npz"
     start, goal = np.array([0.45, -0.1, 0.25]), np.array([0.5, 0.1, 0.35])
     where = {"x": start}
-    with policy_session("services.policy_server", "--clock", "realtime", "--model", str(model),
+    with policy_session("services.policy.server", "--clock", "realtime", "--model", str(model),
                         log=tmp_path / "teach1.log", where=where) as (mesh, server, node, status, cmds):
         status.wait_for(lambda k, m: m["mode"] == "idle", timeout=20)
         assert node.request(node.keys.policy_ctl("record"))["ok"]
@@ -159,7 +159,7 @@ def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp
         server.send_signal(signal.SIGKILL)
         server.wait(timeout=10)
         clear(status, cmds)
-        mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model), "--execute",
+        mesh.start(0, "services.policy.server", "--clock", "realtime", "--load", str(model), "--execute",
                    "--model", str(model), log=tmp_path / "teach2.log")
         restarted_cmd, restarted_status = command_after(cmds, status, n_total)
     assert_restart_replayed(tmp_path / "teach2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))
@@ -181,7 +181,7 @@ def test_corrections_made_while_a_save_is_written_survive_a_sigkill(model_file, 
     import os
 
     from ilosa import PolicyConfig
-    from services.demos import Demonstration, demos_path_for, save_demos
+    from services.policy.demos import Demonstration, demos_path_for, save_demos
 
     model = tmp_path / "model.npz"
     model.write_bytes(model_file.read_bytes())
@@ -211,6 +211,6 @@ def test_corrections_made_while_a_save_is_written_survive_a_sigkill(model_file, 
         server.wait(timeout=10)
         assert Policy.load(model).n_corrections == base.n_corrections  # the file was copied before them
         clear(status, cmds)
-        mesh.start(0, "services.policy_server", *args, log=tmp_path / "policy2.log")
+        mesh.start(0, "services.policy.server", *args, log=tmp_path / "policy2.log")
         restarted_cmd, restarted_status = command_after(cmds, status, n_total)
     assert_restart_replayed(tmp_path / "policy2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))

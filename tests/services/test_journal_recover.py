@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from services.journal import Journal, JournalCorrupt, read_journal
+from services.policy.journal import Journal, JournalCorrupt, read_journal
 
 from .procs import Mesh, wait_alive
 
@@ -60,7 +60,7 @@ def test_the_policy_server_refuses_a_corrupt_journal_and_keeps_it(model_file, tm
     data[offsets[20] + 2] ^= 0x01  # length + 256: the rest of the file would read as one long torn frame
     damaged = bytes(data)
     path.write_bytes(damaged)
-    argv = [sys.executable, "-m", "services.policy_server", "--load", str(model_file), "--journal", str(path),
+    argv = [sys.executable, "-m", "services.policy.server", "--load", str(model_file), "--journal", str(path),
             "--listen", "tcp/127.0.0.1:0"]
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
@@ -71,7 +71,7 @@ def test_the_policy_server_refuses_a_corrupt_journal_and_keeps_it(model_file, tm
 
     mesh = Mesh(1)
     try:
-        mesh.start(0, "services.policy_server", "--load", str(model_file), "--journal", str(path),
+        mesh.start(0, "services.policy.server", "--load", str(model_file), "--journal", str(path),
                    "--journal-recover", "--clock", "realtime", log=tmp_path / "recover.log")
         with mesh.node() as node:
             wait_alive(node, ["policy"], timeout=120)

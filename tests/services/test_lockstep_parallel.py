@@ -39,7 +39,7 @@ def run(mode: str, model_file, tmp_path) -> tuple[list[dict], list[dict], dict, 
         mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "lockstep", "--rate", "100",
                    "--participants", "policy,teacher", "--max-time", str(TICKS / 100), "--seed", "0",
                    log=tmp_path / f"plant_{mode}.log")
-        policy = mesh.start(1, "services.policy_server", "--clock", "lockstep", "--rate", "100",
+        policy = mesh.start(1, "services.policy.server", "--clock", "lockstep", "--rate", "100",
                             "--load", str(model_file), "--execute", "--model", str(out), "--no-journal",
                             "--expect-teacher", "--lockstep-answer", mode, log=tmp_path / f"policy_{mode}.log")
         with mesh.node() as node:

@@ -41,7 +41,7 @@ def test_an_event_sent_at_time_zero_reaches_the_logger_that_joined_last(tmp_path
                            "--participants", "policy,logger", "--rate", "100", "--data-dir", str(tmp_path),
                            log=tmp_path / "plant.log"))
         # the policy knows the logger's endpoint, but nothing listens there yet: it retries later (1 s and more)
-        procs.append(start("services.policy_server", opts(policy_ep, plant_ep, logger_ep), "--clock", "lockstep",
+        procs.append(start("services.policy.server", opts(policy_ep, plant_ep, logger_ep), "--clock", "lockstep",
                            "--rate", "100", "--data-dir", str(tmp_path), "--no-journal",
                            log=tmp_path / "policy.log"))
         node = Node("tester", opts(me_ep, plant_ep, policy_ep))

@@ -47,7 +47,7 @@ def test_malformed_messages_are_counted_and_dropped(model_file, tmp_path):
     try:
         plant = mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime",
                            log=tmp_path / "plant.log")
-        policy = mesh.start(1, "services.policy_server", "--clock", "realtime", "--load", str(model_file),
+        policy = mesh.start(1, "services.policy.server", "--clock", "realtime", "--load", str(model_file),
                             "--execute", log=tmp_path / "policy.log")
         logger = mesh.start(2, "services.foxglove.logger", log=tmp_path / "logger.log")
         with mesh.node() as node:

@@ -27,7 +27,7 @@ def test_a_restarted_plant_holds_until_resume_while_the_policy_commands(model_fi
     mesh = Mesh(2)
     try:
         plant = mesh.start(0, *PLANT, log=tmp_path / "plant.log")
-        mesh.start(1, "services.policy_server", "--clock", "realtime", "--load", str(model_file), "--execute",
+        mesh.start(1, "services.policy.server", "--clock", "realtime", "--load", str(model_file), "--execute",
                    log=tmp_path / "policy.log")
         with mesh.node() as node:
             states, cmds = Inbox(), Inbox()

@@ -10,7 +10,7 @@ from .procs import Inbox, Mesh, wait_alive
 def test_the_policy_publishes_its_status_with_no_plant(model_file, tmp_path):
     mesh = Mesh(1)
     try:
-        server = mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model_file),
+        server = mesh.start(0, "services.policy.server", "--clock", "realtime", "--load", str(model_file),
                             "--execute", "--no-journal", log=tmp_path / "policy.log")
         with mesh.node() as node:
             status = Inbox()

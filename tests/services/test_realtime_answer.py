@@ -21,7 +21,7 @@ N_STATES = 60
 def test_each_state_gets_one_command(model_file, tmp_path):
     mesh = Mesh(1)
     try:
-        mesh.start(0, "services.policy_server", "--clock", "realtime", "--rate", "100", "--load", str(model_file),
+        mesh.start(0, "services.policy.server", "--clock", "realtime", "--rate", "100", "--load", str(model_file),
                    "--execute", "--no-journal", log=tmp_path / "policy.log")
         with mesh.node() as node:
             cmds = Inbox()

@@ -34,7 +34,7 @@ def test_a_router_outage_leaves_the_plant_latched_until_resume(model_file, tmp_p
     try:
         procs.append(_start("services.plant_service", "--scene", "free", "--clock", "realtime",
                             opts=client, log=tmp_path / "plant.log"))
-        procs.append(_start("services.policy_server", "--clock", "realtime", "--load", str(model_file),
+        procs.append(_start("services.policy.server", "--clock", "realtime", "--load", str(model_file),
                             "--execute", opts=client, log=tmp_path / "policy.log"))
         with Node("tester", client) as node:
             states = Inbox()

@@ -160,7 +160,7 @@ def test_a_rate_limit_refuses_a_bad_rate_or_burst(rate, burst):
 def test_settle_heap_leaves_a_full_collection_only_what_the_service_makes_afterwards():
     # in a fresh interpreter with a service's imports: the collector's generations hold tens of thousands of
     # objects before, and only the ones made after settle_heap once it ran (the rest are frozen, still counted)
-    code = ("import gc, services.policy_server\n"
+    code = ("import gc, services.policy.server\n"
             "from services.runtime import settle_heap\n"
             "before = len(gc.get_objects())\n"
             "settle_heap()\n"

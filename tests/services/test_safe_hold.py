@@ -19,7 +19,7 @@ def test_policy_death_gives_safe_hold_and_restart_resumes(model_file, tmp_path):
     try:
         mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime",
                    "--cmd-timeout", str(TIMEOUT_S), log=tmp_path / "plant.log")
-        policy_args = ("services.policy_server", "--clock", "realtime", "--load", str(model_file), "--execute")
+        policy_args = ("services.policy.server", "--clock", "realtime", "--load", str(model_file), "--execute")
         policy = mesh.start(1, *policy_args, log=tmp_path / "policy.log")
         with mesh.node() as node:
             states = Inbox()

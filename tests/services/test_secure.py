@@ -124,7 +124,7 @@ def _check(results, control_mm, viewer="viewer"):
 def test_mtls_peer_mesh_refuses_strangers_and_viewers(keys, model_file, tmp_path):
     ours, theirs = keys / "ours", keys / "theirs"
     specs = [ServiceSpec("plant", "services.plant_service", ["--scene", "free", "--clock", "realtime"]),
-             ServiceSpec("policy", "services.policy_server", ["--clock", "realtime", "--load", str(model_file),
+             ServiceSpec("policy", "services.policy.server", ["--clock", "realtime", "--load", str(model_file),
                                                              "--no-journal"])]
     no_cert = zenoh.Config()
     no_cert.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(ours / "ca.pem")))
@@ -151,7 +151,7 @@ def test_router_with_passwords_refuses_strangers_wrong_passwords_and_viewers(key
               str(ours / "router.usrpwd.json5")],
              _client_argv("services.plant_service", ours / "plant.usrpwd.json5", router, "--scene", "free",
                           "--clock", "realtime"),
-             _client_argv("services.policy_server", ours / "policy.usrpwd.json5", router, "--clock", "realtime",
+             _client_argv("services.policy.server", ours / "policy.usrpwd.json5", router, "--clock", "realtime",
                           "--load", str(model_file), "--no-journal")]
     procs = []
     try:

@@ -1,4 +1,4 @@
-"""The policy server's mode machine (services/teaching.py), without processes.
+"""The policy server's mode machine (services/policy/teaching.py), without processes.
 
 Every transition of ``idle -> recording -> training -> trained <-> executing``, every button event
 and control verb in every mode (accepted ones change the mode as the README says; refused ones change
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from ilosa import Policy, PolicyConfig
-from services.demos import MIN_PATH_M, MIN_SAMPLES, demonstration_problem
-from services.teaching import EVENTS, EventRefused, TeachingSession
+from services.policy.demos import MIN_PATH_M, MIN_SAMPLES, demonstration_problem
+from services.policy.teaching import EVENTS, EventRefused, TeachingSession
 
 CFG = PolicyConfig(n_restarts=1)
 Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8])
@@ -283,7 +283,7 @@ def _quat_z(angle: float) -> np.ndarray:
 
 
 def test_orientation_hold_is_the_default_and_nearest_demo_follows_the_recording():
-    from services.teaching import slerp_limited
+    from services.policy.teaching import slerp_limited
 
     xs = line()
     for orientation in ("hold", "nearest_demo"):
@@ -307,7 +307,7 @@ def test_orientation_hold_is_the_default_and_nearest_demo_follows_the_recording(
 
 
 def test_nearest_demo_without_recorded_orientations_holds_the_start_one():
-    from services.demos import Demonstration
+    from services.policy.demos import Demonstration
 
     s = TeachingSession(CFG.replace(orientation="nearest_demo"))
     s.set_demonstrations([Demonstration(t=np.arange(30) * 0.1, x=line(), q=np.zeros((30, 7)))])

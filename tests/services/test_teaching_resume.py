@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.teaching import TeachingSession
+from services.policy.teaching import TeachingSession
 
 
 def state(t: float, x: float) -> dict:

@@ -42,7 +42,7 @@ def run_policy_with(model_file, out, feed, tmp_path, name, processes=2):
     mesh = Mesh(processes)
     stop = threading.Event()
     try:
-        policy = mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model_file),
+        policy = mesh.start(0, "services.policy.server", "--clock", "realtime", "--load", str(model_file),
                             "--execute", "--model", str(out), log=tmp_path / f"policy_{name}.log")
         with mesh.node() as node:
             status = Inbox()

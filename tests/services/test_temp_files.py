@@ -136,7 +136,7 @@ def test_the_policy_server_saves_past_links_and_fifos_and_stops_on_sigint(hostil
     """The findings' commands against a real policy server: a link at ``t.npz.tmp`` and a FIFO at ``h.npz.tmp``,
     ``u.npz.demos.npz.tmp`` and the model's own ``<model>.tmp``. Every save answers ok, writes a regular file
     and nothing outside; then SIGINT stops the server, which saves the model at exit."""
-    from services.demos import Demonstration, demos_path_for, save_demos
+    from services.policy.demos import Demonstration, demos_path_for, save_demos
     from ilosa import PolicyConfig
 
     data, victim = hostile
@@ -151,7 +151,7 @@ def test_the_policy_server_saves_past_links_and_fifos_and_stops_on_sigint(hostil
                  "model.npz.demos.npz.tmp", "model.npz.journal.tmp"):
         os.mkfifo(data / name)
     before = os.stat(model).st_ino
-    args = ("services.policy_server", "--clock", "realtime", "--load", str(model), "--execute", "--model",
+    args = ("services.policy.server", "--clock", "realtime", "--load", str(model), "--execute", "--model",
             str(model), "--data-dir", str(data))
     with policy_session(*args, log=tmp_path / "policy.log") as (mesh, server, node, status, cmds):
         base = Policy.load(model_file)
@@ -268,7 +268,7 @@ def test_a_state_at_the_box_corner_with_an_outward_correction_never_kills_the_po
     corner = list(schemas.WORKSPACE_HI)
     hi = next(f.hi for f in schemas.SCHEMAS["feedback"].fields if f.name == "translation")
     where = {"x": list(X)}
-    args = ("services.policy_server", "--clock", "realtime", "--load", str(model_file), "--execute")
+    args = ("services.policy.server", "--clock", "realtime", "--load", str(model_file), "--execute")
     with policy_session(*args, log=tmp_path / "policy.log", where=where) as (mesh, server, node, status, cmds):
         base = Policy.load(model_file)
         command_after(cmds, status, base.n_corrections)
@@ -292,7 +292,7 @@ def test_a_state_at_the_box_corner_with_an_outward_correction_never_kills_the_po
 
 def test_a_fifo_at_the_journal_is_an_error_not_a_wait(tmp_path):
     """The journal is read at start-up (``--load``): a FIFO there is refused at once instead of blocking it."""
-    from services.journal import JournalError, read_journal
+    from services.policy.journal import JournalError, read_journal
 
     fifo = tmp_path / "m.npz.journal"
     os.mkfifo(fifo)

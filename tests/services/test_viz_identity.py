@@ -56,7 +56,7 @@ def test_viz_drives_the_policy_under_its_own_certificate(tmp_path):
     client = None
     try:
         procs.append(subprocess.Popen(
-            [sys.executable, "-m", "services.policy_server", "--clock", "realtime", "--model",
+            [sys.executable, "-m", "services.policy.server", "--clock", "realtime", "--model",
              str(tmp_path / "model.npz"), "--listen", endpoint, "--zenoh-config", str(keys / "policy.mtls.json5")],
             stdout=subprocess.DEVNULL, stderr=open(tmp_path / "policy.log", "w")))
         procs.append(subprocess.Popen(

@@ -42,7 +42,7 @@ def test_services_drive_a_session_and_teleop_reaches_the_policy(tmp_path):
     client = None
     try:
         mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime", log=tmp_path / "plant.log")
-        mesh.start(1, "services.policy_server", "--clock", "realtime", "--model", str(tmp_path / "model.npz"),
+        mesh.start(1, "services.policy.server", "--clock", "realtime", "--model", str(tmp_path / "model.npz"),
                    log=tmp_path / "policy.log")
         mesh.start(2, "services.foxglove.live", "--port", str(port), log=tmp_path / "viz.log")
         with mesh.node() as node:
@@ -196,7 +196,7 @@ def test_a_viz_started_after_the_policy_loaded_its_model_shows_its_demonstration
     import shutil
 
     from ilosa import PolicyConfig
-    from services.demos import Demonstration, demos_path_for, save_demos
+    from services.policy.demos import Demonstration, demos_path_for, save_demos
 
     require_node()
     model = tmp_path / "m.npz"
@@ -208,7 +208,7 @@ def test_a_viz_started_after_the_policy_loaded_its_model_shows_its_demonstration
     mesh = Mesh(2)
     client = None
     try:
-        mesh.start(0, "services.policy_server", "--clock", "realtime", "--load", str(model), "--no-journal",
+        mesh.start(0, "services.policy.server", "--clock", "realtime", "--load", str(model), "--no-journal",
                    log=tmp_path / "policy.log")
         with mesh.node() as node:
             wait_alive(node, ["policy"], timeout=120)

@@ -107,7 +107,7 @@ def test_recorded_scene_draws_the_recorded_commands(model_file, tmp_path):
     stop = threading.Event()
     try:
         logger = mesh.start(0, "services.foxglove.logger", "--out", str(out), log=tmp_path / "logger.log")
-        policy = mesh.start(1, "services.policy_server", "--clock", "realtime", "--load", str(model_file),
+        policy = mesh.start(1, "services.policy.server", "--clock", "realtime", "--load", str(model_file),
                             "--execute", "--model", str(tmp_path / "m.npz"), log=tmp_path / "policy.log")
         with mesh.node() as node:
             cmds = Inbox()
@@ -193,7 +193,7 @@ def test_a_loaded_model_shows_the_demonstrations_kept_beside_it(tmp_path):
     import foxglove
 
     from ilosa import PolicyConfig
-    from services.demos import Demonstration, demos_path_for, save_demos
+    from services.policy.demos import Demonstration, demos_path_for, save_demos
     from services.foxglove.scene import SceneBuilder
 
     x = np.linspace([0.4, 0.0, 0.3], [0.5, 0.1, 0.3], 12)

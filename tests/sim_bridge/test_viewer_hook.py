@@ -95,7 +95,7 @@ def test_the_policy_line_counts_the_samples_recorded():
 def test_a_model_loaded_later_replaces_the_demonstrations_drawn(tmp_path):
     """Issue #26 item 3: ``model_loaded`` (``ilosa ctl load``) draws the demonstrations kept beside that model."""
     from ilosa import PolicyConfig
-    from services.demos import Demonstration, demos_path_for, save_demos
+    from services.policy.demos import Demonstration, demos_path_for, save_demos
 
     plant, node, win = SimPlant("free"), _Node(), _Window()
     old = np.linspace([0.4, 0.0, 0.3], [0.4, 0.2, 0.3], 30)

@@ -39,8 +39,8 @@ def taught_model(out: Path, start: np.ndarray) -> np.ndarray:
     """A model file ``out/taught.npz`` with its demonstration beside it (what ``ilosa ctl save`` writes): a 20 cm
     line in front of and below the hand's start; returns that line (N, 3) [m]."""
     from ilosa import PolicyConfig
-    from services.demos import Demonstration, demos_path_for, save_demos
-    from services.teaching import train_policy
+    from services.policy.demos import Demonstration, demos_path_for, save_demos
+    from services.policy.teaching import train_policy
 
     x = np.array([start + [0.0, -0.2 + 0.01 * i, -0.12] for i in range(21)])
     demo = Demonstration(t=np.arange(len(x)) * 0.1, x=x, q=np.zeros((len(x), 7)))
@@ -66,7 +66,7 @@ def test_the_viewer_counts_recorded_samples_and_draws_a_model_loaded_later(tmp_p
     mesh = Mesh(2)
     try:
         mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime", "--viewer", log=plant_log)
-        mesh.start(1, "services.policy_server", "--clock", "realtime", "--data-dir", str(tmp_path),
+        mesh.start(1, "services.policy.server", "--clock", "realtime", "--data-dir", str(tmp_path),
                    log=tmp_path / "policy.log")
         with mesh.node() as node:
             status = Inbox()

@@ -1,7 +1,7 @@
 """A teaching session by mouse, in one process, with the viewer open (run by test_viewer.py under Xvfb).
 
 ``python -m tests.sim_bridge.viewer_session OUT_DIR`` needs DISPLAY and MUJOCO_GL=glfw. The plant
-(free scene) and :class:`services.teaching.TeachingSession` step at 100 Hz of robot time; the viewer
+(free scene) and :class:`services.policy.teaching.TeachingSession` step at 100 Hz of robot time; the viewer
 syncs every 1/30 s of robot time (its clock is the robot's, 10 ms a tick, so the run is repeatable). The mouse drag
 is injected where the window's mouse handler puts it, in the viewer's ``perturb`` (select a body,
 ``mjv_initPerturb``, then move ``refselpos`` as a Ctrl + right-drag does), and reaches the plant only
@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from ilosa import PolicyConfig
-from services.teaching import TeachingSession
+from services.policy.teaching import TeachingSession
 from sim_bridge import PandaSim
 from sim_bridge.viewer import Overlay, PlantViewer
 

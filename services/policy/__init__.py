@@ -1,0 +1,3 @@
+"""The policy wing: ``server`` (``ilosa policy``: the process), ``store`` (its model file, the journal of
+corrections against it and the demonstrations beside it), ``teaching`` (the teaching session's modes and
+rules, with no transport) and the two file formats it keeps, ``journal`` and ``demos``."""
