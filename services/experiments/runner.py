@@ -140,7 +140,8 @@ def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: di
     session.update(n_points=status["n_points"], feedback_inputs=n_in, appended=n_app,
                    data_efficiency=data_efficiency(n_in, n_app))
     recording = from_mcap(folder / "session.mcap")
-    session.update(outcome(recording))
+    if session.get("ok"):  # beside the logger's answer (a refused reply, {"ok": False, ...}, stays as it was)
+        session.update(outcome(recording))
     return PhaseResult(folder, session, recording, code, time.monotonic() - started)
 
 
