@@ -111,7 +111,7 @@ def run_phase(folder: Path, scene: str, task: str, seed: int, teacher_config: di
         policy_args += ["--load", str(load)]
     teacher_args = ["--teacher-config", _write(folder / "teacher.json", teacher_config)]
     specs = session_specs(folder, seed, "lockstep", rate, scene=scene, task=task, plant_args=plant_args,
-                       policy_args=policy_args, teacher_args=teacher_args)
+                          policy_args=policy_args, teacher_args=teacher_args)
     started = time.monotonic()
     launcher = None
     try:
