@@ -38,7 +38,7 @@ class ServerConfig:
     lockstep_answer: lockstep with a teacher: ``parallel`` (a provisional command while the teacher
       answers) or ``serial`` (the command only after the teacher's answer); the same numbers either way.
     job_timeout_s: realtime; a background save or load still running after this is abandoned
-      (:mod:`services.background`), and shutdown waits at most this for a save being written [s].
+      (:mod:`services.policy.background`), and shutdown waits at most this for a save being written [s].
     train_timeout_s: realtime; the same for a training fit [s].
     journal_checkpoint: realtime with ``model_path``; once the journal holds this many records the model
       is saved there (in the background), which starts the journal afresh: a restart replays at most about

@@ -3,7 +3,7 @@
 Under the realtime clock a message never waits in an unbounded queue: the newest ``state`` replaces the one
 before (the control thread answers the newest, once); a tick's ``feedback`` is at most
 :data:`MAX_FEEDBACK_PER_TICK` increments, a burst beyond summed into the last one and each axis clipped to
-:data:`FEEDBACK_MAX_M` when taken; a replayed feedback message is dropped (:mod:`services.feedback_gate`);
+:data:`FEEDBACK_MAX_M` when taken; a replayed feedback message is dropped (:mod:`services.policy.feedback_gate`);
 at most :data:`MAX_BUTTONS_PER_TICK` button events wait for the next fresh state, one more is counted
 (``buttons_dropped``) and logged. (Under lockstep every message goes through the server's inbox in order.)
 """
@@ -19,7 +19,7 @@ import numpy as np
 
 from teleop.mapping import FULL_DEFLECTION_M
 
-from ..feedback_gate import FeedbackGate
+from .feedback_gate import FeedbackGate
 
 log = logging.getLogger("ilosa.policy")
 
@@ -55,7 +55,7 @@ class RealtimeIngress:
     def on_feedback(self, _key: str, msg: dict) -> None:
         """Rate limit: a tick applies at most MAX_FEEDBACK_PER_TICK increments; a burst beyond is summed
         into the last one (applied with each axis clipped to the schema's bound, the device's full scale).
-        A replayed message (:mod:`services.feedback_gate`) is dropped."""
+        A replayed message (:mod:`services.policy.feedback_gate`) is dropped."""
         with self._slot:
             if not self._gate.fresh(msg):
                 return

@@ -55,14 +55,14 @@ import numpy as np
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import IlosaError, SchemaError
 
-from ..background import Jobs
 from ..config_files import load_json_config
-from ..feedback_gate import FeedbackGate
 from ..keys import POLICY_VERBS
 from ..roster import PARTICIPANT_WAIT_S, Roster
 from ..runtime import Plan, RateLimit, output_file, service_main
 from ..session import Node, Reply
+from .background import Jobs
 from .config import ServerConfig, add_arguments
+from .feedback_gate import FeedbackGate
 from .ingress import RealtimeIngress
 from .journal import Journal
 from .store import ModelStore, open_journal, replayed_records

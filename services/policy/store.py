@@ -40,7 +40,7 @@ from .teaching import TeachingSession, policy_or_error
 log = logging.getLogger("ilosa.policy")
 
 #: ``background(job, done, failed, what, timeout_s=None, late=None)``: run ``job()`` off the control thread,
-#: then ``done(result)`` or ``failed(error)`` on it (the server's :class:`services.background.Jobs`)
+#: then ``done(result)`` or ``failed(error)`` on it (the server's :class:`services.policy.background.Jobs`)
 Background = Callable[..., None]
 
 

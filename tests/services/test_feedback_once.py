@@ -17,7 +17,7 @@ import zenoh
 from ilosa import Policy
 from ilosa.errors import SchemaError
 from services import schemas
-from services.feedback_gate import FeedbackGate
+from services.policy.feedback_gate import FeedbackGate
 from teleop.mapping import FULL_DEFLECTION_M, MappingConfig
 
 from .test_journal_crash import X, clear, command_after, policy_session

@@ -21,7 +21,7 @@ import pytest
 from ilosa import Policy
 from ilosa.errors import IlosaError
 from services import datadir
-from services.background import Jobs, JobTimeout
+from services.policy.background import Jobs, JobTimeout
 from services.datadir import create_temp, replacing
 
 from .procs import Inbox
