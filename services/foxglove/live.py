@@ -35,7 +35,6 @@ import json
 import logging
 import math
 import queue
-import sys
 import threading
 import time
 from typing import Any
@@ -49,9 +48,9 @@ from ilosa import Policy
 from ilosa.errors import IlosaError
 from teleop.mapping import MappingConfig, dead_band
 
-from ..runtime import (EXIT_OK, EXIT_USAGE, add_log_argument, make_parser, resolve_argv, setup_logging,
-                       stop_on_signals)
-from ..session import Node, add_session_arguments, session_options_from_args
+from ..launcher import check_port_free
+from ..runtime import Plan, add_log_argument, service_main
+from ..session import Node, add_session_arguments
 from .channels import JsonChannels, json_ready
 from .gate import Gate, GateConfig, inner_tls
 from .scene import SceneBuilder, load_policy
@@ -356,47 +355,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_log_argument(parser)
 
 
+def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
+    """Check the options before any session or server starts (one line, exit 2); the Plan serves them."""
+    if not 0 <= args.port <= 65535:
+        raise IlosaError(f"--port {args.port} outside [0, 65535]")
+    gate = GateConfig(served_host=args.host, allow_origins=tuple(args.allow_origin),
+                      allow_hosts=tuple(args.allow_host))
+    if args.port:  # before the session and the SDK's server start
+        check_port_free(args.host, args.port, "--port", "choose another --port")
+
+    def build(node: Node) -> VizServer:
+        try:
+            viz = VizServer(node, args.host, args.port, gate=gate)
+        except OSError as exc:  # the port is taken, say: one line, exit 2
+            raise IlosaError(f"cannot serve on {args.host}:{args.port}: {exc.strerror or exc}; "
+                             "choose another --port") from None
+        print(f"viz: ws://{args.host}:{viz.port}", flush=True)  # the address, for a program that started us
+        log.info("viz up on ws://%s:%d (open it in Foxglove: Open connection > Foxglove WebSocket); "
+                 "web pages of other sites are refused (--allow-origin)", args.host, viz.port)
+        return viz
+
+    return Plan(build, finish=lambda viz: viz.close())
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = make_parser("ilosa viz", __doc__)
-    add_arguments(parser)
-    args = parser.parse_args(resolve_argv(argv))
-    setup_logging(args.log_level)
-    stop = threading.Event()
-    stop_on_signals(stop)
-    try:
-        opts = session_options_from_args(args)
-        if not 0 <= args.port <= 65535:
-            raise IlosaError(f"--port {args.port} outside [0, 65535]")
-        gate = GateConfig(served_host=args.host, allow_origins=tuple(args.allow_origin),
-                          allow_hosts=tuple(args.allow_host))
-        if args.port:  # before the session and the SDK's server start
-            from ..launcher import check_port_free
-            check_port_free(args.host, args.port, "--port", "choose another --port")
-    except IlosaError as exc:
-        log.error("%s", exc)
-        return EXIT_USAGE
-    try:
-        with Node(NODE_NAME, opts, log) as node:
-            try:
-                viz = VizServer(node, args.host, args.port, gate=gate)
-            except OSError as exc:  # the port is taken, say
-                log.error("cannot serve on %s:%s: %s; choose another --port", args.host, args.port,
-                          exc.strerror or exc)
-                return EXIT_USAGE
-            print(f"viz: ws://{args.host}:{viz.port}", flush=True)
-            log.info("viz up on ws://%s:%d (open it in Foxglove: Open connection > Foxglove WebSocket); "
-                     "web pages of other sites are refused (--allow-origin)", args.host, viz.port)
-            try:
-                viz.run(stop)
-            finally:
-                viz.close()
-    except IlosaError as exc:  # the session cannot open (a config, an endpoint)
-        log.error("%s", exc)
-        return EXIT_USAGE
-    except KeyboardInterrupt:  # a second Ctrl-C while stopping
-        return EXIT_OK
-    return EXIT_OK
+    return service_main(argv, name=NODE_NAME, prog="ilosa viz", doc=__doc__, add_arguments=add_arguments,
+                        prepare=prepare)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())
