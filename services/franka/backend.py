@@ -335,7 +335,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="hold when the attractor is farther than this from the measured pose [m]")
     g.add_argument("--friction", type=float, nargs="+", default=None, metavar="NM",
                    help="joint Coulomb friction the law compensates [N m]: 7 values, or one for every joint "
-                        "(default 0: none; franky-sim's FR3: 1.137 1.137 1.137 1.137 0.763 0.44 0.248, see README "
+                        "(default: franky-sim's FR3, 1.137 1.137 1.137 1.137 0.763 0.44 0.248; 0: none; see README "
                         "'Safety')")
     g.add_argument("--friction-band", type=float, default=None, metavar="W",
                    help="the friction compensation's width w, a fraction of each joint's friction (default: 0.5)")

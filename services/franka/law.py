@@ -74,11 +74,13 @@ class Gains:
     K_mean, not the simulator's 200: a real arm's joint friction, about 2.5 N at the TCP on franky-sim, leaves
     a hold friction/K away from its pose, 13 mm at 200 N/m and 4 mm at 600);
     nullspace_stiffness [N m/rad] of a hold; max_attractor_distance [m];
-    friction (7,) [N m]: the joint Coulomb friction the law compensates (:func:`friction_compensation`; zeros,
-    the default: none; a real arm's friction is not known here, and with franky-sim's values the FCI envelope
-    test's joint-limit push no longer reached its limit); :data:`FR3_FRICTION` is franky-sim's FR3 model
-    (``franky_sim/assets/fr3.xml`` ``frictionloss``), the only model of an FR3's friction the project has;
-    friction_band w [-].
+    friction (7,) [N m]: the joint Coulomb friction the law compensates (:func:`friction_compensation`); the
+    default is :data:`FR3_FRICTION`, franky-sim's FR3 model (``franky_sim/assets/fr3.xml`` ``frictionloss``),
+    the only model of an FR3's friction the project has (a real arm's may differ: measure it; zeros: none);
+    friction_band w [-]. (It was off by default for a while because the FCI envelope test's joint-limit push
+    never reached its limit with it on: that push began at the workspace box's face, where a kinesthetic arm
+    re-entered the workspace hold every few ticks; the hold now latches 1 cm inside the box,
+    :mod:`services.plant.envelope`.)
     """
 
     rotational_stiffness: float = 30.0
@@ -88,7 +90,7 @@ class Gains:
     hold_stiffness: float = 600.0
     nullspace_stiffness: float = 5.0
     max_attractor_distance: float = 0.2
-    friction: tuple[float, ...] = (0.0,) * 7
+    friction: tuple[float, ...] = FR3_FRICTION
     friction_band: float = 0.5
 
     def __post_init__(self) -> None:

@@ -7,8 +7,9 @@ robot name), printed whole by ``--print-config``. Its rules, applied by every re
    and ``max_equilibrium_angular_speed·dt`` [rad] per control tick of dt [s]
    (:class:`services.plant.equilibrium.Equilibrium`, which also ramps out of every hold);
 2. **workspace** -- the attractor is clipped into the box ``[workspace_lower, workspace_upper]`` [m]
-   (base frame, :meth:`Envelope.clip`); a measured TCP outside it holds ``workspace`` (at its
-   projection into the box, so the hold pulls it back in);
+   (base frame, :meth:`Envelope.clip`); a measured TCP outside it holds ``workspace`` (at the last pose
+   inside, moved ``workspace_release`` in from the faces, :attr:`Envelope.inset_box`, so the hold pulls it
+   back in and friction cannot leave it just outside);
 3. **TCP speed** -- a measured TCP speed ‖v‖ [m/s] over ``max_tcp_speed`` holds ``speed_limit``;
 4. **joints** -- a joint angle closer than ``joint_margin`` [rad] to a limit, or a joint speed
    |q̇_i| over ``joint_speed_fraction``·``joint_speed_limits``\\ :sub:`i` [rad/s], holds ``joint_limit``.
@@ -29,9 +30,11 @@ Defaults and their sources (``panda``, ``fr3``):
   4.18, 5.26 (``fr3_clean.urdf`` ``<limit velocity>``); a hold at 0.8 of them
   (``joint_speed_fraction``, the project's margin, so that the arm, braking in the hold, stays under
   the limit itself);
-- ``joint_margin`` 0.05 rad: the project's (50 ms at 1 rad/s), inside the robot's own limits; an envelope hold
-  ends within half of it, or within ``workspace_release`` 0.01 m outside the box (the project's: franky-sim's
-  joint friction leaves a held arm up to ~5 mm short of its hold pose, which must not keep it held for good);
+- ``joint_margin`` 0.05 rad: the project's (50 ms at 1 rad/s), inside the robot's own limits; a joint-limit hold
+  ends within half of it; a workspace hold latches its position ``workspace_release`` 0.01 m inside the box
+  and ends once the TCP is back in the box (the project's: franky-sim's joint friction leaves a held arm up to
+  ~5 mm short of its hold pose, which must not keep it held for good, nor leave it just outside, where a
+  kinesthetic arm with no stiffness to pull it in entered the hold again every other tick);
 - ``max_equilibrium_speed`` 0.25 m/s: the "reduced speed" of collaborative operation in ISO 10218-1:2011
   §5.6 (250 mm/s); ``max_equilibrium_angular_speed`` 1.0 rad/s: the project's, 40 % of both robots'
   Cartesian rotational limit of 2.5 rad/s (the specification above);
@@ -118,6 +121,14 @@ class Envelope:
         """The workspace box (lower (3,), upper (3,)) [m]."""
         return np.array(self.workspace_lower), np.array(self.workspace_upper)
 
+    @property
+    def inset_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The workspace box shrunk by ``workspace_release`` on every side (never past its middle) [m]: where a
+        workspace hold latches its position."""
+        lo, hi = self.box
+        d = np.minimum(self.workspace_release, (hi - lo) / 2)
+        return lo + d, hi - d
+
     def clip(self, pos: Any) -> np.ndarray:
         """``pos`` (3,) [m] clipped into the workspace box."""
         return np.clip(np.asarray(pos, dtype=float), self.workspace_lower, self.workspace_upper)
@@ -126,11 +137,14 @@ class Envelope:
         """The envelope's verdict on a measured state: TCP ``pos`` (3,) [m], ``twist`` (6,) [m/s, rad/s]
         (linear first), ``q``, ``dq`` (7,) [rad, rad/s] (None: not measured); FORWARD when inside.
 
-        releasing: an envelope hold is in force; it ends inside a wider envelope (the box grown by
-        ``workspace_release`` [m], the joint margin halved), so that joint friction, which leaves the held arm
-        a few millimetres short of its hold pose, cannot keep it in hold for good."""
+        releasing: an envelope hold is in force; it ends inside a wider joint envelope (the joint margin halved),
+        so that joint friction, which leaves the held arm a few millimetres short of its hold pose, cannot keep
+        it in hold for good. The box is not widened: a workspace hold latches its position ``workspace_release``
+        inside the box (:attr:`inset_box`), so the same friction leaves the held arm inside, and the hold ends
+        only there (a hold that ended outside, with no stiffness to pull the arm in, as in ``kinesthetic``
+        mode, would be entered again on the next tick, over and over)."""
         p = np.asarray(pos, dtype=float)
-        grow = self.workspace_release if releasing else 0.0
+        grow = 0.0
         margin = self.joint_margin / 2 if releasing else self.joint_margin
         lo, hi = self.workspace_lower, self.workspace_upper
         for i, axis in enumerate("xyz"):
@@ -202,5 +216,5 @@ def guard(envelope: Envelope, eq: Equilibrium, gate: HoldPolicy, verdict: Verdic
         return verdict  # back near the pose it holds: the hold may end (the pose inside stays the last strict one)
     if verdict.hold:
         return verdict
-    eq.hold_at_inside(pos, quat, q)
+    eq.hold_at_inside(pos, quat, q, envelope.inset_box if out_of.reason is HoldReason.WORKSPACE else None)
     return gate.hold(out_of.reason, out_of.detail, index)

@@ -114,11 +114,15 @@ class Equilibrium:
         self.inside: Pose | None = None  # the last pose measured inside the motion envelope (the backend sets it)
         self.latched_at_inside = False  # the hold in force latched ``inside`` (not the pose of its first tick)
 
-    def hold_at_inside(self, pos, quat, q=None) -> Pose:
-        """A hold for leaving the envelope: latch the last pose measured inside it (``pos``... when none is known);
-        a hold already in force keeps its pose."""
+    def hold_at_inside(self, pos, quat, q=None, inset: Box | None = None) -> Pose:
+        """A hold for leaving the envelope: latch the last pose measured inside it (``pos``... when none is known),
+        its position clipped into ``inset`` (lower (3,), upper (3,)) [m] when given (a box inside the workspace,
+        so that a held arm friction leaves short of its pose still ends up inside); a hold already in force keeps
+        its pose."""
         if not self.latch.holding:
             pose = self.inside if self.inside is not None else _copy(pos, quat, q)
+            if inset is not None:
+                pose = Pose(np.clip(pose.pos, inset[0], inset[1]), pose.quat, pose.q)
             self.latch.adopt(pose)
             self.latched_at_inside = True
         self.last = self.latch.held

@@ -14,7 +14,7 @@ FR3 with its bundled joint friction (``frictionloss`` 1.137 N m on joints 1-4, 0
 
 Oracle: the taught goal (the demonstration's last point) and the task's tolerance. In the 2026-12-24
 evaluation the arm stalled 28.3 mm short (the attractor 1 mm ahead at 1984 N/m: 2 N, under the joint friction);
-the FCI law's friction compensation (:mod:`services.franka.law`, ``--friction`` with franky-sim's values) must bring it within the task's 3 cm, 3 s
+the FCI law's friction compensation (:mod:`services.franka.law`, on by default with franky-sim's values) must bring it within the task's 3 cm, 3 s
 of robot time after execution began, and keep it there 1 s later. Measured (load 30-60): 18.0 mm after 3 s,
 17.2 mm after 4 s (without the compensation, ``--friction 0``: 27.7 and 26.2 mm, the evaluation's stall).
 What is left is the policy's, not friction's: the attractor ends 0.1 mm ahead of the TCP (the goal mark's
@@ -28,7 +28,6 @@ import numpy as np
 import pytest
 
 from ilosa import Policy
-from services.franka.law import FR3_FRICTION
 from services.session import Node, session_argv
 
 from .conftest import Mesh, Proc, Watcher, backend_proc, impedance, wait_for
@@ -50,8 +49,7 @@ def standing(states: list[dict], since: float, hold_s: float = 0.5, v: float = 1
 
 def test_a_reach_taught_against_friction_ends_at_its_goal(fr3, tmp_path):
     mesh = Mesh(4)
-    backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend.log", "--friction",
-                           *(str(f) for f in FR3_FRICTION))
+    backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend.log")  # the compensation on: the default
     watch = Watcher(mesh.options(1))
     teacher = Node("policy", mesh.options(2))
     cmds_seen: list = []

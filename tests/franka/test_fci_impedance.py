@@ -72,7 +72,8 @@ def mean_pos(watch: Watcher, t_from: float, t_to: float) -> np.ndarray:
 def test_a_constant_force_deflects_the_tcp_by_f_over_k(tmp_path, friction):
     fr3 = Fr3Sim(*([] if friction else ["--frictionless"]))
     mesh = Mesh(2)
-    backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend.log")
+    # the impedance alone (F / K): the friction compensation, on by default, is not part of this oracle
+    backend = backend_proc(mesh, 0, fr3.host, tmp_path / "backend.log", "--friction", "0")
     watch = Watcher(mesh.options(1))
     try:
         first = wait_for(watch.latest, 240.0, "a state from the franka backend")

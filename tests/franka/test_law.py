@@ -107,7 +107,8 @@ def test_friction_compensation_helps_the_spring_only_and_never_exceeds_the_frict
     pos, quat = pose_from_franka(o_t_ee)
     attractor = tcp + [0.002, -0.001, 0.0015]
     sp = Setpoint("impedance", attractor, quat.copy(), np.full(3, 2000.0), sim.start_q, 0.0)
-    plain, comp = FrankaLaw(Gains()), FrankaLaw(Gains(friction=FR3_FRICTION))
+    plain, comp = FrankaLaw(Gains(friction=(0.0,) * 7)), FrankaLaw(Gains())  # the default: franky-sim's friction
+    assert Gains().friction == FR3_FRICTION
     for law in (plain, comp):
         law.install(sp)
     extra = comp.torque(q, dq, pos, quat, jac, mass, bias) - plain.torque(q, dq, pos, quat, jac, mass, bias)

@@ -199,3 +199,40 @@ def test_an_envelope_hold_latches_the_last_pose_inside_and_never_creeps():
     np.testing.assert_array_equal(out.pose[0], POS + [0.003, 0.0, 0.0])
     v, out = tick(limit - 0.01, 0.003)  # inside: forwarding, and that is the new pose inside
     assert not v.hold and not out.safe_hold
+
+
+def test_a_workspace_hold_latches_inside_the_box_and_ends_only_inside_it():
+    """A kinesthetic arm (no stiffness to pull it in) that leaves the box's face: the hold latches the last pose
+    inside moved ``workspace_release`` (1 cm) in from the face, so that friction, which leaves a held arm a few
+    mm short of its pose, still leaves it inside; the hold does not end while the TCP is outside (before, it ended
+    within 1 cm outside and the next kinesthetic tick held again, over and over)."""
+    from services.plant.envelope import guard
+    from services.plant.hold import HoldConfig, HoldPolicy
+
+    env = FR3.replace({"workspace_upper": (POS[0] + 0.05, 0.855, 1.19)})
+    face = env.workspace_upper[0]
+    gate = HoldPolicy(HoldConfig(command_timeout_s=None, start_latched=False))
+    eq = Equilibrium(0.25, 1.0, env.box)
+    lim = SafetyLimits(hold_stiffness=600.0)
+    guide = Command("kinesthetic", None, None, np.zeros(3), None, 0.0, 0.0)
+    state = {"applied": Stiffness.zero(), "k": 0}
+
+    def tick(x: float):
+        state["k"] += 1
+        k = state["k"]
+        p = np.array([x, POS[1], POS[2]])
+        verdict = guard(env, eq, gate, gate.check(now=float(k), index=k), k, p, QUAT, Q, np.zeros(6), np.zeros(7))
+        out = decide(Measured(p, QUAT, Q, 0.0), guide, lim, state["applied"], DT, verdict, eq=eq, envelope=env)
+        state["applied"] = out.applied
+        return verdict, out
+
+    v, out = tick(face - 0.001)  # inside, 1 mm from the face: guided freely
+    assert not v.hold and not out.safe_hold
+    for x in (face + 0.002, face + 0.004, face + 0.001, face + 0.0005):  # out, and pulled back to just outside
+        v, out = tick(x)
+        assert v.reason is HoldReason.WORKSPACE and out.safe_hold, x  # held until inside
+        np.testing.assert_allclose(out.pose[0], [face - env.workspace_release, POS[1], POS[2]], atol=1e-12)
+    v, out = tick(face - 0.004)  # back inside, friction 6 mm short of the hold pose: the hold ends
+    assert not v.hold and not out.safe_hold
+    assert env.inset_box[1][0] == pytest.approx(face - 0.01) and env.inset_box[0][2] == pytest.approx(
+        env.workspace_lower[2] + 0.01)
