@@ -26,7 +26,8 @@ from .kernel import covariance_row, cross_covariance
 from .lapack import blas_threads, using_blas_threads
 from .lowrank import LowRankVariance
 from .model_file import read_snapshot, write_snapshot
-from .modulation import modulate, modulate_floats, stabilising_force, stabilising_force_floats
+from .modulation import modulate, stabilising_force
+from .query import NUMPY_QUERY, QueryInputs, QueryKernel
 from .snapshot import PolicySnapshot
 from .training import train as train_gp
 
@@ -83,6 +84,8 @@ class Policy:
         self._origin = gp.X[0].copy()
         self._Xs = (gp.X - self._origin) / gp.lengthscales
         self._Xs_h = -0.5 * np.einsum("ij,ij->i", self._Xs, self._Xs)  # −½|X_s|²
+        self._kernel: QueryKernel = NUMPY_QUERY
+        self._prepared: tuple | None = None  # (α, factor version, config, kernel.prepare(query_inputs()))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -218,41 +221,32 @@ class Policy:
         g = self._gp
         return cross_covariance(X, self._lr.Z, g.lengthscales, g.signal_variance)
 
-    def _kernel_row(self, x: np.ndarray) -> np.ndarray:
-        """k(X, x) (n,) from cached scaled coordinates; relative error ~1e-15 against covariance_row.
+    @property
+    def query_kernel(self) -> QueryKernel:
+        """The implementation of :meth:`query` (:mod:`ilosa.query`); :data:`ilosa.query.NUMPY_QUERY` by default."""
+        return self._kernel
 
-        e = (−½|X_s|² − ½|x_s|²) + X_s x_s = −½|X_s − x_s|², clipped at 0, then k = s² exp(e). The factors
-        −½ and 2 are powers of two, so e is bit for bit −½ times the plain |a|² + |b|² − 2a·b.
-        """
-        xs = (x - self._origin) / self._gp.lengthscales
-        e = self._Xs_h + (-0.5 * float(xs @ xs))
-        e += self._Xs @ xs
-        np.minimum(e, 0.0, out=e)
-        np.exp(e, out=e)
-        e *= self._gp.signal_variance
-        return e
+    def use_query_kernel(self, kernel: QueryKernel) -> None:
+        """Answer :meth:`query` with ``kernel`` (an :class:`ilosa.query.QueryKernel`, e.g. a compiled one)."""
+        if not isinstance(kernel, QueryKernel):
+            raise ConfigError(f"a query kernel needs name, prepare(inputs) and query(prepared, x), got {kernel!r}")
+        self._kernel, self._prepared = kernel, None
+
+    def query_inputs(self) -> QueryInputs:
+        """The current state a query reads (:class:`ilosa.query.QueryInputs`), O(1): views, no copies."""
+        g, lr = self._gp, self._lr
+        return QueryInputs(self._origin, g.lengthscales, self._Xs, self._Xs_h, g.signal_variance, g.max_variance,
+                           g._alpha, lr.pivots, lr.T, lr.M, lr.Z, g.inv_l2, self._config, self._gain, self._q_mean)
 
     def query(self, x) -> PolicyCommand:
-        """The command at end-effector position x (3,) [m] (paper Alg. 1, ll. 21-25)."""
+        """The command at end-effector position x (3,) [m] (paper Alg. 1, ll. 21-25; maths in :mod:`ilosa.query`)."""
         x = _point(x)
-        g, c, lr = self._gp, self._config, self._lr
-        k = self._kernel_row(x)
-        mean = k @ g._alpha
-        m, xl = mean.tolist(), x.tolist()
-        q, grad = lr.quadratic_floats(k[lr.pivots], xl)
-        s2 = g.signal_variance
-        variance = min(max(1.0 - q / s2, 0.0), 1.0)
-        ratio = (g.max_variance - q) / g.max_variance
-        # three-vector arithmetic in Python floats, entry by entry as the array forms do it (same bits)
-        if c.use_stabilisation:
-            f_stable = stabilising_force_floats(grad, self._gain, c.max_stabilising_force)
-        else:
-            f_stable = (0.0, 0.0, 0.0)
-        k_mean = c.k_mean
-        dx, K = modulate_floats(m[0:3], [k_mean + m[3], k_mean + m[4], k_mean + m[5]], f_stable, ratio, c)
-        ns_q = None if self._q_mean is None else self._q_mean + mean[NULLSPACE]
-        return PolicyCommand(np.array([xl[0] + dx[0], xl[1] + dx[1], xl[2] + dx[2]]), np.array(dx), np.array(K),
-                             variance, np.array(f_stable), ns_q, c.nullspace_stiffness * (1.0 - variance))
+        p, g = self._prepared, self._gp
+        # the prepared state is that of the current targets, factor and settings (each change makes a new
+        # α array, bumps the factor's version or replaces the config)
+        if p is None or p[0] is not g._alpha or p[1] != g._version or p[2] is not self._config:
+            p = self._prepared = (g._alpha, g._version, self._config, self._kernel.prepare(self.query_inputs()))
+        return self._kernel.query(p[3], x)
 
     def query_batch(self, X, chunk: int = 2048) -> PolicyCommandBatch:
         """Vectorised :meth:`query` for X (m, 3) [m]; fields have a leading dimension m."""

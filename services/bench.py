@@ -1,16 +1,19 @@
 """Control-loop benchmark: can the policy server keep the arm's 1 kHz interface?
 
-``python -m services.bench`` prints three tables (``--only`` one of them).
+``python -m services.bench`` prints three tables (``--only`` one of them; ``--only query`` a fourth).
 
 1. One control tick in-process (decode the state message, apply nothing, query the policy, build and
-   encode the command) at database sizes n, for our policy and, in the same run, for the style of the
-   authors' released code (an explicit (K+σ²I)⁻¹ and O(n²) work per tick for the mean, the variance and
-   its gradient), with the ratio.
+   encode the command) at database sizes n, for our policy (its query compiled, as the policy server runs
+   it: :mod:`services.policy.query_kernel`) and, in the same run, for the style of the authors' released code (an
+   explicit (K+σ²I)⁻¹ and O(n²) work per tick for the mean, the variance and its gradient), with the ratio.
 2. The real policy-server process (realtime clock, ``--rate`` 1000 Hz) against a 1 kHz state stream on
    loopback for ``--seconds``: the share of states answered, the state→command latency percentiles and the
    overrun ticks, beside the same run's transport floor (a process that answers each state with a fixed
    command on Zenoh's thread) and the two floors beneath it (``services.transport_floor``: the same ping-pong
    through bare zenoh-python, and through a plain TCP socket), with the load average before and after.
+(``--only query``) One ``Policy.query`` on :func:`ilosa.bench.bench_policy`'s policies (those of
+   ``python -m ilosa.bench``), the compiled kernel beside numpy's (:data:`ilosa.query.NUMPY_QUERY`),
+   alternating in the same run: p50 / p99 [µs], and the CPU time of the process's numba start-up.
 3. The lockstep tick of a real teaching session (logger, plant, policy server, scripted teacher, as the
    experiments run them) for ``--robot-seconds``: wall time per tick and from a state to the last answer
    the plant waits for, with the policy answering in parallel with the teacher (provisional commands)
@@ -35,6 +38,7 @@ from ilosa import Policy, PolicyConfig
 from . import schemas
 from .launcher import free_ports
 from .session import Node, SessionOptions, session_argv
+from .policy.query_kernel import COMPILED_QUERY
 from .policy.teaching import TeachingSession
 from .transport_floor import KINDS, ping_pong, quantiles
 
@@ -118,7 +122,7 @@ def table_inprocess(sizes: list[int], reps: int) -> None:
     rng = np.random.default_rng(1)
     for n in sizes:
         p = make_policy(n)
-        session = TeachingSession(policy=p)
+        session = TeachingSession(policy=p, query_kernel=COMPILED_QUERY)
         session.handle("execute", {"tcp_quat": [0, 1, 0, 0]})
         base = AuthorsStyle(p)
         xs = p.gp.X[rng.integers(0, n, reps)] + 0.01 * rng.standard_normal((reps, 3))
@@ -149,6 +153,26 @@ def table_inprocess(sizes: list[int], reps: int) -> None:
         encode = time_ticks(lambda i: schemas.encode("impedance", cmds[i]), reps)[0]
         print(f"{n:>6} | {decode:>6.1f} {ref_decode:>10.1f} {policy:>7.1f} {encode:>6.1f} | {o50:>8.1f} {o99:>7.1f} | "
               f"{their_policy:>14.1f} {b50:>11.1f} {b99:>7.1f} | {b50 / o50:>8.1f}× {their_policy / policy:>11.1f}×")
+
+
+def table_query(sizes: list[int], reps: int) -> None:
+    """Table 1b: one ``Policy.query``, compiled (services.policy.query_kernel) and numpy, alternating [µs]."""
+    from ilosa.bench import bench_policy
+    from ilosa.query import NUMPY_QUERY
+
+    print(f"\nOne Policy.query [µs], compiled beside numpy, alternating; load average "
+          f"{' '.join(f'{v:.1f}' for v in os.getloadavg())}")
+    print(f"{'n':>6} {'rank':>5} | {'compiled p50':>12} {'p99':>7} | {'numpy p50':>9} {'p99':>7} | {'ratio p50':>9}")
+    rng = np.random.default_rng(1)
+    for n in sizes:
+        ours, ref = bench_policy(n), bench_policy(n)
+        ours.use_query_kernel(COMPILED_QUERY)
+        ref.use_query_kernel(NUMPY_QUERY)
+        X = ours.gp.X
+        Q = X[rng.integers(0, n, 256)] + rng.normal(scale=0.01, size=(256, 3))
+        (c50, c99), (r50, r99) = time_alternating([lambda i: ours.query(Q[i % 256]), lambda i: ref.query(Q[i % 256])],
+                                                  reps)
+        print(f"{n:>6} {ours._lr.rank:>5} | {c50:>12.1f} {c99:>7.1f} | {r50:>9.1f} {r99:>7.1f} | {r50 / c50:>8.1f}×")
 
 
 def echo(argv: list[str]) -> int:
@@ -316,7 +340,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--process-n", type=int, default=1000)
     ap.add_argument("--seconds", type=float, default=60.0, help="table 2: seconds of states to each process")
-    ap.add_argument("--only", choices=("inprocess", "process", "lockstep"), default=None, help="print one table only")
+    ap.add_argument("--only", choices=("inprocess", "query", "process", "lockstep"), default=None,
+                    help="print one table only")
     ap.add_argument("--robot-seconds", type=float, default=5.0, help="table 3: robot time of each session [s]")
     ap.add_argument("--repeats", type=int, default=2, help="table 3: sessions of each kind, alternating")
     if argv is None:
@@ -324,6 +349,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["--echo"]:  # the transport floor's process (table 2)
         return echo(argv[1:])
     args = ap.parse_args(argv)
+    if args.only == "query":
+        table_query(args.sizes, args.reps)
+        return 0
     if args.only == "lockstep":
         table_lockstep(args.robot_seconds, args.repeats)
         return 0

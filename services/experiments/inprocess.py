@@ -20,6 +20,7 @@ from ilosa import PolicyConfig
 from ..plant.envelope import ENVELOPES
 from ..plant.simulated import SimRules, scene_envelope
 from ..session_metrics import SessionMetrics
+from ..policy.query_kernel import COMPILED_QUERY
 from ..policy.teaching import TeachingSession
 from .contract import Note
 from .unplug.outcome import judge_rounds
@@ -81,7 +82,7 @@ def run_session(scene: str, teacher_factory, policy_config: PolicyConfig = Polic
     plant.substeps(period)  # a rate that is not a whole number of physics steps is refused here
     info = plant.info
     teacher = teacher_factory(info)
-    session = TeachingSession(policy_config, policy=policy, seed=seed)
+    session = TeachingSession(policy_config, policy=policy, seed=seed, query_kernel=COMPILED_QUERY)  # as the server
     metrics = SessionMetrics()
     at_rounds: dict[float, tuple[np.ndarray, dict]] = {}  # the state of each round's end, for the success test
     trace = Trace()

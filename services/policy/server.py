@@ -66,6 +66,7 @@ from .feedback_gate import FeedbackGate
 from .ingress import RealtimeIngress
 from .journal import Journal
 from .store import ModelStore, open_journal, replayed_records
+from .query_kernel import COMPILED_QUERY
 from .teaching import TeachingSession, policy_or_error
 
 log = logging.getLogger("ilosa.policy")
@@ -90,7 +91,8 @@ class PolicyServer:
         self.node, self.cfg = node, cfg
         self.keys = node.keys
         self.session = TeachingSession(policy_config, policy, record_hz=cfg.record_hz, seed=cfg.seed,
-                                       journal=journal, on_trained=lambda: self.store.after_training())
+                                       journal=journal, on_trained=lambda: self.store.after_training(),
+                                       query_kernel=COMPILED_QUERY)
         self.store = ModelStore(cfg, self.session, self._publish_events)
         self._inbox: queue.Queue = queue.Queue()
         self._wake = threading.Event()  # realtime: a state or an inbox item is waiting for the control thread

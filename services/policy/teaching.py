@@ -24,6 +24,7 @@ import numpy as np
 
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import IlosaError
+from ilosa.query import QueryKernel
 
 from .demos import Demonstration, demonstration_problem
 from .journal import Journal, JournalError, Record
@@ -40,6 +41,14 @@ class EventRefused(IlosaError):
     """A button event or control verb that does not apply in the current mode (nothing was changed)."""
 
 
+_LO, _HI = tuple(float(v) for v in WORKSPACE_LO), tuple(float(v) for v in WORKSPACE_HI)
+
+
+def _finite(values: list[float]) -> bool:
+    """Every entry finite (``v - v`` is 0.0 for a finite float and NaN for ±inf and NaN)."""
+    return all(v - v == 0.0 for v in values)
+
+
 class TeachingSession:
     """Modes, demonstrations and policy of one teaching session.
 
@@ -49,11 +58,14 @@ class TeachingSession:
       it must have been started against the model ``policy`` was loaded from.
     on_trained: called with no arguments after training made a new policy (the journal is then
       detached; the policy server saves the model and attaches a journal against it).
+    query_kernel: the :class:`ilosa.query.QueryKernel` every policy of this session answers with (given,
+      trained or loaded); None: the policy's own (numpy, :data:`ilosa.query.NUMPY_QUERY`).
     """
 
     def __init__(self, policy_config: PolicyConfig = PolicyConfig(), policy: Policy | None = None,
                  record_hz: float = 10.0, seed: int = 0, journal: Journal | None = None,
-                 on_trained: Callable[[], None] | None = None) -> None:
+                 on_trained: Callable[[], None] | None = None, query_kernel: QueryKernel | None = None) -> None:
+        self.query_kernel = query_kernel
         self.policy_config, self.policy, self.record_hz, self.seed = policy_config, policy, record_hz, seed
         self.journal, self.on_trained = journal, on_trained
         #: told ``(runs done, runs, best log-likelihood)`` after each optimiser run of a training (any thread)
@@ -82,6 +94,17 @@ class TeachingSession:
         #: set when a ``record`` or ``execute`` starts moving the arm: the owner must send the plant's
         #: ``resume`` before the next command (a plant starts, and restarts, in hold)
         self.resume_wanted = False
+
+    @property
+    def policy(self) -> Policy | None:
+        """The current policy (None before the first training or load)."""
+        return self._policy
+
+    @policy.setter
+    def policy(self, policy: Policy | None) -> None:
+        if policy is not None and self.query_kernel is not None:
+            policy.use_query_kernel(self.query_kernel)
+        self._policy = policy
 
     def _event(self, name: str, **detail: Any) -> None:
         self.events.append((name, detail))
@@ -358,14 +381,17 @@ class TeachingSession:
         elif self.mode == "executing":
             c = self.policy.query(x)
             self.last_variance = float(c.variance)
-            if np.all(np.isfinite(c.attractor)) and np.all(np.isfinite(c.stiffness)) \
-                    and math.isfinite(float(c.nullspace_stiffness)) \
-                    and (c.nullspace_q is None or np.all(np.isfinite(c.nullspace_q))):
+            # checks on Python floats (the 1 kHz path: numpy's reductions cost ~1 µs each on a 3-vector)
+            a = c.attractor.tolist()
+            if _finite(a) and _finite(c.stiffness.tolist()) and math.isfinite(float(c.nullspace_stiffness)) \
+                    and (c.nullspace_q is None or _finite(c.nullspace_q.tolist())):
                 quat = self._orientation
                 if self.policy.config.orientation == "nearest_demo":
                     quat = self._nearest_orientation(x, state.get("tcp_quat"))
-                attractor = np.clip(c.attractor, WORKSPACE_LO, WORKSPACE_HI)
-                if np.any(attractor != c.attractor):  # the key appears the first time it happens
+                clipped = [min(max(v, lo), hi) for v, lo, hi in zip(a, _LO, _HI)]  # np.clip's values
+                attractor = c.attractor
+                if clipped != a:  # the key appears the first time it happens
+                    attractor = np.array(clipped)
                     self.counters["attractor_clipped"] = self.counters.get("attractor_clipped", 0) + 1
                 msg.update(mode="impedance", attractor=attractor, stiffness=c.stiffness,
                            attractor_quat=quat, nullspace_stiffness=float(c.nullspace_stiffness),

@@ -1,0 +1,93 @@
+"""The policy query (:mod:`ilosa.query`) as one numba-compiled call: :data:`COMPILED_QUERY`.
+
+Why here. ``ilosa`` is numpy/scipy only, so it defines the query's arithmetic and accuracy contract
+(:class:`ilosa.query.QueryKernel`) and its numpy reference; the processes that build a policy and answer at
+1 kHz are services: the policy wing's :class:`services.policy.teaching.TeachingSession` (the policy server),
+the in-process experiment runner and the benchmarks hand it this kernel (:meth:`ilosa.Policy.use_query_kernel`).
+``sim_bridge`` would be the wrong home: it is the plant, and never holds a policy.
+
+What is compiled. One call does the whole query: the kernel row k (n,) with its exponential, the exact
+mean kᵀα (d,), the low-rank variance q = ψᵀMψ with ψ = T k_Z and its gradient (ilosa.lowrank), the
+stabilising force, the modulation of attractor distance and stiffness, and the null-space attractor,
+into one output vector that the command's fields view. That replaces ~25 numpy calls of ~0.5-1 µs of
+Python overhead each, and BLAS gemv calls whose threads stalled on this machine.
+
+Round-off differs from numpy's (other summation orders; no BLAS), within the contract of
+:mod:`ilosa.query`:
+
+- ``exp`` is evaluated here, vectorisable (4 lanes of AVX2), not by libm (~9 ns a call, 45 µs at n = 5000):
+  e = k ln2 + r with k = round(e log₂e) (Cody-Waite, ln2 in two parts, k ln2_hi exact), then the Taylor
+  polynomial of degree 13 in r, |r| ≤ ln2/2 (truncation r¹⁴/14! < 4e-19), by Horner, times 2^k built from its
+  bits. Relative error ≤ 3e-16 against libm over [−708, 0] (tests); below −708 the result is 0 (numpy's
+  exp is < 3.4e-308 there, negligible beside any s²).
+- sums are plain loops in index order, no ``fastmath``: the bits are the same on every machine whose LLVM
+  target has the same vector width (cache=True compiles for the host).
+
+Layout. Every inner loop is an axpy over contiguous memory from index 0 (no reduction), which LLVM
+vectorises without reassociating a sum: α is read row by row (μ += k_j α_j; a C-ordered copy when α is
+not), ψ = Σ_j k_Z,j T[:, j] over rows of Tᵀ (a view of the Fortran-ordered T of ilosa.lowrank), Mψ =
+Σ_j ψ_j M[j, :] (M symmetric), and Tᵀ(Mψ) = Σ_i (Mψ)_i T[i, :] over rows of a C-ordered copy of T. The
+copies are made by :meth:`CompiledQuery.prepare`, once per state of the policy (after each correction).
+
+Start-up: this module imports neither numba nor the compiled code (:mod:`services.policy.query_jit`); the first
+``prepare`` does (numba's import ~0.35 s of CPU, the cached machine code ~0.35 s). ``cache=True`` compiles
+once per machine into ``services/policy/__pycache__`` (a few seconds of CPU, once; a fresh clone pays it in its
+first process that prepares a query with this kernel) and every later process loads it from there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ilosa.commands import PolicyCommand
+from ilosa.query import QueryInputs
+
+_JIT_MODULE = None
+
+
+def _jit():
+    """services.policy.query_jit, imported at the first use (its module docstring says why)."""
+    global _JIT_MODULE
+    if _JIT_MODULE is None:
+        from . import query_jit
+        _JIT_MODULE = query_jit
+    return _JIT_MODULE
+
+
+class CompiledQuery:
+    """:class:`ilosa.query.QueryKernel` in one numba call (module docstring)."""
+
+    name = "numba"
+
+    def prepare(self, inputs: QueryInputs) -> tuple:
+        """Parameters packed in one vector, and the arrays in the layouts of the module docstring."""
+        p, c = inputs, inputs.config
+        j = _jit()
+        P = np.zeros(j.N_PARAMS)
+        P[j.S2], P[j.SMAX] = p.signal_variance, p.max_variance
+        P[j.USE_STAB], P[j.FMAX] = float(bool(c.use_stabilisation)), c.max_stabilising_force
+        P[j.KMEAN], P[j.KMIN], P[j.KMAX], P[j.LIM], P[j.THETA] = c.k_mean, c.k_min, c.k_max, c.delta_lim, c.theta
+        P[j.ATT_ONLY] = float(c.feedback_mode == "attractor_only")
+        P[j.KNS] = c.nullspace_stiffness
+        P[j.HAS_NS] = float(p.q_mean is not None)
+        P[j.ORIGIN:j.ORIGIN + 3] = p.origin
+        P[j.LS:j.LS + 3] = p.lengthscales
+        P[j.INV_L2:j.INV_L2 + 3] = p.inv_l2
+        P[j.GAIN:j.GAIN + 3] = p.gain
+        if p.q_mean is not None:
+            P[j.QMEAN:j.QMEAN + 7] = p.q_mean
+        # Tᵀ is a view of the Fortran-ordered T that ilosa.lowrank keeps; T itself a C-ordered copy, O(r²)
+        arrays = (P, np.ascontiguousarray(p.Xs.T), np.ascontiguousarray(p.Xs_h), np.ascontiguousarray(p.alpha),
+                  np.ascontiguousarray(p.pivots, dtype=np.int64), np.ascontiguousarray(p.T.T),
+                  np.ascontiguousarray(p.T), np.ascontiguousarray(p.M), np.ascontiguousarray(p.Z))
+        return j.query, arrays, p.q_mean is not None
+
+    def query(self, prepared: tuple, x: np.ndarray) -> PolicyCommand:
+        fn, arrays, has_ns = prepared
+        o = fn(x, *arrays)
+        return PolicyCommand(o[0:3], o[3:6], o[6:9], float(o[9]), o[10:13], o[13:20] if has_ns else None,
+                             float(o[20]))
+
+
+#: the compiled kernel the policy server, the in-process runner and the benchmarks hand their policies
+COMPILED_QUERY = CompiledQuery()
