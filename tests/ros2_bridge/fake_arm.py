@@ -17,6 +17,10 @@ the wall time elapsed since the previous one (whole milliseconds, at most 20: a 
 arm's clock instead of making it jump), as a real arm's clock runs with the wall clock, and publishes once.
 A push is a constant force on a window of robot time (:meth:`FakeArm.push`). Every step is logged (robot
 time, position, equilibrium in force) for the tests to read.
+
+``/joint_states`` goes out once an iteration by default; ``joint_rate_hz`` publishes it at that rate of robot
+time instead (franka_ros's joint_state_publisher: 30 Hz; a ros2_control joint_state_broadcaster: 1 kHz, up to
+:data:`MAX_STEPS` samples in one iteration's burst), each stamped with the wall clock.
 """
 
 # no ``from __future__ import annotations``: pycdr2 reads the field annotations as types at class creation
@@ -44,7 +48,11 @@ class FakeArm:
     """The arm (see the module docstring): starts at ``pos`` with no stiffness until the bridge sends one."""
 
     def __init__(self, port: int, pos: np.ndarray, quat_wxyz: np.ndarray, q: np.ndarray, mass: float = 2.0,
-                 d_min: float = 1.0) -> None:
+                 d_min: float = 1.0, joint_rate_hz: float = 0.0, run_s: float = 180.0) -> None:
+        self.joint_period = 1.0 / joint_rate_hz if joint_rate_hz > 0 else 0.0
+        self._next_joint = 0.0
+        self.joint_samples = 0
+        self.run_s = float(run_s)
         self.session = open_session(SessionOptions(listen=(f"tcp/127.0.0.1:{port}",)))
         self.mass, self.d_min = float(mass), float(d_min)
         self.p = np.array(pos, dtype=float)
@@ -94,7 +102,7 @@ class FakeArm:
 
     # -- physics and state -------------------------------------------------------------------------
     def _run(self) -> None:
-        deadline = time.monotonic() + 180.0  # bounded even if a test forgets to stop it
+        deadline = time.monotonic() + self.run_s  # bounded even if a test forgets to stop it
         wall = time.monotonic()
         while not self._stop.is_set() and time.monotonic() < deadline:
             now = time.monotonic()
@@ -120,11 +128,28 @@ class FakeArm:
             js = JointState(header=Header(stamp=st, frame_id=""), name=JOINTS + ["panda_finger_joint1"],
                             position=[float(c) for c in q] + [0.04], velocity=[float(c) for c in dq] + [0.0],
                             effort=[0.0] * 8)
+            n_joint = 1
+            if self.joint_period:  # the joint topic's own rate, in robot time
+                n_joint = 0
+                with self._lock:
+                    t_now = self.t
+                while self._next_joint <= t_now + 1e-9 and n_joint < MAX_STEPS:
+                    self._next_joint += self.joint_period
+                    n_joint += 1
+                if self._next_joint <= t_now:  # a stall longer than MAX_STEPS samples: no catch-up burst
+                    self._next_joint = t_now + self.joint_period
             wr = WrenchStamped(header=Header(stamp=st, frame_id="panda_link0"),
                                wrench=Wrench(force=Vector3(x=float(force[0]), y=float(force[1]), z=float(force[2])),
                                              torque=Vector3(x=0.0, y=0.0, z=0.0)))
             self.pub_pose.put(pose.serialize())
-            self.pub_joints.put(js.serialize())
+            for k in range(n_joint):  # a burst: each sample stamped at its own millisecond, the last one now
+                if k < n_joint - 1:
+                    sec, nsec = divmod(time.time_ns() - (n_joint - 1 - k) * 1_000_000, 1_000_000_000)
+                    js.header.stamp = Time(sec=sec, nanosec=nsec)
+                else:
+                    js.header.stamp = st
+                self.pub_joints.put(js.serialize())
+            self.joint_samples += n_joint
             self.pub_wrench.put(wr.serialize())
             self._stop.wait(STEP_S * STEPS_PER_ITERATION)
 
@@ -157,3 +182,34 @@ class FakeArm:
         for ent in [*self.ents, self.pub_pose, self.pub_joints, self.pub_wrench]:
             ent.undeclare()
         self.session.close()
+
+
+def main() -> int:
+    """``python -m tests.ros2_bridge.fake_arm --port P [--joint-rate HZ] [--seconds S]``: the arm in a process of its
+    own (for :mod:`tests.ros2_bridge.freshness_runs`); prints ``ready`` once it publishes and, when it ends
+    (after ``--seconds`` or on a ``quit`` line on stdin), one JSON line with its joint sample count and robot time."""
+    import argparse
+    import json
+    import sys
+
+    from .conftest import POS, Q, QUAT_WXYZ
+
+    ap = argparse.ArgumentParser(prog="python -m tests.ros2_bridge.fake_arm")
+    ap.add_argument("--port", type=int, required=True)
+    ap.add_argument("--joint-rate", type=float, default=0.0)
+    ap.add_argument("--seconds", type=float, default=120.0)
+    args = ap.parse_args()
+    arm = FakeArm(args.port, POS, QUAT_WXYZ, Q, joint_rate_hz=args.joint_rate, run_s=args.seconds)
+    print("ready", flush=True)
+    done = threading.Event()
+    threading.Thread(target=lambda: done.set() if sys.stdin.readline().strip() == "quit" else None,
+                     daemon=True).start()  # EOF (no stdin): run the full --seconds
+    done.wait(args.seconds)
+    samples, t = arm.joint_samples, arm.t
+    arm.close()
+    print(json.dumps({"joint_samples": samples, "robot_time_s": round(t, 3)}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

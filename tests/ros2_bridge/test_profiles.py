@@ -53,6 +53,24 @@ def test_wrench_sign_and_state_rates_per_profile():
     assert load_profile("franka_ros2_cartesian_impedance").description.startswith("POSITION-OVERWRITING")
 
 
+#: every shipped profile's state topics at the rate upstream publishes them (sources: services/ros2_bridge/README.md,
+#: "Every state topic's upstream rate")
+UPSTREAM_HZ = {
+    "crisp": {"state.joint_states": 1000.0, "state.pose": 1000.0},
+    "human_friendly": {"state.joint_states": 30.0, "state.pose": 1000.0, "state.wrench": 1000.0},
+    "franka_ros2_cartesian_impedance": {"state.joint_states": 1000.0, "state.pose": 1000.0, "state.wrench": 1000.0,
+                                        "state.robot_state": 1000.0},
+}
+
+
+def test_every_shipped_profile_gives_every_state_topic_its_upstream_rate():
+    assert sorted(profiles.shipped_profiles()) == sorted(UPSTREAM_HZ)
+    for name, rates in UPSTREAM_HZ.items():
+        p = load_profile(name)
+        given = {role: spec.rate_hz for role, spec in p.topics.items() if role.startswith("state.")}
+        assert given == rates, name
+
+
 def test_parameter_service_keys_follow_the_key_format():
     raw = raw_shipped("crisp")
     raw["key_prefix"] = "lab/fr3"
