@@ -152,7 +152,7 @@ def test_kinesthetic_is_zero_stiffness_at_the_measured_pose():
     np.testing.assert_array_equal(out.pose[0], POS)
 
 
-def test_commanded_hold_is_forwarded_as_a_hold_not_a_safe_hold():
+def test_the_policys_own_hold_mode_is_forwarded_as_a_hold_not_a_safe_hold():
     out = decide(measured(), command(mode="hold"), LIM, np.full(3, 600.0), DT)
     assert out.mode == "hold" and not out.safe_hold and out.hold_reason == ""
     np.testing.assert_array_equal(out.pose[0], POS)
