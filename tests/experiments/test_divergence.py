@@ -54,10 +54,13 @@ def test_a_scan_names_the_seeds_that_escape_with_the_prior():
 
 @pytest.mark.slow
 def test_seed_18_escapes_the_furrow_where_the_prior_cannot_hold_it():
-    """With one gain (the paper's literal α, the experiment's setting until the per-axis gain): the finding."""
+    """With one gain (the paper's literal α, the experiment's setting until the per-axis gain): the finding, made
+    with the simulator's own rules only. (With the real arms' envelope and equilibrium rules, on by default since,
+    the same run leaves the furrow too, 0.31 m at most, but the holds keep it near enough to come back: 3.8 cm
+    from the goal at the end, against 0.41 m here; services/experiments/README.md "Guards in simulation".)"""
     from services.experiments.disturbance.divergence import trace_run
 
-    tr = trace_run(18, "with_prior", stabilising_gain="isotropic")
+    tr = trace_run(18, "with_prior", rules=False, stabilising_gain="isotropic")
     s = summarise(tr)
     assert s["left_furrow"] and not s["came_back"]
     # the pushes before the escape exceed the prior's bound, the prior itself is near its bound ...

@@ -90,8 +90,17 @@ def disturbance_forces(seed: int, start: float, t: np.ndarray, mean: float = 10.
     return out
 
 
-def teach(seed: int):
-    """The disturbance experiment's teaching session for ``seed``, in one process (its ``SessionResult``)."""
+def _envelope(rules: bool):
+    """The plant's envelope and equilibrium rules as the experiment's plant runs them (on), or off (``None``: the
+    simulator's own rules only, as before they were on by default)."""
+    from ...plant.envelope import ENVELOPES
+
+    return ENVELOPES["panda"] if rules else None
+
+
+def teach(seed: int, rules: bool = True):
+    """The disturbance experiment's teaching session for ``seed``, in one process (its ``SessionResult``);
+    rules: the plant's envelope and equilibrium rules on (the default, as the experiment) or off."""
     from ilosa import PolicyConfig
 
     from ..inprocess import run_session
@@ -99,10 +108,11 @@ def teach(seed: int):
 
     spec = experiment("disturbance").spec
     return run_session(spec.scene, lambda info: make_teacher(spec.task, info, {**spec.teacher_config, "seed": seed}),
-                       policy_config=PolicyConfig.from_dict(dict(spec.policy_config)), seed=seed, record_trace=False)
+                       policy_config=PolicyConfig.from_dict(dict(spec.policy_config)), seed=seed, record_trace=False,
+                       envelope=_envelope(rules))
 
 
-def execute(taught, seed: int, variant: str, **execution):
+def execute(taught, seed: int, variant: str, rules: bool = True, **execution):
     """Execute the policy ``taught`` learned, saved and loaded as the experiment does, under the disturbance;
     returns the executed policy and the execution's ``SessionResult``."""
     from ilosa import Policy
@@ -118,7 +128,7 @@ def execute(taught, seed: int, variant: str, **execution):
     policy.configure_execution_inplace(**{**d.policy_config, "use_stabilisation": variant == "with_prior",
                                           **execution})
     res = run_session(spec.scene, lambda info: make_teacher(d.task, info, {**d.teacher_config, "seed": seed}),
-                      policy_config=policy.config, seed=seed, policy=policy)
+                      policy_config=policy.config, seed=seed, policy=policy, envelope=_envelope(rules))
     return policy, res
 
 
@@ -154,10 +164,11 @@ def scan_summary(rows: list[dict]) -> dict:
             "diverged_without_prior": int(np.sum(wo > DIVERGED_M))}
 
 
-def trace_run(seed: int, variant: str = "with_prior", **execution) -> DisturbedTrace:
+def trace_run(seed: int, variant: str = "with_prior", rules: bool = True, **execution) -> DisturbedTrace:
     """Teach for ``seed`` and execute the taught policy under the disturbance, in one process; ``execution``:
-    execution settings to change from the experiment's (``Policy.EXECUTION_FIELDS``)."""
-    policy, res = execute(teach(seed), seed, variant, **execution)
+    execution settings to change from the experiment's (``Policy.EXECUTION_FIELDS``); rules: the plant's envelope
+    and equilibrium rules on (the default) or off (as the findings of this module were made)."""
+    policy, res = execute(teach(seed, rules), seed, variant, rules, **execution)
     tr = res.trace.arrays()
     start = next(t for t, source, name, _ in res.trace.events if name == "disturbance_on")
     cmds = [policy.query(x) for x in tr["tcp_pos"]]  # the policy takes no feedback while disturbed
