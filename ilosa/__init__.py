@@ -6,12 +6,29 @@ Pure numpy/scipy. Public names::
     from ilosa.gp import GaussianProcess
 """
 
-from .commands import CorrectionResult, PolicyCommand, PolicyCommandBatch
-from .config import PolicyConfig
-from .errors import ConfigError, IlosaError, InputError, ModelFileError, NumericalError, SchemaError
-from .policy import Policy
+# The public names load on first use (PEP 562): a process that needs only the errors or the configs does not
+# pay for scipy's linear algebra.
+_PUBLIC = {
+    "CorrectionResult": ".commands", "PolicyCommand": ".commands", "PolicyCommandBatch": ".commands",
+    "PolicyConfig": ".config", "ConfigError": ".errors", "IlosaError": ".errors", "InputError": ".errors",
+    "ModelFileError": ".errors", "NumericalError": ".errors", "SchemaError": ".errors", "Policy": ".policy",
+}
 
 __all__ = [
     "Policy", "PolicyConfig", "PolicyCommand", "PolicyCommandBatch", "CorrectionResult",
     "IlosaError", "ConfigError", "InputError", "ModelFileError", "NumericalError", "SchemaError",
 ]
+
+
+def __getattr__(name: str):
+    if name not in _PUBLIC:
+        raise AttributeError(f"module 'ilosa' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(_PUBLIC[name], __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

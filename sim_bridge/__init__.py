@@ -20,13 +20,27 @@ if ("MUJOCO_GL" not in _os.environ and _sys.platform.startswith("linux")
         and "mujoco" not in _sys.modules):
     _os.environ["MUJOCO_GL"] = "egl"
 
-from .command import MODES, Command  # noqa: E402
-from .config import SimConfig  # noqa: E402
-from .errors import ModelError, SceneError, SimulationError  # noqa: E402
-from .scenes import SCENES  # noqa: E402
-from .sim import PandaSim  # noqa: E402
-from .plant import SimPlant  # noqa: E402
-from .state import PlantState  # noqa: E402
+# The public names load on first use (PEP 562), so a process that needs only a light module of the package
+# (the Foxglove logger's kinematics, a teacher's scene geometry) does not pay for MuJoCo and the compiled law.
+_PUBLIC = {
+    "MODES": ".command", "Command": ".command", "SimConfig": ".config", "ModelError": ".errors",
+    "SceneError": ".errors", "SimulationError": ".errors", "SCENES": ".scenes", "PandaSim": ".sim",
+    "SimPlant": ".plant", "PlantState": ".state",
+}
 
 __all__ = ["PandaSim", "SimPlant", "SimConfig", "PlantState", "SCENES", "MODES", "Command",
            "ModelError", "SceneError", "SimulationError"]
+
+
+def __getattr__(name: str):
+    if name not in _PUBLIC:
+        raise AttributeError(f"module 'sim_bridge' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(_PUBLIC[name], __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
