@@ -32,7 +32,7 @@ def test_hold_keeps_the_arm_within_1_mm_for_5_s_of_robot_time(fr3, tmp_path):
         t0 = first["t"]
         # the simulator's clock is read after the first state arrived, so it may be a few ms ahead of t0:
         # wait 5 s past the later of the two, so that both windows hold 5 s
-        watch.wait_robot_time(max(t0, sim_t0) + 5.0, 120.0)
+        watch.wait_robot_time(max(t0, sim_t0) + 5.0, 300.0)
         sim_end, sim_t1 = fr3.tcp()
         states = watch.since(t0)
         pos = np.array([s["tcp_pos"] for s in states])

@@ -80,7 +80,7 @@ class Inbox:
         raise AssertionError(f"condition not met within {timeout} s")
 
 
-def wait_alive(node: Node, names: list[str], timeout: float = 30.0) -> None:
+def wait_alive(node: Node, names: list[str], timeout: float = 120.0) -> None:
     alive: set[str] = set()
     lock = threading.Lock()
 

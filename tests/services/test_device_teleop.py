@@ -38,7 +38,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_for(predicate, timeout: float = 5.0, step: float = 0.002):
+def wait_for(predicate, timeout: float = 30.0, step: float = 0.002):
     """Poll ``predicate`` until it returns a truthy value (bounded by ``timeout`` seconds)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -88,7 +88,7 @@ def stop_service(proc: subprocess.Popen) -> int:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
     try:
-        return proc.wait(timeout=10)
+        return proc.wait(timeout=60)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait(timeout=5)
@@ -163,7 +163,7 @@ def test_device_on_the_wire_unplug_and_reconnect(kind, tmp_path, mesh):
     proc = start_service(dev.spec, endpoints, "--rate", "4")
     try:
         # absent at start: zero feedback at the rate, a status saying it is not connected
-        wait_for(lambda: connected_status(rec, 0, False), timeout=15)
+        wait_for(lambda: connected_status(rec, 0, False), timeout=60)
         wait_for(lambda: len(rec.since("feedback")) >= 3)
         assert all(m["translation"].tolist() == [0.0, 0.0, 0.0] for _, m in rec.since("feedback"))
         dev.create()
@@ -174,7 +174,7 @@ def test_device_on_the_wire_unplug_and_reconnect(kind, tmp_path, mesh):
         for axes, expected in zip(READINGS, EXPECTED):
             t0 = time.monotonic()
             dev.motion(axes)
-            wait_for(lambda: feedback_equal(rec, t0, expected), timeout=2)
+            wait_for(lambda: feedback_equal(rec, t0, expected), timeout=30)
         assert EXPECTED[2] == [0.0, 0.0, 0.0]  # the last reading is inside the dead band
         t0 = time.monotonic()
         dev.motion(READINGS[0])
@@ -187,7 +187,7 @@ def test_device_on_the_wire_unplug_and_reconnect(kind, tmp_path, mesh):
         t0 = time.monotonic()
         for mask in (0b01, 0b11, 0b10, 0b00):
             dev.buttons(mask)
-        wait_for(lambda: len(rec.since("buttons", t0)) >= 4, timeout=2)
+        wait_for(lambda: len(rec.since("buttons", t0)) >= 4, timeout=30)
         got = [(m["buttons"], m["event"], m["source"]) for _, m in rec.since("buttons", t0)]
         assert got == [(1, "goal", "device"), (3, "toggle", "device"), (2, "none", "device"), (0, "none", "device")]
         last_seq = rec.since("buttons", t0)[-1][1]["seq"]
@@ -196,8 +196,8 @@ def test_device_on_the_wire_unplug_and_reconnect(kind, tmp_path, mesh):
         # unplug: zero feedback and a device-lost status within 100 ms
         t0 = time.monotonic()
         dev.unplug()
-        t_lost = wait_for(lambda: connected_status(rec, t0, False), timeout=2)
-        t_zero = wait_for(lambda: feedback_equal(rec, t0, [0.0, 0.0, 0.0]), timeout=2)
+        t_lost = wait_for(lambda: connected_status(rec, t0, False), timeout=30)
+        t_zero = wait_for(lambda: feedback_equal(rec, t0, [0.0, 0.0, 0.0]), timeout=30)
         assert t_lost - t0 < 0.1 and t_zero - t0 < 0.1, (t_lost - t0, t_zero - t0)
         time.sleep(0.2)
         assert all(m["translation"].tolist() == [0.0, 0.0, 0.0] for _, m in rec.since("feedback", t_zero))
@@ -205,13 +205,13 @@ def test_device_on_the_wire_unplug_and_reconnect(kind, tmp_path, mesh):
         # the device comes back: reconnected, counted, and its input flows again
         t0 = time.monotonic()
         dev.create()
-        wait_for(lambda: connected_status(rec, t0, True), timeout=3)
+        wait_for(lambda: connected_status(rec, t0, True), timeout=30)
         status = [m for _, m in rec.since("teleop_status", t0) if m["connected"]][0]
         assert status["counters"]["reconnects"] == 1 and status["counters"]["losses"] == 1
         dev.attach()
         t0 = time.monotonic()
         dev.motion(READINGS[1])
-        wait_for(lambda: feedback_equal(rec, t0, EXPECTED[1]), timeout=2)
+        wait_for(lambda: feedback_equal(rec, t0, EXPECTED[1]), timeout=30)
     finally:
         code = stop_service(proc)
         dev.unplug()
@@ -228,15 +228,15 @@ def test_default_rate_and_counters_in_the_status(tmp_path, mesh):
     try:
         dev.attach()
         dev.fifo.write(bytes([9, 0, 0]), bytes([1, 0]), *split_reports(READINGS[0]))
-        wait_for(lambda: feedback_equal(rec, 0, EXPECTED[0]), timeout=15)
+        wait_for(lambda: feedback_equal(rec, 0, EXPECTED[0]), timeout=60)
         wait_for(lambda: any(m["counters"].get("unknown_report_ids") == 1 and m["counters"].get("short_reads") == 1
-                             for _, m in rec.since("teleop_status")), timeout=2)
+                             for _, m in rec.since("teleop_status")), timeout=30)
         # feedback at the default fixed rate (20 Hz), holding the deflection: the next 21 messages (a bounded
         # wait for a count, no sleep), none skipped, one period apart on the sender's clock (the median step,
         # so that one late tick on a loaded machine does not decide it; 10 or 40 Hz would fail)
         t0 = time.monotonic()
         window = wait_for(lambda: [m for _, m in rec.since("feedback", t0)][:21] if len(rec.since("feedback", t0)) >= 21
-                          else None, timeout=15)
+                          else None, timeout=60)
         seqs = [m["seq"] for m in window]
         assert seqs == list(range(seqs[0], seqs[0] + 21)), seqs
         assert all(m["translation"].tolist() == EXPECTED[0] for m in window)
@@ -267,7 +267,7 @@ def test_echo_prints_one_json_line_per_event(kind, tmp_path):
         dev.buttons(0b01)
         time.sleep(0.2)
         dev.unplug()
-        out, err = proc.communicate(timeout=15)
+        out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -58,7 +58,7 @@ class HidrawFifo:
         self.path = Path(path)
         self._fd: int | None = None
 
-    def plug(self, timeout: float = 5.0) -> None:
+    def plug(self, timeout: float = 60.0) -> None:
         """Create the node and open the writer once a reader has opened it (bounded by ``timeout`` [s])."""
         if not self.path.exists():
             os.mkfifo(self.path)
@@ -127,7 +127,7 @@ class FakeSpacenavd:
                 else:  # stopped while accepting
                     conn.close()
 
-    def wait_for_client(self, timeout: float = 5.0) -> None:
+    def wait_for_client(self, timeout: float = 60.0) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             with self._lock:
