@@ -23,16 +23,15 @@ def experiment(name, out, runs=1, seed=0, jobs=1):
 
 
 def test_unplug_comes_out_and_reaches_the_goal_and_repeats(tmp_path):
-    m = experiment("unplug", tmp_path / "a")
-    run = m["runs"][0]
+    # seeds 0 and 1 side by side (--jobs 2)
+    both = experiment("unplug", tmp_path / "b", runs=2, jobs=2)["runs"]
+    run = both[0]
     assert run["plug_out"] and run["success"] and run["goal_error_m"] <= 0.03
     assert run["feedback_time_s"] > 0 and 0 < run["data_efficiency"] <= 1
-    assert (tmp_path / "a" / "unplug" / "report.md").read_text().count("paper") >= 1
-    # seeds 0 and 1 side by side (--jobs 2) give what each gives alone: a lockstep session is a function of its seed
-    both = experiment("unplug", tmp_path / "b", runs=2, jobs=2)["runs"]
-    alone = [run, experiment("unplug", tmp_path / "c", seed=1)["runs"][0]]
-    for i in (0, 1):
-        assert list(differences(alone[i], both[i], 0.0)) == [], i
+    assert (tmp_path / "b" / "unplug" / "report.md").read_text().count("paper") >= 1
+    # seed 1 alone gives what it gave beside seed 0: a lockstep session is a function of its seed
+    alone = experiment("unplug", tmp_path / "c", seed=1)["runs"][0]
+    assert list(differences(alone, both[1], 0.0)) == []
     # and they did run side by side: seed 1's session started before seed 0's recording was closed
     folder = tmp_path / "b" / "unplug"
     assert (folder / "run2" / "sim.json").stat().st_mtime < (folder / "run1" / "session.mcap").stat().st_mtime

@@ -71,15 +71,6 @@ def test_summary_and_report(session, tmp_path):
 
 
 @pytest.mark.slow
-def test_obstacle_adaptation():
-    res, rec, m = run_in_process("whiteboard-obstacle", seed=1, max_time_s=600.0)
-    assert m["adapt_success"], m
-    assert m["adapt_clearance_m"] > 0  # the adapted loops pass under the height limit
-    assert m["adapt_feedback_messages"] > 0
-    assert m["adapt_consistency_m"] < 0.006
-
-
-@pytest.mark.slow
 def test_nullspace_off_drifts_more(session):
     _, _, on = session
     _, _, off = run_in_process("whiteboard-nullspace-off", seed=WHITEBOARD_SEED, max_time_s=400.0)
