@@ -166,12 +166,17 @@ def near(a, b, tol=1e-9) -> bool:
     return bool(np.allclose(a, b, atol=tol))
 
 
-def test_crisp_profile_drives_the_controller_pose_and_stiffness(ports, tmp_path):
+def patient_profile(tmp_path) -> str:
+    """The crisp profile with a 5 s reply timeout: a loaded machine must not turn a slow reply into a timeout."""
     raw = json.loads((ROOT / "services/ros2_bridge/profiles/crisp.json").read_text())
-    raw["parameters"]["timeout_s"] = 5.0   # a loaded machine must not turn a slow reply into a fault here
+    raw["parameters"]["timeout_s"] = 5.0
     path = tmp_path / "crisp_patient.json"
     path.write_text(json.dumps(raw))
-    with crisp_rig(ports, profile=str(path)) as (fake, bridge, pol, events):
+    return str(path)
+
+
+def test_crisp_profile_drives_the_controller_pose_and_stiffness(ports, tmp_path):
+    with crisp_rig(ports, profile=patient_profile(tmp_path)) as (fake, bridge, pol, events):
         # before a resume: the target is the measured pose and the controller is set to the hold stiffness
         wait_for(lambda: pol.reason_seen("not_resumed"), 20.0, "a not_resumed status")
         wait_for(lambda: fake.held() == HOLD, 30.0, "the hold stiffness at the controller")
@@ -203,8 +208,11 @@ def test_crisp_profile_drives_the_controller_pose_and_stiffness(ports, tmp_path)
 
 
 @pytest.mark.parametrize("answer, kind", [("reject", "rejected"), ("silent", "timeout")])
-def test_stiffness_that_did_not_take_effect_holds_and_is_reported(ports, answer, kind):
-    with crisp_rig(ports, answer) as (fake, bridge, pol, events):
+def test_stiffness_that_did_not_take_effect_holds_and_is_reported(ports, answer, kind, tmp_path):
+    # a rejection is told apart from a timeout only if it arrives within the timeout (at load 20 it did not
+    # within the shipped 0.5 s); the silent server is timed out under the shipped profile
+    profile = patient_profile(tmp_path) if answer == "reject" else "crisp"
+    with crisp_rig(ports, answer, profile=profile) as (fake, bridge, pol, events):
         ev = wait_for(lambda: events.named("controller_parameters_failed"), 20.0, "the fault event")[0]
         assert ev["detail"]["kind"] == kind
         assert ev["detail"]["service"] == "/cartesian_impedance_controller/set_parameters"
