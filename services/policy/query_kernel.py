@@ -37,12 +37,15 @@ first process that prepares a query with this kernel) and every later process lo
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from ilosa.commands import PolicyCommand
 from ilosa.query import QueryInputs
 
 _JIT_MODULE = None
+_WARMING: threading.Thread | None = None
 
 
 def _jit():
@@ -54,10 +57,26 @@ def _jit():
     return _JIT_MODULE
 
 
+def _warm() -> None:
+    j = _jit()
+    j.query(np.zeros(3), np.ones(j.N_PARAMS), np.zeros((3, 1)), np.zeros(1), np.zeros((1, 13)),
+            np.zeros(1, dtype=np.int64), np.ones((1, 1)), np.ones((1, 1)), np.ones((1, 1)), np.zeros((1, 3)))
+
+
 class CompiledQuery:
     """:class:`ilosa.query.QueryKernel` in one numba call (module docstring)."""
 
     name = "numba"
+
+    def warm_in_background(self) -> None:
+        """Import numba and load (or, the first time on a machine, compile) the kernel on a daemon thread, once
+        per process, so that the first query of a realtime control loop does not spend the 0.7-0.9 s of CPU it
+        takes (module docstring) on the control thread. Idempotent; a query before it is done waits for the same
+        import."""
+        global _WARMING
+        if _WARMING is None:
+            _WARMING = threading.Thread(target=_warm, name="query-kernel-warm-up", daemon=True)
+            _WARMING.start()
 
     def prepare(self, inputs: QueryInputs) -> tuple:
         """Parameters packed in one vector, and the arrays in the layouts of the module docstring."""
@@ -84,6 +103,8 @@ class CompiledQuery:
 
     def query(self, prepared: tuple, x: np.ndarray) -> PolicyCommand:
         fn, arrays, has_ns = prepared
+        if not x.flags.c_contiguous:  # one compiled signature (cached): a strided view would compile another
+            x = np.ascontiguousarray(x)
         o = fn(x, *arrays)
         return PolicyCommand(o[0:3], o[3:6], o[6:9], float(o[9]), o[10:13], o[13:20] if has_ns else None,
                              float(o[20]))

@@ -104,6 +104,9 @@ class TeachingSession:
     def policy(self, policy: Policy | None) -> None:
         if policy is not None and self.query_kernel is not None:
             policy.use_query_kernel(self.query_kernel)
+            warm = getattr(self.query_kernel, "warm_in_background", None)
+            if warm is not None:  # a compiled kernel loads its code off this (the control) thread
+                warm()
         self._policy = policy
 
     def _event(self, name: str, **detail: Any) -> None:

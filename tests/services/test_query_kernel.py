@@ -151,6 +151,20 @@ def test_teaching_session_hands_its_kernel_to_every_policy(tmp_path):
     assert isinstance(COMPILED_QUERY, QueryKernel)
 
 
+def test_the_kernel_loads_off_the_control_thread_and_takes_strided_points():
+    import services.policy.query_kernel as qk
+
+    COMPILED_QUERY.warm_in_background()
+    qk._WARMING.join(timeout=120)
+    assert not qk._WARMING.is_alive()
+    p = _policy()
+    p.use_query_kernel(COMPILED_QUERY)
+    X = np.asfortranarray(_queries(p, 5))  # rows of a Fortran array: strided (3,) views
+    for x in X:
+        a = p.query(x)
+        _assert_same_command(_both(p, np.ascontiguousarray(x))[0], a)
+
+
 def test_a_kernel_without_the_protocol_is_refused():
     p = _policy()
     with pytest.raises(ConfigError, match="query kernel"):
