@@ -78,6 +78,13 @@ class CompiledQuery:
             _WARMING = threading.Thread(target=_warm, name="query-kernel-warm-up", daemon=True)
             _WARMING.start()
 
+    def wait_warm(self, timeout: float = 120.0) -> None:
+        """:meth:`warm_in_background`, and wait until it is done (at most ``timeout`` s): a realtime server given a
+        policy at start does this before it subscribes, since the warm-up thread holds the GIL for most of its
+        0.7-0.9 s of CPU (at load 17 a first tick waited 8.8 s for it in ``services.bench --only process``)."""
+        self.warm_in_background()
+        _WARMING.join(timeout)
+
     def prepare(self, inputs: QueryInputs) -> tuple:
         """Parameters packed in one vector, and the arrays in the layouts of the module docstring."""
         p, c = inputs, inputs.config

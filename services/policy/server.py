@@ -93,6 +93,8 @@ class PolicyServer:
         self.session = TeachingSession(policy_config, policy, record_hz=cfg.record_hz, seed=cfg.seed,
                                        journal=journal, on_trained=lambda: self.store.after_training(),
                                        query_kernel=COMPILED_QUERY)
+        if cfg.clock == "realtime" and policy is not None:  # the compiled query loaded before the first state
+            COMPILED_QUERY.wait_warm()
         self.store = ModelStore(cfg, self.session, self._publish_events)
         self._inbox: queue.Queue = queue.Queue()
         self._wake = threading.Event()  # realtime: a state or an inbox item is waiting for the control thread
