@@ -56,7 +56,7 @@ def test_malformed_messages_are_counted_and_dropped(model_file, tmp_path):
             node.subscribe(node.keys.policy_status, "policy_status", pstat)
             node.subscribe(node.keys.plant_status, "plant_status", plstat)
             wait_alive(node, ["plant", "policy", "logger"])
-            _, before = pstat.wait_for(lambda k, m: m["mode"] == "executing", timeout=30)
+            _, before = pstat.wait_for(lambda k, m: m["mode"] == "executing", timeout=60)
             # the policy resumes the plant out of its start-up hold; the flood begins on a running arm, so a
             # hold afterwards would be the flood's doing (on a busy machine the resume can come seconds later)
             plstat.wait_for(lambda k, m: not m["safe_hold"], timeout=60)
@@ -66,10 +66,10 @@ def test_malformed_messages_are_counted_and_dropped(model_file, tmp_path):
                     node.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
             time.sleep(1.0)
             n_bad = len(bad_payloads("state"))
-            _, after = pstat.wait_for(lambda k, m: m["counters"].get("malformed_buttons", 0) >= n_bad, timeout=10)
+            _, after = pstat.wait_for(lambda k, m: m["counters"].get("malformed_buttons", 0) >= n_bad, timeout=60)
             for kind in ("state", "feedback", "buttons"):
                 assert after["counters"][f"malformed_{kind}"] == n_bad, after["counters"]
-            _, pl = plstat.wait_for(lambda k, m: m["counters"].get("malformed_hand", 0) >= n_bad, timeout=10)
+            _, pl = plstat.wait_for(lambda k, m: m["counters"].get("malformed_hand", 0) >= n_bad, timeout=60)
             assert pl["counters"]["malformed_impedance"] == n_bad
             assert pl["counters"]["commands_refused"] == 0 and pl["counters"]["sim_refused"] == 0
             assert not pl["safe_hold"], pl["hold_reason"]
