@@ -8,6 +8,8 @@ Pure numpy/scipy. Public names::
 
 # The public names load on first use (PEP 562): a process that needs only the errors or the configs does not
 # pay for scipy's linear algebra.
+from .lazy import lazy_names
+
 _PUBLIC = {
     "CorrectionResult": ".commands", "PolicyCommand": ".commands", "PolicyCommandBatch": ".commands",
     "PolicyConfig": ".config", "ConfigError": ".errors", "IlosaError": ".errors", "InputError": ".errors",
@@ -20,15 +22,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    if name not in _PUBLIC:
-        raise AttributeError(f"module 'ilosa' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(_PUBLIC[name], __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, _PUBLIC, globals())

@@ -22,6 +22,8 @@ if ("MUJOCO_GL" not in _os.environ and _sys.platform.startswith("linux")
 
 # The public names load on first use (PEP 562), so a process that needs only a light module of the package
 # (the Foxglove logger's kinematics, a teacher's scene geometry) does not pay for MuJoCo and the compiled law.
+from ilosa.lazy import lazy_names  # noqa: E402
+
 _PUBLIC = {
     "MODES": ".command", "Command": ".command", "SimConfig": ".config", "ModelError": ".errors",
     "SceneError": ".errors", "SimulationError": ".errors", "SCENES": ".scenes", "PandaSim": ".sim",
@@ -32,15 +34,4 @@ __all__ = ["PandaSim", "SimPlant", "SimConfig", "PlantState", "SCENES", "MODES",
            "ModelError", "SceneError", "SimulationError"]
 
 
-def __getattr__(name: str):
-    if name not in _PUBLIC:
-        raise AttributeError(f"module 'sim_bridge' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(_PUBLIC[name], __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, _PUBLIC, globals())
