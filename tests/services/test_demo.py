@@ -1,4 +1,5 @@
-"""``ilosa demo`` in lockstep, as CI runs it: four processes, the plug out, the goal within 3 cm, repeatable."""
+"""``ilosa demo`` in lockstep, as CI runs it: four processes, the plug out, the goal within 3 cm, repeatable
+(seed 0 twice: ``test_secure.py``'s run under mTLS; and under another BLAS kernel, below)."""
 
 import math
 import os
@@ -45,11 +46,9 @@ def test_demo_writes_its_files(first):
     assert {"/viz/tf", "/viz/robot", "/viz/command", "/viz/log", "ilosa/panda/metrics"} <= topics
 
 
-def test_same_seed_same_metrics(first, tmp_path):
-    _, m1, _ = first
-    _, m2, _ = run_demo(tmp_path / "demo2")
-    for key in DETERMINISTIC:
-        assert m1[key] == m2[key], key
+# The same seed giving the same metrics (the DETERMINISTIC keys of two metrics.json files, exactly) is shown by
+# tests/services/test_secure.py: its demo under mTLS is a second, independent run of seed 0 in the same group,
+# compared key by key with this one.
 
 
 def _close(a, b, rtol, path="metrics"):

@@ -209,7 +209,10 @@ def test_generated_configs_grant_each_key_to_one_identity(keys):
 
 @pytest.mark.slow
 def test_the_whole_demo_runs_under_mtls_with_the_same_numbers(keys, demo_seed0, tmp_path):
-    """Every demo process as its own certified identity under the ACL: the session is the plain one, bit for bit."""
+    """Every demo process as its own certified identity under the ACL: the session is the plain one, bit for bit.
+
+    This is also the demo's same-seed, same-metrics test: two independent runs of seed 0 (``demo_seed0`` and this
+    one) agree on every deterministic key of metrics.json."""
     from services.experiments.demo import run_demo
 
     from .test_demo import DETERMINISTIC
