@@ -6,7 +6,7 @@
 //
 // The WebSocket is made as the package's own documentation shows it (typescript/ws-protocol/README.md and
 // the ws-protocol-examples' simple-client): new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL]), that is
-// "foxglove.websocket.v1". ilosa viz's gate (services/viz_gate.py) accepts it; the SDK's own server behind the
+// "foxglove.websocket.v1". ilosa viz's gate (services/foxglove/gate.py) accepts it; the SDK's own server behind the
 // gate takes only "foxglove.sdk.v1", which the gate offers it in the client's place.
 //
 // usage: node client.js ws://127.0.0.1:PORT [--origin ORIGIN] [--host HOST] [--subprotocol NAME]
