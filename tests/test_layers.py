@@ -75,7 +75,7 @@ WINGS = {
     "policy": {"."},
     "foxglove": {".", "policy"},
     "experiments": {".", "plant", "policy", "foxglove"},
-    "tools": {"."},
+    "tools": {".", "policy"},
 }
 
 

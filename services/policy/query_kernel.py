@@ -81,7 +81,7 @@ class CompiledQuery:
     def wait_warm(self, timeout: float = 120.0) -> None:
         """:meth:`warm_in_background`, and wait until it is done (at most ``timeout`` s): a realtime server given a
         policy at start does this before it subscribes, since the warm-up thread holds the GIL for most of its
-        0.7-0.9 s of CPU (at load 17 a first tick waited 8.8 s for it in ``services.bench --only process``)."""
+        0.7-0.9 s of CPU (at load 17 a first tick waited 8.8 s for it in ``services.tools.bench --only process``)."""
         self.warm_in_background()
         _WARMING.join(timeout)
 

@@ -1,6 +1,6 @@
 """Control-loop benchmark: can the policy server keep the arm's 1 kHz interface?
 
-``python -m services.bench`` prints three tables (``--only`` one of them; ``--only query`` a fourth).
+``python -m services.tools.bench`` prints three tables (``--only`` one of them; ``--only query`` a fourth).
 
 1. One control tick in-process (decode the state message, apply nothing, query the policy, build and
    encode the command) at database sizes n, for our policy (its query compiled, as the policy server runs
@@ -9,7 +9,7 @@
 2. The real policy-server process (realtime clock, ``--rate`` 1000 Hz) against a 1 kHz state stream on
    loopback for ``--seconds``: the share of states answered, the state→command latency percentiles and the
    overrun ticks, beside the same run's transport floor (a process that answers each state with a fixed
-   command on Zenoh's thread) and the two floors beneath it (``services.transport_floor``: the same ping-pong
+   command on Zenoh's thread) and the two floors beneath it (``services.tools.transport_floor``: the same ping-pong
    through bare zenoh-python, and through a plain TCP socket), with the load average before and after.
 (``--only query``) One ``Policy.query`` on :func:`ilosa.bench.bench_policy`'s policies (those of
    ``python -m ilosa.bench``), the compiled kernel beside numpy's (:data:`ilosa.query.NUMPY_QUERY`),
@@ -35,11 +35,11 @@ import numpy as np
 
 from ilosa import Policy, PolicyConfig
 
-from . import schemas
-from .launcher import free_ports
-from .session import Node, SessionOptions, session_argv
-from .policy.query_kernel import COMPILED_QUERY
-from .policy.teaching import TeachingSession
+from .. import schemas
+from ..launcher import free_ports
+from ..session import Node, SessionOptions, session_argv
+from ..policy.query_kernel import COMPILED_QUERY
+from ..policy.teaching import TeachingSession
 from .transport_floor import KINDS, ping_pong, quantiles
 
 
@@ -178,9 +178,9 @@ def table_query(sizes: list[int], reps: int) -> None:
 def echo(argv: list[str]) -> int:
     """The transport floor: answer every ``state`` with a fixed ``impedance`` command, decoding and encoding
     both (the schemas' validation included) on Zenoh's thread, as cheap as a Python answer can be."""
-    from .session import add_session_arguments, session_options_from_args
+    from ..session import add_session_arguments, session_options_from_args
 
-    ap = argparse.ArgumentParser(prog="python -m services.bench --echo")
+    ap = argparse.ArgumentParser(prog="python -m services.tools.bench --echo")
     add_session_arguments(ap)
     ap.add_argument("--seconds", type=float, required=True)
     args = ap.parse_args(argv)
@@ -252,7 +252,7 @@ def table_process(n: int, rate: float, seconds: float) -> None:
         p.save(model)
         policy = drive([sys.executable, "-m", "services.policy.server", "--clock", "realtime", "--rate", str(rate),
                         "--load", str(model), "--execute", "--no-journal", "--log-level", "WARNING"], x, rate, seconds)
-    floor = drive([sys.executable, "-m", "services.bench", "--echo", "--seconds", str(seconds + 4)], x, rate, seconds)
+    floor = drive([sys.executable, "-m", "services.tools.bench", "--echo", "--seconds", str(seconds + 4)], x, rate, seconds)
     bare = {kind: ping_pong(kind, rate, seconds) for kind in KINDS}
     load1 = os.getloadavg()
     print(f"\nState→command on loopback, {rate:.0f} Hz states for {seconds:.0f} s each, realtime clock, n = {n}; "
@@ -273,8 +273,8 @@ def lockstep_session(mode: str, robot_s: float, out: Path) -> dict:
     """One lockstep teaching session (logger, plant, policy, scripted unplug teacher, as the experiments run
     them) for ``robot_s`` of robot time with the policy's ``--lockstep-answer mode``, watched from the
     launcher's session: per state ``k``, when it came, and when the last answer the plant waits for came."""
-    from .launcher import session_specs as demo_specs
-    from .launcher import Launcher
+    from ..launcher import session_specs as demo_specs
+    from ..launcher import Launcher
 
     specs = demo_specs(out, 0, "lockstep", 100.0, plant_args=["--max-time", str(robot_s)],
                        policy_args=["--lockstep-answer", mode, "--no-journal"])
@@ -334,7 +334,7 @@ def table_lockstep(robot_s: float, repeats: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m services.bench", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m services.tools.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[250, 1000, 5000])
     ap.add_argument("--reps", type=int, default=400)
     ap.add_argument("--rate", type=float, default=1000.0)

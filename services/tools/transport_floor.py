@@ -14,7 +14,7 @@ from just before its send to its arrival:
 - ``"tcp"``: one TCP connection (``TCP_NODELAY``), the echo sent from a blocking ``recv`` loop. What the
   operating system and Python cost without Zenoh.
 
-``services.bench`` table 2 prints both beside the policy server and the echo process (which add our
+``services.tools.bench`` table 2 prints both beside the policy server and the echo process (which add our
 messages and schemas), so each layer's share of the latency is read off one run. Returns
 ``{"sent", "answered", "q"}`` with latency quantiles in ms (:func:`quantiles`, which table 2 uses for every row).
 """
@@ -90,7 +90,7 @@ def _pong(kind: str, ports: list[int], seconds: float) -> int:
 
 def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict[str, Any]:
     """Echo latencies of ``kind`` (one of :data:`KINDS`) at ``rate_hz`` for ``seconds`` (see the module)."""
-    from .launcher import free_ports
+    from ..launcher import free_ports
 
     if kind not in KINDS:
         raise ValueError(f"kind {kind!r} is not one of {', '.join(KINDS)}")
@@ -106,7 +106,7 @@ def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict
             lat.append(now - t0)
 
     ports = free_ports(2)
-    argv = [sys.executable, "-m", "services.transport_floor", kind, str(ports[0]), str(ports[1]), str(seconds + 10)]
+    argv = [sys.executable, "-m", "services.tools.transport_floor", kind, str(ports[0]), str(ports[1]), str(seconds + 10)]
     send: Callable[[bytes], None]
     if kind in ("zenoh", "zenoh-shm"):
         import zenoh

@@ -128,7 +128,7 @@ def test_encode_and_decode_give_the_reference_bytes_and_values(kind):
 
 
 def test_the_state_of_the_benchmark_takes_the_compiled_path():
-    from services.bench import state_payload
+    from services.tools.bench import state_payload
     msg = msgpack.unpackb(state_payload(np.array([0.4, 0.1, 0.3]), 5))
     assert schemas._fast_validate("state", msg) is not None
 
@@ -179,5 +179,5 @@ def test_decode_agrees_with_the_reference_on_every_payload(kind):
 
 
 def test_the_state_of_the_benchmark_takes_the_msgspec_path():
-    from services.bench import state_payload
+    from services.tools.bench import state_payload
     assert schemas._msgspec_decode("state", state_payload(np.array([0.4, 0.1, 0.3]), 5)) is not None

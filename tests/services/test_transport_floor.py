@@ -1,8 +1,8 @@
-"""The floors of services.bench table 2, as real processes on 127.0.0.1: every message comes back, timed."""
+"""The floors of services.tools.bench table 2, as real processes on 127.0.0.1: every message comes back, timed."""
 
 import pytest
 
-from services.transport_floor import KINDS, ping_pong
+from services.tools.transport_floor import KINDS, ping_pong
 
 
 @pytest.mark.parametrize("kind", KINDS)
