@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from services import fuzz, schemas
+from services import schemas
+from services.tools import fuzz
 
 
 @pytest.mark.parametrize("kind", sorted({kind for kind, _ in fuzz.TARGETS.values()}))

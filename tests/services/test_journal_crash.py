@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from ilosa import Policy
+from services.policy.query_kernel import CompiledQuery
 
 from .messages import VALID
 from .procs import Inbox, Mesh, wait_alive
@@ -121,6 +122,7 @@ def test_sigkilled_policy_restarts_with_every_correction(model_file, tmp_path):
         restarted_cmd, restarted_status = command_after(cmds, status, n_total)
     assert_restart_replayed(tmp_path / "policy2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))
     oracle = Policy.load(model_file)
+    oracle.use_query_kernel(CompiledQuery())  # the server's query kernel: bit for bit needs the same calls
     for i, inc in enumerate(INCREMENTS):
         if i == GOAL_AFTER:
             oracle.mark_goal(X)
@@ -164,6 +166,7 @@ def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp
         restarted_cmd, restarted_status = command_after(cmds, status, n_total)
     assert_restart_replayed(tmp_path / "teach2.log", (killed_status, killed_cmd), (restarted_status, restarted_cmd))
     oracle = trained
+    oracle.use_query_kernel(CompiledQuery())  # the server's query kernel: bit for bit needs the same calls
     for i, inc in enumerate(INCREMENTS):
         if i == 1:
             oracle.mark_goal(X)
