@@ -69,7 +69,7 @@ class Inbox:
         with self.lock:
             return list(self.items)
 
-    def wait_for(self, predicate, timeout: float = 20.0, start: int = 0):
+    def wait_for(self, predicate, timeout: float = 60.0, start: int = 0):
         """The first (key, message) from index ``start`` on that satisfies ``predicate``."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:

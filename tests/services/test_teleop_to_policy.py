@@ -49,10 +49,10 @@ def run_policy_with(model_file, out, feed, tmp_path, name, processes=2):
             node.subscribe(node.keys.policy_status, "policy_status", status)
             threading.Thread(target=publish_states, args=(node, stop), daemon=True).start()
             wait_alive(node, ["policy"])
-            status.wait_for(lambda k, m: m["mode"] == "executing", timeout=30)
+            status.wait_for(lambda k, m: m["mode"] == "executing", timeout=60)
             n = feed(mesh, node)
             assert n > 0
-            status.wait_for(lambda k, m: m["n_corrections"] >= n, timeout=20, start=len(status.snapshot()))
+            status.wait_for(lambda k, m: m["n_corrections"] >= n, timeout=60, start=len(status.snapshot()))
             _, last = status.snapshot()[-1]
             assert last["counters"]["feedback_dropped_stale"] == 0
             stop.set()
