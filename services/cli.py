@@ -58,7 +58,7 @@ command("demo", "services.experiments.demo", "the whole teaching session headles
 command("experiment", "services.experiments.cli", "the paper's experiments in simulation ('list' shows them)")
 command("up", "services.up", "start a chosen set of services and supervise them")
 command("policy", "services.policy.server", "the policy server (learning and execution)")
-command("plant", "services.plant_service", "the plant: --backend sim (MuJoCo Panda), franka (FCI) or ros2 (a real arm)")
+command("plant", "services.plant.sim", "the plant: --backend sim (MuJoCo Panda), franka (FCI) or ros2 (a real arm)")
 command("teleop", "services.teleop_cli", "the teacher's input: a SpaceNavigator (--device) or the scripted teacher (--task)")
 command("logger", "services.foxglove.logger", "MCAP recorder and session metrics")
 command("viz", "services.foxglove.live", "the 3D scene live in Foxglove (a WebSocket server)")

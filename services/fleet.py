@@ -185,7 +185,7 @@ def fleet_layout(cfg: FleetConfig, models: list[Path], folder: Path,
     data.mkdir(parents=True, exist_ok=True)
     rate = f"{cfg.rate_hz:g}"
     for robot, model in zip(robot_ids(cfg.robots), models):
-        specs.append(ServiceSpec(f"{robot}-plant", "services.plant_service", [
+        specs.append(ServiceSpec(f"{robot}-plant", "services.plant", [
             "--scene", cfg.scene, "--clock", "realtime", "--rate", rate, "--cmd-timeout", f"{cfg.cmd_timeout_s:g}",
             "--data-dir", str(data), "--log-level", "WARNING"]))
         sessions.append(SessionOptions(robot=robot, mode="client", connect=(routers[0],)))

@@ -236,7 +236,7 @@ def session_specs(out: Path, seed: int, clock: str, rate: float, scene: str = "u
     return [
         ServiceSpec("logger", "services.foxglove.logger",
                     ["--out", str(out / "session.mcap")] + (["--lockstep"] if lockstep else [])),
-        ServiceSpec("plant", "services.plant_service",
+        ServiceSpec("plant", "services.plant",
                     ["--scene", scene, "--clock", clock, "--rate", r, "--participants",
                      "policy,teacher,logger" if lockstep else "policy,teacher",
                      "--seed", str(seed), "--data-dir", str(out)]

@@ -75,7 +75,7 @@ def specs_for(names: list[str], args: argparse.Namespace) -> list[ServiceSpec]:
         raise ConfigError(f"--services {args.services!r} names no service; give some of {', '.join(KNOWN)}")
     out = Path(args.out)
     table = {
-        "plant": ServiceSpec("plant", "services.plant_service", _plant_args(args)),
+        "plant": ServiceSpec("plant", "services.plant", _plant_args(args)),
         "policy": ServiceSpec("policy", "services.policy.server",
                               ["--clock", args.clock, "--rate", str(args.rate), "--model", str(out / "model.npz")]
                               + (["--load", args.load] if args.load else [])),

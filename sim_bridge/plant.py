@@ -1,6 +1,6 @@
 """The simulated plant as one object: the Panda, its disturbance, robot time across resets, named actions.
 
-:class:`SimPlant` is what both the plant process (``services.plant_service``) and the in-process
+:class:`SimPlant` is what both the plant process (``services.plant.service``) and the in-process
 harness (``services.experiments.inprocess``) step, so the two cannot drift. It imports no
 middleware and satisfies ``services.plant.protocol.Plant``.
 
@@ -43,7 +43,7 @@ class SimPlant:
 
     clocks = ("realtime", "lockstep")
     #: robot time is the simulator's own: under the realtime clock the plant service lets it stand still for a
-    #: late command instead of holding (services.plant_service, README "Clocks"); a real arm's time passes by itself
+    #: late command instead of holding (services.plant.service, README "Clocks"); a real arm's time passes by itself
     owns_its_clock = True
 
     def __init__(self, scene: str = "unplug", config: SimConfig | None = None, seed: int = 0,

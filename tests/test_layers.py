@@ -69,7 +69,7 @@ def arrows(layer: str) -> list[str]:
 #: its row here.
 WINGS = {
     ".": {"plant", "policy", "foxglove"},
-    "plant": {"."},
+    "plant": {".", "policy"},  # the viewer draws the demonstrations file (services.policy.demos)
     "franka": {".", "plant"},
     "ros2_bridge": {".", "plant"},
     "policy": {"."},

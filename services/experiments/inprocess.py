@@ -1,6 +1,6 @@
 """One teaching session in one process: plant, policy and teacher stepped in lockstep order, no Zenoh.
 
-The same semantics as the lockstep services (``plant_service``, ``policy.server`` through
+The same semantics as the lockstep services (``plant.service``, ``policy.server`` through
 :class:`services.policy.teaching.TeachingSession`, ``teacher_service``) in the same order each tick:
 the plant's state k, the teacher's answer (buttons, feedback, hand), the policy's command, then one
 policy period of physics. For developing teachers and for fast tests; ``ilosa experiment`` runs the

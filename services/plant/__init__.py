@@ -38,7 +38,7 @@ API for a new backend (say ``services/franka/``)::
         def close(self) -> None
 
 and one line in :data:`services.plant.registry.BACKENDS` naming a module with
-``add_arguments(parser)`` and ``run(args) -> int``. ``services.plant_service.PlantService(node, plant,
+``add_arguments(parser)`` and ``run(args) -> int``. ``services.plant.service.PlantService(node, plant,
 PlantConfig(clock="realtime", ...))`` serves any such plant on the wire (state, commands, hold policy,
 ``plant/ctl/resume``, status and events, send errors caught); the simulator is served by the same class. The shared gate is
 ``HoldPolicy(HoldConfig(command_timeout_s=..., max_state_age_s=...))``; call ``check(...)`` once per

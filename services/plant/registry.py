@@ -35,7 +35,7 @@ class Backend:
 
 #: every backend, in the order ``--help`` lists them; the first is the default
 BACKENDS: dict[str, Backend] = {b.name: b for b in (
-    Backend("sim", "services.plant_service", "the simulated MuJoCo Panda"),
+    Backend("sim", "services.plant.sim", "the simulated MuJoCo Panda"),
     Backend("ros2", "services.ros2_bridge.bridge", "a real arm through ROS 2 (see README)"),
     Backend("franka", "services.franka.backend", "a real Franka through libfranka / FCI (see README)"),
 )}

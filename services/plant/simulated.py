@@ -1,6 +1,6 @@
 """The real arms' equilibrium and envelope rules on the simulated arm (``ilosa plant --envelope panda|FILE``).
 
-Pure (numpy only). :class:`SimRules` is what :class:`services.plant_service.PlantService` and the in-process
+Pure (numpy only). :class:`SimRules` is what :class:`services.plant.service.PlantService` and the in-process
 harness (:mod:`services.experiments.inprocess`) run around :class:`sim_bridge.SimPlant` every tick, so that a
 simulated arm obeys the very rules a real one does, from the same objects:
 

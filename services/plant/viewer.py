@@ -36,7 +36,7 @@ from teleop.backend import Buttons, Motion
 from teleop.keyboard import KeyState
 from teleop.mapping import MappingConfig, button_events, map_axes
 
-from .session import Node
+from ..session import Node
 
 log = logging.getLogger("ilosa.plant.viewer")
 
@@ -62,7 +62,7 @@ def loaded_demos(model_path: str) -> list[np.ndarray] | None:
     """The demonstrations (each (N_i, 3) [m]) kept beside the model file ``model_path``
     (``<model>.demos.npz``, :mod:`services.policy.demos`), or None when there is no such regular file or it cannot be
     read (logged: the viewer goes on drawing what it drew)."""
-    from .policy.demos import DemoFileError, demos_path_for, load_demos
+    from ..policy.demos import DemoFileError, demos_path_for, load_demos
 
     path = demos_path_for(model_path)
     if not path.is_file():  # none kept (a model saved without them), or not a regular file (a FIFO would block)

@@ -282,7 +282,7 @@ def run(per_key: int, seed: int = 0, folder: Path | None = None) -> FuzzResult:
     folder = Path(folder or tempfile.mkdtemp(prefix="ilosa-fuzz-"))
     folder.mkdir(parents=True, exist_ok=True)
     model = _model(folder)
-    specs = [ServiceSpec("plant", "services.plant_service", ["--scene", "free", "--clock", "realtime",
+    specs = [ServiceSpec("plant", "services.plant", ["--scene", "free", "--clock", "realtime",
                                                               "--data-dir", str(folder)]),
              ServiceSpec("policy", "services.policy.server", ["--clock", "realtime", "--load", str(model),
                                                                "--no-journal", "--data-dir", str(folder)]),

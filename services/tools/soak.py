@@ -51,7 +51,7 @@ class Latest:
 
 
 def soak(minutes: float, every_s: float, folder: Path) -> list[dict]:
-    specs = [ServiceSpec("plant", "services.plant_service", ["--scene", "unplug", "--clock", "realtime",
+    specs = [ServiceSpec("plant", "services.plant", ["--scene", "unplug", "--clock", "realtime",
                                                               "--data-dir", str(folder)]),
              ServiceSpec("policy", "services.policy.server", ["--clock", "realtime", "--model",
                                                                str(folder / "model.npz"), "--data-dir", str(folder)]),

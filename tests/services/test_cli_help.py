@@ -72,10 +72,10 @@ def test_plant_help_depends_on_the_backend():
 
 
 def test_python_dash_m_reads_sys_argv_like_ilosa():
-    """``python -m services.plant_service --backend ros2 --list-profiles`` once dropped every option."""
+    """``python -m services.plant --backend ros2 --list-profiles`` once dropped every option."""
     from services.ros2_bridge.profiles import shipped_profiles
 
-    for proc in (run("--backend", "ros2", "--list-profiles", module="services.plant_service"),
+    for proc in (run("--backend", "ros2", "--list-profiles", module="services.plant"),
                  run("plant", "--backend", "ros2", "--list-profiles")):
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.split() == list(shipped_profiles())
@@ -83,7 +83,7 @@ def test_python_dash_m_reads_sys_argv_like_ilosa():
 
 def _parsers() -> dict[str, argparse.ArgumentParser]:
     out = {}
-    for module in ("services.plant_service", "services.policy.server", "services.foxglove.logger", "services.device_teleop",
+    for module in ("services.plant.sim", "services.policy.server", "services.foxglove.logger", "services.device_teleop",
                    "services.experiments.teacher_service", "services.ros2_bridge.bridge"):
         p = make_parser(module, None)
         importlib.import_module(module).add_arguments(p)
@@ -97,7 +97,7 @@ def _parsers() -> dict[str, argparse.ArgumentParser]:
     return out
 
 
-@pytest.mark.parametrize("module", ["services.plant_service", "services.policy.server", "services.foxglove.logger",
+@pytest.mark.parametrize("module", ["services.plant.sim", "services.policy.server", "services.foxglove.logger",
                                     "services.device_teleop", "services.experiments.teacher_service",
                                     "services.ros2_bridge.bridge", "services.up", "services.experiments.demo",
                                     "services.router"])

@@ -22,7 +22,7 @@ from .test_teleop_to_policy import publish_states
 def test_the_plant_keeps_stepping_while_it_renders(tmp_path):
     mesh = Mesh(1)
     try:
-        mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime", "--rate", "100",
+        mesh.start(0, "services.plant", "--scene", "free", "--clock", "realtime", "--rate", "100",
                    "--data-dir", str(tmp_path), log=tmp_path / "plant.log")
         with mesh.node() as node:
             times: list[float] = []

@@ -94,7 +94,7 @@ def test_remote_save_load_render_stay_in_the_data_dir(layout):
     try:
         mesh.start(0, "services.policy.server", "--clock", "realtime", "--load", str(data / "model.npz"),
                    "--data-dir", str(data), "--no-journal", log=tmp_path / "policy.log")
-        mesh.start(1, "services.plant_service", "--scene", "free", "--clock", "realtime",
+        mesh.start(1, "services.plant", "--scene", "free", "--clock", "realtime",
                    "--data-dir", str(data), log=tmp_path / "plant.log")
         with mesh.node() as node:
             wait_alive(node, ["policy", "plant"], timeout=120)

@@ -33,7 +33,7 @@ BOUND_S = 0.5
 def test_a_burst_of_20000_feedback_messages_stops_commands_for_at_most_a_tick_plus_bound(model_file, tmp_path):
     mesh = Mesh(2)
     try:
-        mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime", log=tmp_path / "plant.log")
+        mesh.start(0, "services.plant", "--scene", "free", "--clock", "realtime", log=tmp_path / "plant.log")
         mesh.start(1, "services.policy.server", "--clock", "realtime", "--load", str(model_file), "--execute",
                    "--no-journal", log=tmp_path / "policy.log")
         with mesh.node() as node:

@@ -20,7 +20,7 @@ import numpy as np
 
 from ilosa import Policy
 
-from services.plant_service import RESEND_S
+from services.plant.service import RESEND_S
 
 from .procs import Inbox, Mesh, wait_alive
 
@@ -36,7 +36,7 @@ def run(mode: str, model_file, tmp_path) -> tuple[list[dict], list[dict], dict, 
     out = tmp_path / f"{mode}.npz"
     mesh = Mesh(2)
     try:
-        mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "lockstep", "--rate", "100",
+        mesh.start(0, "services.plant", "--scene", "free", "--clock", "lockstep", "--rate", "100",
                    "--participants", "policy,teacher", "--max-time", str(TICKS / 100), "--seed", "0",
                    log=tmp_path / f"plant_{mode}.log")
         policy = mesh.start(1, "services.policy.server", "--clock", "lockstep", "--rate", "100",

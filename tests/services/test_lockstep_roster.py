@@ -37,7 +37,7 @@ def test_an_event_sent_at_time_zero_reaches_the_logger_that_joined_last(tmp_path
     procs = []
     node = None
     try:
-        procs.append(start("services.plant_service", opts(plant_ep), "--scene", "free", "--clock", "lockstep",
+        procs.append(start("services.plant", opts(plant_ep), "--scene", "free", "--clock", "lockstep",
                            "--participants", "policy,logger", "--rate", "100", "--data-dir", str(tmp_path),
                            log=tmp_path / "plant.log"))
         # the policy knows the logger's endpoint, but nothing listens there yet: it retries later (1 s and more)

@@ -45,7 +45,7 @@ def bad_payloads(kind):
 def test_malformed_messages_are_counted_and_dropped(model_file, tmp_path):
     mesh = Mesh(3)
     try:
-        plant = mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime",
+        plant = mesh.start(0, "services.plant", "--scene", "free", "--clock", "realtime",
                            log=tmp_path / "plant.log")
         policy = mesh.start(1, "services.policy.server", "--clock", "realtime", "--load", str(model_file),
                             "--execute", log=tmp_path / "policy.log")

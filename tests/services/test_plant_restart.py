@@ -19,7 +19,7 @@ from services.plant.hold import reason_code
 
 from .procs import Inbox, Mesh, wait_alive
 
-PLANT = ("services.plant_service", "--scene", "free", "--clock", "realtime")
+PLANT = ("services.plant", "--scene", "free", "--clock", "realtime")
 HELD_STATES = 60  # states of the restarted plant checked while the policy keeps commanding
 
 
@@ -68,7 +68,7 @@ def test_a_restarted_plant_holds_until_resume_while_the_policy_commands(model_fi
 
 def _served(plant, max_time_s: float):
     """A PlantService on loopback around ``plant``, resumed, with a watcher of its status."""
-    from services.plant_service import PlantConfig, PlantService
+    from services.plant.service import PlantConfig, PlantService
     from services.session import Node
 
     mesh = Mesh(1)

@@ -32,7 +32,7 @@ def test_a_router_outage_leaves_the_plant_latched_until_resume(model_file, tmp_p
     router_opts = SessionOptions(mode="router", listen=(router_ep,))
     procs = [_start("services.router", opts=router_opts, log=tmp_path / "router.log")]
     try:
-        procs.append(_start("services.plant_service", "--scene", "free", "--clock", "realtime",
+        procs.append(_start("services.plant", "--scene", "free", "--clock", "realtime",
                             opts=client, log=tmp_path / "plant.log"))
         procs.append(_start("services.policy.server", "--clock", "realtime", "--load", str(model_file),
                             "--execute", opts=client, log=tmp_path / "policy.log"))

@@ -17,7 +17,7 @@ TIMEOUT_S = 0.05
 def test_policy_death_gives_safe_hold_and_restart_resumes(model_file, tmp_path):
     mesh = Mesh(2)
     try:
-        mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime",
+        mesh.start(0, "services.plant", "--scene", "free", "--clock", "realtime",
                    "--cmd-timeout", str(TIMEOUT_S), log=tmp_path / "plant.log")
         policy_args = ("services.policy.server", "--clock", "realtime", "--load", str(model_file), "--execute")
         policy = mesh.start(1, *policy_args, log=tmp_path / "policy.log")

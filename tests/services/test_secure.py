@@ -123,7 +123,7 @@ def _check(results, control_mm, viewer="viewer"):
 
 def test_mtls_peer_mesh_refuses_strangers_and_viewers(keys, model_file, tmp_path):
     ours, theirs = keys / "ours", keys / "theirs"
-    specs = [ServiceSpec("plant", "services.plant_service", ["--scene", "free", "--clock", "realtime"]),
+    specs = [ServiceSpec("plant", "services.plant", ["--scene", "free", "--clock", "realtime"]),
              ServiceSpec("policy", "services.policy.server", ["--clock", "realtime", "--load", str(model_file),
                                                              "--no-journal"])]
     no_cert = zenoh.Config()
@@ -149,7 +149,7 @@ def test_router_with_passwords_refuses_strangers_wrong_passwords_and_viewers(key
     router = f"tls/127.0.0.1:{free_ports(1)[0]}"  # TLS with the router's certificate, then user/password
     argvs = [[sys.executable, "-m", "services.router", "--listen", router, "--zenoh-config",
               str(ours / "router.usrpwd.json5")],
-             _client_argv("services.plant_service", ours / "plant.usrpwd.json5", router, "--scene", "free",
+             _client_argv("services.plant", ours / "plant.usrpwd.json5", router, "--scene", "free",
                           "--clock", "realtime"),
              _client_argv("services.policy.server", ours / "policy.usrpwd.json5", router, "--clock", "realtime",
                           "--load", str(model_file), "--no-journal")]

@@ -1,6 +1,6 @@
 """The simulated arm runs the real arms' rules: holds keep their pose, the envelope bounds speed and joints.
 
-A real plant process (``services.plant_service --envelope panda``, free scene, lockstep clock: robot time)
+A real plant process (``services.plant --envelope panda``, free scene, lockstep clock: robot time)
 and this test as its policy and its teacher on 127.0.0.1. The teacher's hand is the person's push: a spring
 stretched far and scaled back onto ``max_hand_force`` = 10 N (``--sim-config``), so a constant 10 N.
 
@@ -108,7 +108,7 @@ def test_the_simulated_arm_holds_its_pose_and_keeps_in_its_envelope(tmp_path):
     results: dict = {}
     d = None
     try:
-        mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "lockstep",
+        mesh.start(0, "services.plant", "--scene", "free", "--clock", "lockstep",
                    "--participants", "policy,teacher", "--sim-config", str(tmp_path / "sim.json"), "--envelope", "panda",
                    log=tmp_path / "plant.log")
         ahead = lambda st: ("impedance", np.asarray(st["tcp_pos"]) + [0.05, 0, 0], 2000.0)  # noqa: E731

@@ -112,7 +112,7 @@ def test_the_model_file_writer_never_opens_a_planted_name(hostile, monkeypatch, 
 
 def test_a_render_writes_a_file_object_beside_never_the_planted_name(hostile, monkeypatch):
     """The plant's render: the drawing goes to an open file (sim_bridge.render_png takes one), renamed into place."""
-    from services.plant_service import PlantService
+    from services.plant.service import PlantService
 
     data, victim = hostile
     names = ["000000000000000l", "000000000000000f"]

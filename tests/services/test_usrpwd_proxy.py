@@ -103,7 +103,7 @@ def test_a_proxy_on_the_policy_link_reads_nothing_and_its_changes_are_refused(ke
     proxy = Proxy(p_port, r_port)
     argvs = [[sys.executable, "-m", "services.router", "--listen", router, "--zenoh-config",
               str(keys / "router.usrpwd.json5")],
-             _client("services.plant_service", keys / "plant.usrpwd.json5", router, "--scene", "free", "--clock",
+             _client("services.plant", keys / "plant.usrpwd.json5", router, "--scene", "free", "--clock",
                      "realtime"),
              _client("services.policy.server", keys / "policy.usrpwd.json5", f"tls/127.0.0.1:{p_port}", "--clock",
                      "realtime", "--load", str(model_file), "--execute", "--no-journal")]

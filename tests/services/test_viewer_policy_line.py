@@ -6,7 +6,7 @@ recorded file and the training); here the line is checked for each mode.
 
 from __future__ import annotations
 
-from services.plant_viewer import policy_line
+from services.plant.viewer import policy_line
 
 from .messages import VALID
 

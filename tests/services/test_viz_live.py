@@ -41,7 +41,7 @@ def test_services_drive_a_session_and_teleop_reaches_the_policy(tmp_path):
     mesh = Mesh(3)
     client = None
     try:
-        mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime", log=tmp_path / "plant.log")
+        mesh.start(0, "services.plant", "--scene", "free", "--clock", "realtime", log=tmp_path / "plant.log")
         mesh.start(1, "services.policy.server", "--clock", "realtime", "--model", str(tmp_path / "model.npz"),
                    log=tmp_path / "policy.log")
         mesh.start(2, "services.foxglove.live", "--port", str(port), log=tmp_path / "viz.log")

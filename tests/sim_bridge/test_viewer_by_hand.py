@@ -109,7 +109,7 @@ def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp
     mesh = Mesh(2)
     busy: list[subprocess.Popen] = []
     try:
-        mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime", "--viewer",
+        mesh.start(0, "services.plant", "--scene", "free", "--clock", "realtime", "--viewer",
                    log=tmp_path / "plant.log")
         mesh.start(1, "services.policy.server", "--clock", "realtime", "--model", str(tmp_path / "m.npz"),
                    "--data-dir", str(tmp_path), log=tmp_path / "policy.log")

@@ -13,8 +13,8 @@ import threading
 import numpy as np
 
 from services.keys import Keys
-from services.plant_service import PlantConfig, PlantService
-from services.plant_viewer import ViewerHook
+from services.plant.service import PlantConfig, PlantService
+from services.plant.viewer import ViewerHook
 from sim_bridge import SimPlant
 
 
@@ -164,7 +164,7 @@ def test_the_viewer_on_a_lockstep_plant_says_to_teach_by_hand_in_realtime():
     root = Path(__file__).resolve().parents[2]
     port, = free_ports(1)
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    r = subprocess.run([sys.executable, "-m", "services.plant_service", "--scene", "free", "--clock", "lockstep",
+    r = subprocess.run([sys.executable, "-m", "services.plant", "--scene", "free", "--clock", "lockstep",
                         "--viewer", "--listen", f"tcp/127.0.0.1:{port}"], cwd=root,
                        env={**env, "PYTHONPATH": str(root)}, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr

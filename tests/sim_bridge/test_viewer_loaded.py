@@ -65,7 +65,7 @@ def test_the_viewer_counts_recorded_samples_and_draws_a_model_loaded_later(tmp_p
     plant_log = tmp_path / "plant.log"
     mesh = Mesh(2)
     try:
-        mesh.start(0, "services.plant_service", "--scene", "free", "--clock", "realtime", "--viewer", log=plant_log)
+        mesh.start(0, "services.plant", "--scene", "free", "--clock", "realtime", "--viewer", log=plant_log)
         mesh.start(1, "services.policy.server", "--clock", "realtime", "--data-dir", str(tmp_path),
                    log=tmp_path / "policy.log")
         with mesh.node() as node:
