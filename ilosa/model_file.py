@@ -1,4 +1,4 @@
-"""The policy file format, version 3 (no pickle), O(n) in size.
+"""The policy file format, version 3 (version 4 with a gripper; no pickle), O(n) in size.
 
 A NumPy ``.npz`` archive (a zip of ``.npy`` members) holding plain float64 arrays and one uint8
 array ``header``, the UTF-8 JSON text
@@ -16,6 +16,12 @@ The SHA-256 (version 3) runs over the header's own JSON text without its ``sha25
 and raw bytes: a changed config, counter or array table is refused like a changed array. Version 2
 differs only there: its SHA-256 covered the arrays alone, so its header is not checked (such files
 are still read; saving writes version 3).
+
+Version 4 is version 3 plus the learned gripper (:mod:`ilosa.gripper`), written only when the policy has one,
+so a policy without a gripper writes the same version-3 bytes as before and an older reader refuses a
+gripper file by its version rather than misreading it. It adds the header entry ``"gripper": {...
+GripperConfig.to_dict()...}`` and two arrays, ``gripper_X`` (m, 3) [m] and ``gripper_widths`` (m,) [m]
+(m ≤ :data:`MAX_POINTS`), covered by the SHA-256 like the others; the gripper's lengthscales are the kernel's.
 
 What is not stored, and why a restart is still bit-identical. The Cholesky factor and the
 low-rank variance cache depend on X and the kernel only, never on the targets. The writer built
@@ -63,11 +69,13 @@ import numpy as np
 
 from .config import PolicyConfig
 from .errors import IlosaError, ModelFileError
+from .gripper import GripperConfig, GripperModel
 from .snapshot import PolicySnapshot
 
 FORMAT = "ilosa-policy"
 VERSION = 3
-READS = (1, 2, 3)
+VERSION_GRIPPER = 4  # version 3 plus the gripper's header entry and arrays (module docstring)
+READS = (1, 2, 3, 4)
 #: largest database a file may hold: the factor rebuilt on load is n²/2 doubles (1.6 GB at 20 000)
 MAX_POINTS = 20_000
 MAX_OUTPUTS = 13
@@ -96,13 +104,18 @@ def _header_and_arrays(snap: PolicySnapshot) -> tuple[dict, dict[str, np.ndarray
         "X": snap.X, "Y": snap.Y, "alpha": snap.alpha, "kernel": snap.kernel,
         "nullspace_mean": np.zeros(0) if snap.nullspace_mean is None else snap.nullspace_mean,
     }
+    if snap.gripper is not None:
+        arrays["gripper_X"], arrays["gripper_widths"] = snap.gripper.X, snap.gripper.widths
     header = {
-        "format": FORMAT, "version": VERSION, "config": snap.config.to_dict(),
+        "format": FORMAT, "version": VERSION if snap.gripper is None else VERSION_GRIPPER,
+        "config": snap.config.to_dict(),
         "hyperparameters": dict(snap.hyperparameters), "alpha_stable": snap.alpha_stable,
         "counters": {"n_corrections": snap.n_corrections, "n_appended": snap.n_appended},
         "n_fit": snap.n_fit, "blas_threads": dict(snap.blas_threads),
         "arrays": {k: [str(v.dtype), list(v.shape)] for k, v in arrays.items()},
     }
+    if snap.gripper is not None:
+        header["gripper"] = snap.gripper.config.to_dict()
     return header, arrays
 
 
@@ -165,6 +178,14 @@ def _expected_shapes(header: dict, version: int) -> dict[str, tuple]:
     shapes = {"X": (n, 3), "Y": (n, d), "alpha": (n, d), "kernel": (5,)}
     ns = arrays.get("nullspace_mean", [None, [0]])
     shapes["nullspace_mean"] = (7,) if isinstance(ns, list) and len(ns) == 2 and ns[1] == [7] else (0,)
+    if version == 4:
+        try:
+            m = int(arrays["gripper_X"][1][0])
+        except (TypeError, ValueError, IndexError, KeyError):
+            raise ModelFileError(f"version-4 header has no valid gripper_X entry: {arrays.get('gripper_X')!r}") from None
+        if not 1 <= m <= MAX_POINTS:
+            raise ModelFileError(f"header claims {m} gripper points; valid: 1 to {MAX_POINTS}")
+        shapes.update({"gripper_X": (m, 3), "gripper_widths": (m,)})
     if version == 1:
         try:
             r = int(arrays["pivots"][1][0])
@@ -280,12 +301,16 @@ def read_snapshot(path) -> PolicySnapshot:
         if not isinstance(threads, dict) or not all(isinstance(v, int) and 1 <= v <= 4096 for v in threads.values()):
             raise ModelFileError(f"{path}: blas_threads must map library names to 1..4096, got {threads!r}")
         c = header["counters"]
+        gripper = None
+        if header["version"] == 4:
+            gripper = GripperModel(data["gripper_X"], data["gripper_widths"], data["kernel"][1:4],
+                                   GripperConfig.from_dict(header["gripper"]))
         return PolicySnapshot(config=config, X=X, Y=data["Y"], alpha=data["alpha"], kernel=data["kernel"],
                               n_fit=n_fit,
                               nullspace_mean=np.array(data["nullspace_mean"]) if data["nullspace_mean"].size else None,
                               alpha_stable=header["alpha_stable"], hyperparameters=header.get("hyperparameters", {}),
                               n_corrections=int(c["n_corrections"]), n_appended=int(c["n_appended"]),
-                              blas_threads=threads)
+                              blas_threads=threads, gripper=gripper)
     except ModelFileError:
         raise
     except (IlosaError, KeyError, TypeError, ValueError, IndexError) as exc:

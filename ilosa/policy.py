@@ -22,6 +22,7 @@ from .demonstrations import attractor_targets, check_demonstrations
 from .errors import ConfigError, IlosaError, InputError, ModelFileError
 from .feedback import interpret_feedback
 from .gp import GaussianProcess
+from .gripper import GripperCommand, GripperConfig, GripperModel
 from .kernel import covariance_row, cross_covariance
 from .lapack import blas_threads, using_blas_threads
 from .lowrank import LowRankVariance
@@ -71,8 +72,9 @@ class Policy:
 
     def __init__(self, gp: GaussianProcess, config: PolicyConfig, nullspace_mean: np.ndarray | None = None,
                  *, lowrank: LowRankVariance | None = None, alpha_stable: float | None = None,
-                 n_corrections: int = 0, n_appended: int = 0) -> None:
+                 n_corrections: int = 0, n_appended: int = 0, gripper: GripperModel | None = None) -> None:
         self._gp = gp
+        self._gripper = gripper
         self._config = config
         self._q_mean = None if nullspace_mean is None else np.asarray(nullspace_mean, dtype=float)
         self._lr = lowrank if lowrank is not None else LowRankVariance(gp, config.lowrank_tolerance)
@@ -90,8 +92,12 @@ class Policy:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_demonstrations(cls, demos, joints=None, config: PolicyConfig = PolicyConfig(),
-                            seed: int = 0, train: bool = True, progress=None) -> "Policy":
+                            seed: int = 0, train: bool = True, progress=None, gripper=None,
+                            gripper_config: GripperConfig = GripperConfig()) -> "Policy":
         """Policy from demonstrations: list of (T_i, 3) positions [m], optional (T_i, 7) joints [rad].
+
+        gripper: optional list of (T_i,) hand widths [m] recorded with the positions; the policy then learns
+        the gripper along the demonstrations (:mod:`ilosa.gripper`, in the trained kernel's metric).
 
         train=True maximises the likelihood on the attractor data (L-BFGS-B, config.n_restarts
         seeded restarts from ``seed``); train=False keeps the config's kernel values. ``progress``: see
@@ -115,7 +121,16 @@ class Policy:
             q_mean = Q.mean(0)
             Y.append(Q - q_mean)
         gp.fit(X, np.hstack(Y))
-        return cls(gp, config, q_mean)
+        hand = None
+        if gripper is not None:
+            if isinstance(gripper, np.ndarray) and gripper.ndim == 1:
+                gripper = [gripper]
+            widths = [np.asarray(w, dtype=float) for w in gripper]
+            if len(widths) != len(demos) or any(w.shape != (d.shape[0],) for w, d in zip(widths, demos)):
+                raise InputError(f"gripper widths must be one (T_i,) array per demonstration, got shapes "
+                                 f"{[w.shape for w in widths]} for {[d.shape[0] for d in demos]} points")
+            hand = GripperModel(X, np.concatenate(widths), gp.lengthscales, gripper_config)
+        return cls(gp, config, q_mean, gripper=hand)
 
     def _stabilising_gain(self) -> float | tuple[float, float, float]:
         """α = f_max / max|∇Σ| over candidates: up to 64 data points shifted by ±0.5…2 lengthscales per axis.
@@ -215,6 +230,27 @@ class Policy:
     @property
     def has_nullspace(self) -> bool:
         return self._q_mean is not None
+
+    # ---------------------------------------------------------------------- gripper
+    @property
+    def gripper(self) -> GripperModel | None:
+        """The learned gripper (:class:`ilosa.gripper.GripperModel`, immutable), or None without one."""
+        return self._gripper
+
+    def gripper_command(self, x, closed: bool | None = None) -> GripperCommand:
+        """The gripper command at x (3,) [m] for a hand last commanded ``closed`` (:meth:`GripperModel.command`);
+        InputError when the policy has no gripper."""
+        if self._gripper is None:
+            raise InputError("this policy has no gripper (demonstrations were given without widths)")
+        return self._gripper.command(_point(x), closed)
+
+    def correct_gripper(self, x, closed: bool) -> int:
+        """A gripper correction at x (3,) [m] to the state ``closed`` (:meth:`GripperModel.relabelled`): returns
+        how many points changed state. The attractor, stiffness and their counters are untouched."""
+        if self._gripper is None:
+            raise InputError("this policy has no gripper (demonstrations were given without widths)")
+        self._gripper, changed = self._gripper.relabelled(_point(x), closed)
+        return changed
 
     # ------------------------------------------------------------------------ query
     def _kz_batch(self, X: np.ndarray) -> np.ndarray:
@@ -385,7 +421,8 @@ class Policy:
             config=self._config, X=np.array(g.X), Y=np.array(g.Y), alpha=np.array(g.alpha),
             kernel=np.r_[g.signal_variance, g.lengthscales, g.noise_variance], n_fit=g.n_fit,
             nullspace_mean=self.nullspace_mean, alpha_stable=self._gain, hyperparameters=self.hyperparameters,
-            n_corrections=self._n_corrections, n_appended=self._n_appended, blas_threads=blas_threads())
+            n_corrections=self._n_corrections, n_appended=self._n_appended, blas_threads=blas_threads(),
+            gripper=self._gripper)
 
     @classmethod
     def from_snapshot(cls, snap: PolicySnapshot) -> "Policy":
@@ -397,7 +434,7 @@ class Policy:
         with using_blas_threads(snap.blas_threads):
             gp = GaussianProcess([lx, ly, lz], s2, sn2, snap.config.jitter).fit(X[:n_fit], Y[:n_fit])
             policy = cls(gp, snap.config, snap.nullspace_mean, alpha_stable=snap.alpha_stable,
-                         n_corrections=snap.n_corrections, n_appended=snap.n_appended)
+                         n_corrections=snap.n_corrections, n_appended=snap.n_appended, gripper=snap.gripper)
             for i in range(n_fit, X.shape[0]):
                 k = covariance_row(X[i], gp.X, gp.inv_l2, gp.signal_variance)
                 policy._append(X[i], Y[i], k)

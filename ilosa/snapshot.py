@@ -14,6 +14,7 @@ from typing import Mapping
 import numpy as np
 
 from .config import PolicyConfig
+from .gripper import GripperModel
 
 
 @dataclass(frozen=True)
@@ -26,7 +27,8 @@ class PolicySnapshot:
     fitted at once, the rest appended one by one in order; nullspace_mean (7,) q̄ [rad] or None;
     alpha_stable: the stabilising gain α (one, or three per axis); hyperparameters: the kernel values by
     name (:attr:`ilosa.Policy.hyperparameters`); n_corrections, n_appended: the feedback counters;
-    blas_threads: the BLAS thread counts the factor was built under (:func:`ilosa.lapack.blas_threads`).
+    blas_threads: the BLAS thread counts the factor was built under (:func:`ilosa.lapack.blas_threads`);
+    gripper: the learned gripper (:class:`ilosa.gripper.GripperModel`, immutable) or None without one.
     """
 
     config: PolicyConfig
@@ -41,6 +43,7 @@ class PolicySnapshot:
     n_corrections: int = 0
     n_appended: int = 0
     blas_threads: Mapping[str, int] = field(default_factory=dict)
+    gripper: GripperModel | None = None
 
     @property
     def n(self) -> int:

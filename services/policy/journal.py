@@ -13,10 +13,13 @@ File format, version 1 (big-endian)::
                       "base_path": the path it was saved to (informative only)}
     frame   record:  {"seq": 0, "kind": "correct", "x": [3 floats, m], "feedback": [3 floats, m]}
     frame   record:  {"seq": 1, "kind": "goal", "x": [3 floats, m]}
+    frame   record:  {"seq": 2, "kind": "gripper", "x": [3 floats, m], "closed": bool}
     ...
 
     frame = length (uint32, payload bytes) | CRC-32 of the payload (uint32) | payload (msgpack map)
 
+A ``gripper`` record is a gripper correction (:meth:`ilosa.Policy.correct_gripper`: the hand asked closed or
+open at x); a reader from before it existed refuses such a journal as corrupt rather than skipping it.
 Floats are msgpack float64, so positions and increments come back bit-identical. ``seq`` counts the
 records from 0 without gaps. A crash in the middle of writing leaves at most the last frame short or
 with a wrong CRC; a reader drops that *torn tail* (and a writer reopening the file truncates it). It is
@@ -57,7 +60,7 @@ log = logging.getLogger("ilosa.journal")
 MAGIC = b"ILOSAJL1"
 FORMAT = "ilosa-journal"
 VERSION = 1
-KINDS = ("correct", "goal")
+KINDS = ("correct", "goal", "gripper")
 _FRAME = struct.Struct(">II")  # payload length, CRC-32 of the payload
 MAX_FRAME = 1 << 16  # bytes; a record is under 100 bytes, a header under 1 KiB
 #: longest record frame a writer makes [bytes]: header 8 + a msgpack map of seq, kind and two float64 triples
@@ -84,13 +87,15 @@ class Record:
     seq: position in the journal, from 0.
     kind: ``correct`` (a teleoperated attractor increment) or ``goal`` (a goal mark).
     x: (3,) measured TCP position where it was applied [m].
-    feedback: (3,) attractor increment [m] for ``correct``; None for ``goal``.
+    feedback: (3,) attractor increment [m] for ``correct``; None for ``goal`` and ``gripper``.
+    closed: the state a ``gripper`` correction asked for (True closed, False open); None for the others.
     """
 
     seq: int
     kind: str
     x: np.ndarray
     feedback: np.ndarray | None = None
+    closed: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -143,20 +148,26 @@ def _encode(record: Record) -> bytes:
     fields: dict[str, Any] = {"seq": record.seq, "kind": record.kind, "x": [float(v) for v in record.x]}
     if record.kind == "correct":
         fields["feedback"] = [float(v) for v in record.feedback]
+    elif record.kind == "gripper":
+        fields["closed"] = bool(record.closed)
     return _frame(fields)
 
 
 def _decode_record(payload: Any, where: str) -> Record:
     if not isinstance(payload, dict) or payload.get("kind") not in KINDS:
         raise JournalError(f"{where}: not a record (kind must be one of {', '.join(KINDS)})")
-    expected = {"seq", "kind", "x"} | ({"feedback"} if payload["kind"] == "correct" else set())
+    extra = {"correct": {"feedback"}, "gripper": {"closed"}}.get(payload["kind"], set())
+    expected = {"seq", "kind", "x"} | extra
     if set(payload) != expected:
         raise JournalError(f"{where}: fields {sorted(payload)}, expected {sorted(expected)}")
     seq = payload["seq"]
     if not isinstance(seq, int) or isinstance(seq, bool):
         raise JournalError(f"{where}: seq {seq!r} is not an integer")
     fb = _vector(payload["feedback"], f"{where} feedback") if payload["kind"] == "correct" else None
-    return Record(seq, payload["kind"], _vector(payload["x"], f"{where} x"), fb)
+    closed = payload.get("closed")
+    if payload["kind"] == "gripper" and not isinstance(closed, bool):
+        raise JournalError(f"{where}: closed {closed!r} is not true or false")
+    return Record(seq, payload["kind"], _vector(payload["x"], f"{where} x"), fb, closed)
 
 
 def _frames(data: bytes, start: int):
@@ -322,6 +333,12 @@ class Journal:
         """Append a goal mark at x (3,) [m]. Call it before applying it."""
         self._append(Record(self.next_seq, "goal", _vector(x, "x")))
 
+    def record_gripper(self, x, closed: bool) -> None:
+        """Append a gripper correction at x (3,) [m] to the state ``closed``. Call it before applying it."""
+        if not isinstance(closed, bool):
+            raise JournalError(f"closed must be True or False, got {closed!r}")
+        self._append(Record(self.next_seq, "gripper", _vector(x, "x"), closed=closed))
+
     def _append(self, record: Record) -> None:
         if self._fd < 0:
             raise JournalError(f"journal {self.path} is closed")
@@ -355,6 +372,8 @@ def replay(policy, records) -> int:
         try:
             if rec.kind == "correct":
                 policy.correct(rec.x, rec.feedback)
+            elif rec.kind == "gripper":
+                policy.correct_gripper(rec.x, rec.closed)
             else:
                 policy.mark_goal(rec.x)
         except IlosaError as exc:

@@ -80,8 +80,8 @@ def _rewrite(path, out, header_change=None, array_change=None, rehash=None):
 def test_wrong_version_format_and_checksum(policy, tmp_path):
     path = tmp_path / "p.npz"
     policy.save(path)
-    _rewrite(path, tmp_path / "v.npz", header_change=lambda h: h.update(version=4))
-    with pytest.raises(ModelFileError, match="version 4"):
+    _rewrite(path, tmp_path / "v.npz", header_change=lambda h: h.update(version=5))
+    with pytest.raises(ModelFileError, match="version 5"):
         Policy.load(tmp_path / "v.npz")
     _rewrite(path, tmp_path / "f.npz", header_change=lambda h: h.update(format="other"))
     with pytest.raises(ModelFileError, match="format"):
