@@ -17,7 +17,7 @@ FEEDBACK_MODES = ("ilosa", "attractor_only")
 GOAL_RULES = ("exact", "append")
 CORRECTION_RULES = ("pseudoinverse", "kernel")
 STABILISING_GAINS = ("isotropic", "per_axis")
-ORIENTATIONS = ("hold", "nearest_demo")
+ORIENTATIONS = ("hold", "nearest_demo", "learned")
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,14 @@ class PolicyConfig:
       orientation: "hold" (default): the TCP orientation when execution starts, held; "nearest_demo":
         the orientation recorded at the demonstration point nearest the TCP in the kernel's metric
         (largest k(x, x_i)), approached by at most orientation_step [rad] per command (the authors'
-        released code: ILoSA/ILoSA.py, quat_goal = training_ori[index_max_k_star], slerp_sat 0.1).
+        released code: ILoSA/ILoSA.py, quat_goal = training_ori[index_max_k_star], slerp_sat 0.1);
+        "learned" (beyond the paper, :mod:`ilosa.rotation`): a second GP over position learns a rotation
+        offset from the demonstrations' orientations and a rotational stiffness, and the ``rotation`` of a
+        correction moves them by eq. 3's rules.
+      rotation_lim: per-axis bound of the orientation attractor's offset from the TCP orientation, the Δ_lim
+        of rotations [rad] (0.15; √3·0.15 = 0.26 rad stays inside the plant's 0.3 rad max_orientation_offset).
+      kr_mean, kr_min, kr_max: prior mean and saturation of the learned rotational stiffness [N m/rad]
+        (30, the authors' constant; 0; 60, the plant's ``max_rotational_stiffness``).
     """
 
     k_mean: float = 600.0
@@ -100,6 +107,10 @@ class PolicyConfig:
     nullspace_stiffness: float = 5.0
     orientation: str = "hold"
     orientation_step: float = 0.1
+    rotation_lim: float = 0.15
+    kr_mean: float = 30.0
+    kr_min: float = 0.0
+    kr_max: float = 60.0
 
     def __post_init__(self) -> None:
         def number(name, lo=None, hi=None, lo_open=False, hi_open=False):
@@ -155,6 +166,10 @@ class PolicyConfig:
         if self.orientation not in ORIENTATIONS:
             raise ConfigError(f"orientation must be one of {ORIENTATIONS}, got {self.orientation!r}")
         number("orientation_step", 0.0, math.pi, lo_open=True)
+        number("rotation_lim", 0.0, 0.5, lo_open=True)
+        number("kr_min", 0.0)
+        number("kr_max", self.kr_min, lo_open=True)
+        number("kr_mean", self.kr_min, self.kr_max)
         if self.feedback_mode not in FEEDBACK_MODES:
             raise ConfigError(f"feedback_mode must be one of {FEEDBACK_MODES}, got {self.feedback_mode!r}")
         slo, shi = pair("signal_variance_bounds")

@@ -34,17 +34,30 @@ def interpret_feedback(feedback: np.ndarray, delta_x: np.ndarray, stiffness: np.
     feedback: ε (3,) [m]; delta_x: current GP attractor distance Δx (3,) [m];
     stiffness: current GP stiffness K (3,) [N/m] (clipped to [K_min, K_max] here).
     """
-    eps = np.asarray(feedback, dtype=float)
-    dx = np.asarray(delta_x, dtype=float)
     if config.feedback_mode == "attractor_only":
+        eps = np.asarray(feedback, dtype=float)
         return eps.copy(), np.zeros_like(eps)
-    K = np.clip(np.asarray(stiffness, dtype=float), config.k_min, config.k_max)
-    lim, k_mean = config.delta_lim, config.k_mean
+    return interpret_increment(feedback, delta_x, stiffness, config.delta_lim, config.k_mean, config.k_min,
+                               config.k_max)
+
+
+def interpret_increment(feedback: np.ndarray, delta: np.ndarray, stiffness: np.ndarray, lim: float,
+                        k_mean: float, k_min: float, k_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """The directional rule of :func:`interpret_feedback` ("ilosa" mode) on plain bounds, any units.
+
+    feedback ε (3,), delta the current attractor offset d (3,) and lim Δ_lim in one unit ([m] for the
+    translational attractor, [rad] per axis of a rotation vector for the orientation attractor,
+    :mod:`ilosa.rotation`); stiffness K (3,) and k_mean, k_min, k_max in another ([N/m] or [N m/rad]).
+    Returns (offset increment (3,), stiffness increment (3,)).
+    """
+    eps = np.asarray(feedback, dtype=float)
+    dx = np.asarray(delta, dtype=float)
+    K = np.clip(np.asarray(stiffness, dtype=float), k_min, k_max)
     d = dx + eps
     stiff_branch = (np.abs(d) >= lim) | (K > k_mean)
     k_eq = K * np.abs(d) / lim
     soften_to_mean = stiff_branch & (K > k_mean) & (k_eq < k_mean)
-    k_new = np.where(soften_to_mean, k_mean, np.clip(k_eq, config.k_min, config.k_max))
+    k_new = np.where(soften_to_mean, k_mean, np.clip(k_eq, k_min, k_max))
     dx_new = np.where(soften_to_mean, K * d / k_mean, np.sign(d) * lim)
     dx_inc = np.where(stiff_branch, dx_new - dx, eps)
     k_inc = np.where(stiff_branch, k_new - K, 0.0)

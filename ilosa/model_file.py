@@ -11,6 +11,10 @@ array ``header``, the UTF-8 JSON text
 Arrays: X (n, 3) inputs [m] in the order they entered the GP; Y (n, d) targets (Δx [m],
 K − K_mean [N/m], q − q̄ [rad]); alpha (n, d) = (K+σ²I)⁻¹Y as the writing process held it;
 kernel (5,) = [s², l_x, l_y, l_z, σn²]; nullspace_mean (7,) or (0,) without null space.
+A policy with ``orientation="learned"`` adds its rotation GP (:mod:`ilosa.rotation`): rot_X (m, 3) [m],
+rot_Y and rot_alpha (m, 6) (rotation vector [rad], K_r − K_r,mean [N m/rad]), rot_reference (4,) wxyz or (0,),
+and the header entry ``"rotation": {"n_fit", "n_corrections", "n_appended"}``; without it the file is exactly
+what it was before (every earlier file reads as a policy without a learned orientation).
 The SHA-256 (version 3) runs over the header's own JSON text without its ``sha256`` entry (keys sorted,
 ``json.dumps(..., sort_keys=True)``), then, for each array name in sorted order, the name, dtype, shape
 and raw bytes: a changed config, counter or array table is refused like a changed array. Version 2
@@ -70,7 +74,7 @@ import numpy as np
 from .config import PolicyConfig
 from .errors import IlosaError, ModelFileError
 from .gripper import GripperConfig, GripperModel
-from .snapshot import PolicySnapshot
+from .snapshot import PolicySnapshot, RotationSnapshot
 
 FORMAT = "ilosa-policy"
 VERSION = 3
@@ -112,10 +116,16 @@ def _header_and_arrays(snap: PolicySnapshot) -> tuple[dict, dict[str, np.ndarray
         "hyperparameters": dict(snap.hyperparameters), "alpha_stable": snap.alpha_stable,
         "counters": {"n_corrections": snap.n_corrections, "n_appended": snap.n_appended},
         "n_fit": snap.n_fit, "blas_threads": dict(snap.blas_threads),
-        "arrays": {k: [str(v.dtype), list(v.shape)] for k, v in arrays.items()},
     }
     if snap.gripper is not None:
         header["gripper"] = snap.gripper.config.to_dict()
+    r = snap.rotation
+    if r is not None:
+        arrays.update(rot_X=r.X, rot_Y=r.Y, rot_alpha=r.alpha,
+                      rot_reference=np.zeros(0) if r.reference is None else r.reference)
+        header["rotation"] = {"n_fit": int(r.n_fit), "n_corrections": int(r.n_corrections),
+                              "n_appended": int(r.n_appended)}
+    header["arrays"] = {k: [str(v.dtype), list(v.shape)] for k, v in arrays.items()}
     return header, arrays
 
 
@@ -186,6 +196,16 @@ def _expected_shapes(header: dict, version: int) -> dict[str, tuple]:
         if not 1 <= m <= MAX_POINTS:
             raise ModelFileError(f"header claims {m} gripper points; valid: 1 to {MAX_POINTS}")
         shapes.update({"gripper_X": (m, 3), "gripper_widths": (m,)})
+    if "rotation" in header:
+        try:
+            m = int(arrays["rot_X"][1][0])
+        except (TypeError, ValueError, IndexError, KeyError):
+            raise ModelFileError(f"header array table has no valid rot_X: {arrays.get('rot_X')!r}") from None
+        if not 1 <= m <= MAX_POINTS:
+            raise ModelFileError(f"header claims {m} rotation points; valid: 1 to {MAX_POINTS}")
+        ref = arrays.get("rot_reference", [None, [0]])
+        shapes.update({"rot_X": (m, 3), "rot_Y": (m, 6), "rot_alpha": (m, 6),
+                       "rot_reference": (4,) if isinstance(ref, list) and len(ref) == 2 and ref[1] == [4] else (0,)})
     if version == 1:
         try:
             r = int(arrays["pivots"][1][0])
@@ -305,12 +325,22 @@ def read_snapshot(path) -> PolicySnapshot:
         if header["version"] == 4:
             gripper = GripperModel(data["gripper_X"], data["gripper_widths"], data["kernel"][1:4],
                                    GripperConfig.from_dict(header["gripper"]))
+        rotation = None
+        if "rotation" in header:
+            rh = header["rotation"]
+            m_fit = int(rh["n_fit"])
+            if not 1 <= m_fit <= data["rot_X"].shape[0]:
+                raise ModelFileError(f"{path}: rotation n_fit {m_fit} outside 1..{data['rot_X'].shape[0]}")
+            ref = data["rot_reference"]
+            rotation = RotationSnapshot(data["rot_X"], data["rot_Y"], data["rot_alpha"], m_fit,
+                                        np.array(ref) if ref.size else None, int(rh["n_corrections"]),
+                                        int(rh["n_appended"]))
         return PolicySnapshot(config=config, X=X, Y=data["Y"], alpha=data["alpha"], kernel=data["kernel"],
                               n_fit=n_fit,
                               nullspace_mean=np.array(data["nullspace_mean"]) if data["nullspace_mean"].size else None,
                               alpha_stable=header["alpha_stable"], hyperparameters=header.get("hyperparameters", {}),
                               n_corrections=int(c["n_corrections"]), n_appended=int(c["n_appended"]),
-                              blas_threads=threads, gripper=gripper)
+                              blas_threads=threads, gripper=gripper, rotation=rotation)
     except ModelFileError:
         raise
     except (IlosaError, KeyError, TypeError, ValueError, IndexError) as exc:

@@ -67,3 +67,31 @@ def quat_error(q_desired: np.ndarray, q_current: np.ndarray) -> np.ndarray:
     if s < 1e-12:
         return 2.0 * v
     return (2.0 * np.arctan2(s, e[0]) / s) * v
+
+
+def rotvec_to_quat(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (4,) wxyz of the rotation vector r (3,) [rad]: exp(r/2) = (cos(|r|/2), sin(|r|/2) r/|r|).
+
+    The inverse of :func:`quat_error` taken against the identity: ``quat_error(rotvec_to_quat(r), [1, 0, 0, 0])``
+    is r for |r| < pi.
+    """
+    r = np.asarray(r, dtype=float)
+    a = float(np.linalg.norm(r))
+    if a < 1e-12:
+        q = np.array([1.0, 0.5 * r[0], 0.5 * r[1], 0.5 * r[2]])
+        return q / np.linalg.norm(q)
+    s = np.sin(0.5 * a) / a
+    return np.array([np.cos(0.5 * a), s * r[0], s * r[1], s * r[2]])
+
+
+def quat_mean(quats: np.ndarray) -> np.ndarray:
+    """Chordal mean (4,) wxyz of unit quaternions (m, 4): the signs aligned with the first, averaged, normalised.
+
+    Close to the rotation-space (Karcher) mean for orientations within a few tens of degrees of each other.
+    """
+    Q = np.asarray(quats, dtype=float)
+    Q = Q / np.linalg.norm(Q, axis=1, keepdims=True)
+    Q = np.where((Q @ Q[0])[:, None] < 0, -Q, Q)
+    m = Q.sum(0)
+    m /= np.linalg.norm(m)
+    return m if m[0] >= 0 else -m

@@ -29,6 +29,7 @@ from .lowrank import LowRankVariance
 from .model_file import read_snapshot, write_snapshot
 from .modulation import modulate, stabilising_force
 from .query import NUMPY_QUERY, QueryInputs, QueryKernel
+from .rotation import RotationModel
 from .snapshot import PolicySnapshot
 from .training import train as train_gp
 
@@ -72,9 +73,11 @@ class Policy:
 
     def __init__(self, gp: GaussianProcess, config: PolicyConfig, nullspace_mean: np.ndarray | None = None,
                  *, lowrank: LowRankVariance | None = None, alpha_stable: float | None = None,
-                 n_corrections: int = 0, n_appended: int = 0, gripper: GripperModel | None = None) -> None:
+                 n_corrections: int = 0, n_appended: int = 0, gripper: GripperModel | None = None,
+                 rotation: RotationModel | None = None) -> None:
         self._gp = gp
         self._gripper = gripper
+        self._rot = rotation  # orientation="learned": the rotation GP (ilosa.rotation), else None
         self._config = config
         self._q_mean = None if nullspace_mean is None else np.asarray(nullspace_mean, dtype=float)
         self._lr = lowrank if lowrank is not None else LowRankVariance(gp, config.lowrank_tolerance)
@@ -93,11 +96,13 @@ class Policy:
     @classmethod
     def from_demonstrations(cls, demos, joints=None, config: PolicyConfig = PolicyConfig(),
                             seed: int = 0, train: bool = True, progress=None, gripper=None,
-                            gripper_config: GripperConfig = GripperConfig()) -> "Policy":
+                            gripper_config: GripperConfig = GripperConfig(), orientations=None) -> "Policy":
         """Policy from demonstrations: list of (T_i, 3) positions [m], optional (T_i, 7) joints [rad].
 
         gripper: optional list of (T_i,) hand widths [m] recorded with the positions; the policy then learns
         the gripper along the demonstrations (:mod:`ilosa.gripper`, in the trained kernel's metric).
+        orientations: optional list of (T_i, 4) TCP orientations wxyz, read only with
+        ``config.orientation == "learned"`` (the rotation GP's initial targets, :mod:`ilosa.rotation`).
 
         train=True maximises the likelihood on the attractor data (L-BFGS-B, config.n_restarts
         seeded restarts from ``seed``); train=False keeps the config's kernel values. ``progress``: see
@@ -130,7 +135,10 @@ class Policy:
                 raise InputError(f"gripper widths must be one (T_i,) array per demonstration, got shapes "
                                  f"{[w.shape for w in widths]} for {[d.shape[0] for d in demos]} points")
             hand = GripperModel(X, np.concatenate(widths), gp.lengthscales, gripper_config)
-        return cls(gp, config, q_mean, gripper=hand)
+        rotation = None
+        if config.orientation == "learned":
+            rotation = RotationModel.fit(X, None if orientations is None else np.vstack(orientations), gp, config)
+        return cls(gp, config, q_mean, gripper=hand, rotation=rotation)
 
     def _stabilising_gain(self) -> float | tuple[float, float, float]:
         """α = f_max / max|∇Σ| over candidates: up to 64 data points shifted by ±0.5…2 lengthscales per axis.
@@ -230,6 +238,11 @@ class Policy:
     @property
     def has_nullspace(self) -> bool:
         return self._q_mean is not None
+
+    @property
+    def rotation(self) -> RotationModel | None:
+        """The learned orientation attractor and rotational stiffness (``orientation="learned"``), else None."""
+        return self._rot
 
     # ---------------------------------------------------------------------- gripper
     @property
@@ -422,7 +435,7 @@ class Policy:
             kernel=np.r_[g.signal_variance, g.lengthscales, g.noise_variance], n_fit=g.n_fit,
             nullspace_mean=self.nullspace_mean, alpha_stable=self._gain, hyperparameters=self.hyperparameters,
             n_corrections=self._n_corrections, n_appended=self._n_appended, blas_threads=blas_threads(),
-            gripper=self._gripper)
+            gripper=self._gripper, rotation=None if self._rot is None else self._rot.to_snapshot())
 
     @classmethod
     def from_snapshot(cls, snap: PolicySnapshot) -> "Policy":
@@ -438,6 +451,8 @@ class Policy:
             for i in range(n_fit, X.shape[0]):
                 k = covariance_row(X[i], gp.X, gp.inv_l2, gp.signal_variance)
                 policy._append(X[i], Y[i], k)
+            if snap.rotation is not None:
+                policy._rot = RotationModel.from_snapshot(snap.rotation, gp, snap.config)
         gp.restore_targets(np.array(Y, order="K"), np.array(snap.alpha, order="K"))
         return policy
 

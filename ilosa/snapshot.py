@@ -18,6 +18,21 @@ from .gripper import GripperModel
 
 
 @dataclass(frozen=True)
+class RotationSnapshot:
+    """A rotation model as plain data: X (n, 3) [m] in the order the points entered, Y and alpha (n, 6),
+    n_fit (the first n_fit fitted at once, the rest appended in order), reference q_ref (4,) or None (the held
+    orientation), counters n_corrections and n_appended."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    alpha: np.ndarray
+    n_fit: int
+    reference: np.ndarray | None
+    n_corrections: int = 0
+    n_appended: int = 0
+
+
+@dataclass(frozen=True)
 class PolicySnapshot:
     """A policy at one moment (SI units; n points, d outputs).
 
@@ -29,6 +44,7 @@ class PolicySnapshot:
     name (:attr:`ilosa.Policy.hyperparameters`); n_corrections, n_appended: the feedback counters;
     blas_threads: the BLAS thread counts the factor was built under (:func:`ilosa.lapack.blas_threads`);
     gripper: the learned gripper (:class:`ilosa.gripper.GripperModel`, immutable) or None without one.
+    rotation: the learned orientation (:class:`~ilosa.rotation.RotationSnapshot`, ``orientation="learned"``) or None.
     """
 
     config: PolicyConfig
@@ -44,6 +60,7 @@ class PolicySnapshot:
     n_appended: int = 0
     blas_threads: Mapping[str, int] = field(default_factory=dict)
     gripper: GripperModel | None = None
+    rotation: RotationSnapshot | None = None
 
     @property
     def n(self) -> int:
