@@ -25,7 +25,7 @@ from .command import MODES, Command, sanitize
 from .config import SimConfig
 from .controller import clip_torque, control_step, pack_gains, raise_for
 from .errors import SceneError, SimulationError
-from .hand import HAND, hand_wrench
+from .hand import HAND, PULL, hand_wrench, pull_wrench
 from .ik import solve_ik
 from .kinematics import READY_Q
 from .model import build_model
@@ -93,6 +93,8 @@ class PandaSim:
         self.hands_refused = 0
         self._pert_body = 0  # a person's push (the viewer's mouse): body id, 0 = none
         self._pert_wrench = np.zeros(6)
+        self._pull = np.zeros(PULL)  # the mouse's pull on that body (sim_bridge.hand.pull_wrench), if on
+        self._pull_on = False
         self._ik_cache: dict[tuple, np.ndarray] = {}
         self._seed = seed
         self.refused_commands = 0
@@ -135,6 +137,7 @@ class PandaSim:
         self._xfrc_on = False
         self._pert_body = 0
         self._pert_wrench = np.zeros(6)
+        self._pull_on = False
         self._f_applied = np.zeros(3)
         self._tau = np.zeros(7)
         self._jac[:] = 0
@@ -310,15 +313,53 @@ class PandaSim:
             self.clear_perturbation()
         if b == 0:
             return True
-        self._pert_body, self._pert_wrench = b, w.copy()
+        self._pert_body, self._pert_wrench, self._pull_on = b, w.copy(), False
         self.data.xfrc_applied[b] = w
+        return True
+
+    def set_pull(self, body: int, localpos: Any, target: Any, stiffness: float, damping: float,
+                 max_force: float, speed: float) -> bool:
+        """A person's pull (:func:`sim_bridge.hand.pull_wrench`, every physics step until let go): the point
+        ``localpos`` (3,) [m, the link's frame] of ``body`` pulled by a hand whose point walks toward ``target`` (3,)
+        [m, base frame] at ``speed`` [m/s], with a spring ``stiffness`` [N/m] of at most ``max_force`` [N] and a
+        damper ``damping`` [N s/m]. Counted in ``f_ext`` as a push is. A new target for the same point moves the
+        same hand on (and takes back a :meth:`end_pull`); another body or point is a new hand, at the point,
+        unstretched. False (nothing changed) if malformed."""
+        try:
+            b = int(body)
+            lp, t = np.asarray(localpos, dtype=float), np.asarray(target, dtype=float)
+            k, c, f, v = float(stiffness), float(damping), float(max_force), float(speed)
+        except (TypeError, ValueError):
+            return False
+        if not 0 < b < self.model.nbody or lp.shape != (3,) or t.shape != (3,) \
+                or not (np.all(np.isfinite(lp)) and np.all(np.isfinite(t)) and math.isfinite(k + c + f + v)) \
+                or k < 0 or c < 0 or f <= 0 or v <= 0:
+            return False
+        same = self._pull_on and self._pert_body == b and np.array_equal(self._pull[3:6], lp)
+        if self._pert_body and self._pert_body != b:
+            self.clear_perturbation()
+        if not same:
+            self._pull[9:] = 0.0  # a new hand: placed at the grabbed point on the next step
+            self._pert_wrench = np.zeros(6)
+        self._pull[:9] = (*t, *lp, k, c, f)
+        self._pull[16:18] = (v, 0.0)
+        self._pull_views = (self.data.xpos[b], self.data.xmat[b], self.data.xipos[b], float(self.model.opt.timestep))
+        self._pert_body, self._pull_on = b, True
+        return True
+
+    def end_pull(self, settle: float) -> bool:
+        """The mouse let go: the hand goes on to its last target and lets go ``settle`` [s] of robot time after
+        reaching it (see :mod:`sim_bridge.hand`). False (nothing done) when no pull is on."""
+        if not self._pull_on:
+            return False
+        self._pull[17:19] = (1.0, max(float(settle), 0.0))
         return True
 
     def clear_perturbation(self) -> None:
         """Let go of the pushed link, if any."""
         if self._pert_body:
             self.data.xfrc_applied[self._pert_body] = 0.0
-            self._pert_body, self._pert_wrench = 0, np.zeros(6)
+            self._pert_body, self._pert_wrench, self._pull_on = 0, np.zeros(6), False
 
     @property
     def perturbation(self) -> tuple[int, np.ndarray]:
@@ -385,6 +426,8 @@ class PandaSim:
             self._xfrc_on = False
         pb = self._pert_body
         if pb:  # a person's push, on top of the hand's wrench when on the same link
+            if self._pull_on and pull_wrench(self._pull, *self._pull_views, self._pert_wrench):
+                self._pert_body, self._pull_on = 0, False  # the hand let go (its wrench, zero, is applied once)
             if pb == self._h.body and self._xfrc_on:
                 d.xfrc_applied[pb] += self._pert_wrench
             else:

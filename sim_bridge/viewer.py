@@ -22,14 +22,22 @@ window draws its own copy of the model in which the hand and every link it carri
 (alpha :data:`HAND_ALPHA`); the plant's model is not changed.
 
 The mouse is the teacher's hand: MuJoCo's perturbation (double-click a link to select it, then
-Ctrl + right-drag to pull it) gives a spring force toward the mouse point
-(``mujoco.mjv_applyPerturbForce``, computed on the mirror), scaled back onto
-:data:`MAX_MOUSE_FORCE_N` when larger (the torque with it), and handed to
-:meth:`sim_bridge.PandaSim.set_perturbation`, which adds it to the link (with the scripted hand's wrench
-when on the same link) and counts it in ``f_ext``; it holds until the next sync. In kinesthetic mode the
-arm follows it; in impedance mode the controller resists it. While ``hold_mouse`` is set (the plant
-holds), the spring is re-anchored at the link every sync, so it pulls with no force and cannot build up
-while the arm holds; a drag continues from where the arm is when the hold ends (MuJoCo moves the
+Ctrl + right-drag to pull it) moves a mouse point (``refselpos``), and every sync hands that point to
+:meth:`sim_bridge.PandaSim.set_pull`, which pulls the grabbed point of the link every physics step, in robot time
+(:func:`sim_bridge.hand.pull_wrench`): a hand's point walks toward the mouse point at :data:`MOUSE_SPEED`, and a
+spring of :data:`MOUSE_STIFFNESS`, its force at most :data:`MAX_MOUSE_FORCE_N`, and a damper
+:data:`MOUSE_DAMPING` pull the link to it (added to the scripted hand's wrench when on the same link, and counted
+in ``f_ext``). When the mouse lets go, the hand goes on to the drag's last point and lets go
+:data:`MOUSE_SETTLE_S` after reaching it. So the pull does not depend on how often the window draws, or on how
+fast the robot's clock runs against the wall's: a busy plant draws a frame a second late and the mouse point jumps
+a long way at once, and the pull is still at most :data:`MAX_MOUSE_FORCE_N`, which from rest cannot move the
+grabbed point faster than ``MAX_MOUSE_FORCE_N / MOUSE_DAMPING`` = 0.8 :data:`TCP_SPEED_LIMIT` (a person's hand does
+not teleport, and a drag never trips the envelope's speed hold), while the arm is moved along the whole drag.
+Ctrl + left-drag (MuJoCo's rotation) is MuJoCo's torque (``mujoco.mjv_applyPerturbForce`` on the mirror, scaled
+back onto :data:`MAX_MOUSE_FORCE_N`), held until the next sync. In kinesthetic mode the arm follows the mouse; in
+impedance mode the controller resists it. While ``hold_mouse`` is set (the plant holds), nothing pulls (a hand
+finishing a drag lets go at once) and the mouse's reference is re-anchored at the link every sync, so the spring
+cannot build up while the arm holds; a drag continues from where the arm is when the hold ends (MuJoCo moves the
 perturbation's reference by the mouse's motion), so leaving a hold does not jump.
 
 Keys: ``key_callback`` is called on the window's thread with a key name (``up``, ``down``, ``left``,
@@ -77,8 +85,24 @@ BAR_M = 0.004
 #: the window is put back on its start camera at every sync until it has set up its own (its default, once it
 #: has loaded the model, which a busy machine does late), at most this long after opening [s of wall time]
 CAMERA_HOLD_S = 60.0
-#: the mouse's force is scaled back onto this norm [N]
-MAX_MOUSE_FORCE_N = 30.0
+#: the envelope's TCP speed limit [m/s] (``services.plant.envelope.Envelope.max_tcp_speed``, Panda and FR3 alike;
+#: tests/sim_bridge/test_hand.py checks they agree), which the simulated arm enforces with a ``speed_limit`` hold
+TCP_SPEED_LIMIT = 0.5
+#: the mouse's damper [N s/m] (the project's: with the arm's own 20 N s/m in kinesthetic mode, a drag is
+#: followed with a lag of (25 + 20) / MOUSE_STIFFNESS = 0.15 s)
+MOUSE_DAMPING = 25.0
+#: the mouse's pull is at most this [N]: 0.8 of the force at which the damper alone holds the grabbed point to
+#: the TCP speed limit, so no drag at any frame rate moves it faster than 0.4 m/s
+MAX_MOUSE_FORCE_N = 0.8 * MOUSE_DAMPING * TCP_SPEED_LIMIT
+#: the mouse's spring [N/m] (the project's: the pull reaches MAX_MOUSE_FORCE_N 3.3 cm behind the hand's point)
+MOUSE_STIFFNESS = 300.0
+#: the hand's point walks toward the mouse point at this speed of robot time [m/s] (the project's): under the speed
+#: at which the capped pull drags a kinesthetic arm, MAX_MOUSE_FORCE_N / (MOUSE_DAMPING + SimConfig's
+#: kinesthetic_damping 20 N s/m) = 0.22 m/s, so the arm keeps up with the hand, 3 cm behind it (v (25 + 20) / k)
+MOUSE_SPEED = 0.2
+#: after the mouse lets go, the hand lets go this long after reaching the drag's last point [s of robot time]:
+#: about three of the pull's time constants (0.15 s, above), so the arm arrives there
+MOUSE_SETTLE_S = 0.5
 #: opacity of the hand and the links it carries in the window
 HAND_ALPHA = 0.3
 #: colours of the demonstration being recorded and of earlier ones
@@ -345,7 +369,7 @@ class PlantViewer:
             pert.refquat[:] = d.xquat[body]
 
     def apply_perturbation(self) -> None:
-        """The window's perturbation as a wrench on the plant (see the module docstring), or none."""
+        """The window's perturbation as a pull or a wrench on the plant (see the module docstring), or none."""
         pert = self.handle.perturb
         body = int(pert.select)
         if body != self._selected:  # a double-click selected a link (or let go of one): say so
@@ -354,26 +378,37 @@ class PlantViewer:
                 log.info("viewer: link %s selected; Ctrl + right-drag pulls it",
                          mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_BODY, body) or body)
         active = pert.active & int(mujoco.mjtPertBit.mjPERT_TRANSLATE | mujoco.mjtPertBit.mjPERT_ROTATE)
-        if self.perturbed_body and (not active or body != self.perturbed_body):
-            self.release()
-        if not active or not 0 < body < self.model.nbody:
+        grabbed = bool(active) and 0 < body < self.model.nbody
+        if self.hold_mouse:  # nothing pulls a holding arm, not even a hand finishing a drag
+            if self.sim.perturbation[0]:
+                self.sim.clear_perturbation()
+            self.perturbed_body, self.wrench = 0, np.zeros(6)
+            if grabbed:
+                self.reanchor()
             return
-        if self.hold_mouse:
-            self.reanchor()
+        if self.perturbed_body and (not active or body != self.perturbed_body):
+            self.release(finish=not active)
+        if not grabbed:
+            return
+        if active & int(mujoco.mjtPertBit.mjPERT_TRANSLATE):  # the mouse's pull, in robot time (see above)
+            if self.sim.set_pull(body, pert.localpos, pert.refselpos, MOUSE_STIFFNESS, MOUSE_DAMPING,
+                                 MAX_MOUSE_FORCE_N, MOUSE_SPEED):
+                self.perturbed_body, self.wrench = self.sim.perturbation
+            return
         self.mirror.xfrc_applied[:] = 0.0
         mujoco.mjv_applyPerturbForce(self.model, self.mirror, pert)
         wrench = capped_wrench(self.mirror.xfrc_applied[body].copy())
         self.mirror.xfrc_applied[:] = 0.0
-        if self.hold_mouse:
-            wrench[:] = 0.0  # only the damping of the link's own motion is left: nothing pulls a holding arm
         if np.all(np.isfinite(wrench)) and self.sim.set_perturbation(body, wrench):
             # held by the plant from step to step until the next sync
             self.perturbed_body, self.wrench = body, wrench
 
-    def release(self) -> None:
-        """Let go of the perturbed link, if any."""
+    def release(self, finish: bool = False) -> None:
+        """Let go of the perturbed link, if any; ``finish``: the mouse let go, and a pull goes on to the drag's last
+        point first (:meth:`sim_bridge.PandaSim.end_pull`)."""
         if self.perturbed_body:
-            self.sim.clear_perturbation()
+            if not (finish and self.sim.end_pull(MOUSE_SETTLE_S)):
+                self.sim.clear_perturbation()
             self.perturbed_body, self.wrench = 0, np.zeros(6)
 
     def close(self) -> None:

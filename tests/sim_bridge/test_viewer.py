@@ -68,17 +68,17 @@ def test_viewer_shows_the_arm_and_the_mouse_teaches_it(xvfb, tmp_path):
     grey = (np.abs(img[..., 0] - img[..., 1]) < 6) & (np.abs(img[..., 1] - img[..., 2]) < 6) & (img[..., 0] > 150)
     assert grey.sum() > 2000, "the white/grey links of the Panda are on the screen"
 
-    # the drag moved the compliant arm with it (measured: 12.64 cm of the mouse's 12.65 cm, at most 1.6 N),
+    # the drag moved the compliant arm with it (measured: 12.66 cm of the mouse's 12.65 cm, at most 1.4 N),
     # and the demonstration is that motion, sample for sample
     assert m["wrench_during_drag_N"] > 0.1
     assert m["tcp_moved_by_drag"] > 0.9 * m["drag"]
     assert m["demo_is_tcp_motion"] < 1e-12
     assert m["demo_path"] > 0.1 and m["demo_samples"] >= 30
-    # trained, goal marked where the hand let go, executed from the start: measured 5.6 mm from the
+    # trained, goal marked where the hand let go, executed from the start: measured 5.7 mm from the
     # demonstrated path at worst and 3.6 mm from its end
     assert m["path_error"] < 0.01 and m["end_error"] < 0.01, m
-    # the same drag during execution (10 cm) is resisted: measured 7.8 cm of deviation, and 2.2 cm left
-    # 3 s after letting go; a compliant arm would follow the 10 cm
+    # the same drag during execution (10 cm) is resisted: measured 5.0 cm of deviation (7.8 cm with MuJoCo's
+    # 30 N spring, before the pull was bounded), and 2.1 cm left 3 s after letting go; a compliant arm would follow the 10 cm
     assert m["disturbance_deviation"] < 0.095 and m["recovered_error"] < 0.04, m
 
 

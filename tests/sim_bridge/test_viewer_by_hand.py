@@ -22,6 +22,7 @@ import time
 import numpy as np
 import pytest
 
+from sim_bridge.viewer import TCP_SPEED_LIMIT
 from tests.services.procs import Inbox, Mesh, wait_alive
 
 from .xscreen import camera_position, hidden, project, screenshot, start_xvfb, stop, viewer_window, xdo
@@ -147,13 +148,14 @@ def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp
             else:
                 raise AssertionError("the double-click on the hand did not select it (5 tries)")
             Image.fromarray(screenshot(display)).save(tmp_path / "after_click.png")
-            # Ctrl + right-drag: 160 px to the right and 60 px up, in 40 steps 100 ms apart, one xdotool for all of it
-            # (a process per step cost more than the step on a busy machine). At 50 ms apart the hand reached
-            # 0.50 m/s of robot time on a busy machine (a plant behind the wall clock takes the moves closer
-            # together), the envelope's TCP speed limit, which holds the arm whoever moves it
+            # Ctrl + right-drag: 160 px to the right and 60 px up, in 40 steps 50 ms apart, one xdotool for all of it
+            # (a process per step cost more than the step on a busy machine). A busy plant draws a frame a second
+            # late and takes many steps at once: before the mouse's pull was evaluated in robot time with a bounded
+            # force (sim_bridge.hand.pull_wrench) the hand reached 0.50-0.53 m/s, over the envelope's TCP speed
+            # limit, and the arm entered a speed_limit hold
             steps = []
             for i in range(1, 41):
-                steps += ["mousemove", "--window", win, str(int(u) + 4 * i), str(int(v) - int(1.5 * i)), "sleep", "0.1"]
+                steps += ["mousemove", "--window", win, str(int(u) + 4 * i), str(int(v) - int(1.5 * i)), "sleep", "0.05"]
             xdo(display, "keydown", "ctrl", "mousedown", "3", *steps, "mouseup", "3", "keyup", "ctrl")
             t_up = states.snapshot()[-1][1]["t"]
             states.wait_for(lambda k, m: m["t"] > t_up + 1.0, timeout=120, start=n_rec)  # 1 s of robot time on
@@ -207,6 +209,8 @@ def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp
         # no hold while the person taught, although the machine was busy
         assert not any(m["safe_hold"] for m in rec), [m["hold_reason"] for m in rec if m["safe_hold"]][:3]
         assert not [m for _, m in events.snapshot()[n_ev:] if m["name"] == "safe_hold_entered"]
+        peak = max(float(np.linalg.norm(m["twist"][:3])) for m in rec)  # the TCP's speed, robot time
+        assert peak < TCP_SPEED_LIMIT, peak
         path = np.array([m["tcp_pos"] for m in kin])
         moved = float(np.linalg.norm(path[-1] - path[0]))
         assert moved > 0.05, f"the drag moved the hand {moved:.3f} m"
@@ -220,7 +224,7 @@ def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp
         assert np.mean(after) >= 0.7, after  # (the hand, back at the start, covers its first points)
         counters = statuses[-1]["counters"] if statuses else {}
         assert len(visible) >= 0.7 * len(samples)  # the arm hides a few at most
-        print(f"drag {moved:.3f} m, {len(samples)} trail points, {len(visible)} in view, {np.mean(hits):.2f} drawn, "
+        print(f"drag {moved:.3f} m, peak TCP speed {peak:.3f} m/s, {len(samples)} trail points, {len(visible)} in view, {np.mean(hits):.2f} drawn, "
               f"stalled ticks {counters.get('stalled_ticks')}, ticks {counters.get('ticks')}")
     finally:
         for p in busy:

@@ -43,7 +43,7 @@ def main(out: str) -> int:
 
     def tick(n: int = 1, drag=None, draw_every: int = 1) -> list[np.ndarray]:
         """``n`` ticks of 10 ms; the window is offered a sync every ``draw_every`` ticks (it syncs at most at 30 Hz
-        of robot time): every tick while the mouse pulls (the pull is computed at a sync), every 10th (10 Hz)
+        of robot time): every tick while the mouse pulls (the mouse point reaches the plant at a sync), every 10th (10 Hz)
         where only the picture changes, which llvmpipe draws at a cost."""
         nonlocal k
         xs = []
