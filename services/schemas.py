@@ -145,6 +145,9 @@ _schema(
     _f("stiffness", "vec", length=3, lo=0.0, hi=K_MAX),
     _f("nullspace_q", "vec", length=7, optional=True, lo=-Q_MAX, hi=Q_MAX),
     _f("nullspace_stiffness", "float", lo=0.0, hi=KN_MAX),
+    # orientation="learned" (ilosa.rotation): the rotational stiffness per base axis [N m/rad]; absent: the
+    # plant's own constant (its profile's, 30 N m/rad); every plant clips it to its max_rotational_stiffness
+    _f("rotational_stiffness", "vec", length=3, optional=True, lo=0.0, hi=KN_MAX),
     # lockstep: a provisional answer, for the plant to apply only if the teacher's feedback to the same state
     # is zero and carries this buttons_seq (services.roster's module text); absent: the command stands
     _f("if_quiet", "int", optional=True, **_SEQ_REF),

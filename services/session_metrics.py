@@ -86,7 +86,7 @@ class SessionMetrics:
             self.first_t = t if self.first_t is None else self.first_t
             self.last_t = max(self.last_t, t)
         elif kind == "feedback":
-            if any(v != 0.0 for v in msg["translation"]):
+            if any(v != 0.0 for v in msg["translation"]) or any(v != 0.0 for v in msg.get("rotation", ())):
                 self.feedback_messages += 1
                 self._push_times.append(float(msg["t"]))
         elif kind == "policy_status":

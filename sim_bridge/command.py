@@ -28,6 +28,7 @@ class Command:
     nullspace_q: (7,) null-space joint attractor [rad].
     nullspace_stiffness: null-space stiffness [N m/rad].
     mode: one of ``MODES``.
+    rotational_stiffness: (3,) rotational stiffness [N m/rad] per base axis, or None: the configured constant.
     """
 
     attractor: np.ndarray
@@ -36,6 +37,7 @@ class Command:
     nullspace_q: np.ndarray
     nullspace_stiffness: float
     mode: str
+    rotational_stiffness: np.ndarray | None = None
 
 
 def _vector(value: Any, n: int) -> np.ndarray | None:
@@ -65,11 +67,14 @@ def sanitize(
     max_nullspace_stiffness: float,
     q_lower: np.ndarray,
     q_upper: np.ndarray,
+    rotational_stiffness: Any = None,
+    max_rotational_stiffness: float = np.inf,
 ) -> Command | None:
     """A safe :class:`Command` from raw values, or ``None`` if they are malformed.
 
     ``attractor_quat=None`` keeps the previous orientation target;
-    ``nullspace_q=None`` uses ``default_nullspace_q`` at ``default_nullspace_stiffness``.
+    ``nullspace_q=None`` uses ``default_nullspace_q`` at ``default_nullspace_stiffness``;
+    ``rotational_stiffness`` (3,) [N m/rad] is clamped to ``[0, max_rotational_stiffness]`` (None: the constant).
     """
     if not isinstance(mode, str) or mode not in MODES:
         return None
@@ -102,9 +107,15 @@ def sanitize(
         if not np.isfinite(kn):
             return None
         kn = min(max(kn, 0.0), max_nullspace_stiffness)
+    kr = None
+    if rotational_stiffness is not None:
+        kr = _vector(rotational_stiffness, 3)
+        if kr is None:
+            return None
+        np.clip(kr, 0.0, max_rotational_stiffness, out=kr)
     np.clip(k, 0.0, max_stiffness, out=k)
     delta = pos - tcp_pos
     dist = float(np.linalg.norm(delta))
     if dist > max_distance:
         pos = tcp_pos + delta * (max_distance / dist)
-    return Command(pos, k, quat, qn, kn, mode)
+    return Command(pos, k, quat, qn, kn, mode, kr)

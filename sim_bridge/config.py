@@ -29,7 +29,8 @@ class SimConfig:
     Controller
     ----------
     timestep: physics and control period [s] (the controller runs every step).
-    rotational_stiffness: Cartesian rotational stiffness [N m/rad], all three axes.
+    rotational_stiffness: Cartesian rotational stiffness [N m/rad], all three axes (a command without its own).
+    max_rotational_stiffness: clamp of a commanded rotational stiffness [N m/rad], per axis.
     max_stiffness: translational stiffness clamp [N/m]; commands are clamped to [0, max].
     max_attractor_distance: largest attractor distance from the current TCP [m];
         farther attractors are pulled back onto this sphere.
@@ -78,6 +79,7 @@ class SimConfig:
 
     timestep: float = 0.001
     rotational_stiffness: float = 30.0
+    max_rotational_stiffness: float = 60.0
     max_stiffness: float = 4000.0
     max_attractor_distance: float = 0.2
     damping_ratio: float = 1.0
@@ -227,6 +229,7 @@ def _joint_names(name: str, value: Any) -> tuple[str, ...]:
 _RULES = {
     "timestep": _timestep,
     "rotational_stiffness": _nonneg,
+    "max_rotational_stiffness": _nonneg,
     "max_stiffness": _positive,
     "max_attractor_distance": _positive,
     "damping_ratio": _ratio,

@@ -127,7 +127,7 @@ class SimPlant:
         """Apply a decoded ``impedance`` message (zero-order hold); False if :meth:`PandaSim.command` refuses it."""
         return self.sim.command(cmd["attractor"], cmd["stiffness"], attractor_quat=cmd["attractor_quat"],
                                 nullspace_q=cmd["nullspace_q"], nullspace_stiffness=cmd["nullspace_stiffness"],
-                                mode=cmd["mode"])
+                                mode=cmd["mode"], rotational_stiffness=cmd.get("rotational_stiffness"))
 
     def hold(self, pos: Any = None, quat: Any = None) -> None:
         """The compliant hold at the TCP pose of now, or at ``pos`` (3,) [m], ``quat`` (4,) wxyz when given (a pose

@@ -151,7 +151,7 @@ class PandaSim:
         """Install ``cmd`` and precompute the per-command gains the 1 kHz loop uses."""
         self._cmd = cmd
         k6 = np.empty(6)
-        k6[3:] = self.config.rotational_stiffness
+        k6[3:] = self.config.rotational_stiffness if cmd.rotational_stiffness is None else cmd.rotational_stiffness
         if cmd.mode == "kinesthetic":
             k6[:3] = 0.0
             self._d_extra = np.array([self.config.kinesthetic_damping] * 3 + [0.0] * 3)
@@ -173,6 +173,7 @@ class PandaSim:
         nullspace_q: Any = None,
         nullspace_stiffness: float = 0.0,
         mode: str = "impedance",
+        rotational_stiffness: Any = None,
     ) -> bool:
         """Set the held command; returns False (and counts it) if refused.
 
@@ -183,13 +184,15 @@ class PandaSim:
         mode: "impedance" | "kinesthetic" (zero translational stiffness, the hand moves
         the arm; attractor and stiffness are ignored; without ``nullspace_q`` the posture
         is only damped, not pulled) | "hold" (attractor at the TCP
-        pose when hold was entered, ``hold_stiffness``; attractor and stiffness ignored).
+        pose when hold was entered, ``hold_stiffness``; attractor and stiffness ignored);
+        rotational_stiffness: (3,) [N m/rad] per base axis in impedance mode, clamped to
+        [0, max_rotational_stiffness]; None (and always in hold and kinesthetic): the configured constant.
         """
         tcp, tq = self._tcp_pose()
         prev = self._cmd
         if mode in ("hold", "kinesthetic"):
             # the safe modes never depend on the attractor or stiffness sent with them
-            attractor, stiffness = tcp, np.zeros(3)
+            attractor, stiffness, rotational_stiffness = tcp, np.zeros(3), None
             if mode == "hold" and prev.mode == "hold":
                 attractor, attractor_quat = prev.attractor, prev.attractor_quat
             elif mode == "hold":
@@ -200,7 +203,8 @@ class PandaSim:
             default_nullspace_stiffness=self.config.nullspace_stiffness,
             max_stiffness=self.config.max_stiffness, max_distance=self.config.max_attractor_distance,
             max_nullspace_stiffness=self.config.max_nullspace_stiffness,
-            q_lower=self._h.q_lower, q_upper=self._h.q_upper,
+            q_lower=self._h.q_lower, q_upper=self._h.q_upper, rotational_stiffness=rotational_stiffness,
+            max_rotational_stiffness=self.config.max_rotational_stiffness,
         )
         if cmd is None:
             self.refused_commands += 1

@@ -102,7 +102,9 @@ def run_session(scene: str, teacher_factory, policy_config: PolicyConfig = Polic
             trace.events.append((t, "teacher", action.note, action.note_detail))
         fb = np.asarray(action.feedback, dtype=float)
         metrics.feed("feedback", {"t": t, "translation": fb})
-        cmd = session.tick(state, [action.event] if action.event != "none" else [], [fb])
+        rot = np.asarray(getattr(action, "rotation", (0.0, 0.0, 0.0)), dtype=float)
+        metrics.feed("feedback", {"t": t, "translation": np.zeros(3), "rotation": rot}) if np.any(rot) else None
+        cmd = session.tick(state, [action.event] if action.event != "none" else [], [fb], [rot])
         for name, detail in session.take_events():
             metrics.feed("event", {"t": t, "name": name, "detail": detail})
             trace.events.append((t, "policy", name, detail))

@@ -51,7 +51,8 @@ class HandCommand:
 
 @dataclass(frozen=True)
 class TeacherAction:
-    """What the teacher does in one tick: a button event, a feedback increment [m] (3,), the hand, a note.
+    """What the teacher does in one tick: a button event, a feedback increment [m] (3,), a rotation [rad] (3,),
+    the hand, a note.
 
     ``note`` is a :class:`~services.experiments.contract.Note` (stored as its plain name, the event's name
     on the wire) or ""; ``note_detail`` its JSON-able detail.
@@ -59,6 +60,7 @@ class TeacherAction:
 
     event: str = "none"
     feedback: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
     hand: HandCommand = field(default_factory=HandCommand)
     note: str = ""
     note_detail: dict = field(default_factory=dict)

@@ -70,7 +70,7 @@ class TeacherService:
         hand = {"t": t, "state_seq": k, "active": h.active, "target": list(h.target),
                 "stiffness": h.stiffness, "damping": h.damping, "action": h.action}
         feedback = {"t": t, "state_seq": k, "translation": list(action.feedback),
-                    "rotation": [0.0, 0.0, 0.0], "source": "scripted", "buttons_seq": self.last_buttons_seq}
+                    "rotation": list(action.rotation), "source": "scripted", "buttons_seq": self.last_buttons_seq}
         self.hand.send(hand)
         self.feedback.send(feedback)
         if self.clock == "lockstep":  # the plant applies one hand per state, so a repeat cannot act twice

@@ -203,7 +203,8 @@ class FrankaBackend:
                 start_q = self.loop.start_q if self.loop.start_q is not None else snap.q
                 ns_q = start_q if out.nullspace_q is None else np.clip(out.nullspace_q, lo, hi)
                 ns_k = self.cfg.gains.nullspace_stiffness if out.nullspace_q is None else out.nullspace_stiffness
-                sp = Setpoint(out.mode, out.pose[0], out.pose[1], out.stiffness, ns_q, ns_k)
+                sp = Setpoint(out.mode, out.pose[0], out.pose[1], out.stiffness, ns_q, ns_k,
+                              None if cmd.rotational_stiffness is None else out.rotational_stiffness)
                 target = Target(sp, "", t_cmd)
                 self.counts["commands_forwarded"] += 1
         reason = verdict.text

@@ -108,7 +108,8 @@ class Setpoint:
     """What the law tracks (immutable; the loop swaps whole setpoints).
 
     mode: one of :data:`MODES`; attractor (3,) [m]; quat (4,) wxyz; stiffness (3,) [N/m];
-    nullspace_q (7,) [rad]; nullspace_stiffness [N m/rad].
+    nullspace_q (7,) [rad]; nullspace_stiffness [N m/rad]; rotational_stiffness (3,) [N m/rad] per base axis
+    (a learned one, already clipped and rate-limited by the shaping) or None: the gains' constant.
     """
 
     mode: str
@@ -117,6 +118,7 @@ class Setpoint:
     stiffness: np.ndarray
     nullspace_q: np.ndarray
     nullspace_stiffness: float
+    rotational_stiffness: np.ndarray | None = None
 
 
 def pose_from_franka(o_t_ee) -> tuple[np.ndarray, np.ndarray]:
@@ -179,7 +181,7 @@ class FrankaLaw:
         """Precompute the per-setpoint gains (as ``PandaSim._set_command`` does)."""
         g = self.gains
         k6 = np.empty(6)
-        k6[3:] = g.rotational_stiffness
+        k6[3:] = g.rotational_stiffness if sp.rotational_stiffness is None else sp.rotational_stiffness
         if sp.mode == "kinesthetic":
             k6[:3] = 0.0
             self._d_extra = np.array([g.kinesthetic_damping] * 3 + [0.0] * 3)

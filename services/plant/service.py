@@ -209,7 +209,7 @@ class PlantService:
         prov, fb = self._provisional.get(k), self._teacher_fb.get(k)
         if prov is None or fb is None or fb["buttons_seq"] != prov[0]["if_quiet"]:
             return None
-        return prov if not any(v != 0.0 for v in fb["translation"]) else None
+        return prov if not any(v != 0.0 for v in (*fb["translation"], *fb["rotation"])) else None
 
     def _on_hand(self, _key: str, msg: dict) -> None:
         if msg["action"] != "none" and msg["action"] not in self.plant.actions():

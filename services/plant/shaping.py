@@ -69,6 +69,8 @@ class SafetyLimits:
     max_stiffness: translational stiffness ceiling per axis [N/m].
     max_stiffness_rate: largest translational stiffness increase per second, per axis [N/m/s].
     max_rotational_stiffness_rate: largest rotational stiffness increase per second, per axis [N m/rad/s].
+    max_rotational_stiffness: ceiling of a commanded rotational stiffness, per axis [N m/rad] (a command without
+      one gets the backend's constant).
     hold_stiffness: translational stiffness of a compliant hold [N/m].
     max_nullspace_stiffness: null-space stiffness ceiling [N m/rad].
     max_nullspace_stiffness_rate: largest null-space stiffness increase per second [N m/rad/s].
@@ -86,6 +88,7 @@ class SafetyLimits:
     max_stiffness: float = 2000.0
     max_stiffness_rate: float = 4000.0
     max_rotational_stiffness_rate: float = 100.0
+    max_rotational_stiffness: float = 60.0
     hold_stiffness: float = 50.0
     max_nullspace_stiffness: float = 20.0
     max_nullspace_stiffness_rate: float = 40.0
@@ -150,6 +153,7 @@ class Command:
     age: float
     valid: bool = True
     detail: str = ""
+    rotational_stiffness: np.ndarray | None = None
 
 
 def decode_command(payload: bytes, dropped: Any, log: Any) -> Command:
@@ -161,7 +165,7 @@ def decode_command(payload: bytes, dropped: Any, log: Any) -> Command:
         dropped.drop("impedance", str(exc), log)
         return Command("hold", np.zeros(3), None, np.zeros(3), None, 0.0, 0.0, valid=False, detail=str(exc)[:160])
     return Command(msg["mode"], msg["attractor"], msg["attractor_quat"], msg["stiffness"], msg["nullspace_q"],
-                   msg["nullspace_stiffness"], 0.0)
+                   msg["nullspace_stiffness"], 0.0, rotational_stiffness=msg.get("rotational_stiffness"))
 
 
 @dataclass(frozen=True)
@@ -279,7 +283,7 @@ def decide(measured: Measured | None, command: Command | None, limits: SafetyLim
     if not command.valid:
         return s.hold(Verdict(HoldReason.COMMAND_INVALID, command.detail).text)
     if not _finite(command.attractor, command.attractor_quat, command.stiffness, command.nullspace_q,
-                   command.nullspace_stiffness):
+                   command.nullspace_stiffness, command.rotational_stiffness):
         return s.hold("command_invalid: non-finite value in the command")
     if command.mode == "hold":
         return s.hold("")
@@ -309,5 +313,7 @@ def decide(measured: Measured | None, command: Command | None, limits: SafetyLim
     if envelope is not None:
         attractor = envelope.clip(attractor)
     target = eq.track(attractor, quat, measured.pos, measured.quat, dt)
+    k_rot = rotational if command.rotational_stiffness is None else \
+        np.clip(np.asarray(command.rotational_stiffness, dtype=float), 0.0, limits.max_rotational_stiffness)
     return s.output("impedance", (target.pos.copy(), target.quat.copy()),
-                    np.clip(command.stiffness, 0.0, limits.max_stiffness), rotational, ns_q, ns_k, "")
+                    np.clip(command.stiffness, 0.0, limits.max_stiffness), k_rot, ns_q, ns_k, "")

@@ -13,7 +13,9 @@ pickles holding ``format`` = ``"ilosa-demos"``, ``version`` (1), ``seed`` (of th
 ``policy_config`` (JSON of the :class:`ilosa.PolicyConfig` trained with) and per demonstration ``i``
 the arrays ``t_i``, ``x_i``, ``q_i`` and ``o_i`` (orientations), and the **edits** made to the trained policy
 since, in the order they were applied: ``edit_kind`` (E,) (0 a correction, 1 a goal mark), ``edit_x`` (E, 3)
-the TCP position [m] and ``edit_feedback`` (E, 3) the attractor increment [m] (zero for a goal mark); a file
+the TCP position [m] and ``edit_feedback`` (E, 3) the attractor increment [m] (zero for a goal mark), and
+where any edit is a rotation (code 2, ``orientation="learned"``) ``edit_orientation`` (E, 8) (the journal
+record's ``orientation``, zeros for the other kinds) with ``edit_feedback`` its rotation [rad]; a file
 without them has none. ``ilosa train`` (:mod:`services.train`) trains from it offline and applies the edits
 (:func:`services.policy.journal.replay`, what the server's journal replay does), to the same numbers as the server.
 
@@ -45,7 +47,7 @@ MIN_SAMPLES = 5
 #: shortest path of a demonstration that is trained [m]
 MIN_PATH_M = 0.01
 #: edit kinds by their code in the file (the journal's record kinds)
-EDIT_KINDS = ("correct", "goal")
+EDIT_KINDS = ("correct", "goal", "rotate")
 
 
 class DemoFileError(IlosaError):
@@ -127,7 +129,11 @@ def _edit_arrays(edits: Sequence[Record]) -> dict[str, np.ndarray]:
     xs = np.array([np.asarray(e.x, dtype=np.float64) for e in edits]).reshape(len(edits), 3)
     fbs = np.array([np.zeros(3) if e.feedback is None else np.asarray(e.feedback, dtype=np.float64)
                     for e in edits]).reshape(len(edits), 3)
-    return {"edit_kind": kinds, "edit_x": xs, "edit_feedback": fbs}
+    out = {"edit_kind": kinds, "edit_x": xs, "edit_feedback": fbs}
+    if any(e.kind == "rotate" for e in edits):
+        out["edit_orientation"] = np.array([np.zeros(8) if e.orientation is None else e.orientation
+                                            for e in edits], dtype=np.float64).reshape(len(edits), 8)
+    return out
 
 
 def _edits_from(z) -> tuple[Record, ...]:
@@ -135,11 +141,15 @@ def _edits_from(z) -> tuple[Record, ...]:
         return ()
     kinds, xs, fbs = z["edit_kind"], z["edit_x"], z["edit_feedback"]
     n = len(kinds)
-    if kinds.shape != (n,) or xs.shape != (n, 3) or fbs.shape != (n, 3) or not np.all(np.isin(kinds, (0, 1))) \
-            or not (np.all(np.isfinite(xs)) and np.all(np.isfinite(fbs))):
+    ori = z["edit_orientation"] if "edit_orientation" in z else np.zeros((n, 8))
+    valid = (0, 1, 2) if "edit_orientation" in z else (0, 1)
+    if kinds.shape != (n,) or xs.shape != (n, 3) or fbs.shape != (n, 3) or not np.all(np.isin(kinds, valid)) \
+            or ori.shape != (n, 8) or not (np.all(np.isfinite(xs)) and np.all(np.isfinite(fbs))
+                                         and np.all(np.isfinite(ori))):
         raise DemoFileError(f"edits of shapes {kinds.shape}, {xs.shape}, {fbs.shape} (need (E,), (E, 3), (E, 3)) "
-                            "or with a kind not 0 or 1, or not finite")
-    return tuple(Record(i, EDIT_KINDS[int(k)], xs[i].copy(), fbs[i].copy() if k == 0 else None)
+                            f"or with a kind not in {valid}, or not finite")
+    return tuple(Record(i, EDIT_KINDS[int(k)], xs[i].copy(), fbs[i].copy() if k != 1 else None,
+                        orientation=ori[i].copy() if k == 2 else None)
                  for i, k in enumerate(kinds))
 
 

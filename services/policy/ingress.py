@@ -41,6 +41,7 @@ class RealtimeIngress:
         self._state: tuple[dict, float] | None = None
         self._arrived = 0  # states arrived so far (the newest is answered once)
         self._feedback: list[np.ndarray] = []
+        self._rotation: list[np.ndarray] = []  # the feedback's rotations [rad], summed as its translations are
         self._buttons: list[dict] = []
         self.feedback_coalesced = 0  # feedback messages merged into another one of the same tick
         self.buttons_dropped = 0  # button events beyond MAX_BUTTONS_PER_TICK in one tick
@@ -61,8 +62,10 @@ class RealtimeIngress:
                 return
             if len(self._feedback) < MAX_FEEDBACK_PER_TICK:
                 self._feedback.append(np.array(msg["translation"], dtype=float))
+                self._rotation.append(np.array(msg["rotation"], dtype=float))
             else:
                 self._feedback[-1] += msg["translation"]
+                self._rotation[-1] += msg["rotation"]
                 self.feedback_coalesced += 1
 
     def on_buttons(self, _key: str, msg: dict) -> None:
@@ -88,8 +91,9 @@ class RealtimeIngress:
         """This tick's feedback and (unless ``buttons`` is False: they wait for a fresh state) buttons,
         bounded in number, taken out of their slots."""
         with self._slot:
-            feedback = [{"translation": np.clip(inc, -FEEDBACK_MAX_M, FEEDBACK_MAX_M)} for inc in self._feedback]
-            self._feedback = []
+            feedback = [{"translation": np.clip(inc, -FEEDBACK_MAX_M, FEEDBACK_MAX_M),
+                         "rotation": np.clip(rot, -math.pi, math.pi)} for inc, rot in zip(self._feedback, self._rotation)]
+            self._feedback, self._rotation = [], []
             taken: list[dict] = []
             if buttons:
                 taken, self._buttons = self._buttons, []

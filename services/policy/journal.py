@@ -14,6 +14,8 @@ File format, version 1 (big-endian)::
     frame   record:  {"seq": 0, "kind": "correct", "x": [3 floats, m], "feedback": [3 floats, m]}
     frame   record:  {"seq": 1, "kind": "goal", "x": [3 floats, m]}
     frame   record:  {"seq": 2, "kind": "gripper", "x": [3 floats, m], "closed": bool}
+    frame   record:  {"seq": 3, "kind": "rotate", "x": [3 floats, m], "feedback": [3 floats, rad],
+                      "orientation": [8 floats: the TCP orientation wxyz, then the held one (zeros: none)]}
     ...
 
     frame = length (uint32, payload bytes) | CRC-32 of the payload (uint32) | payload (msgpack map)
@@ -60,11 +62,12 @@ log = logging.getLogger("ilosa.journal")
 MAGIC = b"ILOSAJL1"
 FORMAT = "ilosa-journal"
 VERSION = 1
-KINDS = ("correct", "goal", "gripper")
+KINDS = ("correct", "goal", "gripper", "rotate")
 _FRAME = struct.Struct(">II")  # payload length, CRC-32 of the payload
 MAX_FRAME = 1 << 16  # bytes; a record is under 100 bytes, a header under 1 KiB
-#: longest record frame a writer makes [bytes]: header 8 + a msgpack map of seq, kind and two float64 triples
-MAX_RECORD_FRAME = 160
+#: longest record frame a writer makes [bytes]: header 8 + a msgpack map of seq, kind, two float64 triples and
+#: (a rotation) eight more floats
+MAX_RECORD_FRAME = 224
 
 
 class JournalError(IlosaError):
@@ -85,10 +88,14 @@ class Record:
     """One applied feedback input.
 
     seq: position in the journal, from 0.
-    kind: ``correct`` (a teleoperated attractor increment) or ``goal`` (a goal mark).
+    kind: ``correct`` (a teleoperated attractor increment), ``goal`` (a goal mark) or ``rotate`` (a teleoperated
+      rotation of the learned orientation, ``PolicyConfig(orientation="learned")``, :mod:`ilosa.rotation`).
     x: (3,) measured TCP position where it was applied [m].
-    feedback: (3,) attractor increment [m] for ``correct``; None for ``goal`` and ``gripper``.
+    feedback: (3,) attractor increment [m] for ``correct``, rotation [rad] for ``rotate``; None for ``goal`` and
+      ``gripper``.
     closed: the state a ``gripper`` correction asked for (True closed, False open); None for the others.
+    orientation: for ``rotate``, (8,): the measured TCP orientation (4,) wxyz, then the orientation held since
+      execution started (4,), zeros where there was none; None otherwise.
     """
 
     seq: int
@@ -96,6 +103,7 @@ class Record:
     x: np.ndarray
     feedback: np.ndarray | None = None
     closed: bool | None = None
+    orientation: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -146,28 +154,39 @@ def _frame(payload: dict) -> bytes:
 
 def _encode(record: Record) -> bytes:
     fields: dict[str, Any] = {"seq": record.seq, "kind": record.kind, "x": [float(v) for v in record.x]}
-    if record.kind == "correct":
+    if record.kind in ("correct", "rotate"):
         fields["feedback"] = [float(v) for v in record.feedback]
     elif record.kind == "gripper":
         fields["closed"] = bool(record.closed)
+    if record.kind == "rotate":
+        fields["orientation"] = [float(v) for v in record.orientation]
     return _frame(fields)
+
+
+def _orientation(value: Any, name: str) -> np.ndarray:
+    v = np.asarray(value, dtype=float)
+    if v.shape != (8,) or not np.all(np.isfinite(v)) or not np.linalg.norm(v[:4]) > 0.5:
+        raise JournalError(f"{name} must be 8 finite numbers (two quaternions wxyz, the first unit), got {value!r}")
+    return v
 
 
 def _decode_record(payload: Any, where: str) -> Record:
     if not isinstance(payload, dict) or payload.get("kind") not in KINDS:
         raise JournalError(f"{where}: not a record (kind must be one of {', '.join(KINDS)})")
-    extra = {"correct": {"feedback"}, "gripper": {"closed"}}.get(payload["kind"], set())
+    kind = payload["kind"]
+    extra = {"correct": {"feedback"}, "gripper": {"closed"}, "rotate": {"feedback", "orientation"}}.get(kind, set())
     expected = {"seq", "kind", "x"} | extra
     if set(payload) != expected:
         raise JournalError(f"{where}: fields {sorted(payload)}, expected {sorted(expected)}")
     seq = payload["seq"]
     if not isinstance(seq, int) or isinstance(seq, bool):
         raise JournalError(f"{where}: seq {seq!r} is not an integer")
-    fb = _vector(payload["feedback"], f"{where} feedback") if payload["kind"] == "correct" else None
+    fb = _vector(payload["feedback"], f"{where} feedback") if kind in ("correct", "rotate") else None
     closed = payload.get("closed")
-    if payload["kind"] == "gripper" and not isinstance(closed, bool):
+    if kind == "gripper" and not isinstance(closed, bool):
         raise JournalError(f"{where}: closed {closed!r} is not true or false")
-    return Record(seq, payload["kind"], _vector(payload["x"], f"{where} x"), fb, closed)
+    ori = _orientation(payload["orientation"], f"{where} orientation") if kind == "rotate" else None
+    return Record(seq, kind, _vector(payload["x"], f"{where} x"), fb, closed, ori)
 
 
 def _frames(data: bytes, start: int):
@@ -329,6 +348,13 @@ class Journal:
         """Append a correction: feedback (3,) [m] applied at x (3,) [m]. Call it before applying it."""
         self._append(Record(self.next_seq, "correct", _vector(x, "x"), _vector(feedback, "feedback")))
 
+    def record_rotation(self, x, rotation, quat, held=None) -> None:
+        """Append a rotation (3,) [rad] applied at x (3,) [m] with the TCP orientation ``quat`` (4,) and the held
+        one ``held`` (4,) or None. Call it before applying it."""
+        ori = np.r_[np.asarray(quat, dtype=float), np.zeros(4) if held is None else np.asarray(held, dtype=float)]
+        self._append(Record(self.next_seq, "rotate", _vector(x, "x"), _vector(rotation, "rotation"),
+                            orientation=_orientation(ori, "orientation")))
+
     def record_goal(self, x) -> None:
         """Append a goal mark at x (3,) [m]. Call it before applying it."""
         self._append(Record(self.next_seq, "goal", _vector(x, "x")))
@@ -374,6 +400,12 @@ def replay(policy, records) -> int:
                 policy.correct(rec.x, rec.feedback)
             elif rec.kind == "gripper":
                 policy.correct_gripper(rec.x, rec.closed)
+            elif rec.kind == "rotate":
+                if policy.rotation is None:
+                    raise IlosaError("the policy learns no orientation (its config's orientation is "
+                                     f"{policy.config.orientation!r}, not 'learned')")
+                held = rec.orientation[4:]
+                policy.rotation.correct(rec.x, rec.feedback, rec.orientation[:4], held if np.any(held) else None)
             else:
                 policy.mark_goal(rec.x)
         except IlosaError as exc:

@@ -227,7 +227,8 @@ class PolicyServer:
         """Apply buttons and feedback received for ``state``, then answer with one command (``send`` False:
         the provisional command already sent is this tick's, see :meth:`_send_provisional`)."""
         cmd = self.session.tick(state, [b["event"] for b in buttons if b["event"] != "none"],
-                                [f["translation"] for f in feedback])
+                                [f["translation"] for f in feedback],
+                                [f["rotation"] for f in feedback if f.get("rotation") is not None])
         self._publish_events()
         if self.session.resume_wanted:
             self._resume_plant()
@@ -420,7 +421,8 @@ class PolicyServer:
             self._feedback = {s: f for s, f in self._feedback.items() if s > k or s == -1}
             self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
             if (teacher and provisional is not None and provisional[0] == k and fb["buttons_seq"] == provisional[1]
-                    and not any(v != 0.0 for v in fb["translation"])):
+                    and not any(v != 0.0 for v in fb["translation"])
+                    and not any(v != 0.0 for v in fb["rotation"])):
                 self._quiet_tick(pending)  # the plant applies the provisional command
             else:
                 unmatched = self._feedback.pop(-1, [])  # a device answers no state: applied at this tick

@@ -301,13 +301,16 @@ class TeachingSession:
         self.detach_journal()
         self.journal = journal
 
-    def _journaled(self, kind: str, x: np.ndarray, inc: np.ndarray | None = None) -> bool:
+    def _journaled(self, kind: str, x: np.ndarray, inc: np.ndarray | None = None,
+                   orientation: tuple | None = None) -> bool:
         """Record a feedback input before it is applied; False (and not applied) if the journal failed."""
         if self.journal is None:
             return True
         try:
             if kind == "goal":
                 self.journal.record_goal(x)
+            elif kind == "rotate":
+                self.journal.record_rotation(x, inc, *orientation)
             else:
                 self.journal.record_correction(x, inc)
         except JournalError as exc:
@@ -323,8 +326,12 @@ class TeachingSession:
             self.journal = None
 
     # -- one tick --------------------------------------------------------------------------------------
-    def tick(self, state: dict, buttons: list[str], feedback: list[np.ndarray]) -> dict[str, Any]:
-        """Apply the button events and feedback increments [m] received for ``state``; return the command."""
+    def tick(self, state: dict, buttons: list[str], feedback: list[np.ndarray],
+             rotations: list[np.ndarray] = ()) -> dict[str, Any]:
+        """Apply the button events and feedback increments [m] received for ``state``; return the command.
+
+        rotations [rad]: the feedback's rotations, applied to a policy that learns its orientation
+        (``PolicyConfig(orientation="learned")``, :mod:`ilosa.rotation`) and ignored by any other."""
         self.now = float(state["t"])
         x = np.asarray(state["tcp_pos"], dtype=float)
         for name in buttons:
@@ -341,6 +348,23 @@ class TeachingSession:
                         continue
                     self.edits.append(Record(len(self.edits), "correct", x.copy(), inc.copy()))
                     self.counters["feedback_applied"] += 1
+        rot = self.policy.rotation if self.mode == "executing" and self.policy is not None else None
+        for omega in rotations if rot is not None else ():
+            omega = np.asarray(omega, dtype=float)
+            if not np.any(omega != 0.0):
+                continue
+            quat = np.asarray(state["tcp_quat"], dtype=float)
+            held = None if self._orientation is None else self._orientation.copy()
+            if self._journaled("rotate", x, omega, (quat, held)):
+                try:
+                    rot.correct(x, omega, quat, held)
+                except (IlosaError, ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+                    self.counters["feedback_refused"] += 1
+                    log.error("rotation at %s not applied: %s", x.tolist(), exc)
+                    continue
+                self.edits.append(Record(len(self.edits), "rotate", x.copy(), omega.copy(),
+                                         orientation=np.r_[quat, np.zeros(4) if held is None else held]))
+                self.counters["rotations_applied"] = self.counters.get("rotations_applied", 0) + 1
         if self.mode == "recording" and self.now - self._last_record_t >= 1.0 / self.record_hz - 1e-9:
             self.demos[-1].append(x.copy())
             self.demo_joints[-1].append(np.asarray(state["q"], dtype=float))
@@ -399,6 +423,10 @@ class TeachingSession:
                 msg.update(mode="impedance", attractor=attractor, stiffness=c.stiffness,
                            attractor_quat=quat, nullspace_stiffness=float(c.nullspace_stiffness),
                            nullspace_q=c.nullspace_q)
+                if self.policy.rotation is not None and state.get("tcp_quat") is not None:
+                    r = self.policy.rotation.query(x, state["tcp_quat"], self._orientation)
+                    if _finite(r.quat.tolist()) and _finite(r.stiffness.tolist()):
+                        msg.update(attractor_quat=r.quat, rotational_stiffness=r.stiffness)
             else:  # never reached with a sound policy: a hold is sent instead of a bad number
                 self.counters["commands_refused"] += 1
         return msg
@@ -444,8 +472,11 @@ def train_policy(demos: list[Demonstration], config: PolicyConfig, seed: int, pr
     """The policy the server trains from ``demos`` (``ilosa train`` calls this too: the same numbers).
     ``progress(runs done, runs, best log-likelihood)`` after each optimiser run (see :func:`ilosa.training.train`)."""
     joints = [d.q for d in demos]
+    quats = None
+    if config.orientation == "learned" and all(d.quat is not None and d.quat.shape[1:] == (4,) for d in demos):
+        quats = [d.quat for d in demos]
     return Policy.from_demonstrations([d.x for d in demos], joints=joints, config=config, seed=seed,
-                                      progress=progress)
+                                      progress=progress, orientations=quats)
 
 
 def policy_or_error(path: str) -> Policy:
