@@ -70,6 +70,8 @@ class SimConfig:
     insert_clearance: hole width minus peg width [m].
     insert_depth: hole depth [m]; insert_success_depth: depth that counts as inserted [m].
     insert_start_offset: start TCP minus inserted-goal TCP position [m].
+    insert_tilt: tilt of the socket's axis about the base y axis [rad] (0: upright, the paper's task; the
+        ``insert_tilt`` experiment uses 15°, a hole a peg held upright cannot enter).
 
     User model
     ----------
@@ -114,6 +116,7 @@ class SimConfig:
     insert_depth: float = 0.03
     insert_success_depth: float = 0.025
     insert_start_offset: Vec3 = (-0.05, -0.10, 0.14)
+    insert_tilt: float = 0.0
 
     model_path: str | None = None
     ee_site: str = EE_SITE
@@ -129,6 +132,8 @@ class SimConfig:
             raise ConfigError(
                 f"SimConfig.hold_stiffness ({self.hold_stiffness}) must not exceed "
                 f"max_stiffness ({self.max_stiffness})")
+        if self.insert_tilt > 0.5:
+            raise ConfigError(f"SimConfig.insert_tilt must be in [0, 0.5] rad, got {self.insert_tilt}")
         if self.insert_success_depth > self.insert_depth:
             raise ConfigError(
                 f"SimConfig.insert_success_depth ({self.insert_success_depth}) must not exceed "
@@ -263,6 +268,7 @@ _RULES = {
     "insert_depth": _positive,
     "insert_success_depth": _positive,
     "insert_start_offset": _vec(3),
+    "insert_tilt": _nonneg,
     "model_path": _opt_path,
     "ee_site": _name,
     "arm_joints": _joint_names,

@@ -16,6 +16,12 @@ widening bevel above it); the task counts as done at ``insert_success_depth``,
 which lies in the straight part: the peg is seated only when it has passed the
 bevel and is held by the walls with the small clearance. The goal is the TCP
 position of a fully inserted peg.
+
+With ``insert_tilt`` θ > 0 the socket is turned by θ about the base y axis: its axis is
+a = (sin θ, 0, cos θ), it stands on a floor plate of its own (the hole's floor, ``TILTED_BASE`` above the
+table so the tilted walls clear it), depth is measured along a and the opening across it, and the goal
+orientation is the start's (tool pointing down) turned by θ about y (``goal_quat`` in :meth:`info`).
+θ = 0 builds exactly the upright scene.
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ CHAMFER = 0.006  # lead-in bevel at the top of each wall: width = height (45°) 
 BEVEL_THICK = 0.004  # thickness of the tilted box that forms a bevel [m]
 SOCKET_FRICTION = 0.3  # plastic socket [-]
 AXIS = np.array([0.0, 0.0, 1.0])
+TILTED_BASE = 0.012  # height of a tilted socket's hole floor over the table [m]
+FLOOR_THICK = 0.004  # a tilted socket's floor plate [m]
 
 
 class InsertScene(Scene):
@@ -51,14 +59,44 @@ class InsertScene(Scene):
         return PEG_HALF + self.config.insert_clearance / 2
 
     @property
+    def tilt(self) -> float:
+        return float(self.config.insert_tilt)
+
+    @property
+    def axis(self) -> np.ndarray:
+        """The hole's axis, out of the hole (3,) (unit)."""
+        if not self.tilt:
+            return AXIS
+        return np.array([math.sin(self.tilt), 0.0, math.cos(self.tilt)])
+
+    @property
+    def socket_quat(self) -> np.ndarray:
+        """The socket's orientation (4,) wxyz: θ about the base y axis."""
+        return np.array([math.cos(self.tilt / 2), 0.0, math.sin(self.tilt / 2), 0.0])
+
+    @property
+    def floor_pos(self) -> np.ndarray:
+        """Centre of the hole's floor this reset [m]."""
+        x, y = self.config.insert_socket
+        return np.array([x, y, TILTED_BASE if self.tilt else 0.0]) + self.offset
+
+    @property
     def socket_pos(self) -> np.ndarray:
         """Centre of the hole's mouth this reset [m]."""
+        if self.tilt:
+            return self.floor_pos + self.axis * self.config.insert_depth
         x, y = self.config.insert_socket
         return np.array([x, y, self.config.insert_depth]) + self.offset
 
     def goal(self) -> np.ndarray:
         """TCP position with the peg tip on the hole's floor [m]."""
-        return self.socket_pos + AXIS * (PEG_REACH - self.config.insert_depth)
+        return self.socket_pos + self.axis * (PEG_REACH - self.config.insert_depth)
+
+    def goal_quat(self) -> np.ndarray:
+        """TCP orientation (4,) wxyz of a peg along the hole's axis: the start's turned by θ about y."""
+        c, s = math.cos(self.tilt / 2), math.sin(self.tilt / 2)
+        w, x, y, z = self.start_quat
+        return np.array([c * w - s * y, c * x + s * z, c * y + s * w, c * z - s * x])
 
     def start_pose(self) -> tuple[np.ndarray, np.ndarray]:
         return self.goal() + np.asarray(self.config.insert_start_offset), self.start_quat.copy()
@@ -101,6 +139,9 @@ class InsertScene(Scene):
                 add_geom(socket, f"bevel_{tag}", "box",
                          half(BEVEL_THICK / 2, hh + c, c * math.sqrt(2) / 2), pos=at(cx, 0, cz), quat=q,
                          rgba=(0.8, 0.8, 0.72, 1), **plastic)
+        if self.tilt:  # the hole's own floor, under the walls
+            add_geom(socket, "floor", "box", [hh + WALL, hh + WALL, FLOOR_THICK / 2], pos=[0, 0, -FLOOR_THICK / 2],
+                     rgba=rgba, **plastic)
         add_geom(tool, "peg", "box", [PEG_HALF, PEG_HALF, (PEG_REACH + PEG_BACK) / 2],
                  pos=[0, 0, (PEG_REACH - PEG_BACK) / 2], rgba=(0.9, 0.3, 0.1, 1), bits=TOOL, mass=0.05)
 
@@ -109,6 +150,10 @@ class InsertScene(Scene):
         self.tool_id = model.body("tool").id
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        if self.tilt:
+            data.mocap_pos[self.mocap_id] = self.floor_pos
+            data.mocap_quat[self.mocap_id] = self.socket_quat
+            return
         data.mocap_pos[self.mocap_id] = self.socket_pos - AXIS * self.config.insert_depth
         data.mocap_quat[self.mocap_id] = (1, 0, 0, 0)
 
@@ -121,8 +166,14 @@ class InsertScene(Scene):
         """Insertion depth of the peg tip below the socket mouth [m] (0 outside the hole)."""
         tip = self.tip(data)
         mouth = self.socket_pos
-        lateral = tip[:2] - mouth[:2]
-        below = float((mouth - tip) @ AXIS)
+        if self.tilt:  # in the socket's frame: across its axis, and along it
+            c, s = math.cos(self.tilt), math.sin(self.tilt)
+            d = tip - mouth
+            lateral = np.array([c * d[0] - s * d[2], d[1]])
+            below = float(-(d @ self.axis))
+        else:
+            lateral = tip[:2] - mouth[:2]
+            below = float((mouth - tip) @ AXIS)
         # the opening at the tip's height: the hole, widened by the bevel near the top
         c = min(CHAMFER, self.config.insert_depth / 2)
         opening = self.hole_half + max(0.0, c - max(below, 0.0))
@@ -138,7 +189,8 @@ class InsertScene(Scene):
     def info(self) -> dict[str, Any]:
         out = super().info()
         out.update({"goal": tolist(self.goal()), "socket_pos": tolist(self.socket_pos),
-                    "socket_axis": tolist(AXIS), "clearance": self.config.insert_clearance,
+                    "socket_axis": tolist(self.axis), "socket_tilt": self.tilt,
+                    "goal_quat": tolist(self.goal_quat()), "clearance": self.config.insert_clearance,
                     "hole_width": 2 * self.hole_half, "peg_width": 2 * PEG_HALF,
                     "hole_depth": self.config.insert_depth, "success_depth": self.config.insert_success_depth,
                     "peg_reach": PEG_REACH,
