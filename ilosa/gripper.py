@@ -55,14 +55,15 @@ class GripperConfig:
     hysteresis: h, how much nearer [lengthscales] the other state's nearest point must be before the command
       switches (0.2; 0 is the release's stateless nearest-point rule).
     relabel_radius: r, points within this scaled distance of a correction take its state [lengthscales]
-      (1.0, where k/s² = e^(−1/2) ≈ 0.61); must exceed the hysteresis.
+      (0.5, where k/s² = e^(−1/8) ≈ 0.88: the command then switches about where the button was pressed, not a
+      lengthscale before it); must exceed the hysteresis.
     """
 
     open_width: float = 0.08
     closed_width: float = 0.0
     open_margin: float = 0.005
     hysteresis: float = 0.2
-    relabel_radius: float = 1.0
+    relabel_radius: float = 0.5
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -99,8 +99,9 @@ class Policy:
                             gripper_config: GripperConfig = GripperConfig(), orientations=None) -> "Policy":
         """Policy from demonstrations: list of (T_i, 3) positions [m], optional (T_i, 7) joints [rad].
 
-        gripper: optional list of (T_i,) hand widths [m] recorded with the positions; the policy then learns
-        the gripper along the demonstrations (:mod:`ilosa.gripper`, in the trained kernel's metric).
+        gripper: optional list of (T_i,) hand widths [m] recorded with the positions (clipped into
+        [0, gripper_config.open_width]); the policy then learns the gripper along the demonstrations
+        (:mod:`ilosa.gripper`, in the trained kernel's metric).
         orientations: optional list of (T_i, 4) TCP orientations wxyz, read only with
         ``config.orientation == "learned"`` (the rotation GP's initial targets, :mod:`ilosa.rotation`).
 
@@ -134,7 +135,9 @@ class Policy:
             if len(widths) != len(demos) or any(w.shape != (d.shape[0],) for w, d in zip(widths, demos)):
                 raise InputError(f"gripper widths must be one (T_i,) array per demonstration, got shapes "
                                  f"{[w.shape for w in widths]} for {[d.shape[0] for d in demos]} points")
-            hand = GripperModel(X, np.concatenate(widths), gp.lengthscales, gripper_config)
+            # measured widths: a finger's joint limit lets them pass the stroke by a few µm, so clip into it
+            hand = GripperModel(X, np.clip(np.concatenate(widths), 0.0, gripper_config.open_width), gp.lengthscales,
+                                gripper_config)
         rotation = None
         if config.orientation == "learned":
             rotation = RotationModel.fit(X, None if orientations is None else np.vstack(orientations), gp, config)

@@ -68,11 +68,12 @@ V_MAX = 100.0  # joint [rad/s] or Cartesian [m/s, rad/s] velocity
 F_MAX = 1.0e4  # force [N]
 K_MAX = 1.0e4  # Cartesian stiffness [N/m]
 KN_MAX = 1.0e3  # null-space stiffness [N m/rad]
+W_MAX = 0.1  # gripper width [m] (the Franka Hand's stroke is 0.08 m)
 COUNT_MAX = 2**63 - 1  # counters (int64)
 
 MODES_PLANT = ("impedance", "kinesthetic", "hold")
 MODES_POLICY = ("idle", "recording", "training", "trained", "executing")
-BUTTON_EVENTS = ("none", "goal", "toggle", "record", "train", "execute", "stop")
+BUTTON_EVENTS = ("none", "goal", "toggle", "record", "train", "execute", "stop", "gripper")
 FEEDBACK_SOURCES = ("device", "scripted")
 CLOCKS = ("realtime", "lockstep")
 
@@ -135,6 +136,7 @@ _schema(
     _f("clock", "enum", choices=CLOCKS),
     _f("task", "map"),
     _f("participants", "str", optional=True),  # lockstep: the roles the clock counts, comma separated
+    _f("gripper_width", "float", optional=True, lo=0.0, hi=W_MAX),  # a plant with a hand: its width [m]
 )
 _schema(
     "impedance", 1,
@@ -151,6 +153,10 @@ _schema(
     # lockstep: a provisional answer, for the plant to apply only if the teacher's feedback to the same state
     # is zero and carries this buttons_seq (services.roster's module text); absent: the command stands
     _f("if_quiet", "int", optional=True, **_SEQ_REF),
+    # the hand's target width [m] (a policy with a learned gripper, or a person's gripper button); absent: keep
+    _f("gripper_width", "float", optional=True, lo=0.0, hi=W_MAX),
+    # with gripper_width: true grasps (close onto the object with the hand's grasp force), false moves to the width
+    _f("gripper_grasp", "bool", optional=True),
 )
 _schema(
     "feedback", 1,

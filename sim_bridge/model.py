@@ -5,6 +5,8 @@ missing them is refused with the names it does have. A body ``tool`` is added
 at the end-effector site's frame for the scene's tool geoms, and the arm gets
 torque motors with the configured limits (a user model's own actuators on the
 arm joints are replaced, since the impedance controller commands torque).
+A scene with ``gripper = True`` also gets the hand's two actuated fingers on the tool body
+(:mod:`sim_bridge.gripper`; the DH hand's fixed visual fingers are then hidden); no other scene does.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import mujoco
 import numpy as np
 
 from .config import SimConfig
+from .gripper import add_fingers
 from .errors import ModelError
 from .kinematics import JOINT_LOWER, JOINT_UPPER
 from .panda_mjcf import panda_mjcf
@@ -98,6 +101,13 @@ def build_model(scene: Scene, config: SimConfig) -> tuple[mujoco.MjModel, RobotH
         _replace_arm_actuators(spec, config)
     tool = _add_tool(spec, config)
     scene.build(spec, tool)
+    if getattr(scene, "gripper", False):
+        from .scenes.base import TOOL
+        add_fingers(spec, tool, TOOL)
+        for name in ("finger_left", "finger_right"):  # the DH hand's fixed visual fingers give way
+            geom = spec.geom(name)
+            if geom is not None:
+                geom.rgba = [0.0, 0.0, 0.0, 0.0]
     try:
         model = spec.compile()
     except Exception as exc:

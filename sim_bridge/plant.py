@@ -120,11 +120,20 @@ class SimPlant:
         task = dict(st.task)
         if self.info.get("goal") is not None:
             task["goal"] = [float(v) for v in self.info["goal"]]
-        return {"t": float(st.t) + self.t_offset, "tcp_pos": st.tcp_pos, "tcp_quat": st.tcp_quat,
-                "twist": st.twist, "q": st.q, "dq": st.dq, "f_ext": st.f_ext, "mode": st.mode, "task": task}
+        out = {"t": float(st.t) + self.t_offset, "tcp_pos": st.tcp_pos, "tcp_quat": st.tcp_quat,
+               "twist": st.twist, "q": st.q, "dq": st.dq, "f_ext": st.f_ext, "mode": st.mode, "task": task}
+        if st.gripper_width is not None:  # a scene with the hand's actuated fingers
+            out["gripper_width"] = st.gripper_width
+        return out
 
     def command(self, cmd: Mapping[str, Any]) -> bool:
-        """Apply a decoded ``impedance`` message (zero-order hold); False if :meth:`PandaSim.command` refuses it."""
+        """Apply a decoded ``impedance`` message (zero-order hold); False if :meth:`PandaSim.command` refuses it.
+        Its ``gripper_width`` [m], when given, commands the hand where the scene has actuated fingers (ignored
+        where it has none): with ``gripper_grasp`` true a grasp (the fingers close onto the object, pressing with
+        the grasp force), else a move to the width."""
+        width = cmd.get("gripper_width")
+        if width is not None and self.sim.fingers is not None:
+            self.sim.set_gripper(0.0 if cmd.get("gripper_grasp") else float(width))
         return self.sim.command(cmd["attractor"], cmd["stiffness"], attractor_quat=cmd["attractor_quat"],
                                 nullspace_q=cmd["nullspace_q"], nullspace_stiffness=cmd["nullspace_stiffness"],
                                 mode=cmd["mode"], rotational_stiffness=cmd.get("rotational_stiffness"))

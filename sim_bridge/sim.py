@@ -25,6 +25,7 @@ from .command import MODES, Command, sanitize
 from .config import SimConfig
 from .controller import clip_torque, control_step, pack_gains, raise_for
 from .errors import SceneError, SimulationError
+from .gripper import Fingers
 from .hand import HAND, PULL, hand_wrench, pull_wrench
 from .ik import solve_ik
 from .kinematics import READY_Q
@@ -60,6 +61,8 @@ class PandaSim:
         self._scene = make_scene(scene, config)
         self.model, self._h = build_model(self._scene, config)
         self.data = mujoco.MjData(self.model)
+        #: the hand's actuated fingers (a scene with ``gripper = True``), else None
+        self.fingers = Fingers(self.model) if self._scene.gripper else None
         self._zeta2 = 2.0 * float(config.damping_ratio)
         self._limits = np.asarray(config.torque_limits, dtype=float)
         nv = self.model.nv
@@ -130,6 +133,8 @@ class PandaSim:
         mujoco.mj_resetData(m, d)
         d.qpos[self._qs] = q0
         self._scene.reset(m, d)
+        if self.fingers is not None:
+            self.fingers.reset(d)
         self._force[:] = 0
         self._hand = None
         self._hand_vec[:] = 0.0
@@ -220,6 +225,17 @@ class PandaSim:
             # through the J' q' coupling of null-space motion, make the released arm drift)
             cmd = Command(cmd.attractor, cmd.stiffness, cmd.attractor_quat, cmd.nullspace_q, 0.0, mode)
         self._set_command(cmd)
+        return True
+
+    def set_gripper(self, width: float, speed: float | None = None, force: float | None = None) -> bool:
+        """Command the hand's width [m] (and optionally finger speed [m/s], grasp force [N]) in a scene with
+        actuated fingers (:meth:`sim_bridge.gripper.Fingers.set_target`); False without fingers or for a bad value."""
+        if self.fingers is None:
+            return False
+        try:
+            self.fingers.set_target(width, speed, force)
+        except ConfigError:
+            return False
         return True
 
     def hold(self) -> None:
@@ -417,6 +433,8 @@ class PandaSim:
         if status:
             raise_for(status)
         self._tau = tau
+        if self.fingers is not None:
+            self.fingers.control(d)
         if self._has_force:  # external wrench at the TCP: disturbance plus the virtual hand, one compiled call
             if not hand_wrench(self._force, self._hand_vec, pos, twist, self._xipos_tcp, self._hand_cap2,
                                self._f_buf, self._xfrc_tcp):
@@ -483,6 +501,7 @@ class PandaSim:
             q=d.qpos[self._qs].copy(), dq=d.qvel[self._dofs].copy(),
             f_ext=np.asarray(self._f_applied, dtype=float) + f_c, tau=clip_torque(self._tau, self._limits),
             mode=self._cmd.mode, task=self._scene.task(m, d),
+            gripper_width=None if self.fingers is None else self.fingers.width(d),
         )
 
     def _tcp_force_of(self, jac: np.ndarray, body: int, wrench: np.ndarray) -> np.ndarray:

@@ -22,6 +22,7 @@ class PlantState:
     tau: (7,) commanded joint torques of the last step [N m].
     mode: controller mode, "impedance" | "kinesthetic" | "hold".
     task: JSON-able task readout of the scene (see ``scene_info``/README).
+    gripper_width: the hand's width [m] in a scene with actuated fingers (sim_bridge.gripper); None elsewhere.
     """
 
     t: float
@@ -34,6 +35,7 @@ class PlantState:
     tau: np.ndarray
     mode: str
     task: dict[str, Any] = field(default_factory=dict)
+    gripper_width: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able mapping (arrays become lists)."""
@@ -41,4 +43,6 @@ class PlantState:
         for name in ("t", "tcp_pos", "tcp_quat", "twist", "q", "dq", "f_ext", "tau", "mode", "task"):
             v = getattr(self, name)
             out[name] = v.tolist() if isinstance(v, np.ndarray) else v
+        if self.gripper_width is not None:
+            out["gripper_width"] = self.gripper_width
         return out

@@ -46,10 +46,11 @@ from .mapping import MappingConfig
 #: key name -> (robot axis index, direction)
 AXIS_KEYS = {"up": (0, 1), "down": (0, -1), "left": (1, 1), "right": (1, -1), "pageup": (2, 1), "pagedown": (2, -1)}
 #: key name -> button index
-BUTTON_KEYS = {"space": 0, "enter": 1}
+BUTTON_KEYS = {"space": 0, "enter": 1, "g": 2}
 KEY_MAP = """keyboard teleop keys (robot base frame, standing behind the robot):
   Up/Down     +x/-x (away/toward)    Left/Right  +y/-y    PageUp/PageDown  +z/-z
   space       button 0 (goal)        Enter       button 1 (toggle: record, train, execute, stop)
+  g           button 2 (gripper: open/close the hand; while executing a learned gripper, correct it)
   Ctrl-C      quit"""
 #: default time a key press deflects its axis without another press of it [s]
 DEFAULT_HOLD_S = 0.1
@@ -70,7 +71,7 @@ SEQUENCES = {
     b"\x1b[A": "up", b"\x1b[B": "down", b"\x1b[C": "right", b"\x1b[D": "left",
     b"\x1bOA": "up", b"\x1bOB": "down", b"\x1bOC": "right", b"\x1bOD": "left",
     b"\x1b[5~": "pageup", b"\x1b[6~": "pagedown",
-    b" ": "space", b"\r": "enter", b"\n": "enter",
+    b" ": "space", b"\r": "enter", b"\n": "enter", b"g": "g",
 }
 _PREFIXES = {seq[:i] for seq in SEQUENCES for i in range(1, len(seq))}
 

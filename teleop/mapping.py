@@ -35,7 +35,7 @@ from ilosa.errors import ConfigError
 from .backend import N_AXES
 
 #: event names a button may be given (the ``buttons`` message's ``event`` values, minus ``none``)
-BUTTON_EVENTS = ("goal", "toggle", "record", "train", "execute", "stop")
+BUTTON_EVENTS = ("goal", "toggle", "record", "train", "execute", "stop", "gripper")
 AXIS_NAMES = ("x", "y", "z", "rx", "ry", "rz")
 MAX_BUTTONS = 32
 #: a SpaceNavigator's attractor increment at full deflection, per axis [m] (the authors' 0.04 m): the default
@@ -98,7 +98,7 @@ class MappingConfig:
     dead_band: float = 0.05
     translation_scale: float = FULL_DEFLECTION_M
     rotation_scale: float = 0.1
-    button_roles: tuple[tuple[int, str], ...] = ((0, "goal"), (1, "toggle"))
+    button_roles: tuple[tuple[int, str], ...] = ((0, "goal"), (1, "toggle"), (2, "gripper"))
     rate_hz: float = 20.0
 
     def __post_init__(self) -> None:

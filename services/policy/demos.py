@@ -6,16 +6,19 @@ A demonstration is what the policy server sampled while recording, at the record
 - ``t`` (T,) robot time of each sample [s], increasing;
 - ``x`` (T, 3) TCP position in the robot base frame [m];
 - ``q`` (T, 7) joint angles [rad] (or (T, 0) where the plant gave none);
-- ``quat`` (T, 4) TCP orientation (w, x, y, z) (or (T, 0)), for ``PolicyConfig.orientation="nearest_demo"``.
+- ``quat`` (T, 4) TCP orientation (w, x, y, z) (or (T, 0)), for ``PolicyConfig.orientation="nearest_demo"``;
+- ``width`` (T,) the hand's measured width [m], where the plant has a hand (else none), for the learned
+  gripper (:mod:`ilosa.gripper`).
 
 File (``<model>.demos.npz`` beside ``<model>``, written beside then renamed): an ``.npz`` without
 pickles holding ``format`` = ``"ilosa-demos"``, ``version`` (1), ``seed`` (of the training restarts),
 ``policy_config`` (JSON of the :class:`ilosa.PolicyConfig` trained with) and per demonstration ``i``
-the arrays ``t_i``, ``x_i``, ``q_i`` and ``o_i`` (orientations), and the **edits** made to the trained policy
+the arrays ``t_i``, ``x_i``, ``q_i``, ``o_i`` (orientations) and, with a hand, ``w_i`` (widths), and the **edits** made to the trained policy
 since, in the order they were applied: ``edit_kind`` (E,) (0 a correction, 1 a goal mark), ``edit_x`` (E, 3)
 the TCP position [m] and ``edit_feedback`` (E, 3) the attractor increment [m] (zero for a goal mark), and
 where any edit is a rotation (code 2, ``orientation="learned"``) ``edit_orientation`` (E, 8) (the journal
-record's ``orientation``, zeros for the other kinds) with ``edit_feedback`` its rotation [rad]; a file
+record's ``orientation``, zeros for the other kinds) with ``edit_feedback`` its rotation [rad]; a gripper
+correction is code 3 with ``edit_feedback`` (1, 0, 0) where it asked closed, (0, 0, 0) open; a file
 without them has none. ``ilosa train`` (:mod:`services.train`) trains from it offline and applies the edits
 (:func:`services.policy.journal.replay`, what the server's journal replay does), to the same numbers as the server.
 
@@ -47,7 +50,7 @@ MIN_SAMPLES = 5
 #: shortest path of a demonstration that is trained [m]
 MIN_PATH_M = 0.01
 #: edit kinds by their code in the file (the journal's record kinds)
-EDIT_KINDS = ("correct", "goal", "rotate")
+EDIT_KINDS = ("correct", "goal", "rotate", "gripper")
 
 
 class DemoFileError(IlosaError):
@@ -57,12 +60,13 @@ class DemoFileError(IlosaError):
 @dataclass(frozen=True)
 class Demonstration:
     """One recorded demonstration: ``t`` (T,) [s], ``x`` (T, 3) [m], ``q`` (T, 7) or (T, 0) [rad],
-    ``quat`` (T, 4) or (T, 0) (w, x, y, z; None: none recorded)."""
+    ``quat`` (T, 4) or (T, 0) (w, x, y, z; None: none recorded), ``width`` (T,) [m] or None (no hand)."""
 
     t: np.ndarray
     x: np.ndarray
     q: np.ndarray
     quat: np.ndarray | None = None
+    width: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t, x, q = (np.asarray(a, dtype=np.float64) for a in (self.t, self.x, self.q))
@@ -78,6 +82,11 @@ class Demonstration:
             raise DemoFileError("demonstration times must increase")
         for name, a in (("t", t), ("x", x), ("q", q), ("quat", o)):
             object.__setattr__(self, name, a)
+        if self.width is not None:
+            w = np.asarray(self.width, dtype=np.float64)
+            if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+                raise DemoFileError(f"demonstration widths of shape {w.shape} need ({n},), finite and >= 0 [m]")
+            object.__setattr__(self, "width", w)
 
     @property
     def path_length(self) -> float:
@@ -114,6 +123,8 @@ def save_demos(path: str | os.PathLike, demos: list[Demonstration], config: Poli
     }
     for i, d in enumerate(demos):
         arrays[f"t_{i}"], arrays[f"x_{i}"], arrays[f"q_{i}"], arrays[f"o_{i}"] = d.t, d.x, d.q, d.quat
+        if d.width is not None:
+            arrays[f"w_{i}"] = d.width
     arrays.update(_edit_arrays(edits))
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -127,7 +138,8 @@ def save_demos(path: str | os.PathLike, demos: list[Demonstration], config: Poli
 def _edit_arrays(edits: Sequence[Record]) -> dict[str, np.ndarray]:
     kinds = np.array([EDIT_KINDS.index(e.kind) for e in edits], dtype=np.int64)
     xs = np.array([np.asarray(e.x, dtype=np.float64) for e in edits]).reshape(len(edits), 3)
-    fbs = np.array([np.zeros(3) if e.feedback is None else np.asarray(e.feedback, dtype=np.float64)
+    fbs = np.array([np.array([float(bool(e.closed)), 0.0, 0.0]) if e.kind == "gripper" else
+                    np.zeros(3) if e.feedback is None else np.asarray(e.feedback, dtype=np.float64)
                     for e in edits]).reshape(len(edits), 3)
     out = {"edit_kind": kinds, "edit_x": xs, "edit_feedback": fbs}
     if any(e.kind == "rotate" for e in edits):
@@ -142,14 +154,14 @@ def _edits_from(z) -> tuple[Record, ...]:
     kinds, xs, fbs = z["edit_kind"], z["edit_x"], z["edit_feedback"]
     n = len(kinds)
     ori = z["edit_orientation"] if "edit_orientation" in z else np.zeros((n, 8))
-    valid = (0, 1, 2) if "edit_orientation" in z else (0, 1)
+    valid = (0, 1, 2, 3) if "edit_orientation" in z else (0, 1, 3)
     if kinds.shape != (n,) or xs.shape != (n, 3) or fbs.shape != (n, 3) or not np.all(np.isin(kinds, valid)) \
             or ori.shape != (n, 8) or not (np.all(np.isfinite(xs)) and np.all(np.isfinite(fbs))
                                          and np.all(np.isfinite(ori))):
         raise DemoFileError(f"edits of shapes {kinds.shape}, {xs.shape}, {fbs.shape} (need (E,), (E, 3), (E, 3)) "
                             f"or with a kind not in {valid}, or not finite")
-    return tuple(Record(i, EDIT_KINDS[int(k)], xs[i].copy(), fbs[i].copy() if k != 1 else None,
-                        orientation=ori[i].copy() if k == 2 else None)
+    return tuple(Record(i, EDIT_KINDS[int(k)], xs[i].copy(), fbs[i].copy() if k in (0, 2) else None,
+                        closed=bool(fbs[i][0]) if k == 3 else None, orientation=ori[i].copy() if k == 2 else None)
                  for i, k in enumerate(kinds))
 
 
@@ -177,7 +189,8 @@ def load_demos(path: str | os.PathLike) -> DemoFile:
             if version != VERSION:
                 raise DemoFileError(f"{path} has version {version}; this program reads version {VERSION}")
             n = int(z["n"])
-            demos = [Demonstration(z[f"t_{i}"], z[f"x_{i}"], z[f"q_{i}"], z[f"o_{i}"] if f"o_{i}" in z else None)
+            demos = [Demonstration(z[f"t_{i}"], z[f"x_{i}"], z[f"q_{i}"], z[f"o_{i}"] if f"o_{i}" in z else None,
+                                   z[f"w_{i}"] if f"w_{i}" in z else None)
                      for i in range(n)]
             config = PolicyConfig.from_dict(json.loads(str(z["policy_config"])))
             seed = int(z["seed"])

@@ -358,6 +358,8 @@ def open_journal(path: str | None, load: str | None, policy: Policy | None,
             for rec in contents.records:
                 if rec.kind == "correct":
                     journal.record_correction(rec.x, rec.feedback)
+                elif rec.kind == "gripper":
+                    journal.record_gripper(rec.x, rec.closed)
                 else:
                     journal.record_goal(rec.x)
             return journal, True

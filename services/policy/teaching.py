@@ -7,6 +7,14 @@ for it, and returns the ``impedance`` command to send (a dict without ``seq``). 
 started, trained, goal marked, ...) are queued on :attr:`TeachingSession.events` for the caller to
 publish. The policy server wraps this class; tests and the in-process harness use it directly.
 
+The gripper (:mod:`ilosa.gripper`): a ``gripper`` button event toggles the hand between open and closed; while
+executing a policy that learned the gripper it is a gripper correction instead (the policy re-labels the
+neighbourhood of the TCP to the other state, :meth:`ilosa.Policy.correct_gripper`). Once the hand has been
+commanded (by the button, or by executing a policy with a gripper), every command carries ``gripper_width`` [m]
+and ``gripper_grasp`` (closed: a grasp); before that a command carries neither, and the plant's hand stays as it
+is. While recording, the state's ``gripper_width`` (the measured width) is recorded with every sample, and a
+policy trained on demonstrations that all have it learns the gripper.
+
 With a :class:`services.policy.journal.Journal` attached (:attr:`TeachingSession.journal`), every correction
 and goal mark is written to it before it is applied to the policy. Training, loading and resetting
 detach the journal (it belongs to the previous base model); the owner attaches a new one against the
@@ -24,6 +32,7 @@ import numpy as np
 
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import IlosaError
+from ilosa.gripper import GripperConfig
 from ilosa.query import QueryKernel
 
 from .demos import Demonstration, demonstration_problem
@@ -34,7 +43,9 @@ log = logging.getLogger("ilosa.policy")
 
 TOGGLE = {"idle": "record", "recording": "train", "trained": "execute", "executing": "stop"}
 #: the events and control verbs :meth:`TeachingSession.handle` knows
-EVENTS = ("toggle", "record", "train", "execute", "stop", "goal", "discard")
+EVENTS = ("toggle", "record", "train", "execute", "stop", "goal", "discard", "gripper")
+#: the hand's open and closed widths a gripper button commands without a learned gripper [m]
+_HAND = GripperConfig()
 
 
 class EventRefused(IlosaError):
@@ -77,6 +88,9 @@ class TeachingSession:
         self.demo_joints: list[list[np.ndarray]] = []
         self.demo_times: list[list[float]] = []
         self.demo_quats: list[list[np.ndarray]] = []
+        self.demo_widths: list[list[float | None]] = []  # the state's gripper_width per sample (None: no hand)
+        #: the hand's state last commanded (True closed, False open); None: never commanded
+        self.gripper_closed: bool | None = None
         self._ori_X: np.ndarray | None = None  # trained positions (N, 3) and their orientations (N, 4)
         self._ori_Q: np.ndarray | None = None
         #: the demonstrations the current policy was trained on (what :mod:`services.policy.demos` files keep)
@@ -142,7 +156,8 @@ class TeachingSession:
         return {"record": m in ("idle", "trained"), "train": m in ("recording", "trained", "idle") and
                 any(len(d) for d in self.demos), "execute": m == "trained" and p,
                 "stop": m in ("recording", "executing"), "goal": m in ("executing", "trained") and p,
-                "discard": m in ("recording", "idle", "trained") and bool(self.demos)}.get(name, False)
+                "discard": m in ("recording", "idle", "trained") and bool(self.demos),
+                "gripper": m != "training"}.get(name, False)
 
     def _handle(self, name: str, state: dict | None) -> None:
         if name == "toggle":
@@ -158,6 +173,7 @@ class TeachingSession:
             self.demo_joints.append([])
             self.demo_times.append([])
             self.demo_quats.append([])
+            self.demo_widths.append([])
             self._last_record_t = -math.inf
             self.mode = "recording"
             self.resume_wanted = True  # the arm is to move: the plant must be resumed first
@@ -191,10 +207,32 @@ class TeachingSession:
             samples = len(self.demos[-1])
             if self.mode == "recording":
                 self.mode = "trained" if self.policy is not None else "idle"
-            for lst in (self.demos, self.demo_joints, self.demo_times, self.demo_quats):
+            for lst in (self.demos, self.demo_joints, self.demo_times, self.demo_quats, self.demo_widths):
                 lst.pop()
             self._event("demonstration_discarded", demo=len(self.demos) + 1, samples=samples,
                         remaining=len(self.demos))
+
+        elif name == "gripper":
+            self._gripper_button(state)
+
+    def _gripper_button(self, state: dict | None) -> None:
+        """A gripper button: a correction of a learned gripper while executing, else a toggle of the hand."""
+        closed = not bool(self.gripper_closed)
+        p = self.policy
+        if self.mode == "executing" and p is not None and p.gripper is not None:
+            if state is None:
+                self._refuse("gripper", "no robot state yet")
+            x = np.asarray(state["tcp_pos"], dtype=float)
+            if not self._journaled("gripper", x, closed=closed):
+                return
+            changed = p.correct_gripper(x, closed)
+            self.edits.append(Record(len(self.edits), "gripper", x.copy(), closed=closed))
+            self.counters["gripper_corrections"] = self.counters.get("gripper_corrections", 0) + 1
+            self._event("gripper_corrected", closed=closed, relabelled=changed,
+                        position=[float(v) for v in x])
+        else:
+            self._event("gripper_toggled", closed=closed)
+        self.gripper_closed = closed
 
     def _stop_recording(self) -> None:
         self._event("recording_stopped", demo=len(self.demos), samples=len(self.demos[-1]))
@@ -204,10 +242,13 @@ class TeachingSession:
         """Recorded demonstration ``i`` as data (positions, joints, robot times)."""
         n = len(self.demos[i])
         quats = self.demo_quats[i]
+        widths = self.demo_widths[i] if i < len(self.demo_widths) else []
+        has_width = n > 0 and len(widths) == n and all(w is not None for w in widths)
         return Demonstration(t=np.asarray(self.demo_times[i], dtype=float).reshape(n),
                              x=np.asarray(self.demos[i], dtype=float).reshape(n, 3),
                              q=np.asarray(self.demo_joints[i], dtype=float).reshape(n, -1) if n else np.zeros((0, 7)),
-                             quat=np.asarray(quats, dtype=float).reshape(n, 4) if n and np.size(quats) == 4 * n else None)
+                             quat=np.asarray(quats, dtype=float).reshape(n, 4) if n and np.size(quats) == 4 * n else None,
+                             width=np.asarray(widths, dtype=float) if has_width else None)
 
     def train(self) -> None:
         """Train on every recorded demonstration that is long enough; refused ones are dropped with a warning.
@@ -224,7 +265,7 @@ class TeachingSession:
                 self.counters["demos_refused"] += 1
                 log.warning("demonstration %d refused, not trained: %s", i + 1, why)
                 self._event("demonstration_refused", demo=i + 1, reason=why)
-                for lst in (self.demos, self.demo_joints, self.demo_times, self.demo_quats):
+                for lst in (self.demos, self.demo_joints, self.demo_times, self.demo_quats, self.demo_widths):
                     del lst[i]
         if not self.demos:
             self.mode = "trained" if self.policy is not None else "idle"
@@ -281,6 +322,7 @@ class TeachingSession:
         self.demo_joints = [list(d.q) for d in demos]
         self.demo_times = [list(d.t) for d in demos]
         self.demo_quats = [list(d.quat) for d in demos]
+        self.demo_widths = [list(d.width) if d.width is not None else [None] * len(d.t) for d in demos]
         self._set_trained(list(demos))
 
     def _set_trained(self, demos: list[Demonstration]) -> None:
@@ -294,6 +336,8 @@ class TeachingSession:
         self.edits = []
         self.policy, self.demos, self.demo_joints, self.demo_times, self.mode = None, [], [], [], "idle"
         self.demo_quats = []
+        self.demo_widths = []
+        self.gripper_closed = None
         self._set_trained([])
 
     def attach_journal(self, journal: Journal | None) -> None:
@@ -302,7 +346,7 @@ class TeachingSession:
         self.journal = journal
 
     def _journaled(self, kind: str, x: np.ndarray, inc: np.ndarray | None = None,
-                   orientation: tuple | None = None) -> bool:
+                   orientation: tuple | None = None, closed: bool = False) -> bool:
         """Record a feedback input before it is applied; False (and not applied) if the journal failed."""
         if self.journal is None:
             return True
@@ -311,6 +355,8 @@ class TeachingSession:
                 self.journal.record_goal(x)
             elif kind == "rotate":
                 self.journal.record_rotation(x, inc, *orientation)
+            elif kind == "gripper":
+                self.journal.record_gripper(x, closed)
             else:
                 self.journal.record_correction(x, inc)
         except JournalError as exc:
@@ -370,6 +416,8 @@ class TeachingSession:
             self.demo_joints[-1].append(np.asarray(state["q"], dtype=float))
             self.demo_times[-1].append(self.now)
             self.demo_quats[-1].append(np.asarray(state["tcp_quat"], dtype=float))
+            w = state.get("gripper_width")
+            self.demo_widths[-1].append(None if w is None else float(w))
             self._last_record_t = self.now
         self.counters["ticks"] += 1
         return self.command(state, x)
@@ -380,11 +428,11 @@ class TeachingSession:
         (A tick with no buttons and zero feedback only moves the clock, records and counts before it asks
         :meth:`command`, none of which the command reads but its ``t``.)
         """
-        kept = self.last_variance, dict(self.counters)
+        kept = self.last_variance, dict(self.counters), self.gripper_closed
         try:
             msg = self.command(state, np.asarray(state["tcp_pos"], dtype=float))
         finally:
-            self.last_variance = kept[0]
+            self.last_variance, self.gripper_closed = kept[0], kept[2]
             self.counters.clear()
             self.counters.update(kept[1])
         msg["t"] = float(state["t"])
@@ -429,7 +477,21 @@ class TeachingSession:
                         msg.update(attractor_quat=r.quat, rotational_stiffness=r.stiffness)
             else:  # never reached with a sound policy: a hold is sent instead of a bad number
                 self.counters["commands_refused"] += 1
+        if self.gripper_closed is not None or (self.mode == "executing" and self.policy.gripper is not None):
+            self._gripper_command(msg, x)
         return msg
+
+    def _gripper_command(self, msg: dict[str, Any], x: np.ndarray) -> None:
+        """Add the hand's target to ``msg``: the learned gripper's while executing (with its hysteresis on the
+        state last commanded), else the state last commanded by the button."""
+        p = self.policy
+        if self.mode == "executing" and p is not None and p.gripper is not None:
+            c = p.gripper_command(x, self.gripper_closed)
+            self.gripper_closed, width = c.closed, c.width
+        else:
+            width = _HAND.closed_width if self.gripper_closed else _HAND.open_width
+        msg["gripper_width"] = float(min(max(width, 0.0), _HAND.open_width))
+        msg["gripper_grasp"] = bool(self.gripper_closed)
 
     def _nearest_orientation(self, x: np.ndarray, current) -> np.ndarray | None:
         """The recorded orientation of the trained point with the largest k(x, x_i), at most
@@ -475,8 +537,9 @@ def train_policy(demos: list[Demonstration], config: PolicyConfig, seed: int, pr
     quats = None
     if config.orientation == "learned" and all(d.quat is not None and d.quat.shape[1:] == (4,) for d in demos):
         quats = [d.quat for d in demos]
+    widths = [d.width for d in demos] if demos and all(d.width is not None for d in demos) else None
     return Policy.from_demonstrations([d.x for d in demos], joints=joints, config=config, seed=seed,
-                                      progress=progress, orientations=quats)
+                                      progress=progress, orientations=quats, gripper=widths)
 
 
 def policy_or_error(path: str) -> Policy:

@@ -8,10 +8,12 @@ from .base import Scene
 from .box import BoxScene
 from .free import FreeScene
 from .insert import InsertScene
+from .pick import PickScene
 from .unplug import UnplugScene
 from .whiteboard import WhiteboardScene
 
-_SCENES = {cls.name: cls for cls in (FreeScene, UnplugScene, BoxScene, WhiteboardScene, InsertScene)}
+_SCENES = {cls.name: cls for cls in (FreeScene, UnplugScene, BoxScene, WhiteboardScene, InsertScene,
+                                         PickScene)}
 SCENES: tuple[str, ...] = tuple(_SCENES)
 
 

@@ -63,6 +63,8 @@ class Scene:
     #: how far the scene's tool (its colliding geoms) reaches below the TCP with the tool pointing down [m];
     #: None: no tool of this scene touches the table (the free scene: the hand is visual only)
     tool_reach: float | None = None
+    #: the hand's fingers are actuated in this scene (sim_bridge.gripper); False: the hand is the fixed visual one
+    gripper = False
 
     def __init__(self, config: SimConfig) -> None:
         self.config = config

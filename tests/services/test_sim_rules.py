@@ -182,7 +182,8 @@ def test_each_scene_declares_the_floor_where_its_tool_touches_its_table():
         tool = m.body("tool").id
         lows = []
         for g in range(m.ngeom):
-            if m.geom_bodyid[g] != tool or not (m.geom_contype[g] or m.geom_conaffinity[g]):
+            body = m.geom_bodyid[g]  # the tool's geoms and those of bodies on it (the pick scene's fingers)
+            if tool not in (body, m.body_parentid[body]) or not (m.geom_contype[g] or m.geom_conaffinity[g]):
                 continue
             rot = d.geom_xmat[g].reshape(3, 3)
             centre, half = m.geom_aabb[g][:3], m.geom_aabb[g][3:]

@@ -10,7 +10,7 @@ from sim_bridge import SCENES, PandaSim, SceneError, SimConfig
 
 
 def test_scene_names_and_info_are_json_able():
-    assert SCENES == ("free", "unplug", "box", "whiteboard", "insert")
+    assert SCENES == ("free", "unplug", "box", "whiteboard", "insert", "pick")
     for name in SCENES:
         sim = PandaSim(name)
         info = sim.scene_info()

@@ -24,7 +24,7 @@ ROBOT = {"up": [1, 0, 0], "down": [-1, 0, 0], "left": [0, 1, 0], "right": [0, -1
 def test_decoder_splits_sequences_across_reads_and_skips_other_keys():
     d = TerminalDecoder()
     assert d.feed(b"\x1b[A\x1bOB\x1b[") == ["up", "down"]
-    assert d.feed(b"5~x \r") == ["pageup", "space", "enter"]
+    assert d.feed(b"5~x \rg") == ["pageup", "space", "enter", "g"]
     assert d.skipped == 1
     assert d.feed(b"\x1b[6") == [] and d.feed(b"~\x1b[C\x1b[D\n") == ["pagedown", "right", "left", "enter"]
 
@@ -56,6 +56,7 @@ def test_hold_time_release_and_two_axes():
     np.testing.assert_array_equal(map_axes(e.axes, ks.cfg).translation, [0.0, 0.0, 0.0])
     assert ks.press("space", 1.0) == [Buttons(1), Buttons(0)]
     assert ks.press("enter", 1.0) == [Buttons(2), Buttons(0)]
+    assert ks.press("g", 1.0) == [Buttons(4), Buttons(0)]  # button 2: the gripper
     with pytest.raises(DeviceError):
         KeyState(hold_s=0.0)
 

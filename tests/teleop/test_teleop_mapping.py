@@ -19,7 +19,7 @@ def test_defaults_follow_the_reference():
     cfg = MappingConfig()
     assert cfg.translation_scale == 0.04 and cfg.dead_band == 0.05 and cfg.full_scale == 350.0
     assert cfg.rate_hz == 20.0 and cfg.period == pytest.approx(0.05)
-    assert dict(cfg.button_roles) == {0: "goal", 1: "toggle"}
+    assert dict(cfg.button_roles) == {0: "goal", 1: "toggle", 2: "gripper"}
 
 
 def test_full_deflection_is_four_centimetres_and_clipped_beyond():
@@ -97,7 +97,8 @@ def test_button_events_on_press_transitions_only():
     assert button_events(0b01, 0b11, cfg) == ("toggle",)
     assert button_events(0b11, 0b10, cfg) == ()        # release
     assert button_events(0b00, 0b11, cfg) == ("goal", "toggle")
-    assert button_events(0b00, 0b100, cfg) == ()       # a button without a role
+    assert button_events(0b00, 0b100, cfg) == ("gripper",)
+    assert button_events(0b00, 0b1000, cfg) == ()      # a button without a role
 
 
 def test_button_events_are_the_wire_s():
