@@ -1,9 +1,15 @@
 """The ROS side of the bridge: CDR samples in on a profile's state keys, controller messages out.
 
-:class:`RosSide` owns the Zenoh subscribers and publishers on the ROS keys. It
-keeps the latest decoded sample of each state topic with its receipt time on
-the monotonic clock (under a lock: callbacks run on Zenoh threads). A payload
-that does not decode is counted per role and dropped, never raised. Every
+:class:`RosSide` owns the Zenoh subscribers and publishers on the ROS keys. A
+subscriber's callback (on a Zenoh thread) only keeps the topic's newest payload
+with its receipt time on the monotonic clock; :meth:`RosSide.snapshot`, on the
+bridge's own tick, decodes that newest payload of each topic and nothing else
+(a payload another overtook before the tick is counted, ``superseded_<topic>``,
+and never decoded). So a 1 kHz topic costs one decode a tick, not a thousand a
+second: decoding every sample of a 1 kHz joint topic (about 50 us of CPU each)
+took the bridge's share of a loaded 2-core machine and delayed every topic's
+samples behind them, which the stale limit then saw as old. A payload that does
+not decode is counted per role and dropped, never raised. Every
 sample's header stamp goes through the bridge's :class:`.safety.StateWatch`
 first (per-topic freshness against the estimated robot clock): a refused one
 (stamp backwards, or far ahead of the estimate) is counted there and dropped.
@@ -123,6 +129,9 @@ class RosSide:
         self._entities: list[Any] = []
         self._robot_samples = 0
         self._robot_broken = ""
+        self._raw: dict[str, tuple[bytes, float]] = {}          # newest undecoded payload per role, its t_rx
+        self.superseded: collections.Counter = collections.Counter()  # payloads overtaken before a tick decoded them
+        self._handlers: dict[str, Callable[[Any, float], None]] = {}
         handlers = {"state.joint_states": self._on_joint, "state.pose": self._on_pose,
                     "state.wrench": self._on_wrench, "state.robot_state": self._on_robot_state}
         for role in STATE_ROLES:
@@ -161,22 +170,35 @@ class RosSide:
 
     # -- receiving ---------------------------------------------------------------------------
     def _guard(self, role: str, handler: Callable[[Any, float], None]) -> Callable[[zenoh.Sample], None]:
-        typename = self.profile.topics[role].type
-        decode = (lambda payload: payload) if role == "state.robot_state" else \
-            (lambda payload: cdr.decode(payload, typename))
+        """The subscriber's callback: keep the newest payload and its receipt time for :meth:`ingest`."""
+        self._handlers[role] = handler
 
         def on_sample(sample: zenoh.Sample) -> None:
             t_rx = self.clock()
+            payload = sample.payload.to_bytes()
+            with self._lock:
+                if role in self._raw:
+                    self.superseded[role] += 1
+                self._raw[role] = (payload, t_rx)
+
+        return on_sample
+
+    def ingest(self) -> None:
+        """Decode the newest payload of each topic received since the last call (the caller's thread), through its
+        handler (freshness, then the latest state); one that does not decode is counted and dropped."""
+        with self._lock:
+            raw, self._raw = self._raw, {}
+        for role, (payload, t_rx) in raw.items():
+            typename = self.profile.topics[role].type
             try:
-                handler(decode(sample.payload.to_bytes()), t_rx)
+                message = payload if role == "state.robot_state" else cdr.decode(payload, typename)
+                self._handlers[role](message, t_rx)
             except cdr.CdrError as exc:
                 with self._lock:
                     self.errors[role] += 1
                     first = self.errors[role] == 1
                 if first:
                     log.warning("dropped a bad %s sample (logged once per topic): %s", role, exc)
-
-        return on_sample
 
     def _accepted(self, role: str, t_rx: float, stamp: float) -> bool:
         with self._lock:
@@ -237,7 +259,8 @@ class RosSide:
             self.watch.set_fault(franka_msgs.fault_text(mode, errors))
 
     def snapshot(self) -> RobotSample | None:
-        """The latest robot state, or None until both a pose and a joint state have arrived."""
+        """The latest robot state (:meth:`ingest` first), or None until both a pose and a joint state have arrived."""
+        self.ingest()
         with self._lock:
             if self._pose is None or self._joint is None:
                 return None
@@ -298,6 +321,7 @@ class RosSide:
     def counters(self) -> dict[str, int]:
         with self._lock:
             bad = {f"bad_{r.split('.', 1)[1]}": int(n) for r, n in self.errors.items()}
+            bad.update({f"superseded_{r.split('.', 1)[1]}": int(n) for r, n in self.superseded.items()})
             refused = self.watch.counters()
         return {**bad, **refused, **{f"sent_{r.split('.', 1)[1]}": int(n) for r, n in self.sent.items()}}
 

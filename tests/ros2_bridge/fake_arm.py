@@ -24,6 +24,7 @@ time instead (franka_ros's joint_state_publisher: 30 Hz; a ros2_control joint_st
 """
 
 # no ``from __future__ import annotations``: pycdr2 reads the field annotations as types at class creation
+import struct
 import threading
 import time
 
@@ -37,6 +38,19 @@ JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
 STEP_S = 0.001
 STEPS_PER_ITERATION = 5  # the loop's period [ms of wall time]
 MAX_STEPS = 20
+STALL_S = 0.03  # a loop iteration this long after the previous one is counted as the arm's own stall [s]
+
+
+def restamp(payload: bytes, t_ns: int) -> bytes:
+    """A stamped message's CDR as zenoh-ros-type serialises it (little-endian) with its header stamp set to ``t_ns``
+    [ns since the epoch]: the header is the message's first field, its stamp first in it (``sec`` int32,
+    ``nanosec`` uint32, right after the 4-byte encapsulation header). tests/ros2_bridge/test_state_topics.py checks
+    it against zenoh-ros-type's own deserialisation."""
+    if payload[:2] != b"\x00\x01":
+        raise ValueError(f"not little-endian CDR: {payload[:4].hex()}")
+    out = bytearray(payload)
+    struct.pack_into("<iI", out, 4, *divmod(int(t_ns), 1_000_000_000))
+    return bytes(out)
 
 
 def _stamp() -> Time:
@@ -64,6 +78,7 @@ class FakeArm:
         self.k = np.zeros(3)
         self.t = 0.0
         self.decode_errors = 0
+        self.stalls: list[tuple[float, float]] = []  # (wall clock [s], gap [s]) of loop iterations over STALL_S apart
         self.equilibria = 0
         self.log: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []  # (t, p, p_eq, k)
         self._push: tuple[np.ndarray, float, float] | None = None
@@ -104,8 +119,12 @@ class FakeArm:
     def _run(self) -> None:
         deadline = time.monotonic() + self.run_s  # bounded even if a test forgets to stop it
         wall = time.monotonic()
+        last = time.monotonic()
         while not self._stop.is_set() and time.monotonic() < deadline:
             now = time.monotonic()
+            if now - last > STALL_S and len(self.stalls) < 10_000:
+                self.stalls.append((time.time(), now - last))
+            last = now
             steps = min(MAX_STEPS, max(1, round((now - wall) / STEP_S)))
             wall += steps * STEP_S if steps < MAX_STEPS else now - wall
             with self._lock:
@@ -142,13 +161,12 @@ class FakeArm:
                                wrench=Wrench(force=Vector3(x=float(force[0]), y=float(force[1]), z=float(force[2])),
                                              torque=Vector3(x=0.0, y=0.0, z=0.0)))
             self.pub_pose.put(pose.serialize())
+            joints = js.serialize()  # once an iteration (38 us): 1000 a second starved this loop on a busy machine
             for k in range(n_joint):  # a burst: each sample stamped at its own millisecond, the last one now
                 if k < n_joint - 1:
-                    sec, nsec = divmod(time.time_ns() - (n_joint - 1 - k) * 1_000_000, 1_000_000_000)
-                    js.header.stamp = Time(sec=sec, nanosec=nsec)
+                    self.pub_joints.put(restamp(joints, time.time_ns() - (n_joint - 1 - k) * 1_000_000))
                 else:
-                    js.header.stamp = st
-                self.pub_joints.put(js.serialize())
+                    self.pub_joints.put(joints)
             self.joint_samples += n_joint
             self.pub_wrench.put(wr.serialize())
             self._stop.wait(STEP_S * STEPS_PER_ITERATION)
@@ -187,9 +205,11 @@ class FakeArm:
 def main() -> int:
     """``python -m tests.ros2_bridge.fake_arm --port P [--joint-rate HZ] [--seconds S]``: the arm in a process of its
     own (for :mod:`tests.ros2_bridge.freshness_runs`); prints ``ready`` once it publishes and, when it ends
-    (after ``--seconds`` or on a ``quit`` line on stdin), one JSON line with its joint sample count and robot time."""
+    (after ``--seconds`` or on a ``quit`` line on stdin), one JSON line with its joint sample count and robot time, and its own stalls (wall clock, gap [s]: loop
+    iterations more than :data:`STALL_S` apart; SIGTERM ends it too)."""
     import argparse
     import json
+    import signal
     import sys
 
     from .conftest import POS, Q, QUAT_WXYZ
@@ -202,12 +222,14 @@ def main() -> int:
     arm = FakeArm(args.port, POS, QUAT_WXYZ, Q, joint_rate_hz=args.joint_rate, run_s=args.seconds)
     print("ready", flush=True)
     done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())  # a terminate still prints the summary
     threading.Thread(target=lambda: done.set() if sys.stdin.readline().strip() == "quit" else None,
                      daemon=True).start()  # EOF (no stdin): run the full --seconds
     done.wait(args.seconds)
-    samples, t = arm.joint_samples, arm.t
+    samples, t, stalls = arm.joint_samples, arm.t, list(arm.stalls)
     arm.close()
-    print(json.dumps({"joint_samples": samples, "robot_time_s": round(t, 3)}), flush=True)
+    print(json.dumps({"joint_samples": samples, "robot_time_s": round(t, 3),
+                      "stalls": [(round(w, 3), round(g, 4)) for w, g in stalls]}), flush=True)
     return 0
 
 

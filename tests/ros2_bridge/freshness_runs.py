@@ -45,6 +45,16 @@ def profile_file(folder: Path, joint_rate_hz: float) -> Path:
     return path
 
 
+def _wall(line: str) -> float:
+    """The wall clock [s] of a log line that starts with logging's ``2026-12-25 02:46:25,316``; nan if not."""
+    import datetime
+
+    try:
+        return datetime.datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+    except ValueError:
+        return float("nan")
+
+
 def one_run(rate_hz: float, seconds: float, folder: Path) -> dict:
     ports = [free_port() for _ in range(3)]
     load0 = os.getloadavg()[0]
@@ -68,6 +78,8 @@ def one_run(rate_hz: float, seconds: float, folder: Path) -> dict:
                   "nullspace_stiffness": 0.0})
 
     policy.subscribe(keys.state, "state", answer)
+    counters: dict = {}
+    policy.subscribe(keys.plant_status, "plant_status", lambda _k, m: counters.update(m.get("counters") or {}))
     try:
         def resumed():
             try:
@@ -77,8 +89,18 @@ def one_run(rate_hz: float, seconds: float, folder: Path) -> dict:
         wait_for(resumed, 120.0, "the bridge answering plant/ctl/resume", step=0.5)
         wait_for(lambda: latest and not latest[0]["safe_hold"], 120.0, "the bridge forwarding")
         start = len(bridge.err)
+        w0 = time.time()
         time.sleep(seconds)  # the measurement window: the bridge and the arm run on their own clocks
+        w1 = time.time()
         window = bridge.err[start:]
+        arm.stop()  # it prints its own stalls (loop iterations more than fake_arm.STALL_S apart)
+        stalls = []
+        for line in arm.lines:
+            if line.startswith("{"):
+                stalls = [(w, g) for w, g in json.loads(line).get("stalls", []) if w0 <= w <= w1]
+        flap_times = [_wall(line) for line in window if "safe_hold_entered" in line and "state_stale" in line]
+        # a flap the arm caused: within 0.1 s after the end of one of its stalls of 40 ms or more
+        by_arm = sum(1 for t in flap_times if any(g >= 0.04 and w - 0.01 <= t <= w + 0.1 for w, g in stalls))
         flaps = sum(1 for line in window if "safe_hold_entered" in line and "state_stale" in line)
         other = sorted({line.split("safe_hold_entered: ", 1)[1].split(":", 1)[0] for line in window
                         if "safe_hold_entered: " in line} - {"state_stale"})
@@ -89,7 +111,11 @@ def one_run(rate_hz: float, seconds: float, folder: Path) -> dict:
             topic = s.split(": ", 1)[1].split(" ", 1)[0]
             by_topic[topic] = by_topic.get(topic, 0) + 1
         return {"rate_hz": rate_hz, "flaps": flaps, "by_topic": by_topic, "other_holds": other, "first_flaps": stale[:3],
-                "seconds": seconds,
+                "seconds": seconds, "arm_stalls_over_50ms": sum(1 for _, g in stalls if g > 0.05),
+                "arm_max_stall_ms": round(1e3 * max((g for _, g in stalls), default=0.0), 1),
+                "flaps_after_an_arm_stall": by_arm,
+                "bridge_overruns": counters.get("overruns"), "bridge_ticks": counters.get("ticks"),
+                "superseded": {k: v for k, v in counters.items() if k.startswith("superseded_")},
                 "load_before": round(load0, 2), "load_after": round(os.getloadavg()[0], 2)}
     finally:
         closing.append(True)

@@ -216,3 +216,126 @@ def test_a_bad_robot_state_payload_is_a_cdr_error():
         franka_msgs.decode(payload(2)[:200])
     with pytest.raises(CdrError, match="unknown Franka errors"):
         franka_msgs.new_state(current_errors={"no_such_error"})
+
+
+# -- the bridge's reader: the newest sample of each topic, decoded on the tick ----------------------------------
+class _Session:
+    """What :class:`RosSide` uses of a Zenoh session in a dry run with a ros2dds profile: subscribers."""
+
+    def __init__(self) -> None:
+        self.callbacks: dict[str, object] = {}
+
+    def declare_subscriber(self, key, callback):
+        self.callbacks[key] = callback
+        return self
+
+    def undeclare(self) -> None:
+        pass
+
+
+class _Sample:
+    def __init__(self, payload: bytes) -> None:
+        self.payload = type("Payload", (), {"to_bytes": lambda _self: payload})()
+
+
+def _joint_payload(stamp: float, q0: float) -> bytes:
+    """A ``/joint_states`` sample built with zenoh-ros-type (the third party's CDR), as the fake arm sends it."""
+    from zenoh_ros_type import Header, JointState, Time
+
+    sec, nsec = divmod(int(round(stamp * 1e9)), 1_000_000_000)
+    names = [f"panda_joint{i}" for i in range(1, 8)]
+    return JointState(header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id=""), name=names,
+                      position=[q0] + [0.0] * 6, velocity=[0.0] * 7, effort=[0.0] * 7).serialize()
+
+
+def _pose_payload() -> bytes:
+    from zenoh_ros_type import Header, Point, Pose, PoseStamped, Quaternion, Time
+
+    return PoseStamped(header=Header(stamp=Time(sec=0, nanosec=0), frame_id=""),  # human_friendly: no stamp
+                       pose=Pose(position=Point(x=0.4, y=0.0, z=0.4),
+                                 orientation=Quaternion(x=1.0, y=0.0, z=0.0, w=0.0))).serialize()
+
+
+def _wrench_payload(stamp: float) -> bytes:
+    from zenoh_ros_type import Header, Time, Vector3, Wrench, WrenchStamped
+
+    sec, nsec = divmod(int(round(stamp * 1e9)), 1_000_000_000)
+    return WrenchStamped(header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id="panda_link0"),
+                         wrench=Wrench(force=Vector3(x=0.0, y=0.0, z=1.0),
+                                       torque=Vector3(x=0.0, y=0.0, z=0.0))).serialize()
+
+
+def test_the_reader_decodes_the_newest_sample_of_each_topic_a_tick_and_a_silent_topic_still_goes_stale(monkeypatch):
+    """Issue #25 item 5: at 1 kHz the bridge decoded every joint sample (about 50 us each) in its subscriber, which on
+    a loaded machine delayed every topic behind them into ``state_stale``. Now a tick decodes the newest payload of
+    each topic and counts the others as superseded; the newest is what the state carries; a malformed newest one is
+    counted and dropped and refreshes nothing; and a topic that stops is stale one limit after its last sample.
+    The samples are zenoh-ros-type's; time is passed in (no wall clock)."""
+    import io
+
+    from services.ros2_bridge import cdr, ros_io
+    from services.ros2_bridge.profiles import load_profile
+
+    decodes = []
+    real = cdr.decode
+    monkeypatch.setattr(ros_io.cdr, "decode", lambda payload, typename: decodes.append(typename) or real(payload, typename))
+    profile = load_profile("human_friendly")
+    session, now = _Session(), [0.0]
+    watch = StateWatch(profile, SafetyLimits(max_state_age=0.05), ros_io.STATE_ROLES)
+    ros = ros_io.RosSide(session, profile, dry_run=True, out=io.StringIO(), clock=lambda: now[0], watch=watch)
+    joint, pose, wrench = (session.callbacks[profile.key(f"state.{r}")] for r in ("joint_states", "pose", "wrench"))
+    t = 0.0
+    for tick in range(20):                                  # 10 ms ticks, the joint topic at 1 kHz, the pose at 200 Hz
+        decodes.clear()
+        for i in range(10):
+            now[0] = t = tick * 0.01 + i * 0.001
+            joint(_Sample(_joint_payload(ROBOT_CLOCK + t, q0=t)))
+            if i % 5 == 0:
+                pose(_Sample(_pose_payload()))
+                wrench(_Sample(_wrench_payload(ROBOT_CLOCK + t)))
+        now[0] = t + 0.0005
+        sample = ros.snapshot()
+        assert sorted(decodes) == ["geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/WrenchStamped",
+                                   "sensor_msgs/msg/JointState"]  # one of each topic a tick
+        assert sample.q[0] == pytest.approx(t) and not watch.stale(now[0])                        # the newest one
+    counts = ros.counters()
+    assert counts["superseded_joint_states"] == 20 * 9
+    assert counts["superseded_pose"] == counts["superseded_wrench"] == 20 * 1
+    # a malformed newest joint payload (a good one before it, overtaken): counted, dropped, refreshes nothing
+    joint(_Sample(_joint_payload(ROBOT_CLOCK + t + 0.001, q0=1.0)))
+    joint(_Sample(b"\x00\x01\x00\x00garbage"))
+    now[0] = t + 0.002
+    assert ros.snapshot().q[0] == pytest.approx(t) and ros.counters()["bad_joint_states"] == 1
+    # the joint topic stops, the pose goes on: stale once its newest sample is older than its limit (the profile's
+    # 30 Hz: 3 periods, 100 ms)
+    last, limit = t, watch.clocks["state.joint_states"].limit_now()
+    assert limit == pytest.approx(0.1)
+    for k in range(1, 160):
+        now[0] = last + k * 0.001
+        if k % 5 == 0:
+            pose(_Sample(_pose_payload()))
+            wrench(_Sample(_wrench_payload(ROBOT_CLOCK + now[0])))
+        ros.snapshot()
+        why = watch.stale(now[0])
+        age = watch.age("state.joint_states", now[0])
+        if abs(age - limit) > EPS:
+            assert bool(why) == (age > limit), (k, why, age)
+        if why:
+            assert why.startswith("joint_states")
+    assert why
+
+
+def test_the_fake_arms_restamped_joint_sample_is_zenoh_ros_types_message_with_that_stamp():
+    """The fake arm serialises a burst's joint state once and writes each sample's stamp into its bytes: the oracle
+    is zenoh-ros-type's own deserialisation of those bytes."""
+    from zenoh_ros_type import Header, JointState, Time
+
+    from .fake_arm import restamp
+
+    js = JointState(header=Header(stamp=Time(sec=5, nanosec=6), frame_id="base"), name=["a", "b"],
+                    position=[0.1, 0.2], velocity=[0.0, 0.0], effort=[0.0, 0.0])
+    t_ns = 1_765_000_123_456_789_012
+    out = JointState.deserialize(restamp(js.serialize(), t_ns))
+    assert (out.header.stamp.sec, out.header.stamp.nanosec) == divmod(t_ns, 1_000_000_000)
+    js.header.stamp = Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
+    assert restamp(js.serialize(), t_ns) == js.serialize()
