@@ -78,6 +78,7 @@ class FakeArm:
         self.k = np.zeros(3)
         self.t = 0.0
         self.decode_errors = 0
+        self.received_eq: list[np.ndarray] = []  # every equilibrium position received, in order [m]
         self.stalls: list[tuple[float, float]] = []  # (wall clock [s], gap [s]) of loop iterations over STALL_S apart
         self.equilibria = 0
         self.log: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []  # (t, p, p_eq, k)
@@ -104,6 +105,8 @@ class FakeArm:
         with self._lock:
             self.p_eq = np.array([p.x, p.y, p.z])
             self.equilibria += 1
+            if len(self.received_eq) < 100_000:
+                self.received_eq.append(self.p_eq)
 
     def _on_stiffness(self, sample) -> None:
         try:

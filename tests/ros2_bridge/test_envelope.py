@@ -59,9 +59,11 @@ def test_a_walking_attractor_never_drives_the_tcp_over_the_speed_limit(ports):
         pol.make = lambda st: {**command(st, k=2000.0), "attractor": np.asarray(st["tcp_pos"]) + [0.07, 0.0, 0.0]}
         wait_for(lambda: watcher.reason() == "", 30.0, "the walking attractor forwarded")
         t0 = arm.now()[0]
+        n0 = len(arm.received_eq)
         wait_for(lambda: arm.now()[0] >= t0 + 4.0, 60.0, "4 s of the arm's time")
         pol.make = None
         log = arm.between(t0, t0 + 4.0)
+        eq = np.array(arm.received_eq[n0:])
         reasons = {s["hold_reason"].split(":", 1)[0] for s in watcher.status}
     finally:
         close(arm, bridge, watcher, pol)
@@ -71,6 +73,14 @@ def test_a_walking_attractor_never_drives_the_tcp_over_the_speed_limit(ports):
     assert v.max() <= PANDA.max_tcp_speed or "speed_limit" in reasons
     assert x.max() <= PANDA.workspace_upper[0] + 0.005, "the TCP left the workspace box"
     assert x[-1] - x[0] > 0.1, "the attractor did not walk"
+    # the equilibrium ramp: each equilibrium the bridge sent is at most max_equilibrium_speed / rate from the one
+    # before (its tick at the default --rate 100), although the attractor was always 7 cm ahead (a speed_limit
+    # hold, which latches the last pose inside, would be a step back: none was measured)
+    step = np.linalg.norm(np.diff(eq, axis=0), axis=1)
+    print(f"equilibrium step max {1e3 * step.max():.3f} mm per command, {len(eq)} commands")
+    assert len(eq) > 100
+    if "speed_limit" not in reasons:
+        assert step.max() <= PANDA.max_equilibrium_speed / 100.0 * (1 + 1e-6), step.max()
 
 
 def test_speed_workspace_and_joint_holds(ports, tmp_path):

@@ -11,6 +11,14 @@ stretched far and scaled back onto ``max_hand_force`` = 10 N (``--sim-config``),
    robot time (on a real FR3 without the envelope: 0.98 m/s, joint 6 over its limit). The TCP is never over
    ``max_tcp_speed`` unless a ``speed_limit`` hold comes within 0.2 s of robot time; no joint speed is ever
    over the Panda's limit (Franka's specification, :data:`services.plant.envelope.ENVELOPES`).
+3. **Each envelope rule provoked, and a command timeout** (a second plant, realtime clock, an envelope narrowed
+   by ``--envelope FILE`` as the FCI and ROS 2 tests narrow theirs): the hand pushes 10 N down at zero stiffness
+   → ``speed_limit``; about 8 N along +x in kinesthetic mode out of a box 6 cm ahead → ``workspace``; the same
+   along +y until joint 1 nears its limit, narrowed to 0.15 rad past its start → ``joint_limit``; each hold
+   within 0.2 s of robot time of the first state over the limit. Then the policy stops commanding (alive):
+   after the realtime clock's wait (:data:`services.plant.service.STALL_MAX_S`) the plant holds
+   ``command_timeout``, and the 10 N push for 0.5 s of robot time leaves the arm within 10 mm of that hold's
+   pose 1.5 s after. (``--hold-only`` is a real arm's flag: the simulator has none.)
 """
 
 from __future__ import annotations
@@ -203,3 +211,80 @@ def test_each_scene_declares_the_floor_where_its_tool_touches_its_table():
         start = np.asarray(scene.start_pose()[0])
         assert np.all(env.clip(start) == start), (name, start, env.workspace_lower)  # the task starts inside
     print("workspace floors [m]:", floors)
+
+
+def first_state(d: Driver, pred, after: float, timeout: float, what: str) -> dict:
+    """The first state at robot time >= ``after`` for which ``pred`` holds (realtime: the driver answers all)."""
+    return wait_for(lambda: next((s for s in d.since(after) if pred(s)), None), timeout, what)
+
+
+def test_each_envelope_rule_and_a_command_timeout_hold_a_pushed_simulated_arm(tmp_path):
+    from sim_bridge import PandaSim
+
+    start = PandaSim("free", seed=0).state()  # the plant's start (the same scene and seed)
+    p0, q0 = np.asarray(start.tcp_pos), np.asarray(start.q)
+    narrowed = {"workspace_upper": [float(p0[0]) + 0.06, 0.855, 1.19],
+                "joint_upper": [float(q0[0]) + 0.15, *PANDA.joint_upper[1:]]}
+    (tmp_path / "envelope.json").write_text(json.dumps(narrowed))
+    (tmp_path / "sim.json").write_text(json.dumps({"max_hand_force": PUSH_N}))
+    mesh = Mesh(3)
+    seen: dict = {}
+    d = None
+    try:
+        mesh.start(0, "services.plant", "--scene", "free", "--clock", "realtime", "--sim-config",
+                   str(tmp_path / "sim.json"), "--envelope", str(tmp_path / "envelope.json"), log=tmp_path / "plant.log")
+        guide = lambda st: ("kinesthetic", st["tcp_pos"], 0.0)  # noqa: E731  (the person guides)
+        d = Driver(mesh, lambda st: (guide(st), None))
+        d.pause_at = float("inf")  # realtime: answer every state
+        wait_alive(d.teacher, ["plant"], timeout=180)
+        first_state(d, lambda s: True, 0.0, 180.0, "a state")
+        assert d.policy.request(f"{d.policy.keys.base}/plant/ctl/resume", timeout=30.0)["ok"]
+        t = first_state(d, lambda s: s["mode"] == "kinesthetic" and not s["safe_hold"], 0.0, 120.0,
+                        "kinesthetic forwarded")["t"]
+
+        def provoke(command, push, code: str, over, back=None) -> None:
+            """Push until a ``code`` hold, let go (or first guide the arm ``back`` 2 cm, 0.02 rad inside the limit),
+            and on once the hold has ended."""
+            t0 = d.states[-1]["t"]
+            d.plan = lambda st: (command(st), push)
+            held = first_state(d, lambda s: reason_code(s["hold_reason"]) == code, t0, 120.0, f"a {code} hold")
+            if back is not None:
+                d.plan = lambda st: (guide(st), back)
+                first_state(d, lambda s: over(s) < -0.02, held["t"], 120.0, f"the arm guided back from {code}")
+            d.plan = lambda st: (guide(st), None)
+            back = first_state(d, lambda s: not s["safe_hold"], held["t"] + 0.3, 120.0, f"forwarding after {code}")
+            states = [s for s in d.since(t0) if s["t"] <= back["t"]]
+            violated = next(s for s in states if over(s) > 0)  # the first state over the limit
+            seen[code] = (round(held["t"] - violated["t"], 3), round(float(max(over(s) for s in states)), 4))
+            assert held["t"] - violated["t"] <= 0.2 + 1e-9, seen
+
+        zero = lambda st: ("impedance", st["tcp_pos"], 0.0)  # noqa: E731  (nothing of the arm resists)
+        provoke(zero, (0.0, 0.0, -0.3), "speed_limit",
+                lambda s: float(np.linalg.norm(np.asarray(s["twist"])[:3])) - PANDA.max_tcp_speed)
+        provoke(guide, (0.008, 0.0, 0.0), "workspace", lambda s: s["tcp_pos"][0] - narrowed["workspace_upper"][0])
+        # a kinesthetic arm stays in the joint-limit hold's release band (half the margin) with nothing to pull it
+        # out, where the hold ends and is entered again every tick: the person guides it back
+        provoke(guide, (0.0, 0.008, 0.0), "joint_limit",
+                lambda s: s["q"][0] - (narrowed["joint_upper"][0] - PANDA.joint_margin), back=(0.0, -0.008, 0.0))
+        assert seen["joint_limit"][1] < PANDA.joint_margin  # the joint stays under the limit the hold guards
+
+        t1 = d.states[-1]["t"]
+        d.plan = lambda st: (None, None)  # the policy is alive and says nothing
+        held = first_state(d, lambda s: reason_code(s["hold_reason"]) == "command_timeout", t1, 120.0,
+                           "a command_timeout hold")
+        t0, hold_pos = held["t"], np.asarray(held["tcp_pos"])
+        d.plan = lambda st: (None, (0.0, 0.3, 0.0) if st["t"] < t0 + PUSH_S - 1e-9 else None)
+        end = first_state(d, lambda s: s["t"] >= t0 + PUSH_S + AFTER_S, t0, 120.0, "1.5 s after the push")
+        during = [s for s in d.since(t0) if s["t"] <= end["t"]]
+        moved = max(float(np.linalg.norm(np.asarray(s["tcp_pos"]) - hold_pos)) for s in during)
+        err = float(np.linalg.norm(np.asarray(end["tcp_pos"]) - hold_pos))
+        seen["command_timeout"] = (round(1e3 * moved, 1), round(1e3 * err, 2))
+        assert all(reason_code(s["hold_reason"]) == "command_timeout" for s in during), seen
+        assert moved > 0.02, seen  # it pushed
+        assert err < TOL_M, seen
+        print("hold delay after the violation [s], largest excess; command_timeout push peak, after [mm]:", seen,
+              "from robot time", round(t, 2))
+    finally:
+        if d is not None:
+            d.close()
+        mesh.stop()
