@@ -37,8 +37,9 @@ DEFAULT_ROBOT = "panda"
 #: verbs the policy server answers on ``policy/ctl/<verb>``
 POLICY_VERBS = ("record", "train", "execute", "stop", "goal", "discard", "save", "load", "status", "reset",
                 "configure")
-#: verbs every plant backend answers on ``plant/ctl/<verb>`` (``resume``: leave the start-up hold)
-PLANT_VERBS = ("resume",)
+#: verbs a plant backend answers on ``plant/ctl/<verb>`` (``resume``, every backend: leave the start-up hold;
+#: ``recover``, the Franka backend: libfranka's error recovery after a reflex)
+PLANT_VERBS = ("resume", "recover")
 #: verbs the simulated plant answers on ``sim/ctl/<verb>``; scene actions go by name through ``act``
 SIM_VERBS = ("reset", "act", "disturbance", "info", "render")
 #: verbs the logger answers on ``logger/ctl/<verb>``

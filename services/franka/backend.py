@@ -39,15 +39,12 @@ import time
 from typing import Any
 
 import numpy as np
-import zenoh
 
 from ilosa.errors import ConfigError, IlosaError
 
-from .. import schemas
-from ..plant.envelope import guard
-from ..plant.equilibrium import Equilibrium
+from ..plant.arm import SCENE, ArmService
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason, Verdict
-from ..plant.shaping import Command, Measured, Stiffness, decide, decode_command
+from ..plant.shaping import Command, Measured, Stiffness
 from ..exposure import guard_real_arm
 from ..runtime import setup_logging, stop_on_signals
 from ..session import Node, SessionOptions, session_options_from_args
@@ -56,7 +53,6 @@ from .law import Setpoint
 from .loop import Snapshot, Target, TorqueLoop
 
 log = logging.getLogger("ilosa.franka")
-SCENE = "real"
 #: the interpreter's thread switch interval while the loop runs [s] (see :mod:`.loop`: pylibfranka keeps
 #: the GIL while it waits for a packet, so the Zenoh threads only run between cycles)
 SWITCH_INTERVAL_S = 1e-4
@@ -70,74 +66,44 @@ class FrankaBackend:
         self.loop = loop or TorqueLoop(cfg)
         self.node = Node("plant", opts, log, alive=False)  # alive at the end, once its handlers exist
         keys = self.node.keys
-        self.state_port = self.node.sender(keys.state, "state")
-        self.status_port = self.node.sender(keys.plant_status, "plant_status", block=True)
-        self.event_port = self.node.sender(keys.events("plant"), "event", block=True)
-        self._lock = threading.Lock()
-        self._command: Command | None = None
-        self._t_command = -math.inf  # robot time at which it arrived
-        self._index = 0  # commands received so far (the hold policy's command index)
-        self._policy_alive = True
-        self._resume: int | None = None  # a resume asked for: the newest command index at that moment
-        self._latched_error = ""
-        self.gate = HoldPolicy(HoldConfig(command_timeout_s=cfg.cmd_timeout_s,
-                                          max_state_age_s=cfg.limits.max_state_age, start_latched=True))
-        if cfg.hold_only:
-            self.gate.latch(HoldReason.HOLD_ONLY, "started with --hold-only")
-        self.counts = {"commands": 0, "commands_invalid": 0, "commands_forwarded": 0, "states": 0, "ticks": 0,
-                       "policy_lost": 0}
-        self._last = Stiffness.zero()  # what the shaping last let through (its rate limits start from it)
+        # command ages in robot time: a command is stamped with the robot time of the loop's newest state
+        self.arm = ArmService(self.node, log=log, clock=self._robot_time,
+                              hold=HoldConfig(command_timeout_s=cfg.cmd_timeout_s,
+                                              max_state_age_s=cfg.limits.max_state_age, start_latched=True),
+                              limits=cfg.limits, envelope=cfg.envelope, rotational=cfg.gains.rotational_stiffness,
+                              status_hz=cfg.status_hz, hold_only=cfg.hold_only, fault_hint="'recover' first",
+                              on_invalid=self._on_invalid, on_policy_lost=self._on_policy_lost, policy_alive=True)
+        self.arm.counts["commands_forwarded"] = 0
         self._t_ramp: float | None = None  # robot time of the previous forwarding tick
-        env = cfg.envelope
-        self.eq = Equilibrium(env.max_equilibrium_speed, env.max_equilibrium_angular_speed, env.box)
-        self._last_reason: str | None = None
         self._last_error = ""
-        self._t_status = -math.inf
         self._published: Snapshot | None = None
         self._rtf: float | None = None  # robot seconds per wall second (1 on a robot; less for a slow simulator)
         self._rtf_mark: tuple[float, float] | None = None
-        self._sub = self.node.session.declare_subscriber(keys.cmd_impedance, self._on_command)
-        self.node.watch_liveliness(keys.alive("policy"), self._on_policy_alive)
-        self.node.serve(f"{keys.base}/plant/ctl/resume", self._on_resume)
-        self.node.serve(f"{keys.base}/plant/ctl/recover", self._recover)
+        self.node.serve(keys.plant_ctl("recover"), self._recover)
         self.node.serve(keys.sim_ctl("info"), self._info)
         self.node.declare_alive()
+
+    @property
+    def gate(self) -> HoldPolicy:
+        return self.arm.hold
 
     # -- zenoh threads --------------------------------------------------------------------------------
     def _robot_time(self) -> float:
         snap = self.loop.snapshot
         return -math.inf if snap is None else snap.t
 
-    def _on_command(self, sample: zenoh.Sample) -> None:
-        t = self._robot_time()
-        cmd = decode_command(sample.payload.to_bytes(), self.node.dropped, log)
-        with self._lock:
-            self._command, self._t_command = cmd, t
-            self._index += 1
-            self.counts["commands" if cmd.valid else "commands_invalid"] += 1
-        if not cmd.valid:  # at once, not at the next tick: a bad command must not leave an old one in force
-            self.loop.inbox = Target(None, f"{HoldReason.COMMAND_INVALID.value}: {cmd.detail}")
+    def _on_invalid(self, cmd: Command) -> None:
+        """At once, not at the next tick: a bad command must not leave an old one in force."""
+        self.loop.inbox = Target(None, f"{HoldReason.COMMAND_INVALID.value}: {cmd.detail}")
 
-    def _on_policy_alive(self, _key: str, alive: bool) -> None:
-        with self._lock:
-            self._policy_alive = alive
-            if not alive:
-                self.counts["policy_lost"] += 1
-        if not alive:  # at once, not at the next tick
-            self.loop.inbox = Target(None, f"{HoldReason.POLICY_LOST.value}: policy liveliness token lost")
-            log.warning("policy liveliness token gone: holding until resume and a fresh command")
+    def _on_policy_lost(self) -> None:
+        """At once, not at the next tick."""
+        self.loop.inbox = Target(None, f"{HoldReason.POLICY_LOST.value}: policy liveliness token lost")
 
     def _recover(self, _request: dict[str, Any]) -> dict[str, Any]:
         if not self.loop.request_recovery():
             raise ConfigError("no robot error to recover from (recover runs automatic_error_recovery after a reflex)")
         return {"recovering": True, "note": "the arm holds until 'resume' and a fresh command"}
-
-    def _on_resume(self, _request: dict[str, Any]) -> dict[str, Any]:
-        if self.loop.error:
-            raise ConfigError(f"the robot reports {self.loop.error!r}: 'recover' first")
-        with self._lock:  # the index now, not at the next tick: a command sent after this reply is fresh
-            self._resume = self._index
-        return {"resumed": True, "note": "commands sent from now on move the arm"}
 
     def _info(self, _request: dict[str, Any]) -> dict[str, Any]:
         lo, hi = self.cfg.joint_limits
@@ -151,7 +117,6 @@ class FrankaBackend:
     def tick(self) -> Target | None:
         """Publish the newest state, ask the hold policy, swap the target into the loop; returns it (None: no state)."""
         snap = self.loop.snapshot
-        self.counts["ticks"] += 1
         now = time.monotonic()
         if snap is not None and self._rtf_mark is not None and now > self._rtf_mark[1] + 0.5:
             rate = (snap.t - self._rtf_mark[0]) / (now - self._rtf_mark[1])
@@ -159,23 +124,17 @@ class FrankaBackend:
             self._rtf_mark = (snap.t, now)
         elif snap is not None and self._rtf_mark is None:
             self._rtf_mark = (snap.t, now)
-        with self._lock:
-            cmd, t_cmd, index, alive = self._command, self._t_command, self._index, self._policy_alive
-            resume, self._resume = self._resume, None
+        latest = self.arm.take()
+        cmd, t_cmd, index, alive = latest.command, latest.received_at, latest.index, latest.policy_alive
         gate = self.gate
-        if self.loop.error and self.loop.error != self._latched_error:
-            self._latched_error = self.loop.error
-            gate.latch(HoldReason.PLANT_FAULT, self.loop.error)
-        if resume is not None:
-            gate.resume(resume)
+        self.arm.latch_fault(self.loop.error, latest.resume)  # latched while the robot reports it
         verdict = gate.check(now=snap.t if snap is not None else -math.inf, index=index, received_at=t_cmd,
                              valid=cmd is None or cmd.valid, detail="" if cmd is None else cmd.detail,
                              policy_alive=alive, state_age=None if snap is None else now - snap.wall)
         if snap is None and self.loop.error:  # no state because the robot is gone: say why, not "no state yet"
             verdict = Verdict(HoldReason.PLANT_FAULT, self.loop.error)
         if snap is not None:  # the motion envelope (services.plant.envelope)
-            verdict = guard(self.cfg.envelope, self.eq, gate, verdict, index, snap.pos, snap.quat, snap.q, snap.twist,
-                            snap.dq)
+            verdict = self.arm.guard(verdict, index, snap.pos, snap.quat, snap.q, snap.twist, snap.dq)
         target: Target | None = None
         if verdict.hold or snap is None:
             self._t_ramp = None if snap is None else snap.t  # the ramp out of the hold starts from this tick
@@ -187,10 +146,8 @@ class FrankaBackend:
             # through the shared gate
             measured = Measured(snap.pos, snap.quat, snap.q, 0.0)
             if snap.mode == "hold" and snap.equilibrium is not None:  # the loop holds (its own watchdog, say):
-                self.eq.adopt(snap.equilibrium)                      # the ramp out starts from its pose
-            out = decide(measured, dataclasses.replace(cmd, age=0.0), self.cfg.limits, self._last, self._robot_dt(snap),
-                         rotational=self.cfg.gains.rotational_stiffness, eq=self.eq, envelope=self.cfg.envelope)
-            self._last = out.applied
+                self.arm.eq.adopt(snap.equilibrium)                  # the ramp out starts from its pose
+            out = self.arm.decide(measured, dataclasses.replace(cmd, age=0.0), self._robot_dt(snap))
             code = out.hold_reason.split(":", 1)[0]
             if out.mode == "hold" and not out.safe_hold:  # the policy asked for hold: forwarded, not a safe hold
                 target = self._hold("", snap, t_cmd)
@@ -206,7 +163,8 @@ class FrankaBackend:
                 sp = Setpoint(out.mode, out.pose[0], out.pose[1], out.stiffness, ns_q, ns_k,
                               None if cmd.rotational_stiffness is None else out.rotational_stiffness)
                 target = Target(sp, "", t_cmd)
-                self.counts["commands_forwarded"] += 1
+                with self.arm.lock:
+                    self.arm.counts["commands_forwarded"] += 1
         reason = verdict.text
         if snap is not None and snap is not self._published:
             self._published = snap
@@ -229,55 +187,39 @@ class FrankaBackend:
         :class:`services.plant.equilibrium.HoldLatch`); this side holds that pose too, so that the equilibrium
         ramps out of the hold from it."""
         at = None
+        eq = self.arm.eq
         if snap is not None:
-            if self.eq.latched_at_inside:  # an envelope hold: the loop latches this side's pose, the last inside
-                at = self.eq.latch.held
+            if eq.latched_at_inside:  # an envelope hold: the loop latches this side's pose, the last inside
+                at = eq.latch.held
             elif snap.equilibrium is not None and snap.mode == "hold":
-                self.eq.adopt(snap.equilibrium)
+                eq.adopt(snap.equilibrium)
             else:  # the loop latches on its next cycle, a millisecond of robot time later
-                self.eq.hold(snap.pos, snap.quat, snap.q)
+                eq.hold(snap.pos, snap.quat, snap.q)
         g = self.cfg.gains  # what the loop's hold installs: the shaping's rate limits ramp up from it
-        self._last = Stiffness(np.full(3, g.hold_stiffness), np.full(3, g.rotational_stiffness),
+        self.arm.last = Stiffness(np.full(3, g.hold_stiffness), np.full(3, g.rotational_stiffness),
                                g.nullspace_stiffness)
         return Target(None, reason, t_cmd, at)
 
     def _publish_state(self, snap: Snapshot) -> None:
-        self.state_port.send({
-            "t": snap.t, "tcp_pos": snap.pos, "tcp_quat": snap.quat, "twist": snap.twist, "q": snap.q,
-            "dq": snap.dq, "f_ext": snap.f_ext, "mode": snap.mode, "safe_hold": bool(snap.hold_reason),
-            "hold_reason": snap.hold_reason[:schemas.MAX_STR], "scene": SCENE, "clock": "realtime", "task": {},
-        })
-        self.counts["states"] += 1
+        self.arm.publish_state(snap.t, snap.pos, snap.quat, snap.twist, snap.q, snap.dq, snap.f_ext, snap.mode,
+                               snap.hold_reason)
 
     def counters(self) -> dict[str, Any]:
-        with self._lock:
-            counts = dict(self.counts)
+        counts = self.arm.snapshot_counts()
         snap = self.loop.snapshot
-        extra = {"last_command_t": self._t_command if math.isfinite(self._t_command) else -1.0,
+        t_command = self.arm.received_at
+        extra = {"last_command_t": t_command if math.isfinite(t_command) else -1.0,
                  "hold_entered_t": snap.hold_t if snap is not None and math.isfinite(snap.hold_t) else -1.0,
                  "connected": bool(self.loop.connected)}
         return {**counts, **dict(self.loop.stats), **extra, **self.node.dropped.snapshot()}
 
     def _report(self, reason: str, snap: Snapshot | None) -> None:
-        now = time.monotonic()
-        code = reason.split(":", 1)[0]
         t = snap.t if snap is not None else 0.0
-        changed = code != self._last_reason
-        if changed or now - self._t_status >= 1.0 / self.cfg.status_hz:
-            self._t_status = now
-            self.status_port.send({"t": t, "safe_hold": bool(reason), "hold_reason": reason[:schemas.MAX_STR],
-                                   "scene": SCENE, "clock": "realtime", "rtf": max(0.0, self._rtf or 0.0),
-                                   "counters": self.counters()})
-        if changed:
-            name = "safe_hold_entered" if reason else "safe_hold_left"
-            self.event_port.send({"t": t, "source": "plant", "name": name, "detail": {"reason": reason[:250]}})
-            (log.warning if reason else log.info)("%s: %s", name, reason or "forwarding commands")
-            self._last_reason = code
+        self.arm.report(reason, t, time.monotonic(), self._rtf or 0.0, self.counters)
         if self.loop.error != self._last_error:
             self._last_error = self.loop.error
             if self._last_error:
-                self.event_port.send({"t": t, "source": "plant", "name": "robot_error",
-                                      "detail": {"reason": self._last_error}})
+                self.arm.event(t, "robot_error", reason=self._last_error)
 
     # -- running --------------------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -302,10 +244,7 @@ class FrankaBackend:
             sys.setswitchinterval(previous)
 
     def close(self) -> None:
-        try:
-            self._sub.undeclare()
-        except Exception:  # already gone with a closed session
-            pass
+        self.arm.close()
         self.node.close()
 
 

@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging("WARNING")
     with Node("operator", session_options_from_args(args), log) as node:
-        key = node.keys.sim_ctl("info") if args.verb == "info" else f"{node.keys.base}/plant/ctl/{args.verb}"
+        key = node.keys.sim_ctl("info") if args.verb == "info" else node.keys.plant_ctl(args.verb)
         # a query sent before the session has reached the plant finds nobody: wait for its token first
         seen = threading.Event()
         node.watch_liveliness(node.keys.alive("plant"), lambda _k, alive: alive and seen.set())

@@ -17,10 +17,11 @@ Each tick (``--rate`` Hz, default 100) the bridge
 4. publishes our ``state`` when a new, fresh robot sample arrived, and
    ``plant_status`` at ``--status-rate`` and whenever the hold reason changes.
 
-It runs as the Node ``plant``, so a policy sees a plant. Commands are decoded
-here rather than by ``Node.subscribe`` so that a malformed one (for example a
-non-finite value) forces a hold instead of silently leaving the previous
-command in force. When the policy's liveliness token goes away the bridge
+It runs as the Node ``plant``, so a policy sees a plant. What every real arm shares -- the
+command ingress (a malformed or non-finite command forces a hold instead of silently leaving the
+previous command in force), the policy's liveliness, ``plant/ctl/resume`` and its refusals, the fault
+latch, the shaping state, state, status and events -- is :class:`services.plant.arm.ArmService`; this
+module is the ROS transport, its profiles and its tick. When the policy's liveliness token goes away the bridge
 holds (``policy_lost``), latched: it forwards again only after a resume and a fresh command. The
 bridge starts in hold (``not_resumed``) and forwards nothing until a resume on
 ``plant/ctl/resume`` and then a fresh command, so a restarted bridge never moves
@@ -43,23 +44,20 @@ from dataclasses import dataclass
 from typing import Any, Callable, TextIO
 
 import numpy as np
-import zenoh
 
 from ilosa.errors import ConfigError
 
-from .. import schemas
 from ..runtime import Pacer, Plan, paced, resolve_argv, run_service
 from ..session import Node, SessionOptions
 from .parameters import ParameterFault, ParameterSetter, changed
 from .profiles import Profile, load_profile, shipped_profiles, stiffness_slots
 from .ros_io import STATE_ROLES, RosSide
-from ..plant.envelope import Envelope, guard
-from ..plant.equilibrium import Equilibrium
+from ..plant.arm import ArmService
+from ..plant.envelope import Envelope
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason
-from .safety import Command, Measured, Output, SafetyLimits, StateWatch, Stiffness, decide, decode_command
+from .safety import Measured, Output, SafetyLimits, StateWatch
 
 log = logging.getLogger("ilosa.ros2_bridge")
-SCENE = "real"
 
 
 @dataclass(frozen=True)
@@ -93,79 +91,38 @@ class BridgeConfig:
 
 
 class Bridge:
-    """The plant service for a real robot: owns its Node, the ROS side and the latest command."""
+    """The ROS 2 plant: its Node, the ROS side, the parameter setter, and the shared :class:`ArmService`."""
 
     def __init__(self, opts: SessionOptions, config: BridgeConfig, out: TextIO | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.config = config
         self.clock = clock
         self.node = Node("plant", opts, log, alive=False)  # alive below, once its handlers exist
-        keys = self.node.keys
         self.ros = RosSide(self.node.session, config.profile, dry_run=config.dry_run, out=out, clock=clock,
                            watch=StateWatch(config.profile, config.limits, STATE_ROLES))
         self.params = None if config.profile.parameters is None else \
             ParameterSetter(self.node.session, config.profile, dry_run=config.dry_run, out=out, clock=clock)
-        self.state_port = self.node.sender(keys.state, "state")
-        self.status_port = self.node.sender(keys.plant_status, "plant_status", block=True)
-        self.event_port = self.node.sender(keys.events("plant"), "event", block=True)
-        self._lock = threading.Lock()  # guards everything below that the Zenoh threads touch, counts included
-        self._command: Command | None = None
-        self._t_command = 0.0
-        self._n_commands = 0  # commands received so far, valid or not: the index of the latest
-        self._policy_alive = False
-        self._resume_at: int | None = None
-        self.counts = {"commands": 0, "commands_invalid": 0, "ticks": 0, "overruns": 0, "states": 0, "holds": 0}
-        # freshness is judged per topic by the StateWatch (passed to check() as ``stale``)
-        self.hold = HoldPolicy(HoldConfig(command_timeout_s=config.limits.command_timeout, max_state_age_s=None))
-        if config.hold_only:
-            self.hold.latch(HoldReason.HOLD_ONLY, "started with --hold-only")
-        self._cmd_sub = self.node.session.declare_subscriber(keys.cmd_impedance, self._on_command)
-        self.node.watch_liveliness(keys.alive("policy"), self._on_policy_alive)
-        self.node.serve(keys.plant_ctl("resume"), self._on_resume)
+        # freshness is judged per topic by the StateWatch (passed to check() as ``stale``); robot time is the
+        # ROS side's receive clock, so a command's age is measured on the clock its states are judged by
+        self.arm = ArmService(self.node, log=log, clock=clock,
+                              hold=HoldConfig(command_timeout_s=config.limits.command_timeout, max_state_age_s=None),
+                              limits=config.limits, envelope=config.envelope,
+                              rotational=config.profile.rotational_stiffness, status_hz=config.status_hz,
+                              hold_only=config.hold_only, refusal=self._refusal)
+        self.arm.counts.update(overruns=0, holds=0)
         self.node.declare_alive()
-        self._last = Stiffness.zero()  # what the controller holds (assumed nothing at start)
-        env = config.envelope
-        self.eq = Equilibrium(env.max_equilibrium_speed, env.max_equilibrium_angular_speed, env.box)
-        self._fault = ""
         self._last_count = -1
-        self._last_reason: str | None = None
-        self._t_status = -np.inf
 
-    # -- inputs ------------------------------------------------------------------------------
-    def _on_command(self, sample: zenoh.Sample) -> None:
-        now = self.clock()
-        cmd = decode_command(sample.payload.to_bytes(), self.node.dropped, log)
-        with self._lock:
-            self._command, self._t_command = cmd, now
-            self._n_commands += 1
-            self.counts["commands" if cmd.valid else "commands_invalid"] += 1
+    @property
+    def hold(self) -> HoldPolicy:
+        return self.arm.hold
 
-    def _on_policy_alive(self, key: str, alive: bool) -> None:
-        with self._lock:
-            self._policy_alive = alive
-        if not alive:
-            log.warning("policy liveliness token gone: holding until commands arrive again")
-
-    def _on_resume(self, request: dict[str, Any]) -> dict[str, Any]:
-        if self.config.hold_only:
-            raise ConfigError("not resumed: the bridge was started with --hold-only and never forwards commands")
+    def _refusal(self) -> str:
+        """Why a resume is refused besides the shared reasons ("" none): the controller's stiffness not set."""
         if self.params is not None and self.params.unresolved:
-            raise ConfigError(f"not resumed: the controller's stiffness is not set ({self.params.unresolved}); "
-                              "the bridge holds until a set_parameters call succeeds")
-        robot_fault = self._fault
-        if robot_fault:
-            raise ConfigError(f"not resumed: the robot reports {robot_fault}; resume once it is gone")
-        with self._lock:
-            self._resume_at = self._n_commands
-        log.info("resume requested: commands after #%d may move the arm", self._resume_at)
-        return {}
-
-    def _command_now(self, now: float) -> tuple[Command | None, int, float, bool, int | None]:
-        """The latest command with its age, its index, when it came, the policy's liveliness, a pending resume."""
-        with self._lock:
-            cmd, resume, self._resume_at = self._command, self._resume_at, None
-            aged = None if cmd is None else dataclasses.replace(cmd, age=now - self._t_command)
-            return aged, self._n_commands, self._t_command, self._policy_alive, resume
+            return (f"the controller's stiffness is not set ({self.params.unresolved}); "
+                    "the bridge holds until a set_parameters call succeeds")
+        return ""
 
     # -- one tick ----------------------------------------------------------------------------
     def tick(self) -> Output:
@@ -177,40 +134,32 @@ class Bridge:
         measured = None
         if sample is not None:
             measured = Measured(sample.pos, sample.quat, sample.q, now - min(sample.t_pose, sample.t_joint))
-        command, index, received_at, alive, resume = self._command_now(now)
-        if robot_fault:  # latched again every tick while the robot reports it; resume + fresh command after it
-            self.hold.latch(HoldReason.PLANT_FAULT, f"robot_error: {robot_fault}")
-            resume = None  # a resume while the robot reports an error is void (see _on_resume)
-            if robot_fault != self._fault:
-                log.error("the robot reports %s: holding until it is gone, a resume and a fresh command",
-                          robot_fault)
-        self._fault = robot_fault
-        if resume is not None:
-            self.hold.resume(resume)
-        verdict = self.hold.check(now=now, index=index if command is not None else 0, received_at=received_at,
-                                  valid=command is None or command.valid,
-                                  detail="" if command is None else command.detail, policy_alive=alive,
+        latest = self.arm.take()
+        command, index = latest.command, latest.index
+        if command is not None:
+            command = dataclasses.replace(command, age=now - latest.received_at)
+        # latched again every tick while the robot reports it; resume + fresh command after it
+        self.arm.latch_fault(f"robot_error: {robot_fault}" if robot_fault else "", latest.resume)
+        verdict = self.hold.check(now=now, index=index if command is not None else 0,
+                                  received_at=latest.received_at, valid=command is None or command.valid,
+                                  detail="" if command is None else command.detail, policy_alive=latest.policy_alive,
                                   state_age=None if measured is None else measured.age, stale=stale)
         if sample is not None:  # the motion envelope (services.plant.envelope)
-            verdict = guard(self.config.envelope, self.eq, self.hold, verdict, index, sample.pos, sample.quat,
-                            sample.q, sample.twist, sample.dq)
-        out = decide(measured, command, self.config.limits, self._last, dt, verdict,
-                     rotational=self.config.profile.rotational_stiffness, eq=self.eq,
-                     envelope=self.config.envelope)
+            verdict = self.arm.guard(verdict, index, sample.pos, sample.quat, sample.q, sample.twist, sample.dq)
+        out = self.arm.decide(measured, command, dt, verdict)
         self.ros.send(out)
         if self.params is not None:  # never stiffness alone: without a pose the controller keeps what it has
             fault, first = self.params.step(None if out.pose is None else stiffness_slots(out), now)
             if fault is not None:
                 self._param_fault(fault, first, now)
-        self._last = out.applied
-        with self._lock:
-            self.counts["ticks"] += 1
-            self.counts["holds"] += int(out.safe_hold)
+        with self.arm.lock:
+            self.arm.counts["holds"] += int(out.safe_hold)
         fresh = measured is not None and not stale
         if fresh and sample.count != self._last_count:
             self._last_count = sample.count
-            self._publish_state(sample, out, now)
-        self._report(out, now)
+            self.arm.publish_state(now, sample.pos, sample.quat, sample.twist, sample.q, sample.dq, sample.force,
+                                   out.mode, out.hold_reason)
+        self.arm.report(out.hold_reason, now, now, 1.0, self.counters)
         return out
 
     def _param_fault(self, fault: ParameterFault, first: bool, now: float) -> None:
@@ -221,55 +170,13 @@ class Bridge:
         if not first:
             return
         log.error("controller parameters not set (%s): holding until a call succeeds and a resume", fault.text)
-        self._send(self.event_port, {"t": now, "source": "plant", "name": "controller_parameters_failed",
-                                     "detail": {"kind": fault.kind, "reason": fault.detail[:200],
-                                                "service": self.config.profile.parameters.service}}, "event")
-
-    def _send(self, port: Any, msg: dict, what: str) -> bool:
-        """Send ``msg``; a failure (a non-finite sample, a closed link) is counted and logged, never raised."""
-        try:
-            port.send(msg)
-            return True
-        except Exception as exc:  # the bridge must outlive any message it cannot send
-            with self._lock:
-                self.counts["send_errors"] = n = self.counts.get("send_errors", 0) + 1
-            if n == 1 or n % 1000 == 0:
-                log.error("could not send the bridge's %s (#%d): %s", what, n, exc)
-            return False
-
-    def _publish_state(self, sample: Any, out: Output, now: float) -> None:
-        sent = self._send(self.state_port, {
-            "t": now, "tcp_pos": sample.pos, "tcp_quat": sample.quat, "twist": sample.twist, "q": sample.q,
-            "dq": sample.dq, "f_ext": sample.force, "mode": out.mode, "safe_hold": out.safe_hold,
-            "hold_reason": out.hold_reason[:schemas.MAX_STR], "scene": SCENE, "clock": "realtime", "task": {},
-        }, "state")
-        if not sent:
-            self.hold.latch(HoldReason.SEND_FAILED, "the robot state could not be sent (see the bridge log); "
-                            "waiting for resume")
-            return
-        with self._lock:
-            self.counts["states"] += 1
+        self.arm.event(now, "controller_parameters_failed", kind=fault.kind, reason=fault.detail[:200],
+                       service=self.config.profile.parameters.service)
 
     def counters(self) -> dict[str, int]:
-        with self._lock:
-            counts = dict(self.counts)
+        counts = self.arm.snapshot_counts()
         params = {} if self.params is None else self.params.counters()
         return {**counts, **self.ros.counters(), **params, **self.node.dropped.snapshot()}
-
-    def _report(self, out: Output, now: float) -> None:
-        code = out.hold_reason.split(":", 1)[0]
-        changed = code != self._last_reason
-        if changed or now - self._t_status >= 1.0 / self.config.status_hz:
-            self._t_status = now
-            self._send(self.status_port, {"t": now, "safe_hold": out.safe_hold, "hold_reason": out.hold_reason[:256],
-                                          "scene": SCENE, "clock": "realtime", "rtf": 1.0,
-                                          "counters": self.counters()}, "plant_status")
-        if changed:
-            name = "safe_hold_entered" if out.safe_hold else "safe_hold_left"
-            self._send(self.event_port, {"t": now, "source": "plant", "name": name,
-                                         "detail": {"reason": out.hold_reason[:256]}}, "event")
-            (log.warning if out.safe_hold else log.info)("%s: %s", name, out.hold_reason or "forwarding commands")
-            self._last_reason = code
 
     # -- running -----------------------------------------------------------------------------
     def run(self, stop: threading.Event, max_ticks: int | None = None) -> None:
@@ -279,8 +186,8 @@ class Bridge:
             if max_ticks is not None and ticks >= max_ticks:
                 break
             self.tick()
-            with self._lock:
-                self.counts["overruns"] = pacer.overruns
+            with self.arm.lock:
+                self.arm.counts["overruns"] = pacer.overruns
 
     def last_hold(self, max_s: float = 0.5) -> Output | None:
         """On the way out (SIGINT, SIGTERM: :meth:`close`), leave the controller in a latched hold.
@@ -319,10 +226,7 @@ class Bridge:
             self.last_hold()
         except Exception as exc:  # the session may already be gone; the exit goes on
             log.error("could not send the last hold: %s", exc)
-        try:
-            self._cmd_sub.undeclare()
-        except Exception:  # already gone with a closed session
-            pass
+        self.arm.close()
         if self.params is not None:
             self.params.close()
         self.ros.close()

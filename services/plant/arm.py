@@ -1,0 +1,242 @@
+"""What every real arm's plant service shares, written once: the ROS 2 bridge and the Franka backend own an
+:class:`ArmService` and keep only their transport, their profile and their loop.
+
+:class:`ArmService` runs on the arm's Node ``plant`` and holds
+
+- **the command ingress**: ``cmd/impedance`` decoded here by :func:`services.plant.shaping.decode_command`
+  (not by ``Node.subscribe``), so that a malformed or non-finite command is counted (``commands_invalid``)
+  and forces a hold instead of leaving an older command in force; each command is numbered (the hold
+  policy's index) and stamped with **robot time** (the ``clock`` the backend gives: the Franka loop's
+  robot clock, the ROS side's receive clock), so command ages are robot time on every backend;
+- **the policy's liveliness** (``alive/policy``; ``policy_lost`` counts its losses);
+- **``plant/ctl/resume``** and its refusals: a plant started with ``--hold-only`` never resumes, nor does one
+  whose robot reports a fault (:meth:`ArmService.latch_fault`), nor one whose backend has a reason of its
+  own (``refusal``: the ROS controller's stiffness not set); an accepted resume releases the latched hold
+  on the next fresh command (:class:`services.plant.hold.HoldPolicy`);
+- **the fault latch**: while the robot reports a fault, ``plant_fault`` is latched again every tick, and a
+  resume meanwhile is void; after it a resume and a fresh command are needed;
+- **the shaping state**: the stiffness the controller was last let through (the rate limits of
+  :func:`services.plant.shaping.decide` start from it) and the :class:`services.plant.equilibrium.Equilibrium`
+  the motion envelope's guard and the shaping share;
+- **the wire out**: ``state`` (a state that cannot be sent latches ``send_failed``), ``plant/status`` at
+  ``status_hz`` and at once when the hold reason's code changes, ``events/plant`` (``safe_hold_entered`` /
+  ``safe_hold_left``); no send error is ever raised (``send_errors`` counts them).
+
+A backend's tick is then: :meth:`ArmService.take` the latest command, :meth:`latch_fault` with what its robot
+reports, ask :attr:`ArmService.hold` (its state age, its staleness), :meth:`guard` and :meth:`decide`, send the
+output to its controller, :meth:`publish_state` and :meth:`report`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from typing import Any, Callable, NamedTuple
+
+import zenoh
+
+from ilosa.errors import ConfigError
+
+from .. import schemas
+from ..session import Node
+from .envelope import Envelope, guard
+from .equilibrium import Equilibrium
+from .hold import FORWARD, HoldConfig, HoldPolicy, HoldReason, Verdict
+from .shaping import Command, Measured, Output, SafetyLimits, Stiffness, decide, decode_command
+
+#: the ``scene`` of a real arm's state and status
+SCENE = "real"
+
+
+class Latest(NamedTuple):
+    """The newest command as one tick sees it. command: None before the first; received_at: robot time [s] it
+    arrived (-inf before the first); index: commands received so far, valid or not; policy_alive: the policy's
+    liveliness token is present; resume: the index at a resume asked for since the last tick (None: none)."""
+
+    command: Command | None
+    received_at: float
+    index: int
+    policy_alive: bool
+    resume: int | None
+
+
+class ArmService:
+    """The shared part of a real arm's plant service (see the module docstring), on ``node``.
+
+    clock: robot time now [s] (command arrival stamps); hold: the hold policy's limits; limits, envelope,
+    rotational [N m/rad]: the shaping's; status_hz: ``plant/status`` rate [Hz]; hold_only: latch ``hold_only``
+    and refuse every resume; refusal: the backend's own reason to refuse a resume ("" none); fault_hint: what a
+    resume refused for a fault says to do; on_invalid(command) / on_policy_lost(): called on the Zenoh thread
+    at once (a backend that swaps a hold into its loop without waiting for the next tick); policy_alive: the
+    liveliness assumed before any token is seen (False: commands pass only once a ``policy`` token is seen;
+    True, the Franka backend's: only a token that goes away holds).
+    """
+
+    def __init__(self, node: Node, *, log: logging.Logger, clock: Callable[[], float], hold: HoldConfig,
+                 limits: SafetyLimits, envelope: Envelope, rotational: float, status_hz: float,
+                 hold_only: bool = False, refusal: Callable[[], str] = lambda: "",
+                 fault_hint: str = "resume once it is gone",
+                 on_invalid: Callable[[Command], None] | None = None,
+                 on_policy_lost: Callable[[], None] | None = None, policy_alive: bool = False) -> None:
+        self.node, self.log, self.clock = node, log, clock
+        self.limits, self.envelope, self.rotational, self.status_hz = limits, envelope, rotational, status_hz
+        self.hold_only, self._refusal, self._fault_hint = hold_only, refusal, fault_hint
+        self._on_invalid, self._on_policy_lost = on_invalid, on_policy_lost
+        keys = node.keys
+        self.state_port = node.sender(keys.state, "state")
+        self.status_port = node.sender(keys.plant_status, "plant_status", block=True)
+        self.event_port = node.sender(keys.events("plant"), "event", block=True)
+        self.lock = threading.Lock()  # guards what the Zenoh threads touch, the counts included
+        self.counts: dict[str, int] = {"commands": 0, "commands_invalid": 0, "policy_lost": 0, "states": 0,
+                                       "ticks": 0}
+        self._command: Command | None = None
+        self._received_at = -math.inf
+        self._index = 0
+        self._policy_alive = policy_alive
+        self._resume: int | None = None
+        self.hold = HoldPolicy(hold)
+        if hold_only:
+            self.hold.latch(HoldReason.HOLD_ONLY, "started with --hold-only")
+        self.fault = ""  # what the robot reported at the last tick ("" none)
+        # the shaping state: what the controller was last let through, and the equilibrium
+        self.last = Stiffness.zero()
+        self.eq = Equilibrium(envelope.max_equilibrium_speed, envelope.max_equilibrium_angular_speed, envelope.box)
+        self._last_code: str | None = None
+        self._t_status = -math.inf
+        self._sub = node.session.declare_subscriber(keys.cmd_impedance, self._on_command)
+        node.watch_liveliness(keys.alive("policy"), self._on_policy_alive)
+        node.serve(keys.plant_ctl("resume"), self._on_resume)
+
+    # -- zenoh threads --------------------------------------------------------------------------------
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        t = self.clock()
+        cmd = decode_command(sample.payload.to_bytes(), self.node.dropped, self.log)
+        with self.lock:
+            self._command, self._received_at = cmd, t
+            self._index += 1
+            self.counts["commands" if cmd.valid else "commands_invalid"] += 1
+        if not cmd.valid and self._on_invalid is not None:
+            self._on_invalid(cmd)
+
+    def _on_policy_alive(self, _key: str, alive: bool) -> None:
+        with self.lock:
+            self._policy_alive = alive
+            if not alive:
+                self.counts["policy_lost"] += 1
+        if not alive:
+            self.log.warning("policy liveliness token gone: holding until resume and a fresh command")
+            if self._on_policy_lost is not None:
+                self._on_policy_lost()
+
+    def _on_resume(self, _request: dict[str, Any]) -> dict[str, Any]:
+        if self.hold_only:
+            raise ConfigError("not resumed: the plant was started with --hold-only and never forwards commands")
+        if self.fault:
+            raise ConfigError(f"not resumed: the robot reports {self.fault}; {self._fault_hint}")
+        why = self._refusal()
+        if why:
+            raise ConfigError(f"not resumed: {why}")
+        with self.lock:  # the index now, not at the next tick: a command sent after this reply is fresh
+            self._resume = self._index
+        self.log.info("resume requested: commands after #%d may move the arm", self._resume)
+        return {"resumed": True, "note": "commands sent from now on move the arm"}
+
+    # -- one tick -------------------------------------------------------------------------------------
+    def take(self) -> Latest:
+        """The newest command, its arrival, its index, the policy's liveliness and a resume asked for since
+        the last call (taken: the next call sees None unless another came)."""
+        with self.lock:
+            resume, self._resume = self._resume, None
+            self.counts["ticks"] += 1
+            return Latest(self._command, self._received_at, self._index, self._policy_alive, resume)
+
+    def latch_fault(self, fault: str, resume: int | None) -> None:
+        """What the robot reports this tick (``fault``: the hold detail, "" none): ``plant_fault`` latched
+        again while it lasts, and the pending ``resume`` is void; otherwise the resume is given to the hold
+        policy."""
+        if fault:
+            self.hold.latch(HoldReason.PLANT_FAULT, fault)
+            if fault != self.fault:
+                self.log.error("the robot reports %s: holding until it is gone, a resume and a fresh command", fault)
+        elif resume is not None:
+            self.hold.resume(resume)
+        self.fault = fault
+
+    def guard(self, verdict: Verdict, index: int, pos: Any, quat: Any, q: Any, twist: Any, dq: Any) -> Verdict:
+        """The motion envelope on the measured arm (:func:`services.plant.envelope.guard`)."""
+        return guard(self.envelope, self.eq, self.hold, verdict, index, pos, quat, q, twist, dq)
+
+    def decide(self, measured: Measured | None, command: Command | None, dt: float,
+               verdict: Verdict = FORWARD) -> Output:
+        """What may reach the controller this tick of ``dt`` [s] (:func:`services.plant.shaping.decide`); the
+        stiffness let through is the next tick's start."""
+        out = decide(measured, command, self.limits, self.last, dt, verdict, rotational=self.rotational,
+                     eq=self.eq, envelope=self.envelope)
+        self.last = out.applied
+        return out
+
+    # -- the wire out -----------------------------------------------------------------------------------
+    def send(self, port: Any, msg: dict, what: str) -> bool:
+        """Send ``msg``; a failure (a non-finite sample, a closed link) is counted and logged, never raised."""
+        try:
+            port.send(msg)
+            return True
+        except Exception as exc:  # the plant must outlive any message it cannot send
+            with self.lock:
+                self.counts["send_errors"] = n = self.counts.get("send_errors", 0) + 1
+            if n == 1 or n % 1000 == 0:
+                self.log.error("could not send the plant's %s (#%d): %s", what, n, exc)
+            return False
+
+    def event(self, t: float, name: str, **detail: Any) -> None:
+        """An ``events/plant`` event at robot time ``t`` [s]."""
+        self.send(self.event_port, {"t": t, "source": "plant", "name": name, "detail": detail}, "event")
+
+    def publish_state(self, t: float, pos: Any, quat: Any, twist: Any, q: Any, dq: Any, force: Any, mode: str,
+                      hold_reason: str) -> bool:
+        """Send the ``state`` measured at robot time ``t`` [s]; one that cannot be sent latches ``send_failed``."""
+        sent = self.send(self.state_port, {
+            "t": t, "tcp_pos": pos, "tcp_quat": quat, "twist": twist, "q": q, "dq": dq, "f_ext": force,
+            "mode": mode, "safe_hold": bool(hold_reason), "hold_reason": hold_reason[:schemas.MAX_STR],
+            "scene": SCENE, "clock": "realtime", "task": {},
+        }, "state")
+        if not sent:
+            self.hold.latch(HoldReason.SEND_FAILED, "the robot state could not be sent (see the plant log); "
+                            "waiting for resume")
+            return False
+        with self.lock:
+            self.counts["states"] += 1
+        return True
+
+    def report(self, reason: str, t: float, now: float, rtf: float, counters: Callable[[], dict[str, Any]]) -> None:
+        """``plant/status`` (hold ``reason``, robot time ``t`` [s]) every ``1/status_hz`` of ``now`` [s] and at
+        once when the reason's code changes, with ``safe_hold_entered`` / ``safe_hold_left`` then."""
+        code = reason.split(":", 1)[0]
+        changed = code != self._last_code
+        if changed or now - self._t_status >= 1.0 / self.status_hz:
+            self._t_status = now
+            self.send(self.status_port, {"t": t, "safe_hold": bool(reason), "hold_reason": reason[:schemas.MAX_STR],
+                                         "scene": SCENE, "clock": "realtime", "rtf": max(0.0, rtf),
+                                         "counters": counters()}, "plant_status")
+        if changed:
+            name = "safe_hold_entered" if reason else "safe_hold_left"
+            self.event(t, name, reason=reason[:schemas.MAX_STR])
+            (self.log.warning if reason else self.log.info)("%s: %s", name, reason or "forwarding commands")
+            self._last_code = code
+
+    @property
+    def received_at(self) -> float:
+        """Robot time [s] the newest command arrived (-inf before the first)."""
+        with self.lock:
+            return self._received_at
+
+    def snapshot_counts(self) -> dict[str, int]:
+        with self.lock:
+            return dict(self.counts)
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:  # already gone with a closed session
+            pass
