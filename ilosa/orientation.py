@@ -2,7 +2,8 @@
 
 One place for the conversions every layer needs (the simulator's controller and inverse kinematics, the
 Foxglove scene, the real arms' backends): rotation matrix ↔ quaternion, the Hamilton product, and the
-rotation vector between two orientations. Quaternions are unit norm; rotation vectors are in the base
+rotation vector between two orientations, the angle between them, and the shortest rotation of one direction
+onto another. Quaternions are unit norm; rotation vectors are in the base
 frame [rad].
 """
 
@@ -95,3 +96,32 @@ def quat_mean(quats: np.ndarray) -> np.ndarray:
     m = Q.sum(0)
     m /= np.linalg.norm(m)
     return m if m[0] >= 0 else -m
+
+
+def quat_angle(q: np.ndarray, q_ref: np.ndarray) -> float:
+    """Angle [rad] in [0, π] of the rotation taking ``q_ref`` to ``q`` (both (4,) wxyz, unit).
+
+    With e = q ⊗ q_ref⁻¹, θ = 2·atan2(‖e_xyz‖, |e_w|): the short way round, either sign of either quaternion.
+    """
+    qr = np.asarray(q_ref, dtype=float)
+    e = quat_mul(np.asarray(q, dtype=float), np.array([qr[0], -qr[1], -qr[2], -qr[3]]))
+    return float(2.0 * np.arctan2(np.linalg.norm(e[1:]), abs(e[0])))
+
+
+def quat_from_to(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Unit quaternion (4,) wxyz of the shortest rotation turning the direction ``a`` (3,) onto that of ``v`` (3,).
+
+    q ∝ (1 + â·v̂, â × v̂); for opposite directions half a turn about an axis perpendicular to ``a`` (the cross
+    product of ``a`` with the base axis it is least aligned with); the identity when either vector is zero.
+    """
+    a, v = np.asarray(a, dtype=float), np.asarray(v, dtype=float)
+    na, nv = float(np.linalg.norm(a)), float(np.linalg.norm(v))
+    if na == 0 or nv == 0:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    a, v = a / na, v / nv
+    c = float(a @ v)
+    if c < -1 + 1e-12:  # opposite: half a turn about a perpendicular axis
+        axis = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
+        return np.concatenate([[0.0], axis / np.linalg.norm(axis)])
+    q = np.concatenate([[1.0 + c], np.cross(a, v)])
+    return q / np.linalg.norm(q)

@@ -40,7 +40,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ilosa.orientation import mat_to_quat
+from ilosa.orientation import mat_to_quat, quat_from_to
 from sim_bridge.kinematics import DH_TABLE, FLANGE_D, joint_transform, rot_z, trans
 from sim_bridge.panda_mjcf import HAND_YAW, LINK_RADII, TCP_OFFSET, link_segments
 
@@ -140,31 +140,8 @@ class Primitive:
     rgba: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     points: tuple = ()
 
-
-def _quat_z_to(v: np.ndarray) -> np.ndarray:
-    """Unit quaternion wxyz turning +z onto the direction of ``v`` (3,)."""
-    x, y, z = (float(c) for c in v)
-    n = math.sqrt(x * x + y * y + z * z)
-    if n == 0:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    c = z / n
-    if c < -1 + 1e-12:  # opposite: half a turn about x
-        return np.array([0.0, 1.0, 0.0, 0.0])
-    q = np.array([1.0 + c, -y / n, x / n, 0.0])  # (1 + z·v, z × v)
-    return q / math.sqrt(float(q @ q))
-
-
-def _quat_x_to(v: np.ndarray) -> np.ndarray:
-    """Unit quaternion wxyz turning +x onto the direction of ``v`` (3,)."""
-    x, y, z = (float(c) for c in v)
-    n = math.sqrt(x * x + y * y + z * z)
-    if n == 0:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    c = x / n
-    if c < -1 + 1e-12:  # opposite: half a turn about z
-        return np.array([0.0, 0.0, 0.0, 1.0])
-    q = np.array([1.0 + c, 0.0, -z / n, y / n])  # (1 + x·v, x × v)
-    return q / math.sqrt(float(q @ q))
+#: the axes of Foxglove's primitives: a cylinder's is +z, an arrow's +x
+_Z, _X = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
 
 
 def robot_primitives() -> list[Primitive]:
@@ -178,7 +155,7 @@ def robot_primitives() -> list[Primitive]:
             frame = LINK_FRAMES[i + 1]
             axis = p1 - p0
             mid = (p0 + p1) / 2
-            prims.append(Primitive("cylinder", frame, tuple(mid), tuple(_quat_z_to(axis)),
+            prims.append(Primitive("cylinder", frame, tuple(mid), tuple(quat_from_to(_Z, axis)),
                                    (2 * r, 2 * r, float(np.linalg.norm(axis))), rgba))
             for end in (p0, p1):
                 prims.append(Primitive("sphere", frame, tuple(end), size=(2 * r, 2 * r, 2 * r), rgba=rgba))
@@ -194,7 +171,7 @@ def arrow(frame: str, start: np.ndarray, vector: np.ndarray, rgba, diameter: flo
         return None
     head = min(0.3 * length, 4 * diameter)
     return Primitive("arrow", frame, tuple(map(float, start)),
-                     tuple(_quat_x_to(vector)), (length, diameter, head), tuple(rgba))
+                     tuple(quat_from_to(_X, vector)), (length, diameter, head), tuple(rgba))
 
 
 def command_primitives(tcp: np.ndarray, impedance: dict | None, f_stable: np.ndarray | None,

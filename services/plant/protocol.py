@@ -21,11 +21,16 @@ Actions are named (:meth:`Plant.actions`, :meth:`Plant.act`): the simulator's ``
 name raises :class:`ilosa.errors.ConfigError` naming the valid ones. :meth:`Plant.close` releases
 the backend. ``clocks`` says which plant clocks the backend supports (``lockstep`` needs a plant
 that only moves when told to).
+
+A simulator offers more (:class:`SimExtras`): the teacher's virtual ``hand``, pictures (``render``,
+``renderer_of_now``), its scene's ``info`` and ``workspace_floor``, the physics ``substeps`` of a tick, a clock of its
+own (``owns_its_clock``: its time stands still for a late command instead of holding) and the simulator's
+refusal counters (``sim``). The plant service asks once, at construction, whether its plant has them.
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Protocol, runtime_checkable
+from typing import Any, Callable, Mapping, Protocol, runtime_checkable
 
 
 @runtime_checkable
@@ -53,3 +58,27 @@ class Plant(Protocol):
     def advance(self, dt: float) -> None: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class SimExtras(Protocol):
+    """What a simulated plant offers besides :class:`Plant` (:class:`sim_bridge.SimPlant`; see the module docstring).
+
+    sim: the simulator, whose ``refused_commands``, ``hands_refused`` and ``hand_force_capped`` counters the
+    plant's status carries.
+    """
+
+    owns_its_clock: bool
+    info: Mapping[str, Any]
+    workspace_floor: float | None
+    sim: Any
+
+    def substeps(self, dt: float) -> int: ...
+
+    def hand(self, target: Any, stiffness: float | None = None, damping: float | None = None) -> bool: ...
+
+    def check_action(self, name: str) -> str: ...
+
+    def render(self, path: str, width: int = 640, height: int = 480) -> str: ...
+
+    def renderer_of_now(self) -> Callable[..., str]: ...

@@ -49,7 +49,7 @@ from ..runtime import Pacer, paced
 from ..session import Node, Reply
 from .envelope import ENVELOPES, Envelope
 from .hold import HoldConfig, HoldPolicy, HoldReason, Verdict
-from .protocol import Plant
+from .protocol import Plant, SimExtras
 from .simulated import SimRules, scene_envelope
 
 log = logging.getLogger("ilosa.plant")
@@ -127,7 +127,8 @@ class PlantConfig:
 class PlantService:
     """Serves one :class:`~services.plant.protocol.Plant`; all plant calls happen on the thread running :meth:`run`.
 
-    The simulator's extras (``hand``, ``render``, ``info``) are used when the plant has them.
+    The simulator's extras (``hand``, ``render``, ``info``, ``substeps``, its own clock) are used when the plant
+    has them: :class:`~services.plant.protocol.SimExtras`, asked once here.
     """
 
     def __init__(self, node: Node, plant: Plant, cfg: PlantConfig) -> None:
@@ -135,7 +136,10 @@ class PlantService:
         if cfg.clock not in plant.clocks:
             raise ConfigError(f"clock {cfg.clock!r} not supported by this plant; valid: {', '.join(plant.clocks)}")
         self.period = cfg.period_s
-        self.substeps = plant.substeps(self.period) if hasattr(plant, "substeps") else 1
+        #: the simulator's extras (hand, render, info, substeps, its own clock), or None for a plant without them
+        self.extras: SimExtras | None = plant if isinstance(plant, SimExtras) else None
+        extras = self.extras
+        self.substeps = extras.substeps(self.period) if extras is not None else 1
         self.keys = node.keys
         self._lock = threading.Lock()
         self._cmds: dict[int, dict] = {}
@@ -144,7 +148,7 @@ class PlantService:
         self._latest_cmd_robot_at = -math.inf  # robot time when the latest command arrived
         self._robot_now = -math.inf  # robot time, as the plant thread last left it
         # a simulator owns its clock: under realtime it stands still for a late command instead of holding
-        self.stalls = bool(getattr(plant, "owns_its_clock", False)) and cfg.clock == "realtime"
+        self.stalls = extras is not None and bool(extras.owns_its_clock) and cfg.clock == "realtime"
         self._n_cmds = 0  # commands received so far; the index of the latest
         self._hands: dict[int, dict] = {}
         self._provisional: dict[int, tuple[dict, int]] = {}  # lockstep: commands valid if the teacher is quiet
@@ -159,7 +163,7 @@ class PlantService:
         # the real arms' envelope and equilibrium rules, on this arm too (services.plant.simulated)
         self.envelope = cfg.envelope  # with the scene's workspace floor (services.plant.simulated.scene_envelope)
         if self.envelope is not None and cfg.scene_floor:
-            self.envelope = scene_envelope(self.envelope, getattr(plant, "workspace_floor", None))
+            self.envelope = scene_envelope(self.envelope, extras.workspace_floor if extras is not None else None)
         self.rules = SimRules(self.envelope) if self.envelope is not None else None
         self._reading: dict | None = None  # the state published last (the arm as the next command finds it)
         self._held_cmd: dict | None = None  # the command in force (re-shaped each tick while its ramp runs)
@@ -167,13 +171,13 @@ class PlantService:
                          "actions_refused": 0, **({"stalled_ticks": 0} if self.stalls else {})}
         self._stalled_since: float | None = None  # wall time the clock began to stand still
         self._rtf = 0.0
-        self.info = getattr(plant, "info", {})
+        self.info = extras.info if extras is not None else {}
         # the control loop's key: sent at once; under realtime in Zenoh's real-time queue (services.session)
         self.state_port = node.sender(self.keys.state, "state", block=lockstep, express=True, real_time=not lockstep)
         self.status_port = node.sender(self.keys.plant_status, "plant_status")
         self.events = node.sender(self.keys.events("plant"), "event", block=True)
         node.subscribe(self.keys.cmd_impedance, "impedance", self._on_cmd)
-        if hasattr(plant, "hand"):
+        if extras is not None:
             node.subscribe(self.keys.sim_hand, "hand", self._on_hand)
         if lockstep:
             node.subscribe(self.keys.teleop_feedback, "feedback", self._on_feedback)
@@ -251,7 +255,7 @@ class PlantService:
                 verb, request, reply = self._ctl.get_nowait()
             except queue.Empty:
                 return
-            if verb == "render" and hasattr(self.plant, "renderer_of_now"):
+            if verb == "render":
                 self._render_later(request, reply)
             else:
                 reply.answer(lambda: self._do_ctl(verb, request))
@@ -272,11 +276,9 @@ class PlantService:
             name = request.get("name")
             if not isinstance(name, str):
                 raise ConfigError(f"act needs a 'name' string; valid: {', '.join(self.plant.actions())}")
-            self._act(self.plant.check_action(name) if hasattr(self.plant, "check_action") else name)
+            self._act(self.extras.check_action(name) if self.extras is not None else name)
         elif verb == "disturbance":
             self._act("disturbance_on" if bool(request.get("on", True)) else "disturbance_off")
-        elif verb == "render":
-            return self._render(request)
         return {}
 
     def _render_target(self, request: dict[str, Any]) -> tuple[Any, Path, list[int]]:
@@ -292,24 +294,17 @@ class PlantService:
         with replacing(path) as fh:  # drawn into a fresh random name beside it (services.datadir)
             draw(fh, *size)
 
-    def _render(self, request: dict[str, Any]) -> dict[str, Any]:
-        """A PNG of the scene at ``path`` inside the data directory, drawn on this thread (a plant without
-        :meth:`renderer_of_now`)."""
-        if not hasattr(self.plant, "render"):
-            raise ConfigError("this plant cannot render")
-        name, path, size = self._render_target(request)
-        self._write_png(self.plant.render, path, size)
-        return {"path": name}
-
     def _render_later(self, request: dict[str, Any], reply: Reply) -> None:
         """``render`` off the plant thread: the scene is copied between two steps, drawn and written on the
         render thread (a large picture takes hundreds of ms), and physics goes on meanwhile. At most
-        ``RENDERS_QUEUED`` wait; more are refused."""
+        ``RENDERS_QUEUED`` wait; more are refused; a plant without the simulator's extras cannot render."""
         try:
+            if self.extras is None:
+                raise ConfigError("this plant cannot render")
             name, path, size = self._render_target(request)
             if self._renders_queued >= RENDERS_QUEUED:
                 raise ConfigError(f"render refused: {RENDERS_QUEUED} renders already waiting")
-            draw = self.plant.renderer_of_now()
+            draw = self.extras.renderer_of_now()
         except IlosaError as exc:
             reply.fail(exc)
             return
@@ -397,9 +392,9 @@ class PlantService:
         if msg["action"] != "none":
             self._act(msg["action"])
         if msg["active"]:
-            self.plant.hand(msg["target"], stiffness=msg["stiffness"], damping=msg["damping"])
+            self.extras.hand(msg["target"], stiffness=msg["stiffness"], damping=msg["damping"])
         else:
-            self.plant.hand(None)
+            self.extras.hand(None)
 
     def publish_state(self) -> int | None:
         """Send the state; None (and a ``send_failed`` hold until resume) when it cannot be sent."""
@@ -422,14 +417,19 @@ class PlantService:
         self._send(self.status_port, {
             "t": self.robot_time, "safe_hold": self.safe_hold, "hold_reason": self.hold_reason[:256],
             "scene": self.cfg.scene, "clock": self.cfg.clock, "rtf": float(self._rtf),
-            "counters": {**self.counters, "sim_refused": int(getattr(getattr(self.plant, "sim", None),
-                                                                      "refused_commands", 0)),
-                         **{name: int(getattr(self.plant.sim, name)) for name in ("hands_refused", "hand_force_capped")
-                            if hasattr(getattr(self.plant, "sim", None), name)},
+            "counters": {**self.counters, **self._sim_counters(),
                          **{f"equilibrium_{k}" if k != "envelope_holds" else k: int(v)
                             for k, v in (self.rules.counts.items() if self.rules is not None else ())},
                          **self.node.dropped.snapshot()},
         }, "plant_status")
+
+    def _sim_counters(self) -> dict[str, int]:
+        """The simulator's refusal counters (none for a plant without the simulator's extras)."""
+        if self.extras is None:
+            return {"sim_refused": 0}
+        sim = self.extras.sim
+        return {"sim_refused": int(sim.refused_commands), "hands_refused": int(sim.hands_refused),
+                "hand_force_capped": int(sim.hand_force_capped)}
 
     def _step(self) -> None:
         t0 = time.perf_counter()

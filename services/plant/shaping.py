@@ -50,6 +50,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ilosa.errors import ConfigError, SchemaError
+from ilosa.orientation import quat_angle
 
 from .. import schemas
 from .envelope import Envelope
@@ -224,14 +225,7 @@ def orientation_offset(quat: np.ndarray, measured_quat: np.ndarray) -> float:
 
     With e = q ⊗ q_m⁻¹ (Hamilton product), θ = 2·atan2(‖e_xyz‖, |e_w|): the short way round, either sign of q.
     """
-    w1, x1, y1, z1 = np.asarray(quat, dtype=float)
-    w0, x0, y0, z0 = np.asarray(measured_quat, dtype=float)
-    # e = q ⊗ conj(q_m)
-    ew = w1 * w0 + x1 * x0 + y1 * y0 + z1 * z0
-    ex = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
-    ey = -w1 * y0 + x1 * z0 + y1 * w0 - z1 * x0
-    ez = -w1 * z0 - x1 * y0 + y1 * x0 + z1 * w0
-    return float(2.0 * math.atan2(math.sqrt(ex * ex + ey * ey + ez * ez), abs(ew)))
+    return quat_angle(quat, measured_quat)
 
 
 class _Shaper:

@@ -38,6 +38,8 @@ from typing import Any, Callable, TextIO
 import numpy as np
 import zenoh
 
+from ilosa.orientation import quat_mul
+
 from . import cdr, franka_msgs
 from .profiles import Profile, stiffness_slots
 from . import rosnames
@@ -76,13 +78,6 @@ class RobotSample:
     count: int
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
-
-
 def pose_twist(p0: np.ndarray, q0: np.ndarray, p1: np.ndarray, q1: np.ndarray, dt: float) -> np.ndarray:
     """Twist (6,) taking pose 0 to pose 1 in ``dt`` [s]: linear [m/s], then angular [rad/s] in the base frame.
 
@@ -90,7 +85,7 @@ def pose_twist(p0: np.ndarray, q0: np.ndarray, p1: np.ndarray, q1: np.ndarray, d
     """
     if dt <= 0:
         return np.zeros(6)
-    dq = _quat_mul(q1, np.array([q0[0], -q0[1], -q0[2], -q0[3]]))
+    dq = quat_mul(q1, np.array([q0[0], -q0[1], -q0[2], -q0[3]]))
     if dq[0] < 0:
         dq = -dq
     s = float(np.linalg.norm(dq[1:]))

@@ -174,13 +174,14 @@ def test_shipped_layout_is_the_generated_one():
 
 def test_arrow_and_capsule_orientations_are_rotations_onto_the_vector():
     """The closed-form quaternions turn the primitive's axis onto the asked direction (oracle: the matrix)."""
-    from services.foxglove.scene import _quat_x_to, _quat_z_to, edge_quaternions, relative_transforms
+    from ilosa.orientation import quat_from_to
+    from services.foxglove.scene import edge_quaternions, relative_transforms
 
     rng = np.random.default_rng(3)
     for v in [*rng.normal(size=(50, 3)), np.array([-1.0, 0, 0]), np.array([0, 0, -2.0]), np.array([0, 1e-9, 1.0])]:
         u = v / np.linalg.norm(v)
-        np.testing.assert_allclose(quat_to_mat(_quat_x_to(v))[:, 0], u, atol=1e-12)
-        np.testing.assert_allclose(quat_to_mat(_quat_z_to(v))[:, 2], u, atol=1e-12)
+        np.testing.assert_allclose(quat_to_mat(quat_from_to(np.eye(3)[0], v))[:, 0], u, atol=1e-12)
+        np.testing.assert_allclose(quat_to_mat(quat_from_to(np.eye(3)[2], v))[:, 2], u, atol=1e-12)
     for q in _configurations(5):
         for (p1, c1, tr, quat), (p2, c2, pose) in zip(edge_quaternions(q), relative_transforms(q)):
             assert (p1, c1) == (p2, c2)
