@@ -7,8 +7,10 @@
   snapshot, publishes ``state``, asks the hold policy what may reach the arm given the newest
   ``impedance`` command, and swaps the resulting :class:`.loop.Target` into the loop.
 
-Commands are decoded here (not by ``Node.subscribe``), so that a malformed or non-finite one is counted
-(``commands_invalid``) and forces a hold instead of leaving an older command in force; a command only ever
+What every real arm shares -- the command ingress (a malformed or non-finite command is counted,
+``commands_invalid``, and forces a hold instead of leaving an older command in force), the policy's liveliness,
+``plant/ctl/resume`` and its refusals, the fault latch, the shaping state, state, status and events -- is
+:class:`services.plant.arm.ArmService`; this module is the loop's side of the tick. A command only ever
 reaches the loop as a validated :class:`.law.Setpoint`. Command ages are measured in **robot time** (the
 robot time of the newest state when the command arrived), so a simulator running slower than the wall
 clock times out exactly as the robot would. When the policy's liveliness token goes, the arm holds at
@@ -40,14 +42,13 @@ from typing import Any
 
 import numpy as np
 
-from ilosa.errors import ConfigError, IlosaError
+from ilosa.errors import ConfigError
 
 from ..plant.arm import SCENE, ArmService
 from ..plant.hold import HoldConfig, HoldPolicy, HoldReason, Verdict
 from ..plant.shaping import Command, Measured, Stiffness
-from ..exposure import guard_real_arm
-from ..runtime import setup_logging, stop_on_signals
-from ..session import Node, SessionOptions, session_options_from_args
+from ..runtime import Plan, run_service
+from ..session import Node, SessionOptions
 from .config import FrankaConfig
 from .law import Setpoint
 from .loop import Snapshot, Target, TorqueLoop
@@ -319,37 +320,30 @@ def dry_run(cfg: FrankaConfig, cycles: int) -> dict[str, Any]:
             "tcp_pos": None if snap is None else snap.pos.tolist(), "q": None if snap is None else snap.q.tolist()}
 
 
+def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan | int:
+    """The service template's ``prepare``: ``--print-config`` and ``--dry-run`` end here with their exit code;
+    otherwise the plan of the backend (its own Node, closed in ``finish``)."""
+    if args.print_config and not args.robot_ip:
+        args.robot_ip = FrankaConfig().robot_ip
+    cfg = config_from_args(args)
+    if args.print_config:
+        print(json.dumps(cfg.as_dict(), indent=1))  # the command's product
+        return 0
+    if args.dry_run:
+        if args.dry_run_cycles < 1:
+            raise ConfigError(f"--dry-run-cycles={args.dry_run_cycles} must be >= 1")
+        summary = dry_run(cfg, args.dry_run_cycles)
+        print(json.dumps(summary))  # the command's product
+        return 0 if summary["ok"] else 1
+    return Plan(lambda opts: FrankaBackend(opts, cfg), own_node=True, finish=lambda backend: backend.close(),
+                banner=f"franka backend up: robot {cfg.robot_ip} ({cfg.profile}), "
+                       f"{'real-time enforced' if cfg.realtime else 'no real-time (simulator)'}"
+                       f"{', HOLD ONLY' if cfg.hold_only else ''}")
+
+
 def run(args: argparse.Namespace) -> int:
-    """Run the backend from parsed options (``ilosa plant --backend franka``); the exit code."""
-    setup_logging(args.log_level)
-    try:
-        if args.print_config and not args.robot_ip:
-            args.robot_ip = FrankaConfig().robot_ip
-        cfg = config_from_args(args)
-        if args.print_config:
-            print(json.dumps(cfg.as_dict(), indent=1))  # the command's product
-            return 0
-        if args.dry_run:
-            if args.dry_run_cycles < 1:
-                raise ConfigError(f"--dry-run-cycles={args.dry_run_cycles} must be >= 1")
-            summary = dry_run(cfg, args.dry_run_cycles)
-            print(json.dumps(summary))  # the command's product
-            return 0 if summary["ok"] else 1
-        opts = guard_real_arm(session_options_from_args(args), args.insecure_loopback, "ilosa plant --backend franka")
-    except IlosaError as exc:
-        log.error("%s", exc)
-        return 2
-    stop = threading.Event()
-    stop_on_signals(stop)
-    backend = FrankaBackend(opts, cfg)
-    log.info("franka backend up: robot %s (%s), %s%s", cfg.robot_ip, cfg.profile,
-             "real-time enforced" if cfg.realtime else "no real-time (simulator)",
-             ", HOLD ONLY" if cfg.hold_only else "")
-    try:
-        backend.run(stop)
-    finally:
-        backend.close()
-    return 0
+    """Run the backend from parsed options (``ilosa plant --backend franka``, the service template); the exit code."""
+    return run_service(args, name="plant", prog="ilosa plant --backend franka", prepare=prepare)
 
 
 def main(argv: list[str] | None = None) -> int:
