@@ -416,27 +416,38 @@ class ControlQueue:
     ticks. ``notify`` (optional) is called after a request is queued, to wake a waiting loop.
     """
 
-    def __init__(self, notify: Callable[[], None] | None = None, timeout_s: float = 30.0) -> None:
+    def __init__(self, notify: Callable[[], None] | None = None, timeout_s: float = 30.0,
+                 name: str = "control") -> None:
         self._queue: queue.Queue = queue.Queue()
         self._notify = notify
         self.timeout_s = float(timeout_s)
+        self.name = name  # how a request that timed out is named: "<name> '<verb>' was not handled ..."
 
     def handler(self, verb: str) -> Callable[[dict[str, Any]], Mapping[str, Any]]:
         def handle(request: dict[str, Any]) -> Mapping[str, Any]:
-            reply = Reply()
-            self._queue.put((verb, request, reply))
-            if self._notify is not None:
-                self._notify()
-            return reply.wait(f"control {verb!r}", self.timeout_s)
+            return self.put(verb, request).wait(f"{self.name} {verb!r}", self.timeout_s)
         return handle
 
-    def drain(self, do: Callable[[str, dict[str, Any]], Mapping[str, Any]]) -> int:
-        """Answer every queued request with ``do``; returns how many were answered."""
+    def put(self, verb: str, request: dict[str, Any]) -> Reply:
+        """Queue a request from anywhere (a Zenoh thread, a viewer's key) without waiting; its :class:`Reply`."""
+        reply = Reply()
+        self._queue.put((verb, request, reply))
+        if self._notify is not None:
+            self._notify()
+        return reply
+
+    def drain(self, do: Callable[[str, dict[str, Any]], Mapping[str, Any]],
+              later: Mapping[str, Callable[[dict[str, Any], Reply], None]] | None = None) -> int:
+        """Answer every queued request with ``do``; returns how many were taken. A verb in ``later`` is handed
+        to its function with its :class:`Reply`, which answers it when it is done (on another thread, say)."""
         n = 0
         while True:
             try:
                 verb, request, reply = self._queue.get_nowait()
             except queue.Empty:
                 return n
-            reply.answer(lambda: do(verb, request))
+            if later is not None and verb in later:
+                later[verb](request, reply)
+            else:
+                reply.answer(lambda: do(verb, request))
             n += 1

@@ -1,10 +1,16 @@
-"""Robot backends behind one protocol, one hold policy and one registry.
+"""Robot backends behind one hold policy, one set of rules and one registry.
 
-Every plant -- the MuJoCo Panda (``sim``), a real arm through ROS 2 (``ros2``), libfranka
-(``franka``) -- is a :class:`~services.plant.protocol.Plant`: it reads its measured state, applies
-an impedance command or a compliant hold, performs named actions, advances time (simulation only)
-and closes. What is *not* the backend's business is shared:
+Three plants: the MuJoCo Panda (``sim``), a real arm through ROS 2 (``ros2``), libfranka (``franka``).
+The simulator is a :class:`~services.plant.protocol.Plant` (with the :class:`~services.plant.protocol.SimExtras`
+of a simulator) served by :class:`services.plant.service.PlantService`; each real arm owns an
+:class:`services.plant.arm.ArmService`, which holds what real arms share. What is *not* a backend's business:
 
+- :mod:`services.plant.service` -- the plant service of a :class:`Plant` (the simulator's): ``state``,
+  commands, the hold policy, ``plant/ctl/resume``, status and events, the ``realtime`` and ``lockstep`` clocks;
+  :mod:`services.plant.sim` its command line, :mod:`services.plant.viewer` its ``--viewer``.
+- :mod:`services.plant.arm` -- what every real arm shares: the command ingress (decoded, numbered, stamped
+  in robot time), the policy's liveliness, ``plant/ctl/resume`` and its refusals, the fault latch, the
+  shaping state, state, status, events and send errors.
 - :mod:`services.plant.hold` -- the one safe-hold policy and its :class:`HoldReason` vocabulary
   (``not_resumed``, ``policy_lost``, ``command_timeout``, ...). A plant starts in hold and moves
   only after an explicit resume followed by a fresh command; so does a plant whose policy's liveliness
@@ -24,26 +30,26 @@ and closes. What is *not* the backend's business is shared:
 - :mod:`services.plant.registry` -- the list of backends (``ilosa plant --backend NAME``); each
   backend module brings its own ``add_arguments(parser)`` and ``run(args) -> int``.
 
-API for a new backend (say ``services/franka/``)::
+A new real arm (say a fourth backend ``services/ur/``) writes its transport and its tick::
 
-    class FrankaPlant:                     # satisfies services.plant.protocol.Plant
-        scene = "real"; clocks = ("realtime",)
-        time: float                        # robot time now [s] (a property)
-        def reading(self) -> dict | None   # state-message fields (+ "age" [s]), None before the first sample
-        def command(self, cmd) -> bool     # a decoded ``impedance`` message; False: refused
-        def hold(self) -> None             # compliant hold at the pose of its start, never refused
-        def actions(self) -> tuple[str, ...]
-        def act(self, name, request) -> str | None   # the event to publish, or None
-        def advance(self, dt) -> None      # real arms: nothing (time passes by itself)
-        def close(self) -> None
+    class URBackend:
+        def __init__(self, opts, cfg):
+            self.node = Node("plant", opts, log, alive=False)
+            self.arm = ArmService(self.node, log=log, clock=robot_time, hold=HoldConfig(...), limits=...,
+                                  envelope=..., rotational=..., status_hz=..., hold_only=cfg.hold_only)
+            self.node.declare_alive()
+        def tick(self):                        # once a period, on one thread
+            latest = self.arm.take()           # command, its robot-time arrival, index, liveliness, resume
+            self.arm.latch_fault(robot_fault, latest.resume)
+            verdict = self.arm.hold.check(now=robot_time(), index=latest.index, ...)
+            verdict = self.arm.guard(verdict, latest.index, pos, quat, q, twist, dq)
+            out = self.arm.decide(measured, latest.command, dt, verdict)   # send ``out`` to the controller
+            self.arm.publish_state(t, pos, quat, twist, q, dq, force, out.mode, out.hold_reason)
+            self.arm.report(out.hold_reason, t, wall_now, rtf, self.counters)
 
-and one line in :data:`services.plant.registry.BACKENDS` naming a module with
-``add_arguments(parser)`` and ``run(args) -> int``. ``services.plant.service.PlantService(node, plant,
-PlantConfig(clock="realtime", ...))`` serves any such plant on the wire (state, commands, hold policy,
-``plant/ctl/resume``, status and events, send errors caught); the simulator is served by the same class. The shared gate is
-``HoldPolicy(HoldConfig(command_timeout_s=..., max_state_age_s=...))``; call ``check(...)`` once per
-tick, ``resume(index)`` on ``plant/ctl/resume``, ``latch(HoldReason.SEND_FAILED, why)`` when the
-state cannot be sent.
+and one line in :data:`services.plant.registry.BACKENDS` naming a module with ``add_arguments(parser)`` and
+``run(args) -> int`` (the service template, :func:`services.runtime.run_service`, with ``Plan(own_node=True)``).
+Its torque or controller loop stays its own (:mod:`services.franka.loop`, :mod:`services.ros2_bridge.ros_io`).
 """
 
 from .hold import HOLD_REASONS, HoldConfig, HoldPolicy, HoldReason, Verdict, reason_code

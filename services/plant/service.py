@@ -32,20 +32,19 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable
 
 from ilosa.errors import ConfigError, IlosaError
 
 from ..datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir, replacing
 from ..keys import LOCKSTEP_ROLES
 from ..roster import Roster
-from ..runtime import Pacer, paced
+from ..runtime import ControlQueue, Pacer, paced
 from ..session import Node, Reply
 from .envelope import ENVELOPES, Envelope
 from .hold import HoldConfig, HoldPolicy, HoldReason, Verdict
@@ -153,7 +152,7 @@ class PlantService:
         self._hands: dict[int, dict] = {}
         self._provisional: dict[int, tuple[dict, int]] = {}  # lockstep: commands valid if the teacher is quiet
         self._teacher_fb: dict[int, dict] = {}  # lockstep: the teacher's feedback by the state it answers
-        self._ctl: queue.Queue = queue.Queue()
+        self.controls = ControlQueue(notify=self._notify, name="plant control")  # answered on the plant thread
         self._wake = threading.Condition(self._lock)
         self.policy_alive = False
         lockstep = cfg.clock == "lockstep"
@@ -183,9 +182,9 @@ class PlantService:
             node.subscribe(self.keys.teleop_feedback, "feedback", self._on_feedback)
         node.watch_liveliness(self.keys.alive("policy"), self._on_policy_alive)
         self.roster = Roster(node, self._on_participant)
-        node.serve(self.keys.plant_ctl("resume"), self._ctl_handler("resume"))
+        node.serve(self.keys.plant_ctl("resume"), self.controls.handler("resume"))
         for verb in ("reset", "act", "disturbance", "info", "render"):
-            node.serve(self.keys.sim_ctl(verb), self._ctl_handler(verb))
+            node.serve(self.keys.sim_ctl(verb), self.controls.handler(verb))
         self.viewer = None  # services.plant.viewer.ViewerHook with --viewer
         self._renderer: ThreadPoolExecutor | None = None  # render off the plant thread (_render_later)
         self._renders_queued = 0
@@ -237,28 +236,15 @@ class PlantService:
 
     def request_reset(self) -> None:
         """Queue a scene reset (what ``sim/ctl/reset`` does) for the plant thread; nobody waits for its reply."""
-        self._ctl.put(("reset", {}, Reply()))
+        self.controls.put("reset", {})
 
-    def _ctl_handler(self, verb: str):
-        def handle(request: dict[str, Any]) -> Mapping[str, Any]:
-            reply = Reply()
-            self._ctl.put((verb, request, reply))
-            with self._wake:
-                self._wake.notify_all()
-            return reply.wait(f"plant control {verb!r}")
-        return handle
+    def _notify(self) -> None:
+        with self._wake:
+            self._wake.notify_all()
 
     # -- plant thread -----------------------------------------------------------------------------
     def _run_ctl(self) -> None:
-        while True:
-            try:
-                verb, request, reply = self._ctl.get_nowait()
-            except queue.Empty:
-                return
-            if verb == "render":
-                self._render_later(request, reply)
-            else:
-                reply.answer(lambda: self._do_ctl(verb, request))
+        self.controls.drain(self._do_ctl, later={"render": self._render_later})
 
     def _do_ctl(self, verb: str, request: dict[str, Any]) -> dict[str, Any]:
         if verb == "resume":

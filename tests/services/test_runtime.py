@@ -172,3 +172,26 @@ def test_settle_heap_leaves_a_full_collection_only_what_the_service_makes_afterw
     before, after, made, frozen = map(int, out.stdout.split())
     assert before > 20_000 and frozen >= 0.9 * before
     assert after < 100 and made >= 100  # what it makes afterwards is tracked (and collected) as before
+
+
+def test_control_queue_hands_a_later_verb_its_reply_and_queues_without_waiting():
+    """``later`` verbs are answered by whoever got the Reply (here another thread); ``put`` does not wait."""
+    controls = ControlQueue(timeout_s=10.0, name="plant control")
+    done: list[str] = []
+    answered_by: list[int] = []
+
+    def later(request, reply):
+        def job():
+            answered_by.append(threading.get_ident())
+            reply.answer(lambda: {"drawn": request["x"]})
+        worker = threading.Thread(target=job)
+        worker.start()
+        worker.join(timeout=10)
+
+    queued = controls.put("reset", {})
+    late = controls.put("render", {"x": 7})
+    assert controls.drain(lambda verb, _r: done.append(verb) or {"ok": verb}, later={"render": later}) == 2
+    assert done == ["reset"] and queued.wait("reset", 1.0) == {"ok": "reset"}
+    assert late.wait("render", 1.0) == {"drawn": 7} and answered_by[0] != threading.get_ident()
+    with pytest.raises(IlosaError, match="plant control 'info' was not handled"):
+        ControlQueue(timeout_s=0.01, name="plant control").handler("info")({})
