@@ -52,7 +52,7 @@ from . import schemas
 from .keys import ROOT, check_name
 from .launcher import Launcher, ServiceSpec, free_ports
 from .runtime import EXIT_FAILED, EXIT_OK, add_log_argument, guarded, make_parser, output_folder, setup_logging
-from .session import SessionOptions
+from .session import SessionOptions, undeclare_all
 
 log = logging.getLogger("ilosa.fleet")
 
@@ -295,11 +295,7 @@ class Monitor:
     def close(self) -> None:
         """Undeclare the subscribers (again: nothing)."""
         subs, self._subs = self._subs, []
-        for sub in subs:
-            try:
-                sub.undeclare()
-            except Exception:  # already gone with a closed session
-                pass
+        undeclare_all(subs)
 
 
 def cpu_seconds(pid: int) -> float:

@@ -9,6 +9,7 @@ dies, it sends SIGTERM to all, waits, and kills what is left.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import signal
@@ -22,9 +23,23 @@ from pathlib import Path
 
 from ilosa.errors import ConfigError
 
+from .keys import DEFAULT_ROBOT
 from .session import Node, SessionOptions, session_argv
 
 log = logging.getLogger("ilosa.launcher")
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
+    """The ``zenoh`` options of a command that launches services (``ilosa up``, ``ilosa demo``): ``--robot``,
+    ``--zenoh-config``, ``--keys``; the group, for a command's own additions."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id in every key (default: %(default)s)")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="zenoh JSON5 config file every service reads first (default: none)")
+    g.add_argument("--keys", default=None, metavar="DIR",
+                   help="a folder made by 'ilosa keys init': every service joins as its own mTLS identity under "
+                        "the ACL (default: none, plain TCP on loopback)")
+    return g
 
 
 def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:

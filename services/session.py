@@ -362,12 +362,7 @@ class Node:
 
     # -- closing -----------------------------------------------------------------------------
     def close(self) -> None:
-        for ent in reversed(self._entities):
-            try:
-                ent.undeclare()
-            except Exception:  # already gone with a closed session
-                pass
-        self._entities.clear()
+        undeclare_all(self._entities)
         try:
             self.session.close()
         except Exception:
@@ -419,6 +414,17 @@ class Reply:
 
 def _reraise(exc: BaseException):
     raise exc
+
+
+def undeclare_all(entities: list[Any]) -> None:
+    """Undeclare Zenoh entities (subscribers, publishers, queryables, tokens), the newest first, and forget them;
+    one already gone with a closed session is passed over."""
+    for ent in reversed(entities):
+        try:
+            ent.undeclare()
+        except Exception:  # already gone with a closed session
+            pass
+    entities.clear()
 
 
 def request(session: zenoh.Session, key: str, payload: Mapping[str, Any] | None = None,

@@ -25,7 +25,7 @@ from pathlib import Path
 from ilosa.errors import ConfigError
 
 from .keys import DEFAULT_ROBOT
-from .launcher import Launcher, ServiceSpec, check_port_free
+from .launcher import Launcher, ServiceSpec, add_zenoh_arguments, check_port_free
 from .runtime import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, add_log_argument, guarded, make_parser, output_folder,
                       resolve_argv, setup_logging, stop_on_signals)
 from .session import SessionOptions, check_session_options
@@ -133,13 +133,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--routers", type=int, default=1, choices=(1, 2),
                    help="with --robots: 1 router, or 2 linked (plants on one, policies on the other) "
                         "(default: %(default)s)")
-    g = parser.add_argument_group("zenoh")
-    g.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id in every key (default: %(default)s)")
-    g.add_argument("--zenoh-config", default=None, metavar="FILE",
-                   help="zenoh JSON5 config file every service reads first (default: none)")
-    g.add_argument("--keys", default=None, metavar="DIR",
-                   help="a folder made by 'ilosa keys init': every service joins as its own mTLS identity under "
-                        "the ACL (default: none, plain TCP on loopback)")
+    g = add_zenoh_arguments(parser)
     g.add_argument("--insecure-loopback", action="store_true",
                    help="with --backend franka: run the real arm WITHOUT authentication, on loopback only "
                         "(any local user can command it); otherwise --keys or --zenoh-config is required")

@@ -25,7 +25,7 @@ import numpy as np
 from ilosa.errors import ConfigError
 
 from ..keys import DEFAULT_ROBOT
-from ..launcher import Launcher, ServiceSpec, session_specs
+from ..launcher import Launcher, ServiceSpec, add_zenoh_arguments, session_specs
 from ..runtime import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, add_log_argument, guarded, make_parser, output_folder,
                        resolve_argv, setup_logging, stop_on_signals)
 from ..session import SessionOptions, check_session_options
@@ -147,13 +147,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
                         help="serve the session to Foxglove (ilosa viz) on ws://127.0.0.1:PORT "
                              "(default: off; PORT 8765 when given alone)")
-    g = parser.add_argument_group("zenoh")
-    g.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id in every key (default: %(default)s)")
-    g.add_argument("--zenoh-config", default=None, metavar="FILE",
-                   help="zenoh JSON5 config file every service reads first (default: none)")
-    g.add_argument("--keys", default=None, metavar="DIR",
-                   help="a folder made by 'ilosa keys init': every service joins as its own mTLS identity under "
-                        "the ACL (default: none, plain TCP on loopback)")
+    add_zenoh_arguments(parser)
     add_log_argument(parser)
 
 

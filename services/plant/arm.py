@@ -39,7 +39,7 @@ import zenoh
 from ilosa.errors import ConfigError
 
 from .. import schemas
-from ..session import Node
+from ..session import Node, undeclare_all
 from .envelope import Envelope, guard
 from .equilibrium import Equilibrium
 from .hold import FORWARD, HoldConfig, HoldPolicy, HoldReason, Verdict
@@ -236,7 +236,4 @@ class ArmService:
             return dict(self.counts)
 
     def close(self) -> None:
-        try:
-            self._sub.undeclare()
-        except Exception:  # already gone with a closed session
-            pass
+        undeclare_all([self._sub])

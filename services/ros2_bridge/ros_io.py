@@ -40,6 +40,7 @@ import zenoh
 
 from ilosa.orientation import quat_mul
 
+from ..session import undeclare_all
 from . import cdr, franka_msgs
 from .profiles import Profile, stiffness_slots
 from . import rosnames
@@ -321,9 +322,4 @@ class RosSide:
         return {**bad, **refused, **{f"sent_{r.split('.', 1)[1]}": int(n) for r, n in self.sent.items()}}
 
     def close(self) -> None:
-        for ent in reversed(self._entities):
-            try:
-                ent.undeclare()
-            except Exception:  # already gone with a closed session
-                pass
-        self._entities.clear()
+        undeclare_all(self._entities)
