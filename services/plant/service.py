@@ -23,7 +23,7 @@ the command (policy) and hand (teacher) answering ``k`` from every participant h
 ``lockstep/<role>`` token, then steps one policy period. A *provisional* command (``if_quiet`` set: the
 policy answered while the teacher was still answering) counts as the policy's answer once the teacher's
 ``feedback`` to ``k`` is zero with that ``buttons_seq``; otherwise the plant waits for the command that
-stands (:mod:`services.roster`). Before all the expected participants have
+stands (:mod:`services.lockstep`, :mod:`services.roster`). Before all the expected participants have
 joined, simulated time does not move (a ``logger`` participant only joins, so that the recording
 holds every message from t = 0).
 """
@@ -43,6 +43,7 @@ from ilosa.errors import ConfigError, IlosaError
 
 from ..datadir import DEFAULT as DEFAULT_DATA_DIR, DataDir, replacing
 from ..keys import LOCKSTEP_ROLES
+from ..lockstep import Barrier
 from ..roster import Roster
 from ..runtime import ControlQueue, Pacer, paced
 from ..session import Node, Reply
@@ -141,7 +142,6 @@ class PlantService:
         self.substeps = extras.substeps(self.period) if extras is not None else 1
         self.keys = node.keys
         self._lock = threading.Lock()
-        self._cmds: dict[int, dict] = {}
         self._latest_cmd: dict | None = None
         self._latest_cmd_at = -math.inf
         self._latest_cmd_robot_at = -math.inf  # robot time when the latest command arrived
@@ -149,9 +149,7 @@ class PlantService:
         # a simulator owns its clock: under realtime it stands still for a late command instead of holding
         self.stalls = extras is not None and bool(extras.owns_its_clock) and cfg.clock == "realtime"
         self._n_cmds = 0  # commands received so far; the index of the latest
-        self._hands: dict[int, dict] = {}
-        self._provisional: dict[int, tuple[dict, int]] = {}  # lockstep: commands valid if the teacher is quiet
-        self._teacher_fb: dict[int, dict] = {}  # lockstep: the teacher's feedback by the state it answers
+        self.barrier = Barrier()  # the answers to each state (lockstep), the hands (both clocks); under the lock
         self.controls = ControlQueue(notify=self._notify, name="plant control")  # answered on the plant thread
         self._wake = threading.Condition(self._lock)
         self.policy_alive = False
@@ -196,23 +194,13 @@ class PlantService:
             self._latest_cmd, self._latest_cmd_at = msg, time.monotonic()
             self._latest_cmd_robot_at = self._robot_now
             if self.cfg.clock == "lockstep":
-                (self._cmds if msg.get("if_quiet") is None else self._provisional)[msg["state_seq"]] = (msg, self._n_cmds)
+                self.barrier.command(msg, self._n_cmds)
             self._wake.notify_all()
 
     def _on_feedback(self, _key: str, msg: dict) -> None:
-        if msg["state_seq"] < 0:  # a device's: it answers no state
-            return
         with self._wake:
-            self._teacher_fb[msg["state_seq"]] = msg
+            self.barrier.feedback(msg)  # a device's (state_seq < 0) answers no state: ignored there
             self._wake.notify_all()
-
-    def _quiet_answer(self, k: int) -> tuple[dict, int] | None:
-        """Lockstep: the provisional command for state ``k`` if the teacher's feedback to ``k`` is in and quiet
-        (zero, with the ``buttons_seq`` the command assumed), else None. Call with the lock held."""
-        prov, fb = self._provisional.get(k), self._teacher_fb.get(k)
-        if prov is None or fb is None or fb["buttons_seq"] != prov[0]["if_quiet"]:
-            return None
-        return prov if not any(v != 0.0 for v in (*fb["translation"], *fb["rotation"])) else None
 
     def _on_hand(self, _key: str, msg: dict) -> None:
         if msg["action"] != "none" and msg["action"] not in self.plant.actions():
@@ -222,7 +210,7 @@ class PlantService:
             with self._wake:
                 self.counters["actions_refused"] += 1
         with self._wake:
-            self._hands[msg["state_seq"]] = msg
+            self.barrier.hand(msg)
             self._wake.notify_all()
 
     def _on_policy_alive(self, _key: str, alive: bool) -> None:
@@ -489,7 +477,7 @@ class PlantService:
             with self._lock:
                 cmd, at, index, alive = self._latest_cmd, self._latest_cmd_at, self._n_cmds, self.policy_alive
                 robot_at = self._latest_cmd_robot_at
-                hands, self._hands = self._hands, {}
+                hands = self.barrier.take_hands()
             for seq in sorted(hands):
                 self._apply_hand(hands[seq])
             if self.stalls and self._stall(robot_at, alive):  # the simulator's clock waits for the policy
@@ -532,15 +520,10 @@ class PlantService:
                 self._run_ctl()
                 with self._wake:
                     now_present = set(self.roster.present())
-                    quiet = self._quiet_answer(k) if "teacher" in now_present and k not in self._cmds else None
-                    need_cmd = "policy" in now_present and k not in self._cmds and quiet is None
-                    need_hand = "teacher" in now_present and k not in self._hands
-                    if not (need_cmd or need_hand):
-                        cmd, hand = self._cmds.pop(k, None) or quiet, self._hands.pop(k, None)
-                        self._cmds = {s: c for s, c in self._cmds.items() if s > k}
-                        self._hands = {s: h for s, h in self._hands.items() if s > k}
-                        self._provisional = {s: c for s, c in self._provisional.items() if s > k}
-                        self._teacher_fb = {s: f for s, f in self._teacher_fb.items() if s > k}
+                    answers = self.barrier.answers(k, now_present)  # services.lockstep
+                    need_cmd = answers.needs_command
+                    if answers.done:
+                        cmd, hand = answers.command, answers.hand
                         newest = self._n_cmds
                         break
                     if now_present - present:  # somebody (re)joined: give them a state to answer
