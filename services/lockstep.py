@@ -1,4 +1,5 @@
-"""The lockstep clock's barrier, the plant's side: whether every participant has answered state ``k``.
+"""The lockstep clock's barrier, the plant's side: whether every participant has answered state ``k``; and
+:func:`quiet`, the one rule both sides use to tell whether a provisional command stands.
 
 Under ``--clock lockstep`` the plant publishes state ``k`` and steps only once each participant it counts
 (:class:`services.roster.Roster`: the ``lockstep/<role>`` tokens) has answered ``k``: the ``policy`` with an
@@ -22,6 +23,14 @@ from typing import Any, Iterable, Mapping
 #: one command as the barrier keeps it: the decoded ``impedance`` message and its index (commands received
 #: so far when it came, the hold policy's numbering)
 Indexed = tuple[Mapping[str, Any], int]
+
+
+def quiet(feedback: Mapping[str, Any], assumed: int) -> bool:
+    """The teacher's ``feedback`` is what a provisional command assumed: its ``buttons_seq`` is ``assumed`` (the
+    command's ``if_quiet``) and its translation and rotation are zero. The plant (:meth:`Barrier.quiet_answer`) and the policy
+    server (``services.policy.server``) decide with this one rule on the same message, so they cannot disagree."""
+    return feedback["buttons_seq"] == assumed and not any(
+        v != 0.0 for v in (*feedback["translation"], *feedback["rotation"]))
 
 
 @dataclass(frozen=True)
@@ -72,9 +81,7 @@ class Barrier:
         """The provisional command for state ``k`` if the teacher's feedback to ``k`` is in and quiet (zero, with
         the ``buttons_seq`` the command assumed), else None."""
         prov, fb = self._provisional.get(k), self._feedback.get(k)
-        if prov is None or fb is None or fb["buttons_seq"] != prov[0]["if_quiet"]:
-            return None
-        return prov if not any(v != 0.0 for v in (*fb["translation"], *fb["rotation"])) else None
+        return prov if prov is not None and fb is not None and quiet(fb, prov[0]["if_quiet"]) else None
 
     def answers(self, k: int, present: Iterable[str]) -> Answers:
         """Whether state ``k`` is answered by every role ``present`` (``policy``, ``teacher``; others only join).

@@ -57,6 +57,7 @@ from ilosa.errors import IlosaError, SchemaError
 
 from ..config_files import load_json_config
 from ..keys import POLICY_VERBS
+from ..lockstep import quiet
 from ..roster import PARTICIPANT_WAIT_S, Roster
 from ..runtime import Plan, RateLimit, output_file, service_main
 from ..session import Node, Reply
@@ -420,9 +421,7 @@ class PolicyServer:
                 self._teacher_source = fb["source"]
             self._feedback = {s: f for s, f in self._feedback.items() if s > k or s == -1}
             self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
-            if (teacher and provisional is not None and provisional[0] == k and fb["buttons_seq"] == provisional[1]
-                    and not any(v != 0.0 for v in fb["translation"])
-                    and not any(v != 0.0 for v in fb["rotation"])):
+            if teacher and provisional is not None and provisional[0] == k and quiet(fb, provisional[1]):
                 self._quiet_tick(pending)  # the plant applies the provisional command
             else:
                 unmatched = self._feedback.pop(-1, [])  # a device answers no state: applied at this tick

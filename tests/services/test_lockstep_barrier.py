@@ -81,3 +81,11 @@ def test_nobody_to_wait_for_is_answered_at_once_and_realtime_hands_are_taken_in_
     b.hand(_hand(4))
     hands = b.take_hands()
     assert sorted(hands) == [-1, 4] and hands[-1]["active"] and b.take_hands() == {}
+
+
+def test_quiet_is_zero_feedback_with_the_buttons_assumed():
+    from services.lockstep import quiet
+
+    assert quiet(_fb(1, buttons_seq=3), 3)
+    assert not quiet(_fb(1, buttons_seq=3), 2) and not quiet(_fb(1, buttons_seq=3, z=-1e-9), 3)
+    assert not quiet(_fb(1, buttons_seq=3, rz=1e-9), 3)
