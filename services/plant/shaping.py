@@ -38,7 +38,8 @@ stiffness and zero null-space stiffness. Every stiffness *increase* is rate-limi
 (so leaving a hold or kinesthetic ramps up): translational per axis to ``max_stiffness_rate``
 [N/m/s], rotational per axis to ``max_rotational_stiffness_rate`` [N m/rad/s], null-space to
 ``max_nullspace_stiffness_rate`` [N m/rad/s]. Decreases pass at once: going compliant is always the
-safe direction.
+safe direction. An impedance command's own ``rotational_stiffness`` (a learned one, ``ilosa.rotation``) is
+clipped per axis to [0, ``max_rotational_stiffness``] and replaces the profile's; without one, the profile's.
 """
 
 from __future__ import annotations

@@ -113,7 +113,8 @@ class ParameterSpec:
 class Profile:
     """A validated controller profile.
 
-    rotational_stiffness: sent in the ``krx/kry/krz`` slots [N m/rad] (our command has none).
+    rotational_stiffness: sent in the ``krx/kry/krz`` slots [N m/rad] when the command carries none (a policy with
+      ``orientation="learned"`` sends its own, ``impedance.rotational_stiffness``, clipped by the shaping).
     f_ext_sign: multiplies the wrench topic's force to give our ``f_ext`` [N].
     safety: overrides for :class:`services.ros2_bridge.safety.SafetyLimits` fields.
     robot: ``panda`` or ``fr3``: the default motion envelope (:data:`services.plant.envelope.ENVELOPES`);
@@ -168,8 +169,8 @@ class Profile:
 
 def stiffness_slots(output: Any) -> dict[str, float]:
     """The value of every stiffness slot for a :class:`services.plant.shaping.Output`: ``kx..kz`` its
-    translational stiffness [N/m], ``krx..krz`` its rotational stiffness [N m/rad] (the profile's
-    ``rotational_stiffness``, rate-limited by the shaping; 0 in kinesthetic), ``k_nullspace`` its
+    translational stiffness [N/m], ``krx..krz`` its rotational stiffness [N m/rad] (the command's learned one or
+    else the profile's ``rotational_stiffness``, rate-limited by the shaping; 0 in kinesthetic), ``k_nullspace`` its
     null-space stiffness [N m/rad]."""
     return dict(zip(STIFFNESS_SLOTS, [*(float(k) for k in output.stiffness),
                                       *(float(k) for k in output.rotational_stiffness),
