@@ -10,14 +10,16 @@ The hand (limits from the Franka Hand's data as franky-sim 1.0.4 restates them: 
 ``assets/fr3.xml`` gives each finger a slide joint of range 0-0.04 m):
 
 * two fingers on slide joints along the hand's y axis, each at opening s ∈ [0, :data:`MAX_WIDTH`/2] from the
-  centre, so the width is w = s_left + s_right ∈ [0, 0.08] m;
+  centre, coupled (an equality constraint: one motor drives both on the real hand, so a grasp centres the object),
+  so the width is w = 2s ∈ [0, 0.08] m; each finger's motor gets the same force, computed from the mean opening;
 * a commanded width w* ∈ [0, 0.08] m is servoed per finger, as a motor's velocity loop does: the finger's
   velocity is commanded to v* = clip(k_s (w*/2 − s), −v_max, v_max) with v_max = :data:`MAX_FINGER_SPEED`
   (0.05 m/s), and its motor force is the PI law f = clip(c (v* − ṡ) + I, −F, F), İ = k_i (v* − ṡ) with I kept
   within ±F (no wind-up), F the grasp force, at most :data:`MAX_FORCE` (140 N; :data:`GRASP_FORCE` 40 N by
   default, under the 70 N continuous rating). A free finger tracks v*, so it moves at v_max until it is near
   its target; a finger that meets an object stalls (ṡ = 0 while v* ≠ 0), I ramps to ∓F within
-  F / (k_i v_max) = 0.2 s and it presses on the object with F.
+  F / (k_i v_max) = 0.2 s and it presses on the object with F. A new target starts with I = 0 (a release does
+  not wait for the squeeze to unwind).
 
 Stability of the explicit loop: the finger's effective mass m (its body plus :data:`FINGER_ARMATURE` of
 reflected motor inertia, m ≈ 0.5 kg) under c = 400 N s/m and k_i = 4000 N/m has the closed-loop poles of
@@ -86,6 +88,10 @@ def add_fingers(spec: mujoco.MjSpec, tool: mujoco.MjsBody, bits: dict) -> None:
         spec.add_actuator(name=f"finger_{side}_motor", target=f"finger_{side}_slide",
                           trntype=mujoco.mjtTrn.mjTRN_JOINT, gainprm=[1.0] + [0.0] * 9,
                           ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE, ctrlrange=[-MAX_FORCE, MAX_FORCE])
+    # one motor drives both fingers on the real hand: they move together, so a grasp centres the object between
+    # them (franky-sim's fr3.xml couples its two finger joints the same way)
+    eq = spec.add_equality(name="fingers_coupled", type=mujoco.mjtEq.mjEQ_JOINT)
+    eq.name1, eq.name2 = JOINTS
 
 
 def bind_fingers(model: mujoco.MjModel) -> FingerHandles:
@@ -124,7 +130,10 @@ class Fingers:
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
                    for v in vals):
             raise ConfigError(f"gripper width, speed and force must be finite and >= 0, got {vals!r}")
-        self.target = min(float(width), MAX_WIDTH)
+        target = min(float(width), MAX_WIDTH)
+        if target != self.target:  # a new motion starts afresh, as the hand's move and grasp commands do: a
+            self.integral = [0.0, 0.0]  # squeeze wound up on the last object does not delay the release
+        self.target = target
         if speed is not None:
             self.speed = min(float(speed), MAX_FINGER_SPEED)
         if force is not None:
@@ -140,10 +149,11 @@ class Fingers:
     def control(self, data: mujoco.MjData) -> None:
         """Write both fingers' motor forces for this step."""
         qa, da, act = self.h.qpos_adr, self.h.dof_adr, self.h.actuators
-        for i in range(2):
-            data.ctrl[act[i]], self.integral[i] = finger_force(self.target, float(data.qpos[qa[i]]),
-                                                               float(data.qvel[da[i]]), self.speed, self.force,
-                                                               self.integral[i], self.dt)
+        opening = 0.5 * (float(data.qpos[qa[0]]) + float(data.qpos[qa[1]]))  # the coupled fingers' common opening
+        speed = 0.5 * (float(data.qvel[da[0]]) + float(data.qvel[da[1]]))
+        f, self.integral[0] = finger_force(self.target, opening, speed, self.speed, self.force, self.integral[0],
+                                           self.dt)
+        data.ctrl[act[0]] = data.ctrl[act[1]] = f
 
     def width(self, data: mujoco.MjData) -> float:
         """The hand's width now [m]: the sum of both fingers' openings, within the stroke [0, 0.08] m (a joint
