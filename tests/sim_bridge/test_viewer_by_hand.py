@@ -148,14 +148,16 @@ def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp
             else:
                 raise AssertionError("the double-click on the hand did not select it (5 tries)")
             Image.fromarray(screenshot(display)).save(tmp_path / "after_click.png")
-            # Ctrl + right-drag: 160 px to the right and 60 px up, in 40 steps 50 ms apart, one xdotool for all of it
-            # (a process per step cost more than the step on a busy machine). A busy plant draws a frame a second
-            # late and takes many steps at once: before the mouse's pull was evaluated in robot time with a bounded
-            # force (sim_bridge.hand.pull_wrench) the hand reached 0.50-0.53 m/s, over the envelope's TCP speed
-            # limit, and the arm entered a speed_limit hold
+            # Ctrl + right-drag: 160 px to the right and 60 px up, in 40 steps 100 ms apart, one xdotool for all of it
+            # (a process per step cost more than the step on a busy machine). A busy plant draws a frame about once a
+            # second and advances a tick or two between frames, so the mouse point jumps far in robot time: before
+            # the mouse's pull was evaluated in robot time with a bounded force (sim_bridge.hand.pull_wrench) the
+            # hand reached 0.50-0.53 m/s, over the envelope's TCP speed limit, and the arm entered a speed_limit hold
+            # (with steps 50 or 100 ms apart alike). The 4 s drag gives such a window several frames to see it: at
+            # load 25 a 2 s drag was once over between two frames, and nothing pulled
             steps = []
             for i in range(1, 41):
-                steps += ["mousemove", "--window", win, str(int(u) + 4 * i), str(int(v) - int(1.5 * i)), "sleep", "0.05"]
+                steps += ["mousemove", "--window", win, str(int(u) + 4 * i), str(int(v) - int(1.5 * i)), "sleep", "0.1"]
             xdo(display, "keydown", "ctrl", "mousedown", "3", *steps, "mouseup", "3", "keyup", "ctrl")
             t_up = states.snapshot()[-1][1]["t"]
             states.wait_for(lambda k, m: m["t"] > t_up + 1.0, timeout=120, start=n_rec)  # 1 s of robot time on
