@@ -50,6 +50,7 @@ from ..plant.shaping import Command, Measured, Stiffness
 from ..runtime import Plan, run_service
 from ..session import Node, SessionOptions
 from .config import FrankaConfig
+from .gripper import HandLink
 from .law import Setpoint
 from .loop import Snapshot, Target, TorqueLoop
 
@@ -62,8 +63,12 @@ SWITCH_INTERVAL_S = 1e-4
 class FrankaBackend:
     """The Zenoh side of the backend; owns its Node and the :class:`TorqueLoop`."""
 
-    def __init__(self, opts: SessionOptions, cfg: FrankaConfig, loop: TorqueLoop | None = None) -> None:
+    def __init__(self, opts: SessionOptions, cfg: FrankaConfig, loop: TorqueLoop | None = None,
+                 hand: HandLink | None = None) -> None:
         self.cfg = cfg
+        # the Franka Hand (--gripper, services/franka/gripper.py): its width in the state, commands' gripper target
+        # forwarded when the arm's command is, a fault of it held as plant_fault
+        self.hand, self._hand_want, self._hand_sent = hand, None, None
         self.loop = loop or TorqueLoop(cfg)
         self.node = Node("plant", opts, log, alive=False)  # alive at the end, once its handlers exist
         keys = self.node.keys
@@ -82,6 +87,8 @@ class FrankaBackend:
         self._rtf_mark: tuple[float, float] | None = None
         self.node.serve(keys.plant_ctl("recover"), self._recover)
         self.node.serve(keys.sim_ctl("info"), self._info)
+        if hand is not None:
+            self.node.subscribe(keys.cmd_impedance, "impedance", self._on_hand_command)
         self.node.declare_alive()
 
     @property
@@ -92,6 +99,10 @@ class FrankaBackend:
     def _robot_time(self) -> float:
         snap = self.loop.snapshot
         return -math.inf if snap is None else snap.t
+
+    def _on_hand_command(self, _key: str, msg: dict) -> None:
+        if msg.get("gripper_width") is not None:
+            self._hand_want = (float(msg["gripper_width"]), bool(msg.get("gripper_grasp")))
 
     def _on_invalid(self, cmd: Command) -> None:
         """At once, not at the next tick: a bad command must not leave an old one in force."""
@@ -128,7 +139,8 @@ class FrankaBackend:
         latest = self.arm.take()
         cmd, t_cmd, index, alive = latest.command, latest.received_at, latest.index, latest.policy_alive
         gate = self.gate
-        self.arm.latch_fault(self.loop.error, latest.resume)  # latched while the robot reports it
+        hand_fault = self.hand.fault if self.hand is not None and self.hand.fault else ""
+        self.arm.latch_fault(self.loop.error or hand_fault, latest.resume)  # latched while the robot reports it
         verdict = gate.check(now=snap.t if snap is not None else -math.inf, index=index, received_at=t_cmd,
                              valid=cmd is None or cmd.valid, detail="" if cmd is None else cmd.detail,
                              policy_alive=alive, state_age=None if snap is None else now - snap.wall)
@@ -166,6 +178,10 @@ class FrankaBackend:
                 target = Target(sp, "", t_cmd)
                 with self.arm.lock:
                     self.arm.counts["commands_forwarded"] += 1
+                want = self._hand_want
+                if self.hand is not None and want is not None and want != self._hand_sent:  # the hand with the arm
+                    self._hand_sent = want
+                    self.hand.command(*want)
         reason = verdict.text
         if snap is not None and snap is not self._published:
             self._published = snap
@@ -203,7 +219,7 @@ class FrankaBackend:
 
     def _publish_state(self, snap: Snapshot) -> None:
         self.arm.publish_state(snap.t, snap.pos, snap.quat, snap.twist, snap.q, snap.dq, snap.f_ext, snap.mode,
-                               snap.hold_reason)
+                               snap.hold_reason, gripper_width=None if self.hand is None else self.hand.width)
 
     def counters(self) -> dict[str, Any]:
         counts = self.arm.snapshot_counts()
@@ -245,6 +261,8 @@ class FrankaBackend:
             sys.setswitchinterval(previous)
 
     def close(self) -> None:
+        if self.hand is not None:
+            self.hand.close()
         self.arm.close()
         self.node.close()
 
@@ -263,6 +281,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--cmd-timeout", type=float, default=0.05,
                    help="hold when no valid command for this long, robot time [s] (default %(default)s)")
     g.add_argument("--hold-only", action="store_true", help="never forward policy commands; hold at the measured pose")
+    g.add_argument("--gripper", action="store_true",
+                   help="drive the Franka Hand (homed at start): the state carries its width, commands its target")
     g.add_argument("--dry-run", action="store_true",
                    help="connect, read state, compute torques, send zero torques for --dry-run-cycles cycles, "
                         "print one JSON line and exit")
@@ -335,7 +355,8 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan | int:
         summary = dry_run(cfg, args.dry_run_cycles)
         print(json.dumps(summary))  # the command's product
         return 0 if summary["ok"] else 1
-    return Plan(lambda opts: FrankaBackend(opts, cfg), own_node=True, finish=lambda backend: backend.close(),
+    return Plan(lambda opts: FrankaBackend(opts, cfg, hand=HandLink(cfg.robot_ip).start() if args.gripper else None),
+                own_node=True, finish=lambda backend: backend.close(),
                 banner=f"franka backend up: robot {cfg.robot_ip} ({cfg.profile}), "
                        f"{'real-time enforced' if cfg.realtime else 'no real-time (simulator)'}"
                        f"{', HOLD ONLY' if cfg.hold_only else ''}")

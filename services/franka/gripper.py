@@ -13,7 +13,8 @@ callback. :class:`HandLink` owns one ``pylibfranka.Gripper`` on its own thread:
 - between commands it reads the state (``read_once``) every ``1 / read_hz`` s: :attr:`HandLink.width` [m] and
   :attr:`HandLink.grasped` are the newest (None before the first read);
 - a libfranka exception (``CommandException``, ``NetworkException``) stops the link and is kept as
-  :attr:`HandLink.fault`, one line naming the command; the owner decides what it means (a plant would hold).
+  :attr:`HandLink.fault`, one line naming the command; the franka backend (``--gripper``) then holds the arm as
+  ``plant_fault`` with that detail, latched while it lasts.
 
 The speed is clipped to the hand's 0.05 m/s a finger, the force to its 70 N continuous rating (Franka Hand
 data as franky-sim 1.0.4 restates them, ``franky_sim/constants.py``; libfranka's own arguments are in m/s and

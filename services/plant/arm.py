@@ -194,13 +194,17 @@ class ArmService:
         self.send(self.event_port, {"t": t, "source": "plant", "name": name, "detail": detail}, "event")
 
     def publish_state(self, t: float, pos: Any, quat: Any, twist: Any, q: Any, dq: Any, force: Any, mode: str,
-                      hold_reason: str) -> bool:
-        """Send the ``state`` measured at robot time ``t`` [s]; one that cannot be sent latches ``send_failed``."""
-        sent = self.send(self.state_port, {
+                      hold_reason: str, gripper_width: float | None = None) -> bool:
+        """Send the ``state`` measured at robot time ``t`` [s] (with the hand's width [m], if it has one); one that
+        cannot be sent latches ``send_failed``."""
+        msg = {
             "t": t, "tcp_pos": pos, "tcp_quat": quat, "twist": twist, "q": q, "dq": dq, "f_ext": force,
             "mode": mode, "safe_hold": bool(hold_reason), "hold_reason": hold_reason[:schemas.MAX_STR],
             "scene": SCENE, "clock": "realtime", "task": {},
-        }, "state")
+        }
+        if gripper_width is not None:
+            msg["gripper_width"] = min(max(float(gripper_width), 0.0), schemas.W_MAX)
+        sent = self.send(self.state_port, msg, "state")
         if not sent:
             self.hold.latch(HoldReason.SEND_FAILED, "the robot state could not be sent (see the plant log); "
                             "waiting for resume")
