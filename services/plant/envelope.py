@@ -31,7 +31,9 @@ Defaults and their sources (``panda``, ``fr3``):
   (``joint_speed_fraction``, the project's margin, so that the arm, braking in the hold, stays under
   the limit itself);
 - ``joint_margin`` 0.05 rad: the project's (50 ms at 1 rad/s), inside the robot's own limits; a joint-limit hold
-  ends within half of it; a workspace hold latches its position ``workspace_release`` 0.01 m inside the box
+  ends within half of it (the *band*), and an arm released in the band is judged by half the margin until it is
+  back inside the full one (:func:`guard`: hysteresis, so that a kinesthetic arm parked in the band is not held
+  and released on alternate ticks); a workspace hold latches its position ``workspace_release`` 0.01 m inside the box
   and ends once the TCP is back in the box (the project's: franky-sim's joint friction leaves a held arm up to
   ~5 mm short of its hold pose, which must not keep it held for good, nor leave it just outside, where a
   kinesthetic arm with no stiffness to pull it in entered the hold again every other tick);
@@ -137,12 +139,12 @@ class Envelope:
         """The envelope's verdict on a measured state: TCP ``pos`` (3,) [m], ``twist`` (6,) [m/s, rad/s]
         (linear first), ``q``, ``dq`` (7,) [rad, rad/s] (None: not measured); FORWARD when inside.
 
-        releasing: an envelope hold is in force; it ends inside a wider joint envelope (the joint margin halved),
-        so that joint friction, which leaves the held arm a few millimetres short of its hold pose, cannot keep
-        it in hold for good. The box is not widened: a workspace hold latches its position ``workspace_release``
-        inside the box (:attr:`inset_box`), so the same friction leaves the held arm inside, and the hold ends
-        only there (a hold that ended outside, with no stiffness to pull the arm in, as in ``kinesthetic``
-        mode, would be entered again on the next tick, over and over)."""
+        releasing: an envelope hold is in force, or one ended in the band (:func:`guard`); it ends inside a wider
+        joint envelope (the joint margin halved), so that joint friction, which leaves the held arm a few
+        millimetres short of its hold pose, cannot keep it in hold for good. The box is not widened: a workspace
+        hold latches its position ``workspace_release`` inside the box (:attr:`inset_box`), so the same friction
+        leaves the held arm inside, and the hold ends only there (a hold that ended outside, with no stiffness
+        to pull the arm in, as in ``kinesthetic`` mode, would be entered again on the next tick, over and over)."""
         p = np.asarray(pos, dtype=float)
         grow = 0.0
         margin = self.joint_margin / 2 if releasing else self.joint_margin
@@ -207,13 +209,29 @@ def guard(envelope: Envelope, eq: Equilibrium, gate: HoldPolicy, verdict: Verdic
     Inside the envelope the measured pose becomes :attr:`Equilibrium.inside`. Outside it, unless the arm already
     holds for another reason, the hold policy holds (transient, until a command after ``index``) and the
     equilibrium latches the last pose inside. pos (3,) [m], quat (4,) wxyz, q, dq (7,), twist (6,) linear first.
+
+    Hysteresis (:attr:`Equilibrium.in_band`): an envelope hold ends inside the band (``check(releasing=True)``,
+    the joint margin halved), and from then on the arm is judged by the band, not the full margin, until it is
+    back inside the strict envelope. So an arm released in the band (a kinesthetic one has no stiffness to pull
+    it further in) makes one transition, not one a tick, and it is held again only closer than margin/2 to a
+    limit. A hold entered from the band latches, as every envelope hold, the last pose inside the strict
+    envelope, at least margin/2 deeper than the line where it ends: a pose latched in the band, one tick back,
+    would sit at that line, where any residual (joint friction on FCI; in the simulator the Cartesian hold's
+    own joint-space error, measured: the arm never came back over it) keeps the arm held for good. The price:
+    an arm guided far inside the band is pulled back that far by the hold.
     """
     out_of = envelope.check(pos, twist, q, dq)
-    if not out_of.hold:
+    if not out_of.hold:  # inside the strict envelope: the band's judgement, if any, ends here
         eq.inside = Pose(np.array(pos, dtype=float), np.array(quat, dtype=float), np.array(q, dtype=float))
+        eq.in_band = False
         return verdict
-    if eq.latched_at_inside and not envelope.check(pos, twist, q, dq, releasing=True).hold:
-        return verdict  # back near the pose it holds: the hold may end (the pose inside stays the last strict one)
+    if eq.latched_at_inside or eq.in_band:
+        if not envelope.check(pos, twist, q, dq, releasing=True).hold:
+            # inside the band: an envelope hold may end here, and from now on the arm is judged by the band until
+            # it is back inside the strict envelope (else, released in the band, it would be held again on the
+            # next tick, over and over); the pose inside stays the last strict one
+            eq.in_band = True
+            return verdict
     if verdict.hold:
         return verdict
     eq.hold_at_inside(pos, quat, q, envelope.inset_box if out_of.reason is HoldReason.WORKSPACE else None)

@@ -113,6 +113,7 @@ class Equilibrium:
         self.last: Pose | None = None  # the equilibrium sent last (None: nothing yet)
         self.inside: Pose | None = None  # the last pose measured inside the motion envelope (the backend sets it)
         self.latched_at_inside = False  # the hold in force latched ``inside`` (not the pose of its first tick)
+        self.in_band = False  # released in the joint-limit hold's band: judged by it until strictly inside again
 
     def hold_at_inside(self, pos, quat, q=None, inset: Box | None = None) -> Pose:
         """A hold for leaving the envelope: latch the last pose measured inside it (``pos``... when none is known),

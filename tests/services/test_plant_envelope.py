@@ -194,11 +194,15 @@ def test_an_envelope_hold_latches_the_last_pose_inside_and_never_creeps():
     v, out = tick(limit + 0.01, 0.0035)  # pulled back, friction leaves it short: inside the release band
     assert not out.safe_hold
     np.testing.assert_allclose(out.pose[0], POS + [0.003 + 0.0025, 0.0, 0.0])  # ramps from the hold pose
-    v, out = tick(limit + 0.012, 0.004)  # pushed out again: held at the same pose inside, no creep
-    assert v.reason is HoldReason.JOINT_LIMIT
+    v, out = tick(limit + 0.02, 0.004)  # pushed further, still in the band: judged by the band, not held again
+    assert not v.hold and not out.safe_hold
+    v, out = tick(limit + 0.03, 0.005)  # past half the margin: held at the same pose inside, no creep
+    assert v.reason is HoldReason.JOINT_LIMIT and out.safe_hold
     np.testing.assert_array_equal(out.pose[0], POS + [0.003, 0.0, 0.0])
+    assert out.nullspace_q[3] == pytest.approx(limit - 0.01, abs=1e-12)
     v, out = tick(limit - 0.01, 0.003)  # inside: forwarding, and that is the new pose inside
     assert not v.hold and not out.safe_hold
+    assert not eq.in_band  # strictly inside again: the next hold is entered at the full margin
 
 
 def test_a_workspace_hold_latches_inside_the_box_and_ends_only_inside_it():
@@ -236,3 +240,87 @@ def test_a_workspace_hold_latches_inside_the_box_and_ends_only_inside_it():
     assert not v.hold and not out.safe_hold
     assert env.inset_box[1][0] == pytest.approx(face - 0.01) and env.inset_box[0][2] == pytest.approx(
         env.workspace_lower[2] + 0.01)
+
+
+def _kinesthetic_joint4(env):
+    """A kinesthetic arm (no stiffness to pull it) ticked through guard and decide with joint 4 at q4 [rad]:
+    returns tick(q4) -> (verdict, output) and the equilibrium."""
+    from services.plant.envelope import guard
+    from services.plant.hold import HoldConfig, HoldPolicy
+
+    gate = HoldPolicy(HoldConfig(command_timeout_s=None, start_latched=False))
+    eq = Equilibrium(0.25, 1.0, env.box)
+    lim = SafetyLimits(hold_stiffness=600.0)
+    guide = Command("kinesthetic", None, None, np.zeros(3), None, 0.0, 0.0)
+    state = {"applied": Stiffness.zero(), "k": 0}
+
+    def tick(q4: float):
+        state["k"] += 1
+        k = state["k"]
+        q = Q.copy()
+        q[3] = q4
+        verdict = guard(env, eq, gate, gate.check(now=float(k), index=k), k, POS, QUAT, q, np.zeros(6), np.zeros(7))
+        out = decide(Measured(POS, QUAT, q, 0.0), guide, lim, state["applied"], DT, verdict, eq=eq, envelope=env)
+        state["applied"] = out.applied
+        return verdict, out
+
+    return tick, eq
+
+
+@pytest.mark.parametrize("env", [FR3, PANDA], ids=["fr3", "panda"])
+def test_a_kinesthetic_arm_parked_in_the_release_band_is_not_held_and_released_by_turns(env):
+    """Issue #25: a kinesthetic arm that the joint-limit hold leaves inside its release band (closer than
+    ``joint_margin`` to the limit, farther than half of it), creeping towards the limit as the person leans on
+    it (0.117 -> 0.123 rad in the log), was held and released on alternate ticks. Over 400 ticks (4 s of robot
+    time at 100 Hz) it now makes at most one hold/release transition after the hold it entered by."""
+    tick, eq = _kinesthetic_joint4(env)
+    upper, margin = env.joint_upper[3], env.joint_margin
+    v, out = tick(upper - 2 * margin)  # inside: guided freely
+    assert not v.hold and not out.safe_hold
+    v, out = tick(upper - 0.9 * margin)  # into the margin: held
+    assert v.reason is HoldReason.JOINT_LIMIT and out.safe_hold
+    held = []
+    for k in range(400):  # parked in the band, creeping from 0.8 to 0.55 of the margin from the limit
+        v, out = tick(upper - margin * (0.8 - 0.25 * k / 399))
+        assert out.safe_hold == v.hold
+        held.append(v.hold)
+    transitions = sum(a != b for a, b in zip([True] + held, held))
+    assert transitions <= 1, f"{transitions} hold/release transitions in 400 ticks"
+    assert not held[-1] and eq.in_band  # released once, in the band, and judged by it
+
+
+@pytest.mark.parametrize("env", [FR3, PANDA], ids=["fr3", "panda"])
+def test_a_joint_that_keeps_going_towards_its_limit_is_held_before_half_the_margin(env):
+    """After a release in the band the arm is judged by the band: a joint walking 1 mrad a tick towards its
+    upper limit is forwarded while it is at least margin/2 from it and held on the first tick closer, at the last
+    pose inside the strict envelope (margin/2 deeper than where the hold ends, so a held arm left a little short
+    of its pose is still released); back inside the strict envelope the full margin applies again."""
+    tick, eq = _kinesthetic_joint4(env)
+    upper, margin = env.joint_upper[3], env.joint_margin
+    tick(upper - 2 * margin)
+    v, _ = tick(upper - 0.9 * margin)
+    assert v.hold
+    v, _ = tick(upper - 0.7 * margin)  # released in the band
+    assert not v.hold and eq.in_band
+    q4, first_held = upper - 0.7 * margin, None
+    for _ in range(100):  # bounded: the limit is 35 ticks away
+        q4 += 0.001
+        v, out = tick(q4)
+        if upper - q4 >= margin / 2 - 1e-12:
+            assert not v.hold, q4
+        else:
+            assert v.reason is HoldReason.JOINT_LIMIT and out.safe_hold, q4
+            first_held = q4
+            break
+    assert first_held is not None and upper - first_held < margin / 2
+    assert upper - first_held > margin / 2 - 0.001 - 1e-12  # held on the first tick past margin/2
+    assert out.nullspace_q[3] == pytest.approx(upper - 2 * margin, abs=1e-12)  # the last pose strictly inside
+    for _ in range(5):  # still pushed further: held at the same pose
+        q4 += 0.001
+        v, out = tick(q4)
+        assert v.hold and out.nullspace_q[3] == pytest.approx(upper - 2 * margin, abs=1e-12)
+    v, out = tick(upper - 1.5 * margin)  # back inside the strict envelope
+    assert not v.hold and not eq.in_band
+    v, out = tick(upper - 0.9 * margin)  # into the margin again: held at the full margin
+    assert v.reason is HoldReason.JOINT_LIMIT
+    assert out.nullspace_q[3] == pytest.approx(upper - 1.5 * margin, abs=1e-12)

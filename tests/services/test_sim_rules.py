@@ -242,15 +242,11 @@ def test_each_envelope_rule_and_a_command_timeout_hold_a_pushed_simulated_arm(tm
         t = first_state(d, lambda s: s["mode"] == "kinesthetic" and not s["safe_hold"], 0.0, 120.0,
                         "kinesthetic forwarded")["t"]
 
-        def provoke(command, push, code: str, over, back=None) -> None:
-            """Push until a ``code`` hold, let go (or first guide the arm ``back`` 2 cm, 0.02 rad inside the limit),
-            and on once the hold has ended."""
+        def provoke(command, push, code: str, over) -> None:
+            """Push until a ``code`` hold, let go, and on once the hold has ended."""
             t0 = d.states[-1]["t"]
             d.plan = lambda st: (command(st), push)
             held = first_state(d, lambda s: reason_code(s["hold_reason"]) == code, t0, 120.0, f"a {code} hold")
-            if back is not None:
-                d.plan = lambda st: (guide(st), back)
-                first_state(d, lambda s: over(s) < -0.02, held["t"], 120.0, f"the arm guided back from {code}")
             d.plan = lambda st: (guide(st), None)
             back = first_state(d, lambda s: not s["safe_hold"], held["t"] + 0.3, 120.0, f"forwarding after {code}")
             states = [s for s in d.since(t0) if s["t"] <= back["t"]]
@@ -262,11 +258,17 @@ def test_each_envelope_rule_and_a_command_timeout_hold_a_pushed_simulated_arm(tm
         provoke(zero, (0.0, 0.0, -0.3), "speed_limit",
                 lambda s: float(np.linalg.norm(np.asarray(s["twist"])[:3])) - PANDA.max_tcp_speed)
         provoke(guide, (0.008, 0.0, 0.0), "workspace", lambda s: s["tcp_pos"][0] - narrowed["workspace_upper"][0])
-        # a kinesthetic arm stays in the joint-limit hold's release band (half the margin) with nothing to pull it
-        # out, where the hold ends and is entered again every tick: the person guides it back
+        # let go, a kinesthetic arm (nothing pulls it further in) may stop in the joint-limit hold's release band
+        # (half the margin): released once and judged by the band, not held and let go on alternate ticks (#25)
         provoke(guide, (0.0, 0.008, 0.0), "joint_limit",
-                lambda s: s["q"][0] - (narrowed["joint_upper"][0] - PANDA.joint_margin), back=(0.0, -0.008, 0.0))
+                lambda s: s["q"][0] - (narrowed["joint_upper"][0] - PANDA.joint_margin))
         assert seen["joint_limit"][1] < PANDA.joint_margin  # the joint stays under the limit the hold guards
+        t_free = d.states[-1]["t"]
+        first_state(d, lambda s: s["t"] >= t_free + 1.0, t_free, 120.0, "1 s after the joint_limit hold ended")
+        after = d.since(t_free)
+        seen["band"] = (round(float(after[-1]["q"][0] - narrowed["joint_upper"][0]), 4),
+                        sum(s["safe_hold"] for s in after))
+        assert not any(s["safe_hold"] for s in after), seen  # 1 s of robot time let go: never held again
 
         t1 = d.states[-1]["t"]
         d.plan = lambda st: (None, None)  # the policy is alive and says nothing
