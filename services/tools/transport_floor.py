@@ -41,6 +41,10 @@ def quantiles(lat: list[float]) -> dict[str, float]:
     return {"p50": q(0.5), "p99": q(0.99), "p99.9": q(0.999), "max": lat[-1] * 1e3}
 
 
+#: the sequence number of the readiness probe, never a timed message's
+_PROBE = 2**64 - 1
+#: how long the echo process may take to start and answer its first probe [s]
+READY_TIMEOUT_S = 120.0
 #: the message size from which Zenoh moves a put through shared memory, for ``"zenoh-shm"`` [bytes]
 SHM_THRESHOLD = 1
 
@@ -97,11 +101,16 @@ def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict
     sent: dict[int, float] = {}
     lat: list[float] = []
     lock = threading.Lock()
+    echoing = threading.Event()
 
     def arrived(msg: bytes) -> None:
         now = time.perf_counter()
+        seq = int.from_bytes(msg[:8], "little")
+        if seq == _PROBE:
+            echoing.set()
+            return
         with lock:
-            t0 = sent.pop(int.from_bytes(msg[:8], "little"), None)
+            t0 = sent.pop(seq, None)
         if t0 is not None:
             lat.append(now - t0)
 
@@ -116,22 +125,23 @@ def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict
         pub = session.declare_publisher("floor/ping", express=True, priority=zenoh.Priority.REAL_TIME)
         proc = subprocess.Popen(argv)
         send, close = pub.put, session.close
-        time.sleep(3.0)  # the echo process starts and connects
     else:
         server = socket.create_server(("127.0.0.1", ports[0]))
-        server.settimeout(30.0)
+        server.settimeout(READY_TIMEOUT_S)
         proc = subprocess.Popen(argv)
         conn, _ = server.accept()
         server.close()
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.settimeout(1.0)
+        conn.settimeout(0.5)
 
         def receive() -> None:
             buf = b""
             while True:
                 try:
                     data = conn.recv(65536)
-                except (socket.timeout, OSError):
+                except socket.timeout:  # a stalled echo on a loaded machine is late, not gone
+                    continue
+                except OSError:  # closed
                     return
                 if not data:
                     return
@@ -146,6 +156,12 @@ def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict
     seq = 0
     try:
         period, pad = 1.0 / rate_hz, bytes(SIZE - 8)
+        # the timed run starts once the echo answers: a process starting on a loaded machine takes seconds
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while not echoing.wait(0.05):
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError(f"the {kind} echo did not answer within {READY_TIMEOUT_S:.0f} s")
+            send(_PROBE.to_bytes(8, "little") + pad)
         nxt = time.perf_counter()
         end = nxt + seconds
         while time.perf_counter() < end:
@@ -155,7 +171,16 @@ def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict
             seq += 1
             nxt += period
             time.sleep(max(0.0, nxt - time.perf_counter()))
-        time.sleep(0.3)
+        # the last answers: until none is missing, or none has come for 2 s (Zenoh may have dropped some)
+        last, n = time.monotonic(), -1
+        while time.monotonic() - last < 2.0:
+            with lock:
+                missing = len(sent)
+            if missing == 0:
+                break
+            if missing != n:
+                last, n = time.monotonic(), missing
+            time.sleep(0.02)
     finally:
         close()
         proc.terminate()
