@@ -62,8 +62,9 @@ def test_services_drive_a_session_and_teleop_reaches_the_policy(tmp_path):
             _drag(node, start, goal, threading.Event())
             assert client.call("stop")["ok"]
             reply = client.call("train", timeout=120)
-            if not reply["ok"]:  # on a loaded machine training can outlast the policy's 30 s reply window
-                assert "not handled within" in reply["error"], reply
+            if not reply["ok"]:  # on a loaded machine training can outlast the policy's 30 s reply window,
+                # or the live server's 60 s query (Zenoh's "Timeout"): the training goes on, the status says so
+                assert "not handled within" in reply["error"] or "Timeout" in reply["error"], reply
                 status.wait_for(lambda k, m: m["mode"] == "trained", timeout=300, start=0)
             # a client that connects now (after the recording) gets the demonstration when it subscribes
             late = FoxgloveClient(f"ws://127.0.0.1:{port}")
