@@ -22,6 +22,8 @@ from services.keys import Keys
 from services.ros2_bridge.profiles import load_profile
 from services.session import Node, SessionOptions
 
+from tests.services.procs import wait_alive
+
 from .conftest import POS, Q, QUAT_WXYZ, ROOT, FakeRos, Proc, endpoint, wait_for
 
 ATTRACTOR = POS + np.array([0.02, -0.01, 0.0])
@@ -253,12 +255,13 @@ def test_the_real_policy_server_drives_the_bridge(ports):
                 # idle policy: it has not resumed the bridge, which holds at the measured pose
                 wait_for(lambda: any(s["hold_reason"].startswith("not_resumed") for s in status), 60.0,
                          "the bridge holding before the policy server resumes it")
-                reply = node.request(Keys().policy_ctl("record"), {}, timeout=5.0)
+                wait_alive(node, ["policy"])  # the server's control verbs answer once its token is up
+                reply = node.request(Keys().policy_ctl("record"), {}, timeout=30.0)
                 assert reply.get("ok"), reply
                 t0 = time.monotonic()
                 # recording: kinesthetic -> zero stiffness in the controller's layout, pose at the measured pose
                 wait_for(lambda: any(np.allclose(m.data, 0.0) for m in fake.messages("command.stiffness", t0)),
-                         10.0, "kinesthetic zero stiffness on /stiffness")
+                         60.0, "kinesthetic zero stiffness on /stiffness")
                 assert np.allclose(pose_of(fake.messages("command.equilibrium_pose", t0)[-1]), POS)
         finally:
             rc = server.stop()

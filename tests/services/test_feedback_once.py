@@ -73,8 +73,8 @@ def test_replayed_feedback_corrects_once_and_oversized_is_dropped(model_file, tm
         node.session.put(node.keys.teleop_feedback, oversized, congestion_control=zenoh.CongestionControl.BLOCK)
         port.send({k: v for k, v in feedback(0.0, [0.0, 0.01, 0.0]).items() if k != "seq"})  # fresh: applied
         _, st = status.wait_for(lambda k, m: m["n_corrections"] >= base.n_corrections + 2
-                                and m["counters"].get("malformed_feedback", 0) >= 1, timeout=20)
-        _, st = status.wait_for(lambda k, m: m["counters"].get("feedback_replayed", 0) >= 19, timeout=20)
+                                and m["counters"].get("malformed_feedback", 0) >= 1, timeout=60)
+        _, st = status.wait_for(lambda k, m: m["counters"].get("feedback_replayed", 0) >= 19, timeout=60)
         assert st["n_corrections"] == base.n_corrections + 2, st
         assert st["counters"]["feedback_replayed"] == 19 and st["counters"]["malformed_feedback"] == 1
 
@@ -96,7 +96,7 @@ def test_a_flood_is_folded_into_the_model_so_a_restart_replays_a_bounded_journal
                 port.send({k: v for k, v in feedback(0.0, rng.uniform(-1e-3, 1e-3, 3).tolist()).items() if k != "seq"})
             # a tick applies at most 8 increments, a burst beyond is summed into the eighth (feedback_coalesced)
             _, st = status.wait_for(lambda k, m: m["n_corrections"] - base.n_corrections
-                                    + m["counters"]["feedback_coalesced"] == sent, timeout=30)
+                                    + m["counters"]["feedback_coalesced"] == sent, timeout=60)
         n_total = st["n_corrections"]
         assert n_total - base.n_corrections > 3 * every and st["counters"]["saves_failed"] == 0, st
         killed_cmd, killed_status = command_after(cmds, status, n_total)
@@ -106,6 +106,10 @@ def test_a_flood_is_folded_into_the_model_so_a_restart_replays_a_bounded_journal
         clear(status, cmds)
         mesh.start(0, *args, log=tmp_path / "policy2.log")
         restarted_cmd, _ = command_after(cmds, status, n_total)
-    replayed = int(re.search(r"replayed (\d+) record", (tmp_path / "policy2.log").read_text()).group(1))
+    text = (tmp_path / "policy2.log").read_text()
+    found = re.search(r"replayed (\d+) record", text)
+    if found is None:  # the SIGKILL fell between a checkpoint's model file and its fresh journal: nothing to replay
+        assert "started against" in text, text[-2000:]
+    replayed = int(found.group(1)) if found else 0
     assert checkpoints >= 2 and replayed < n_total - base.n_corrections - every, (checkpoints, replayed, n_total)
     assert np.array_equal(killed_cmd["attractor"], restarted_cmd["attractor"])

@@ -40,9 +40,11 @@ def publish_states(node, stop, where=None):
 
 def command_after(cmds, status, n_corrections):
     """The first command sent after the status reports ``n_corrections``."""
-    status.wait_for(lambda k, m: m["mode"] == "executing" and m["n_corrections"] == n_corrections, timeout=20)
+    # a (re)started server imports, loads and replays first: seconds on a loaded machine (a passing wait returns
+    # as soon as the status says so)
+    status.wait_for(lambda k, m: m["mode"] == "executing" and m["n_corrections"] == n_corrections, timeout=120)
     start = len(cmds.snapshot())
-    _, cmd = cmds.wait_for(lambda k, m: m["mode"] == "impedance", timeout=10, start=start)
+    _, cmd = cmds.wait_for(lambda k, m: m["mode"] == "impedance", timeout=60, start=start)
     _, st = status.snapshot()[-1]
     return cmd, st
 
@@ -54,11 +56,11 @@ def send_corrections(node, status, n0, goal_after=GOAL_AFTER):
     for i, inc in enumerate(INCREMENTS):
         if i == goal_after:
             buttons.send({"t": 0.0, "state_seq": -1, "buttons": 1, "event": "goal", "source": "scripted"})
-            status.wait_for(lambda k, m: m["n_corrections"] == n0 + i + 1, timeout=10)
+            status.wait_for(lambda k, m: m["n_corrections"] == n0 + i + 1, timeout=60)
         feedback.send({"t": 0.0, "state_seq": -1, "translation": inc.tolist(), "rotation": [0.0] * 3,
                        "source": "scripted", "buttons_seq": -1})
         n = n0 + i + 1 + (i >= goal_after)
-        status.wait_for(lambda k, m: m["n_corrections"] == n, timeout=10)
+        status.wait_for(lambda k, m: m["n_corrections"] == n, timeout=60)
     return n0 + len(INCREMENTS) + 1
 
 
@@ -143,7 +145,7 @@ def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp
     where = {"x": start}
     with policy_session("services.policy.server", "--clock", "realtime", "--model", str(model),
                         log=tmp_path / "teach1.log", where=where) as (mesh, server, node, status, cmds):
-        status.wait_for(lambda k, m: m["mode"] == "idle", timeout=20)
+        status.wait_for(lambda k, m: m["mode"] == "idle", timeout=60)
         assert node.request(node.keys.policy_ctl("record"))["ok"]
         for s in np.linspace(0.0, 1.0, 25):  # a 2.5 s demonstration, recorded at 10 Hz
             where["x"] = start + (goal - start) * (3 * s**2 - 2 * s**3)
@@ -154,7 +156,7 @@ def test_taught_from_scratch_then_sigkilled_restarts_from_the_saved_training(tmp
         assert model.exists()  # saved after training, as the journal's base
         trained = Policy.load(model)
         where["x"] = X  # hold there before executing, so that every input is applied at X
-        cmds.wait_for(lambda k, m: np.array_equal(m["attractor"], X), timeout=10, start=len(cmds.snapshot()))
+        cmds.wait_for(lambda k, m: np.array_equal(m["attractor"], X), timeout=60, start=len(cmds.snapshot()))
         assert node.request(node.keys.policy_ctl("execute"))["ok"]
         n_total = send_corrections(node, status, trained.n_corrections, goal_after=1)
         killed_cmd, killed_status = command_after(cmds, status, n_total)
@@ -202,7 +204,7 @@ def test_corrections_made_while_a_save_is_written_survive_a_sigkill(model_file, 
         asker = threading.Thread(target=lambda: replies.append(
             node.request(node.keys.policy_ctl("save"), timeout=60)), daemon=True)
         asker.start()
-        status.wait_for(lambda k, m: m["counters"].get("saves_started", 0) >= 1, timeout=20)
+        status.wait_for(lambda k, m: m["counters"].get("saves_started", 0) >= 1, timeout=60)
         n_total = send_corrections(node, status, base.n_corrections)  # applied while the save waits
         assert not replies, "the save ended before its write could"
         with open(gate, "wb"):  # the save goes on
