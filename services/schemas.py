@@ -53,6 +53,9 @@ MAX_PAYLOAD = 64 * 1024
 #: longest string or map a message may hold
 MAX_STR = 256
 MAX_MAP = 64
+#: how deep a ``map`` field may nest, and a control request or reply: a reply carries maps of those (the logger's
+#: session metrics: a list of rounds, each a teacher's note, whose values may be lists)
+MAP_DEPTH, CTL_DEPTH = 3, 5
 
 #: the box every position must lie in [m] (see the module docstring)
 WORKSPACE_LO = (-1.5, -1.5, -1.0)
@@ -237,9 +240,10 @@ def _per_entry(bound: float | tuple[float, ...], n: int) -> tuple[float, ...]:
     return tuple(bound) if isinstance(bound, tuple) else (bound,) * n
 
 
-def _check_plain(name: str, value: Any, depth: int = 0) -> Any:
-    """A JSON-like value inside a ``map`` field: finite numbers, bools, short strings, small lists and maps."""
-    if depth > 3:
+def _check_plain(name: str, value: Any, depth: int = 0, max_depth: int = MAP_DEPTH) -> Any:
+    """A JSON-like value inside a ``map`` field: finite numbers, bools, short strings, small lists and maps,
+    nested at most ``max_depth`` levels below ``value``."""
+    if depth > max_depth:
         raise SchemaError(f"field {name!r} is nested too deeply")
     if value is None or isinstance(value, bool):
         return value
@@ -254,7 +258,7 @@ def _check_plain(name: str, value: Any, depth: int = 0) -> Any:
     if isinstance(value, (list, tuple)):
         if len(value) > 1024:
             raise SchemaError(f"field {name!r} holds a list longer than 1024")
-        return [_check_plain(name, v, depth + 1) for v in value]
+        return [_check_plain(name, v, depth + 1, max_depth) for v in value]
     if isinstance(value, Mapping):
         if len(value) > MAX_MAP:
             raise SchemaError(f"field {name!r} holds a map larger than {MAX_MAP}")
@@ -262,12 +266,12 @@ def _check_plain(name: str, value: Any, depth: int = 0) -> Any:
         for k, v in value.items():
             if not isinstance(k, str) or len(k) > MAX_STR:
                 raise SchemaError(f"field {name!r} has a key that is not a short string")
-            out[k] = _check_plain(f"{name}.{k}", v, depth + 1)
+            out[k] = _check_plain(f"{name}.{k}", v, depth + 1, max_depth)
         return out
     if isinstance(value, np.ndarray) and value.size <= 1024:
-        return _check_plain(name, value.tolist(), depth)
+        return _check_plain(name, value.tolist(), depth, max_depth)
     if isinstance(value, np.generic):
-        return _check_plain(name, value.item(), depth)
+        return _check_plain(name, value.item(), depth, max_depth)
     raise SchemaError(f"field {name!r} holds a {type(value).__name__}, not a plain value")
 
 
@@ -619,7 +623,7 @@ def decode_reference(kind: str, payload: bytes) -> dict[str, Any]:
 
 def pack_plain(obj: Mapping[str, Any]) -> bytes:
     """Pack a control request or reply (a small plain map, validated like a ``map`` field)."""
-    return msgpack.packb(_check_plain("ctl", dict(obj)), use_bin_type=True)
+    return msgpack.packb(_check_plain("ctl", dict(obj), max_depth=CTL_DEPTH), use_bin_type=True)
 
 
 def unpack_plain(payload: bytes | None) -> dict[str, Any]:
@@ -634,4 +638,4 @@ def unpack_plain(payload: bytes | None) -> dict[str, Any]:
         raise SchemaError(f"control payload is not valid msgpack: {exc}") from None
     if not isinstance(obj, Mapping):
         raise SchemaError("control payload must be a map")
-    return _check_plain("ctl", obj)
+    return _check_plain("ctl", obj, max_depth=CTL_DEPTH)

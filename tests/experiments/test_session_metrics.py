@@ -8,6 +8,9 @@ import pytest
 
 from services.experiments.recording import Recording
 from services.experiments.unplug.outcome import outcome
+from ilosa.errors import SchemaError
+from services.foxglove.channels import json_ready
+from services.schemas import pack_plain, unpack_plain, validate
 from services.session_metrics import SessionMetrics
 
 
@@ -72,6 +75,19 @@ def test_the_live_metrics_count_rounds_whatever_the_task():
     assert (r["rounds"], r["rounds_of_correction"]) == (2, 1)
     assert [d["round"] for d in r["round_details"]] == [1, 2] and r["session_time_s"] == pytest.approx(2.0)
     assert not {"goal_error_m", "plug_out", "success"} & set(r)  # no task's test in the live metrics
+
+
+def test_the_live_metrics_of_a_task_with_lists_in_its_round_notes_cross_the_control_wire():
+    """The logger answers ``logger/ctl/metrics`` with its result: a box or whiteboard teacher's round note holds
+    the times of its feedback messages, two levels deeper than a ``map`` field may nest."""
+    m = SessionMetrics()
+    m.feed("event", ev(2.0, "round_finished", round=1, feedback=True, feedback_t=[1.5, 1.6, 1.7]))
+    m.feed("feedback", {"t": 1.5, "translation": [0.01, 0.0, 0.0], "rotation": [0.0, 0.0, 0.0]})
+    out = unpack_plain(pack_plain(json_ready(m.result())))
+    assert out["round_details"] == [{"t": 2.0, "round": 1, "feedback": True, "feedback_t": [1.5, 1.6, 1.7]}]
+    assert out["feedback_messages"] == 1 and out["rounds_of_correction"] == 1
+    with pytest.raises(SchemaError, match="nested too deeply"):  # a map field keeps its own bound
+        validate("metrics", {"v": 1, "seq": 0, "t": 0.0, "values": {"a": [{"b": [[1.0]]}]}})
 
 
 def test_goal_error_is_taken_at_the_state_of_the_round_end():
