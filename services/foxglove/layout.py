@@ -42,7 +42,8 @@ def layout(robot: str = "panda") -> fl.Layout:
                                             target=(0.4, 0.0, 0.3), target_offset=(0.0, 0.0, 0.0), fovy=45.0),
         layers={"grid": fl.BaseRendererGridLayerSettings(frame_id=WORLD, size=2.0, divisions=20)},
         topics={t: fl.BaseRendererSceneUpdateTopicSettings(visible=True)
-                for t in ("/viz/robot", "/viz/command", "/viz/demos", "/viz/field")}))
+                for t in ("/viz/robot", "/viz/command", "/viz/gripper", "/viz/demos",
+                          "/viz/field")}))
     plots = fl.SplitContainer(direction="column", items=[
         plot("normalised variance", (f"{q(k.policy_status)}.variance", "variance")),
         plot("stiffness [N/m]", *((f"{q(k.cmd_impedance)}.stiffness[{i}]", f"K{a}") for i, a in enumerate("xyz"))),

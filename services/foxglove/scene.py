@@ -15,6 +15,11 @@ topic                 type                what
                                           frame-locked to the link frames; sent every ``ROBOT_PERIOD_S``
 ``/viz/command``      SceneUpdate         attractor arrow from the TCP, stiffness ellipsoid (semi-axes
                                           ``K_i / K_SCALE`` [m]), stabilising-force arrow, goal marker
+``/viz/gripper``      SceneUpdate         a plant with an actuated hand (the state's ``gripper_width``): the two
+                                          finger pads (``sim_bridge.gripper``'s boxes) at the measured width,
+                                          frame-locked to ``panda_tcp``; the commanded width (the impedance
+                                          command's ``gripper_width``) as translucent pads, and a label with both
+                                          (``grasp`` when the command grasps)
 ``/viz/demos``        SceneUpdate         the demonstrations as polylines
 ``/viz/field``        SceneUpdate         the learned field on the horizontal slice through the TCP: arrows along
                                           ``K_s Δx`` (one length) coloured by normalised variance; refreshed when the
@@ -42,6 +47,7 @@ import numpy as np
 
 from ilosa.orientation import mat_to_quat, quat_from_to
 from sim_bridge.kinematics import DH_TABLE, FLANGE_D, joint_transform, rot_z, trans
+from sim_bridge.gripper import PAD_HALF
 from sim_bridge.panda_mjcf import HAND_YAW, LINK_RADII, TCP_OFFSET, link_segments
 
 log = logging.getLogger("ilosa.viz")
@@ -127,10 +133,11 @@ def edge_quaternions(q: np.ndarray) -> list[tuple[str, str, np.ndarray, np.ndarr
 # -- primitives ------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Primitive:
-    """One drawable in ``frame``: a sphere/ellipsoid (``size`` = diameters), a cylinder (axis along the pose's
-    z, ``size`` = (diameter, diameter, length)), an arrow (from ``pos`` along the pose's x, ``size`` =
-    (length, shaft diameter, head length)) or a line strip (``points`` (n, 3)). Lengths in metres, rgba in
-    [0, 1]; ``quat`` is wxyz."""
+    """One drawable in ``frame``: a sphere/ellipsoid (``size`` = diameters), a box (``size`` = edge lengths), a
+    cylinder (axis along the pose's z, ``size`` = (diameter, diameter, length)), an arrow (from ``pos`` along
+    the pose's x, ``size`` = (length, shaft diameter, head length)), a line strip (``points`` (n, 3)) or a
+    text label (``text``, ``size[0]`` its height in screen pixels, facing the camera). Lengths in metres, rgba
+    in [0, 1]; ``quat`` is wxyz."""
 
     kind: str
     frame: str
@@ -139,6 +146,7 @@ class Primitive:
     size: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rgba: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     points: tuple = ()
+    text: str = ""
 
 #: the axes of Foxglove's primitives: a cylinder's is +z, an arrow's +x
 _Z, _X = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
@@ -194,6 +202,33 @@ def command_primitives(tcp: np.ndarray, impedance: dict | None, f_stable: np.nda
     if goal is not None:
         prims.append(Primitive("sphere", WORLD, tuple(map(float, goal)), size=(0.03, 0.03, 0.03),
                                rgba=(1.0, 0.84, 0.0, 0.95)))
+    return prims
+
+
+GRIPPER_RGBA = DARK_RGBA
+GRIPPER_TARGET_RGBA = (0.1, 0.5, 1.0, 0.3)
+GRIPPER_LABEL_POS = (0.0, 0.0, -0.09)  # above the hand, in the TCP frame (its z points along the approach) [m]
+
+
+def finger_centres(width: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The two finger pads' centres in the TCP frame [m] at the hand's ``width`` w [m]: each finger slides
+    along the TCP's ±y by w/2 and its pad's inner face is at the finger's origin, so the centres are at
+    y = ±(w/2 + ``PAD_HALF[1]``) (``sim_bridge.gripper.add_fingers``)."""
+    y = 0.5 * float(width) + PAD_HALF[1]
+    return (0.0, y, 0.0), (0.0, -y, 0.0)
+
+
+def gripper_primitives(width: float, target: float | None = None, grasp: bool = False) -> list[Primitive]:
+    """The hand in the TCP frame: its two pads at the measured ``width`` [m], the commanded width ``target``
+    [m] (None: none commanded yet) as translucent pads unless the command grasps (a grasp closes onto the
+    object, whatever its width), and a label "hand W mm → T mm" (or "→ grasp")."""
+    size = tuple(2.0 * h for h in PAD_HALF)
+    prims = [Primitive("box", TCP_FRAME, c, size=size, rgba=GRIPPER_RGBA) for c in finger_centres(width)]
+    if target is not None and not grasp:
+        prims += [Primitive("box", TCP_FRAME, c, size=size, rgba=GRIPPER_TARGET_RGBA) for c in finger_centres(target)]
+    goal = "" if target is None else " → grasp" if grasp else f" → {1000 * target:.1f} mm"
+    prims.append(Primitive("text", TCP_FRAME, GRIPPER_LABEL_POS, size=(14.0, 0.0, 0.0), rgba=(1.0, 1.0, 1.0, 1.0),
+                           text=f"hand {1000 * width:.1f} mm{goal}"))
     return prims
 
 
@@ -259,12 +294,19 @@ def _color(rgba):
 def to_entity(entity_id: str, frame: str, prims: list[Primitive], ns: int, frame_locked: bool = False):
     """A ``foxglove.SceneEntity`` of the primitives (all in ``frame``)."""
     m = _fg()
-    arrows, spheres, cylinders, lines = [], [], [], []
+    arrows, spheres, cylinders, lines, cubes, texts = [], [], [], [], [], []
     for p in prims:
         if p.kind == "sphere":
             spheres.append(m.SpherePrimitive(pose=_pose(p.pos, p.quat), size=m.Vector3(x=p.size[0], y=p.size[1],
                                                                                       z=p.size[2]),
                                              color=_color(p.rgba)))
+        elif p.kind == "box":
+            cubes.append(m.CubePrimitive(pose=_pose(p.pos, p.quat), size=m.Vector3(x=p.size[0], y=p.size[1],
+                                                                                   z=p.size[2]),
+                                         color=_color(p.rgba)))
+        elif p.kind == "text":
+            texts.append(m.TextPrimitive(pose=_pose(p.pos, p.quat), billboard=True, font_size=p.size[0],
+                                         scale_invariant=True, color=_color(p.rgba), text=p.text))
         elif p.kind == "cylinder":
             cylinders.append(m.CylinderPrimitive(pose=_pose(p.pos, p.quat),
                                                  size=m.Vector3(x=p.size[0], y=p.size[1], z=p.size[2]),
@@ -280,7 +322,8 @@ def to_entity(entity_id: str, frame: str, prims: list[Primitive], ns: int, frame
                                          points=[m.Point3(x=float(a), y=float(b), z=float(c)) for a, b, c in p.points],
                                          color=_color(p.rgba)))
     return m.SceneEntity(timestamp=timestamp(ns), frame_id=frame, id=entity_id, frame_locked=frame_locked,
-                         arrows=arrows, spheres=spheres, cylinders=cylinders, lines=lines)
+                         arrows=arrows, spheres=spheres, cylinders=cylinders, lines=lines, cubes=cubes,
+                         texts=texts)
 
 
 def to_scene_update(entities: list[tuple[str, str, list[Primitive], bool]], ns: int):
@@ -329,6 +372,8 @@ class SceneState:
     last_field_wall: float = -math.inf
     field_dirty: bool = False
     field_z: float | None = None
+    gripper_target: float | None = None  # the hand's commanded width [m], from the last command carrying one
+    gripper_grasp: bool = False
 
 
 class SceneBuilder:
@@ -355,6 +400,7 @@ class SceneBuilder:
         self.tf = FrameTransformsChannel("/viz/tf", context=context)
         self.robot = SceneUpdateChannel("/viz/robot", context=context)
         self.command = SceneUpdateChannel("/viz/command", context=context)
+        self.gripper = SceneUpdateChannel("/viz/gripper", context=context)
         self.demos = SceneUpdateChannel("/viz/demos", context=context)
         self.field = SceneUpdateChannel("/viz/field", context=context)
         self.log = LogChannel("/viz/log", context=context)
@@ -367,6 +413,9 @@ class SceneBuilder:
             self._state(msg, ns)
         elif kind == "impedance":
             self.s.impedance = msg
+            if msg.get("gripper_width") is not None:  # absent: the hand keeps what it was told last
+                self.s.gripper_target = float(msg["gripper_width"])
+                self.s.gripper_grasp = bool(msg.get("gripper_grasp"))
         elif kind == "event":
             self._event(msg, ns)
         elif kind == "policy_status":
@@ -399,6 +448,10 @@ class SceneBuilder:
                 log.debug("no stabilising force: %s", exc)
         self._log(self.command, to_scene_update(
             [("command", WORLD, command_primitives(s.tcp, s.impedance, s.f_stable, s.goal), False)], ns), ns)
+        if msg.get("gripper_width") is not None:  # a plant with an actuated hand
+            self._log(self.gripper, to_scene_update(
+                [("gripper", TCP_FRAME, gripper_primitives(float(msg["gripper_width"]), s.gripper_target,
+                                                           s.gripper_grasp), True)], ns), ns)
         if s.recording and s.demos and t - s.last_demo_t >= 1.0 / DEMO_HZ - 1e-9:
             s.last_demo_t = t
             self._publish_demos(ns)
@@ -444,6 +497,7 @@ class SceneBuilder:
                 self._publish_field(float(msg["t"]), ns)
         elif name == "session_reset":
             s.policy, s.demos = None, []
+            s.gripper_target, s.gripper_grasp = None, False
 
     def _refresh_policy(self) -> None:
         if self.loader is None or not self.model_path:

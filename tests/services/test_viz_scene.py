@@ -164,7 +164,7 @@ def test_shipped_layout_is_the_generated_one():
     assert shipped == layout_text("panda")
     doc = json.loads(shipped)
     text = json.dumps(doc)
-    for topic in ("/viz/robot", "/viz/command", "/viz/demos", "/viz/field", "/viz/log"):
+    for topic in ("/viz/robot", "/viz/command", "/viz/gripper", "/viz/demos", "/viz/field", "/viz/log"):
         assert topic in text
     fields = set(re.findall(r'"field": "(linear-[xyz])"', text))
     assert fields == {"linear-x", "linear-y", "linear-z"}  # z is the unplug task's axis
