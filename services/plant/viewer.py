@@ -15,6 +15,8 @@ starts again), it joins the earlier demonstrations of the session, which stay dr
 with ``--viewer-demos`` (a demonstrations file, :mod:`services.policy.demos`; ``ilosa up --load`` passes the one
 beside the model). A model the policy loads later (``ilosa ctl load``: its ``model_loaded`` event names the file)
 replaces them with the demonstrations kept beside it, as it replaces the policy's data.
+In a scene with the hand's actuated fingers (``pick``) the corner's text has a ``hand`` line: the measured
+width and the commanded one (:func:`hand_line`); the fingers themselves are model geoms, drawn as the arm is.
 
 The window's keys are a correction device (:mod:`teleop.keyboard`): arrows, PageUp/PageDown, space and
 Enter publish ``teleop/feedback`` and ``teleop/buttons`` exactly as ``ilosa teleop --device
@@ -56,6 +58,12 @@ def policy_line(pol: dict) -> str:
         return (f"training  (run {counters.get('training_runs_done', 0)} of {counters['training_runs']}, "
                 f"log-likelihood {counters.get('training_log_likelihood', 0.0):.4g})")
     return f"{mode}  ({pol.get('n_points', 0)} points)"
+
+
+def hand_line(width: float, target: float) -> str:
+    """The overlay's hand line: the measured width and the commanded one [m], in mm (a grasp commands 0 mm:
+    the fingers stop where the object is)."""
+    return f"{1000 * width:.1f} mm  (target {1000 * target:.1f} mm)"
 
 
 def loaded_demos(model_path: str) -> list[np.ndarray] | None:
@@ -164,6 +172,9 @@ class ViewerHook:
 
         impedance = cmd.mode == "impedance"
         text = [("policy", policy_line(pol)), ("plant", cmd.mode)]
+        fingers = getattr(self.sim, "fingers", None)
+        if fingers is not None:  # a scene with the hand's actuated fingers: its width and the commanded one
+            text.append(("hand", hand_line(fingers.width(self.sim.data), fingers.target)))
         if self.viewer.perturbed_body:
             text.append(("mouse", f"{np.linalg.norm(self.viewer.wrench[:3]):.1f} N"))
         self.viewer.hold_mouse = cmd.mode == "hold"  # a holding arm is not pulled, and leaving the hold does not jump

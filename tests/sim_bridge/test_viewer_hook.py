@@ -92,6 +92,24 @@ def test_the_policy_line_counts_the_samples_recorded():
     assert ("policy", "recording  (37 samples)") in win.overlays[-1].text
 
 
+def test_the_hand_line_shows_the_pick_scenes_width_and_target():
+    """Issue #30: the corner's text tells the hand's width (the state's ``gripper_width``) and the commanded width;
+    a scene without a hand has no such line."""
+    plant, win = SimPlant("pick"), _Window()
+    hook = ViewerHook(_Node(), plant.sim, k_max=4000.0, viewer=win)
+    hook.after_step(0.0, realtime=True)
+    assert ("hand", "80.0 mm  (target 80.0 mm)") in win.overlays[-1].text
+    plant.sim.set_gripper(0.03)
+    plant.advance(0.2)  # closing at 0.1 m/s: about 6 cm by now
+    hook.after_step(0.2, realtime=True)
+    width = plant.reading()["gripper_width"]
+    assert 0.04 < width < 0.075
+    assert ("hand", f"{1000 * width:.1f} mm  (target 30.0 mm)") in win.overlays[-1].text
+    free, win = SimPlant("free"), _Window()
+    ViewerHook(_Node(), free.sim, k_max=4000.0, viewer=win).after_step(0.0, realtime=True)
+    assert [name for name, _ in win.overlays[-1].text] == ["policy", "plant"]
+
+
 def test_a_model_loaded_later_replaces_the_demonstrations_drawn(tmp_path):
     """Issue #26 item 3: ``model_loaded`` (``ilosa ctl load``) draws the demonstrations kept beside that model."""
     from ilosa import PolicyConfig
