@@ -14,7 +14,9 @@ Each tick (``--rate`` Hz, default 100) the bridge
    :class:`.parameters.ParameterSetter` (rate-limited ``set_parameters`` calls; a
    rejected, undecodable or unanswered call latches a ``plant_fault`` hold and is
    reported on ``events/plant``),
-4. publishes our ``state`` when a new, fresh robot sample arrived, and
+   With a profile's ``gripper`` (:mod:`.gripper`), a changed gripper target goes to the hand's
+   :class:`.gripper.GripperLink` when the command is forwarded; a gripper fault latches ``plant_fault``.
+4. publishes our ``state`` (with the hand's width, if any) when a new, fresh robot sample arrived, and
    ``plant_status`` at ``--status-rate`` and whenever the hold reason changes.
 
 It runs as the Node ``plant``, so a policy sees a plant. What every real arm shares -- the
@@ -49,6 +51,8 @@ from ilosa.errors import ConfigError
 
 from ..runtime import Pacer, Plan, paced, resolve_argv, run_service
 from ..session import Node, SessionOptions
+from . import rosnames
+from .gripper import GripperLink, gripper_keys
 from .parameters import ParameterFault, ParameterSetter, changed
 from .profiles import Profile, load_profile, shipped_profiles, stiffness_slots
 from .ros_io import STATE_ROLES, RosSide
@@ -110,8 +114,21 @@ class Bridge:
                               rotational=config.profile.rotational_stiffness, status_hz=config.status_hz,
                               hold_only=config.hold_only, refusal=self._refusal)
         self.arm.counts.update(overruns=0, holds=0)
+        # the hand (a profile's ``gripper``, services/ros2_bridge/gripper.py): its width in the state, a changed
+        # gripper target sent as a goal when the arm's command is forwarded, a fault of it held as plant_fault
+        self.hand, self._hand_want, self._hand_sent = None, None, None
+        if config.profile.gripper is not None:
+            self.hand = GripperLink(self.node.session, config.profile.gripper, self._ros_key)
+            self.node.subscribe(self.node.keys.cmd_impedance, "impedance", self._on_hand_command)
         self.node.declare_alive()
         self._last_count = -1
+
+    def _ros_key(self, name: str) -> str:
+        return rosnames.ros2dds_key(name, self.config.profile.key_prefix)
+
+    def _on_hand_command(self, _key: str, msg: dict) -> None:
+        if msg.get("gripper_width") is not None:
+            self._hand_want = (float(msg["gripper_width"]), bool(msg.get("gripper_grasp")))
 
     @property
     def hold(self) -> HoldPolicy:
@@ -139,7 +156,8 @@ class Bridge:
         if command is not None:
             command = dataclasses.replace(command, age=now - latest.received_at)
         # latched again every tick while the robot reports it; resume + fresh command after it
-        self.arm.latch_fault(f"robot_error: {robot_fault}" if robot_fault else "", latest.resume)
+        hand_fault = "" if self.hand is None else self.hand.fault
+        self.arm.latch_fault(f"robot_error: {robot_fault}" if robot_fault else hand_fault, latest.resume)
         verdict = self.hold.check(now=now, index=index if command is not None else 0,
                                   received_at=latest.received_at, valid=command is None or command.valid,
                                   detail="" if command is None else command.detail, policy_alive=latest.policy_alive,
@@ -148,6 +166,11 @@ class Bridge:
             verdict = self.arm.guard(verdict, index, sample.pos, sample.quat, sample.q, sample.twist, sample.dq)
         out = self.arm.decide(measured, command, dt, verdict)
         self.ros.send(out)
+        want = self._hand_want  # the hand with the arm: only while the policy's command is forwarded
+        if self.hand is not None and not self.config.dry_run and out.pose is not None and not out.safe_hold \
+                and want is not None and want != self._hand_sent:
+            self._hand_sent = want
+            self.hand.command(*want)
         if self.params is not None:  # never stiffness alone: without a pose the controller keeps what it has
             fault, first = self.params.step(None if out.pose is None else stiffness_slots(out), now)
             if fault is not None:
@@ -158,7 +181,7 @@ class Bridge:
         if fresh and sample.count != self._last_count:
             self._last_count = sample.count
             self.arm.publish_state(now, sample.pos, sample.quat, sample.twist, sample.q, sample.dq, sample.force,
-                                   out.mode, out.hold_reason)
+                                   out.mode, out.hold_reason, None if self.hand is None else self.hand.width)
         self.arm.report(out.hold_reason, now, now, 1.0, self.counters)
         return out
 
@@ -176,7 +199,8 @@ class Bridge:
     def counters(self) -> dict[str, int]:
         counts = self.arm.snapshot_counts()
         params = {} if self.params is None else self.params.counters()
-        return {**counts, **self.ros.counters(), **params, **self.node.dropped.snapshot()}
+        hand = {} if self.hand is None else self.hand.counters()
+        return {**counts, **self.ros.counters(), **params, **hand, **self.node.dropped.snapshot()}
 
     # -- running -----------------------------------------------------------------------------
     def run(self, stop: threading.Event, max_ticks: int | None = None) -> None:
@@ -229,6 +253,8 @@ class Bridge:
         self.arm.close()
         if self.params is not None:
             self.params.close()
+        if self.hand is not None:
+            self.hand.close()
         self.ros.close()
         self.node.close()
 
@@ -291,6 +317,10 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan | int:
         if config.profile.parameters is not None:
             print(f"{'parameters (service)':28s} {config.profile.parameters.service:55s} "
                   f"{config.profile.service_key()}")  # the command's product
+        if config.profile.gripper is not None:
+            key = lambda name: rosnames.ros2dds_key(name, config.profile.key_prefix)  # noqa: E731
+            for role, (ros, zkey) in gripper_keys(config.profile.gripper, key).items():
+                print(f"{'gripper ' + role:28s} {ros:55s} {zkey}")  # the command's product
         return 0
     return Plan(lambda opts: Bridge(opts, config), own_node=True, finish=lambda bridge: bridge.close(),
                 banner=f"ros2 bridge up: profile {config.profile.name} ({config.profile.key_format} keys)"

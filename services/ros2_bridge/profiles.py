@@ -25,6 +25,9 @@ A controller whose stiffness is a ROS parameter rather than a topic (CRISP's
 section instead of ``command.stiffness``: the node's ``set_parameters`` service
 and the parameter name of each stiffness slot (see :class:`ParameterSpec`).
 
+An optional ``gripper`` section names the hand's ROS 2 interface (franka_gripper's actions or
+control_msgs' GripperCommand, :mod:`.gripper`); without it the bridge has no gripper.
+
 A state topic may give ``rate_hz``, the rate [Hz] it is published at: its freshness is then judged
 against its own period as well as the bridge's ``max_state_age`` (see :mod:`services.plant.freshness`).
 """
@@ -43,6 +46,7 @@ from ilosa.errors import ConfigError
 
 from ..plant.envelope import Envelope, envelope_for
 from . import cdr, rosnames
+from .gripper import GripperSpec, parse_gripper
 
 PROFILE_DIR = "profiles"
 
@@ -61,7 +65,7 @@ STIFFNESS_SLOTS = ("kx", "ky", "kz", "krx", "kry", "krz", "k_nullspace")
 
 _TOP_FIELDS = {"name", "description", "key_format", "key_prefix", "domain_id", "frame_id", "joint_names",
                "state", "command", "rotational_stiffness", "f_ext_sign", "safety", "parameters",
-               "robot", "envelope"}
+               "robot", "envelope", "gripper"}
 _TOPIC_FIELDS = {"topic", "type", "type_hash", "layout", "rate_hz"}
 _PARAM_FIELDS = {"service", "type_hash", "names", "rate_hz", "deadband", "timeout_s"}
 #: a ROS 2 parameter name: tokens joined by dots (``task.k_pos_x``)
@@ -119,6 +123,7 @@ class Profile:
     safety: overrides for :class:`services.ros2_bridge.safety.SafetyLimits` fields.
     robot: ``panda`` or ``fr3``: the default motion envelope (:data:`services.plant.envelope.ENVELOPES`);
     envelope: overrides of its fields (:class:`services.plant.envelope.Envelope`).
+    gripper: the hand's ROS 2 interface (:class:`.gripper.GripperSpec`), None: no gripper.
     """
 
     name: str
@@ -135,6 +140,7 @@ class Profile:
     parameters: ParameterSpec | None = None
     robot: str = "panda"
     envelope: Mapping[str, Any] = field(default_factory=dict)
+    gripper: GripperSpec | None = None
 
     def motion_envelope(self) -> Envelope:
         """The robot's default envelope with this profile's overrides."""
@@ -350,11 +356,15 @@ def parse_profile(raw: Any, origin: str = "<dict>") -> Profile:
     if params is not None and "command.stiffness" in topics:
         raise ProfileError(f"profile {origin}: stiffness goes by the command.stiffness topic or by parameters, "
                            "not both")
+    try:
+        gripper = None if raw.get("gripper") is None else parse_gripper(raw["gripper"], key_format, origin)
+    except ConfigError as exc:
+        raise ProfileError(str(exc)) from None
     profile = Profile(
         name=name, description=str(raw.get("description", "")), key_format=key_format, key_prefix=key_prefix,
         domain_id=domain_id, frame_id=str(raw.get("frame_id", "base")), joint_names=tuple(joint_names),
         topics=topics, rotational_stiffness=rot, f_ext_sign=sign, safety=dict(safety), parameters=params,
-        robot=robot, envelope=dict(overrides),
+        robot=robot, envelope=dict(overrides), gripper=gripper,
     )
     keys = [profile.key(r) for r in topics] + ([profile.service_key()] if params is not None else [])
     if len(set(keys)) != len(keys):
