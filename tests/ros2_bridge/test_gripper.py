@@ -139,3 +139,17 @@ def test_a_rejected_or_failed_goal_holds_the_arm_and_is_counted(ports, tmp_path,
         reply = pol.node.request(pol.keys.plant_ctl("resume"), timeout=10.0)
         assert not reply["ok"]
         assert len(hand.seen()) == 1 and hand.decode_errors == 0
+
+
+def test_a_gripper_command_that_did_not_reach_its_width_is_counted_without_a_hold(ports, tmp_path):
+    # GripperCommand's result has no error text: ABORTED with reached_goal false is a missed grasp, not a fault
+    with gripper_rig(ports, tmp_path, COMMAND, answer="error") as (hand, pol):
+        pol.start(with_hand(0.03, True))
+        wait_for(lambda: hand.seen(), 30.0, "a goal at the gripper")
+        counters = wait_for(lambda: pol.status[-1]["counters"] if pol.status and
+                            pol.status[-1]["counters"].get("gripper_failed") else None, 30.0, "the failed goal")
+        assert "gripper_error" not in counters
+        pol.make = with_hand(0.05, False)     # the link goes on: the next target is sent
+        _, goal = wait_for(lambda: hand.seen()[1] if len(hand.seen()) > 1 else None, 30.0, "a second goal")
+        assert goal.command.position == 0.025
+        assert not pol.reason_seen("plant_fault") and not pol.status[-1]["safe_hold"]
