@@ -182,6 +182,9 @@ ACCEPTED = {
     ("executing", "stop"): "trained", ("executing", "toggle"): "trained", ("executing", "goal"): "executing",
 }
 MODES = ("idle", "idle_with_demo", "recording", "trained", "executing")
+# the gripper button toggles the hand in every mode (a gripper correction while executing a learned gripper),
+# the mode unchanged (services.policy.teaching)
+ACCEPTED.update({(m, "gripper"): "idle" if m == "idle_with_demo" else m for m in MODES})
 
 
 @pytest.mark.parametrize("mode", MODES)
