@@ -4,7 +4,8 @@ A simulated pick scene (``SimPlant("pick")``) closes its hand under a real ``imp
 commands go through the logger's recorder (``McapRecorder``) into an MCAP file. Oracles: MuJoCo's own world
 positions of the two finger pads (``geom_xpos`` of the compiled model at the recorded joint positions) for where
 the drawn boxes must be, and ``mcap_protobuf.decoder`` (mcap-protobuf-support, which rebuilds the message classes
-from the descriptors embedded in the file) for what ``/viz/gripper`` carries.
+from the descriptors embedded in the file) for what ``/viz/gripper`` carries. Live, ``ilosa viz`` serves the same entity to the
+third-party client ``@foxglove/ws-protocol`` in Node (tests/viz/node/client.js).
 """
 
 from __future__ import annotations
@@ -117,3 +118,63 @@ def test_a_scene_without_a_hand_draws_no_gripper():
         builder.feed("ilosa/panda/state", "state", {**plant.reading(), "seq": i}, i + 1)
         plant.advance(0.1)
     assert builder.published > 0 and not sent
+
+
+def test_a_live_foxglove_client_sees_the_hand_at_the_width_on_the_wire(tmp_path):
+    """``ilosa viz`` with the third-party client (``@foxglove/ws-protocol`` in Node): states carrying a width and a
+    command carrying a target, fed on the wire, give ``/viz/gripper`` pads at that width and the target's."""
+    import threading
+
+    from services.launcher import free_ports
+
+    from .foxglove_client import connect, require_node
+    from .messages import VALID
+    from .procs import Mesh, wait_alive
+
+    require_node()
+    port = free_ports(1)[0]
+    mesh = Mesh(1)
+    stop = threading.Event()
+    client = None
+
+    def feed(node):
+        state = node.sender(node.keys.state, "state")
+        command = node.sender(node.keys.cmd_impedance, "impedance")
+        msg = {k: v for k, v in VALID["state"].items() if k != "seq"}
+        imp = {k: v for k, v in VALID["impedance"].items() if k != "seq"}
+        for i in range(3000):  # at most 60 s
+            if stop.is_set():
+                break
+            if i % 10 == 0:
+                command.send({**imp, "t": 0.05 * i, "gripper_width": 0.02, "gripper_grasp": False})
+            state.send({**msg, "t": 0.05 * i, "clock": "realtime", "scene": "pick", "gripper_width": 0.05})
+            stop.wait(0.02)
+
+    try:
+        mesh.start(0, "services.foxglove.live", "--port", str(port), log=tmp_path / "viz.log")
+        with mesh.node() as node:
+            wait_alive(node, ["viz"], timeout=120)
+            client = connect(f"ws://127.0.0.1:{port}")
+            feeder = threading.Thread(target=feed, args=(node,), daemon=True)
+            feeder.start()
+            try:
+                client.send(op="subscribe", topics=["/viz/gripper"], max=40)
+                drawn = client.collect("/viz/gripper", 40, timeout=120)
+            finally:  # the node's publishers end with it: the feeder stops first
+                stop.set()
+                feeder.join(timeout=30)
+    finally:
+        stop.set()
+        if client is not None:
+            client.close()
+        mesh.stop()
+    y = 0.025 + PAD_HALF[1]
+    for m in drawn:
+        (e,) = m["entities"]
+        assert e["frame_id"] == TCP_FRAME and e["frame_locked"]
+        measured = [c for c in e["cubes"] if c["color"]["a"] == 1.0]
+        assert sorted(c["pose"]["position"]["y"] for c in measured) == [-y, y]
+    last = drawn[-1]["entities"][0]
+    target = sorted(c["pose"]["position"]["y"] for c in last["cubes"] if c["color"]["a"] < 1.0)
+    np.testing.assert_allclose(target, [-(0.01 + PAD_HALF[1]), 0.01 + PAD_HALF[1]], rtol=1e-12)
+    assert last["texts"][0]["text"] == "hand 50.0 mm → 20.0 mm"
