@@ -218,6 +218,21 @@ class Teacher:
         self._goto("round_end", t)
         return TeacherAction(event="stop", note=Note.ROUND_FINISHED, note_detail=record.to_dict())
 
+    def next_round(self, t: float) -> TeacherAction:
+        """After a round: end the session in success if the last round succeeded without feedback, in failure
+        after ``cfg.max_rounds`` rounds, else start the next round from a reset scene (phase ``round_reset``,
+        note ``round_started``; ``round_feedback`` cleared)."""
+        last = self.rounds[-1] if self.rounds else None
+        if last is not None and last.success and not last.feedback:
+            return self.finish_session(t, True)
+        if self.round >= self.cfg.max_rounds:
+            return self.finish_session(t, False)
+        self.round += 1
+        self.round_feedback = False
+        self._goto("round_reset", t)
+        return TeacherAction(hand=HandCommand(action="reset"), note=Note.ROUND_STARTED,
+                             note_detail={"round": self.round})
+
     def finish_session(self, t: float, success: bool, **detail: Any) -> TeacherAction:
         """The session is over (note ``session_finished`` with the rounds, success and ``detail``)."""
         self.finished, self.success = True, bool(success)

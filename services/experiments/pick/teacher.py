@@ -196,7 +196,7 @@ class PickTeacher(Teacher):
             return TeacherAction(hand=self.hand(self.path[-1]))
         if self.phase == "demo_done":
             if t - self.phase_t >= 0.1:
-                return self._start_round(t)
+                return self.next_round(t)
             return TeacherAction()
         if self.phase == "round_reset":
             if t - self.phase_t >= 0.3:
@@ -209,21 +209,9 @@ class PickTeacher(Teacher):
             return self._watch(t, x, obs, task)
         if self.phase == "round_end":
             if t - self.phase_t >= 0.1:
-                return self._start_round(t)
+                return self.next_round(t)
             return TeacherAction()
         return TeacherAction()
-
-    def _start_round(self, t: float) -> TeacherAction:
-        last = self.rounds[-1] if self.rounds else None
-        if last is not None and last.success and not last.feedback:
-            return self.finish_session(t, True)
-        if self.round >= self.cfg.max_rounds:
-            return self.finish_session(t, False)
-        self.round += 1
-        self.round_feedback = False
-        self._goto("round_reset", t)
-        return TeacherAction(hand=HandCommand(action="reset"), note=Note.ROUND_STARTED,
-                             note_detail={"round": self.round})
 
     def _watch(self, t: float, x: np.ndarray, obs: dict, task: dict) -> TeacherAction:
         c = self.cfg
