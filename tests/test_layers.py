@@ -65,19 +65,20 @@ def arrows(layer: str) -> list[str]:
 
 #: wing of ``services/`` (its sub-package; "." the modules at its top: the wire, the template, the commands)
 #: → the wings it may import. Nothing but ``experiments`` imports ``experiments``: a process never depends
-#: on a task; nothing imports ``tools`` (programs that load or measure a running system). A new wing needs
-#: its row here.
+#: on a task; nothing imports ``tools`` (programs that load or measure a running system). The message
+#: contract (``schemas``, the wire's package at the top) imports no other part of ``services`` and every
+#: wing may import it. A new wing needs its row here.
 WINGS = {
-    ".": {"plant", "policy", "foxglove"},
-    "plant": {".", "policy"},  # the viewer draws the demonstrations file (services.policy.demos)
-    "franka": {".", "plant"},
-    "ros2_bridge": {".", "plant"},
-    "policy": {"."},
-    "foxglove": {".", "policy"},
-    "experiments": {".", "plant", "policy", "foxglove"},
-    "tools": {".", "policy"},
+    "schemas": set(),
+    ".": {"schemas", "plant", "policy", "foxglove"},
+    "plant": {"schemas", ".", "policy"},  # the viewer draws the demonstrations file (services.policy.demos)
+    "franka": {"schemas", ".", "plant"},
+    "ros2_bridge": {"schemas", ".", "plant"},
+    "policy": {"schemas", "."},
+    "foxglove": {"schemas", ".", "policy"},
+    "experiments": {"schemas", ".", "plant", "policy", "foxglove"},
+    "tools": {"schemas", ".", "policy"},
 }
-
 
 def wing_of(module: str, root: Path | None = None) -> str | None:
     """The wing of a dotted ``services`` module ("." for the top's files), None outside ``services``."""
@@ -111,6 +112,7 @@ def test_the_wings_import_only_downward_and_no_process_imports_an_experiment():
     assert wing_arrows() == []
     assert not [w for w, allowed in WINGS.items() if w != "experiments" and "experiments" in allowed]
     assert not [w for w, allowed in WINGS.items() if "tools" in allowed]
+    assert WINGS["schemas"] == set() and all("schemas" in allowed for w, allowed in WINGS.items() if w != "schemas")
 
 
 def test_the_wing_walker_catches_an_experiment_imported_by_a_process(tmp_path):
