@@ -66,7 +66,9 @@ log = logging.getLogger("ilosa.ros2_bridge")
 
 @dataclass(frozen=True)
 class BridgeConfig:
-    """How the bridge runs. rate_hz: control ticks [Hz]; status_hz: plant_status rate [Hz]."""
+    """How the bridge runs. rate_hz: control ticks [Hz]; status_hz: plant_status rate [Hz]; stale_recheck_s: how
+    long [s] a tick that finds a state topic stale lets its samples in before it looks once more
+    (:meth:`.ros_io.RosSide.look`; 0: never)."""
 
     profile: Profile
     limits: SafetyLimits = SafetyLimits()
@@ -75,6 +77,7 @@ class BridgeConfig:
     dry_run: bool = False
     hold_only: bool = False
     envelope: Envelope | None = None  # None: the profile's robot's (Profile.motion_envelope)
+    stale_recheck_s: float = 0.002
 
     def __post_init__(self) -> None:
         if self.envelope is None:
@@ -83,12 +86,15 @@ class BridgeConfig:
             raise ConfigError(f"rate_hz={self.rate_hz} outside [1, 1000]")
         if not 0.1 <= self.status_hz <= self.rate_hz:
             raise ConfigError(f"status_hz={self.status_hz} outside [0.1, rate_hz]")
+        if not 0.0 <= self.stale_recheck_s <= 0.01:
+            raise ConfigError(f"stale_recheck_s={self.stale_recheck_s} outside [0, 0.01]")
 
     def as_dict(self) -> dict[str, Any]:
         """Every setting, JSON-able (``--print-config``): the limits, the envelope, each state topic's rate."""
         p = self.profile
         return {"profile": p.name, "robot": p.robot, "rate_hz": self.rate_hz, "status_hz": self.status_hz,
-                "dry_run": self.dry_run, "hold_only": self.hold_only, "rotational_stiffness": p.rotational_stiffness,
+                "dry_run": self.dry_run, "hold_only": self.hold_only,
+                "stale_recheck_s": self.stale_recheck_s, "rotational_stiffness": p.rotational_stiffness,
                 "limits": dataclasses.asdict(self.limits), "envelope": self.envelope.as_dict(),
                 "state_topics": {r: {"topic": t.topic, "rate_hz": t.rate_hz} for r, t in p.topics.items()
                                  if r.startswith("state.")}}
@@ -144,10 +150,8 @@ class Bridge:
     # -- one tick ----------------------------------------------------------------------------
     def tick(self) -> Output:
         """Run one control tick (see the module docstring) and return what was sent."""
-        now = self.clock()
         dt = 1.0 / self.config.rate_hz
-        sample = self.ros.snapshot()
-        stale, robot_fault = self.ros.judge(now)
+        now, sample, stale, robot_fault = self.ros.look(self.config.stale_recheck_s)
         measured = None
         if sample is not None:
             measured = Measured(sample.pos, sample.quat, sample.q, now - min(sample.t_pose, sample.t_joint))
@@ -278,6 +282,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--rate", type=float, default=100.0, help="control ticks per second [Hz] (default: %(default)s)")
     g.add_argument("--status-rate", type=float, default=10.0, help="plant_status rate [Hz] (default: %(default)s)")
     g.add_argument("--max-state-age", type=float, default=None, help="stale robot state beyond this [s] (default: the profile's)")
+    g.add_argument("--stale-recheck", type=float, default=0.002,
+                   help="a tick that finds a state topic stale lets its samples in for this long [s] and looks "
+                        "again (0: never; default: %(default)s)")
     g.add_argument("--command-timeout", type=float, default=None, help="hold when no command for this long [s] (default: the profile's)")
     g.add_argument("--max-attractor-offset", type=float, default=None,
                    help="hold when the attractor is farther than this from the measured pose [m] "
@@ -299,7 +306,8 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         max_stiffness=args.max_stiffness,
         max_stiffness_rate=args.max_stiffness_rate, hold_stiffness=args.hold_stiffness,
     )
-    return BridgeConfig(profile, limits, args.rate, args.status_rate, args.dry_run, args.hold_only)
+    return BridgeConfig(profile, limits, args.rate, args.status_rate, args.dry_run, args.hold_only,
+                        stale_recheck_s=args.stale_recheck)
 
 
 def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan | int:

@@ -127,6 +127,7 @@ class RosSide:
         self._robot_broken = ""
         self._raw: dict[str, tuple[bytes, float]] = {}          # newest undecoded payload per role, its t_rx
         self.superseded: collections.Counter = collections.Counter()  # payloads overtaken before a tick decoded them
+        self.rechecks: collections.Counter = collections.Counter(stale_rechecks=0, stale_cleared=0)  # :meth:`look`
         self._handlers: dict[str, Callable[[Any, float], None]] = {}
         handlers = {"state.joint_states": self._on_joint, "state.pose": self._on_pose,
                     "state.wrench": self._on_wrench, "state.robot_state": self._on_robot_state}
@@ -270,6 +271,30 @@ class RosSide:
         with self._lock:
             return self.watch.stale(now), self.watch.fault
 
+    def look(self, recheck_s: float = 0.0,
+             sleep: Callable[[float], None] = time.sleep) -> tuple[float, "RobotSample | None", str, str]:
+        """One tick's view of the robot: (now [s], the latest sample, why stale, robot fault), as
+        :meth:`snapshot` and :meth:`judge` at ``now = clock()``.
+
+        A tick that runs late (its process descheduled on a loaded machine) can find a topic's newest sample
+        older than its limit while newer samples are already in, waiting for the GIL in their subscriber
+        callbacks. So when a topic is stale and ``recheck_s`` > 0, the tick lets them in (``sleep(recheck_s)``)
+        and looks once more; a topic that is really stale is then held ``recheck_s`` [s] later, never not
+        held. ``stale_rechecks`` / ``stale_cleared`` (in :meth:`counters`) count the second looks and those
+        that found every topic fresh."""
+        now = self.clock()
+        sample = self.snapshot()
+        stale, fault = self.judge(now)
+        if stale and recheck_s > 0.0 and sample is not None:
+            sleep(recheck_s)
+            now = self.clock()
+            sample = self.snapshot()
+            stale, fault = self.judge(now)
+            with self._lock:
+                self.rechecks["stale_rechecks"] += 1
+                self.rechecks["stale_cleared"] += int(not stale)
+        return now, sample, stale, fault
+
     # -- sending -----------------------------------------------------------------------------
     def messages(self, output: Output, t_ns: int) -> list[tuple[str, Any]]:
         """The (role, message) pairs that carry ``output`` under this profile."""
@@ -319,6 +344,7 @@ class RosSide:
             bad = {f"bad_{r.split('.', 1)[1]}": int(n) for r, n in self.errors.items()}
             bad.update({f"superseded_{r.split('.', 1)[1]}": int(n) for r, n in self.superseded.items()})
             refused = self.watch.counters()
+            refused.update(self.rechecks)
         return {**bad, **refused, **{f"sent_{r.split('.', 1)[1]}": int(n) for r, n in self.sent.items()}}
 
     def close(self) -> None:

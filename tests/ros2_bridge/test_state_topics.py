@@ -325,6 +325,56 @@ def test_the_reader_decodes_the_newest_sample_of_each_topic_a_tick_and_a_silent_
     assert why
 
 
+def test_a_late_tick_lets_waiting_samples_in_once_before_it_holds_a_topic_stale():
+    """Issue #25 item 5: a bridge tick that runs late (its process descheduled on a loaded machine) found the pose
+    topic's newest sample over its 50 ms limit while newer samples waited for the GIL in their callbacks, and held
+    ``state_stale`` for nothing. :meth:`RosSide.look` then lets them in (``sleep(recheck_s)``) and looks again: a
+    sample that arrives meanwhile clears it; a topic that is really silent is still stale after the second look;
+    with ``recheck_s`` 0 the first look decides. Time and the sleep are passed in; the samples are zenoh-ros-type's."""
+    import io
+
+    from services.ros2_bridge import ros_io
+    from services.ros2_bridge.profiles import load_profile
+
+    profile = load_profile("human_friendly")           # the pose unstamped (receipt time), its limit 50 ms
+    session, now = _Session(), [0.0]
+    watch = StateWatch(profile, SafetyLimits(max_state_age=0.05), ros_io.STATE_ROLES)
+    ros = ros_io.RosSide(session, profile, dry_run=True, out=io.StringIO(), clock=lambda: now[0], watch=watch)
+    joint, pose, wrench = (session.callbacks[profile.key(f"state.{r}")] for r in ("joint_states", "pose", "wrench"))
+
+    def deliver(t: float) -> None:
+        now[0] = t
+        joint(_Sample(_joint_payload(ROBOT_CLOCK + t, q0=t)))
+        pose(_Sample(_pose_payload()))
+        wrench(_Sample(_wrench_payload(ROBOT_CLOCK + t)))
+
+    for i in range(200):                               # 1 kHz for 0.2 s, a tick every 10 ms
+        deliver(i * 0.001)
+        if i % 10 == 9:
+            assert ros.look(0.002)[2] == ""
+    last = 0.199
+    slept = []
+
+    def late_samples(s: float) -> None:                # what arrives while the tick lets them in
+        slept.append(s)
+        deliver(now[0] + s)
+
+    now[0] = last + 0.06                               # the tick is 60 ms late: the pose looks 60 ms old
+    assert ros.judge(now[0])[0].startswith("pose")
+    t, sample, stale, fault = ros.look(0.002, sleep=late_samples)
+    assert slept == [0.002] and stale == "" and fault == "" and t == pytest.approx(last + 0.062)
+    assert sample.q[0] == pytest.approx(last + 0.062)  # the sample the second look let in
+    assert ros.counters()["stale_rechecks"] == 1 and ros.counters()["stale_cleared"] == 1
+    # the arm really falls silent: the second look finds nothing new, and the tick holds
+    now[0] = last + 0.062 + 0.06
+    t, _, stale, _ = ros.look(0.002, sleep=lambda s: (slept.append(s), now.__setitem__(0, now[0] + s)))
+    assert stale.startswith("pose") and t == pytest.approx(last + 0.124)
+    assert ros.counters()["stale_rechecks"] == 2 and ros.counters()["stale_cleared"] == 1
+    # no second look asked for: the first decides, and nothing sleeps
+    slept.clear()
+    assert ros.look(0.0, sleep=slept.append)[2].startswith("pose") and slept == []
+
+
 def test_the_fake_arms_restamped_joint_sample_is_zenoh_ros_types_message_with_that_stamp():
     """The fake arm serialises a burst's joint state once and writes each sample's stamp into its bytes: the oracle
     is zenoh-ros-type's own deserialisation of those bytes."""
