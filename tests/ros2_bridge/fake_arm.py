@@ -206,7 +206,7 @@ class FakeArm:
 
 
 def main() -> int:
-    """``python -m tests.ros2_bridge.fake_arm --port P [--joint-rate HZ] [--seconds S]``: the arm in a process of its
+    """``python -m tests.ros2_bridge.fake_arm --port P [--joint-rate HZ] [--seconds S] [--realtime PRIO]``: the arm in a process of its
     own (for :mod:`tests.ros2_bridge.freshness_runs`); prints ``ready`` once it publishes and, when it ends
     (after ``--seconds`` or on a ``quit`` line on stdin), one JSON line with its joint sample count and robot time, and its own stalls (wall clock, gap [s]: loop
     iterations more than :data:`STALL_S` apart; SIGTERM ends it too)."""
@@ -221,7 +221,19 @@ def main() -> int:
     ap.add_argument("--port", type=int, required=True)
     ap.add_argument("--joint-rate", type=float, default=0.0)
     ap.add_argument("--seconds", type=float, default=120.0)
+    ap.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                    help="run under SCHED_FIFO at this priority, as a robot's controller runs (0: the default "
+                         "scheduler; refused without CAP_SYS_NICE, then reported and run without)")
     args = ap.parse_args()
+    realtime = "off"
+    if args.realtime > 0:  # before the session opens: its threads inherit the policy
+        import os
+
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime))
+            realtime = f"SCHED_FIFO {args.realtime}"
+        except (OSError, AttributeError) as exc:
+            realtime = f"refused: {exc}"
     arm = FakeArm(args.port, POS, QUAT_WXYZ, Q, joint_rate_hz=args.joint_rate, run_s=args.seconds)
     print("ready", flush=True)
     done = threading.Event()
@@ -231,7 +243,7 @@ def main() -> int:
     done.wait(args.seconds)
     samples, t, stalls = arm.joint_samples, arm.t, list(arm.stalls)
     arm.close()
-    print(json.dumps({"joint_samples": samples, "robot_time_s": round(t, 3),
+    print(json.dumps({"joint_samples": samples, "robot_time_s": round(t, 3), "realtime": realtime,
                       "stalls": [(round(w, 3), round(g, 4)) for w, g in stalls]}), flush=True)
     return 0
 

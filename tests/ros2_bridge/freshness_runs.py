@@ -55,14 +55,15 @@ def _wall(line: str) -> float:
         return float("nan")
 
 
-def one_run(rate_hz: float, seconds: float, folder: Path) -> dict:
+def one_run(rate_hz: float, seconds: float, folder: Path, arm_realtime: int = 0, recheck_s: float = 0.002) -> dict:
     ports = [free_port() for _ in range(3)]
     load0 = os.getloadavg()[0]
     arm = Proc(["-m", "tests.ros2_bridge.fake_arm", "--port", str(ports[0]), "--joint-rate", str(rate_hz),
-                "--seconds", str(seconds + 240.0)])  # a process of its own: no GIL shared with the policy
+                "--seconds", str(seconds + 240.0), "--realtime", str(arm_realtime)])  # a process of its own: no GIL shared with the policy
     wait_for(lambda: "ready" in arm.lines, 120.0, "the fake arm")
     bridge = Proc(["-m", "services.ros2_bridge", "--insecure-loopback", "--profile", str(profile_file(folder, rate_hz)),
-                   "--listen", endpoint(ports[1]), "--connect", endpoint(ports[0])])
+                   "--listen", endpoint(ports[1]), "--connect", endpoint(ports[0]),
+                   "--stale-recheck", str(recheck_s)])
     policy = Node("policy", SessionOptions(listen=(endpoint(ports[2]),), connect=(endpoint(ports[1]),)))
     keys = policy.keys
     cmd = policy.sender(keys.cmd_impedance, "impedance")
@@ -94,10 +95,12 @@ def one_run(rate_hz: float, seconds: float, folder: Path) -> dict:
         w1 = time.time()
         window = bridge.err[start:]
         arm.stop()  # it prints its own stalls (loop iterations more than fake_arm.STALL_S apart)
-        stalls = []
+        stalls, realtime = [], "?"
         for line in arm.lines:
             if line.startswith("{"):
-                stalls = [(w, g) for w, g in json.loads(line).get("stalls", []) if w0 <= w <= w1]
+                summary = json.loads(line)
+                stalls = [(w, g) for w, g in summary.get("stalls", []) if w0 <= w <= w1]
+                realtime = summary.get("realtime", "?")
         flap_times = [_wall(line) for line in window if "safe_hold_entered" in line and "state_stale" in line]
         # a flap the arm caused: within 0.1 s after the end of one of its stalls of 40 ms or more
         by_arm = sum(1 for t in flap_times if any(g >= 0.04 and w - 0.01 <= t <= w + 0.1 for w, g in stalls))
@@ -115,6 +118,8 @@ def one_run(rate_hz: float, seconds: float, folder: Path) -> dict:
                 "arm_max_stall_ms": round(1e3 * max((g for _, g in stalls), default=0.0), 1),
                 "flaps_after_an_arm_stall": by_arm,
                 "bridge_overruns": counters.get("overruns"), "bridge_ticks": counters.get("ticks"),
+                "stale_rechecks": counters.get("stale_rechecks"), "stale_cleared": counters.get("stale_cleared"),
+                "arm_realtime": realtime, "recheck_s": recheck_s,
                 "superseded": {k: v for k, v in counters.items() if k.startswith("superseded_")},
                 "load_before": round(load0, 2), "load_after": round(os.getloadavg()[0], 2)}
     finally:
@@ -129,12 +134,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rates", type=float, nargs="+", default=[30.0, 1000.0], help="joint topic rates [Hz]")
     ap.add_argument("--runs", type=int, default=8, help="runs per rate (default %(default)s)")
     ap.add_argument("--seconds", type=float, default=10.0, help="forwarding time measured per run [s]")
+    ap.add_argument("--arm-realtime", type=int, default=10, metavar="PRIO",
+                    help="the fake arm under SCHED_FIFO at this priority, as a robot's controller runs; 0: the "
+                         "default scheduler, where on a loaded machine the arm itself falls silent (default %(default)s)")
+    ap.add_argument("--recheck", type=float, default=0.002, help="the bridge's --stale-recheck [s] (default %(default)s)")
     args = ap.parse_args(argv)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for rate in args.rates:
             for run in range(args.runs):
-                r = {"run": run, **one_run(rate, args.seconds, Path(tmp))}
+                r = {"run": run, **one_run(rate, args.seconds, Path(tmp), args.arm_realtime, args.recheck)}
                 results.append(r)
                 print(json.dumps(r), flush=True)
     for rate in args.rates:
