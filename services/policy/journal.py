@@ -378,6 +378,29 @@ class Journal:
             raise JournalError(f"cannot append to journal {self.path}: {exc}") from exc
         self.next_seq += 1
 
+    def write(self, record: Record) -> None:
+        """Append a copy of ``record`` (read from another journal) under this journal's own numbering."""
+        if record.kind == "correct":
+            self.record_correction(record.x, record.feedback)
+        elif record.kind == "gripper":
+            self.record_gripper(record.x, record.closed)
+        elif record.kind == "rotate":
+            held = record.orientation[4:]
+            self.record_rotation(record.x, record.feedback, record.orientation[:4], held if np.any(held) else None)
+        else:
+            self.record_goal(record.x)
+
+    def move_to(self, path: str | os.PathLike) -> None:
+        """Rename this journal onto ``path`` (atomically, replacing what is there); it stays open for appending."""
+        path = Path(path)
+        try:
+            os.replace(self.path, path)
+            if self.fsync:
+                _fsync_dir(path.parent)
+        except OSError as exc:
+            raise JournalError(f"cannot move journal {self.path} to {path}: {exc}") from exc
+        self.path = path
+
     def close(self) -> None:
         if self._fd >= 0:
             os.close(self._fd)

@@ -5,7 +5,9 @@ is given, and at shutdown. Every correction and goal mark is written to an appen
 (``--journal``, default ``<model>.journal``; :mod:`.journal`) before it is applied, against the last saved
 or loaded model file (its *base*); every save, load or training starts the journal afresh against the new
 base. Started with ``--load M``, the server replays a journal whose base is M (:func:`open_journal`), so a
-server killed at any moment comes back with every applied correction. A journal for another model, or one
+server killed at any moment comes back with every applied correction, a save's included (the journal against
+the new file is written beside the old one before the file is renamed into place, :meth:`ModelStore._saved`,
+and taken at start-up if the kill came between the two renames, :func:`take_staged`). A journal for another model, or one
 not replayed because ``--load`` was not given, is never applied and never overwritten: the server warns and
 writes no journal in that run. The demonstrations the model was trained on are kept beside it
 (:mod:`.demos`), with the edits made since.
@@ -156,19 +158,33 @@ class ModelStore:
         return str(tmp), digest
 
     def _saved(self, path: str, tmp: str, digest: str, policy: Policy, since: list) -> None:
-        """Control thread: put the written file in place and journal against it, then the corrections
-        ``since`` the snapshot was taken (they are in the old journal, not in the file)."""
+        """Control thread: put the written file in place and journal against it, with the records ``since``
+        the snapshot was taken (they are in the old journal, not in the file).
+
+        Killed at any moment, nothing applied is lost: the new journal is written first, beside the old one
+        (:func:`staged_path`), then the model file is renamed into place, then the new journal onto the old
+        one. Killed before the first rename, the old file and the old journal (which has every record) stand;
+        between the two, the new file stands with the staged journal, whose base it is, and
+        :func:`open_journal` takes that one."""
+        current = policy is self.session.policy  # else trained anew meanwhile: that policy is saved on its own
+        staged = self._stage_journal(path, digest, since) if current else None
         try:
             os.replace(tmp, path)  # a crash mid-save leaves the previous file (and its journal) whole
         except OSError:
             discard(Path(tmp))
+            if staged is not None:
+                staged.close()
+                discard(staged.path)
             raise
-        if policy is not self.session.policy:  # trained anew meanwhile: that policy is saved on its own
+        if not current:
             log.info("model saved to %s (a policy trained since then is not in it)", path)
             return
         # the file reads back bit-identical to this policy (ilosa.model_file), so a replay onto it rebuilds
         # what the corrections journaled from here on make of this one
-        self.start_journal(path, digest, since)
+        if staged is None:
+            self.start_journal(path, digest, since)
+        else:
+            self._install_staged(staged, path)
         self.model_file = str(path)
         self.session.events.append(("model_saved", {"path": str(path), "n_points": policy.size}))
         self.publish()  # after "trained" when training asked for this save
@@ -245,6 +261,33 @@ class ModelStore:
         self.session.set_demonstrations(kept.demos, kept.edits)
         log.info("%d demonstration(s) and %d edit(s) loaded from %s", len(kept.demos), len(kept.edits), path)
 
+    def _stage_journal(self, base_path: str, digest: str, since: list) -> Journal | None:
+        """The journal against ``base_path`` (not yet in place) at :func:`staged_path`, holding the records
+        ``since``; None without a journal, or when it cannot be written (then it is started after the rename)."""
+        if not self.cfg.journal_path:
+            return None
+        try:
+            journal = Journal.create(staged_path(self.cfg.journal_path), base_path, fsync=self.cfg.journal_fsync,
+                                     base_digest=digest)
+            for name, args in since:
+                getattr(journal, name)(*args)
+        except JournalError as exc:
+            log.warning("journal not staged before the save (started after it instead): %s", exc)
+            return None
+        return journal
+
+    def _install_staged(self, journal: Journal, base_path: str) -> None:
+        """Move the staged journal onto the journal's path and record into it from now on."""
+        try:
+            journal.move_to(self.cfg.journal_path)
+        except JournalError as exc:
+            journal.close()
+            self.session.attach_journal(None)
+            log.error("corrections are not journaled from now on: %s", exc)
+            return
+        self.session.attach_journal(journal)
+        log.info("journal %s started against %s", self.cfg.journal_path, base_path)
+
     def start_journal(self, base_path: str, digest: str | None = None, since: list = ()) -> None:
         """A fresh journal against ``base_path``, the file the current policy was just saved to or loaded from
         (``digest``: its SHA-256 when known), holding first the records ``since`` (see :class:`_Recording`)."""
@@ -253,8 +296,8 @@ class ModelStore:
         try:
             journal = Journal.create(self.cfg.journal_path, base_path, fsync=self.cfg.journal_fsync,
                                      base_digest=digest)
-            for kind, x, inc in since:
-                journal.record_goal(x) if kind == "goal" else journal.record_correction(x, inc)
+            for name, args in since:
+                getattr(journal, name)(*args)
         except JournalError as exc:
             self.session.attach_journal(None)
             log.error("corrections are not journaled from now on: %s", exc)
@@ -289,25 +332,64 @@ class ModelStore:
 
 
 class _Recording:
-    """A journal that also keeps what it records in ``since``: (kind, x, feedback) tuples.
+    """A journal that also keeps every record it writes in ``since``: (method name, arguments) pairs.
 
-    While a save writes the file off the control thread, corrections go on; they are journaled
-    against the old file as usual, and copied into the journal against the new file once it is in place.
+    While a save writes the file off the control thread, feedback goes on; it is journaled against the old
+    file as usual, and copied into the journal against the new file (:meth:`ModelStore._saved`). Every kind
+    of record the session writes (corrections, goal marks, rotations, gripper states) is kept.
     """
 
     def __init__(self, journal: Journal, since: list) -> None:
         self.journal, self.since = journal, since
 
+    def _both(self, name: str, *args: Any) -> None:
+        getattr(self.journal, name)(*args)  # a JournalError: not applied, so not kept either
+        self.since.append((name, args))
+
     def record_correction(self, x, feedback) -> None:
-        self.journal.record_correction(x, feedback)
-        self.since.append(("correct", np.array(x, dtype=float), np.array(feedback, dtype=float)))
+        self._both("record_correction", np.array(x, dtype=float), np.array(feedback, dtype=float))
 
     def record_goal(self, x) -> None:
-        self.journal.record_goal(x)
-        self.since.append(("goal", np.array(x, dtype=float), None))
+        self._both("record_goal", np.array(x, dtype=float))
+
+    def record_rotation(self, x, rotation, quat, held=None) -> None:
+        self._both("record_rotation", np.array(x, dtype=float), np.array(rotation, dtype=float),
+                   np.array(quat, dtype=float), None if held is None else np.array(held, dtype=float))
+
+    def record_gripper(self, x, closed: bool) -> None:
+        self._both("record_gripper", np.array(x, dtype=float), closed)
 
     def close(self) -> None:
         self.journal.close()
+
+
+def staged_path(journal_path: str | os.PathLike) -> Path:
+    """Where a save writes the journal against the new model file before it is in place (``<journal>.next``)."""
+    return Path(f"{journal_path}.next")
+
+
+def take_staged(path: str, load: str) -> None:
+    """At start-up, before the journal at ``path`` is read: a staged journal (:func:`staged_path`) whose base is
+    the model ``load`` means the last save was killed between its two renames, so it replaces the journal
+    (whose base is the file before); one of another base is from a save killed before its model was in place,
+    and is removed (the journal has every record it holds). One that does not read is left as it is."""
+    staged = staged_path(path)
+    if not staged.is_file():
+        return
+    try:
+        contents = read_journal(staged)
+    except JournalError as exc:
+        log.warning("staged journal %s left as it is: %s", staged, exc)
+        return
+    if contents.base_sha256 == file_digest(load):
+        try:
+            os.replace(staged, path)
+        except OSError as exc:
+            raise JournalError(f"cannot put the staged journal {staged} in place of {path}: {exc}") from exc
+        log.warning("journal %s: the last save was stopped before its journal was in place; taking %s "
+                    "(%d record(s) against %s)", path, staged, len(contents.records), load)
+    else:
+        discard(staged)
 
 
 def replayed_records(path: str | None, load: str | None) -> list:
@@ -336,6 +418,8 @@ def open_journal(path: str | None, load: str | None, policy: Policy | None,
     """
     if not path:
         return None, False
+    if load is not None:
+        take_staged(path, load)
     recovered = False
     try:
         contents = read_journal(path) if Path(path).exists() else None
@@ -356,12 +440,7 @@ def open_journal(path: str | None, load: str | None, policy: Policy | None,
         if recovered:  # a fresh file with the intact records; the damaged one survives as the copy
             journal = Journal.create(path, load, fsync=fsync)
             for rec in contents.records:
-                if rec.kind == "correct":
-                    journal.record_correction(rec.x, rec.feedback)
-                elif rec.kind == "gripper":
-                    journal.record_gripper(rec.x, rec.closed)
-                else:
-                    journal.record_goal(rec.x)
+                journal.write(rec)
             return journal, True
         return Journal.resume(path, contents, fsync=fsync), True
     if recovered:
