@@ -1,5 +1,6 @@
-"""The lockstep clock's barrier, the plant's side: whether every participant has answered state ``k``; and
-:func:`quiet`, the one rule both sides use to tell whether a provisional command stands.
+"""The lockstep clock's barrier, the plant's side: whether every participant has answered state ``k``; its
+scheduler, the policy's side: when to answer ``k`` and how; and :func:`quiet`, the one rule both sides use to
+tell whether a provisional command stands.
 
 Under ``--clock lockstep`` the plant publishes state ``k`` and steps only once each participant it counts
 (:class:`services.roster.Roster`: the ``lockstep/<role>`` tokens) has answered ``k``: the ``policy`` with an
@@ -13,11 +14,16 @@ command that stands.
 :meth:`Barrier.feedback`, :meth:`Barrier.hand`) and asks :meth:`Barrier.answers` with the participants present;
 the caller serialises the calls (the plant holds its lock). Answers to states before ``k`` are dropped once
 ``k`` is answered.
+
+:class:`Scheduler` is pure too (no Zenoh; the caller's clock comes in as ``now``): the policy server feeds it
+the states, feedback and buttons in arrival order and does what each :class:`Decision` says (send a
+provisional command, make the quiet tick, make a standing tick, repeat the last command, wait).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import Enum
 from typing import Any, Iterable, Mapping
 
 #: one command as the barrier keeps it: the decoded ``impedance`` message and its index (commands received
@@ -28,7 +34,7 @@ Indexed = tuple[Mapping[str, Any], int]
 def quiet(feedback: Mapping[str, Any], assumed: int) -> bool:
     """The teacher's ``feedback`` is what a provisional command assumed: its ``buttons_seq`` is ``assumed`` (the
     command's ``if_quiet``) and its translation and rotation are zero. The plant (:meth:`Barrier.quiet_answer`) and the policy
-    server (``services.policy.server``) decide with this one rule on the same message, so they cannot disagree."""
+    (:meth:`Scheduler.next`) decide with this one rule on the same message, so they cannot disagree."""
     return feedback["buttons_seq"] == assumed and not any(
         v != 0.0 for v in (*feedback["translation"], *feedback["rotation"]))
 
@@ -98,3 +104,123 @@ class Barrier:
         self._provisional = {s: c for s, c in self._provisional.items() if s > k}
         self._feedback = {s: f for s, f in self._feedback.items() if s > k}
         return Answers(True, cmd, hand)
+
+
+class Step(Enum):
+    """What the policy does next under lockstep (:meth:`Scheduler.state`, :meth:`Scheduler.next`)."""
+
+    WAIT = "wait"  # nothing until more arrives (a state, the teacher's answer, its buttons, a participant)
+    REPEAT = "repeat"  # the plant published the state answered last again: send the same command again
+    PROVISIONAL = "provisional"  # send the command for ``state`` as if the teacher were quiet (if_quiet=assumed)
+    QUIET = "quiet"  # make the tick the provisional command assumed (no buttons, no feedback); send nothing
+    TICK = "tick"  # apply ``feedback`` and ``buttons`` to ``state`` and send the command that stands
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One step of the policy, with what it acts on.
+
+    state: the state it answers; feedback, buttons: what :attr:`Step.TICK` applies (the teacher's feedback to
+    ``state`` first, then devices' in arrival order); assumed: :attr:`Step.PROVISIONAL`'s ``buttons_seq``;
+    unseen: participants the state lists that the caller had not seen when the wait for them ran out.
+    """
+
+    step: Step
+    state: Mapping[str, Any] | None = None
+    feedback: tuple[Mapping[str, Any], ...] = ()
+    buttons: tuple[Mapping[str, Any], ...] = ()
+    assumed: int | None = None
+    unseen: frozenset[str] = frozenset()
+
+
+_WAIT = Decision(Step.WAIT)
+
+
+class Scheduler:
+    """The policy's side: which state to answer, when, and with a provisional or a standing command.
+
+    The policy server feeds it the lockstep messages in arrival order (:meth:`state`, :meth:`feedback` with
+    the teacher's ``state_seq`` >= 0 or a device's < 0, :meth:`buttons`) and acts on each :class:`Decision`
+    it gets, calling :meth:`next` until it says :attr:`Step.WAIT`. The rules (:mod:`services.roster`, "Who
+    answers whom"): each state ``k`` is answered once, after the participants it lists are seen (or
+    ``wait_s`` [s] of the caller's clock have passed); with a teacher, after its feedback to ``k`` and the
+    buttons that feedback counts (``buttons_seq``) are in. ``parallel``: meanwhile a provisional command
+    goes out at once, unless buttons or a device's feedback wait to be applied or the caller is ``busy``;
+    it assumes the ``buttons_seq`` last applied from the teacher's source. If the feedback to ``k`` is
+    :func:`quiet` for it, the tick is the quiet one it assumed (buttons and corrections from others wait for
+    the next tick); otherwise it applies the feedback and the buttons and sends the command that stands. A
+    state after ``k`` (later in robot time) while ``k``'s provisional command is out means the plant applied
+    it: the teacher was quiet, and its feedback is still on the way.
+    """
+
+    def __init__(self, parallel: bool = True, wait_s: float = 10.0) -> None:
+        self.parallel, self.wait_s = bool(parallel), float(wait_s)
+        self.pending: Mapping[str, Any] | None = None  # the state to answer next
+        self._seen_by = 0.0  # the caller's time by which the pending state's participants should be seen
+        self._answered = -1  # the seq of the last state answered
+        self._provisional: tuple[int, int] | None = None  # (state seq, buttons_seq assumed) of the one sent
+        self._feedback: dict[int, Mapping[str, Any]] = {}  # the teacher's, by the state it answers
+        self._unmatched: list[Mapping[str, Any]] = []  # devices' feedback (no state): applied at the next tick
+        self._buttons: list[Mapping[str, Any]] = []
+        self._last_buttons_seq: dict[str, int] = {}  # per source, the seq of its newest buttons message
+        self.teacher_source = "scripted"  # the source of the teacher's feedback (the last one applied)
+
+    # -- what arrives -------------------------------------------------------------------------------
+    def state(self, msg: Mapping[str, Any], now: float) -> tuple[Decision, ...]:
+        """A ``state`` arrived at the caller's time ``now`` [s]; what it means at once (:attr:`Step.REPEAT`, or
+        the quiet tick of the state it follows), in order. Otherwise it becomes :attr:`pending`."""
+        pending, prov = self.pending, self._provisional
+        if msg["seq"] == self._answered:  # the plant published it again: the same answer
+            return (Decision(Step.REPEAT, msg),)
+        if pending is not None and msg["seq"] == pending["seq"]:
+            return ()  # published again before the policy answered it: still answering
+        out: tuple[Decision, ...] = ()
+        if pending is not None and prov is not None and prov[0] == pending["seq"] and msg["t"] > pending["t"]:
+            out = (Decision(Step.QUIET, pending),)  # the plant stepped on: it applied the provisional command
+            self._answered, self._provisional = pending["seq"], None
+        self.pending, self._seen_by = msg, now + self.wait_s
+        return out
+
+    def feedback(self, msg: Mapping[str, Any]) -> None:
+        """A ``feedback`` (already checked as fresh): the teacher's answer to ``msg["state_seq"]``, or a device's."""
+        if msg["state_seq"] >= 0:
+            self._feedback[msg["state_seq"]] = msg
+        else:
+            self._unmatched.append(msg)
+
+    def buttons(self, msg: Mapping[str, Any]) -> None:
+        """A ``buttons`` message: applied at the next standing tick."""
+        self._buttons.append(msg)
+        self._last_buttons_seq[msg["source"]] = msg["seq"]
+
+    # -- the rule -----------------------------------------------------------------------------------
+    def next(self, now: float, unseen: frozenset[str] = frozenset(), teacher: bool = False,
+             busy: bool = False) -> Decision:
+        """The next step for the pending state at the caller's time ``now`` [s]. ``unseen``: the participants
+        the pending state lists that the caller has not seen; ``teacher``: a teacher takes part; ``busy``: the
+        caller has something of its own to do first at this tick (no provisional command)."""
+        state = self.pending
+        if state is None or (unseen and now < self._seen_by):
+            return _WAIT
+        k = state["seq"]
+        fb, prov = self._feedback.get(k), self._provisional
+        if teacher:
+            if fb is None and (prov is None or prov[0] != k):
+                self._provisional = None
+                if self.parallel and not self._buttons and not self._unmatched and not busy:
+                    assumed = self._last_buttons_seq.get(self.teacher_source, -1)
+                    self._provisional = (k, assumed)
+                    return Decision(Step.PROVISIONAL, state, assumed=assumed, unseen=unseen)
+            if fb is None or self._last_buttons_seq.get(fb["source"], -1) < fb["buttons_seq"]:
+                return _WAIT  # the teacher's answer to k, or the buttons it counts, are still on the way
+            self.teacher_source = fb["source"]
+        self._feedback = {s: f for s, f in self._feedback.items() if s > k}
+        prov = self._provisional
+        if teacher and prov is not None and prov[0] == k and quiet(fb, prov[1]):
+            out = Decision(Step.QUIET, state, unseen=unseen)  # the plant applies the provisional command
+        else:
+            out = Decision(Step.TICK, state, (*([fb] if fb else []), *self._unmatched), tuple(self._buttons),
+                           unseen=unseen)
+            self._unmatched, self._buttons = [], []
+        self._answered, self.pending, self._provisional = k, None, None
+        return out

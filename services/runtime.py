@@ -414,18 +414,22 @@ class ControlQueue:
     ``node.serve(key, controls.handler("reset"))`` queues each request with a :class:`Reply`;
     the service thread calls :meth:`drain` with its ``do(verb, request) -> reply map`` between
     ticks. ``notify`` (optional) is called after a request is queued, to wake a waiting loop.
+    A handler waits ``timeout_s`` [s] for the answer, or a verb's own in ``timeouts`` (a long one's).
     """
 
     def __init__(self, notify: Callable[[], None] | None = None, timeout_s: float = 30.0,
-                 name: str = "control") -> None:
+                 name: str = "control", timeouts: Mapping[str, float] | None = None) -> None:
         self._queue: queue.Queue = queue.Queue()
         self._notify = notify
         self.timeout_s = float(timeout_s)
+        self.timeouts = {verb: float(t) for verb, t in (timeouts or {}).items()}
         self.name = name  # how a request that timed out is named: "<name> '<verb>' was not handled ..."
 
     def handler(self, verb: str) -> Callable[[dict[str, Any]], Mapping[str, Any]]:
+        timeout_s = self.timeouts.get(verb, self.timeout_s)
+
         def handle(request: dict[str, Any]) -> Mapping[str, Any]:
-            return self.put(verb, request).wait(f"{self.name} {verb!r}", self.timeout_s)
+            return self.put(verb, request).wait(f"{self.name} {verb!r}", timeout_s)
         return handle
 
     def put(self, verb: str, request: dict[str, Any]) -> Reply:
@@ -437,11 +441,13 @@ class ControlQueue:
         return reply
 
     def drain(self, do: Callable[[str, dict[str, Any]], Mapping[str, Any]],
-              later: Mapping[str, Callable[[dict[str, Any], Reply], None]] | None = None) -> int:
-        """Answer every queued request with ``do``; returns how many were taken. A verb in ``later`` is handed
-        to its function with its :class:`Reply`, which answers it when it is done (on another thread, say)."""
+              later: Mapping[str, Callable[[dict[str, Any], Reply], None]] | None = None,
+              limit: int | None = None) -> int:
+        """Answer every queued request with ``do`` (at most ``limit``, the oldest first); returns how many were
+        taken. A verb in ``later`` is handed to its function with its :class:`Reply`, which answers it when it is
+        done (on another thread, say)."""
         n = 0
-        while True:
+        while limit is None or n < limit:
             try:
                 verb, request, reply = self._queue.get_nowait()
             except queue.Empty:
@@ -451,3 +457,4 @@ class ControlQueue:
             else:
                 reply.answer(lambda: do(verb, request))
             n += 1
+        return n
