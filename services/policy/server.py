@@ -48,7 +48,7 @@ import math
 import queue
 import threading
 import time
-from typing import Any, Callable, Mapping
+from typing import Any, Callable
 
 import numpy as np
 
@@ -57,9 +57,9 @@ from ilosa.errors import IlosaError, SchemaError
 
 from ..config_files import load_json_config
 from ..keys import POLICY_VERBS
-from ..lockstep import quiet
+from ..lockstep import Decision, Scheduler, Step
 from ..roster import PARTICIPANT_WAIT_S, Roster
-from ..runtime import Plan, RateLimit, output_file, service_main
+from ..runtime import ControlQueue, Plan, RateLimit, output_file, service_main
 from ..session import Node, Reply
 from .background import Jobs
 from .config import ServerConfig, add_arguments
@@ -99,17 +99,15 @@ class PolicyServer:
         self.store = ModelStore(cfg, self.session, self._publish_events)
         self._inbox: queue.Queue = queue.Queue()
         self._wake = threading.Event()  # realtime: a state or an inbox item is waiting for the control thread
-        self._feedback: dict[int, dict] = {}
         self._gate = FeedbackGate()  # a replayed feedback message is dropped (realtime: in the ingress)
-        self._buttons: list[dict] = []
-        self._last_buttons_seq: dict[str, int] = {}
-        self._teacher_source = "scripted"  # lockstep: the source of the teacher's feedback (the last one seen)
+        # lockstep: which state to answer when, provisional or standing (services.lockstep, the policy's side)
+        self.scheduler = Scheduler(parallel=cfg.lockstep_answer == "parallel", wait_s=PARTICIPANT_WAIT_S)
+        self._latest: dict | None = None  # the newest state taken in (what a control verb acts on)
         self.provisional_sent = self.provisional_taken = 0  # lockstep parallel: provisional commands, and quiet answers
         self._last_status_t = -math.inf
         self._last_status_wall = self._last_tick_wall = -math.inf  # realtime: monotonic [s] of the last status, tick
         self._tick_times: list[float] = []
         self.overruns = 0
-        self._warned_unseen = False
         self.states_stale = 0
         self._resume_retry_at = -math.inf
         self.feedback_dropped = 0  # corrections that arrived while the robot state was stale (not applied)
@@ -138,9 +136,17 @@ class PolicyServer:
         self.training_lml = 0.0  # its best log marginal likelihood so far
         self._progress_logged_at = -math.inf
         self.session.training_progress = self._on_training_progress
+        self._warned_unseen = False
         self.roster = Roster(node, lambda _role, _alive: self._post("wake", None))
+        # control verbs, answered on the control thread: each request is taken in its place among the inbox's
+        # messages (a marker per request), so that under lockstep a seed fixes every number; training runs
+        # on the server's thread under lockstep and takes minutes on a busy machine
+        self.controls = ControlQueue(lambda: self._post("ctl", None), name="policy control",
+                                     timeouts={"train": 600.0})
+        self._later = None if self._worker is None else {  # realtime: answered when their background job ends
+            "load": self.store.load_in_background, "save": self._save_later, "train": self._train_later}
         for verb in POLICY_VERBS:
-            node.serve(self.keys.policy_ctl(verb), self._ctl_handler(verb))
+            node.serve(self.keys.policy_ctl(verb), self.controls.handler(verb))
 
     def _on_training_progress(self, done: int, runs: int, best_lml: float) -> None:
         """After each optimiser run of a training (the training thread): kept for the status, logged at most
@@ -181,16 +187,8 @@ class PolicyServer:
             if self.store.saving is not None:
                 self.store.end_recording()
 
-    def _ctl_handler(self, verb: str):
-        def handle(request: dict[str, Any]) -> Mapping[str, Any]:
-            reply = Reply()
-            self._post("ctl", (verb, request, reply))
-            # training runs on the server's thread and takes minutes on a busy machine
-            return reply.wait(f"policy control {verb!r}", timeout=600.0 if verb == "train" else 30.0)
-        return handle
-
     # -- control verbs (run on the server thread) ------------------------------------------------
-    def _do_ctl(self, verb: str, request: dict[str, Any], state: dict | None) -> dict[str, Any]:
+    def _do_ctl(self, verb: str, request: dict[str, Any]) -> dict[str, Any]:
         if verb == "save":
             name = request.get("path")
             if name is None:
@@ -214,10 +212,32 @@ class PolicyServer:
             self._publish_events()
             return {"config": config}
         try:
-            self.session.handle(verb, state, strict=True)
+            self.session.handle(verb, self._latest, strict=True)
         finally:
             self._publish_events()
         return {"mode": self.mode, "demos": len(self.session.demos)}
+
+    def _save_later(self, request: dict[str, Any], reply: Reply) -> None:
+        """Realtime ``save``: written on the background thread, answered when it is in place."""
+        name = request.get("path")
+        try:
+            path = None if name is None else self.store.target(name)
+        except IlosaError as exc:
+            reply.fail(exc)
+        else:
+            self.store.save_in_background(path, reply, name)
+
+    def _train_later(self, request: dict[str, Any], reply: Reply) -> None:
+        """Realtime ``train``: the fit runs on the background thread; answered once trained and saved."""
+        try:
+            result = self._do_ctl("train", request)
+        except Exception as exc:  # handed to the asker like any other answer
+            reply.fail(exc)
+        else:
+            if self.mode == "training":  # answered when the background fit is done (_after_job)
+                self._training_replies.append(reply)
+            else:
+                reply.answer(lambda: result)
 
     def _publish_events(self) -> None:
         for name, detail in self.session.take_events():
@@ -226,7 +246,7 @@ class PolicyServer:
     # -- one control tick ----------------------------------------------------------------------------
     def tick(self, state: dict, feedback: list[dict], buttons: list[dict], send: bool = True) -> None:
         """Apply buttons and feedback received for ``state``, then answer with one command (``send`` False:
-        the provisional command already sent is this tick's, see :meth:`_send_provisional`)."""
+        the provisional command already sent is this tick's: lockstep's quiet tick)."""
         cmd = self.session.tick(state, [b["event"] for b in buttons if b["event"] != "none"],
                                 [f["translation"] for f in feedback],
                                 [f["rotation"] for f in feedback if f.get("rotation") is not None])
@@ -310,45 +330,18 @@ class PolicyServer:
                              **self.node.dropped.snapshot()}}
 
     # -- loops -----------------------------------------------------------------------------------------
-    def _dispatch(self, kind: str, value: Any, state: dict | None) -> dict | None:
+    def _dispatch(self, kind: str, value: Any) -> dict | None:
         """Handle one inbox item; returns a new state if the item was one."""
         if kind == "state":
             self._gate.clock(value["t"])
             return value
-        if kind == "feedback":
-            if not self._gate.fresh(value):
-                return None
-            if self.cfg.clock == "lockstep" and value["state_seq"] >= 0:
-                self._feedback[value["state_seq"]] = value
-            else:
-                self._feedback.setdefault(-1, []).append(value)
+        if kind == "feedback":  # lockstep only (realtime feedback and buttons go to the ingress)
+            if self._gate.fresh(value):
+                self.scheduler.feedback(value)
         elif kind == "buttons":
-            self._buttons.append(value)
-            self._last_buttons_seq[value["source"]] = value["seq"]
-        elif kind == "ctl":
-            verb, request, reply = value
-            if verb == "load" and self._worker is not None:
-                self.store.load_in_background(request, reply)
-            elif verb == "save" and self._worker is not None:
-                name = request.get("path")
-                try:
-                    path = None if name is None else self.store.target(name)
-                except IlosaError as exc:
-                    reply.fail(exc)
-                else:
-                    self.store.save_in_background(path, reply, name)
-            elif verb == "train" and self._worker is not None:
-                try:
-                    result = self._do_ctl(verb, request, state)
-                except Exception as exc:  # handed to the asker like any other answer
-                    reply.fail(exc)
-                else:
-                    if self.mode == "training":  # answered when the background fit is done (below)
-                        self._training_replies.append(reply)
-                    else:
-                        reply.answer(lambda: result)
-            else:
-                reply.answer(lambda: self._do_ctl(verb, request, state))
+            self.scheduler.buttons(value)
+        elif kind == "ctl":  # one request per marker: the one queued with it
+            self.controls.drain(self._do_ctl, self._later, limit=1)
         elif kind == "done":  # a background job finished: apply its result here, on the control thread
             self._worker.finish(value)
             self._after_job()
@@ -374,86 +367,56 @@ class PolicyServer:
         (self._run_lockstep if self.cfg.clock == "lockstep" else self._run_realtime)(stop)
 
     def _run_lockstep(self, stop: threading.Event) -> None:
-        pending: dict | None = None
-        latest: dict | None = None
-        seen_by = 0.0
-        provisional: tuple[int, int] | None = None  # (state seq, buttons_seq assumed) of the provisional sent
-        answered = -1  # the seq of the last state answered
+        """Take the inbox's messages in order and do what the scheduler decides (services.lockstep)."""
         while not stop.is_set():
             try:
                 kind, value = self._inbox.get(timeout=0.05)
             except queue.Empty:
                 kind = value = None
-            new = self._dispatch(kind, value, latest) if kind is not None else None
-            if new is not None and new["seq"] == answered:  # the plant published it again: the same answer
-                self.cmd.repeat()  # (the last command sent is that state's, provisional or standing)
-                new = None
-            elif new is not None and pending is not None and new["seq"] == pending["seq"]:
-                new = None  # published again before this server answered it: still answering
-            if (new is not None and pending is not None and provisional is not None
-                    and provisional[0] == pending["seq"] and new["t"] > pending["t"]):
-                # the plant stepped on: it applied the provisional command, so the teacher's answer to the
-                # pending state was quiet (and its feedback is still on the way here): make that tick now
-                self._quiet_tick(pending)
-                answered = pending["seq"]
-                provisional = None
+            new = self._dispatch(kind, value) if kind is not None else None
             if new is not None:
-                pending = latest = new
-                seen_by = time.monotonic() + PARTICIPANT_WAIT_S
+                for decision in self.scheduler.state(new, time.monotonic()):
+                    self._act(decision, tick=False)
+                if self.scheduler.pending is new:
+                    self._latest = new
+            pending = self.scheduler.pending
             if pending is None:
                 continue
-            k = pending["seq"]
+            # what this tick sends must reach every participant the plant counts (services.roster)
             unseen = self.roster.missing(pending)
-            if unseen and time.monotonic() < seen_by:
-                continue  # what this tick sends must reach every participant the plant counts (services.roster)
-            if unseen and not self._warned_unseen:
-                self._warned_unseen = True
-                log.warning("lockstep: acting on state %d without having seen %s within %.0f s", k,
-                            ", ".join(sorted(unseen)), PARTICIPANT_WAIT_S)
-            present = self.roster.present()
-            teacher = "teacher" in present or (self.cfg.expect_teacher and not self.roster.has_left("teacher"))
-            fb = self._feedback.get(k)
-            if teacher:
-                if fb is None and (provisional is None or provisional[0] != k):
-                    provisional = self._send_provisional(pending)
-                if fb is None or self._last_buttons_seq.get(fb["source"], -1) < fb["buttons_seq"]:
-                    continue  # wait for the teacher's answer to state k and its button presses
-                self._teacher_source = fb["source"]
-            self._feedback = {s: f for s, f in self._feedback.items() if s > k or s == -1}
+            teacher = "teacher" in self.roster.present() or (self.cfg.expect_teacher
+                                                             and not self.roster.has_left("teacher"))
+            while (decision := self.scheduler.next(time.monotonic(), unseen, teacher,
+                                                   busy=self.session.resume_wanted)).step is not Step.WAIT:
+                self._act(decision)
+
+    def _act(self, decision: Decision, tick: bool = True) -> None:
+        """Do one lockstep step (``tick``: one answered at its turn, counted in the status's rate)."""
+        state = decision.state
+        if decision.unseen and not self._warned_unseen:
+            self._warned_unseen = True
+            log.warning("lockstep: acting on state %d without having seen %s within %.0f s", state["seq"],
+                        ", ".join(sorted(decision.unseen)), PARTICIPANT_WAIT_S)
+        if decision.step is Step.REPEAT:  # the last command sent is that state's, provisional or standing
+            self.cmd.repeat()
+            return
+        if decision.step is Step.PROVISIONAL:  # as if the teacher's answer were quiet
+            self._send_command({**self.session.preview(state), "if_quiet": decision.assumed}, state)
+            self.provisional_sent += 1
+            return
+        if tick:
             self._tick_times = (self._tick_times + [time.monotonic()])[-200:]
-            if teacher and provisional is not None and provisional[0] == k and quiet(fb, provisional[1]):
-                self._quiet_tick(pending)  # the plant applies the provisional command
-            else:
-                unmatched = self._feedback.pop(-1, [])  # a device answers no state: applied at this tick
-                buttons, self._buttons = self._buttons, []
-                self.tick(pending, ([fb] if fb else []) + unmatched, buttons)
-            answered = k
-            pending = provisional = None
-
-    def _quiet_tick(self, state: dict) -> None:
-        """The tick the provisional command for ``state`` assumed: no buttons, no feedback (buttons and
-        corrections from other sources that came meanwhile wait for the next tick); nothing more is sent."""
-        self.provisional_taken += 1
-        self.tick(state, [], [], send=False)
-
-    def _send_provisional(self, state: dict) -> tuple[int, int] | None:
-        """Lockstep ``parallel``: send the command for ``state`` as if the teacher's answer were quiet (no button
-        after the last one applied, zero feedback), unless something else is waiting to be applied; returns
-        (state seq, the buttons_seq assumed), or None when none was sent."""
-        if (self.cfg.lockstep_answer != "parallel" or self._buttons or self._feedback.get(-1)
-                or self.session.resume_wanted):
-            return None
-        assumed = self._last_buttons_seq.get(self._teacher_source, -1)
-        self._send_command({**self.session.preview(state), "if_quiet": assumed}, state)
-        self.provisional_sent += 1
-        return int(state["seq"]), assumed
+        if decision.step is Step.QUIET:  # the tick the provisional command assumed; nothing more is sent
+            self.provisional_taken += 1
+            self.tick(state, [], [], send=False)
+        else:
+            self.tick(state, list(decision.feedback), list(decision.buttons))
 
     def _run_realtime(self, stop: threading.Event) -> None:
         """Answer each state as it arrives (at most ``rate_hz`` a second); wake at least once a period
         for control requests, finished background jobs and the stale-state bookkeeping."""
         period = 1.0 / self.cfg.rate_hz
         limit = RateLimit(self.cfg.rate_hz, burst=2.0)
-        latest: dict | None = None
         answered = 0  # the arrival count of the newest state answered (or found stale)
         timeout = period
         while not stop.is_set():
@@ -466,7 +429,7 @@ class PolicyServer:
                 except queue.Empty:
                     break
                 else:
-                    self._dispatch(kind, value, latest)
+                    self._dispatch(kind, value)
             else:
                 self._wake.set()  # more are waiting: handled on the next pass, after this one's state
             self._poll_jobs()
@@ -474,7 +437,7 @@ class PolicyServer:
             state, at, arrived = self.ingress.newest()
             if state is None:
                 continue
-            latest = state
+            self._latest = state
             age = time.monotonic() - at
             if age > self.cfg.state_timeout_s:  # nothing fresh to answer: no command, corrections dropped;
                 if arrived != answered or not woke:  # buttons wait for the next fresh state (a goal is never lost)
