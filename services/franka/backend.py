@@ -87,8 +87,6 @@ class FrankaBackend:
         self._rtf_mark: tuple[float, float] | None = None
         self.node.serve(keys.plant_ctl("recover"), self._recover)
         self.node.serve(keys.sim_ctl("info"), self._info)
-        if hand is not None:
-            self.node.subscribe(keys.cmd_impedance, "impedance", self._on_hand_command)
         self.node.declare_alive()
 
     @property
@@ -99,10 +97,6 @@ class FrankaBackend:
     def _robot_time(self) -> float:
         snap = self.loop.snapshot
         return -math.inf if snap is None else snap.t
-
-    def _on_hand_command(self, _key: str, msg: dict) -> None:
-        if msg.get("gripper_width") is not None:
-            self._hand_want = (float(msg["gripper_width"]), bool(msg.get("gripper_grasp")))
 
     def _on_invalid(self, cmd: Command) -> None:
         """At once, not at the next tick: a bad command must not leave an old one in force."""
@@ -137,17 +131,18 @@ class FrankaBackend:
         elif snap is not None and self._rtf_mark is None:
             self._rtf_mark = (snap.t, now)
         latest = self.arm.take()
-        cmd, t_cmd, index, alive = latest.command, latest.received_at, latest.index, latest.policy_alive
+        cmd, t_cmd, index = latest.command, latest.received_at, latest.index
+        self._hand_want = latest.gripper or self._hand_want  # the newest command's that names one
         gate = self.gate
         hand_fault = self.hand.fault if self.hand is not None and self.hand.fault else ""
         self.arm.latch_fault(self.loop.error or hand_fault, latest.resume)  # latched while the robot reports it
-        verdict = gate.check(now=snap.t if snap is not None else -math.inf, index=index, received_at=t_cmd,
-                             valid=cmd is None or cmd.valid, detail="" if cmd is None else cmd.detail,
-                             policy_alive=alive, state_age=None if snap is None else now - snap.wall)
+        # the hold policy on robot time, then the motion envelope on the measured arm: the one rule runner of
+        # every backend
+        verdict = self.arm.rule(latest, now=snap.t if snap is not None else -math.inf,
+                                state_age=None if snap is None else now - snap.wall,
+                                pose=None if snap is None else (snap.pos, snap.quat, snap.q, snap.twist, snap.dq))
         if snap is None and self.loop.error:  # no state because the robot is gone: say why, not "no state yet"
             verdict = Verdict(HoldReason.PLANT_FAULT, self.loop.error)
-        if snap is not None:  # the motion envelope (services.plant.envelope)
-            verdict = self.arm.guard(verdict, index, snap.pos, snap.quat, snap.q, snap.twist, snap.dq)
         target: Target | None = None
         if verdict.hold or snap is None:
             self._t_ramp = None if snap is None else snap.t  # the ramp out of the hold starts from this tick

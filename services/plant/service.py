@@ -37,7 +37,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 from ilosa.errors import ConfigError, IlosaError
 
@@ -47,9 +47,11 @@ from ..lockstep import Barrier
 from ..roster import Roster
 from ..runtime import ControlQueue, Pacer, paced
 from ..session import Node, Reply
+from .arm import ArmService, Latest
 from .envelope import ENVELOPES, Envelope
-from .hold import HoldConfig, HoldPolicy, HoldReason, Verdict
+from .hold import HoldConfig, HoldReason, Verdict
 from .protocol import Plant, SimExtras
+from .shaping import Command
 from .simulated import SimRules, scene_envelope
 
 log = logging.getLogger("ilosa.plant")
@@ -127,8 +129,12 @@ class PlantConfig:
 class PlantService:
     """Serves one :class:`~services.plant.protocol.Plant`; all plant calls happen on the thread running :meth:`run`.
 
-    The simulator's extras (``hand``, ``render``, ``info``, ``substeps``, its own clock) are used when the plant
-    has them: :class:`~services.plant.protocol.SimExtras`, asked once here.
+    The command ingress, the policy's liveliness, ``plant/ctl/resume`` and its refusals, the fault latch, the hold
+    and envelope rules, state, status, events and send errors are the one command handler of every backend,
+    :class:`services.plant.arm.ArmService` (:attr:`arm`); this class is the simulator's side: its clocks (the
+    lockstep barrier, the stalling realtime clock), the hand, the actions, render and info. The simulator's extras
+    (``hand``, ``render``, ``info``, ``substeps``, its own clock) are used when the plant has them:
+    :class:`~services.plant.protocol.SimExtras`, asked once here.
     """
 
     def __init__(self, node: Node, plant: Plant, cfg: PlantConfig) -> None:
@@ -141,44 +147,47 @@ class PlantService:
         extras = self.extras
         self.substeps = extras.substeps(self.period) if extras is not None else 1
         self.keys = node.keys
-        self._lock = threading.Lock()
-        self._latest_cmd: dict | None = None
-        self._latest_cmd_at = -math.inf
-        self._latest_cmd_robot_at = -math.inf  # robot time when the latest command arrived
-        self._robot_now = -math.inf  # robot time, as the plant thread last left it
+        self._lock = threading.RLock()  # the command handler's too: the barrier is fed under it
+        self._robot_now = -math.inf  # robot time, as the plant thread last left it (commands are stamped with it)
         # a simulator owns its clock: under realtime it stands still for a late command instead of holding
         self.stalls = extras is not None and bool(extras.owns_its_clock) and cfg.clock == "realtime"
-        self._n_cmds = 0  # commands received so far; the index of the latest
         self.barrier = Barrier()  # the answers to each state (lockstep), the hands (both clocks); under the lock
         self.controls = ControlQueue(notify=self._notify, name="plant control")  # answered on the plant thread
         self._wake = threading.Condition(self._lock)
-        self.policy_alive = False
         lockstep = cfg.clock == "lockstep"
-        self.hold_policy = HoldPolicy(HoldConfig(command_timeout_s=None if lockstep else cfg.cmd_timeout_s))
-        self.safe_hold = True
-        self.hold_reason = self.hold_policy.current.text
         # the real arms' envelope and equilibrium rules, on this arm too (services.plant.simulated)
         self.envelope = cfg.envelope  # with the scene's workspace floor (services.plant.simulated.scene_envelope)
         if self.envelope is not None and cfg.scene_floor:
             self.envelope = scene_envelope(self.envelope, extras.workspace_floor if extras is not None else None)
-        self.rules = SimRules(self.envelope) if self.envelope is not None else None
+        # the one command handler (services.plant.arm); the control loop's state is sent at once, under realtime
+        # in Zenoh's real-time queue (services.session)
+        self.arm = ArmService(node, log=log, clock=lambda: self._robot_now,
+                              hold=HoldConfig(command_timeout_s=None if lockstep else cfg.cmd_timeout_s),
+                              envelope=self.envelope, scene=cfg.scene, clock_name=cfg.clock,
+                              state_options={"block": lockstep, "express": True, "real_time": not lockstep},
+                              status_block=False, lock=self._lock, on_command=self._on_cmd if lockstep else None,
+                              notify=self._wake.notify_all, serve_resume=False)
+        self.hold_policy = self.arm.hold
+        self.state_port = self.arm.state_port
+        self.safe_hold = True
+        self.hold_reason = self.hold_policy.current.text
+        self.rules = SimRules(self.envelope, eq=self.arm.eq) if self.envelope is not None else None
         self._reading: dict | None = None  # the state published last (the arm as the next command finds it)
         self._held_cmd: dict | None = None  # the command in force (re-shaped each tick while its ramp runs)
-        self.counters = {"commands": 0, "commands_refused": 0, "safe_holds": 0, "ticks": 0, "send_errors": 0,
-                         "actions_refused": 0, **({"stalled_ticks": 0} if self.stalls else {})}
+        #: the handler's counts (commands received, commands_invalid, policy_lost, states, send_errors, ...) and the
+        #: simulator's: commands applied, refused by the simulator, holds entered, physics ticks, ...
+        self.counters = self.arm.counts
+        self.counters.update({"commands_applied": 0, "commands_refused": 0, "safe_holds": 0, "ticks": 0,
+                              "send_errors": 0, "actions_refused": 0,
+                              **({"envelope_holds": 0} if self.envelope is not None else {}),
+                              **({"stalled_ticks": 0} if self.stalls else {})})
         self._stalled_since: float | None = None  # wall time the clock began to stand still
         self._rtf = 0.0
         self.info = extras.info if extras is not None else {}
-        # the control loop's key: sent at once; under realtime in Zenoh's real-time queue (services.session)
-        self.state_port = node.sender(self.keys.state, "state", block=lockstep, express=True, real_time=not lockstep)
-        self.status_port = node.sender(self.keys.plant_status, "plant_status")
-        self.events = node.sender(self.keys.events("plant"), "event", block=True)
-        node.subscribe(self.keys.cmd_impedance, "impedance", self._on_cmd)
         if extras is not None:
             node.subscribe(self.keys.sim_hand, "hand", self._on_hand)
         if lockstep:
             node.subscribe(self.keys.teleop_feedback, "feedback", self._on_feedback)
-        node.watch_liveliness(self.keys.alive("policy"), self._on_policy_alive)
         self.roster = Roster(node, self._on_participant)
         node.serve(self.keys.plant_ctl("resume"), self.controls.handler("resume"))
         for verb in ("reset", "act", "disturbance", "info", "render"):
@@ -188,14 +197,11 @@ class PlantService:
         self._renders_queued = 0
 
     # -- zenoh threads --------------------------------------------------------------------------
-    def _on_cmd(self, _key: str, msg: dict) -> None:
-        with self._wake:
-            self._n_cmds += 1
-            self._latest_cmd, self._latest_cmd_at = msg, time.monotonic()
-            self._latest_cmd_robot_at = self._robot_now
-            if self.cfg.clock == "lockstep":
-                self.barrier.command(msg, self._n_cmds)
-            self._wake.notify_all()
+    def _on_cmd(self, cmd: Command, index: int) -> None:
+        """Lockstep: a command answers the state its ``state_seq`` names (the handler calls this under the lock;
+        a malformed one answers none)."""
+        if cmd.valid:
+            self.barrier.command(cmd.message, index)
 
     def _on_feedback(self, _key: str, msg: dict) -> None:
         with self._wake:
@@ -211,11 +217,6 @@ class PlantService:
                 self.counters["actions_refused"] += 1
         with self._wake:
             self.barrier.hand(msg)
-            self._wake.notify_all()
-
-    def _on_policy_alive(self, _key: str, alive: bool) -> None:
-        with self._wake:
-            self.policy_alive = alive
             self._wake.notify_all()
 
     def _on_participant(self, _role: str, _alive: bool) -> None:
@@ -235,13 +236,10 @@ class PlantService:
         self.controls.drain(self._do_ctl, later={"render": self._render_later})
 
     def _do_ctl(self, verb: str, request: dict[str, Any]) -> dict[str, Any]:
-        if verb == "resume":
-            with self._lock:
-                newest = self._n_cmds
-            self.hold_policy.resume(newest)
-            log.info("resume requested: commands after #%d may move the arm", newest)
+        if verb == "resume":  # the handler's rule, answered here on the plant thread (the index as of now)
+            reply = self.arm.request_resume(request)
             self._event("resume_requested")
-            return {"hold_reason": self.hold_reason}
+            return {**reply, "hold_reason": self.hold_reason}
         if verb == "info":
             return {"scene": self.cfg.scene, "info": self.info, "actions": list(self.plant.actions())}
         if verb == "reset":
@@ -254,7 +252,6 @@ class PlantService:
         elif verb == "disturbance":
             self._act("disturbance_on" if bool(request.get("on", True)) else "disturbance_off")
         return {}
-
     def _render_target(self, request: dict[str, Any]) -> tuple[Any, Path, list[int]]:
         """The request's name, the file inside the data directory and ``[width, height]`` in [16, 4096] pixels."""
         name = request.get("path")
@@ -318,21 +315,11 @@ class PlantService:
             self._event(event)
 
     def _event(self, name: str, **detail: Any) -> None:
-        self._send(self.events, {"t": self.robot_time, "source": "plant", "name": name, "detail": detail}, "event")
-
-    def _send(self, port: Any, msg: dict, what: str) -> int | None:
-        """Send ``msg``; a failure (for example a non-finite value) is counted and logged, never raised."""
-        try:
-            return port.send(msg)
-        except Exception as exc:  # the plant must outlive any message it cannot send
-            self.counters["send_errors"] += 1
-            n = self.counters["send_errors"]
-            if n == 1 or n % 1000 == 0:
-                log.error("could not send the plant's %s (#%d): %s", what, n, exc)
-            return None
+        self.arm.event(self.robot_time, name, **detail)
 
     def _restart_rules(self) -> None:
-        self.rules = SimRules(self.envelope) if self.envelope is not None else None
+        self.arm.restart_rules()
+        self.rules = SimRules(self.envelope, eq=self.arm.eq) if self.envelope is not None else None
         self._reading = self._held_cmd = None
 
     def _enter_hold(self, verdict: Verdict) -> None:
@@ -349,11 +336,11 @@ class PlantService:
             self._event("safe_hold_entered", reason=verdict.text)
         self.safe_hold, self.hold_reason = True, verdict.text
 
-    def _apply_cmd(self, msg: dict) -> None:
+    def _apply_cmd(self, msg: Mapping[str, Any]) -> None:
         self._held_cmd = msg
         shaped = self.rules is not None and self._reading is not None
         ok = self.plant.command(self.rules.shape(msg, self._reading, self.period) if shaped else msg)
-        self.counters["commands"] += 1
+        self.counters["commands_applied"] += 1
         if not ok:
             self.counters["commands_refused"] += 1
             return
@@ -374,28 +361,21 @@ class PlantService:
         """Send the state; None (and a ``send_failed`` hold until resume) when it cannot be sent."""
         reading = self.plant.reading()
         self._reading = reading
-        seq = self._send(self.state_port, {
-            **reading, "mode": "hold" if self.safe_hold else reading["mode"], "safe_hold": self.safe_hold, "hold_reason": self.hold_reason[:256], "scene": self.cfg.scene,
-            "clock": self.cfg.clock,
-            # lockstep: whom time waits for, so that each answering service first sees them all (services.roster)
-            # (known roles only: a stray token cannot lengthen the state beyond its schema)
-            "participants": ",".join(sorted(self.roster.present() & set(LOCKSTEP_ROLES)))
-            if self.cfg.clock == "lockstep" else None,
-        }, "state")
-        if seq is None:
-            self._enter_hold(self.hold_policy.latch(HoldReason.SEND_FAILED, "the plant's state could not be "
-                                                    "sent (see the plant log); waiting for resume"))
+        # lockstep: whom time waits for, so that each answering service first sees them all (services.roster)
+        # (known roles only: a stray token cannot lengthen the state beyond its schema)
+        participants = ",".join(sorted(self.roster.present() & set(LOCKSTEP_ROLES))) \
+            if self.cfg.clock == "lockstep" else None
+        seq = self.arm.publish(reading, "hold" if self.safe_hold else reading["mode"], self.hold_reason,
+                               participants=participants)
+        if seq is None:  # the handler latched send_failed: hold now
+            self._enter_hold(self.hold_policy.current)
         return seq
 
     def _status(self) -> None:
-        self._send(self.status_port, {
-            "t": self.robot_time, "safe_hold": self.safe_hold, "hold_reason": self.hold_reason[:256],
-            "scene": self.cfg.scene, "clock": self.cfg.clock, "rtf": float(self._rtf),
-            "counters": {**self.counters, **self._sim_counters(),
-                         **{f"equilibrium_{k}" if k != "envelope_holds" else k: int(v)
-                            for k, v in (self.rules.counts.items() if self.rules is not None else ())},
-                         **self.node.dropped.snapshot()},
-        }, "plant_status")
+        rules = {f"equilibrium_{k}": int(v) for k, v in (self.rules.counts.items() if self.rules is not None else ())
+                 if k != "envelope_holds"}  # the handler counts the envelope's holds (ArmService.guard)
+        self.arm.status(self.robot_time, self.hold_reason, self._rtf,
+                        {**self.counters, **self._sim_counters(), **rules, **self.node.dropped.snapshot()})
 
     def _sim_counters(self) -> dict[str, int]:
         """The simulator's refusal counters (none for a plant without the simulator's extras)."""
@@ -410,9 +390,9 @@ class PlantService:
         try:
             self.plant.advance(self.period)
         except IlosaError as exc:  # the backend recovered (the simulator reset its scene): hold, say why
-            log.error("%s", exc)
             self._restart_rules()
-            self._enter_hold(self.hold_policy.latch(HoldReason.PLANT_FAULT, f"{exc}; waiting for resume"))
+            self.arm.latch_fault(f"{exc}; waiting for resume", None)  # over at the next tick (_take)
+            self._enter_hold(self.hold_policy.current)
             self._event("plant_fault", reason=str(exc)[:200])
         took = time.perf_counter() - t0
         if took > 0:
@@ -429,17 +409,24 @@ class PlantService:
     def run(self, stop: threading.Event) -> None:
         (self._run_lockstep if self.cfg.clock == "lockstep" else self._run_realtime)(stop)
 
-    def _gate(self, index: int, cmd: dict | None, received_at: float, alive: bool, now: float | None = None) -> None:
-        """Ask the hold policy about the latest command and apply the verdict (times: wall clock, unless ``now``
-        and ``received_at`` are given in robot time)."""
-        verdict = self.hold_policy.check(now=time.monotonic() if now is None else now, index=index,
-                                         received_at=received_at, policy_alive=alive)
-        if self.rules is not None and self._reading is not None:  # the envelope (services.plant.simulated)
-            verdict = self.rules.check(self._reading, verdict, self.hold_policy, index)
+    def _take(self) -> Latest:
+        """The handler's newest command and resume; the simulator reports no fault any more (a fault of a step is
+        latched by :meth:`_step`, and its scene was reset there)."""
+        latest = self.arm.take(tick=False)  # ticks: the physics steps (_step)
+        self.arm.latch_fault("", latest.resume)
+        return latest
+
+    def _gate(self, latest: Latest, message: Mapping[str, Any] | None, policy_alive: bool | None = None) -> None:
+        """The handler's rules (:meth:`ArmService.rule`, at robot time) on the newest command, and the verdict
+        applied: a hold, the new command ``message`` (None: none new this tick), or the ramp of the one in force."""
+        reading = self._reading
+        pose = None if reading is None else \
+            (reading["tcp_pos"], reading["tcp_quat"], reading["q"], reading["twist"], reading["dq"])
+        verdict = self.arm.rule(latest, now=self.robot_time, pose=pose, policy_alive=policy_alive)
         if verdict.hold:
             self._enter_hold(verdict)
-        elif cmd is not None:
-            self._apply_cmd(cmd)
+        elif message is not None:
+            self._apply_cmd(message)
         elif not self.safe_hold and self.rules is not None and self.rules.ramping and self._held_cmd is not None and self._reading is not None:
             # no new command this tick: the equilibrium goes on towards the one in force, v_max·dt at a time
             self.plant.command(self.rules.shape(self._held_cmd, self._reading, self.period))
@@ -474,22 +461,19 @@ class PlantService:
             if self._done():
                 break
             self._run_ctl()
+            latest = self._take()
             with self._lock:
-                cmd, at, index, alive = self._latest_cmd, self._latest_cmd_at, self._n_cmds, self.policy_alive
-                robot_at = self._latest_cmd_robot_at
                 hands = self.barrier.take_hands()
             for seq in sorted(hands):
                 self._apply_hand(hands[seq])
-            if self.stalls and self._stall(robot_at, alive):  # the simulator's clock waits for the policy
+            if self.stalls and self._stall(latest.received_at, latest.policy_alive):  # the clock waits for the policy
                 if self.viewer is not None:
                     self.viewer.after_step(self.robot_time, True, stalled=True)
                 self.publish_state()
                 continue
-            if self.stalls:  # the command's age in robot time, which a standing clock does not age
-                self._gate(index, cmd if index != seen else None, robot_at, alive, now=self.robot_time)
-            else:
-                self._gate(index, cmd if index != seen else None, at, alive)
-            seen = index
+            new = latest.index != seen and latest.command is not None and latest.command.valid
+            self._gate(latest, latest.command.message if new else None)
+            seen = latest.index
             self._step()
             self.publish_state()
             if self.counters["ticks"] % status_every == 0:
@@ -514,7 +498,7 @@ class PlantService:
             if self.counters["ticks"] % status_every == 0:
                 self._status()
             cmd = hand = None
-            newest = self._n_cmds
+            newest = self.arm.index
             waited_from = resent_at = time.monotonic()
             while k is not None and not stop.is_set():
                 self._run_ctl()
@@ -524,7 +508,7 @@ class PlantService:
                     need_cmd = answers.needs_command
                     if answers.done:
                         cmd, hand = answers.command, answers.hand
-                        newest = self._n_cmds
+                        newest = self.arm.index
                         break
                     if now_present - present:  # somebody (re)joined: give them a state to answer
                         present = now_present
@@ -541,9 +525,10 @@ class PlantService:
                 if time.monotonic() - waited_from > self.cfg.lockstep_timeout_s and need_cmd:
                     self._enter_hold(self.hold_policy.hold(
                         HoldReason.COMMAND_TIMEOUT, f"no command for state {k} within "
-                        f"{self.cfg.lockstep_timeout_s:.1f} s", latest_index=self._n_cmds))
+                        f"{self.cfg.lockstep_timeout_s:.1f} s", latest_index=self.arm.index))
             if stop.is_set():
                 break
+            latest = self._take()
             if "policy" not in present:
                 self._enter_hold(self.hold_policy.hold(HoldReason.POLICY_LOST, "policy liveliness token lost",
                                                        latest_index=newest))
@@ -551,7 +536,10 @@ class PlantService:
                 self._apply_hand(hand)
             if cmd is not None:
                 msg, index = cmd
-                self._gate(index, msg, math.inf, True)
+                # the barrier's answer to this state, unless a malformed command came after it: that one holds
+                bad = latest.command is not None and not latest.command.valid and latest.index > index
+                self._gate(latest if bad else Latest(None, self.robot_time, index, True, None), msg,
+                           policy_alive=True)
             self._step()
             if not present:  # nobody to lock to: hold in real time like a real arm
                 stop.wait(self.period)

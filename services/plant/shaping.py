@@ -144,6 +144,8 @@ class Command:
     """The latest decoded ``impedance`` command (see ``services.schemas``) and its age [s].
 
     ``valid`` False marks a command that failed validation (it forces a hold until a valid one arrives).
+    ``message``: the decoded wire message itself (its gripper and lockstep fields too; None when invalid), what a
+    simulator is given.
     """
 
     mode: str
@@ -156,6 +158,7 @@ class Command:
     valid: bool = True
     detail: str = ""
     rotational_stiffness: np.ndarray | None = None
+    message: Mapping[str, Any] | None = None
 
 
 def decode_command(payload: bytes, dropped: Any, log: Any) -> Command:
@@ -167,7 +170,7 @@ def decode_command(payload: bytes, dropped: Any, log: Any) -> Command:
         dropped.drop("impedance", str(exc), log)
         return Command("hold", np.zeros(3), None, np.zeros(3), None, 0.0, 0.0, valid=False, detail=str(exc)[:160])
     return Command(msg["mode"], msg["attractor"], msg["attractor_quat"], msg["stiffness"], msg["nullspace_q"],
-                   msg["nullspace_stiffness"], 0.0, rotational_stiffness=msg.get("rotational_stiffness"))
+                   msg["nullspace_stiffness"], 0.0, rotational_stiffness=msg.get("rotational_stiffness"), message=msg)
 
 
 @dataclass(frozen=True)

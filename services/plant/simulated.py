@@ -63,12 +63,15 @@ class _NoPolicy:
 
 
 class SimRules:
-    """The rules of one simulated arm (see the module docstring); ``envelope`` None: the Panda's default."""
+    """The rules of one simulated arm (see the module docstring); ``envelope`` None: the Panda's default; ``eq``:
+    the equilibrium to shape with (the plant service's, which its command handler's envelope guard shares; None:
+    a new one)."""
 
-    def __init__(self, envelope: Envelope | None = None) -> None:
+    def __init__(self, envelope: Envelope | None = None, eq: Equilibrium | None = None) -> None:
         self.envelope = envelope if envelope is not None else envelope_for("panda")
         env = self.envelope
-        self.eq = Equilibrium(env.max_equilibrium_speed, env.max_equilibrium_angular_speed, env.box)
+        self.eq = eq if eq is not None else \
+            Equilibrium(env.max_equilibrium_speed, env.max_equilibrium_angular_speed, env.box)
         self.counts = {"ramped": 0, "clipped": 0, "envelope_holds": 0}
         self._holding = False
         self.ramping = False  # the last impedance command shaped has not reached its (clipped) attractor yet

@@ -125,16 +125,11 @@ class Bridge:
         self.hand, self._hand_want, self._hand_sent = None, None, None
         if config.profile.gripper is not None:
             self.hand = GripperLink(self.node.session, config.profile.gripper, self._ros_key)
-            self.node.subscribe(self.node.keys.cmd_impedance, "impedance", self._on_hand_command)
         self.node.declare_alive()
         self._last_count = -1
 
     def _ros_key(self, name: str) -> str:
         return rosnames.ros2dds_key(name, self.config.profile.key_prefix)
-
-    def _on_hand_command(self, _key: str, msg: dict) -> None:
-        if msg.get("gripper_width") is not None:
-            self._hand_want = (float(msg["gripper_width"]), bool(msg.get("gripper_grasp")))
 
     @property
     def hold(self) -> HoldPolicy:
@@ -156,21 +151,20 @@ class Bridge:
         if sample is not None:
             measured = Measured(sample.pos, sample.quat, sample.q, now - min(sample.t_pose, sample.t_joint))
         latest = self.arm.take()
-        command, index = latest.command, latest.index
+        command = latest.command
         if command is not None:
             command = dataclasses.replace(command, age=now - latest.received_at)
         # latched again every tick while the robot reports it; resume + fresh command after it
         hand_fault = "" if self.hand is None else self.hand.fault
         self.arm.latch_fault(f"robot_error: {robot_fault}" if robot_fault else hand_fault, latest.resume)
-        verdict = self.hold.check(now=now, index=index if command is not None else 0,
-                                  received_at=latest.received_at, valid=command is None or command.valid,
-                                  detail="" if command is None else command.detail, policy_alive=latest.policy_alive,
-                                  state_age=None if measured is None else measured.age, stale=stale)
-        if sample is not None:  # the motion envelope (services.plant.envelope)
-            verdict = self.arm.guard(verdict, index, sample.pos, sample.quat, sample.q, sample.twist, sample.dq)
+        # the hold policy, then the motion envelope on the measured arm: the one rule runner of every backend
+        verdict = self.arm.rule(latest, now=now, state_age=None if measured is None else measured.age, stale=stale,
+                                pose=None if sample is None else
+                                (sample.pos, sample.quat, sample.q, sample.twist, sample.dq))
         out = self.arm.decide(measured, command, dt, verdict)
         self.ros.send(out)
-        want = self._hand_want  # the hand with the arm: only while the policy's command is forwarded
+        want = self._hand_want = latest.gripper or self._hand_want  # the newest command's that names one
+        # the hand with the arm: only while the policy's command is forwarded
         if self.hand is not None and not self.config.dry_run and out.pose is not None and not out.safe_hold \
                 and want is not None and want != self._hand_sent:
             self._hand_sent = want
