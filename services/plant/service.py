@@ -83,6 +83,8 @@ class PlantConfig:
     envelope: the real arms' envelope and equilibrium rules on this arm (:mod:`services.plant.simulated`) with this
       envelope (default: the Panda's, :data:`services.plant.envelope.ENVELOPES`); None: the simulator's own
       rules only (``--envelope off``, to compare with the numbers before the rules were on by default).
+    hold_only: never forward a command (``hold_only``, latched; every resume is refused), as a real arm's
+      ``--hold-only``.
     scene_floor: the envelope's workspace floor is the scene's (``Scene.workspace_floor``: where its tool
       touches its table, less 1 cm) when the scene declares one (:func:`services.plant.simulated.scene_envelope`);
       False: the envelope's own (an ``--envelope`` file that sets ``workspace_lower``).
@@ -102,6 +104,7 @@ class PlantConfig:
     data_dir: str = DEFAULT_DATA_DIR
     envelope: Envelope | None = ENVELOPES["panda"]
     scene_floor: bool = True
+    hold_only: bool = False
 
     def __post_init__(self) -> None:
         if self.clock not in ("realtime", "lockstep"):
@@ -163,7 +166,7 @@ class PlantService:
         # in Zenoh's real-time queue (services.session)
         self.arm = ArmService(node, log=log, clock=lambda: self._robot_now,
                               hold=HoldConfig(command_timeout_s=None if lockstep else cfg.cmd_timeout_s),
-                              envelope=self.envelope, scene=cfg.scene, clock_name=cfg.clock,
+                              envelope=self.envelope, hold_only=cfg.hold_only, scene=cfg.scene, clock_name=cfg.clock,
                               state_options={"block": lockstep, "express": True, "real_time": not lockstep},
                               status_block=False, lock=self._lock, on_command=self._on_cmd if lockstep else None,
                               notify=self._wake.notify_all, serve_resume=False)
@@ -298,9 +301,10 @@ class PlantService:
         self._renderer.submit(job)
 
     def close(self) -> None:
-        """Finish the renders asked for (the plant thread has stopped)."""
+        """Finish the renders asked for (the plant thread has stopped); the command handler stops listening."""
         if self._renderer is not None:
             self._renderer.shutdown(wait=True, cancel_futures=False)
+        self.arm.close()
 
     @property
     def robot_time(self) -> float:

@@ -53,6 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "envelope, its workspace floor the scene's), a JSON file of overrides of it "
                         "(services/plant/envelope.py fields), or 'off' (the simulator's own rules only, to compare "
                         "with the numbers before they were on by default); default: %(default)s (see README 'Safety')")
+    g.add_argument("--hold-only", action="store_true",
+                   help="never forward policy commands; hold at the measured pose, every resume refused (as a real "
+                        "arm's --hold-only)")
     g.add_argument("--viewer", action="store_true",
                    help="open MuJoCo's viewer on the plant (needs a display; see services/plant/viewer.py)")
     g.add_argument("--viewer-demos", default=None, metavar="FILE",
@@ -79,7 +82,7 @@ def prepare(args: argparse.Namespace, _stop: threading.Event) -> Plan:
                       lockstep_timeout_s=args.lockstep_timeout,
                       participants=tuple(p for p in args.participants.split(",") if p), seed=args.seed,
                       max_time_s=args.max_time, data_dir=args.data_dir,
-                      envelope=envelope, scene_floor=scene_floor)
+                      envelope=envelope, scene_floor=scene_floor, hold_only=args.hold_only)
     scfg = SimConfig.from_dict(load_json_config(args.sim_config)) if args.sim_config else SimConfig()
     plant = SimPlant(scene=args.scene, config=scfg, seed=args.seed,
                      disturbance=(cfg.disturbance_mean, cfg.disturbance_std, cfg.disturbance_period_s))

@@ -22,6 +22,7 @@ from services.keys import Keys
 from services.ros2_bridge.profiles import load_profile
 from services.session import Node, SessionOptions
 
+from tests.services.messages import HANDLER_RULES
 from tests.services.procs import wait_alive
 
 from .conftest import POS, Q, QUAT_WXYZ, ROOT, FakeRos, Proc, endpoint, wait_for
@@ -169,8 +170,9 @@ def test_non_finite_command_gives_a_hold(ports):
         for _ in range(20):  # a stream of bad commands, as a broken policy would send
             pol.node.session.put(pol.keys.cmd_impedance, msgpack.packb(bad))
             time.sleep(0.01)
-        s = wait_for(lambda: pol.reason_seen("command_invalid", n), 5.0, "a command_invalid status")
-        assert s["safe_hold"] and s["counters"]["commands_invalid"] >= 1
+        code, counter = HANDLER_RULES["NaN attractor"]  # as on the simulator (tests/services/test_plant_arm.py)
+        s = wait_for(lambda: pol.reason_seen(code, n), 5.0, "a command_invalid status")
+        assert s["safe_hold"] and s["counters"][counter] >= 1
         poses = [pose_of(m) for m in fake.messages("command.equilibrium_pose", t0 + 0.05)]
         assert poses and all(np.all(np.isfinite(p)) for p in poses)
         assert np.allclose(poses[-1], POS)
@@ -310,9 +312,10 @@ def test_policy_leaving_gives_a_hold(ports):
             watcher.subscribe(Keys().plant_status, "plant_status", lambda k, m: seen.append(m))
             time.sleep(0.3)
             pol.node.close()                          # the policy's liveliness token goes away
-            s = wait_for(lambda: next((m for m in seen if m["hold_reason"].startswith("policy_lost")), None),
+            code, counter = HANDLER_RULES["policy stopped"]  # as on the simulator (tests/services/test_plant_arm.py)
+            s = wait_for(lambda: next((m for m in seen if m["hold_reason"].startswith(code)), None),
                          5.0, "a hold after the policy left")
-            assert s["safe_hold"]
+            assert s["safe_hold"] and s["counters"][counter] == 1
         finally:
             watcher.close()
 

@@ -21,3 +21,21 @@ VALID = {
     "event": dict(seq=0, t=0.0, source="policy", name="trained", detail={"n_points": 10}),
     "metrics": dict(seq=0, t=0.0, values={"goal_error_m": 0.01}),
 }
+
+#: the command handler's rules as every backend shows them (services.plant.arm.ArmService, run by the simulator's
+#: plant service, the ROS 2 bridge and the Franka backend alike): provocation -> (the hold reason's code, the
+#: plant_status counter that counts it). tests/services/test_plant_arm.py provokes each on the simulator,
+#: tests/ros2_bridge/test_bridge_process.py on the ROS 2 bridge, tests/franka/test_fci_faults.py on FCI.
+HANDLER_RULES = {
+    "malformed command": ("command_invalid", "commands_invalid"),
+    "NaN attractor": ("command_invalid", "commands_invalid"),
+    "policy stopped": ("policy_lost", "policy_lost"),
+}
+#: a malformed ``impedance`` payload (not msgpack of the schema)
+MALFORMED = b"\x93not an impedance message"
+
+
+def nan_attractor(state_seq: int = 0) -> dict:
+    """An ``impedance`` message whose attractor is NaN (msgpack it: the schema refuses it)."""
+    good = {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in VALID["impedance"].items()}
+    return {**good, "v": 1, "state_seq": state_seq, "attractor": [float("nan"), 0.0, 0.5]}
