@@ -7,10 +7,11 @@
   snapshot, publishes ``state``, asks the hold policy what may reach the arm given the newest
   ``impedance`` command, and swaps the resulting :class:`.loop.Target` into the loop.
 
-What every real arm shares -- the command ingress (a malformed or non-finite command is counted,
+What every backend shares -- the command ingress (a malformed or non-finite command is counted,
 ``commands_invalid``, and forces a hold instead of leaving an older command in force), the policy's liveliness,
-``plant/ctl/resume`` and its refusals, the fault latch, the shaping state, state, status and events -- is
-:class:`services.plant.arm.ArmService`; this module is the loop's side of the tick. A command only ever
+``plant/ctl/resume`` and its refusals, the fault latch, the hold and envelope rules (``ArmService.rule``), the
+shaping state, state, status and events -- is the one command handler, :class:`services.plant.arm.ArmService`;
+this module is the loop's side of the tick. A command only ever
 reaches the loop as a validated :class:`.law.Setpoint`. Command ages are measured in **robot time** (the
 robot time of the newest state when the command arrived), so a simulator running slower than the wall
 clock times out exactly as the robot would. When the policy's liveliness token goes, the arm holds at

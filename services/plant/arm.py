@@ -35,6 +35,7 @@ rules), send the output to its controller, :meth:`publish_state` and :meth:`repo
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -241,6 +242,22 @@ class ArmService:
             with self.lock:
                 self.counts["envelope_holds"] = self.counts.get("envelope_holds", 0) + 1
         return out
+
+    def step(self, *, now: float, fault: str, measured: Measured | None, pose: tuple[Any, Any, Any, Any, Any] | None,
+             dt: float, stale: str = "") -> tuple[Output, Latest]:
+        """One tick of a real arm whose controller takes the shaped command, in the order every backend follows:
+        :meth:`take`, :meth:`latch_fault` with what the robot reports (``fault``, "" none), :meth:`rule` at robot
+        time ``now`` [s] (the state's age is ``measured.age``, None without a state; ``stale``; the envelope on
+        ``pose``) and :meth:`decide` for ``dt`` [s] with the command aged in robot time. Returns what to send to
+        the controller and the command the tick saw (its gripper target, say)."""
+        latest = self.take()
+        command = latest.command
+        if command is not None:
+            command = dataclasses.replace(command, age=now - latest.received_at)
+        self.latch_fault(fault, latest.resume)
+        verdict = self.rule(latest, now=now, state_age=None if measured is None else measured.age, stale=stale,
+                            pose=pose)
+        return self.decide(measured, command, dt, verdict), latest
 
     def decide(self, measured: Measured | None, command: Command | None, dt: float,
                verdict: Verdict = FORWARD) -> Output:

@@ -19,11 +19,12 @@ Each tick (``--rate`` Hz, default 100) the bridge
 4. publishes our ``state`` (with the hand's width, if any) when a new, fresh robot sample arrived, and
    ``plant_status`` at ``--status-rate`` and whenever the hold reason changes.
 
-It runs as the Node ``plant``, so a policy sees a plant. What every real arm shares -- the
+It runs as the Node ``plant``, so a policy sees a plant. What every backend shares -- the
 command ingress (a malformed or non-finite command forces a hold instead of silently leaving the
 previous command in force), the policy's liveliness, ``plant/ctl/resume`` and its refusals, the fault
-latch, the shaping state, state, status and events -- is :class:`services.plant.arm.ArmService`; this
-module is the ROS transport, its profiles and its tick. When the policy's liveliness token goes away the bridge
+latch, the hold and envelope rules, the shaping state, state, status and events -- is the one command handler,
+:class:`services.plant.arm.ArmService` (its ``step`` is the tick's rules); this module is the ROS transport, its
+profiles and its tick. When the policy's liveliness token goes away the bridge
 holds (``policy_lost``), latched: it forwards again only after a resume and a fresh command. The
 bridge starts in hold (``not_resumed``) and forwards nothing until a resume on
 ``plant/ctl/resume`` and then a fresh command, so a restarted bridge never moves
@@ -150,18 +151,13 @@ class Bridge:
         measured = None
         if sample is not None:
             measured = Measured(sample.pos, sample.quat, sample.q, now - min(sample.t_pose, sample.t_joint))
-        latest = self.arm.take()
-        command = latest.command
-        if command is not None:
-            command = dataclasses.replace(command, age=now - latest.received_at)
-        # latched again every tick while the robot reports it; resume + fresh command after it
+        # the one command handler's tick (services.plant.arm): the fault latched again every tick while the robot
+        # reports it (resume + fresh command after it), the hold policy, the motion envelope, the shaping
         hand_fault = "" if self.hand is None else self.hand.fault
-        self.arm.latch_fault(f"robot_error: {robot_fault}" if robot_fault else hand_fault, latest.resume)
-        # the hold policy, then the motion envelope on the measured arm: the one rule runner of every backend
-        verdict = self.arm.rule(latest, now=now, state_age=None if measured is None else measured.age, stale=stale,
-                                pose=None if sample is None else
-                                (sample.pos, sample.quat, sample.q, sample.twist, sample.dq))
-        out = self.arm.decide(measured, command, dt, verdict)
+        out, latest = self.arm.step(now=now, fault=f"robot_error: {robot_fault}" if robot_fault else hand_fault,
+                                    measured=measured, stale=stale, dt=dt,
+                                    pose=None if sample is None else
+                                    (sample.pos, sample.quat, sample.q, sample.twist, sample.dq))
         self.ros.send(out)
         want = self._hand_want = latest.gripper or self._hand_want  # the newest command's that names one
         # the hand with the arm: only while the policy's command is forwarded

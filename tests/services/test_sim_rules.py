@@ -18,7 +18,7 @@ stretched far and scaled back onto ``max_hand_force`` = 10 N (``--sim-config``),
    within 0.2 s of robot time of the first state over the limit. Then the policy stops commanding (alive):
    after the realtime clock's wait (:data:`services.plant.service.STALL_MAX_S`) the plant holds
    ``command_timeout``, and the 10 N push for 0.5 s of robot time leaves the arm within 10 mm of that hold's
-   pose 1.5 s after. (``--hold-only`` is a real arm's flag: the simulator has none.)
+   pose 1.5 s after. (The simulator's ``--hold-only`` is tested for its refused resume in test_plant_arm.py.)
 """
 
 from __future__ import annotations
