@@ -12,6 +12,8 @@ import math
 import msgpack
 import numpy as np
 
+from tests.services.messages import HANDLER_RULES
+
 from .conftest import ROOT, Mesh, Proc, Watcher, backend_proc, wait_for
 
 STIFFNESS = 800.0
@@ -55,6 +57,11 @@ def test_policy_killed_the_arm_holds_within_50_ms_of_robot_time_and_stays_put(fr
         moved, states = held_displacement(watch, c["hold_entered_t"], 1.0, 90.0)
         assert all(s["safe_hold"] for s in states)
         assert moved < 1e-3, f"the held arm moved {1e3 * moved:.2f} mm"
+        # its token gone: the same hold and counter as on the simulator and the ROS 2 bridge (one handler)
+        code, counter = HANDLER_RULES["policy stopped"]
+        lost = wait_for(lambda: next((s for s in reversed(watch.status) if s["hold_reason"].startswith(code)), None),
+                        60.0, "a policy_lost status")
+        assert lost["safe_hold"] and lost["counters"][counter] == 1
     finally:
         policy.stop()
         watch.close()
@@ -96,10 +103,11 @@ def test_malformed_and_nan_commands_never_reach_the_torque_loop(fr3, tmp_path):
                                     if s["counters"]["commands_invalid"] >= len(payloads)), None), 60.0,
                       "every bad command counted")
         c = st["counters"]
-        assert c["commands_invalid"] == len(payloads) and c["commands"] == 0
+        code, counter = HANDLER_RULES["NaN attractor"]  # as on the simulator and the ROS 2 bridge (one handler)
+        assert c[counter] == len(payloads) and c["commands"] == 0
         assert c["commands_forwarded"] == 0 and c["nonfinite_torques"] == 0
         assert st["safe_hold"]
-        assert any(s["hold_reason"].startswith("command_invalid") for s in watch.status)
+        assert any(s["hold_reason"].startswith(code) for s in watch.status)
         moved, states = held_displacement(watch, first["t"], 1.0, 90.0)
         assert all(s["safe_hold"] for s in states)
         assert moved < 1e-3, f"the held arm moved {1e3 * moved:.2f} mm"
