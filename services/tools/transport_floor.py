@@ -65,13 +65,22 @@ def _zenoh_session(listen: str, connect: str | None, shm: bool = False):
     return zenoh.open(c)
 
 
-def _pong(kind: str, ports: list[int], seconds: float) -> int:
+def _congestion(reliable: bool):
+    """Zenoh's congestion control for the floor's publishers: DROP as our control keys use (a put is dropped
+    when the link's queue is full), BLOCK when every message must come back (the tests)."""
+    import zenoh
+
+    return zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
+
+
+def _pong(kind: str, ports: list[int], seconds: float, reliable: bool = False) -> int:
     """The echoing side, for ``seconds`` at most."""
     if kind in ("zenoh", "zenoh-shm"):
         import zenoh
 
         s = _zenoh_session(f"tcp/127.0.0.1:{ports[1]}", f"tcp/127.0.0.1:{ports[0]}", shm=kind == "zenoh-shm")
-        pub = s.declare_publisher("floor/pong", express=True, priority=zenoh.Priority.REAL_TIME)
+        pub = s.declare_publisher("floor/pong", express=True, priority=zenoh.Priority.REAL_TIME,
+                                  congestion_control=_congestion(reliable))
         s.declare_subscriber("floor/ping", lambda sample: pub.put(sample.payload.to_bytes()))
         time.sleep(seconds)
         s.close()
@@ -92,8 +101,12 @@ def _pong(kind: str, ports: list[int], seconds: float) -> int:
     return 0
 
 
-def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict[str, Any]:
-    """Echo latencies of ``kind`` (one of :data:`KINDS`) at ``rate_hz`` for ``seconds`` (see the module)."""
+def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0, reliable: bool = False) -> dict[str, Any]:
+    """Echo latencies of ``kind`` (one of :data:`KINDS`) at ``rate_hz`` for ``seconds`` (see the module).
+
+    reliable: Zenoh's publishers block instead of dropping when a queue is full, and the last answers are
+    waited for until none has come for 10 s instead of 2 s, so that every message comes back however loaded
+    the machine is (TCP always is)."""
     from ..launcher import free_ports
 
     if kind not in KINDS:
@@ -115,14 +128,16 @@ def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict
             lat.append(now - t0)
 
     ports = free_ports(2)
-    argv = [sys.executable, "-m", "services.tools.transport_floor", kind, str(ports[0]), str(ports[1]), str(seconds + 10)]
+    argv = [sys.executable, "-m", "services.tools.transport_floor", kind, str(ports[0]), str(ports[1]),
+            str(seconds + (30 if reliable else 10)), "block" if reliable else "drop"]
     send: Callable[[bytes], None]
     if kind in ("zenoh", "zenoh-shm"):
         import zenoh
 
         session = _zenoh_session(f"tcp/127.0.0.1:{ports[0]}", None, shm=kind == "zenoh-shm")
         session.declare_subscriber("floor/pong", lambda sample: arrived(sample.payload.to_bytes()))
-        pub = session.declare_publisher("floor/ping", express=True, priority=zenoh.Priority.REAL_TIME)
+        pub = session.declare_publisher("floor/ping", express=True, priority=zenoh.Priority.REAL_TIME,
+                                        congestion_control=_congestion(reliable))
         proc = subprocess.Popen(argv)
         send, close = pub.put, session.close
     else:
@@ -163,17 +178,16 @@ def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict
                 raise RuntimeError(f"the {kind} echo did not answer within {READY_TIMEOUT_S:.0f} s")
             send(_PROBE.to_bytes(8, "little") + pad)
         nxt = time.perf_counter()
-        end = nxt + seconds
-        while time.perf_counter() < end:
+        for _ in range(max(1, round(seconds * rate_hz))):  # a count, paced: a stall is caught up, not cut short
             with lock:
                 sent[seq] = time.perf_counter()
             send(seq.to_bytes(8, "little") + pad)
             seq += 1
             nxt += period
             time.sleep(max(0.0, nxt - time.perf_counter()))
-        # the last answers: until none is missing, or none has come for 2 s (Zenoh may have dropped some)
-        last, n = time.monotonic(), -1
-        while time.monotonic() - last < 2.0:
+        # the last answers: until none is missing, or none has come for a while (Zenoh may have dropped some)
+        last, n, quiet = time.monotonic(), -1, 10.0 if reliable else 2.0
+        while time.monotonic() - last < quiet:
             with lock:
                 missing = len(sent)
             if missing == 0:
@@ -188,5 +202,6 @@ def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0) -> dict
     return {"sent": seq, "answered": len(lat), "q": quantiles(lat) if lat else {}}
 
 
-if __name__ == "__main__":  # the echoing process: KIND PORT_PING PORT_PONG SECONDS
-    raise SystemExit(_pong(sys.argv[1], [int(sys.argv[2]), int(sys.argv[3])], float(sys.argv[4])))
+if __name__ == "__main__":  # the echoing process: KIND PORT_PING PORT_PONG SECONDS [block|drop]
+    raise SystemExit(_pong(sys.argv[1], [int(sys.argv[2]), int(sys.argv[3])], float(sys.argv[4]),
+                           len(sys.argv) > 5 and sys.argv[5] == "block"))

@@ -7,10 +7,10 @@ from services.tools.transport_floor import KINDS, ping_pong
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_every_message_is_echoed_and_timed(kind):
-    r = ping_pong(kind, rate_hz=200.0, seconds=1.0)
-    assert 150 <= r["sent"] <= 210  # 1 s at 200 Hz, paced
-    # TCP is reliable and ordered; Zenoh's default congestion control may drop under load
-    assert r["answered"] == r["sent"] if kind == "tcp" else r["answered"] >= 0.9 * r["sent"]
+    r = ping_pong(kind, rate_hz=200.0, seconds=1.0, reliable=True)
+    assert r["sent"] == 200  # 1 s at 200 Hz: a count, paced
+    # reliable: Zenoh blocks instead of dropping (at load 20 the default DROP lost over 10 %), TCP always is
+    assert r["answered"] == r["sent"]
     q = r["q"]
     assert 0.0 < q["p50"] <= q["p99"] <= q["p99.9"] <= q["max"] < 5000.0
 
