@@ -150,7 +150,8 @@ def test_the_policy_server_saves_past_links_and_fifos_and_stops_on_sigint(hostil
     for name in ("h.npz.tmp", "h.npz.demos.npz.tmp", "u.npz.demos.npz.tmp", "model.npz.tmp",
                  "model.npz.demos.npz.tmp", "model.npz.journal.tmp"):
         os.mkfifo(data / name)
-    before = os.stat(model).st_ino
+    original = os.open(model, os.O_RDONLY)  # held open, so that its inode number is not freed and reused
+    before = os.fstat(original).st_ino
     args = ("services.policy.server", "--clock", "realtime", "--load", str(model), "--execute", "--model",
             str(model), "--data-dir", str(data))
     with policy_session(*args, log=tmp_path / "policy.log") as (mesh, server, node, status, cmds):
@@ -168,7 +169,10 @@ def test_the_policy_server_saves_past_links_and_fifos_and_stops_on_sigint(hostil
         assert server.wait(timeout=60) == 0
     assert victim.read_bytes() == VICTIM
     assert "model saved to" in (tmp_path / "policy.log").read_text()
-    assert os.stat(model).st_ino != before and Policy.load(model).size == base.size  # a new file renamed in
+    try:
+        assert os.stat(model).st_ino != before and Policy.load(model).size == base.size  # a new file renamed in
+    finally:
+        os.close(original)
     for name in ("h.npz.tmp", "u.npz.demos.npz.tmp", "model.npz.tmp", "model.npz.journal.tmp"):
         assert stat.S_ISFIFO(os.lstat(data / name).st_mode)  # planted things are left as they were
     leftovers = [p.name for p in data.iterdir() if ".tmp" in p.name and not os.path.islink(p)
@@ -253,10 +257,14 @@ def test_a_stuck_save_is_abandoned_the_next_save_runs_and_sigint_saves_the_model
         _, st = status.wait_for(lambda k, m: m["counters"]["saves_failed"] == 1, timeout=20)
         reply = node.request(node.keys.policy_ctl("save"), {"path": "next.npz"}, timeout=30)
         assert reply.get("ok") and Policy.load(data / "next.npz").size == base.size, reply
-        before = os.stat(model).st_ino
+        original = os.open(model, os.O_RDONLY)  # held open, so that its inode number is not freed and reused
+        before = os.fstat(original).st_ino
         server.send_signal(signal.SIGINT)
         assert server.wait(timeout=60) == 0
-    assert os.stat(model).st_ino != before and "model saved to" in (tmp_path / "policy.log").read_text()
+    try:
+        assert os.stat(model).st_ino != before and "model saved to" in (tmp_path / "policy.log").read_text()
+    finally:
+        os.close(original)
     assert not (data / "stuck.npz").exists()
 
 
