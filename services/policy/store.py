@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import os
+import stat
 from pathlib import Path
 from typing import Any, Callable
 
@@ -374,7 +375,11 @@ def take_staged(path: str, load: str) -> None:
     (whose base is the file before); one of another base is from a save killed before its model was in place,
     and is removed (the journal has every record it holds). One that does not read is left as it is."""
     staged = staged_path(path)
-    if not staged.is_file():
+    try:
+        if not stat.S_ISREG(os.lstat(staged).st_mode):  # a link or FIFO planted there is never opened nor moved
+            log.warning("staged journal %s left as it is: not a regular file", staged)
+            return
+    except FileNotFoundError:
         return
     try:
         contents = read_journal(staged)

@@ -206,3 +206,23 @@ def test_a_recovered_journal_keeps_every_kind_of_record(base_policy, tmp_path):
         assert a.closed == b.closed
     _same(again, live)
     _same(_restart(model, path), live)
+
+
+def test_a_link_or_fifo_planted_as_the_staged_journal_is_never_opened_nor_moved(base_policy, tmp_path):
+    model, journal = tmp_path / "m.npz", tmp_path / "m.npz.journal"
+    base_policy.save(model)
+    j = Journal.create(journal, model)
+    j.record_goal([0.5, 0.0, 0.3])
+    j.close()
+    victim = tmp_path / "victim"
+    victim.write_bytes(b"victim")
+    for plant in ("link", "fifo"):
+        staged = staged_path(journal)
+        os.symlink(victim, staged) if plant == "link" else os.mkfifo(staged)
+        again = Policy.load(model)
+        opened, usable = open_journal(str(journal), str(model), again, fsync=False)
+        opened.close()
+        assert usable
+        assert len(read_journal(journal).records) == 1 and victim.read_bytes() == b"victim"
+        assert os.path.lexists(staged) and not os.path.islink(journal)
+        os.unlink(staged)
