@@ -12,9 +12,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
+import signal
 import threading
 import time
 from pathlib import Path
@@ -104,30 +106,61 @@ def run_demo(out: Path, seed: int = 0, clock: str = "lockstep", rate: float = 10
     metrics["wall_time_s"] = round(time.monotonic() - started, 2)
     metrics["seed"], metrics["clock"] = seed, clock
     metrics.update(outcome(from_mcap(out / "session.mcap", robot)))  # the unplug task's test, on the recording
-    figure = None
-    log.info("drawing the learned attractor field from %s", out / "session.mcap")
-    try:
-        from ilosa import Policy
-
-        from .unplug.report import demos_from_mcap, plot_attractor_field
-        demos = demos_from_mcap(out / "session.mcap")
-        figure = Path(plot_attractor_field(Policy.load(out / "model.npz"), demos, out / "attractor_field.png",
-                                           goal=np.asarray(info["goal"]) if info.get("goal") is not None else None,
-                                           scene_info=info)).name
-    except Exception as exc:  # a missing figure must not lose the metrics
-        log.warning("attractor field figure not written: %s", exc)
-    scene3d = None
-    try:  # what Foxglove's 3D panel shows of the recording, drawn headless
-        from ..foxglove.scene_png import render_recording
-        scene3d = Path(render_recording(out / "session.mcap", out / "scene3d.png", out / "model.npz",
-                                        goal=np.asarray(info["goal"]) if info.get("goal") is not None else None)).name
-    except Exception as exc:
-        log.warning("3D scene figure not written: %s", exc)
     from .unplug.report import demo_report
-    # six significant digits (the comparison of two demos before and after a change reads these: --tol 1e-6)
+    # six significant digits (the comparison of two demos before and after a change reads these: --tol 1e-6);
+    # written before the figures, which take tens of seconds on a busy machine and which Ctrl-C may cut short
     (out / "metrics.json").write_text(json.dumps(rounded(metrics), indent=2, default=float))
+    (out / "report.md").write_text(demo_report(metrics, None, seed, clock, scene3d=None))
+    figure = scene3d = None
+    goal = np.asarray(info["goal"]) if info.get("goal") is not None else None
+    try:
+        with interruptible(stop):
+            log.info("drawing the learned attractor field from %s", out / "session.mcap")
+            try:
+                from ilosa import Policy
+
+                from .unplug.report import demos_from_mcap, plot_attractor_field
+                demos = demos_from_mcap(out / "session.mcap")
+                figure = Path(plot_attractor_field(Policy.load(out / "model.npz"), demos, out / "attractor_field.png",
+                                                   goal=goal, scene_info=info)).name
+            except Exception as exc:  # a missing figure must not lose the metrics
+                log.warning("attractor field figure not written: %s", exc)
+            try:  # what Foxglove's 3D panel shows of the recording, drawn headless
+                from ..foxglove.scene_png import render_recording
+                scene3d = Path(render_recording(out / "session.mcap", out / "scene3d.png", out / "model.npz",
+                                                goal=goal)).name
+            except Exception as exc:
+                log.warning("3D scene figure not written: %s", exc)
+    except DrawingInterrupted:
+        log.warning("figures not drawn: interrupted (the metrics and the report are written, without them)")
+        return metrics
     (out / "report.md").write_text(demo_report(metrics, figure, seed, clock, scene3d=scene3d))
     return metrics
+
+
+class DrawingInterrupted(BaseException):
+    """Ctrl-C or SIGTERM while the report's figures are drawn (a BaseException, so that the figures' own
+    ``except Exception`` does not take it for a figure that failed)."""
+
+
+@contextlib.contextmanager
+def interruptible(stop: threading.Event):
+    """Within the block (the main thread), SIGINT and SIGTERM set ``stop`` and raise :class:`DrawingInterrupted`
+    at once, instead of only setting ``stop``: drawing the figures takes 35 s at load 10, and a person who
+    presses Ctrl-C then waits for none of it. Raises at entry when ``stop`` is set already."""
+    if stop.is_set():
+        raise DrawingInterrupted()
+
+    def handler(signum: int, _frame: object) -> None:
+        stop.set()
+        raise DrawingInterrupted()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
 
 
 class Interrupted(Exception):
@@ -185,8 +218,9 @@ def main(argv: list[str] | None = None) -> int:
         except (RuntimeError, ConnectionError) as exc:
             log.error("demo failed: %s", exc)
             return EXIT_FAILED
-        if stop.is_set():  # Ctrl-C while the report was written: it may be incomplete
-            log.error("interrupted while writing the report: it may be incomplete")
+        if stop.is_set():  # Ctrl-C while the report was written: its figures are missing
+            log.error("interrupted while drawing the report's figures: %s has the metrics, not the figures",
+                      out / "report.md")
             return EXIT_INTERRUPTED
         log.info("%s: goal error %.4f m, data efficiency %.1f %%, feedback %.2f s, %d points, %.0f s",
                  "SUCCESS" if m["success"] else "FAILURE", m["goal_error_m"], 100 * m["data_efficiency"],
