@@ -18,6 +18,10 @@ the caller serialises the calls (the plant holds its lock). Answers to states be
 :class:`Scheduler` is pure too (no Zenoh; the caller's clock comes in as ``now``): the policy server feeds it
 the states, feedback and buttons in arrival order and does what each :class:`Decision` says (send a
 provisional command, make the quiet tick, make a standing tick, repeat the last command, wait).
+
+:class:`Answerer` is the third side, the teacher's, pure as well (no Zenoh, no clock): which states the
+scripted teacher's process answers (every one under lockstep, the newest under realtime), and with which
+``buttons``, ``hand`` and ``feedback``, in that order; a state published again gets the same answer.
 """
 
 from __future__ import annotations
@@ -224,3 +228,89 @@ class Scheduler:
             self._unmatched, self._buttons = [], []
         self._answered, self.pending, self._provisional = k, None, None
         return out
+
+
+class Act(Enum):
+    """What the teacher does with a state (:meth:`Answerer.state`)."""
+
+    ANSWER = "answer"  # act on ``state`` (the person's step) and send what :meth:`Answerer.reply` makes of it
+    REPEAT = "repeat"  # the plant published the state answered last again: send the same hand and feedback again
+
+
+@dataclass(frozen=True)
+class Cue:
+    """What :meth:`Answerer.state` says about one state: ``act`` on ``state``; :attr:`Act.REPEAT`'s ``hand``
+    and ``feedback`` are the messages already sent in answer to it."""
+
+    act: Act
+    state: Mapping[str, Any]
+    hand: Mapping[str, Any] | None = None
+    feedback: Mapping[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class Reply:
+    """The teacher's answer to one state, in the order it goes out: ``buttons`` first (None: no button pressed),
+    then ``hand``, then ``feedback``, whose ``buttons_seq`` counts the buttons before it."""
+
+    buttons: Mapping[str, Any] | None
+    hand: Mapping[str, Any]
+    feedback: Mapping[str, Any]
+
+
+class Answerer:
+    """The teacher's side: which states it answers, and with which messages.
+
+    ``lockstep``: the teacher holds a ``lockstep/teacher`` token and answers every state ``k`` once, in
+    order, after it has seen the participants ``k`` lists (the caller's :meth:`services.roster.Roster.wait_for`,
+    bounded); its ``hand`` and ``feedback`` carry ``state_seq`` = ``k``, so the plant's :class:`Barrier`
+    counts them for ``k``. A state published again (the same ``seq`` as the one answered last: an answer may
+    have been lost) gets the same hand and feedback again, and the person does not act twice on one moment.
+    Realtime (``lockstep`` False): only the newest of the states waiting is answered, with ``state_seq`` -1
+    (the answer is to no state in particular), and nothing is kept.
+
+    Every answer (:meth:`reply`) is buttons (when the person presses one), then hand, then feedback, whose
+    ``buttons_seq`` is the seq of the last buttons message sent, this answer's included; so the policy's
+    :class:`Scheduler` knows which buttons the feedback counts, and a person who does nothing sends a
+    feedback that is :func:`quiet` for the ``buttons_seq`` the policy applied last.
+
+    Pure (no Zenoh, no clock): the teacher's process feeds it the states and the person's actions and sends
+    what it says.
+    """
+
+    def __init__(self, lockstep: bool) -> None:
+        self.lockstep = bool(lockstep)
+        self.last_buttons_seq = -1  # the seq of the last buttons message sent (-1: none yet)
+        self._answered: tuple[int, Mapping[str, Any], Mapping[str, Any]] | None = None  # (seq, hand, feedback)
+
+    def pick(self, waiting: Iterable[Mapping[str, Any]]) -> tuple[Mapping[str, Any], ...]:
+        """The states to pass to :meth:`state`, in order, of those that arrived (oldest first): every one under
+        lockstep, the newest only under realtime."""
+        waiting = tuple(waiting)
+        return waiting if self.lockstep else waiting[-1:]
+
+    def state(self, msg: Mapping[str, Any]) -> Cue:
+        """What to do with the state ``msg``: answer it, or repeat the answer already given to it."""
+        done = self._answered
+        if self.lockstep and done is not None and done[0] == msg["seq"]:
+            return Cue(Act.REPEAT, msg, done[1], done[2])
+        return Cue(Act.ANSWER, msg)
+
+    def reply(self, state: Mapping[str, Any], *, event: str, translation: Iterable[float],
+              rotation: Iterable[float], hand: Mapping[str, Any], next_buttons_seq: int) -> Reply:
+        """The answer to ``state`` of a person who acted so: a button ``event`` ("none": no button), a
+        SpaceNavigator ``translation`` [m] (3,) and ``rotation`` [rad] (3,), the virtual ``hand`` (its fields:
+        active, target, stiffness, damping, action). ``next_buttons_seq`` is the seq the buttons sender gives
+        its next message (:attr:`services.session.Sender.seq`): the feedback counts it when a button is pressed."""
+        k = int(state["seq"]) if self.lockstep else -1
+        t = float(state["t"])
+        buttons = None
+        if event != "none":
+            buttons = {"t": t, "state_seq": k, "buttons": 0, "event": event, "source": "scripted"}
+            self.last_buttons_seq = int(next_buttons_seq)
+        hand_msg = {"t": t, "state_seq": k, **hand}
+        feedback = {"t": t, "state_seq": k, "translation": list(translation), "rotation": list(rotation),
+                    "source": "scripted", "buttons_seq": self.last_buttons_seq}
+        if self.lockstep:  # the plant applies one hand per state, so a repeat cannot act twice
+            self._answered = (k, hand_msg, feedback)
+        return Reply(buttons, hand_msg, feedback)

@@ -23,6 +23,7 @@ from typing import Any
 from ilosa.errors import ConfigError, IlosaError
 
 from ..config_files import load_json_config
+from ..lockstep import Act, Answerer
 from ..roster import PARTICIPANT_WAIT_S, Roster
 from ..runtime import Plan, service_main
 from ..session import Node
@@ -44,37 +45,33 @@ class TeacherService:
         self.hand = node.sender(k.sim_hand, "hand", block=block, express=True)
         self.events = node.sender(k.events("teacher"), "event", block=True)
         self._states: queue.Queue = queue.Queue()
-        self.last_buttons_seq = -1
-        self._answered: tuple[int, dict, dict] | None = None  # lockstep: (state seq, hand, feedback) of the last answer
+        self.answerer = Answerer(lockstep=block)  # which states to answer, and with what (services.lockstep)
         node.subscribe(k.state, "state", lambda _k, m: self._states.put(m))
         self.roster = Roster(node)
         self._warned_unseen = False
 
     def answer(self, state: dict) -> None:
-        if self.clock == "lockstep" and self._answered is not None and self._answered[0] == state["seq"]:
-            # the plant published this state again (an answer may have been lost): the same answer, and the
-            # person does not act twice on one moment
-            self.hand.send(self._answered[1])
-            self.feedback.send(self._answered[2])
+        """Answer ``state`` as :class:`services.lockstep.Answerer` says: the person's step, sent in order, or the
+        answer already given to it sent again."""
+        cue = self.answerer.state(state)
+        if cue.act is Act.REPEAT:
+            self.hand.send(cue.hand)
+            self.feedback.send(cue.feedback)
             return
         action = self.teacher.step(state)
-        k = int(state["seq"]) if self.clock == "lockstep" else -1
-        t = float(state["t"])
         if action.note:
             log.info("%s %s", action.note, action.note_detail or "")
-            self.events.send({"t": t, "source": "teacher", "name": action.note, "detail": action.note_detail})
-        if action.event != "none":
-            self.last_buttons_seq = self.buttons.send(
-                {"t": t, "state_seq": k, "buttons": 0, "event": action.event, "source": "scripted"})
+            self.events.send({"t": float(state["t"]), "source": "teacher", "name": action.note,
+                              "detail": action.note_detail})
         h = action.hand
-        hand = {"t": t, "state_seq": k, "active": h.active, "target": list(h.target),
-                "stiffness": h.stiffness, "damping": h.damping, "action": h.action}
-        feedback = {"t": t, "state_seq": k, "translation": list(action.feedback),
-                    "rotation": list(action.rotation), "source": "scripted", "buttons_seq": self.last_buttons_seq}
-        self.hand.send(hand)
-        self.feedback.send(feedback)
-        if self.clock == "lockstep":  # the plant applies one hand per state, so a repeat cannot act twice
-            self._answered = (k, hand, feedback)
+        reply = self.answerer.reply(
+            state, event=action.event, translation=action.feedback, rotation=action.rotation,
+            hand={"active": h.active, "target": list(h.target), "stiffness": h.stiffness, "damping": h.damping,
+                  "action": h.action}, next_buttons_seq=self.buttons.seq)
+        if reply.buttons is not None:
+            self.buttons.send(reply.buttons)
+        self.hand.send(reply.hand)
+        self.feedback.send(reply.feedback)
 
     def barrier(self, timeout_s: float = 30.0) -> None:
         """Return once a logger, if one listens, has recorded everything this teacher sent.
@@ -101,21 +98,23 @@ class TeacherService:
                           " without a new state" if self.clock == "lockstep" else "")
                 return 3
             try:
-                state = self._states.get(timeout=0.1)
+                waiting = [self._states.get(timeout=0.1)]
             except queue.Empty:
                 continue
             if self.clock == "lockstep":
                 since = time.monotonic()
-            if self.clock == "realtime":  # act on the newest state only
-                while not self._states.empty():
-                    state = self._states.get_nowait()
-            else:  # what this answer sends must reach every participant the plant counts (services.roster)
-                unseen = self.roster.wait_for(state, PARTICIPANT_WAIT_S)
-                if unseen and not self._warned_unseen:
-                    self._warned_unseen = True
-                    log.warning("lockstep: answering state %d without having seen %s within %.0f s",
-                                state["seq"], ", ".join(sorted(unseen)), PARTICIPANT_WAIT_S)
-            self.answer(state)
+            while not self._states.empty():
+                waiting.append(self._states.get_nowait())
+            for state in self.answerer.pick(waiting):
+                if self.teacher.finished or stop.is_set():
+                    break
+                if self.clock == "lockstep":  # what this answer sends must reach every participant the plant counts
+                    unseen = self.roster.wait_for(state, PARTICIPANT_WAIT_S)
+                    if unseen and not self._warned_unseen:
+                        self._warned_unseen = True
+                        log.warning("lockstep: answering state %d without having seen %s within %.0f s",
+                                    state["seq"], ", ".join(sorted(unseen)), PARTICIPANT_WAIT_S)
+                self.answer(state)
         return 0 if self.teacher.success else 1
 
 
