@@ -49,7 +49,7 @@ from ilosa import Policy, PolicyConfig
 from ilosa.errors import ConfigError, SchemaError
 
 from . import schemas
-from .keys import ROOT, check_name
+from .keys import Keys, check_name
 from .launcher import Launcher, ServiceSpec, free_ports
 from .runtime import EXIT_FAILED, EXIT_OK, add_log_argument, guarded, make_parser, output_folder, setup_logging
 from .session import SessionOptions, undeclare_all
@@ -227,14 +227,15 @@ class Monitor:
         self.malformed = 0
         self.recording = False
         self._lock = threading.Lock()
-        self._subs = [session.declare_subscriber(f"{ROOT}/*/{leaf}", self._callback(kind))
-                      for leaf, kind in (("state", "state"), ("cmd/impedance", "impedance"),
-                                         ("plant/status", "plant_status"), ("policy/status", "policy_status"))]
+        every = Keys.any_robot()
+        self._subs = [session.declare_subscriber(key, self._callback(kind))
+                      for key, kind in ((every.state, "state"), (every.cmd_impedance, "impedance"),
+                                        (every.plant_status, "plant_status"), (every.policy_status, "policy_status"))]
 
     def _callback(self, kind: str):
         def on_sample(sample: Any) -> None:
             now = time.monotonic()
-            robot = str(sample.key_expr).split("/", 2)[1]
+            robot = Keys.robot_of(sample.key_expr)
             payload = sample.payload.to_bytes()
             try:
                 if len(payload) > schemas.MAX_PAYLOAD:

@@ -54,32 +54,36 @@ from pathlib import Path
 
 from ilosa.errors import ConfigError
 
+from .keys import EVERY_KEY, Keys
+
 log = logging.getLogger("ilosa.keys")
 
 IDENTITIES = ("router", "plant", "policy", "teleop", "logger", "operator", "viz", "viewer")
 #: the identity each service name of the launcher joins as
 SERVICE_IDENTITY = {"plant": "plant", "policy": "policy", "logger": "logger", "teacher": "teleop", "teleop": "teleop",
                     "launcher": "operator", "viz": "viz"}
-_K = "ilosa/*/"
-#: ingress rights per identity: message kind -> key expressions (relative to ilosa/<robot>/)
+_K = Keys.any_robot()
+#: ingress rights per identity: message kind -> key expressions (every robot's, ``ilosa/*/...``)
 RIGHTS: dict[str, dict[str, tuple[str, ...]]] = {
-    "plant": {"put": ("state", "plant/status", "events/plant"), "liveliness_token": ("alive/plant",),
-              "declare_queryable": ("sim/ctl/*", "plant/ctl/*"), "reply": ("sim/ctl/*", "plant/ctl/*")},
-    "policy": {"put": ("cmd/impedance", "policy/status", "events/policy"),
-               "liveliness_token": ("alive/policy", "lockstep/policy"),
-               "declare_queryable": ("policy/ctl/*",), "reply": ("policy/ctl/*",), "query": ("plant/ctl/resume",)},
-    "teleop": {"put": ("teleop/*", "sim/hand", "events/teacher"),
-               "liveliness_token": ("alive/teacher", "alive/teleop", "lockstep/teacher"),
+    "plant": {"put": (_K.state, _K.plant_status, _K.events("plant")), "liveliness_token": (_K.alive("plant"),),
+              "declare_queryable": (_K.sim_ctl_all, _K.plant_ctl_all), "reply": (_K.sim_ctl_all, _K.plant_ctl_all)},
+    "policy": {"put": (_K.cmd_impedance, _K.policy_status, _K.events("policy")),
+               "liveliness_token": (_K.alive("policy"), _K.lockstep("policy")),
+               "declare_queryable": (_K.policy_ctl_all,), "reply": (_K.policy_ctl_all,),
+               "query": (_K.plant_ctl("resume"),)},
+    "teleop": {"put": (_K.teleop_all, _K.sim_hand, _K.events("teacher")),
+               "liveliness_token": (_K.alive("teacher"), _K.alive("teleop"), _K.lockstep("teacher")),
                # the scripted teacher asks the logger to flush before it exits, so its last events are recorded
-               "query": ("sim/ctl/info", "logger/ctl/flush")},
-    "logger": {"put": ("metrics", "events/logger"), "liveliness_token": ("alive/logger", "lockstep/logger"),
-               "declare_queryable": ("logger/ctl/*",), "reply": ("logger/ctl/*",)},
-    "operator": {"query": ("policy/ctl/*", "sim/ctl/*", "plant/ctl/*", "logger/ctl/*"), "liveliness_token": ("alive/launcher",)},
+               "query": (_K.sim_ctl("info"), _K.logger_ctl("flush"))},
+    "logger": {"put": (_K.metrics, _K.events("logger")), "liveliness_token": (_K.alive("logger"), _K.lockstep("logger")),
+               "declare_queryable": (_K.logger_ctl_all,), "reply": (_K.logger_ctl_all,)},
+    "operator": {"query": (_K.policy_ctl_all, _K.sim_ctl_all, _K.plant_ctl_all, _K.logger_ctl_all),
+                 "liveliness_token": (_K.alive("launcher"),)},
     # ilosa viz: what its Foxglove services and Teleop panel need (services/foxglove/live.py SERVICES), no load, reset or
     # plant/ctl: a web client of it can never name a file or resume the arm
-    "viz": {"put": ("teleop/feedback",), "liveliness_token": ("alive/viz",),
-            "query": tuple(f"policy/ctl/{v}" for v in ("record", "train", "execute", "stop", "goal", "save",
-                                                        "configure", "status")) + ("sim/ctl/reset",)},
+    "viz": {"put": (_K.teleop_feedback,), "liveliness_token": (_K.alive("viz"),),
+            "query": tuple(_K.policy_ctl(v) for v in ("record", "train", "execute", "stop", "goal", "save",
+                                                       "configure", "status")) + (_K.sim_ctl("reset"),)},
     "viewer": {},
 }
 _READ = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
@@ -98,9 +102,9 @@ def acl(subject_field: str) -> dict:
     """The ``access_control`` section; subjects by ``cert_common_names`` or ``usernames``."""
     members = [i for i in IDENTITIES if i != "router"]
     rules = [
-        {"id": "read", "messages": list(_READ), "flows": ["ingress"], "permission": "allow", "key_exprs": ["ilosa/**"]},
-        {"id": "deliver", "messages": list(_ALL), "flows": ["egress"], "permission": "allow", "key_exprs": ["ilosa/**"]},
-        {"id": "relay", "messages": list(_ALL), "flows": ["ingress"], "permission": "allow", "key_exprs": ["ilosa/**"]},
+        {"id": "read", "messages": list(_READ), "flows": ["ingress"], "permission": "allow", "key_exprs": [EVERY_KEY]},
+        {"id": "deliver", "messages": list(_ALL), "flows": ["egress"], "permission": "allow", "key_exprs": [EVERY_KEY]},
+        {"id": "relay", "messages": list(_ALL), "flows": ["ingress"], "permission": "allow", "key_exprs": [EVERY_KEY]},
     ]
     # a client hears everything through the router, which has filtered it already by the sender's identity
     policies = [{"id": "everyone", "rules": ["read", "deliver"], "subjects": members + ["router"]},
@@ -110,7 +114,7 @@ def acl(subject_field: str) -> dict:
         for kind, keys in RIGHTS[ident].items():
             rid = f"{ident}-{kind}"
             rules.append({"id": rid, "messages": [kind], "flows": ["ingress"], "permission": "allow",
-                          "key_exprs": [_K + k for k in keys]})
+                          "key_exprs": list(keys)})
             ids.append(rid)
         if ids:
             policies.append({"id": ident, "rules": ids, "subjects": [ident]})

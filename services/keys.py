@@ -33,6 +33,11 @@ from ilosa.errors import ConfigError
 
 ROOT = "ilosa"
 DEFAULT_ROBOT = "panda"
+#: every key of every robot (``ilosa/**``): what the access-control lists let everyone read
+EVERY_KEY = f"{ROOT}/**"
+#: the transport floor's own ping and pong (``services.tools.transport_floor``): outside ``ilosa/``, so no
+#: service ever hears them
+FLOOR_PING, FLOOR_PONG = "floor/ping", "floor/pong"
 
 #: verbs the policy server answers on ``policy/ctl/<verb>``
 POLICY_VERBS = ("record", "train", "execute", "stop", "goal", "discard", "save", "load", "status", "reset",
@@ -63,10 +68,12 @@ class Keys:
 
     >>> Keys("panda").state
     'ilosa/panda/state'
+    >>> Keys.any_robot().policy_ctl_all
+    'ilosa/*/policy/ctl/*'
     """
 
-    def __init__(self, robot: str = DEFAULT_ROBOT) -> None:
-        self.robot = check_name(robot)
+    def __init__(self, robot: str = DEFAULT_ROBOT, *, _any: bool = False) -> None:
+        self.robot = "*" if _any else check_name(robot)
         base = f"{ROOT}/{self.robot}"
         self.base = base
         self.all = f"{base}/**"
@@ -75,6 +82,7 @@ class Keys:
         self.teleop_feedback = f"{base}/teleop/feedback"
         self.teleop_buttons = f"{base}/teleop/buttons"
         self.teleop_status = f"{base}/teleop/status"
+        self.teleop_all = f"{base}/teleop/*"
         self.sim_hand = f"{base}/sim/hand"
         self.policy_status = f"{base}/policy/status"
         self.plant_status = f"{base}/plant/status"
@@ -83,6 +91,21 @@ class Keys:
         self.metrics = f"{base}/metrics"
         self.alive_all = f"{base}/alive/*"
         self.lockstep_all = f"{base}/lockstep/*"
+        self.policy_ctl_all = f"{base}/policy/ctl/*"
+        self.plant_ctl_all = f"{base}/plant/ctl/*"
+        self.sim_ctl_all = f"{base}/sim/ctl/*"
+        self.logger_ctl_all = f"{base}/logger/ctl/*"
+
+    @classmethod
+    def any_robot(cls) -> "Keys":
+        """The same key expressions for every robot (``ilosa/*/...``): for access-control lists and for
+        listening to a whole fleet (:meth:`robot_of` tells a concrete key's robot)."""
+        return cls(_any=True)
+
+    @staticmethod
+    def robot_of(key: str) -> str:
+        """The robot id of a concrete key ``ilosa/<robot>/...``."""
+        return str(key).split("/", 2)[1]
 
     def events(self, source: str) -> str:
         return f"{self.base}/events/{check_name(source, 'event source')}"

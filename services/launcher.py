@@ -23,7 +23,7 @@ from pathlib import Path
 
 from ilosa.errors import ConfigError
 
-from .keys import DEFAULT_ROBOT
+from .keys import DEFAULT_ROBOT, Keys
 from .session import Node, SessionOptions, session_argv
 
 log = logging.getLogger("ilosa.launcher")
@@ -154,7 +154,7 @@ class Launcher:
         self.node.watch_liveliness(self.node.keys.alive_all, self._on_alive)
 
     def _on_alive(self, key: str, alive: bool) -> None:
-        name = key.rsplit("/", 1)[-1]
+        name = Keys.last_chunk(key)
         with self._lock:
             (self._alive.add if alive else self._alive.discard)(name)
 

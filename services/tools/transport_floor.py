@@ -29,6 +29,8 @@ import threading
 import time
 from typing import Any, Callable
 
+from ..keys import FLOOR_PING, FLOOR_PONG
+
 #: bytes per message: about a state's size on the wire
 SIZE = 418
 KINDS = ("zenoh", "zenoh-shm", "tcp")
@@ -79,9 +81,9 @@ def _pong(kind: str, ports: list[int], seconds: float, reliable: bool = False) -
         import zenoh
 
         s = _zenoh_session(f"tcp/127.0.0.1:{ports[1]}", f"tcp/127.0.0.1:{ports[0]}", shm=kind == "zenoh-shm")
-        pub = s.declare_publisher("floor/pong", express=True, priority=zenoh.Priority.REAL_TIME,
+        pub = s.declare_publisher(FLOOR_PONG, express=True, priority=zenoh.Priority.REAL_TIME,
                                   congestion_control=_congestion(reliable))
-        s.declare_subscriber("floor/ping", lambda sample: pub.put(sample.payload.to_bytes()))
+        s.declare_subscriber(FLOOR_PING, lambda sample: pub.put(sample.payload.to_bytes()))
         time.sleep(seconds)
         s.close()
         return 0
@@ -135,8 +137,8 @@ def ping_pong(kind: str, rate_hz: float = 1000.0, seconds: float = 10.0, reliabl
         import zenoh
 
         session = _zenoh_session(f"tcp/127.0.0.1:{ports[0]}", None, shm=kind == "zenoh-shm")
-        session.declare_subscriber("floor/pong", lambda sample: arrived(sample.payload.to_bytes()))
-        pub = session.declare_publisher("floor/ping", express=True, priority=zenoh.Priority.REAL_TIME,
+        session.declare_subscriber(FLOOR_PONG, lambda sample: arrived(sample.payload.to_bytes()))
+        pub = session.declare_publisher(FLOOR_PING, express=True, priority=zenoh.Priority.REAL_TIME,
                                         congestion_control=_congestion(reliable))
         proc = subprocess.Popen(argv)
         send, close = pub.put, session.close

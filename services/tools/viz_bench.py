@@ -57,9 +57,10 @@ def _from_recording(path: Path) -> dict:
 
     overruns, rtf = 0, []
     with open(path, "rb") as f:
-        for _s, ch, m in make_reader(f).iter_messages(topics=[Keys().policy_status, Keys().plant_status]):
+        keys = Keys()
+        for _s, ch, m in make_reader(f).iter_messages(topics=[keys.policy_status, keys.plant_status]):
             msg = json.loads(m.data)
-            if ch.topic.endswith("policy/status"):
+            if ch.topic == keys.policy_status:
                 overruns = max(overruns, int(msg["overruns"]))
             elif msg["rtf"] > 0:
                 rtf.append(float(msg["rtf"]))
