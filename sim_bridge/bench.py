@@ -2,8 +2,8 @@
 
     python -m sim_bridge.bench [--seconds 2] [--runs 5] [--scenes free unplug ...] [--hand]
 
-Each run resets the scene, commands a 5 cm attractor step at 600 N/m (the plug
-is pulled free, the box pushed, the board pressed, the peg moved) and times
+Each run resets the scene, commands a 5-8 cm attractor step at 600 N/m (:data:`PUSH`: the plug
+is pulled free, the box pushed, the board pressed, the peg moved, the open hand lowered toward the block) and times
 ``PandaSim.step`` over the simulated horizon on one core (with ``--hand``, the teacher's virtual hand
 held throughout, pulling the TCP toward the same target at its default stiffness and damping, as in every
 demonstration and kinesthetic correction: the plant then also computes the hand's wrench each step);
@@ -39,7 +39,8 @@ from .scenes import SCENES
 from .sim import PandaSim
 
 PUSH = {"free": (0.05, 0.0, 0.0), "unplug": (0.0, 0.0, 0.06), "box": (0.0, 0.05, 0.0),
-        "whiteboard": (0.08, 0.0, 0.0), "insert": (0.0, 0.0, -0.05)}
+        "whiteboard": (0.08, 0.0, 0.0), "insert": (0.0, 0.0, -0.05), "pick": (0.05, 0.0, -0.05)}
+"""The attractor step [m] from the start, per scene: every scene of :data:`sim_bridge.scenes.SCENES` has one."""
 
 
 def _load() -> str:

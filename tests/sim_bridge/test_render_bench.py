@@ -37,3 +37,12 @@ def test_bench_prints_a_table(capsys):
         assert r["ctrl_us"] == pytest.approx(r["us_per_step"] - r["bare_us"])
     out = capsys.readouterr().out
     assert "RTF" in out and "bare us" in out and out.count("load average") == 2
+
+
+def test_every_scene_has_a_push(capsys):
+    """The bench's default is every scene: each needs its attractor step (pick once had none: a KeyError)."""
+    from sim_bridge.scenes import SCENES
+
+    assert set(bench.PUSH) == set(SCENES)
+    rows = bench.main(seconds=0.02, runs=1, scenes=("pick",), hand=True)
+    assert [r["scene"] for r in rows] == ["pick"] and rows[0]["rtf_cpu"] > 0
