@@ -49,10 +49,12 @@ from ilosa.errors import ConfigError
 
 #: the tolerances of the run-by-run equality count
 EQUAL_TOLS = (1e-9, 1e-6)
-#: a count may move by this share of the runs (rounded up): 2 of 20
-COUNT_SHARE = 0.1
+#: a count may move by one run in this many, rounded up: 2 of 20
+RUNS_PER_COUNT = 10
 #: the spreads may differ by this factor
 SD_FACTOR = 2.0
+#: relative to the values' magnitude, a spread (or a shift of the mean) below this is zero: a constant metric
+FLAT = 1e-12
 
 
 # -- the runs --------------------------------------------------------------------------------------------------
@@ -212,8 +214,8 @@ class MetricVerdict:
 
 
 def count_tolerance(n: int) -> int:
-    """How many of ``n`` runs a count may move by: ceil(n · COUNT_SHARE) (2 of 20)."""
-    return math.ceil(n * COUNT_SHARE - 1e-12)
+    """How many of ``n`` runs a count may move by: ceil(n / RUNS_PER_COUNT) (2 of 20)."""
+    return -(-n // RUNS_PER_COUNT)
 
 
 def judge_metric(name: str, before: list[Any], after: list[Any]) -> MetricVerdict:
@@ -235,9 +237,9 @@ def judge_metric(name: str, before: list[Any], after: list[Any]) -> MetricVerdic
     ma, sa = _mean_sd([float(v) for v in after if v is not None])
     spread = max(sb, sa)
     shift = abs(ma - mb)
-    both_flat = spread <= 1e-12 * max(1.0, abs(mb), abs(ma))
+    both_flat = spread <= FLAT * max(1.0, abs(mb), abs(ma))
     ratio = 1.0 if both_flat else (sa / sb if sb > 0 else math.inf)
-    in_units = (0.0 if shift <= 1e-12 * max(1.0, abs(mb)) else math.inf) if both_flat else shift / spread
+    in_units = (0.0 if shift <= FLAT * max(1.0, abs(mb)) else math.inf) if both_flat else shift / spread
     if math.isnan(mb) or math.isnan(ma):  # no value on one side (every run null): agrees only if on both
         ok = math.isnan(mb) and math.isnan(ma) and nulls_ok
     else:

@@ -3,8 +3,10 @@ run folders whose means, spreads and counts are set by construction, its exit co
 ``run`` verb's seeds, files and resumption with a stand-in experiment (no session is started)."""
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from ilosa.errors import ConfigError
 from services.experiments import distributions as dist
 
 SEEDS = range(20)
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def write_folder(root, name, values: dict, experiment="insert"):
@@ -142,7 +145,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, before_values, capsys, damag
 def test_the_command_line_answers_bad_input_with_one_line(tmp_path, before_values):
     b = write_folder(tmp_path, "before", before_values)
     p = subprocess.run([sys.executable, "-m", "services.experiments.distributions", "compare", str(b),
-                        str(tmp_path / "nowhere")], capture_output=True, text=True, timeout=120)
+                        str(tmp_path / "nowhere")], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert p.returncode == 2 and p.stdout == ""
     assert p.stderr.strip().splitlines() == [f"distributions: {tmp_path / 'nowhere'} is not a folder"]
 
@@ -160,6 +164,11 @@ def test_seed_ranges(text, seeds):
 def test_bad_seed_ranges_name_the_bad_part(text):
     with pytest.raises(ConfigError, match="is not a seed"):
         dist.seeds_arg(text)
+
+
+@pytest.mark.parametrize("n, moves", [(1, 1), (10, 1), (11, 2), (20, 2), (21, 3)])
+def test_a_count_may_move_by_one_run_in_ten_rounded_up(n, moves):
+    assert dist.count_tolerance(n) == moves
 
 
 def test_run_writes_one_file_per_run_and_resumes(tmp_path, monkeypatch, capsys):
