@@ -17,16 +17,17 @@ from typing import Any, Callable
 
 import mujoco
 import numpy as np
-from mujoco import mj_jacSite, mj_solveM, mju_mat2Quat, mju_rotVecQuat, mju_subQuat
 
 from ilosa.errors import ConfigError
 
 from .command import MODES, Command, sanitize
 from .config import SimConfig
-from .controller import clip_torque, control_step, pack_gains, raise_for
+from . import control_kernel
+from .control_kernel import HAND_CAPPED, plant_control
+from .controller import clip_torque, pack_gains, raise_for
 from .errors import SceneError, SimulationError
 from .gripper import Fingers
-from .hand import HAND, PULL, hand_wrench, pull_wrench
+from .hand import PULL, pull_wrench
 from .ik import solve_ik
 from .kinematics import READY_Q
 from .model import build_model
@@ -70,28 +71,21 @@ class PandaSim:
         self._dofs = _slice_or(h.dof_adr)
         self._qs = _slice_or(h.qpos_adr)
         self._idx = np.array([h.qpos_adr, h.dof_adr, h.actuators], dtype=np.int64).reshape(3, 7)
-        # every buffer the compiled step reads or writes, views of one array made once
-        buf = np.zeros(12 * nv + 18 + 2 * nv + 7)
-        self._jac = buf[:6 * nv].reshape(6, nv)
-        self._jacp, self._jacr = self._jac[:3], self._jac[3:]
-        self._x = buf[6 * nv:12 * nv].reshape(6, nv)
-        o = 12 * nv
-        self._err, self._twist, self._wrench = buf[o:o + 6], buf[o + 6:o + 12], buf[o + 12:o + 18]
-        self._err_r = self._err[3:]
-        self._tau0, self._jtf = buf[o + 18:o + 18 + nv], buf[o + 18 + nv:o + 18 + 2 * nv]
-        self._tau_buf = buf[o + 18 + 2 * nv:]
-        self._quat = np.zeros(4)
-        self._dquat = np.zeros(3)
+        # every buffer the compiled step reads or writes, views of one array made once (sim_bridge.control_kernel)
+        self._buf = np.zeros(control_kernel.buf_size(nv))
+        v = control_kernel.views(self._buf, nv)
+        self._jac, self._x, self._err, self._twist = v["jac"], v["x"], v["err"], v["twist"]
+        self._tau_buf, self._f_buf = v["tau"], v["f_out"]
+        self._force = v["force"]
+        self._hand_vec = v["hand"]  # the hand as hand_wrench reads it (entry 5: 1.0 while held)
+        self._hand_cap2 = float(config.max_hand_force) ** 2
+        v["cap2"][0] = self._hand_cap2
         self._bind_views()
         self._f_applied = np.zeros(3)
         self._tau = np.zeros(7)
         self._xfrc_on = False
         self._has_force = False
-        self._force = np.zeros(3)
         self._hand: tuple[np.ndarray, float, float] | None = None
-        self._hand_vec = np.zeros(HAND)  # the hand as hand_wrench reads it (entry 5: 1.0 while held)
-        self._f_buf = np.zeros(3)
-        self._hand_cap2 = float(config.max_hand_force) ** 2
         self.hand_force_capped = 0  # physics steps in which the hand's force was scaled back to max_hand_force
         self.hands_refused = 0
         self._pert_body = 0  # a person's push (the viewer's mouse): body id, 0 = none
@@ -108,11 +102,8 @@ class PandaSim:
         d, h = self.data, self._h
         after = self._scene.after_step
         self._after_step = None if getattr(after, "__func__", None) is Scene.after_step else after
-        self._xpos, self._xmat = d.site_xpos[h.site], d.site_xmat[h.site]
-        self._xipos_tcp, self._xfrc_tcp = d.xipos[h.body], d.xfrc_applied[h.body]
-        self._loop = (self.model, d, h.site, self._jacp, self._jacr, self._x, self._jac, self._xmat, self._quat,
-                      self._dquat, self._err_r, self._err, self._twist, self._wrench, self._tau0, self._tau_buf,
-                      self._jtf, self._idx, d.qpos, d.qvel, d.qfrc_bias, d.ctrl, self._xpos)
+        self._xpos, self._xipos_tcp = d.site_xpos[h.site], d.xipos[h.body]
+        self._ints = control_kernel.pack_ints(self.model, d, h.site, h.body, self._idx)
 
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | None = None) -> PlantState:
@@ -166,8 +157,9 @@ class PandaSim:
         self._k6 = k6
         self._kn = cmd.nullspace_stiffness
         self._dn = max(2.0 * math.sqrt(cmd.nullspace_stiffness), self.config.nullspace_damping_min)
-        self._gains = (cmd.attractor_quat, pack_gains(cmd.attractor, cmd.nullspace_q, k6, self._d_extra, self._kn,
-                                                      self._dn, self.config.max_attractor_distance, self._zeta2))
+        gains = pack_gains(cmd.attractor, cmd.nullspace_q, k6, self._d_extra, self._kn, self._dn,
+                           self.config.max_attractor_distance, self._zeta2)
+        self._cmd_vec = np.concatenate([gains, np.asarray(cmd.attractor_quat, dtype=float)])
 
     # --------------------------------------------------------------- commands
     def command(
@@ -418,31 +410,22 @@ class PandaSim:
             raise SimulationError(f"physics diverged at t = {d.time:.3f} s; reset the plant")
 
     def _control(self) -> None:
-        # every fixed buffer and view in one tuple (made by _bind_views), the command's gains in another (made by
-        # _set_command): MuJoCo's own functions for the Jacobian, M^-1 and the rotation error, then the whole law
-        # in one compiled call (sim_bridge.controller.control_step)
-        (m, d, site, jacp, jacr, x, jac, xmat, quat, dquat, err_r, err, twist, wrench, tau0, tau, jtf, idx, qpos,
-         qvel, bias, ctrl, pos) = self._loop
-        attractor_quat, gains = self._gains
-        mj_jacSite(m, d, jacp, jacr, site)
-        mj_solveM(m, d, x, jac)
-        mju_mat2Quat(quat, xmat)
-        mju_subQuat(dquat, attractor_quat, quat)
-        mju_rotVecQuat(err_r, dquat, quat)
-        status = control_step(jac, x, err, twist, wrench, tau0, tau, jtf, gains, idx, qpos, qvel, bias, ctrl, pos)
+        # one compiled call (sim_bridge.control_kernel): MuJoCo's own C functions for the Jacobian, M^-1 and the
+        # rotation error, the law (writes the arm's ctrl), and with a force or the hand on, the TCP's wrench
+        has_force = self._has_force
+        status = plant_control(self._ints, self._buf, self._cmd_vec, has_force)
+        d = self.data
         if status:
-            raise_for(status)
-        self._tau = tau
+            if status != HAND_CAPPED:
+                raise_for(status)
+            self._capped_wrench(d, self._xpos, self._twist)
+        elif has_force:
+            self._f_applied = self._f_buf
+            self._xfrc_on = True
+        self._tau = self._tau_buf
         if self.fingers is not None:
             self.fingers.control(d)
-        if self._has_force:  # external wrench at the TCP: disturbance plus the virtual hand, one compiled call
-            if not hand_wrench(self._force, self._hand_vec, pos, twist, self._xipos_tcp, self._hand_cap2,
-                               self._f_buf, self._xfrc_tcp):
-                self._f_applied = self._f_buf
-                self._xfrc_on = True
-            else:
-                self._capped_wrench(d, pos, twist)
-        elif self._xfrc_on:
+        if not has_force and self._xfrc_on:
             d.xfrc_applied[self._h.body] = 0.0
             self._f_applied = np.zeros(3)
             self._xfrc_on = False
