@@ -12,6 +12,7 @@ functions by symbol name, with their C signatures from the wheel's ``include/muj
     void mju_mat2Quat(mjtNum quat[4], const mjtNum mat[9]);
     void mju_subQuat(mjtNum res[3], const mjtNum qa[4], const mjtNum qb[4]);
     void mju_rotVecQuat(mjtNum res[3], const mjtNum vec[3], const mjtNum quat[4]);
+    void mj_contactForce(const mjModel* m, const mjData* d, int id, mjtNum result[6]);
 
 (``mjtNum`` is double). Being the same machine code, they give the same bits as the bindings' calls. Every pointer
 is passed as an address (``intp``; the x86-64 and AArch64 ABIs pass pointers and 64-bit integers alike):
@@ -19,8 +20,8 @@ is passed as an address (``intp``; the x86-64 and AArch64 ABIs pass pointers and
 :func:`f64_at` turns an address back into a pointer numba can view (``numba.carray``). The symbol is
 resolved by name when the compiled code is linked, so ``cache=True`` keeps working.
 
-None of these five functions allocates on MuJoCo's arena or raises ``mju_error`` for valid indices; callers
-pass valid ones (a site of the model, ``n`` rows of buffers of ``nv`` columns). The structs and arrays must
+None of these functions allocates on MuJoCo's arena or raises ``mju_error`` for valid indices; callers
+pass valid ones (a site of the model, ``n`` rows of buffers of ``nv`` columns, a contact index under ``ncon``). The structs and arrays must
 outlive the call: ``PandaSim`` holds its ``MjModel``/``MjData`` for its whole life, whose arrays never move.
 """
 
@@ -57,6 +58,7 @@ mj_solveM = types.ExternalFunction("mj_solveM", types.void(_P, _P, _P, _P, _I))
 mju_mat2Quat = types.ExternalFunction("mju_mat2Quat", types.void(_P, _P))
 mju_subQuat = types.ExternalFunction("mju_subQuat", types.void(_P, _P, _P))
 mju_rotVecQuat = types.ExternalFunction("mju_rotVecQuat", types.void(_P, _P, _P))
+mj_contactForce = types.ExternalFunction("mj_contactForce", types.void(_P, _P, _I, _P))
 
 
 @intrinsic

@@ -12,7 +12,10 @@ with the eraser 3 cm in front of the board. After every
 step the normal force between tip and board is summed over their contacts
 (``mj_contactForce`` after ``mj_step2``) and averaged over ``force_window``,
 because sliding contact force flickers from step to step; the cell under the
-contact is marked wiped while that average is at least ``wipe_force``.
+contact is marked wiped while that average is at least ``wipe_force``. That readout runs every physics step, so
+it is one compiled call (:func:`_readout`, with ``mj_contactForce`` called straight into MuJoCo's C library,
+:mod:`sim_bridge.mjc`) on the contact list's ``geom`` and ``pos`` arrays, in the order and with the arithmetic
+of the Python it replaced; the running sum's refresh once a window stays numpy's ``sum``.
 """
 
 from __future__ import annotations
@@ -20,8 +23,10 @@ from __future__ import annotations
 from typing import Any
 
 import mujoco
+import numba
 import numpy as np
 
+from ..mjc import mj_contactForce
 from .base import DOWN_QUAT, FIXTURE, TOOL, Scene, add_geom, tolist
 
 TIP_RADIUS = 0.015  # [m]
@@ -29,6 +34,63 @@ BOARD_THICKNESS = 0.02  # [m]
 BOARD_FRICTION = 0.2
 TIP_OFFSET = 0.055  # eraser front point ahead of the TCP along the hand x axis [m]
 NORMAL = np.array([-1.0, 0.0, 0.0])
+
+# the readout's state vector: running sum [N], steps counted, 1.0 while tip and board touch, the contact point (3,)
+_SUM, _K, _TOUCH, _POINT = 0, 1, 2, 3
+_NO_GEOM = np.zeros((0, 2), dtype=np.int32)
+_NO_POS = np.zeros((0, 3))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _mark(st, wiped, params):
+    """Mark the cell under the contact point wiped when the averaged force is at least the threshold.
+
+    st: the state vector; wiped (ny, nz) bool; params: window, wipe_force [N], the grid's corner (y, z) [m], the
+    cell's size [m]."""
+    if st[_TOUCH] == 0.0:
+        return
+    n = min(st[_K], params[0])
+    force = st[_SUM] / n if n else 0.0
+    if force >= params[1]:
+        i = int((st[_POINT + 1] - params[2]) // params[4])
+        j = int((st[_POINT + 2] - params[3]) // params[4])
+        if 0 <= i < wiped.shape[0] and 0 <= j < wiped.shape[1]:
+            wiped[i, j] = True
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _readout(mp, dp, geom, pos, tip, board, st, forces, wiped, params, buf):
+    """One step's readout: the tip-board normal force summed over their contacts (``mj_contactForce`` of each)
+    into the window ``forces``, the state ``st`` updated, and the cell marked (:func:`_mark`); True (the cell not
+    yet marked) on the window's last slot, where the caller first refreshes the running sum.
+
+    mp, dp: the ``MjModel``/``MjData`` addresses; geom (ncon, 2) int32, pos (ncon, 3) [m]: the contacts' geoms and
+    points; tip, board: geom ids; buf (6,): ``mj_contactForce``'s result."""
+    total = 0.0
+    last = -1
+    for i in range(geom.shape[0]):
+        a = geom[i, 0]
+        b = geom[i, 1]
+        if (a == tip and b == board) or (a == board and b == tip):
+            mj_contactForce(mp, dp, np.int32(i), buf.ctypes.data)
+            total += buf[0]
+            last = i
+    window = forces.shape[0]
+    k = int(st[_K])
+    slot = k % window
+    st[_SUM] += total - forces[slot]
+    forces[slot] = total
+    st[_K] = k + 1
+    if last >= 0:
+        st[_TOUCH] = 1.0
+        for j in range(3):
+            st[_POINT + j] = pos[last, j]
+    else:
+        st[_TOUCH] = 0.0
+    if slot == window - 1:
+        return True
+    _mark(st, wiped, params)
+    return False
 
 
 class WhiteboardScene(Scene):
@@ -45,12 +107,21 @@ class WhiteboardScene(Scene):
         self.wiped = np.zeros(self.shape, dtype=bool)
         self.window = max(1, int(round(config.force_window / config.timestep)))
         self.forces = np.zeros(self.window)
-        self.k = 0
-        self._sum = 0.0
-        self.contact_point: np.ndarray | None = None
+        self._st = np.zeros(6)
         self._buf = np.zeros(6)
         c = config.board_center
         self._origin = (c[1] - w / 2, c[2] - h / 2)  # lower-left corner of the cell grid (y, z) [m]
+        self._params = np.array([self.window, config.wipe_force, *self._origin, config.board_cell], dtype=float)
+
+    @property
+    def k(self) -> int:
+        """Physics steps read since the reset."""
+        return int(self._st[_K])
+
+    @property
+    def contact_point(self) -> np.ndarray | None:
+        """The last tip-board contact's point (3,) [m] of the last step, None without contact."""
+        return self._st[_POINT:].copy() if self._st[_TOUCH] else None
 
     start_quat = DOWN_QUAT
 
@@ -78,52 +149,28 @@ class WhiteboardScene(Scene):
     def bind(self, model: mujoco.MjModel) -> None:
         self.tip_geom = model.geom("wiper").id
         self.board_geom = model.geom("board_surface").id
+        self._model_address = model._address
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         self.wiped[:] = False
         self.forces[:] = 0
-        self.k = 0
-        self._sum = 0.0
-        self.contact_point = None
+        self._st[:] = 0.0
 
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        total = 0.0
-        point = None
         if data.ncon:
             contact = data.contact  # one view of the contact list per step (it is rebuilt on access)
-            tip, board = self.tip_geom, self.board_geom
-            last = -1
-            for i, (a, b) in enumerate(contact.geom.tolist()):
-                if (a == tip and b == board) or (a == board and b == tip):
-                    mujoco.mj_contactForce(model, data, i, self._buf)
-                    total += float(self._buf[0])
-                    last = i
-            if last >= 0:
-                point = contact.pos[last].copy()
-        slot = self.k % self.window
-        self._sum += total - self.forces[slot]
-        self.forces[slot] = total
-        self.k += 1
-        if slot == self.window - 1:  # refresh the running sum once a window against round-off
-            self._sum = float(self.forces.sum())
-        self.contact_point = point
-        if point is not None and self.normal_force() >= self.config.wipe_force:
-            cell = self._cell(point)
-            if cell is not None:
-                self.wiped[cell] = True
+            geom, pos = contact.geom, contact.pos
+        else:
+            geom, pos = _NO_GEOM, _NO_POS
+        if _readout(self._model_address, data._address, geom, pos, self.tip_geom, self.board_geom, self._st,
+                    self.forces, self.wiped, self._params, self._buf):
+            self._st[_SUM] = float(self.forces.sum())  # refresh the running sum once a window against round-off
+            _mark(self._st, self.wiped, self._params)
 
     def normal_force(self) -> float:
         """Normal force tip-board averaged over the last ``force_window`` [N]."""
         n = min(self.k, self.window)
-        return self._sum / n if n else 0.0
-
-    def _cell(self, point: np.ndarray) -> tuple[int, int] | None:
-        cy, cz = self._origin
-        i = int((float(point[1]) - cy) // self.config.board_cell)
-        j = int((float(point[2]) - cz) // self.config.board_cell)
-        if 0 <= i < self.shape[0] and 0 <= j < self.shape[1]:
-            return i, j
-        return None
+        return float(self._st[_SUM]) / n if n else 0.0
 
     def task(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, Any]:
         cells = np.argwhere(self.wiped)

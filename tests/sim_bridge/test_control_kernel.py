@@ -70,3 +70,32 @@ def test_a_hand_over_its_cap_is_left_to_the_caller():
     sim.step(1)  # the plant scales it back onto max_hand_force
     assert sim.hand_force_capped == capped + 1
     assert abs(np.linalg.norm(d.xfrc_applied[body, :3]) - sim.config.max_hand_force) < 1e-9
+
+
+def test_the_whiteboards_compiled_readout_is_the_bindings_contact_force():
+    """Pressed against the board: each step's tip-board normal force and contact point, read by the compiled
+    readout, equal the bindings' ``mj_contactForce`` summed over ``data.contact`` on the same ``MjData``."""
+    sim = PandaSim("whiteboard", seed=0)
+    m, d, scene = sim.model, sim.data, sim._scene
+    target = sim.state().tcp_pos + [0.08, 0.0, 0.0]
+    assert sim.command(target, [600.0, 600.0, 600.0])
+    sim.step(600)  # in contact by now
+    pairs = {(scene.tip_geom, scene.board_geom), (scene.board_geom, scene.tip_geom)}
+    f6, touched = np.zeros(6), 0
+    for _ in range(25):  # the plant's own step, the oracle between mj_step2 and the readout
+        sim._control()
+        mujoco.mj_step2(m, d)
+        total, point = 0.0, None
+        for i in range(d.ncon):
+            if tuple(d.contact.geom[i]) in pairs:
+                mujoco.mj_contactForce(m, d, i, f6)
+                total += float(f6[0])
+                point = d.contact.pos[i].copy()
+        slot = scene.k % scene.window
+        scene.after_step(m, d)
+        assert scene.forces[slot] == total
+        assert (point is None and scene.contact_point is None) or np.array_equal(scene.contact_point, point)
+        touched += point is not None
+        mujoco.mj_step1(m, d)
+    assert touched == 25 and scene.normal_force() > scene.config.wipe_force
+    assert scene.wiped.any()
