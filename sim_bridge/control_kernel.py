@@ -40,7 +40,7 @@ import numba
 import numpy as np
 
 from . import controller, hand, mjc
-from .controller import GAINS, control_step
+from .controller import GAINS, WORKSPACE, control_step
 from .hand import HAND, hand_wrench
 from .mjc import f64_at, mj_jacSite, mj_solveM, mju_mat2Quat, mju_rotVecQuat, mju_subQuat
 
@@ -66,7 +66,8 @@ INTS = I_IDX + 21
 CMD = GAINS + 4
 _NAMES = (("jac", 6, True), ("x", 6, True), ("err", 6, False), ("twist", 6, False), ("wrench", 6, False),
           ("tau0", 1, True), ("jtf", 1, True), ("tau", 7, False), ("quat", 4, False), ("dquat", 3, False),
-          ("force", 3, False), ("hand", HAND, False), ("f_out", 3, False), ("cap2", 1, False))
+          ("force", 3, False), ("hand", HAND, False), ("f_out", 3, False), ("cap2", 1, False),
+          ("ws", WORKSPACE, False))
 """``buf``'s parts in order: name, length, and whether the length is that times ``nv``."""
 
 
@@ -77,7 +78,8 @@ def buf_size(nv: int) -> int:
 
 def views(buf: np.ndarray, nv: int) -> dict[str, np.ndarray]:
     """``buf``'s parts as named views: jac, x (6, nv); err, twist, wrench (6,); tau0, jtf (nv,); tau (7,);
-    quat (4,); dquat (3,); force (3,) [N]; hand (HAND,); f_out (3,) [N]; cap2 (1,) [N^2]."""
+    quat (4,); dquat (3,); force (3,) [N]; hand (HAND,); f_out (3,) [N]; cap2 (1,) [N^2]; ws (WORKSPACE,) the
+    law's scratch."""
     out, o = {}, 0
     for name, k, per_dof in _NAMES:
         n = k * nv if per_dof else k
@@ -138,6 +140,7 @@ def _control(ints, buf, cmd, with_force):
     o += 17 + HAND
     f_out = buf[o:o + 3]
     cap2 = buf[o + 3]
+    ws = buf[o + 4:o + 4 + WORKSPACE]
     qpos = numba.carray(f64_at(ints[I_QPOS]), (ints[I_NQ],))
     qvel = numba.carray(f64_at(ints[I_QVEL]), (nv,))
     bias = numba.carray(f64_at(ints[I_BIAS]), (nv,))
@@ -152,7 +155,7 @@ def _control(ints, buf, cmd, with_force):
     mju_mat2Quat(quat.ctypes.data, ints[I_XMAT])
     mju_subQuat(dquat.ctypes.data, aquat.ctypes.data, quat.ctypes.data)
     mju_rotVecQuat(err[3:].ctypes.data, dquat.ctypes.data, quat.ctypes.data)
-    status = control_step(jac, x, err, twist, wrench, tau0, tau, jtf, gains, idx, qpos, qvel, bias, ctrl, pos)
+    status = control_step(jac, x, err, twist, wrench, tau0, tau, jtf, gains, idx, qpos, qvel, bias, ctrl, pos, ws)
     if status != 0.0:
         return status
     if with_force:

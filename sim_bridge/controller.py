@@ -130,15 +130,22 @@ def _jacobi(a: np.ndarray, w: np.ndarray, v: np.ndarray) -> bool:
     return False
 
 
+WORKSPACE = 5 * 36 + 3 * 6
+"""Length of the scratch vector of :func:`_wrench` (its 6x6 and 6-vector intermediates, made once by the caller
+instead of eight heap allocations a step)."""
+
+
 @numba.njit(**_JIT)
-def _wrench(jac, x, err, twist, k6, d_extra, has_extra, tau0, zeta2, out):
+def _wrench(jac, x, err, twist, k6, d_extra, has_extra, tau0, zeta2, out, ws):
     """The task wrench ``F`` (6,) into ``out`` (module docstring); returns the status (0: fine).
 
     jac, x (6, n); err, twist, k6, d_extra (6,); has_extra: subtract ``d_extra * twist``; tau0 (n,);
-    zeta2 = 2 zeta.
+    zeta2 = 2 zeta; ws (:data:`WORKSPACE`,) scratch, overwritten.
     """
     n = jac.shape[1]
-    c = np.zeros((6, 6))
+    for i in range(72):
+        ws[i] = 0.0
+    c = ws[0:36].reshape(6, 6)
     for j in range(6):  # Cholesky factor C of X J^T (lower triangle: rows of X against rows of J)
         s = 0.0
         for k in range(n):
@@ -163,7 +170,7 @@ def _wrench(jac, x, err, twist, k6, d_extra, has_extra, tau0, zeta2, out):
         hi = max(hi, c[i, i])
     if not lo >= MIN_PIVOT_RATIO * hi:
         return lo / hi
-    ci = np.zeros((6, 6))  # C^-1, lower
+    ci = ws[36:72].reshape(6, 6)  # C^-1, lower
     for j in range(6):
         ci[j, j] = 1.0 / c[j, j]
         for i in range(j + 1, 6):
@@ -171,7 +178,7 @@ def _wrench(jac, x, err, twist, k6, d_extra, has_extra, tau0, zeta2, out):
             for k in range(j, i):
                 s += c[i, k] * ci[k, j]
             ci[i, j] = -s / c[i, i]
-    sm = np.empty((6, 6))  # S = C^T K C
+    sm = ws[72:108].reshape(6, 6)  # S = C^T K C
     for i in range(6):
         for j in range(i + 1):
             s = 0.0
@@ -179,28 +186,28 @@ def _wrench(jac, x, err, twist, k6, d_extra, has_extra, tau0, zeta2, out):
                 s += c[k, i] * k6[k] * c[k, j]
             sm[i, j] = s
             sm[j, i] = s
-    w = np.empty(6)
-    v = np.empty((6, 6))
+    w = ws[180:186]
+    v = ws[108:144].reshape(6, 6)
     if not _jacobi(sm, w, v):
         return _NOT_CONVERGED
     wmax = 0.0
     for j in range(6):
         w[j] = abs(w[j])  # eigenvalues of a PSD matrix; clears -0 and round-off
         wmax = max(wmax, w[j])
-    p = np.empty((6, 6))  # P = C^-T V
+    p = ws[144:180].reshape(6, 6)  # P = C^-T V
     for i in range(6):
         for j in range(6):
             s = 0.0
             for k in range(i, 6):
                 s += ci[k, i] * v[k, j]
             p[i, j] = s
-    xt = np.empty(6)  # X tau0
+    xt = ws[186:192]  # X tau0
     for i in range(6):
         s = 0.0
         for k in range(n):
             s += x[i, k] * tau0[k]
         xt[i] = s
-    g = np.empty(6)  # 2 zeta W^1/2 P^T v + P^T X tau0
+    g = ws[192:198]  # 2 zeta W^1/2 P^T v + P^T X tau0
     for j in range(6):
         pv = 0.0
         pt = 0.0
@@ -243,6 +250,7 @@ class CartesianImpedance:
         self.zeta2 = 2.0 * float(damping_ratio)
         self._wrench = np.empty(6)
         self._no_extra = np.zeros(6)
+        self._ws = np.empty(WORKSPACE)
 
     def torque(
         self,
@@ -296,7 +304,7 @@ class CartesianImpedance:
                          np.ascontiguousarray(err, f64), np.ascontiguousarray(twist, f64),
                          np.ascontiguousarray(k6, f64),
                          np.ascontiguousarray(d_extra, f64) if extra else self._no_extra, extra,
-                         np.ascontiguousarray(tau0, f64), self.zeta2, self._wrench)
+                         np.ascontiguousarray(tau0, f64), self.zeta2, self._wrench, self._ws)
         if status:
             raise_for(status)
         return self._wrench
@@ -325,7 +333,7 @@ def pack_gains(attractor, nullspace_q, k6, d_extra, kn: float, dn: float, max_di
 
 
 @numba.njit(**_JIT)
-def control_step(jac, x, err, twist, wrench, tau0, tau, jtf, gains, idx, qpos, qvel, bias, ctrl, pos):
+def control_step(jac, x, err, twist, wrench, tau0, tau, jtf, gains, idx, qpos, qvel, bias, ctrl, pos, ws):
     """One step of the law for the 7 arm joints of a MuJoCo model; returns the status (0: fine).
 
     Reads jac, x (6, nv) (``mj_jacSite``, ``mj_solveM``), ``err[3:]`` (the rotation error, written by the
@@ -333,7 +341,8 @@ def control_step(jac, x, err, twist, wrench, tau0, tau, jtf, gains, idx, qpos, q
     pos (3,) [m]; ``gains`` from :func:`pack_gains`; ``idx`` (3, 7) int64: the arm's qpos, dof and actuator
     addresses. Writes ``err[:3] = attractor - pos`` clamped to ``max_dist`` in norm, ``twist = J qvel``,
     the posture torque ``tau0 = K_n (q_n - q) - D_n dq`` (nv,) on the arm's dofs, the ``wrench`` (6,),
-    ``jtf = J^T F`` (nv,), and ``tau = J^T F + tau0 + bias`` on the arm (7,), also into ``ctrl``.
+    ``jtf = J^T F`` (nv,), and ``tau = J^T F + tau0 + bias`` on the arm (7,), also into ``ctrl``; ws
+    (:data:`WORKSPACE`,) the law's scratch.
     """
     nv = jac.shape[1]
     for i in range(6):
@@ -354,7 +363,8 @@ def control_step(jac, x, err, twist, wrench, tau0, tau, jtf, gains, idx, qpos, q
     for j in range(7):
         d = idx[1, j]
         tau0[d] = (gains[3 + j] - qpos[idx[0, j]]) * kn - qvel[d] * dn
-    status = _wrench(jac, x, err, twist, gains[10:16], gains[16:22], gains[22] != 0.0, tau0, gains[26], wrench)
+    status = _wrench(jac, x, err, twist, gains[10:16], gains[16:22], gains[22] != 0.0, tau0, gains[26], wrench,
+                     ws)
     if status != 0.0:
         return status
     for k in range(nv):

@@ -12,7 +12,7 @@ import numpy as np
 
 from sim_bridge import PandaSim
 from sim_bridge.control_kernel import HAND_CAPPED, plant_control
-from sim_bridge.controller import control_step
+from sim_bridge.controller import WORKSPACE, control_step
 
 
 def _moving_arm() -> PandaSim:
@@ -44,7 +44,8 @@ def test_the_compiled_step_has_the_bindings_bits():
     twist, wrench, tau0, jtf, tau = np.zeros(6), np.zeros(6), np.zeros(nv), np.zeros(nv), np.zeros(7)
     ctrl = d.ctrl.copy()
     assert control_step(jac, x, err, twist, wrench, tau0, tau, jtf, cmd[:-4].copy(), sim._idx, d.qpos.copy(),
-                        d.qvel.copy(), d.qfrc_bias.copy(), ctrl, d.site_xpos[h.site].copy()) == 0.0
+                        d.qvel.copy(), d.qfrc_bias.copy(), ctrl, d.site_xpos[h.site].copy(),
+                        np.empty(WORKSPACE)) == 0.0
     d.ctrl[:] = 0.0
     d.xfrc_applied[:] = 0.0
     assert plant_control(sim._ints, sim._buf, cmd, True) == 0.0
