@@ -399,15 +399,50 @@ class PandaSim:
     # -------------------------------------------------------------- stepping
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps, the controller running every step."""
-        m, d, after_step, control = self.model, self.data, self._after_step, self._control
-        for _ in range(int(n)):
-            control()
-            mujoco.mj_step2(m, d)
-            if after_step is not None:  # scenes without readouts of their own skip the call
-                after_step(m, d)
-            mujoco.mj_step1(m, d)  # leaves qfrc_constraint of this step in place
+        m, d, after_step, n = self.model, self.data, self._after_step, int(n)
+        if self.fingers is None and not self._pert_body:
+            self._steps(n)
+        else:
+            control = self._control
+            for _ in range(n):
+                control()
+                mujoco.mj_step2(m, d)
+                if after_step is not None:  # scenes without readouts of their own skip the call
+                    after_step(m, d)
+                mujoco.mj_step1(m, d)  # leaves qfrc_constraint of this step in place
         if not np.isfinite(d.qpos).all() or not np.isfinite(d.qvel).all():
             raise SimulationError(f"physics diverged at t = {d.time:.3f} s; reset the plant")
+
+    def _steps(self, n: int) -> None:
+        """``n`` steps of :meth:`_control` then physics, without fingers or a person's push: what :meth:`_control`
+        does in Python per step that only changes when a command or the hand does is done once around the loop,
+        so a step is the compiled call, ``mj_step2``, the scene's readout if any, and ``mj_step1``."""
+        m, d, after_step = self.model, self.data, self._after_step
+        ints, buf, cmd, has_force = self._ints, self._buf, self._cmd_vec, self._has_force
+        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        if not has_force and self._xfrc_on:  # the wrench of a force or hand let go (the law does not read it)
+            d.xfrc_applied[self._h.body] = 0.0
+            self._f_applied = np.zeros(3)
+            self._xfrc_on = False
+        status = 0.0
+        for i in range(n):
+            status = plant_control(ints, buf, cmd, has_force)
+            if status:
+                if status != HAND_CAPPED:
+                    if i:
+                        self._tau = self._tau_buf
+                    raise_for(status)
+                self._capped_wrench(d, self._xpos, self._twist)
+            step2(m, d)
+            if after_step is not None:
+                after_step(m, d)
+            step1(m, d)
+        if n:
+            self._tau = self._tau_buf
+            if has_force:
+                self._xfrc_on = True
+                if not status:
+                    self._f_applied = self._f_buf
 
     def _control(self) -> None:
         # one compiled call (sim_bridge.control_kernel): MuJoCo's own C functions for the Jacobian, M^-1 and the
