@@ -45,6 +45,7 @@ from ilosa.commands import PolicyCommand
 from ilosa.query import QueryInputs
 
 _JIT_MODULE = None
+_new = object.__new__
 _WARMING: threading.Thread | None = None
 
 
@@ -59,14 +60,22 @@ def _jit():
 
 def _warm() -> None:
     j = _jit()
-    j.query(np.zeros(3), np.ones(j.N_PARAMS), np.zeros((3, 1)), np.zeros(1), np.zeros((1, 13)),
-            np.zeros(1, dtype=np.int64), np.ones((1, 1)), np.ones((1, 1)), np.ones((1, 1)), np.zeros((1, 3)))
+    Np = j.variance_factor(np.ones((1, 1)), np.ones((1, 1)))
+    j.query(np.zeros(3), np.ones(j.N_PARAMS), np.zeros((3, 1)), np.zeros(1), np.zeros((13, 1)),
+            np.zeros(1, dtype=np.int64), Np, np.zeros((1, 3)))
+
+
+#: (M, T, packed Nᵀ) pairs a kernel keeps: a few policies (a session's, a reloaded one) share one kernel
+_FACTORS_KEPT = 4
 
 
 class CompiledQuery:
     """:class:`ilosa.query.QueryKernel` in one numba call (module docstring)."""
 
     name = "numba"
+
+    def __init__(self) -> None:
+        self._factors: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
     def warm_in_background(self) -> None:
         """Import numba and load (or, the first time on a machine, compile) the kernel on a daemon thread, once
@@ -102,19 +111,34 @@ class CompiledQuery:
         P[j.GAIN:j.GAIN + 3] = p.gain
         if p.q_mean is not None:
             P[j.QMEAN:j.QMEAN + 7] = p.q_mean
-        # Tᵀ is a view of the Fortran-ordered T that ilosa.lowrank keeps; T itself a C-ordered copy, O(r²)
-        arrays = (P, np.ascontiguousarray(p.Xs.T), np.ascontiguousarray(p.Xs_h), np.ascontiguousarray(p.alpha),
-                  np.ascontiguousarray(p.pivots, dtype=np.int64), np.ascontiguousarray(p.T.T),
-                  np.ascontiguousarray(p.T), np.ascontiguousarray(p.M), np.ascontiguousarray(p.Z))
+        arrays = (P, np.ascontiguousarray(p.Xs.T), np.ascontiguousarray(p.Xs_h), np.ascontiguousarray(p.alpha.T),
+                  np.ascontiguousarray(p.pivots, dtype=np.int64), self._factor(p.M, p.T), np.ascontiguousarray(p.Z))
         return j.query, arrays, p.q_mean is not None
+
+    def _factor(self, M: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """The packed Nᵀ of ``query_jit.variance_factor`` for this M and T, made once per pair: ilosa.lowrank
+        replaces both arrays when the factor changes (an append), and keeps them when only the targets do (a
+        spread, a goal), so the last few pairs are kept by identity (held here, so an id is never reused)."""
+        for m, t, Np in self._factors:
+            if m is M and t is T:
+                return Np
+        Np = _jit().variance_factor(np.ascontiguousarray(M), np.ascontiguousarray(T))
+        self._factors = [(M, T, Np), *self._factors[:_FACTORS_KEPT - 1]]
+        return Np
 
     def query(self, prepared: tuple, x: np.ndarray) -> PolicyCommand:
         fn, arrays, has_ns = prepared
         if not x.flags.c_contiguous:  # one compiled signature (cached): a strided view would compile another
             x = np.ascontiguousarray(x)
         o = fn(x, *arrays)
-        return PolicyCommand(o[0:3], o[3:6], o[6:9], float(o[9]), o[10:13], o[13:20] if has_ns else None,
-                             float(o[20]))
+        # the frozen dataclass's __init__ sets each field through object.__setattr__ (~1.4 µs for seven);
+        # filling the new instance's __dict__ makes the same object in ~0.6 µs
+        c = _new(PolicyCommand)
+        d = c.__dict__
+        d["attractor"], d["attractor_distance"], d["stiffness"] = o[0:3], o[3:6], o[6:9]
+        d["variance"], d["f_stable"] = float(o[9]), o[10:13]
+        d["nullspace_q"], d["nullspace_stiffness"] = (o[13:20] if has_ns else None), float(o[20])
+        return c
 
 
 #: the compiled kernel the policy server, the in-process runner and the benchmarks hand their policies

@@ -16,7 +16,7 @@ from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import ConfigError
 from ilosa.query import NUMPY_QUERY, QueryKernel
-from services.policy.query_jit import exp_nonpositive
+from services.policy.query_jit import exp_nonpositive, packed_offset, variance_factor
 from services.policy.query_kernel import COMPILED_QUERY
 from services.policy.teaching import TeachingSession
 
@@ -63,7 +63,7 @@ def test_exp_matches_libm_to_round_off_and_underflows_to_zero():
     got = e.copy()
     exp_nonpositive(got)
     ref = np.exp(e)
-    assert np.max(np.abs(got - ref) / ref) <= 4e-16
+    assert np.max(np.abs(got - ref) / ref) <= 2.5e-16
     assert got[-1] == 1.0 and got[-2] == 1.0
     low = np.array([-708.5, -745.2, -1e5, -np.inf])
     exp_nonpositive(low)
@@ -163,6 +163,70 @@ def test_the_kernel_loads_off_the_control_thread_and_takes_strided_points():
     for x in X:
         a = p.query(x)
         _assert_same_command(_both(p, np.ascontiguousarray(x))[0], a)
+
+
+def _unpack_upper(Np: np.ndarray, r: int) -> np.ndarray:
+    U = np.zeros((r, r))
+    for j in range(r):
+        o = packed_offset(j, r)
+        U[j, j:] = Np[o:o + r - j]
+    return U
+
+
+@pytest.mark.parametrize("rank_deficient", [False, True], ids=["definite", "semidefinite"])
+def test_variance_factor_gives_the_quadratic_form_of_M_and_T(rank_deficient):
+    """N = Uᵀ T with M = U Uᵀ: N lower triangular and NᵀN = Tᵀ M T, against the product formed by numpy (a
+    well-conditioned T here, so the product has no cancellation to speak of); a semi-definite M (rank r − 5)
+    gives the same form with no NaN."""
+    rng = np.random.default_rng(7)
+    r = 37
+    B = rng.standard_normal((r, r - 5 if rank_deficient else r))
+    M = B @ B.T / r
+    T = np.tril(rng.standard_normal((r, r))) / np.sqrt(r) + np.eye(r)
+    N = _unpack_upper(variance_factor(M, np.ascontiguousarray(T)), r).T
+    assert np.isfinite(N).all() and np.all(np.triu(N, 1) == 0.0)
+    F = T.T @ M @ T
+    np.testing.assert_allclose(N.T @ N, F, rtol=0, atol=1e-12 * np.abs(F).max())
+    kz = rng.random(r)
+    assert np.sum((N @ kz) ** 2) == pytest.approx(kz @ F @ kz, rel=1e-12)
+
+
+def test_the_variance_factor_is_made_again_only_when_the_factor_changes():
+    """A spread or a goal keeps ilosa.lowrank's M and T, so the query keeps its N; an append replaces them."""
+    p = _policy(PolicyConfig().replace(lowrank_spread_from=100))
+    p.use_query_kernel(COMPILED_QUERY)
+    xs = _queries(p, 6)
+    far = p.gp.X[5] + np.array([0.0, 0.0, 0.15])
+    kept = made = 0
+    for x, fb in ((xs[0], [0.004, 0.0, -0.002]), (far, [0.0, 0.003, 0.0]), (xs[1], [-0.002, 0.001, 0.0]),
+                  (far + 0.05, [0.001, 0.0, 0.0])):
+        p.query(xs[2])
+        lr, N = p._lr, p._prepared[3][1][5]
+        M, T = lr.M, lr.T
+        p.correct(x, np.asarray(fb))
+        p.query(xs[2])
+        same = p._lr.M is M and p._lr.T is T
+        assert (p._prepared[3][1][5] is N) == same
+        kept, made = kept + same, made + (not same)
+        _assert_same_command(*_both(p, xs[3]))
+    assert kept and made
+
+
+def test_the_compiled_command_is_an_ordinary_frozen_policy_command():
+    import dataclasses
+
+    from ilosa.commands import PolicyCommand
+
+    p = _policy()
+    p.use_query_kernel(COMPILED_QUERY)
+    c = p.query(_queries(p, 1)[0])
+    assert type(c) is PolicyCommand
+    assert set(vars(c)) == {f.name for f in dataclasses.fields(PolicyCommand)}
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.variance = 0.5
+    again = dataclasses.replace(c)
+    for f in dataclasses.fields(PolicyCommand):
+        assert getattr(again, f.name) is getattr(c, f.name)
 
 
 def test_a_kernel_without_the_protocol_is_refused():
