@@ -7,27 +7,40 @@ the in-process experiment runner and the benchmarks hand it this kernel (:meth:`
 ``sim_bridge`` would be the wrong home: it is the plant, and never holds a policy.
 
 What is compiled. One call does the whole query: the kernel row k (n,) with its exponential, the exact
-mean kᵀα (d,), the low-rank variance q = ψᵀMψ with ψ = T k_Z and its gradient (ilosa.lowrank), the
-stabilising force, the modulation of attractor distance and stiffness, and the null-space attractor,
-into one output vector that the command's fields view. That replaces ~25 numpy calls of ~0.5-1 µs of
-Python overhead each, and BLAS gemv calls whose threads stalled on this machine.
+mean kᵀα (d,), the low-rank variance and its gradient (ilosa.lowrank), the stabilising force, the modulation
+of attractor distance and stiffness, and the null-space attractor, into one output vector that the command's
+fields view. That replaces ~25 numpy calls of ~0.5-1 µs of Python overhead each, and BLAS gemv calls whose
+threads stalled on this machine.
+
+The variance from one triangle. ilosa.lowrank computes q = ψᵀMψ with ψ = T k_Z and the gradient's Tᵀ M ψ,
+reading T twice and M once: 2r² doubles (0.7 MB at r = 209, more than this core's 512 KB L2). Here, with
+M = U Uᵀ (U upper triangular, a reversed Cholesky factorisation), N = Uᵀ T is lower triangular and
+
+    q = |N k_Z|²,    Tᵀ M ψ = Nᵀ (N k_Z),
+
+so a query reads one packed triangle of r²/2 doubles, twice (the second pass from cache).
+``query_jit.variance_factor`` forms N from U and T, never from Tᵀ M T (whose cancellation costs about
+cond(L_Z)² digits, which is why ilosa.lowrank does not fold it), in numba loops: no BLAS threads, and the
+same bits whatever BLAS kernel numpy runs. It costs O(r³/2), ~3 ms at r = 300, once per factor:
+ilosa.lowrank replaces M and T on an append and keeps them on a spread or a goal, and the kernel keeps the
+last few N by the identity of their (M, T).
 
 Round-off differs from numpy's (other summation orders; no BLAS), within the contract of
-:mod:`ilosa.query`:
+:mod:`ilosa.query` (tests: the command against numpy's to 1e-10, mean and variance against scikit-learn,
+the gradient against central differences):
 
 - ``exp`` is evaluated here, vectorisable (4 lanes of AVX2), not by libm (~9 ns a call, 45 µs at n = 5000):
-  e = k ln2 + r with k = round(e log₂e) (Cody-Waite, ln2 in two parts, k ln2_hi exact), then the Taylor
-  polynomial of degree 13 in r, |r| ≤ ln2/2 (truncation r¹⁴/14! < 4e-19), by Horner, times 2^k built from its
-  bits. Relative error ≤ 3e-16 against libm over [−708, 0] (tests); below −708 the result is 0 (numpy's
-  exp is < 3.4e-308 there, negligible beside any s²).
-- sums are plain loops in index order, no ``fastmath``: the bits are the same on every machine whose LLVM
-  target has the same vector width (cache=True compiles for the host).
+  a 64-entry table of 2^(j/64) and a polynomial of degree 6 on |r| ≤ ln2/128
+  (:func:`services.policy.query_jit.exp_nonpositive`). Relative error ≤ 2.3e-16 against libm over
+  [−708, 0] (tests); below −708 the result is 0 (numpy's exp is < 3.4e-308 there, negligible beside any s²).
+- the kernel row, v = N k_Z and everything element-wise are plain loops with no reduction (axpy form),
+  vectorised without reassociating anything; the dots (the mean μ_c = αᵀ[c] · k over rows of a C-ordered αᵀ,
+  and u = Nᵀ v) are two small functions compiled with numba's one ``reassoc`` flag, so their sums run in
+  vector lanes in the vectoriser's order. The bits are the same on every run of one machine's compiled code
+  (cache=True compiles for the host), and may differ in the last place on a CPU of another vector width.
 
-Layout. Every inner loop is an axpy over contiguous memory from index 0 (no reduction), which LLVM
-vectorises without reassociating a sum: α is read row by row (μ += k_j α_j; a C-ordered copy when α is
-not), ψ = Σ_j k_Z,j T[:, j] over rows of Tᵀ (a view of the Fortran-ordered T of ilosa.lowrank), Mψ =
-Σ_j ψ_j M[j, :] (M symmetric), and Tᵀ(Mψ) = Σ_i (Mψ)_i T[i, :] over rows of a C-ordered copy of T. The
-copies are made by :meth:`CompiledQuery.prepare`, once per state of the policy (after each correction).
+The copies (αᵀ, the scaled inputs) are made by :meth:`CompiledQuery.prepare`, once per state of the policy
+(after each correction).
 
 Start-up: this module imports neither numba nor the compiled code (:mod:`services.policy.query_jit`); the first
 ``prepare`` does (numba's import ~0.35 s of CPU, the cached machine code ~0.35 s). ``cache=True`` compiles
