@@ -56,6 +56,9 @@ import numpy as np
 
 from ilosa.errors import NumericalError
 
+WARM_STEPS = 1000.0
+"""Calls after which the eigendecomposition starts again from the identity (warm starts in between)."""
+
 MIN_PIVOT_RATIO = 1e-6
 """Smallest accepted ratio of the smallest to the largest diagonal entry of the Cholesky factor of
 ``J M^-1 J^T`` (module docstring): below it the task inertia is refused as singular."""
@@ -73,7 +76,7 @@ _NOT_CONVERGED = 2.0
 
 
 @numba.njit(**_JIT)
-def _jacobi(a: np.ndarray, w: np.ndarray, v: np.ndarray) -> bool:
+def _jacobi(a: np.ndarray, w: np.ndarray, v: np.ndarray, warm: bool) -> bool:
     """Cyclic Jacobi: ``a`` (6, 6) symmetric = ``v diag(w) v^T``; False if not converged.
 
     Rotations update the upper triangle of ``a`` only (overwritten; the lower one is not read) and the
@@ -81,10 +84,11 @@ def _jacobi(a: np.ndarray, w: np.ndarray, v: np.ndarray) -> bool:
     ``t = tan phi`` the smaller root of ``t^2 + 2 theta t - 1 = 0``, ``theta = (a_qq - a_pp) / (2 a_pq)``.
     Stops when the off-diagonal part's squared Frobenius norm is at most ``eps^2`` of the diagonal's.
     """
-    for i in range(6):
-        for j in range(6):
-            v[i, j] = 0.0
-        v[i, i] = 1.0
+    if not warm:  # else v holds the rotation a was already turned by
+        for i in range(6):
+            for j in range(6):
+                v[i, j] = 0.0
+            v[i, i] = 1.0
     for _ in range(JACOBI_SWEEPS):
         off = 0.0
         diag = 0.0
@@ -130,7 +134,7 @@ def _jacobi(a: np.ndarray, w: np.ndarray, v: np.ndarray) -> bool:
     return False
 
 
-WORKSPACE = 5 * 36 + 3 * 6
+WORKSPACE = 5 * 36 + 3 * 6 + 36 + 1
 """Length of the scratch vector of :func:`_wrench` (its 6x6 and 6-vector intermediates, made once by the caller
 instead of eight heap allocations a step)."""
 
@@ -188,8 +192,31 @@ def _wrench(jac, x, err, twist, k6, d_extra, has_extra, tau0, zeta2, out, ws):
             sm[j, i] = s
     w = ws[180:186]
     v = ws[108:144].reshape(6, 6)
-    if not _jacobi(sm, w, v):
+    vp = ws[198:234].reshape(6, 6)
+    age = ws[234]
+    warm = 0.0 < age < WARM_STEPS
+    if warm:  # S turned by the last step's eigenvectors: nearly diagonal, so Jacobi needs 2-3 sweeps, not 5-6
+        t = ws[144:180].reshape(6, 6)
+        for i in range(6):
+            for j in range(6):
+                s = 0.0
+                for k in range(6):
+                    s += sm[i, k] * vp[k, j]
+                t[i, j] = s
+        for i in range(6):
+            for j in range(i, 6):
+                s = 0.0
+                for k in range(6):
+                    s += vp[k, i] * t[k, j]
+                sm[i, j] = s
+                v[i, j] = vp[i, j]
+                v[j, i] = vp[j, i]
+    if not _jacobi(sm, w, v, warm):
         return _NOT_CONVERGED
+    for i in range(6):
+        for j in range(6):
+            vp[i, j] = v[i, j]
+    ws[234] = age + 1.0 if warm else 1.0
     wmax = 0.0
     for j in range(6):
         w[j] = abs(w[j])  # eigenvalues of a PSD matrix; clears -0 and round-off
@@ -300,6 +327,7 @@ class CartesianImpedance:
         """
         f64 = np.float64
         extra = d_extra is not None
+        self._ws[234] = 0.0  # always a cold start (no warm start across calls of this object)
         status = _wrench(np.ascontiguousarray(jac, f64), np.ascontiguousarray(x, f64),
                          np.ascontiguousarray(err, f64), np.ascontiguousarray(twist, f64),
                          np.ascontiguousarray(k6, f64),

@@ -76,6 +76,7 @@ class PandaSim:
         v = control_kernel.views(self._buf, nv)
         self._jac, self._x, self._err, self._twist = v["jac"], v["x"], v["err"], v["twist"]
         self._tau_buf, self._f_buf = v["tau"], v["f_out"]
+        self._ws = v["ws"]
         self._force = v["force"]
         self._hand_vec = v["hand"]  # the hand as hand_wrench reads it (entry 5: 1.0 while held)
         self._hand_cap2 = float(config.max_hand_force) ** 2
@@ -137,6 +138,7 @@ class PandaSim:
         self._f_applied = np.zeros(3)
         self._tau = np.zeros(7)
         self._jac[:] = 0
+        self._ws[:] = 0.0  # the law's warm start forgets the last run
         mujoco.mj_step1(m, d)
         tcp, tq = self._tcp_pose()
         self._set_command(Command(tcp, np.full(3, self.config.hold_stiffness), tq, q0.copy(),

@@ -12,7 +12,7 @@ import numpy as np
 
 from sim_bridge import PandaSim
 from sim_bridge.control_kernel import HAND_CAPPED, plant_control
-from sim_bridge.controller import WORKSPACE, control_step
+from sim_bridge.controller import control_step
 
 
 def _moving_arm() -> PandaSim:
@@ -45,7 +45,7 @@ def test_the_compiled_step_has_the_bindings_bits():
     ctrl = d.ctrl.copy()
     assert control_step(jac, x, err, twist, wrench, tau0, tau, jtf, cmd[:-4].copy(), sim._idx, d.qpos.copy(),
                         d.qvel.copy(), d.qfrc_bias.copy(), ctrl, d.site_xpos[h.site].copy(),
-                        np.empty(WORKSPACE)) == 0.0
+                        sim._ws.copy()) == 0.0  # the law's scratch as the plant left it (its warm start)
     d.ctrl[:] = 0.0
     d.xfrc_applied[:] = 0.0
     assert plant_control(sim._ints, sim._buf, cmd, True) == 0.0
@@ -100,3 +100,42 @@ def test_the_whiteboards_compiled_readout_is_the_bindings_contact_force():
         mujoco.mj_step1(m, d)
     assert touched == 25 and scene.normal_force() > scene.config.wipe_force
     assert scene.wiped.any()
+
+
+def test_the_warm_started_law_is_the_cold_law_to_round_off():
+    """The plant's law starts each step's eigendecomposition from the last step's eigenvectors; the wrench must be
+    the one of a cold start (``CartesianImpedance``, identity start every call) to round-off, every step of a
+    run through impedance, hand, kinesthetic (three zero stiffnesses: degenerate zero modes) and hold."""
+    from sim_bridge.controller import CartesianImpedance
+
+    sim = _moving_arm()
+    cold = CartesianImpedance(sim.config.damping_ratio)
+    v = {k: getattr(sim, k) for k in ("_jac", "_x", "_err", "_twist")}
+    worst = 0.0
+    for phase in range(3):
+        if phase == 1:
+            assert sim.command(None, None, mode="kinesthetic")
+        if phase == 2:
+            sim.set_hand(None)
+            sim.hold()
+        for _ in range(100):
+            sim.step(1)
+            cmd = sim._cmd_vec
+            d_extra = cmd[16:22] if cmd[22] else None
+            f = cold.wrench(v["_jac"], v["_x"], v["_err"], v["_twist"], cmd[10:16], d_extra, sim_tau0(sim))
+            warm = control_kernel_wrench(sim)
+            worst = max(worst, float(np.abs(f - warm).max() / max(1.0, np.abs(f).max())))
+    assert sim._ws[-1] > 1  # warm starts happened
+    assert worst < 1e-11
+
+
+def sim_tau0(sim: PandaSim) -> np.ndarray:
+    from sim_bridge.control_kernel import views
+
+    return views(sim._buf, sim.model.nv)["tau0"].copy()
+
+
+def control_kernel_wrench(sim: PandaSim) -> np.ndarray:
+    from sim_bridge.control_kernel import views
+
+    return views(sim._buf, sim.model.nv)["wrench"].copy()
