@@ -20,9 +20,16 @@ is passed as an address (``intp``; the x86-64 and AArch64 ABIs pass pointers and
 :func:`f64_at` turns an address back into a pointer numba can view (``numba.carray``). The symbol is
 resolved by name when the compiled code is linked, so ``cache=True`` keeps working.
 
-None of these functions allocates on MuJoCo's arena or raises ``mju_error`` for valid indices; callers
-pass valid ones (a site of the model, ``n`` rows of buffers of ``nv`` columns, a contact index under ``ncon``). The structs and arrays must
-outlive the call: ``PandaSim`` holds its ``MjModel``/``MjData`` for its whole life, whose arrays never move.
+None of these functions allocates on MuJoCo's arena or raises ``mju_error`` for valid indices: ``mj_jac``, which
+``mj_jacSite`` calls (``src/engine/engine_core_util.c``, google-deepmind/mujoco at 600f0f2), and
+``mj_contactForce`` (which checks its index itself) only read ``mjData`` and write the arrays given; ``mj_solveM``
+and the three ``mju_*`` functions are arithmetic on the arrays given. That matters: the bindings turn a
+``mju_error`` into ``mujoco.FatalError`` only while one of their own calls runs (a thread-local log handler set
+around each, ``python/mujoco/errors.h``, google-deepmind/mujoco at 0ede4e2); called from here, MuJoCo's default
+handler would end the process. So ``mj_step1``/``mj_step2``, which can raise (an arena overflow), stay behind the
+bindings. Callers pass valid indices (a site of the model, ``n`` rows of buffers of ``nv`` columns, a contact
+under ``ncon``). The structs and arrays must outlive the call: ``PandaSim`` holds its ``MjModel``/``MjData`` for
+its whole life, and their arrays never move.
 """
 
 from __future__ import annotations
