@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass
 
 import mujoco
+import numba
 import numpy as np
 
 from ilosa.errors import ConfigError
@@ -112,16 +113,36 @@ def finger_force(target_width: float, opening: float, speed: float, v_max: float
     return min(max(VELOCITY_GAIN * e + integral, -force), force), integral
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def finger_control(qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, adr: np.ndarray, st: np.ndarray) -> None:
+    """One step of both fingers' servo, compiled: :func:`finger_force` at the fingers' mean opening and speed, the
+    same force into both motors' ``ctrl``, the integral term kept in ``st``. adr (6,) int64: both fingers' qpos
+    addresses, dof addresses, actuator ids; st (5,): target width [m], v_max [m/s], force limit [N], dt [s], the
+    integral [N]. The arithmetic of :func:`finger_force` in its order (it is called here, compiled)."""
+    opening = 0.5 * (qpos[adr[0]] + qpos[adr[1]])
+    speed = 0.5 * (qvel[adr[2]] + qvel[adr[3]])
+    f, st[4] = _finger_force(st[0], opening, speed, st[1], st[2], st[4], st[3])
+    ctrl[adr[4]] = f
+    ctrl[adr[5]] = f
+
+
+_finger_force = numba.njit(cache=True, nogil=True, error_model="numpy")(finger_force)
+
+
 class Fingers:
-    """The hand's servo on a compiled model: :meth:`set_target` once per command, :meth:`control` every step."""
+    """The hand's servo on a compiled model: :meth:`set_target` once per command, :meth:`control` every step.
+
+    Its state (target, speed, force, dt, the PI law's integral) is one vector :func:`finger_control` reads."""
 
     def __init__(self, model: mujoco.MjModel) -> None:
         self.h = bind_fingers(model)
-        self.target = MAX_WIDTH
-        self.speed = MAX_FINGER_SPEED
-        self.force = GRASP_FORCE
-        self.integral = [0.0, 0.0]  # the PI law's integral term per finger [N]
-        self.dt = float(model.opt.timestep)
+        self.adr = np.concatenate([self.h.qpos_adr, self.h.dof_adr, self.h.actuators]).astype(np.int64)
+        self.st = np.array([MAX_WIDTH, MAX_FINGER_SPEED, GRASP_FORCE, float(model.opt.timestep), 0.0])
+
+    target = property(lambda self: float(self.st[0]), doc="the commanded width [m]")
+    speed = property(lambda self: float(self.st[1]), doc="the finger speed limit [m/s]")
+    force = property(lambda self: float(self.st[2]), doc="the grasp force [N]")
+    dt = property(lambda self: float(self.st[3]), doc="the physics step [s]")
 
     def set_target(self, width: float, speed: float | None = None, force: float | None = None) -> None:
         """Command the width [m] (clipped into [0, 0.08]), optionally the finger speed [m/s] (≤ 0.05) and grasp
@@ -132,28 +153,22 @@ class Fingers:
             raise ConfigError(f"gripper width, speed and force must be finite and >= 0, got {vals!r}")
         target = min(float(width), MAX_WIDTH)
         if target != self.target:  # a new motion starts afresh, as the hand's move and grasp commands do: a
-            self.integral = [0.0, 0.0]  # squeeze wound up on the last object does not delay the release
-        self.target = target
+            self.st[4] = 0.0  # squeeze wound up on the last object does not delay the release
+        self.st[0] = target
         if speed is not None:
-            self.speed = min(float(speed), MAX_FINGER_SPEED)
+            self.st[1] = min(float(speed), MAX_FINGER_SPEED)
         if force is not None:
-            self.force = min(float(force), MAX_FORCE)
+            self.st[2] = min(float(force), MAX_FORCE)
 
     def reset(self, data: mujoco.MjData) -> None:
         """Open, at rest."""
         data.qpos[self.h.qpos_adr] = MAX_WIDTH / 2
         data.qvel[self.h.dof_adr] = 0.0
-        self.target, self.speed, self.force = MAX_WIDTH, MAX_FINGER_SPEED, GRASP_FORCE
-        self.integral = [0.0, 0.0]
+        self.st[[0, 1, 2, 4]] = MAX_WIDTH, MAX_FINGER_SPEED, GRASP_FORCE, 0.0
 
     def control(self, data: mujoco.MjData) -> None:
         """Write both fingers' motor forces for this step."""
-        qa, da, act = self.h.qpos_adr, self.h.dof_adr, self.h.actuators
-        opening = 0.5 * (float(data.qpos[qa[0]]) + float(data.qpos[qa[1]]))  # the coupled fingers' common opening
-        speed = 0.5 * (float(data.qvel[da[0]]) + float(data.qvel[da[1]]))
-        f, self.integral[0] = finger_force(self.target, opening, speed, self.speed, self.force, self.integral[0],
-                                           self.dt)
-        data.ctrl[act[0]] = data.ctrl[act[1]] = f
+        finger_control(data.qpos, data.qvel, data.ctrl, self.adr, self.st)  # the coupled fingers' common opening
 
     def width(self, data: mujoco.MjData) -> float:
         """The hand's width now [m]: the sum of both fingers' openings, within the stroke [0, 0.08] m (a joint

@@ -26,7 +26,7 @@ from . import control_kernel
 from .control_kernel import HAND_CAPPED, plant_control
 from .controller import clip_torque, pack_gains, raise_for
 from .errors import SceneError, SimulationError
-from .gripper import Fingers
+from .gripper import Fingers, finger_control
 from .hand import PULL, pull_wrench
 from .ik import solve_ik
 from .kinematics import READY_Q
@@ -402,7 +402,7 @@ class PandaSim:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps, the controller running every step."""
         m, d, after_step, n = self.model, self.data, self._after_step, int(n)
-        if self.fingers is None and not self._pert_body:
+        if not self._pert_body:
             self._steps(n)
         else:
             control = self._control
@@ -416,10 +416,14 @@ class PandaSim:
             raise SimulationError(f"physics diverged at t = {d.time:.3f} s; reset the plant")
 
     def _steps(self, n: int) -> None:
-        """``n`` steps of :meth:`_control` then physics, without fingers or a person's push: what :meth:`_control`
-        does in Python per step that only changes when a command or the hand does is done once around the loop,
-        so a step is the compiled call, ``mj_step2``, the scene's readout if any, and ``mj_step1``."""
+        """``n`` steps of :meth:`_control` then physics, without a person's push: what :meth:`_control` does in
+        Python per step that only changes when a command or the hand does is done once around the loop, so a step is
+        the compiled call, the fingers' compiled servo if any, ``mj_step2``, the scene's readout if any, and
+        ``mj_step1``."""
         m, d, after_step = self.model, self.data, self._after_step
+        fingers = self.fingers
+        if fingers is not None:
+            servo, qpos, qvel, ctrl, adr, st = finger_control, d.qpos, d.qvel, d.ctrl, fingers.adr, fingers.st
         ints, buf, cmd, has_force = self._ints, self._buf, self._cmd_vec, self._has_force
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         if not has_force and self._xfrc_on:  # the wrench of a force or hand let go (the law does not read it)
@@ -435,6 +439,8 @@ class PandaSim:
                         self._tau = self._tau_buf
                     raise_for(status)
                 self._capped_wrench(d, self._xpos, self._twist)
+            if fingers is not None:
+                servo(qpos, qvel, ctrl, adr, st)
             step2(m, d)
             if after_step is not None:
                 after_step(m, d)
