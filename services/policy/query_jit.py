@@ -100,9 +100,10 @@ def variance_factor(M: np.ndarray, T: np.ndarray) -> np.ndarray:
     factors, never from Tᵀ M T, whose cancellation costs about cond(L_Z)² digits (ilosa.lowrank).
 
     U by the reversed Cholesky factorisation (columns r−1 down to 0, right-looking, the update of the leading
-    block as axpy over its rows); a pivot ≤ 0 (M semi-definite to round-off) leaves its column zero, which
-    drops a direction whose share of q is at round-off (a pivot under 1e-15 of M's largest diagonal entry, too). Then Nᵀ[j, i] = Σ_{k=j..i} T[k, j] U[k, i], as axpy
-    over rows of U. O(r³/2) multiply-adds: ~3 ms at r = 300, once per factor (an append), not per query.
+    block as axpy over its rows); a pivot ≤ 0, or under 1e-15 of M's largest diagonal entry (M semi-definite to
+    round-off), leaves its column zero, which drops a direction whose share of q is at round-off. Then
+    Nᵀ[j, i] = Σ_{k=j..i} T[k, j] U[k, i], as axpy over rows of U. O(r³/2) multiply-adds: 0.75 ms at r = 209,
+    2.0 ms at r = 303 on this machine, once per factor (an append), not per query.
     """
     r = M.shape[0]
     A = M.copy()  # its upper triangle is updated; the strict lower one is never read

@@ -21,9 +21,9 @@ M = U Uᵀ (U upper triangular, a reversed Cholesky factorisation), N = Uᵀ T i
 so a query reads one packed triangle of r²/2 doubles, twice (the second pass from cache).
 ``query_jit.variance_factor`` forms N from U and T, never from Tᵀ M T (whose cancellation costs about
 cond(L_Z)² digits, which is why ilosa.lowrank does not fold it), in numba loops: no BLAS threads, and the
-same bits whatever BLAS kernel numpy runs. It costs O(r³/2), ~3 ms at r = 300, once per factor:
-ilosa.lowrank replaces M and T on an append and keeps them on a spread or a goal, and the kernel keeps the
-last few N by the identity of their (M, T).
+same bits whatever BLAS kernel numpy runs. It costs O(r³/2), 0.75 ms at r = 209 and 2.0 ms at r = 303 on
+this machine, once per factor: ilosa.lowrank replaces M and T on an append and keeps them on a spread or a
+goal, and the kernel keeps the last few N by the identity of their (M, T).
 
 Round-off differs from numpy's (other summation orders; no BLAS), within the contract of
 :mod:`ilosa.query` (tests: the command against numpy's to 1e-10, mean and variance against scikit-learn,
