@@ -45,9 +45,11 @@ def test_a_restarted_plant_holds_until_resume_while_the_policy_commands(model_fi
             _, first = states.wait_for(lambda k, m: m["t"] < 0.5, timeout=60, start=n0)
             i0 = next(i for i, (_, m) in enumerate(states.snapshot()) if i >= n0 and m is first)
             c0 = len(cmds.snapshot())
+            # the policy keeps commanding the restarted plant: ten commands (at load 12 they took longer than the
+            # 60 states' 0.6 s of the realtime plant's clock), and at least HELD_STATES states, all held
+            cmds.wait_for(lambda k, m: True, timeout=60, start=c0 + 9)
             states.wait_for(lambda k, m: m["t"] >= first["t"] + (HELD_STATES - 1) * 0.01, timeout=60, start=i0)
             held = [m for _, m in states.snapshot()[i0:]]
-            assert len(cmds.snapshot()) - c0 >= 10, "the policy kept commanding the restarted plant"
             assert all(m["safe_hold"] and reason_code(m["hold_reason"]) == "not_resumed" for m in held), \
                 {m["hold_reason"] for m in held}
             assert all(m["mode"] == "hold" for m in held)
