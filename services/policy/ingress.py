@@ -20,6 +20,7 @@ import numpy as np
 from teleop.mapping import FULL_DEFLECTION_M
 
 from .feedback_gate import FeedbackGate
+from .wake import Wake
 
 log = logging.getLogger("ilosa.policy")
 
@@ -35,7 +36,7 @@ class RealtimeIngress:
     """The slots; ``on_*`` are Zenoh callbacks (any thread), :meth:`newest` and :meth:`take_inputs` the control
     thread's. ``gate`` drops replayed feedback and keeps the clock by the states; ``wake`` is set by a state."""
 
-    def __init__(self, gate: FeedbackGate, wake: threading.Event) -> None:
+    def __init__(self, gate: FeedbackGate, wake: Wake) -> None:
         self._gate, self._wake = gate, wake
         self._slot = threading.Lock()
         self._state: tuple[dict, float] | None = None

@@ -65,6 +65,7 @@ from .background import Jobs
 from .config import ServerConfig, add_arguments
 from .feedback_gate import FeedbackGate
 from .ingress import RealtimeIngress
+from .wake import Wake
 from .journal import Journal
 from .store import ModelStore, open_journal, replayed_records
 from .query_kernel import COMPILED_QUERY
@@ -98,7 +99,7 @@ class PolicyServer:
             COMPILED_QUERY.wait_warm()
         self.store = ModelStore(cfg, self.session, self._publish_events)
         self._inbox: queue.Queue = queue.Queue()
-        self._wake = threading.Event()  # realtime: a state or an inbox item is waiting for the control thread
+        self._wake = Wake()  # realtime: a state or an inbox item is waiting for the control thread
         self._gate = FeedbackGate()  # a replayed feedback message is dropped (realtime: in the ingress)
         # lockstep: which state to answer when, provisional or standing (services.lockstep, the policy's side)
         self.scheduler = Scheduler(parallel=cfg.lockstep_answer == "parallel", wait_s=PARTICIPANT_WAIT_S)
@@ -420,8 +421,7 @@ class PolicyServer:
         answered = 0  # the arrival count of the newest state answered (or found stale)
         timeout = period
         while not stop.is_set():
-            woke = self._wake.wait(timeout)
-            self._wake.clear()  # before reading the slots: an arrival after this sets it again
+            woke = self._wake.wait(timeout)  # consumed before the slots are read: an arrival after it signals again
             timeout = period
             for _ in range(MAX_INBOX_PER_TICK):  # control requests and finished background jobs
                 try:
