@@ -426,10 +426,7 @@ class PandaSim:
             servo, qpos, qvel, ctrl, adr, st = finger_control, d.qpos, d.qvel, d.ctrl, fingers.adr, fingers.st
         ints, buf, cmd, has_force = self._ints, self._buf, self._cmd_vec, self._has_force
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
-        if not has_force and self._xfrc_on:  # the wrench of a force or hand let go (the law does not read it)
-            d.xfrc_applied[self._h.body] = 0.0
-            self._f_applied = np.zeros(3)
-            self._xfrc_on = False
+        self._release_wrench(d)
         status = 0.0
         for i in range(n):
             status = plant_control(ints, buf, cmd, has_force)
@@ -452,6 +449,14 @@ class PandaSim:
                 if not status:
                     self._f_applied = self._f_buf
 
+    def _release_wrench(self, d: mujoco.MjData) -> None:
+        """Zero the TCP's external wrench once the force or the hand that made it is let go (the law does not read
+        ``xfrc_applied``, so before or after it in a step is the same)."""
+        if not self._has_force and self._xfrc_on:
+            d.xfrc_applied[self._h.body] = 0.0
+            self._f_applied = np.zeros(3)
+            self._xfrc_on = False
+
     def _control(self) -> None:
         # one compiled call (sim_bridge.control_kernel): MuJoCo's own C functions for the Jacobian, M^-1 and the
         # rotation error, the law (writes the arm's ctrl), and with a force or the hand on, the TCP's wrench
@@ -468,10 +473,7 @@ class PandaSim:
         self._tau = self._tau_buf
         if self.fingers is not None:
             self.fingers.control(d)
-        if not has_force and self._xfrc_on:
-            d.xfrc_applied[self._h.body] = 0.0
-            self._f_applied = np.zeros(3)
-            self._xfrc_on = False
+        self._release_wrench(d)
         pb = self._pert_body
         if pb:  # a person's push, on top of the hand's wrench when on the same link
             if self._pull_on and pull_wrench(self._pull, *self._pull_views, self._pert_wrench):
