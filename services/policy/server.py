@@ -319,6 +319,7 @@ class PolicyServer:
                              "samples_recorded": sum(len(d) for d in self.session.demos),
                              **({"commands_unsendable": self.commands_unsendable} if self.commands_unsendable else {}),
                              **({"feedback_replayed": self._gate.dropped} if self._gate.dropped else {}),
+                             **({"feedback_ahead": self._gate.ahead} if self._gate.ahead else {}),
                              "feedback_dropped_stale": self.feedback_dropped,
                              **({"provisional_sent": self.provisional_sent, "provisional_taken": self.provisional_taken}
                                 if self.cfg.clock == "lockstep" else {}),

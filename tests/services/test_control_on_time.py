@@ -67,7 +67,8 @@ def test_a_stuck_save_does_not_stop_the_commands(model_file, tmp_path):
         with mesh.node() as node:
             cmds = Inbox()
             node.subscribe(node.keys.cmd_impedance, "impedance", cmds)
-            threading.Thread(target=publish_states, args=(node, stop), daemon=True).start()
+            publisher = threading.Thread(target=publish_states, args=(node, stop), daemon=True)
+            publisher.start()
             wait_alive(node, ["policy"], timeout=120)
             cmds.wait_for(lambda k, m: m["mode"] == "impedance", timeout=60)
             replies: list = []
@@ -95,6 +96,8 @@ def test_a_stuck_save_does_not_stop_the_commands(model_file, tmp_path):
             assert (data / "stuck.npz").is_file()
             after = len(cmds.snapshot())
             cmds.wait_for(lambda k, m: True, timeout=60, start=after + 10)  # and it still commands
+            stop.set()
+            publisher.join(timeout=10)  # before the node (and its publisher) is closed
     finally:
         stop.set()
         mesh.stop()

@@ -17,7 +17,7 @@ import zenoh
 from ilosa import Policy
 from ilosa.errors import SchemaError
 from services import schemas
-from services.policy.feedback_gate import FeedbackGate
+from services.policy.feedback_gate import Drop, FeedbackGate
 from teleop.mapping import FULL_DEFLECTION_M, MappingConfig
 
 from .test_journal_crash import X, clear, command_after, policy_session
@@ -32,17 +32,37 @@ def feedback(t, translation, source="device", seq=0):
 
 def test_the_gate_drops_the_same_name_and_stale_bytes_and_forgets_on_a_clock_restart():
     gate = FeedbackGate(window=4, max_age_s=1.0)
+    gate.clock(5.0)
     assert gate.fresh(feedback(5.0, ZERO, seq=7))
     assert not gate.fresh(feedback(5.0, ZERO, seq=7))  # a replay: the very same name
     assert gate.fresh(feedback(5.0, ZERO, seq=8)) and gate.fresh(feedback(5.0, ZERO, "scripted", seq=7))
     assert gate.fresh(feedback(5.01, ZERO, seq=0))  # a restarted publisher: seq 0 again, at the robot's time
+    gate.clock(6.5)
     for s in range(9, 14):
         assert gate.fresh(feedback(6.5, ZERO, seq=s))
     assert not gate.fresh(feedback(5.0, ZERO, seq=7))  # out of the window, and refused by its own time stamp
-    gate.clock(6.5)
     gate.clock(0.02)  # the plant restarted: robot time begins again, the memory is forgotten
     assert gate.fresh(feedback(0.02, ZERO, seq=9))
     assert gate.dropped == 2
+
+
+def test_a_stamp_ahead_of_the_robot_clock_is_dropped_and_never_poisons_its_source():
+    """The CI failure of 2026-12-25: a teleop that has not yet seen a state stamps its monotonic clock (here
+    58000 s of uptime). Once let through as its source's newest time, every later message stamped with the
+    robot's time was "older than the newest" and dropped: a person's corrections were lost for good."""
+    gate = FeedbackGate(window=4, max_age_s=1.0)
+    assert gate.fresh(feedback(58000.0, ZERO, seq=0))  # before any state: the name is new, let through
+    gate.clock(3.0)
+    assert gate.fresh(feedback(3.0, ZERO, seq=1))  # its monotonic stamp was not kept as the source's newest
+    assert gate.check(feedback(58000.05, ZERO, seq=2)) is Drop.AHEAD
+    assert gate.check(feedback(4.01, ZERO, seq=3)) is Drop.AHEAD  # just beyond C + MAX_AGE_S
+    assert gate.fresh(feedback(3.99, ZERO, seq=4))  # within it: a state the policy has not seen yet
+    for seq, t in enumerate((3.01, 3.02, 3.03), start=5):  # ... and the robot time goes on being fresh
+        gate.clock(t)
+        assert gate.fresh(feedback(t, ZERO, seq=seq))
+    assert gate.check(feedback(3.03, ZERO, seq=7)) is Drop.REPLAYED
+    assert gate.check(feedback(1.5, ZERO, seq=50)) is Drop.OLD  # older than the newest, 3.99, by more than 1 s
+    assert (gate.ahead, gate.dropped) == (2, 2)
 
 
 def test_one_message_is_bounded_by_the_device_full_scale():
@@ -113,3 +133,26 @@ def test_a_flood_is_folded_into_the_model_so_a_restart_replays_a_bounded_journal
     replayed = int(found.group(1)) if found else 0
     assert checkpoints >= 2 and replayed < n_total - base.n_corrections - every, (checkpoints, replayed, n_total)
     assert np.array_equal(killed_cmd["attractor"], restarted_cmd["attractor"])
+
+
+def test_a_sender_stamping_its_own_clock_is_refused_and_the_next_robot_stamped_corrections_apply(model_file,
+                                                                                                 tmp_path):
+    """A real policy server: one correction stamped an hour ahead of the robot's clock (a teleop started before
+    it saw a state), then two stamped with the robot's time. The first is dropped and counted
+    (``feedback_ahead``), and both others correct the policy."""
+    model = tmp_path / "model.npz"
+    model.write_bytes(model_file.read_bytes())
+    args = ("services.policy.server", "--clock", "realtime", "--load", str(model), "--execute")
+    base = Policy.load(model)
+    with policy_session(*args, log=tmp_path / "policy.log") as (mesh, server, node, status, cmds):
+        command_after(cmds, status, base.n_corrections)
+        _, st = status.snapshot()[-1]
+        port = node.sender(node.keys.teleop_feedback, "feedback", block=True)
+        port.send({k: v for k, v in feedback(st["t"] + 3600.0, [0.0, 0.0, 0.01]).items() if k != "seq"})
+        _, st = status.wait_for(lambda k, m: m["counters"].get("feedback_ahead", 0) >= 1, timeout=60)
+        for inc in ([0.0, 0.01, 0.0], [0.01, 0.0, 0.0]):
+            port.send({k: v for k, v in feedback(st["t"], inc).items() if k != "seq"})
+        _, st = status.wait_for(lambda k, m: m["n_corrections"] >= base.n_corrections + 2, timeout=60)
+        assert st["n_corrections"] == base.n_corrections + 2, st
+        assert st["counters"]["feedback_ahead"] == 1 and "feedback_replayed" not in st["counters"], st
+    assert "ahead of the robot clock" in (tmp_path / "policy.log").read_text()

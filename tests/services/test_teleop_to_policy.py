@@ -23,13 +23,16 @@ from .test_device_teleop import FifoDevice, SpnavDevice
 X0 = np.array([0.45, -0.1, 0.25])  # the first point of the conftest model's demonstration
 
 
-def publish_states(node, stop):
+def publish_states(node, stop, clock=None):
+    """The robot state at X0 every 10 ms; ``clock[0]`` is the robot time [s] of the newest one sent."""
     port = node.sender(node.keys.state, "state")
     msg = {k: v for k, v in VALID["state"].items() if k != "seq"}
     msg.update(tcp_pos=X0.tolist(), clock="realtime", mode="impedance")
     t = 0.0
     while not stop.is_set():
         port.send({**msg, "t": t})
+        if clock is not None:
+            clock[0] = t
         t += 0.01
         stop.wait(0.01)
 
@@ -47,15 +50,19 @@ def run_policy_with(model_file, out, feed, tmp_path, name, processes=2):
         with mesh.node() as node:
             status = Inbox()
             node.subscribe(node.keys.policy_status, "policy_status", status)
-            threading.Thread(target=publish_states, args=(node, stop), daemon=True).start()
+            clock = [0.0]
+            publisher = threading.Thread(target=publish_states, args=(node, stop, clock), daemon=True)
+            publisher.start()
             wait_alive(node, ["policy"])
             status.wait_for(lambda k, m: m["mode"] == "executing", timeout=60)
-            n = feed(mesh, node)
+            n = feed(mesh, node, clock)
             assert n > 0
             status.wait_for(lambda k, m: m["n_corrections"] >= n, timeout=60, start=len(status.snapshot()))
             _, last = status.snapshot()[-1]
             assert last["counters"]["feedback_dropped_stale"] == 0
+            assert "feedback_ahead" not in last["counters"] and "feedback_replayed" not in last["counters"], last
             stop.set()
+            publisher.join(timeout=10)
             policy.send_signal(signal.SIGINT)
             policy.wait(timeout=60)
         return Policy.load(out), n
@@ -68,7 +75,7 @@ def run_policy_with(model_file, out, feed, tmp_path, name, processes=2):
 def test_device_and_scripted_corrections_teach_the_same_policy(device_cls, model_file, tmp_path):
     sent: list[np.ndarray] = []
 
-    def from_device(mesh, node):
+    def from_device(mesh, node, clock):
         device = device_cls(tmp_path)
         device.create()
         fb = Inbox()
@@ -76,6 +83,9 @@ def test_device_and_scripted_corrections_teach_the_same_policy(device_cls, model
         mesh.start(1, "services.device_teleop", "--device", device.spec, "--retry", "0.02",
                    log=tmp_path / "teleop.log")
         wait_alive(node, ["teleop"])
+        # a person pushes once the teleop stamps the robot's time: before its first state it stamps its own
+        # monotonic clock, which the policy refuses (feedback_ahead), as it would on a real arm
+        fb.wait_for(lambda k, m: m["t"] <= clock[0] + 0.5, timeout=60)
         device.attach()
         device.motion((0, -175, -100, 0, 0, 0))  # push away and lift, half deflection
         time.sleep(0.4)
@@ -92,7 +102,7 @@ def test_device_and_scripted_corrections_teach_the_same_policy(device_cls, model
 
     dev_policy, n = run_policy_with(model_file, tmp_path / "device.npz", from_device, tmp_path, "device")
 
-    def scripted(mesh, node):
+    def scripted(mesh, node, _clock):
         port = node.sender(node.keys.teleop_feedback, "feedback", block=True)
         for inc in sent:
             port.send({"t": 0.0, "state_seq": -1, "translation": inc.tolist(), "rotation": [0.0, 0.0, 0.0],
