@@ -4,8 +4,10 @@
   arm's time: the TCP never goes over ``max_tcp_speed`` without a ``speed_limit`` hold within 0.2 s, and
   stops at the workspace box (the Panda's: human_friendly is a Panda controller).
 - Against an envelope narrowed in the profile (``envelope`` map): a kinesthetic push of 30 N →
-  ``speed_limit``; 8 N out of the box → ``workspace``; the robot reporting joint 1 within the margin of its
-  limit, then a joint speed over 0.8 of its limit → ``joint_limit``; each clears when the arm is back.
+  ``speed_limit``; 8 N out of the box → ``workspace``; the robot reporting joint 1 within a quarter of the
+  margin of its limit, then a joint speed over 0.8 of its limit → ``joint_limit``; each clears when the arm is
+  back. Each hold is looked for in every status since its provocation: a transient one may be over before the
+  test reads the newest.
 """
 
 from __future__ import annotations
@@ -92,8 +94,18 @@ def test_speed_workspace_and_joint_holds(ports, tmp_path):
     arm, bridge, watcher, pol = rig(ports, str(path), 20.0)  # 20 N s/m: a person's arm damps the motion
     seen: dict = {}
 
-    def held(code: str) -> None:
-        seen[code] = wait_reason(watcher, code, 30.0)
+    def mark() -> int:
+        with watcher._lock:
+            return len(watcher.status)
+
+    def held(code: str, since: int) -> None:
+        """Any plant_status from ``since`` on with reason ``code`` (a transient hold, such as a speed_limit that
+        ends as the arm slows down, may be over before the test looks at the newest status)."""
+        def found():
+            with watcher._lock:
+                return next((s["hold_reason"] for s in watcher.status[since:]
+                             if s["hold_reason"].split(":", 1)[0] == code), None)
+        seen[code] = wait_for(found, 30.0, f"hold reason {code!r}")
 
     def forwarding() -> None:
         wait_for(lambda: watcher.reason() == "", 30.0, "forwarding again")
@@ -104,23 +116,29 @@ def test_speed_workspace_and_joint_holds(ports, tmp_path):
         pol.make = lambda st: command(st, mode="kinesthetic", k=0.0)
         forwarding()
         t0 = arm.now()[0]
+        since = mark()
         arm.push([0.0, 0.0, -30.0], 0.3)            # 30 N / 20 N s/m: 1.5 m/s without the hold
-        held("speed_limit")
+        held("speed_limit", since)
         t_sp = arm.between(t0, t0 + 1.0)
         forwarding()
+        since = mark()
         arm.push([8.0, 0.0, 0.0], 1.0)              # 0.4 m/s out of the narrowed box
-        held("workspace")
+        held("workspace", since)
         forwarding()
         q = Q.copy()
-        q[0] = PANDA.joint_upper[0] - 0.5 * PANDA.joint_margin
+        # a quarter of the margin from the limit: inside the band too (half the margin), so the hold stands until
+        # the arm is back (at half the margin it would end on the next command, in the band: guard's hysteresis)
+        q[0] = PANDA.joint_upper[0] - 0.25 * PANDA.joint_margin
+        since = mark()
         arm.set_joints(q=q)
-        held("joint_limit")
+        held("joint_limit", since)
         arm.set_joints(q=Q)
         forwarding()
         dq = np.zeros(7)
         dq[5] = 0.81 * PANDA.joint_speed_limits[5]
+        since = mark()
         arm.set_joints(dq=dq)
-        held("joint_limit")
+        held("joint_limit", since)
         arm.set_joints(dq=np.zeros(7))
         forwarding()
         box_log = arm.between(t0, arm.now()[0])
