@@ -286,7 +286,7 @@ def test_a_state_at_the_box_corner_with_an_outward_correction_never_kills_the_po
                       and np.allclose(m["attractor"], corner, atol=0.2), timeout=20, start=start)
         feedback = node.sender(node.keys.teleop_feedback, "feedback", block=True)
         for i in range(3):
-            feedback.send({"t": 1e3 + i, "state_seq": -1, "translation": [hi] * 3, "rotation": [0.0] * 3,
+            feedback.send({"t": 0.0, "state_seq": -1, "translation": [hi] * 3, "rotation": [0.0] * 3,
                            "source": "device", "buttons_seq": -1})
             status.wait_for(lambda k, m: m["n_corrections"] >= base.n_corrections + i + 1, timeout=20)
         start = len(cmds.snapshot())
