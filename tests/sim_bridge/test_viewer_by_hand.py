@@ -14,7 +14,6 @@ the trail's blue.
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 import time
@@ -25,7 +24,7 @@ import pytest
 from sim_bridge.viewer import TCP_SPEED_LIMIT
 from tests.services.procs import Inbox, Mesh, wait_alive
 
-from .xscreen import camera_position, hidden, project, screenshot, start_xvfb, stop, viewer_window, xdo
+from .xscreen import camera_position, hidden, project, screen_or_skip, screenshot, stop, viewer_window, xdo
 
 BUSY_S = 240.0  # each busy loop ends by itself after this long [s]
 BUSY = f"import time\nt = time.monotonic()\nwhile time.monotonic() - t < {BUSY_S}:\n    pass\n"
@@ -99,12 +98,7 @@ def drawn(img: np.ndarray, px: np.ndarray) -> list[bool]:
 
 @pytest.mark.slow
 def test_a_mouse_drag_under_load_gives_no_hold_and_a_trail_of_the_whole_drag(tmp_path, monkeypatch):
-    if shutil.which("xdotool") is None:
-        pytest.skip("no xdotool: install Debian's xdotool (.ci/run does)")
-    x = start_xvfb()
-    if x is None:
-        pytest.skip("no X server to start: install Debian's xvfb (.ci/run does)")
-    xvfb, display = x
+    xvfb, display = screen_or_skip()
     monkeypatch.setenv("DISPLAY", display)
     monkeypatch.setenv("MUJOCO_GL", "glfw")
     mesh = Mesh(2)

@@ -25,7 +25,7 @@ import pytest
 from tests.services.procs import Inbox, Mesh, wait_alive
 
 from .test_viewer_by_hand import drawn, wait_log, window_camera
-from .xscreen import project, screenshot, start_xvfb, stop, viewer_window
+from .xscreen import project, screen_or_skip, screenshot, stop, viewer_window
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -52,10 +52,7 @@ def taught_model(out: Path, start: np.ndarray) -> np.ndarray:
 
 @pytest.mark.slow
 def test_the_viewer_counts_recorded_samples_and_draws_a_model_loaded_later(tmp_path, monkeypatch):
-    x = start_xvfb("800x600x24")
-    if x is None:
-        pytest.skip("no X server to start: install Debian's xvfb (.ci/run does)")
-    xvfb, display = x
+    xvfb, display = screen_or_skip("800x600x24")
     monkeypatch.setenv("DISPLAY", display)
     monkeypatch.setenv("MUJOCO_GL", "glfw")
     from sim_bridge import PandaSim

@@ -17,9 +17,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-from .xscreen import project, start_xvfb, stop
+from .xscreen import project, screen_or_skip, stop
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -41,10 +40,7 @@ def near(img: np.ndarray, uv, test, radius: int = 2) -> bool:
 
 
 def test_the_attractor_sphere_and_a_15_cm_arrow_are_on_the_screen(tmp_path):
-    x = start_xvfb()
-    if x is None:
-        pytest.skip("no X server to start: install Debian's xvfb (.ci/run does)")
-    xvfb, display = x
+    xvfb, display = screen_or_skip()
     try:
         env = {**os.environ, "DISPLAY": display, "MUJOCO_GL": "glfw", "PYTHONPATH": str(ROOT)}
         r = subprocess.run([sys.executable, "-m", "tests.sim_bridge.overlay_session", str(tmp_path)], env=env,

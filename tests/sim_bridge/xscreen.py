@@ -1,6 +1,7 @@
 """Helpers for tests that act on the viewer as a person does: an X server, real X events, pixels of the screen.
 
-``start_xvfb()`` starts Xvfb (``-displayfd``: it names its own free display); ``xdo(display, *args)`` runs
+``start_xvfb()`` starts Xvfb (``-displayfd``: it names its own free display); ``screen_or_skip()`` does that for a
+test that also sends X events, and skips it when Xvfb or xdotool is missing; ``xdo(display, *args)`` runs
 xdotool; ``viewer_window(display)`` finds MuJoCo's window and its geometry; ``project`` maps a point of
 the world to a pixel of that window with MuJoCo's own free camera (``mjv_updateScene`` gives the camera's
 frustum; MuJoCo widens it to the window's aspect ratio), the oracle for where something must be drawn.
@@ -16,6 +17,7 @@ import time
 
 import mujoco
 import numpy as np
+import pytest
 
 
 def start_xvfb(size: str = "1024x768x24") -> tuple[subprocess.Popen, str] | None:
@@ -34,6 +36,17 @@ def start_xvfb(size: str = "1024x768x24") -> tuple[subprocess.Popen, str] | None
         stop(proc)
         return None
     return proc, f":{number}"
+
+
+def screen_or_skip(size: str = "1024x768x24") -> tuple[subprocess.Popen, str]:
+    """:func:`start_xvfb` for a test that drives the screen with xdotool: skipped, naming the Debian package, when
+    either program is missing or the server does not start."""
+    if shutil.which("xdotool") is None:
+        pytest.skip("no xdotool: install Debian's xdotool (.ci/run does)")
+    x = start_xvfb(size)
+    if x is None:
+        pytest.skip("no X server to start: install Debian's xvfb (.ci/run does)")
+    return x
 
 
 def stop(proc: subprocess.Popen) -> None:
