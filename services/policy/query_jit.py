@@ -39,8 +39,8 @@ _EXP2_TABLE = _exp2_table()  # a constant of the compiled code (numba freezes gl
 S2, SMAX, USE_STAB, FMAX, KMEAN, KMIN, KMAX, LIM, THETA, ATT_ONLY, KNS, HAS_NS = range(12)
 ORIGIN, LS, INV_L2, GAIN, QMEAN = 12, 15, 18, 21, 24
 N_PARAMS = 31
-# the output vector (_query): attractor, Δx, K, variance, f_stable, q_ns, k_ns
-_OUT = 21
+# the output vector (query): attractor, Δx, K, variance, f_stable, q_ns, k_ns
+OUT = 21
 
 
 @numba.njit(**_JIT)
@@ -200,10 +200,19 @@ def _lower_times(Np: np.ndarray, kz: np.ndarray, v: np.ndarray) -> None:
 
 @numba.njit(**_JIT)
 def _upper_times(Np: np.ndarray, v: np.ndarray, u: np.ndarray) -> None:
-    """u ← Nᵀ v for the packed Nᵀ: u_j = Nᵀ[j, j:] · v[j:], four rows a pass over v (:func:`_dot4`)."""
+    """u ← Nᵀ v for the packed Nᵀ: u_j = Nᵀ[j, j:] · v[j:], four rows a pass over v (:func:`_dot4`).
+
+    The rows are taken from the last to the first: :func:`_lower_times` has just read the triangle from its first
+    row to its last, so its end is in the innermost cache (the L1 holds the last ~40 KB of the 171 KB at r = 209).
+    Each u_j is the same sum in the same order whichever row comes first: the bits do not depend on it."""
     r = v.shape[0]
-    j = 0
-    while j + 3 < r:
+    j = r - r % 4  # the rows past the last block of four, one at a time, as before
+    while j < r:
+        o = packed_offset_jit(j, r)
+        u[j] = _dot(Np[o:o + r - j], v[j:])
+        j += 1
+    j = r - r % 4 - 4
+    while j >= 0:
         o0, o1 = packed_offset_jit(j, r), packed_offset_jit(j + 1, r)
         o2, o3 = packed_offset_jit(j + 2, r), packed_offset_jit(j + 3, r)
         m = r - j - 3
@@ -213,31 +222,29 @@ def _upper_times(Np: np.ndarray, v: np.ndarray, u: np.ndarray) -> None:
         u[j + 1] = s1 + (Np[o1] * v[j + 1] + Np[o1 + 1] * v[j + 2])
         u[j + 2] = s2 + Np[o2] * v[j + 2]
         u[j + 3] = s3
-        j += 4
-    while j < r:
-        o = packed_offset_jit(j, r)
-        u[j] = _dot(Np[o:o + r - j], v[j:])
-        j += 1
+        j -= 4
 
 
 @numba.njit(**_JIT)
-def query(x: np.ndarray, P: np.ndarray, XsT: np.ndarray, Xs_h: np.ndarray, AT: np.ndarray, pivots: np.ndarray,
-          Np: np.ndarray, Z: np.ndarray) -> np.ndarray:
-    """The query at x (3,) as one vector (_OUT,): attractor, Δx, K, variance, f_stable, q_ns, k_ns.
+def query(x: np.ndarray, P: np.ndarray, R: np.ndarray, pivots: np.ndarray, Np: np.ndarray, Z: np.ndarray,
+          out: np.ndarray) -> None:
+    """The query at x (3,) into ``out`` (OUT,): attractor, Δx, K, variance, f_stable, q_ns, k_ns.
 
-    P: parameters (prepare); XsT (3, n) scaled inputs, Xs_h (n,), AT = αᵀ (d, n), pivots (r,), Np the packed Nᵀ
-    of :func:`variance_factor` (r(r+1)/2,), Z (r, 3) [m]; every array C-ordered. Every inner loop runs over
+    P: parameters (prepare); R (4 + d, n) rows: the scaled inputs Xsᵀ (3 rows), Xs_h, then αᵀ (d rows);
+    pivots (r,), Np the packed Nᵀ of :func:`variance_factor` (r(r+1)/2,), Z (r, 3) [m]; every array C-ordered.
+    The caller passes a new ``out`` each call (numba boxing a returned array costs more than numpy making one,
+    ~0.4 µs a call). Every inner loop runs over
     contiguous memory: the kernel row and v = N k_Z element-wise or as axpy (no reduction, vectorised without
     reassociating anything), the mean μ_c = αᵀ[c] · k and u_j = Nᵀ[j, j:] · v[j:] as :func:`_dot`.
     """
-    n, d, r = XsT.shape[1], AT.shape[0], pivots.shape[0]
+    n, d, r = R.shape[1], R.shape[0] - 4, pivots.shape[0]
     s2 = P[S2]
     xs0 = (x[0] - P[ORIGIN]) / P[LS]
     xs1 = (x[1] - P[ORIGIN + 1]) / P[LS + 1]
     xs2 = (x[2] - P[ORIGIN + 2]) / P[LS + 2]
     h = -0.5 * (xs0 * xs0 + xs1 * xs1 + xs2 * xs2)
     k = np.empty(n)
-    X0, X1, X2 = XsT[0], XsT[1], XsT[2]
+    X0, X1, X2, Xs_h = R[0], R[1], R[2], R[3]
     for j in range(n):
         k[j] = min(Xs_h[j] + h + (X0[j] * xs0 + X1[j] * xs1 + X2[j] * xs2), 0.0)
     exp_nonpositive(k)
@@ -245,7 +252,7 @@ def query(x: np.ndarray, P: np.ndarray, XsT: np.ndarray, Xs_h: np.ndarray, AT: n
         k[j] *= s2
     mean = np.empty(d)
     for c in range(d):
-        mean[c] = _dot(AT[c], k)
+        mean[c] = _dot(R[4 + c], k)
     # low-rank variance: v = N k_Z, q = |v|², u = Nᵀ v (= Tᵀ M ψ), w = k_Z ∘ u
     kz = np.empty(r)
     for j in range(r):
@@ -264,7 +271,6 @@ def query(x: np.ndarray, P: np.ndarray, XsT: np.ndarray, Xs_h: np.ndarray, AT: n
         wz0 += w * Z[j, 0]
         wz1 += w * Z[j, 1]
         wz2 += w * Z[j, 2]
-    out = np.empty(_OUT)
     variance = min(max(1.0 - q / s2, 0.0), 1.0)
     ratio = (P[SMAX] - q) / P[SMAX]
     g = (2.0 * (ws * x[0] - wz0) * P[INV_L2], 2.0 * (ws * x[1] - wz1) * P[INV_L2 + 1],
@@ -311,4 +317,3 @@ def query(x: np.ndarray, P: np.ndarray, XsT: np.ndarray, Xs_h: np.ndarray, AT: n
         for i in range(7):
             out[13 + i] = 0.0
     out[20] = P[KNS] * (1.0 - variance)
-    return out

@@ -39,8 +39,9 @@ the gradient against central differences):
   vector lanes in the vectoriser's order. The bits are the same on every run of one machine's compiled code
   (cache=True compiles for the host), and may differ in the last place on a CPU of another vector width.
 
-The copies (αᵀ, the scaled inputs) are made by :meth:`CompiledQuery.prepare`, once per state of the policy
-(after each correction).
+The copies (αᵀ, the scaled inputs, in one array of rows) are made by :meth:`CompiledQuery.prepare`, once per
+state of the policy (after each correction). Each call writes into a vector numpy makes for it, which the
+command's fields view: numba boxing a vector it returned cost ~0.4 µs more a call.
 
 Start-up: this module imports neither numba nor the compiled code (:mod:`services.policy.query_jit`); the first
 ``prepare`` does (numba's import ~0.35 s of CPU, the cached machine code ~0.35 s). ``cache=True`` compiles
@@ -59,6 +60,7 @@ from ilosa.query import QueryInputs
 
 _JIT_MODULE = None
 _new = object.__new__
+_empty = np.empty
 _WARMING: threading.Thread | None = None
 
 
@@ -74,8 +76,8 @@ def _jit():
 def _warm() -> None:
     j = _jit()
     Np = j.variance_factor(np.ones((1, 1)), np.ones((1, 1)))
-    j.query(np.zeros(3), np.ones(j.N_PARAMS), np.zeros((3, 1)), np.zeros(1), np.zeros((13, 1)),
-            np.zeros(1, dtype=np.int64), Np, np.zeros((1, 3)))
+    j.query(np.zeros(3), np.ones(j.N_PARAMS), np.zeros((17, 1)), np.zeros(1, dtype=np.int64), Np, np.zeros((1, 3)),
+            np.empty(j.OUT))
 
 
 #: (M, T, packed Nᵀ) pairs a kernel keeps: a few policies (a session's, a reloaded one) share one kernel
@@ -124,9 +126,12 @@ class CompiledQuery:
         P[j.GAIN:j.GAIN + 3] = p.gain
         if p.q_mean is not None:
             P[j.QMEAN:j.QMEAN + 7] = p.q_mean
-        arrays = (P, np.ascontiguousarray(p.Xs.T), np.ascontiguousarray(p.Xs_h), np.ascontiguousarray(p.alpha.T),
-                  np.ascontiguousarray(p.pivots, dtype=np.int64), self._factor(p.M, p.T), np.ascontiguousarray(p.Z))
-        return j.query, arrays, p.q_mean is not None
+        n, d = p.alpha.shape
+        R = np.empty((4 + d, n))  # the rows the kernel row and the mean read: Xsᵀ, Xs_h, αᵀ
+        R[0:3], R[3], R[4:] = p.Xs.T, p.Xs_h, p.alpha.T
+        arrays = (P, R, np.ascontiguousarray(p.pivots, dtype=np.int64), self._factor(p.M, p.T),
+                  np.ascontiguousarray(p.Z))
+        return j.query, arrays, p.q_mean is not None, j.OUT
 
     def _factor(self, M: np.ndarray, T: np.ndarray) -> np.ndarray:
         """The packed Nᵀ of ``query_jit.variance_factor`` for this M and T, made once per pair: ilosa.lowrank
@@ -140,10 +145,11 @@ class CompiledQuery:
         return Np
 
     def query(self, prepared: tuple, x: np.ndarray) -> PolicyCommand:
-        fn, arrays, has_ns = prepared
+        fn, arrays, has_ns, size = prepared
         if not x.flags.c_contiguous:  # one compiled signature (cached): a strided view would compile another
             x = np.ascontiguousarray(x)
-        o = fn(x, *arrays)
+        o = _empty(size)  # a new vector a call: the command's fields are views of it
+        fn(x, *arrays, o)
         # the frozen dataclass's __init__ sets each field through object.__setattr__ (~1.4 µs for seven);
         # filling the new instance's __dict__ makes the same object in ~0.6 µs
         c = _new(PolicyCommand)

@@ -201,12 +201,12 @@ def test_the_variance_factor_is_made_again_only_when_the_factor_changes():
     for x, fb in ((xs[0], [0.004, 0.0, -0.002]), (far, [0.0, 0.003, 0.0]), (xs[1], [-0.002, 0.001, 0.0]),
                   (far + 0.05, [0.001, 0.0, 0.0])):
         p.query(xs[2])
-        lr, N = p._lr, p._prepared[3][1][5]
+        lr, N = p._lr, p._prepared[3][1][3]
         M, T = lr.M, lr.T
         p.correct(x, np.asarray(fb))
         p.query(xs[2])
         same = p._lr.M is M and p._lr.T is T
-        assert (p._prepared[3][1][5] is N) == same
+        assert (p._prepared[3][1][3] is N) == same
         kept, made = kept + same, made + (not same)
         _assert_same_command(*_both(p, xs[3]))
     assert kept and made
