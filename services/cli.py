@@ -88,7 +88,8 @@ def usage() -> str:
 def main(argv: list[str] | None = None) -> int:
     # Ctrl-C until the command's modules are in (MuJoCo, Zenoh: native code that turns an interrupt into an
     # ImportError, and Python's own imports, which raise KeyboardInterrupt anywhere) is held back and answered
-    # then: one line, exit 130; the command itself answers a Ctrl-C from then on
+    # then: one line, exit 130; the command itself answers a Ctrl-C from then on, and one that comes before it
+    # can (while the command parses its arguments, say: argparse imports as it goes) is answered here the same way
     previous = hold_interrupts()
     cmd = ""
     try:
@@ -112,7 +113,11 @@ def main(argv: list[str] | None = None) -> int:
         INTERRUPTS.clear()
         print(f"ilosa {cmd}: interrupted" if cmd else "ilosa: interrupted", file=sys.stderr)
         return 130
-    return run(rest)
+    try:
+        return run(rest)
+    except KeyboardInterrupt:  # before the command answers a Ctrl-C itself: while it parses its arguments, say
+        print(f"ilosa {cmd}: interrupted", file=sys.stderr)
+        return 130
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -125,3 +125,30 @@ def test_ctrl_c_at_any_moment_is_one_line_and_130(command, tmp_path):
             assert lines and "interrupted" in lines[-1], (delay, lines[-3:])
     print(f"{command}: (delay, exit code) {outcomes}; in the interpreter's own start-up at {in_interpreter}")
     assert outcomes  # at least one Ctrl-C reached ILoSA or the kernel's default: the test looked at something
+
+
+#: a command registered through the CLI's own registry whose main is interrupted by a real SIGINT before it has a
+#: handler of its own: where ``ilosa demo`` was, at load 15, inside argparse's lazy ``import shutil``
+LATE_COMMAND = """
+import os, signal, sys, time
+from services import cli
+cli.command("late", "tests.services.test_ctrl_c_any_moment", "interrupted in its own first lines", "interrupted_main")
+sys.exit(cli.main(["late"]))
+"""
+
+
+def interrupted_main(_argv: list[str]) -> int:
+    """The ``late`` command: SIGINT to itself, then ordinary Python that the interrupt lands in (bounded)."""
+    os.kill(os.getpid(), signal.SIGINT)
+    for _ in range(500):
+        time.sleep(0.01)
+    return 0
+
+
+def test_a_ctrl_c_in_a_commands_first_lines_is_one_line_and_130():
+    """After its modules are in, the CLI gives Python's handler back; until the command installs its own (demo's
+    argument parsing comes first), a Ctrl-C is still one line and 130, not a KeyboardInterrupt traceback."""
+    r = subprocess.run([sys.executable, "-c", LATE_COMMAND], cwd=ROOT, env=ENV, capture_output=True, text=True,
+                       timeout=120, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert r.returncode == 130, (r.returncode, r.stderr[-2000:])
+    assert r.stderr.splitlines() == ["ilosa late: interrupted"], r.stderr[-2000:]
