@@ -24,7 +24,6 @@ from services import datadir
 from services.policy.background import Jobs, JobTimeout
 from services.datadir import create_temp, replacing
 
-from .procs import Inbox
 from .test_journal_crash import X, command_after, policy_session
 
 VICTIM = b"outside, never to be written\n"
