@@ -10,7 +10,8 @@ robot name), printed whole by ``--print-config``. Its rules, applied by every re
    (base frame, :meth:`Envelope.clip`); a measured TCP outside it holds ``workspace`` (at the last pose
    inside, moved ``workspace_release`` in from the faces, :attr:`Envelope.inset_box`, so the hold pulls it
    back in and friction cannot leave it just outside);
-3. **TCP speed** -- a measured TCP speed ‖v‖ [m/s] over ``max_tcp_speed`` holds ``speed_limit``;
+3. **TCP speed** -- a measured TCP speed ‖v‖ [m/s] over ``max_tcp_speed`` holds ``speed_limit``, and the hold
+   ends only once ‖v‖ is at most ``speed_release_fraction``·``max_tcp_speed`` (:func:`guard`);
 4. **joints** -- a joint angle closer than ``joint_margin`` [rad] to a limit, or a joint speed
    |q̇_i| over ``joint_speed_fraction``·``joint_speed_limits``\\ :sub:`i` [rad/s], holds ``joint_limit``.
 
@@ -42,6 +43,9 @@ Defaults and their sources (``panda``, ``fr3``):
   Cartesian rotational limit of 2.5 rad/s (the specification above);
 - ``max_tcp_speed`` 0.5 m/s: the project's, twice the equilibrium speed (an arm tracking a ramping
   equilibrium never reaches it) and far under the robots' Cartesian limits (Panda 1.7 m/s, FR3 3.0 m/s);
+  ``speed_release_fraction`` 0.8 (0.4 m/s): the project's hysteresis. An arm braking in the hold, or pushed at
+  the limit, makes one hold; without the band it was released at 0.5 m/s, on the tick it came under the limit,
+  and a push that went on was held and let go tick after tick;
 - workspace box: x, y ∈ [−0.855, 0.855] m, z ∈ [0.05, 1.19] m above the mounting plane: the maximum
   reach of 855 mm of both datasheets (Franka Emika "Panda datasheet", Franka Research 3 "Product
   datasheet") around the base, the shoulder height 0.333 m plus that reach on top (DH d1), and 5 cm
@@ -92,6 +96,7 @@ class Envelope:
     max_equilibrium_speed: float = 0.25
     max_equilibrium_angular_speed: float = 1.0
     max_tcp_speed: float = 0.5
+    speed_release_fraction: float = 0.8
     workspace_lower: tuple[float, ...] = (-0.855, -0.855, 0.05)
     workspace_upper: tuple[float, ...] = (0.855, 0.855, 1.19)
     workspace_release: float = 0.01
@@ -106,8 +111,9 @@ class Envelope:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"envelope {f.name}={v!r} must be a finite number > 0")
-        if self.joint_speed_fraction > 1.0:
-            raise ConfigError(f"envelope joint_speed_fraction={self.joint_speed_fraction} must be in (0, 1]")
+        for name in ("joint_speed_fraction", "speed_release_fraction"):
+            if getattr(self, name) > 1.0:
+                raise ConfigError(f"envelope {name}={getattr(self, name)} must be in (0, 1]")
         if any(s <= 0 for s in self.joint_speed_limits):
             raise ConfigError(f"envelope joint_speed_limits={self.joint_speed_limits} must all be > 0")
         lo, hi = np.array(self.joint_lower), np.array(self.joint_upper)
@@ -219,8 +225,21 @@ def guard(envelope: Envelope, eq: Equilibrium, gate: HoldPolicy, verdict: Verdic
     would sit at that line, where any residual (joint friction on FCI; in the simulator the Cartesian hold's
     own joint-space error, measured: the arm never came back over it) keeps the arm held for good. The price:
     an arm guided far inside the band is pulled back that far by the hold.
+
+    Speed (:attr:`Equilibrium.speed_band`): a ``speed_limit`` hold goes on, reported each tick, while the TCP
+    speed is under ``max_tcp_speed`` but over ``speed_release_fraction`` of it, at the pose it latched, so that
+    an arm braking through the limit is released once, well under it, not on the first tick it is under it.
     """
     out_of = envelope.check(pos, twist, q, dq)
+    if not out_of.hold and eq.speed_band:  # under the speed limit, after a speed hold: it ends at the release speed
+        v = math.inf if twist is None else float(np.linalg.norm(np.asarray(twist, dtype=float)[:3]))
+        release = envelope.speed_release_fraction * envelope.max_tcp_speed
+        if v > release and math.isfinite(v):
+            if verdict.hold:
+                return verdict
+            return gate.hold(HoldReason.SPEED_LIMIT, f"TCP speed {v:.3f} m/s, not yet at the release speed "
+                                                     f"{release:.3f} m/s", index)
+        eq.speed_band = False
     if not out_of.hold:  # inside the strict envelope: the band's judgement, if any, ends here
         eq.inside = Pose(np.array(pos, dtype=float), np.array(quat, dtype=float), np.array(q, dtype=float))
         eq.in_band = False
@@ -235,4 +254,5 @@ def guard(envelope: Envelope, eq: Equilibrium, gate: HoldPolicy, verdict: Verdic
     if verdict.hold:
         return verdict
     eq.hold_at_inside(pos, quat, q, envelope.inset_box if out_of.reason is HoldReason.WORKSPACE else None)
+    eq.speed_band = eq.speed_band or out_of.reason is HoldReason.SPEED_LIMIT
     return gate.hold(out_of.reason, out_of.detail, index)

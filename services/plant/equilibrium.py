@@ -114,6 +114,7 @@ class Equilibrium:
         self.inside: Pose | None = None  # the last pose measured inside the motion envelope (the backend sets it)
         self.latched_at_inside = False  # the hold in force latched ``inside`` (not the pose of its first tick)
         self.in_band = False  # released in the joint-limit hold's band: judged by it until strictly inside again
+        self.speed_band = False  # a speed_limit hold began: it ends at the envelope's release speed (guard)
 
     def hold_at_inside(self, pos, quat, q=None, inset: Box | None = None) -> Pose:
         """A hold for leaving the envelope: latch the last pose measured inside it (``pos``... when none is known),

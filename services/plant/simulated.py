@@ -5,7 +5,8 @@ harness (:mod:`services.experiments.inprocess`) run around :class:`sim_bridge.Si
 simulated arm obeys the very rules a real one does, from the same objects:
 
 - **the motion envelope** (:mod:`services.plant.envelope`, the Panda's by default): a measured TCP outside the
-  workspace box holds ``workspace``, a TCP speed over ``max_tcp_speed`` holds ``speed_limit``, a joint within
+  workspace box holds ``workspace``, a TCP speed over ``max_tcp_speed`` holds ``speed_limit`` (until the speed is
+  at most ``speed_release_fraction`` of it), a joint within
   ``joint_margin`` of its limit or faster than ``joint_speed_fraction`` of its limit holds ``joint_limit``
   (:func:`services.plant.envelope.guard`; the hold latches the last pose measured inside the envelope);
 - **the equilibrium** (:mod:`services.plant.equilibrium`): an ``impedance`` attractor is clipped into the

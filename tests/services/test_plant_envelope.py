@@ -45,7 +45,8 @@ def test_the_defaults_are_the_robots_published_limits():
 
 
 @pytest.mark.parametrize("field, value", [("max_tcp_speed", 0.0), ("joint_margin", -1.0),
-                                          ("joint_speed_fraction", 1.5), ("max_equilibrium_speed", math.nan),
+                                          ("joint_speed_fraction", 1.5), ("speed_release_fraction", 1.5),
+                                          ("speed_release_fraction", 0.0), ("max_equilibrium_speed", math.nan),
                                           ("workspace_lower", (0.0, 0.0)), ("workspace_upper", (-1.0, 0.0, 0.0))])
 def test_a_bad_envelope_is_one_config_error_naming_the_value(field, value):
     with pytest.raises(ConfigError, match=field):
@@ -240,6 +241,47 @@ def test_a_workspace_hold_latches_inside_the_box_and_ends_only_inside_it():
     assert not v.hold and not out.safe_hold
     assert env.inset_box[1][0] == pytest.approx(face - 0.01) and env.inset_box[0][2] == pytest.approx(
         env.workspace_lower[2] + 0.01)
+
+
+def test_a_speed_hold_ends_only_at_the_release_speed_and_keeps_its_pose():
+    """An arm pushed over the TCP speed limit and braking: the ``speed_limit`` hold goes on, at the pose it latched,
+    while the speed is under the limit but over ``speed_release_fraction`` of it (0.4 m/s), and ends there, once,
+    through the shared hold policy with a fresh command every tick. Without the band it ended at 0.49 m/s, and a
+    push that went on was held and let go on alternate ticks."""
+    from services.plant.envelope import guard
+    from services.plant.hold import HoldConfig, HoldPolicy
+
+    gate = HoldPolicy(HoldConfig(command_timeout_s=None, start_latched=False))
+    eq = Equilibrium(0.25, 1.0, FR3.box)
+    lim = SafetyLimits(hold_stiffness=600.0)
+    cmd = Command("impedance", POS, None, np.full(3, 600.0), None, 0.0, 0.0)
+    state = {"applied": Stiffness.zero(), "k": 0}
+    release = FR3.speed_release_fraction * FR3.max_tcp_speed
+
+    def tick(speed: float, x: float):
+        state["k"] += 1
+        k = state["k"]
+        p, twist = POS + [x, 0.0, 0.0], np.array([speed, 0.0, 0.0, 0.0, 0.0, 0.0])
+        verdict = guard(FR3, eq, gate, gate.check(now=float(k), index=k), k, p, QUAT, Q, twist, np.zeros(7))
+        out = decide(Measured(p, QUAT, Q, 0.0), cmd, lim, state["applied"], DT, verdict, eq=eq, envelope=FR3)
+        state["applied"] = out.applied
+        return verdict, out
+
+    assert release == pytest.approx(0.4)
+    v, out = tick(0.3, 0.0)  # inside: forwarded, and that is the pose inside
+    assert not v.hold and not out.safe_hold
+    v, out = tick(0.55, 0.005)  # over the limit: held at the last pose inside
+    assert v.reason is HoldReason.SPEED_LIMIT and out.safe_hold
+    np.testing.assert_array_equal(out.pose[0], POS)
+    for speed, x in ((0.49, 0.01), (0.45, 0.012), (0.41, 0.013), (0.49, 0.014)):  # under the limit, over release
+        v, out = tick(speed, x)
+        assert v.reason is HoldReason.SPEED_LIMIT and out.safe_hold, speed
+        assert "release speed 0.400 m/s" in v.detail
+        np.testing.assert_array_equal(out.pose[0], POS)  # the pose it began at, wherever the arm is
+    v, out = tick(0.39, 0.014)  # at the release speed: the hold ends, and the equilibrium ramps from its pose
+    assert not v.hold and not out.safe_hold and not eq.speed_band
+    v, out = tick(0.45, 0.014)  # a new speed under the limit is not a hold: the band ended with the hold
+    assert not v.hold and not out.safe_hold
 
 
 def _kinesthetic_joint4(env):

@@ -15,7 +15,8 @@ stretched far and scaled back onto ``max_hand_force`` = 10 N (``--sim-config``),
    by ``--envelope FILE`` as the FCI and ROS 2 tests narrow theirs): the hand pushes 10 N down at zero stiffness
    → ``speed_limit``; about 8 N along +x in kinesthetic mode out of a box 6 cm ahead → ``workspace``; the same
    along +y until joint 1 nears its limit, narrowed to 0.15 rad past its start → ``joint_limit``; each hold
-   within 0.2 s of robot time of the first state over the limit. Then the policy stops commanding (alive):
+   within 0.2 s of robot time of the first state over the limit; the speed hold goes on, once, until the first
+   state at or under the release speed (0.8 of the limit). Then the policy stops commanding (alive):
    after the realtime clock's wait (:data:`services.plant.service.STALL_MAX_S`) the plant holds
    ``command_timeout``, and the 10 N push for 0.5 s of robot time leaves the arm within 10 mm of that hold's
    pose 1.5 s after. (The simulator's ``--hold-only`` is tested for its refused resume in test_plant_arm.py.)
@@ -255,8 +256,17 @@ def test_each_envelope_rule_and_a_command_timeout_hold_a_pushed_simulated_arm(tm
             assert held["t"] - violated["t"] <= 0.2 + 1e-9, seen
 
         zero = lambda st: ("impedance", st["tcp_pos"], 0.0)  # noqa: E731  (nothing of the arm resists)
-        provoke(zero, (0.0, 0.0, -0.3), "speed_limit",
-                lambda s: float(np.linalg.norm(np.asarray(s["twist"])[:3])) - PANDA.max_tcp_speed)
+        speed = lambda s: float(np.linalg.norm(np.asarray(s["twist"])[:3]))  # noqa: E731
+        t_speed = d.states[-1]["t"]
+        provoke(zero, (0.0, 0.0, -0.3), "speed_limit", lambda s: speed(s) - PANDA.max_tcp_speed)
+        # the speed hold ends once, at the release speed, not on the first state under the limit (hysteresis)
+        run = d.since(t_speed)
+        begun = next(i for i, s in enumerate(run) if reason_code(s["hold_reason"]) == "speed_limit")
+        ended = next(i for i in range(begun, len(run)) if not run[i]["safe_hold"])
+        release = PANDA.speed_release_fraction * PANDA.max_tcp_speed
+        seen["speed_release"] = (round(speed(run[ended]), 3), round(max(speed(s) for s in run[begun:ended]), 3))
+        assert speed(run[ended]) <= release, seen
+        assert all(reason_code(s["hold_reason"]) == "speed_limit" for s in run[begun:ended]), seen
         provoke(guide, (0.008, 0.0, 0.0), "workspace", lambda s: s["tcp_pos"][0] - narrowed["workspace_upper"][0])
         # let go, a kinesthetic arm (nothing pulls it further in) may stop in the joint-limit hold's release band
         # (half the margin): released once and judged by the band, not held and let go on alternate ticks (#25)
