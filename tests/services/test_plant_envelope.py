@@ -162,27 +162,49 @@ def test_decide_holds_at_the_latched_pose_then_ramps_out_without_a_step():
     np.testing.assert_array_equal(clipped.pose[0], [0.855, 0.0, 0.5])  # the attractor clipped into the box
 
 
-def test_an_envelope_hold_latches_the_last_pose_inside_and_never_creeps():
+#: a person guiding the arm: kinesthetic, no stiffness
+GUIDE = Command("kinesthetic", None, None, np.zeros(3), None, 0.0, 0.0)
+
+
+def _joint4(q4: float) -> np.ndarray:
+    """Q with joint 4 at q4 [rad]."""
+    q = Q.copy()
+    q[3] = q4
+    return q
+
+
+def _guarded(env: Envelope, cmd: Command, hold_stiffness: float = 600.0):
+    """One arm ticked as a backend ticks it: the shared hold policy (no timeout, not latched at the start) given a
+    fresh command ``cmd`` every tick, then :func:`guard` and :func:`decide` at the measured pose. Returns
+    tick(pos (3,) [m], q=Q (7,) [rad], twist=None (6,) [m/s, rad/s]: at rest) -> (verdict, output), and the
+    equilibrium."""
     from services.plant.envelope import guard
     from services.plant.hold import HoldConfig, HoldPolicy
 
     gate = HoldPolicy(HoldConfig(command_timeout_s=None, start_latched=False))
-    eq = Equilibrium(0.25, 1.0, FR3.box)
-    lim = SafetyLimits(hold_stiffness=50.0)
-    cmd = Command("impedance", POS + [0.07, 0, 0], None, np.full(3, 600.0), None, 0.0, 0.0)
-    limit = FR3.joint_upper[3] - FR3.joint_margin  # where joint 4 starts to hold
+    eq = Equilibrium(0.25, 1.0, env.box)
+    lim = SafetyLimits(hold_stiffness=hold_stiffness)
     state = {"applied": Stiffness.zero(), "k": 0}
 
-    def tick(q4: float, x: float):
+    def tick(pos, q=Q, twist=None):
         state["k"] += 1
         k = state["k"]
-        q = Q.copy()
-        q[3] = q4
-        p = POS + [x, 0.0, 0.0]
-        verdict = guard(FR3, eq, gate, gate.check(now=float(k), index=k), k, p, QUAT, q, np.zeros(6), np.zeros(7))
-        out = decide(Measured(p, QUAT, q, 0.0), cmd, lim, state["applied"], DT, verdict, eq=eq, envelope=FR3)
+        twist = np.zeros(6) if twist is None else twist
+        verdict = guard(env, eq, gate, gate.check(now=float(k), index=k), k, pos, QUAT, q, twist, np.zeros(7))
+        out = decide(Measured(pos, QUAT, q, 0.0), cmd, lim, state["applied"], DT, verdict, eq=eq, envelope=env)
         state["applied"] = out.applied
         return verdict, out
+
+    return tick, eq
+
+
+def test_an_envelope_hold_latches_the_last_pose_inside_and_never_creeps():
+    cmd = Command("impedance", POS + [0.07, 0, 0], None, np.full(3, 600.0), None, 0.0, 0.0)
+    limit = FR3.joint_upper[3] - FR3.joint_margin  # where joint 4 starts to hold
+    guarded, eq = _guarded(FR3, cmd, hold_stiffness=50.0)
+
+    def tick(q4: float, x: float):
+        return guarded(POS + [x, 0.0, 0.0], q=_joint4(q4))
 
     for i in range(4):  # inside, walking out
         v, out = tick(limit - 0.04 + 0.01 * i, 0.001 * i)
@@ -211,25 +233,12 @@ def test_a_workspace_hold_latches_inside_the_box_and_ends_only_inside_it():
     inside moved ``workspace_release`` (1 cm) in from the face, so that friction, which leaves a held arm a few
     mm short of its pose, still leaves it inside; the hold does not end while the TCP is outside (before, it ended
     within 1 cm outside and the next kinesthetic tick held again, over and over)."""
-    from services.plant.envelope import guard
-    from services.plant.hold import HoldConfig, HoldPolicy
-
     env = FR3.replace({"workspace_upper": (POS[0] + 0.05, 0.855, 1.19)})
     face = env.workspace_upper[0]
-    gate = HoldPolicy(HoldConfig(command_timeout_s=None, start_latched=False))
-    eq = Equilibrium(0.25, 1.0, env.box)
-    lim = SafetyLimits(hold_stiffness=600.0)
-    guide = Command("kinesthetic", None, None, np.zeros(3), None, 0.0, 0.0)
-    state = {"applied": Stiffness.zero(), "k": 0}
+    guarded, _eq = _guarded(env, GUIDE)
 
     def tick(x: float):
-        state["k"] += 1
-        k = state["k"]
-        p = np.array([x, POS[1], POS[2]])
-        verdict = guard(env, eq, gate, gate.check(now=float(k), index=k), k, p, QUAT, Q, np.zeros(6), np.zeros(7))
-        out = decide(Measured(p, QUAT, Q, 0.0), guide, lim, state["applied"], DT, verdict, eq=eq, envelope=env)
-        state["applied"] = out.applied
-        return verdict, out
+        return guarded(np.array([x, POS[1], POS[2]]))
 
     v, out = tick(face - 0.001)  # inside, 1 mm from the face: guided freely
     assert not v.hold and not out.safe_hold
@@ -248,24 +257,11 @@ def test_a_speed_hold_ends_only_at_the_release_speed_and_keeps_its_pose():
     while the speed is under the limit but over ``speed_release_fraction`` of it (0.4 m/s), and ends there, once,
     through the shared hold policy with a fresh command every tick. Without the band it ended at 0.49 m/s, and a
     push that went on was held and let go on alternate ticks."""
-    from services.plant.envelope import guard
-    from services.plant.hold import HoldConfig, HoldPolicy
-
-    gate = HoldPolicy(HoldConfig(command_timeout_s=None, start_latched=False))
-    eq = Equilibrium(0.25, 1.0, FR3.box)
-    lim = SafetyLimits(hold_stiffness=600.0)
-    cmd = Command("impedance", POS, None, np.full(3, 600.0), None, 0.0, 0.0)
-    state = {"applied": Stiffness.zero(), "k": 0}
+    guarded, eq = _guarded(FR3, Command("impedance", POS, None, np.full(3, 600.0), None, 0.0, 0.0))
     release = FR3.speed_release_fraction * FR3.max_tcp_speed
 
     def tick(speed: float, x: float):
-        state["k"] += 1
-        k = state["k"]
-        p, twist = POS + [x, 0.0, 0.0], np.array([speed, 0.0, 0.0, 0.0, 0.0, 0.0])
-        verdict = guard(FR3, eq, gate, gate.check(now=float(k), index=k), k, p, QUAT, Q, twist, np.zeros(7))
-        out = decide(Measured(p, QUAT, Q, 0.0), cmd, lim, state["applied"], DT, verdict, eq=eq, envelope=FR3)
-        state["applied"] = out.applied
-        return verdict, out
+        return guarded(POS + [x, 0.0, 0.0], twist=np.array([speed, 0.0, 0.0, 0.0, 0.0, 0.0]))
 
     assert release == pytest.approx(0.4)
     v, out = tick(0.3, 0.0)  # inside: forwarded, and that is the pose inside
@@ -285,28 +281,10 @@ def test_a_speed_hold_ends_only_at_the_release_speed_and_keeps_its_pose():
 
 
 def _kinesthetic_joint4(env):
-    """A kinesthetic arm (no stiffness to pull it) ticked through guard and decide with joint 4 at q4 [rad]:
-    returns tick(q4) -> (verdict, output) and the equilibrium."""
-    from services.plant.envelope import guard
-    from services.plant.hold import HoldConfig, HoldPolicy
-
-    gate = HoldPolicy(HoldConfig(command_timeout_s=None, start_latched=False))
-    eq = Equilibrium(0.25, 1.0, env.box)
-    lim = SafetyLimits(hold_stiffness=600.0)
-    guide = Command("kinesthetic", None, None, np.zeros(3), None, 0.0, 0.0)
-    state = {"applied": Stiffness.zero(), "k": 0}
-
-    def tick(q4: float):
-        state["k"] += 1
-        k = state["k"]
-        q = Q.copy()
-        q[3] = q4
-        verdict = guard(env, eq, gate, gate.check(now=float(k), index=k), k, POS, QUAT, q, np.zeros(6), np.zeros(7))
-        out = decide(Measured(POS, QUAT, q, 0.0), guide, lim, state["applied"], DT, verdict, eq=eq, envelope=env)
-        state["applied"] = out.applied
-        return verdict, out
-
-    return tick, eq
+    """A kinesthetic arm (no stiffness to pull it) at POS with joint 4 at q4 [rad] (:func:`_guarded`): returns
+    tick(q4) -> (verdict, output) and the equilibrium."""
+    guarded, eq = _guarded(env, GUIDE)
+    return (lambda q4: guarded(POS, q=_joint4(q4))), eq
 
 
 @pytest.mark.parametrize("env", [FR3, PANDA], ids=["fr3", "panda"])
