@@ -232,9 +232,9 @@ def guard(envelope: Envelope, eq: Equilibrium, gate: HoldPolicy, verdict: Verdic
     """
     out_of = envelope.check(pos, twist, q, dq)
     if not out_of.hold and eq.speed_band:  # under the speed limit, after a speed hold: it ends at the release speed
-        v = math.inf if twist is None else float(np.linalg.norm(np.asarray(twist, dtype=float)[:3]))
+        v = None if twist is None else float(np.linalg.norm(np.asarray(twist, dtype=float)[:3]))
         release = envelope.speed_release_fraction * envelope.max_tcp_speed
-        if v > release and math.isfinite(v):
+        if v is not None and v > release:  # no measured twist: nothing to judge the band by, so it ends
             if verdict.hold:
                 return verdict
             return gate.hold(HoldReason.SPEED_LIMIT, f"TCP speed {v:.3f} m/s, not yet at the release speed "
