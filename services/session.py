@@ -360,6 +360,11 @@ class Node:
         """Send a control request and return the first reply (ConnectionError when none arrives)."""
         return request(self.session, key, payload, timeout)
 
+    def request_later(self, key: str, payload: Mapping[str, Any] | None = None,
+                      timeout: float = 5.0) -> "PendingRequest":
+        """Send a control request and return at once; its answer is :meth:`PendingRequest.poll`'s."""
+        return PendingRequest(self.session, key, payload, timeout)
+
     # -- closing -----------------------------------------------------------------------------
     def close(self) -> None:
         undeclare_all(self._entities)
@@ -430,9 +435,35 @@ def undeclare_all(entities: list[Any]) -> None:
 def request(session: zenoh.Session, key: str, payload: Mapping[str, Any] | None = None,
             timeout: float = 5.0) -> dict[str, Any]:
     """Send a control request on ``key`` and return the first reply as a map."""
-    body = schemas.pack_plain(payload or {})
-    for reply in session.get(key, payload=body, timeout=timeout):
-        if reply.ok is not None:
-            return schemas.unpack_plain(reply.ok.payload.to_bytes())
-        raise ConnectionError(f"control {key} answered with an error: {reply.err.payload.to_bytes()!r}")
+    for reply in session.get(key, payload=schemas.pack_plain(payload or {}), timeout=timeout):
+        return _reply_map(key, reply)
     raise ConnectionError(f"no service answered control {key} within {timeout} s")
+
+
+def _reply_map(key: str, reply: zenoh.Reply) -> dict[str, Any]:
+    """A control reply's map; ConnectionError for Zenoh's error reply (a timeout, or the service's own)."""
+    if reply.ok is not None:
+        return schemas.unpack_plain(reply.ok.payload.to_bytes())
+    raise ConnectionError(f"control {key} answered with an error: {reply.err.payload.to_bytes()!r}")
+
+
+class PendingRequest:
+    """A control request sent without waiting for its answer: :meth:`poll` never blocks.
+
+    For a thread that must not stop (the realtime control thread): a service whose queryable exists but does
+    not answer would hold a blocking :func:`request` for its whole ``timeout``.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, payload: Mapping[str, Any] | None = None,
+                 timeout: float = 5.0) -> None:
+        self.key, self.timeout = key, timeout
+        self._replies = session.get(key, payload=schemas.pack_plain(payload or {}), timeout=timeout)
+
+    def poll(self) -> dict[str, Any] | None:
+        """The first reply as a map once it has come, None until then; ConnectionError once the request has
+        ended without a reply (no service, or none within ``timeout`` [s]) or with an error reply."""
+        try:
+            reply = self._replies.try_recv()
+        except zenoh.ZError:  # the channel is closed: every service that could answer has, with no reply
+            raise ConnectionError(f"no service answered control {self.key} within {self.timeout} s") from None
+        return None if reply is None else _reply_map(self.key, reply)

@@ -60,7 +60,7 @@ from ..keys import POLICY_VERBS
 from ..lockstep import Decision, Scheduler, Step
 from ..roster import PARTICIPANT_WAIT_S, Roster
 from ..runtime import ControlQueue, Plan, RateLimit, output_file, service_main
-from ..session import Node, Reply
+from ..session import Node, PendingRequest, Reply
 from .background import Jobs
 from .config import ServerConfig, add_arguments
 from .feedback_gate import FeedbackGate
@@ -111,6 +111,7 @@ class PolicyServer:
         self.overruns = 0
         self.states_stale = 0
         self._resume_retry_at = -math.inf
+        self._resume_pending: PendingRequest | None = None  # realtime: the resume asked, its answer not yet in
         self.feedback_dropped = 0  # corrections that arrived while the robot state was stale (not applied)
         self.commands_unsendable = 0  # commands the schema refused, replaced by a hold at the measured pose
         realtime = cfg.clock == "realtime"  # the command leaves at once; realtime: in a queue of its own
@@ -288,22 +289,63 @@ class PolicyServer:
             log.error("hold not sendable either (%s)", exc)
 
     def _resume_plant(self) -> None:
-        """Ask the plant to leave its start-up hold before the first command of a recording or execution."""
+        """Ask the plant to leave its start-up hold before the first command of a recording or execution.
+
+        Realtime, the request does not wait: it is sent on one tick and its answer taken on a later one
+        (:class:`services.session.PendingRequest`), so that a plant whose ctl exists but does not answer never
+        stops the control thread (a blocking request held it for RESUME_TIMEOUT_S, every state unanswered).
+        Lockstep (time frozen while it waits) asks up to RESUME_TRIES times before the command goes out."""
+        if self.cfg.clock == "lockstep":
+            self._resume_waiting()
+            return
+        if self._resume_pending is None:
+            if time.monotonic() < self._resume_retry_at:
+                return
+            try:
+                self._resume_pending = self.node.request_later(self.keys.plant_ctl("resume"),
+                                                               timeout=RESUME_TIMEOUT_S)
+            except Exception as exc:  # a session closing under us: retried like a refusal
+                self._resume_failed(str(exc))
+                return
+        try:
+            reply = self._resume_pending.poll()
+        except Exception as exc:  # no plant yet, none answering, or a link down: the plant holds, we retry
+            self._resume_pending = None
+            self._resume_failed(str(exc))
+            return
+        if reply is not None:
+            self._resume_pending = None
+            self._resume_answered(reply)
+
+    def _resume_waiting(self) -> None:
+        """Lockstep: the resume asked and waited for, up to RESUME_TRIES times."""
         if time.monotonic() < self._resume_retry_at:
             return
-        tries = RESUME_TRIES if self.cfg.clock == "lockstep" else 1
-        for attempt in range(tries):
+        for attempt in range(RESUME_TRIES):
             try:
                 reply = self.node.request(self.keys.plant_ctl("resume"), timeout=RESUME_TIMEOUT_S)
                 if reply.get("ok"):
-                    self.session.resume_wanted = False
-                    log.info("plant resumed")
+                    self._resumed()
                     return
                 why = str(reply.get("error", reply))
             except Exception as exc:  # no plant yet, or a link down: the plant stays in hold, we retry
                 why = str(exc)
-            if attempt + 1 < tries:
+            if attempt + 1 < RESUME_TRIES:
                 time.sleep(0.1)
+        self._resume_failed(why)
+
+    def _resume_answered(self, reply: dict[str, Any]) -> None:
+        """Realtime: the plant's answer to a resume; a refusal is retried after RESUME_RETRY_S."""
+        if reply.get("ok"):
+            self._resumed()
+        else:
+            self._resume_failed(str(reply.get("error", reply)))
+
+    def _resumed(self) -> None:
+        self.session.resume_wanted = False
+        log.info("plant resumed")
+
+    def _resume_failed(self, why: str) -> None:
         self._resume_retry_at = time.monotonic() + RESUME_RETRY_S
         log.warning("the plant did not resume (%s); it holds until it does, retrying", why[:200])
 
