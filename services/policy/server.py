@@ -50,8 +50,6 @@ import threading
 import time
 from typing import Any, Callable
 
-import numpy as np
-
 from ilosa import Policy, PolicyConfig
 from ilosa.errors import IlosaError, SchemaError
 
