@@ -21,6 +21,7 @@ from .table import MAX_STR, QUAT_TOL, SCHEMAS, Field, Schema, per_entry
 _BAD = object()  # what a fast check returns for a value it leaves to the reference
 _FLOAT = frozenset({float})
 _FLOAT_INT = frozenset({float, int})
+_F64 = np.dtype(np.float64)
 
 
 def _fast_checker(field: Field, to_wire: bool):
@@ -56,6 +57,7 @@ def _fast_checker(field: Field, to_wire: bool):
             return value if type(value) is str and value in choices else _BAD
     elif kind == "vec":
         n, unit = field.length, field.unit
+        shape = (n,)
         los, his = per_entry(lo, n), per_entry(hi, n)
         uniform = len(set(los)) == 1 and len(set(his)) == 1
         lo0, hi0 = los[0], his[0]
@@ -64,7 +66,7 @@ def _fast_checker(field: Field, to_wire: bool):
         def check(value):
             t = type(value)
             if t is np.ndarray:
-                if value.dtype != np.float64 or value.shape != (n,):
+                if value.dtype is not _F64 or value.shape != shape:  # another float64 dtype object: the reference
                     return _BAD
                 vals = value.tolist()
             elif t is list and len(value) == n:
@@ -88,10 +90,8 @@ def _fast_checker(field: Field, to_wire: bool):
                 for v, a, b in zip(vals, los, his):
                     if not a <= v <= b:
                         return _BAD
-            if unit:
-                norm = math.sqrt(math.fsum([v * v for v in vals]))
-                if not 1.0 - QUAT_TOL <= norm <= 1.0 + QUAT_TOL:
-                    return _BAD
+            if unit and not _unit(vals):
+                return _BAD
             return vals if to_wire else np.array(vals, dtype=np.float64)
     elif kind == "map":
         name = field.name
@@ -190,32 +190,36 @@ def _msgspec_decoder(schema: Schema):
     struct = msgspec.defstruct(f"_{schema.kind}_v{schema.version}", fields, kw_only=True,
                                forbid_unknown_fields=True)
     decoder = msgspec.msgpack.Decoder(struct)
-    names = tuple(f.name for f in schema.fields)
-    vectors = tuple((f.name, f.length, f.unit) for f in schema.fields if f.kind == "vec")
+    astuple = msgspec.structs.astuple
+    names = ("v", *(f.name for f in schema.fields))  # the struct's fields, in its order
+    vectors = tuple((f.name, f.length) for f in schema.fields if f.kind == "vec")
+    units = tuple(f.name for f in schema.fields if f.kind == "vec" and f.unit)
     maps = tuple(f.name for f in schema.fields if f.kind == "map")
-    version = schema.version
+    # every vector present (a state's, always): one array, one view of it a vector, at offsets fixed here
+    views, start = [], 0
+    for name, n in vectors:
+        views.append((name, slice(start, start + n)))
+        start += n
+    views = tuple(views)
 
     def decode_fast(payload: bytes) -> dict[str, Any] | None:
         try:
             msg = decoder.decode(payload)
         except (msgspec.DecodeError, msgspec.ValidationError):
             return None
-        out: dict[str, Any] = {"v": version}
-        for name in names:
-            out[name] = getattr(msg, name)
-        present = []
-        for name, n, unit in vectors:
+        out = dict(zip(names, astuple(msg)))
+        for name in units:
             value = out[name]
-            if value is not None:
-                if unit and not 1.0 - QUAT_TOL <= math.sqrt(math.fsum([v * v for v in value])) <= 1.0 + QUAT_TOL:
-                    return None
-                present.append((name, n, value))
-        if present:  # one array for all the vectors, one view of it each (entries are finite and bounded)
-            flat = np.array(sum((value for _, _, value in present), ()), dtype=np.float64)
-            start = 0
-            for name, n, _ in present:
-                out[name] = flat[start:start + n]
-                start += n
+            if value is not None and not _unit(value):
+                return None
+        if vectors:
+            values = [out[name] for name, _ in vectors]
+            if None not in values:  # entries are finite and bounded
+                flat = np.array(sum(values, ()), dtype=np.float64)
+                for name, where in views:
+                    out[name] = flat[where]
+            else:
+                _arrays(out, vectors)
         for name in maps:
             value = out[name]
             if value:
@@ -225,6 +229,31 @@ def _msgspec_decoder(schema: Schema):
                     return None
         return out
     return decode_fast
+
+
+#: inside this band a quaternion's norm from a plain sum of squares (a few ulp off the exact one) decides as the
+#: reference's ``math.fsum`` would; near the band's edges the exact sum decides
+_UNIT_LO, _UNIT_HI = 1.0 - QUAT_TOL + 1e-9, 1.0 + QUAT_TOL - 1e-9
+
+
+def _unit(q) -> bool:
+    """Whether the 4 numbers ``q`` have the reference's unit norm, 1 ± QUAT_TOL (entries finite and bounded)."""
+    w, x, y, z = q
+    if _UNIT_LO <= math.sqrt(w * w + x * x + y * y + z * z) <= _UNIT_HI:
+        return True
+    return 1.0 - QUAT_TOL <= math.sqrt(math.fsum([v * v for v in q])) <= 1.0 + QUAT_TOL
+
+
+def _arrays(out: dict[str, Any], vectors: tuple[tuple[str, int], ...]) -> None:
+    """The vectors of ``out`` that are present as views of one float64 array, in place."""
+    present = [(name, out[name]) for name, _ in vectors if out[name] is not None]
+    if not present:
+        return
+    flat = np.array(sum((value for _, value in present), ()), dtype=np.float64)
+    start = 0
+    for name, value in present:
+        out[name] = flat[start:start + len(value)]
+        start += len(value)
 
 
 DECODERS = {kind: _msgspec_decoder(schema) for kind, schema in SCHEMAS.items()}

@@ -70,6 +70,13 @@ def _awkward(field: schemas.Field) -> list:
             for norm in (1.0 - schemas.QUAT_TOL, 1.0 + schemas.QUAT_TOL, 0.98, 1.02):
                 out.append([norm] + [0.0] * (n - 1))
                 out.append([norm / 2.0] * 4)
+            # a turned quaternion scaled near the band's edges, where the compiled check's plain sum of squares
+            # gives way to the exact one, and well inside
+            turned = np.array([0.7, -0.1, 0.5, 0.3]) / np.linalg.norm([0.7, -0.1, 0.5, 0.3])
+            tol = schemas.QUAT_TOL
+            for scale in (1 - tol + 2e-9, 1 - tol + 5e-10, 1 - tol - 1e-12, 1.0, 1 + tol - 2e-9, 1 + tol - 5e-10,
+                          1 + tol + 1e-12):
+                out.append((scale * turned).tolist())
         out.append([1e308] * n)
     if field.kind == "enum":
         out += list(field.choices) + [field.choices[0].upper(), field.choices[0] + " "]
