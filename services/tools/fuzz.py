@@ -12,6 +12,17 @@ subscribe to ``N`` messages of a seeded mix (:func:`messages`):
   command that moves the arm is the access-control list's job (``services/identity.py``), not the
   schema's.
 
+The flood is paced: after every :data:`PACE_ROUNDS` rounds (a message on each key) the flooding session asks
+each service a read-only control question and waits for its answer, which comes after the service has taken
+everything sent before it. That bounds what waits on each link (~2 MB), so a put never waits long for a slow
+receiver: Zenoh closes a link once a blocking put has waited ``wait_before_close`` (5 s), and what was queued on
+it is lost. The transport can still close a link: a service starved past its lease (3 s,
+``SessionOptions.lease_ms``) on a busy machine is taken for gone. That says nothing of the services' checks, so
+the run watches the services' liveliness tokens from the flooding session and reports each loss
+(``links_lost``); such a run is not OK. A logger stopped (SIGSTOP) for 7 s in a flood of 30 000 a key, unpaced,
+counted 11 071 of the 23 912 invalid states; paced, 23 910. Stopped for 4 s, paced, it lost its link (reported)
+and no message.
+
 It then checks that every service is alive, that every invalid message was counted by each service
 that subscribes to its key (``malformed_<kind>``), that the arm is within 1 cm of where it was, and
 that the services' own messages after the flood are finite, and prints a table of the CPU each
@@ -183,11 +194,13 @@ class FuzzResult:
     finite_after: bool
     cpu_us_per_msg: dict[str, float]
     wall_s: float
+    links_lost: dict[str, int]  # service -> times the flooding session lost it (its token gone) until counted
 
     @property
     def ok(self) -> bool:
         counted = all(self.counted[k][s] >= self.invalid[k] for k in self.invalid for s in self.counted[k])
-        return all(self.alive.values()) and counted and self.moved_m <= 0.01 and self.finite_after
+        return (all(self.alive.values()) and counted and self.moved_m <= 0.01 and self.finite_after
+                and not self.links_lost)
 
 
 def _model(folder: Path) -> Path:
@@ -277,6 +290,10 @@ def _settled_counts(node, plant_status: Collect, invalid: dict[str, int], stall_
     return counts
 
 
+#: rounds of the flood (one message on each key) between two waits for every service (module docstring)
+PACE_ROUNDS = 50
+
+
 def run(per_key: int, seed: int = 0, folder: Path | None = None) -> FuzzResult:
     """Start the system, flood it, check it; see the module docstring."""
     folder = Path(folder or tempfile.mkdtemp(prefix="ilosa-fuzz-"))
@@ -296,6 +313,16 @@ def run(per_key: int, seed: int = 0, folder: Path | None = None) -> FuzzResult:
         node.subscribe(node.keys.plant_status, "plant_status", plant_status)
         node.subscribe(node.keys.state, "state", states)
         x0 = states.next_after(0, timeout=60)["tcp_pos"]
+        lost: dict[str, int] = {}  # a link closed (a lease expired) loses what was queued on it: counted apart
+        counting = threading.Event()
+        counting.set()
+
+        def on_alive(key: str, up: bool) -> None:
+            if not up and counting.is_set():
+                name = Keys.last_chunk(key)
+                lost[name] = lost.get(name, 0) + 1
+
+        node.watch_liveliness(node.keys.alive_all, on_alive)
         pids = {n: r.proc.pid for n, r in launcher.running.items()}
         cpu0 = {n: _cpu_s(p) for n, p in pids.items()}
         started = time.monotonic()
@@ -303,14 +330,20 @@ def run(per_key: int, seed: int = 0, folder: Path | None = None) -> FuzzResult:
 
         pubs = {key: node.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
                 for key in TARGETS}
+        # read-only questions, one a service, each answered after what was sent to that service before it
+        pace = (node.keys.sim_ctl("info"), node.keys.policy_ctl("status"), node.keys.logger_ctl("flush"))
         for i in range(per_key):  # interleaved, so every service sees every key at once
             for key, (batch, _) in payloads.items():
                 pubs[key].put(batch[i])
+            if (i + 1) % PACE_ROUNDS == 0:
+                for ctl in pace:
+                    _ask(node, ctl)
         for p in pubs.values():
             p.undeclare()
         wall = time.monotonic() - started
         cpu = {n: (_cpu_s(p) - cpu0[n]) for n, p in pids.items()}
         counts = _settled_counts(node, plant_status, {k: v[1] for k, v in payloads.items()})
+        counting.clear()
         mark_s = len(states.items)
         after = [states.next_after(mark_s + i, timeout=30) for i in range(20)]
         x1 = after[-1]["tcp_pos"]
@@ -323,7 +356,8 @@ def run(per_key: int, seed: int = 0, folder: Path | None = None) -> FuzzResult:
     total = per_key * len(TARGETS)
     return FuzzResult(sent={k: per_key for k in TARGETS}, invalid={k: v[1] for k, v in payloads.items()},
                       counted=counted, alive=alive, moved_m=float(np.linalg.norm(np.asarray(x1) - np.asarray(x0))),
-                      finite_after=finite, cpu_us_per_msg={n: 1e6 * c / total for n, c in cpu.items()}, wall_s=wall)
+                      finite_after=finite, cpu_us_per_msg={n: 1e6 * c / total for n, c in cpu.items()}, wall_s=wall,
+                      links_lost=dict(lost))
 
 
 def report(r: FuzzResult) -> str:
@@ -331,6 +365,9 @@ def report(r: FuzzResult) -> str:
     for key in r.sent:
         lines.append(f"| {key} | {r.sent[key]} | {r.invalid[key]} | "
                      + ", ".join(f"{s} {c}" for s, c in r.counted[key].items()) + " |")
+    if r.links_lost:
+        lines += ["", "links lost during the flood (what was queued on them never arrived): "
+                  + ", ".join(f"{n} {c}×" for n, c in r.links_lost.items())]
     lines += ["", f"alive: {r.alive}; arm moved {1000 * r.moved_m:.3f} mm; finite after: {r.finite_after}; "
                   f"flood took {r.wall_s:.1f} s ({sum(r.sent.values()) / max(r.wall_s, 1e-9):.0f} msg/s)", "",
               "| service | CPU per message of the flood [µs] |", "|---|---|"]

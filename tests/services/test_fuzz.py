@@ -24,8 +24,14 @@ def test_the_mix_is_seeded_and_mostly_invalid(kind):
 
 
 def test_every_service_survives_10000_messages_per_key(tmp_path):
-    r = fuzz.run(10_000, seed=0, folder=tmp_path)
-    print(fuzz.report(r))
+    # a link the transport closed (a service starved past its lease on a busy machine) loses what was queued on
+    # it, which says nothing of the services' checks: that run is done again, at most twice
+    for attempt in range(3):
+        r = fuzz.run(10_000, seed=0, folder=tmp_path / f"run{attempt}")
+        print(fuzz.report(r))
+        if not r.links_lost:
+            break
+    assert not r.links_lost, r.links_lost
     assert all(r.alive.values()), r.alive
     for key, per in r.counted.items():
         for service, n in per.items():
