@@ -193,7 +193,11 @@ def test_stale_or_missing_state_forwards_no_command(ports):
         poses = fake.messages("command.equilibrium_pose", t0)        # the last measured pose ...
         k = fake.messages("command.stiffness", t0)                    # ... with the hold stiffness, together
         assert poses and all(np.allclose(pose_of(m), POS) for m in poses)
-        assert k and all(np.allclose(m.data[:3], 50.0) for m in k) and abs(len(k) - len(poses)) <= 1
+        # one of each a tick; the bridge publishes with DROP congestion control (a realtime command is not queued
+        # behind a late one), so on a busy machine one of either kind may be lost or late: 14 stiffness for 16 poses
+        # once in a full-suite run at load ~10
+        assert k and all(np.allclose(m.data[:3], 50.0) for m in k)
+        assert abs(len(k) - len(poses)) <= max(2, len(poses) // 5), (len(k), len(poses))
         n_states = len(pol.states)
         time.sleep(0.1)
         assert len(pol.states) == n_states                           # no state is published from stale data
