@@ -330,14 +330,20 @@ def run(per_key: int, seed: int = 0, folder: Path | None = None) -> FuzzResult:
 
         pubs = {key: node.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
                 for key in TARGETS}
-        # read-only questions, one a service, each answered after what was sent to that service before it
-        pace = (node.keys.sim_ctl("info"), node.keys.policy_ctl("status"), node.keys.logger_ctl("flush"))
+        # read-only questions, one a service, each answered after what was sent to that service before it; a
+        # service that does not answer one (gone, or hung: what the checks after the flood report) is not asked again
+        pace = [node.keys.sim_ctl("info"), node.keys.policy_ctl("status"), node.keys.logger_ctl("flush")]
         for i in range(per_key):  # interleaved, so every service sees every key at once
             for key, (batch, _) in payloads.items():
                 pubs[key].put(batch[i])
             if (i + 1) % PACE_ROUNDS == 0:
-                for ctl in pace:
-                    _ask(node, ctl)
+                for ctl in list(pace):
+                    try:
+                        node.request(ctl, timeout=30)
+                    except (ConnectionError, schemas.SchemaError) as exc:
+                        log.warning("no answer to %s in the flood's round %d (%s): not paced by it any more",
+                                    ctl, i + 1, exc)
+                        pace.remove(ctl)
         for p in pubs.values():
             p.undeclare()
         wall = time.monotonic() - started
