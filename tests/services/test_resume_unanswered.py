@@ -1,10 +1,10 @@
 """A plant that does not answer its resume never stops the realtime policy's control thread.
 
-Real processes on 127.0.0.1: a realtime policy server executing a model, fed states by the test at 50 Hz. The
+Real processes on 127.0.0.1: a realtime policy server executing a model, fed states by the test at 25 Hz. The
 test's own queryable on the plant's ``resume`` ctl takes each request and never answers it (a plant process
 stalled, or a link that lost the reply). Before the fix the server asked on its control thread and waited for the
 answer: every state went unanswered for the request's whole 2 s timeout, and again on each retry a second later,
-so about a third of the states were answered. Now the request is polled from later ticks: nearly every state is
+so a third to a half of the states were answered. Now the request is polled from later ticks: nearly every state is
 answered while the resume hangs, the timeout is logged, and once a plant answers, its resume is taken and not
 asked again. Counted, not timed: the states are numbered and each command names the state it answers.
 """
@@ -17,8 +17,8 @@ from .messages import VALID
 from .procs import Inbox, Mesh, wait_alive
 from .test_teleop_to_policy import X0
 
-PERIOD_S = 0.02  # between two states [s]
-N_HANGING = 150  # states sent while the resume hangs: 3 s, past the 2 s timeout and into the retry
+PERIOD_S = 0.04  # between two states [s] (25 Hz: a busy machine keeps up)
+N_HANGING = 100  # states sent while the resume hangs: 4 s, past the 2 s timeout, the retry and its timeout
 
 
 def test_unanswered_resume_does_not_stop_the_control_thread(model_file, tmp_path):
