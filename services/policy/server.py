@@ -313,7 +313,9 @@ class PolicyServer:
             return
         if reply is not None:
             self._resume_pending = None
-            self._resume_answered(reply)
+            why = self._refusal(reply)
+            if why is not None:  # retried after RESUME_RETRY_S
+                self._resume_failed(why)
 
     def _resume_waiting(self) -> None:
         """Lockstep: the resume asked and waited for, up to RESUME_TRIES times."""
@@ -321,27 +323,22 @@ class PolicyServer:
             return
         for attempt in range(RESUME_TRIES):
             try:
-                reply = self.node.request(self.keys.plant_ctl("resume"), timeout=RESUME_TIMEOUT_S)
-                if reply.get("ok"):
-                    self._resumed()
+                why = self._refusal(self.node.request(self.keys.plant_ctl("resume"), timeout=RESUME_TIMEOUT_S))
+                if why is None:
                     return
-                why = str(reply.get("error", reply))
             except Exception as exc:  # no plant yet, or a link down: the plant stays in hold, we retry
                 why = str(exc)
             if attempt + 1 < RESUME_TRIES:
                 time.sleep(0.1)
         self._resume_failed(why)
 
-    def _resume_answered(self, reply: dict[str, Any]) -> None:
-        """Realtime: the plant's answer to a resume; a refusal is retried after RESUME_RETRY_S."""
+    def _refusal(self, reply: dict[str, Any]) -> str | None:
+        """The plant's answer to a resume: None once it has resumed (taken and logged), else why it refused."""
         if reply.get("ok"):
-            self._resumed()
-        else:
-            self._resume_failed(str(reply.get("error", reply)))
-
-    def _resumed(self) -> None:
-        self.session.resume_wanted = False
-        log.info("plant resumed")
+            self.session.resume_wanted = False
+            log.info("plant resumed")
+            return None
+        return str(reply.get("error", reply))
 
     def _resume_failed(self, why: str) -> None:
         self._resume_retry_at = time.monotonic() + RESUME_RETRY_S
