@@ -20,6 +20,7 @@ import pytest
 
 from services.keys import Keys
 from services.ros2_bridge.profiles import load_profile
+from services.ros2_bridge.ros_io import COMMAND_ROLES
 from services.session import Node, SessionOptions
 
 from tests.services.messages import HANDLER_RULES
@@ -287,6 +288,11 @@ def test_rmw_zenoh_keys_and_attachment(ports, tmp_path):
         "7/stiffness/std_msgs::msg::dds_::Float32MultiArray_/RIHS01_" + "0123456789abcdef" * 4
     with rig(ports, profile=str(path)) as (fake, bridge, pol):
         wait_for(lambda: pol.states, 60.0, "a state over rmw_zenoh keys")
+        # until every role has arrived: a fresh-clone CI run once had six samples and no null-space target among
+        # them (cause not found; 20 reruns at load 4 passed). If one is still missing, the assertion on the roles
+        # below fails with each role's first seq numbers
+        with contextlib.suppress(AssertionError):
+            wait_for(lambda: {r for r, *_ in list(fake.received)} >= set(COMMAND_ROLES), 5.0, "every role")
         wait_for(lambda: len(fake.received) >= 6, 5.0, "command samples")
         with fake._lock:
             samples = list(fake.received)
@@ -298,7 +304,8 @@ def test_rmw_zenoh_keys_and_attachment(ports, tmp_path):
             gids.setdefault(role, set()).add(att[17:])
             ts = int.from_bytes(att[8:16], "little", signed=True)
             assert abs(ts / 1e9 - time.time()) < 5.0
-        assert set(seqs) == {"command.equilibrium_pose", "command.stiffness", "command.nullspace"}
+        assert set(seqs) == {"command.equilibrium_pose", "command.stiffness", "command.nullspace"}, \
+            {role: s[:8] for role, s in seqs.items()}
         for role, s in seqs.items():                                  # per publisher: 1, 2, 3, ...
             assert s[0] == 1 and all(b > a for a, b in zip(s, s[1:])) and s[-1] - s[0] < 2 * len(s), (role, s)
         assert all(len(g) == 1 for g in gids.values())                # one GID per publisher ...
